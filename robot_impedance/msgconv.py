@@ -1,0 +1,188 @@
+"""The one module that knows both numpy and ROS messages.
+
+Joints are always matched by name, never by position: a message whose names are a
+permutation of the expected ones gives the same arrays as the ordered message. A
+message with unknown, missing or duplicated names, a wrong count or a non-finite
+value raises :class:`BadMessage` with a reason; nodes count and log it and keep
+their safe state. Nothing here touches a node, an executor or a clock.
+
+Stamps are carried as integer nanoseconds (``int``) so that lockstep matching of a
+command to the state it answers is exact.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from sensor_msgs.msg import JointState
+
+__all__ = [
+    'BadMessage', 'JointIndex', 'stamp_to_ns', 'ns_to_stamp', 'set_stamp',
+    'make_joint_state', 'fill_joint_state', 'pose_to_arrays', 'fill_pose',
+    'wrench_to_arrays', 'fill_wrench', 'quat_from_matrix', 'matrix_from_quat',
+]
+
+
+class BadMessage(ValueError):
+    """An input message that must not be used; the text says why."""
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(t_ns: int) -> Time:
+    t = Time()
+    t.sec, t.nanosec = divmod(int(t_ns), 1_000_000_000)
+    return t
+
+
+def set_stamp(header, t_ns: int) -> None:
+    header.stamp.sec, header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+
+
+class JointIndex:
+    """Maps a JointState's name order onto the robot's joint order.
+
+    The permutation is cached for the last name list seen, so a steady stream of
+    messages with the same order costs one tuple comparison per message.
+    """
+
+    def __init__(self, joint_names):
+        self.names = tuple(joint_names)
+        self.n = len(self.names)
+        self._pos = {name: i for i, name in enumerate(self.names)}
+        self._last_names: tuple | None = None
+        self._perm: np.ndarray | None = None
+
+    def permutation(self, names) -> np.ndarray:
+        """Index array p with robot_value[i] = msg_value[p[i]]."""
+        names = tuple(names)
+        if names == self._last_names:
+            return self._perm
+        if len(names) != self.n:
+            raise BadMessage(f'expected {self.n} joints {list(self.names)}, got {len(names)}: {list(names)}')
+        unknown = [n for n in names if n not in self._pos]
+        if unknown:
+            raise BadMessage(f'unknown joint names {unknown}; expected {list(self.names)}')
+        if len(set(names)) != len(names):
+            raise BadMessage(f'duplicated joint names in {list(names)}')
+        perm = np.empty(self.n, dtype=np.intp)
+        for k, name in enumerate(names):
+            perm[self._pos[name]] = k
+        self._last_names, self._perm = names, perm
+        return perm
+
+    def _field(self, values, perm, field: str, required: bool) -> np.ndarray | None:
+        if len(values) == 0 and not required:
+            return None
+        if len(values) != self.n:
+            raise BadMessage(f'{field} has {len(values)} values for {self.n} joints')
+        arr = np.asarray(values, dtype=float)[perm]
+        if not np.all(np.isfinite(arr)):
+            raise BadMessage(f'non-finite {field}: {arr.tolist()}')
+        return arr
+
+    def read(self, msg: JointState, *, position=False, velocity=False, effort=False):
+        """Return (position, velocity, effort) in robot order; a field not asked for
+        is ``None`` unless present. Raises BadMessage."""
+        perm = self.permutation(msg.name)
+        return (self._field(msg.position, perm, 'position', position),
+                self._field(msg.velocity, perm, 'velocity', velocity),
+                self._field(msg.effort, perm, 'effort', effort))
+
+
+def make_joint_state(joint_names, frame_id: str = '') -> JointState:
+    """A preallocated JointState for a publisher to refill each tick."""
+    msg = JointState()
+    msg.header.frame_id = frame_id
+    msg.name = list(joint_names)
+    return msg
+
+
+def fill_joint_state(msg: JointState, t_ns: int, position=None, velocity=None, effort=None) -> JointState:
+    set_stamp(msg.header, t_ns)
+    # Assigning a numpy array is rclpy's fast path for float64 sequences; copies keep
+    # the message independent of the caller's buffers.
+    msg.position = [] if position is None else np.array(position, dtype=float)
+    msg.velocity = [] if velocity is None else np.array(velocity, dtype=float)
+    msg.effort = [] if effort is None else np.array(effort, dtype=float)
+    return msg
+
+
+def quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix, w >= 0."""
+    m = np.asarray(R, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def matrix_from_quat(q) -> np.ndarray:
+    x, y, z, w = (float(v) for v in q)
+    n = x * x + y * y + z * z + w * w
+    if not math.isfinite(n) or n < 1e-12:
+        raise BadMessage(f'invalid quaternion {[x, y, z, w]}')
+    s = 2.0 / n
+    return np.array([
+        [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+        [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+        [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
+    ])
+
+
+def pose_to_arrays(msg: PoseStamped):
+    """(t_ns, frame_id, position (3,), quaternion xyzw (4,)); raises BadMessage on non-finite."""
+    p, o = msg.pose.position, msg.pose.orientation
+    pos = np.array([p.x, p.y, p.z])
+    quat = np.array([o.x, o.y, o.z, o.w])
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
+        raise BadMessage(f'non-finite pose {pos.tolist()} {quat.tolist()}')
+    return stamp_to_ns(msg.header.stamp), msg.header.frame_id, pos, quat
+
+
+def fill_pose(msg: PoseStamped, t_ns: int, frame_id: str, position, R_or_quat) -> PoseStamped:
+    set_stamp(msg.header, t_ns)
+    msg.header.frame_id = frame_id
+    p = msg.pose.position
+    p.x, p.y, p.z = (float(v) for v in position)
+    q = np.asarray(R_or_quat, dtype=float)
+    if q.shape == (3, 3):
+        q = quat_from_matrix(q)
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    return msg
+
+
+def wrench_to_arrays(msg: WrenchStamped):
+    """(t_ns, frame_id, force (3,), torque (3,)); raises BadMessage on non-finite."""
+    f, m = msg.wrench.force, msg.wrench.torque
+    force = np.array([f.x, f.y, f.z])
+    torque = np.array([m.x, m.y, m.z])
+    if not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))):
+        raise BadMessage(f'non-finite wrench {force.tolist()} {torque.tolist()}')
+    return stamp_to_ns(msg.header.stamp), msg.header.frame_id, force, torque
+
+
+def fill_wrench(msg: WrenchStamped, t_ns: int, frame_id: str, force, torque) -> WrenchStamped:
+    set_stamp(msg.header, t_ns)
+    msg.header.frame_id = frame_id
+    f, m = msg.wrench.force, msg.wrench.torque
+    f.x, f.y, f.z = (float(v) for v in force)
+    m.x, m.y, m.z = (float(v) for v in torque)
+    return msg

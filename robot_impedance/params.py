@@ -1,0 +1,153 @@
+"""Declarative parameters: declared once with a description and a range, validated,
+and swapped into the control loop whole at a tick boundary.
+
+A node lists its parameters as :class:`P` specs and builds a :class:`ParamSet`. The
+on-set callback refuses, with a reason, any change to an owned parameter that is
+non-finite, out of range, of the wrong length or not one of its choices; the old
+value is kept. Accepted changes are staged and :meth:`ParamSet.take` hands the
+control loop a complete new snapshot (a frozen mapping) between ticks, never
+mid-tick. The hot loop reads the snapshot, never ``get_parameter``.
+
+This module imports rclpy types only to build descriptors; the validation itself is
+pure (:func:`validate`) and is unit-tested without a node.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any, Sequence
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+
+__all__ = ['P', 'ParamSet', 'validate']
+
+
+@dataclass(frozen=True)
+class P:
+    """One parameter. ``lo``/``hi`` bound a number or every element of an array;
+    ``length`` fixes an array's length; ``choices`` lists allowed strings."""
+
+    name: str
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    length: int | None = None
+    choices: Sequence[str] | None = None
+    read_only: bool = False
+    unit: str = ''
+
+    def descriptor(self) -> ParameterDescriptor:
+        text = self.description + (f' [{self.unit}]' if self.unit else '')
+        if self.choices:
+            text += f' One of {list(self.choices)}.'
+        if self.length is not None:
+            text += f' {self.length} values.'
+        d = ParameterDescriptor(name=self.name, description=text, read_only=self.read_only)
+        if isinstance(self.default, bool) or self.lo is None or self.hi is None:
+            return d
+        if isinstance(self.default, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(self.lo), to_value=float(self.hi), step=0.0)]
+        elif isinstance(self.default, int):
+            d.integer_range = [IntegerRange(from_value=int(self.lo), to_value=int(self.hi), step=0)]
+        else:
+            d.additional_constraints = f'each element in [{self.lo}, {self.hi}]'
+        return d
+
+
+def validate(spec: P, value) -> str | None:
+    """The reason ``value`` is refused for ``spec``, or None if it is acceptable."""
+    if isinstance(spec.default, bool):
+        return None if isinstance(value, bool) else f'{spec.name} must be a bool'
+    if isinstance(spec.default, str):
+        if not isinstance(value, str):
+            return f'{spec.name} must be a string'
+        if spec.choices and value not in spec.choices:
+            return f'{spec.name}={value!r} is not one of {list(spec.choices)}'
+        return None
+    if isinstance(spec.default, (int, float)):
+        values, what = [value], spec.name
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f'{spec.name} must be a number'
+    else:
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+            return f'{spec.name} must be an array'
+        values, what = list(value), f'{spec.name} element'
+        if spec.length is not None and len(values) != spec.length:
+            return f'{spec.name} needs {spec.length} values, got {len(values)}'
+        if spec.choices:
+            bad = [v for v in values if v not in spec.choices]
+            return f'{spec.name} values {bad} are not in {list(spec.choices)}' if bad else None
+        if values and isinstance(values[0], str):
+            return None
+    for v in values:
+        if isinstance(v, float) and not math.isfinite(v):
+            return f'{what} {v} is not finite'
+        if spec.lo is not None and v < spec.lo:
+            return f'{what} {v} is below the minimum {spec.lo}'
+        if spec.hi is not None and v > spec.hi:
+            return f'{what} {v} is above the maximum {spec.hi}'
+    return None
+
+
+class ParamSet:
+    """The node's owned parameters, validated, with an atomic snapshot."""
+
+    def __init__(self, node, specs: Sequence[P]):
+        self._node = node
+        self._specs = {s.name: s for s in specs}
+        values = {}
+        for s in specs:
+            # Array defaults are declared with their type so an override of the
+            # same type is accepted; the descriptor carries the range as text.
+            default = list(s.default) if isinstance(s.default, (list, tuple)) else s.default
+            p = node.declare_parameter(s.name, default, s.descriptor())
+            v = p.value
+            reason = validate(s, v)
+            if reason is not None:
+                raise ValueError(f'parameter {reason}')
+            values[s.name] = tuple(v) if isinstance(v, (list, tuple)) or hasattr(v, 'tolist') else v
+        self._lock = threading.Lock()
+        self._current = MappingProxyType(dict(values))
+        self._staged: dict | None = None
+        self.version = 0
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._post_set)
+
+    @property
+    def values(self):
+        """The snapshot in force (read-only mapping)."""
+        return self._current
+
+    def _on_set(self, params) -> SetParametersResult:
+        for p in params:
+            spec = self._specs.get(p.name)
+            if spec is None:
+                continue  # not ours (e.g. use_sim_time): leave it to its owner
+            reason = validate(spec, p.value)
+            if reason is not None:
+                self._node.get_logger().warning(f'refused: {reason}; keeping {p.name}={self._current[p.name]!r}')
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params) -> None:
+        with self._lock:
+            staged = dict(self._staged if self._staged is not None else self._current)
+            for p in params:
+                if p.name in self._specs:
+                    v = p.value
+                    staged[p.name] = tuple(v) if not isinstance(v, (str, bool, int, float)) else v
+            self._staged = staged
+
+    def take(self):
+        """Between ticks: the new snapshot if anything changed since the last take,
+        else None. The caller rebuilds its core objects from it."""
+        with self._lock:
+            if self._staged is None:
+                return None
+            self._current = MappingProxyType(self._staged)
+            self._staged = None
+            self.version += 1
+            return self._current

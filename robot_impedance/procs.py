@@ -1,0 +1,144 @@
+"""Starting and stopping the project's nodes as separate processes.
+
+A node process is started with the command line ``ros2 run robot_impedance <exe>
+--ros-args --params-file <file>`` would give it: the executable's entry point run by
+this Python, with the same ROS arguments. Used by the scenario runner and by the
+node-level tests.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+__all__ = ['EXECUTABLES', 'NodeProcess', 'write_params_file', 'ros_isolation_env']
+
+# Executable name -> module with main(); setup.py's console_scripts must match
+# (test_package checks it).
+EXECUTABLES = {
+    'sim_bridge': 'sim_bridge.node',
+    'impedance_controller': 'robot_impedance.controller_node',
+    'recorder': 'robot_impedance.recorder',
+    'report': 'robot_impedance.report',
+    'run_scenario': 'robot_impedance.scenario',
+}
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def ros_isolation_env(domain_id: int | None = None, env: dict | None = None) -> dict:
+    """An environment whose ROS graph stays on this machine, in its own domain."""
+    env = dict(os.environ if env is None else env)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.pop('ROS_LOCALHOST_ONLY', None)  # deprecated in Jazzy; the range above replaces it
+    # Make this checkout importable when the package is not installed.
+    paths = [str(REPO_ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p]
+    env['PYTHONPATH'] = os.pathsep.join(dict.fromkeys(paths))
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+def write_params_file(path: Path, node_name: str, params: dict) -> Path:
+    """A ROS 2 parameter file ``{node: {ros__parameters: ...}}``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    clean = {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()}
+    with open(path, 'w') as f:
+        yaml.safe_dump({node_name: {'ros__parameters': clean}}, f, sort_keys=True)
+    return path
+
+
+class NodeProcess:
+    """One node as a child process, its output to a log file."""
+
+    def __init__(self, executable: str, *, params_file: Path | None = None, params: dict | None = None,
+                 extra_args=(), log_path: Path | None = None, env: dict | None = None):
+        if executable not in EXECUTABLES:
+            raise ValueError(f'unknown executable {executable!r}; one of {sorted(EXECUTABLES)}')
+        self.executable = executable
+        self.cmd = [sys.executable, '-m', EXECUTABLES[executable], *extra_args, '--ros-args']
+        if params_file is not None:
+            self.cmd += ['--params-file', str(params_file)]
+        for k, v in (params or {}).items():
+            self.cmd += ['-p', f'{k}:={_ros_value(v)}']
+        self.log_path = Path(log_path) if log_path else None
+        self.env = env if env is not None else ros_isolation_env()
+        self.proc: subprocess.Popen | None = None
+        self._log = None
+
+    def start(self) -> 'NodeProcess':
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            self._log = open(self.log_path, 'wb')
+            out = self._log
+        else:
+            out = subprocess.DEVNULL
+        self.proc = subprocess.Popen(self.cmd, stdout=out, stderr=subprocess.STDOUT, env=self.env,
+                                     stdin=subprocess.DEVNULL)
+        return self
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self):
+        return None if self.proc is None else self.proc.poll()
+
+    def wait(self, timeout: float | None = None):
+        return self.proc.wait(timeout=timeout)
+
+    def signal(self, sig) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL, each given ``timeout`` seconds."""
+        if self.proc is None:
+            return None
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                continue
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        return self.proc.returncode
+
+    def log_text(self) -> str:
+        if self.log_path is None or not self.log_path.exists():
+            return ''
+        return self.log_path.read_text(errors='replace')
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def _ros_value(v) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, (list, tuple)):
+        return '[' + ', '.join(_ros_value(x) if not isinstance(x, str) else repr(x) for x in v) + ']'
+    return str(v)
+
+
+def wait_for(pred, timeout: float, interval: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(interval)
+    return pred()

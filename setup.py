@@ -1,0 +1,36 @@
+"""ament_python build of robot_impedance (colcon build / ros2 run)."""
+from glob import glob
+
+from setuptools import setup
+
+PACKAGE = 'robot_impedance'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=[PACKAGE, 'sim_bridge'],
+    package_data={PACKAGE: ['models/*.urdf']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml', 'README.md']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/models', glob(PACKAGE + '/models/*.urdf')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='robot_impedance maintainers',
+    maintainer_email='maintainers@robot-impedance.org',
+    description='Null-space impedance control, torque observers and an SCBF supervisor '
+                'for redundant 7-DOF arms, with a MuJoCo simulation bridge.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'sim_bridge = sim_bridge.node:main',
+            'impedance_controller = robot_impedance.controller_node:main',
+            'recorder = robot_impedance.recorder:main',
+            'report = robot_impedance.report:main',
+            'run_scenario = robot_impedance.scenario:main',
+        ],
+    },
+)

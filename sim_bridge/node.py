@@ -1,0 +1,327 @@
+"""The `sim_bridge` node: MuJoCo behind standard ROS 2 topics.
+
+Publishes (stamps are simulated time; frame ids the robot's base frame ``world``):
+  joint_states          sensor_msgs/JointState   q [rad], q̇ [rad/s], effort = torque applied [Nm]
+  sim/external_torque   sensor_msgs/JointState   effort = true τ_ext [Nm] (project sign convention)
+  ee_wrench             geometry_msgs/WrenchStamped  wrench of the environment on the tool, at
+                                                 the tool point, world axes (ideal F/T sensor)
+  sim/status            diagnostic_msgs/DiagnosticStatus  counters and faults (latched)
+  /clock                rosgraph_msgs/Clock      when publish_clock is true
+Subscribes:
+  joint_torque_command  sensor_msgs/JointState   effort [Nm], joints by name, header stamp = stamp
+                                                 of the state it answers
+  head_pose             geometry_msgs/PoseStamped  moves the head sphere (frame must be world)
+  sim/tool_wrench       geometry_msgs/WrenchStamped  a wrench applied at the tool (world axes)
+Services:
+  ~/reset               std_srvs/Trigger         initial state, schedule restarts, time goes on
+
+Modes. lockstep: after publishing state k the bridge waits for the command stamped
+t_k, then advances one control period; it re-sends state k every ``resend_period``
+s while waiting (a subscriber may still be matching) and after ``lockstep_timeout``
+s ends with a clear error (on_timeout: exit) or holds with the safe torque at wall
+pace until commands resume (on_timeout: hold). realtime: one control period per
+wall period; the newest valid command is applied, a period whose command does not
+answer the latest state counts as late, and after ``max_late_periods`` consecutive
+late periods the safe torque applies (gravity compensation from the simulator's own
+model with joint damping ``safe_damping``) until a fresh command arrives.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from robot_impedance.msgconv import (BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state,
+                                     pose_to_arrays, stamp_to_ns, wrench_to_arrays)
+from robot_impedance.node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, make_status, run_node
+from robot_impedance.params import P, ParamSet
+
+from .scene import load_scene
+from .simulator import CommandError, Simulator, sanitize_command
+
+WORLD = 'world'
+
+PARAMS = [
+    P('scene', 'panda_gravity', 'Scene: a YAML path or the name of a scene in config/scenes.', read_only=True),
+    P('robot', '', "Robot override ('panda' or 'lwr4'); empty keeps the scene's.", read_only=True,
+      choices=('', 'panda', 'lwr4')),
+    P('mode', 'lockstep', 'Stepping mode.', choices=('lockstep', 'realtime'), read_only=True),
+    P('physics_dt', 0.0, "Physics step; 0 keeps the scene's (default 1 ms).", lo=0.0, hi=0.01, unit='s',
+      read_only=True),
+    P('control_period', 0.0, "Control period, a multiple of physics_dt; 0 keeps the scene's.", lo=0.0, hi=0.1,
+      unit='s', read_only=True),
+    P('duration', -1.0, "Simulated seconds to run, then exit; 0 runs until stopped, -1 keeps the scene's.",
+      lo=-1.0, hi=1e6, unit='s', read_only=True),
+    P('lockstep_timeout', 5.0, 'Lockstep: longest wait for the command answering a state.', lo=0.01, hi=600.0,
+      unit='s'),
+    P('resend_period', 0.25, 'Lockstep: re-send the waiting state this often.', lo=0.001, hi=60.0, unit='s'),
+    P('on_timeout', 'hold', 'Lockstep timeout: exit with an error, or hold with the safe torque.',
+      choices=('exit', 'hold')),
+    P('max_late_periods', 20, 'Consecutive late periods before the safe torque applies.', lo=1, hi=100000),
+    P('safe_damping', 5.0, 'Joint damping of the safe torque.', lo=0.0, hi=1000.0, unit='Nm s/rad'),
+    P('publish_clock', False, 'Publish /clock (for nodes with use_sim_time).'),
+    P('require_subscribers', ['joint_states:1'],
+      "Before the first step wait until each 'topic:count' has that many subscribers.", read_only=True),
+    P('require_publishers', ['joint_torque_command:1'],
+      "Before the first step wait until each 'topic:count' has that many publishers.", read_only=True),
+    P('start_timeout', 60.0, 'Longest wait for the required subscribers and publishers.', lo=0.0, hi=3600.0,
+      unit='s'),
+    P('status_period', 0.5, 'Wall seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
+]
+
+
+class SimBridge(Node):
+    def __init__(self):
+        super().__init__('sim_bridge')
+        self.params = ParamSet(self, PARAMS)
+        v = self.params.values
+        overrides = {}
+        if v['robot']:
+            overrides['robot'] = v['robot']
+        if v['physics_dt'] > 0:
+            overrides['physics_dt'] = v['physics_dt']
+        if v['control_period'] > 0:
+            overrides['control_period'] = v['control_period']
+        if v['duration'] >= 0:
+            overrides['duration'] = v['duration']
+        scene = load_scene(v['scene'], **overrides)
+        self.sim = Simulator(scene)
+        self.index = JointIndex(self.sim.joint_names)
+        log = self.get_logger()
+        self.bad_command = FaultCounter(log, 'refused torque command')
+        self.clamped = FaultCounter(log, 'torque command clamped at the joint limit')
+        self.bad_head = FaultCounter(log, 'refused head pose')
+        self.bad_wrench = FaultCounter(log, 'refused tool wrench')
+        self.stale_command = 0
+        self.late = 0
+        self.safe_periods = 0
+        self.fault = ''
+        self.latencies_ns: list[int] = []
+        self.periods = 0
+
+        self.pub_state = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self.pub_ext = self.create_publisher(JointState, 'sim/external_torque', CONTROL_QOS)
+        self.pub_wrench = self.create_publisher(WrenchStamped, 'ee_wrench', CONTROL_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, 'sim/status', LATCHED_QOS)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10) if v['publish_clock'] else None
+        self.create_subscription(JointState, 'joint_torque_command', self._on_command, CONTROL_QOS)
+        self.create_subscription(PoseStamped, 'head_pose', self._on_head, CONTROL_QOS)
+        self.create_subscription(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench, CONTROL_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+
+        self._msg_state = make_joint_state(self.sim.joint_names)
+        self._msg_ext = make_joint_state(self.sim.joint_names)
+        self._msg_wrench = WrenchStamped()
+        self._clock = Clock()
+        self._cmd_tau: np.ndarray | None = None  # newest valid command
+        self._cmd_stamp = -1                     # the state stamp it answers
+        self._cmd_wall_ns = 0
+        self._state_wall_ns = 0
+        self._reset_requested = False
+        self.executor_ = SingleThreadedExecutor(context=self.context)
+        self.executor_.add_node(self)
+        log.info(f'sim_bridge: {scene.robot}, {v["mode"]}, physics {scene.physics_dt * 1e3:g} ms, '
+                 f'control {scene.control_period * 1e3:g} ms, joints {list(self.sim.joint_names)}')
+
+    # ------------------------------------------------------------ callbacks
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            _, _, effort = self.index.read(msg, effort=True)
+            tau, n_clamped = sanitize_command(effort, self.sim.tau_max)
+        except (BadMessage, CommandError) as e:
+            self.bad_command(str(e))
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp < self._cmd_stamp or stamp > self.sim.t_ns:
+            # Out of order, or answering a state that was never published.
+            self.stale_command += 1
+            return
+        if n_clamped:
+            self.clamped(f'{n_clamped} joint(s) beyond ±tau_max {self.sim.tau_max.tolist()}')
+        self._cmd_tau, self._cmd_stamp = tau, stamp
+        self._cmd_wall_ns = time.perf_counter_ns()
+
+    def _on_head(self, msg: PoseStamped) -> None:
+        try:
+            _, frame, pos, _ = pose_to_arrays(msg)
+            if frame not in ('', WORLD):
+                raise BadMessage(f'frame {frame!r} is not {WORLD!r}')
+            self.sim.set_head(pos)
+        except (BadMessage, ValueError) as e:
+            self.bad_head(str(e))
+
+    def _on_tool_wrench(self, msg: WrenchStamped) -> None:
+        try:
+            _, frame, force, torque = wrench_to_arrays(msg)
+            if frame not in ('', WORLD):
+                raise BadMessage(f'frame {frame!r} is not {WORLD!r}')
+            self.sim.set_tool_wrench(force, torque)
+        except (BadMessage, ValueError) as e:
+            self.bad_wrench(str(e))
+
+    def _on_reset(self, request, response):
+        self._reset_requested = True
+        response.success = True
+        response.message = 'reset at the next control period'
+        return response
+
+    # ------------------------------------------------------------ publishing
+    def _publish(self, st) -> None:
+        self._state_wall_ns = time.perf_counter_ns()
+        self.pub_state.publish(fill_joint_state(self._msg_state, st.t_ns, st.q, st.dq, st.tau))
+        self.pub_ext.publish(fill_joint_state(self._msg_ext, st.t_ns, effort=st.tau_ext))
+        self.pub_wrench.publish(fill_wrench(self._msg_wrench, st.t_ns, WORLD, st.ee_force, st.ee_torque))
+        if self.pub_clock is not None:
+            self._clock.clock.sec, self._clock.clock.nanosec = divmod(st.t_ns, 1_000_000_000)
+            self.pub_clock.publish(self._clock)
+
+    def counters(self) -> dict:
+        lat = np.array(self.latencies_ns[-100000:], dtype=float) * 1e-3
+        out = {
+            'mode': self.params.values['mode'], 'sim_time': f'{self.sim.t_ns * 1e-9:.6f}',
+            'periods': self.periods, 'late': self.late, 'safe_periods': self.safe_periods,
+            'refused_commands': self.bad_command.count, 'clamped_commands': self.clamped.count,
+            'stale_commands': self.stale_command, 'refused_head_poses': self.bad_head.count,
+            'refused_tool_wrenches': self.bad_wrench.count, 'fault': self.fault,
+        }
+        if lat.size:
+            out.update(latency_p50_us=f'{np.percentile(lat, 50):.1f}', latency_p99_us=f'{np.percentile(lat, 99):.1f}',
+                       latency_max_us=f'{lat.max():.1f}')
+        return out
+
+    def _publish_status(self, message: str = '') -> None:
+        self.pub_status.publish(make_status('sim_bridge', not self.fault, message or self.fault or 'running',
+                                            self.counters()))
+
+    # ------------------------------------------------------------ main loop
+    def _spin_until(self, pred, deadline: float) -> bool:
+        """Spin callbacks until pred() or the wall deadline (perf_counter s)."""
+        ex = self.executor_
+        while not pred():
+            left = deadline - time.perf_counter()
+            if left <= 0 or not rclpy.ok(context=self.context):
+                return pred()
+            ex.spin_once(timeout_sec=min(left, 0.05))
+        return True
+
+    def _graph_ready(self) -> bool:
+        v = self.params.values
+        for key, counter in (('require_subscribers', self.count_subscribers),
+                             ('require_publishers', self.count_publishers)):
+            for item in v[key]:
+                if not item:
+                    continue
+                topic, _, n = item.rpartition(':')
+                if not topic:
+                    topic, n = n, '1'
+                if counter(topic) < int(n):
+                    return False
+        return True
+
+    def run(self) -> int:
+        v = self.params.values
+        if not self._spin_until(self._graph_ready, time.perf_counter() + v['start_timeout']):
+            self.fault = (f'start timeout: needed subscribers {list(v["require_subscribers"])} and publishers '
+                          f'{list(v["require_publishers"])} within {v["start_timeout"]} s')
+            self.get_logger().error(self.fault)
+            self._publish_status()
+            return 3
+        lockstep = v['mode'] == 'lockstep'
+        sim = self.sim
+        duration_ns = int(round(sim.scene.duration * 1e9))
+        self.periods = 0
+        period_s = sim.control_dt_ns * 1e-9
+        st = sim.state()
+        t_end_ns = st.t_ns + duration_ns if duration_ns > 0 else None
+        self._publish(st)
+        next_status = time.perf_counter()
+        next_tick = time.perf_counter() + period_s
+        late_run = 0
+        code = 0
+        while rclpy.ok(context=self.context):
+            new = self.params.take()
+            if new is not None:
+                v = new
+            if lockstep:
+                tau = self._wait_lockstep(st, v)
+                if tau is None:
+                    if v['on_timeout'] == 'exit':
+                        code = 4
+                        break
+                    tau = sim.safe_torque(v['safe_damping'])
+                    self.safe_periods += 1
+                    time.sleep(period_s)
+            else:
+                self._spin_until(lambda: False, next_tick)
+                next_tick += period_s
+                if time.perf_counter() > next_tick:  # fell behind: do not try to catch up
+                    next_tick = time.perf_counter() + period_s
+                if self._cmd_stamp == st.t_ns:
+                    late_run = 0
+                    self.latencies_ns.append(self._cmd_wall_ns - self._state_wall_ns)
+                else:
+                    late_run += 1
+                    self.late += 1
+                if self._cmd_tau is not None and late_run < v['max_late_periods']:
+                    tau = self._cmd_tau
+                else:
+                    tau = sim.safe_torque(v['safe_damping'])
+                    self.safe_periods += 1
+            if self._reset_requested:
+                self._reset_requested = False
+                st = sim.reset()
+                self.get_logger().info('reset')
+            else:
+                st = sim.step(tau)
+            self.periods += 1
+            self._publish(st)
+            if time.perf_counter() >= next_status:
+                self._publish_status()
+                next_status = time.perf_counter() + v['status_period']
+            if t_end_ns is not None and st.t_ns >= t_end_ns:
+                break
+        self._publish_status('done' if code == 0 else self.fault)
+        self.get_logger().info(f'sim_bridge finished: {self.counters()}')
+        return code
+
+    def _wait_lockstep(self, st, v):
+        """The command answering state ``st``, or None after the timeout."""
+        t0 = time.perf_counter()
+        deadline = t0 + v['lockstep_timeout']
+        resend = t0 + v['resend_period']
+        answered = lambda: self._cmd_stamp == st.t_ns  # noqa: E731
+        while not answered():
+            if self._spin_until(answered, min(deadline, resend)):
+                break
+            if not rclpy.ok(context=self.context):
+                return None
+            now = time.perf_counter()
+            if now >= deadline:
+                self.fault = (f'lockstep timeout: no command answered the state at t={st.t_ns * 1e-9:.6f} s '
+                              f'within {v["lockstep_timeout"]} s (is the controller running?)')
+                self.get_logger().error(self.fault)
+                self._publish_status()
+                return None
+            self._publish(st)  # re-send: a late-matching subscriber may have missed it
+            resend = now + v['resend_period']
+        if self.fault.startswith('lockstep timeout'):
+            self.get_logger().info('commands resumed')
+            self.fault = ''
+        self.latencies_ns.append(self._cmd_wall_ns - self._state_wall_ns)
+        return self._cmd_tau
+
+
+def main(args=None):
+    raise SystemExit(run_node(SimBridge, args=args, spin=False))
+
+
+if __name__ == '__main__':
+    main()

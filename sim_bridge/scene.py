@@ -1,0 +1,227 @@
+"""Scene descriptions for the simulator, read from YAML (pure: no rclpy, no MuJoCo).
+
+A scene names the robot, the physics and control steps, the friction of the
+simulated arm (which the controller's model does not contain), the initial
+configuration and the objects around the arm. Every field has a default, so
+``SceneConfig.from_dict({})`` is a valid Panda scene; unknown keys are refused so
+that a misspelt option cannot be silently ignored.
+
+Example (see config/scenes/ for the shipped ones)::
+
+    robot: lwr4
+    physics_dt: 0.001
+    control_period: 0.002
+    friction: {viscous: [0.5, 0.5, 0.3, 0.3, 0.2, 0.1, 0.1], coulomb: [0.3, ...]}
+    initial_q: [0.785, -0.524, 0.0, -1.745, 0.524, -0.785, 0.0]
+    ball:
+      radius: 0.06
+      stiffness: 1200.0
+      start: [0.1, 0.2, 0.6]
+      direction: [-1, 0, 0]
+      speed: 0.045
+      t_start: 1.0
+      travel: 0.05
+      hold: 10.0
+    head: {radius: 0.1, position: [0.5, 0.5, 0.5]}
+    tool_force: {force: [0, 0, -5], t_start: 1.0, t_end: 2.0}
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+__all__ = ['BallConfig', 'HeadConfig', 'ToolForceConfig', 'SceneConfig', 'load_scene', 'scene_path']
+
+SCENE_DIR = Path(__file__).resolve().parent.parent / 'config' / 'scenes'
+
+
+def _vec(value, n, name):
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.size == 1 and n > 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.size != n or not np.all(np.isfinite(arr)):
+        raise ValueError(f'{name} must be {n} finite numbers, got {value!r}')
+    return arr
+
+
+def _build(cls, data: dict, where: str):
+    if data is None:
+        return None
+    if not isinstance(data, dict):
+        raise ValueError(f'{where} must be a mapping, got {data!r}')
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f'unknown keys {sorted(unknown)} in {where}; allowed: {sorted(names)}')
+    return cls(**data)
+
+
+@dataclass(frozen=True)
+class BallConfig:
+    """An elastic ball on a position-controlled mover (seed 1, §2.4).
+
+    The mover goes from ``start`` along ``direction`` at ``speed`` for ``travel``
+    metres (approach), stays there ``hold`` seconds, and returns to ``start`` at the
+    same speed (retreat). The ball pushes on the robot as a linear spring of
+    ``stiffness`` N/m on the penetration depth, with ``damping`` Ns/m on its rate.
+    """
+
+    radius: float = 0.06
+    stiffness: float = 1200.0
+    damping: float = 5.0
+    start: tuple = (0.5, 0.5, 0.5)
+    direction: tuple = (-1.0, 0.0, 0.0)
+    speed: float = 0.045
+    t_start: float = 1.0
+    travel: float = 0.05
+    hold: float = 10.0
+
+    def __post_init__(self):
+        object.__setattr__(self, 'start', tuple(_vec(self.start, 3, 'ball.start')))
+        d = _vec(self.direction, 3, 'ball.direction')
+        if np.linalg.norm(d) < 1e-9:
+            raise ValueError('ball.direction must be non-zero')
+        object.__setattr__(self, 'direction', tuple(d / np.linalg.norm(d)))
+        for name in ('radius', 'stiffness', 'speed'):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f'ball.{name} must be > 0')
+        for name in ('damping', 't_start', 'travel', 'hold'):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f'ball.{name} must be >= 0')
+
+    @property
+    def t_contact_phase(self):
+        """(approach end, hold end, retreat end) in scene seconds."""
+        t1 = self.t_start + self.travel / self.speed
+        t2 = t1 + self.hold
+        return t1, t2, t2 + self.travel / self.speed
+
+    def position(self, t: float) -> np.ndarray:
+        """Mover position at scene time t [s] (world frame, m)."""
+        t1, t2, t3 = self.t_contact_phase
+        if t <= self.t_start:
+            s = 0.0
+        elif t <= t1:
+            s = self.speed * (t - self.t_start)
+        elif t <= t2:
+            s = self.travel
+        elif t <= t3:
+            s = self.travel - self.speed * (t - t2)
+        else:
+            s = 0.0
+        return np.asarray(self.start) + s * np.asarray(self.direction)
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """A sphere standing for the operator's head; it follows ``head_pose`` when a
+    pose arrives, and sits at ``position`` until then."""
+
+    radius: float = 0.1
+    position: tuple = (1.5, 1.5, 0.5)
+
+    def __post_init__(self):
+        object.__setattr__(self, 'position', tuple(_vec(self.position, 3, 'head.position')))
+        if not float(self.radius) > 0:
+            raise ValueError('head.radius must be > 0')
+
+
+@dataclass(frozen=True)
+class ToolForceConfig:
+    """A force/torque the scene applies at the tool point (world axes) during
+    [t_start, t_end) scene seconds; it is part of the external torque."""
+
+    force: tuple = (0.0, 0.0, 0.0)
+    torque: tuple = (0.0, 0.0, 0.0)
+    t_start: float = 0.0
+    t_end: float = float('inf')
+
+    def __post_init__(self):
+        object.__setattr__(self, 'force', tuple(_vec(self.force, 3, 'tool_force.force')))
+        object.__setattr__(self, 'torque', tuple(_vec(self.torque, 3, 'tool_force.torque')))
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    robot: str = 'panda'
+    physics_dt: float = 0.001
+    control_period: float = 0.001
+    friction: dict = field(default_factory=dict)
+    initial_q: tuple | None = None
+    ball: BallConfig | None = None
+    head: HeadConfig | None = None
+    tool_force: ToolForceConfig | None = None
+    duration: float = 0.0
+
+    def __post_init__(self):
+        if not 1e-5 <= self.physics_dt <= 0.01:
+            raise ValueError(f'physics_dt {self.physics_dt} s outside [1e-5, 0.01]')
+        ratio = self.control_period / self.physics_dt
+        if self.control_period < self.physics_dt or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(f'control_period {self.control_period} s must be a whole multiple of '
+                             f'physics_dt {self.physics_dt} s')
+        unknown = set(self.friction) - {'viscous', 'coulomb', 'armature'}
+        if unknown:
+            raise ValueError(f'unknown friction keys {sorted(unknown)}; allowed: viscous, coulomb, armature')
+        if self.duration < 0:
+            raise ValueError('duration must be >= 0 (0 = run until stopped)')
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period / self.physics_dt))
+
+    def friction_arrays(self, n: int):
+        """(viscous [Nm s/rad], coulomb [Nm], armature [kg m^2]) per joint."""
+        return tuple(_vec(self.friction.get(k, 0.0), n, f'friction.{k}') for k in ('viscous', 'coulomb', 'armature'))
+
+    @classmethod
+    def from_dict(cls, data: dict, **overrides) -> 'SceneConfig':
+        data = dict(data or {})
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        allowed = {f.name for f in fields(cls)}
+        unknown = set(data) - allowed
+        if unknown:
+            raise ValueError(f'unknown scene keys {sorted(unknown)}; allowed: {sorted(allowed)}')
+        data['ball'] = _build(BallConfig, data.get('ball'), 'ball')
+        data['head'] = _build(HeadConfig, data.get('head'), 'head')
+        data['tool_force'] = _build(ToolForceConfig, data.get('tool_force'), 'tool_force')
+        if data.get('initial_q') is not None:
+            data['initial_q'] = tuple(float(v) for v in data['initial_q'])
+        if data.get('friction') is None:
+            data['friction'] = {}
+        for k in ('physics_dt', 'control_period', 'duration'):
+            if k in data:
+                data[k] = float(data[k])
+        return cls(**data)
+
+
+def scene_path(name_or_path: str) -> Path:
+    """A scene file: a path, or the name of a scene shipped in config/scenes."""
+    p = Path(name_or_path)
+    if p.suffix in ('.yaml', '.yml') and p.exists():
+        return p
+    for base in (SCENE_DIR, _installed_scene_dir()):
+        if base is not None and (base / f'{name_or_path}.yaml').exists():
+            return base / f'{name_or_path}.yaml'
+    raise FileNotFoundError(f'no scene {name_or_path!r} (a YAML path, or one of '
+                            f'{sorted(x.stem for x in SCENE_DIR.glob("*.yaml"))})')
+
+
+def _installed_scene_dir():
+    # After colcon build the YAML files live in share/robot_impedance/config/scenes.
+    try:
+        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
+        return Path(get_package_share_directory('robot_impedance')) / 'config' / 'scenes'
+    except Exception:  # noqa: BLE001 - not in an ament environment
+        return None
+
+
+def load_scene(name_or_path: str | None, **overrides) -> SceneConfig:
+    data = {}
+    if name_or_path:
+        with open(scene_path(name_or_path)) as f:
+            data = yaml.safe_load(f) or {}
+    return SceneConfig.from_dict(data, **overrides)

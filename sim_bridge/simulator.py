@@ -1,0 +1,330 @@
+"""The MuJoCo simulator core (pure: numpy and MuJoCo, no rclpy).
+
+One :class:`Simulator` holds the robot (built from the same processed URDF that
+Pinocchio reads, see robot_impedance.robots) and the scene objects, and advances
+one control period at a time under a zero-order-held torque command.
+
+Sign convention (the project's one, see robot_impedance.dynamics):
+    M(q) q̈ + C(q, q̇) q̇ + g(q) = τ + τ_ext − τ_f
+τ is the motor torque applied, τ_ext the joint torque exerted ON the robot BY the
+environment (τ_ext = Σ J_cᵀ F_c, F_c the force the environment applies at contact
+point c, world axes) and τ_f the simulated arm's own joint friction (viscous and
+Coulomb), which no controller model contains. The ground truth published as
+``sim/external_torque`` is τ_ext over the last physics substep: the ball's spring
+force, the scene's tool force, and MuJoCo's contact forces on the robot (head).
+
+Per physics substep: mj_step1 (kinematics and collision at the current state), the
+scene forces computed at that state and written to qfrc_applied, the command to
+ctrl, mj_step2 (constraint solve and semi-implicit Euler integration).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from robot_impedance.robots import build_mjspec, load_robot
+
+from .scene import SceneConfig
+
+__all__ = ['SimState', 'Simulator', 'CommandError', 'sanitize_command']
+
+_CONTACT_TYPES = (
+    int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
+    int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
+    int(mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC),
+)
+
+
+class CommandError(ValueError):
+    """A torque command that must not reach the physics."""
+
+
+def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
+    """Refuse a non-finite or mis-sized command; clamp each joint at ±tau_max.
+
+    Returns (clamped torque, number of joints that were clamped).
+    """
+    tau = np.asarray(tau, dtype=float)
+    if tau.shape != tau_max.shape:
+        raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
+    if not np.all(np.isfinite(tau)):
+        raise CommandError(f'non-finite torque command {tau.tolist()}')
+    clamped = np.clip(tau, -tau_max, tau_max)
+    return clamped, int(np.count_nonzero(clamped != tau))
+
+
+@dataclass(frozen=True)
+class SimState:
+    """The state published after a control period.
+
+    t_ns: simulated time [ns]; q [rad], dq [rad/s]; tau [Nm] the torque applied over
+    the period that led here; tau_ext [Nm] the true external torque (see module);
+    ee_force / ee_torque [N, Nm]: the wrench the environment applies to the tool
+    (bodies distal of the wrist flange), at the tool point, world axes (the ideal
+    F/T sensor: no tool gravity or inertia in it)."""
+
+    t_ns: int
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    tau_ext: np.ndarray
+    ee_force: np.ndarray
+    ee_torque: np.ndarray
+
+
+class Simulator:
+    def __init__(self, scene: SceneConfig):
+        self.scene = scene
+        self.desc = load_robot(scene.robot)
+        n = len(self.desc.joint_names)
+        self.joint_names = self.desc.joint_names
+        self.n = n
+        self.tau_max = np.asarray(self.desc.tau_max, dtype=float)
+        visc, coul, arm = scene.friction_arrays(n)
+        spec = build_mjspec(self.desc, damping=visc, frictionloss=coul, armature=arm)
+        spec.option.timestep = scene.physics_dt
+        spec.option.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
+        self._add_objects(spec)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self._grav_data = mujoco.MjData(self.model)
+        m = self.model
+        self._qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in self.joint_names])
+        self._vadr = np.array([m.jnt_dofadr[m.joint(j).id] for j in self.joint_names])
+        if not (np.array_equal(self._qadr, np.arange(n)) and np.array_equal(self._vadr, np.arange(n))):
+            raise RuntimeError('the simulator expects the arm joints to be the first qpos/qvel entries in order')
+        self._act = np.array([m.actuator(j).id for j in self.joint_names])
+        self._tool_site = m.site('tool').id
+        self._robot_bodies = self._subtree(m.body(m.jnt_bodyid[m.joint(self.joint_names[0]).id]).id)
+        self._robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in self._robot_bodies]
+        last_body = m.jnt_bodyid[m.joint(self.joint_names[-1]).id]
+        tool_body = m.site_bodyid[self._tool_site]
+        b = tool_body
+        while b != last_body and m.body_parentid[b] != last_body:
+            b = m.body_parentid[b]
+        self._sensor_bodies = self._subtree(b) if b != last_body else {tool_body}
+        self._jacp = np.zeros((3, m.nv))
+        self._fromto = np.zeros(6)
+        self._cforce = np.zeros(6)
+        self.physics_dt_ns = int(round(scene.physics_dt * 1e9))
+        self.substeps = scene.substeps
+        self.control_dt_ns = self.physics_dt_ns * self.substeps
+        self.reset()
+
+    # ---------------------------------------------------------------- building
+    def _add_objects(self, spec) -> None:
+        world = spec.worldbody
+        sc = self.scene
+        if sc.ball is not None:
+            body = world.add_body(name='ball', mocap=True, pos=list(sc.ball.start))
+            # No MuJoCo contact: the ball's force is an exact linear spring (below).
+            body.add_geom(name='ball', type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[sc.ball.radius, 0, 0],
+                          contype=0, conaffinity=0, rgba=[0.9, 0.4, 0.1, 0.6])
+        if sc.head is not None:
+            body = world.add_body(name='head', mocap=True, pos=list(sc.head.position))
+            # Real MuJoCo contact with the robot's geoms (contype 1, conaffinity 0).
+            body.add_geom(name='head', type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[sc.head.radius, 0, 0],
+                          contype=0, conaffinity=1, rgba=[0.9, 0.8, 0.6, 0.6])
+
+    def _subtree(self, root: int) -> set:
+        m = self.model
+        out = {root}
+        for b in range(m.nbody):
+            p = b
+            while p > 0 and p not in out:
+                p = m.body_parentid[p]
+            if p in out:
+                out.add(b)
+        return out
+
+    # ---------------------------------------------------------------- state
+    def reset(self, q=None) -> SimState:
+        """Initial configuration at rest; the scene's schedule restarts. Simulated
+        time keeps running forward across resets, so no consumer sees dt <= 0."""
+        m, d = self.model, self.data
+        t_ns = getattr(self, 't_ns', 0)
+        mujoco.mj_resetData(m, d)
+        q0 = q if q is not None else (self.scene.initial_q if self.scene.initial_q is not None else self.desc.q_home)
+        q0 = np.asarray(q0, dtype=float)
+        if q0.shape != (self.n,) or not np.all(np.isfinite(q0)):
+            raise ValueError(f'initial configuration must be {self.n} finite values, got {q0!r}')
+        d.qpos[:self.n] = q0
+        self.t_ns = t_ns
+        self._t0_ns = t_ns
+        self._tau = np.zeros(self.n)
+        self._tau_ext = np.zeros(self.n)
+        self._ee = np.zeros(6)
+        self._tool_wrench = np.zeros(6)
+        self._head_pos = None
+        self._ball_pen = {}
+        if self.scene.head is not None:
+            self.set_head(self.scene.head.position)
+        self._place_ball()
+        mujoco.mj_forward(m, d)
+        return self.state()
+
+    def state(self) -> SimState:
+        d = self.data
+        return SimState(self.t_ns, d.qpos[:self.n].copy(), d.qvel[:self.n].copy(), self._tau.copy(),
+                        self._tau_ext.copy(), self._ee[:3].copy(), self._ee[3:].copy())
+
+    @property
+    def scene_time(self) -> float:
+        """Seconds since the last reset (the scene schedule's clock)."""
+        return (self.t_ns - self._t0_ns) * 1e-9
+
+    # ---------------------------------------------------------------- inputs
+    def set_head(self, position) -> None:
+        if self.scene.head is None:
+            return
+        p = np.asarray(position, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f'head position must be 3 finite values, got {position!r}')
+        self.data.mocap_pos[self.model.body('head').mocapid[0]] = p
+
+    def set_tool_wrench(self, force, torque=(0.0, 0.0, 0.0)) -> None:
+        """A wrench the scene (e.g. a simulated operator) applies at the tool point,
+        world axes, until changed. Added to any scripted tool_force."""
+        w = np.concatenate([np.asarray(force, dtype=float), np.asarray(torque, dtype=float)])
+        if w.shape != (6,) or not np.all(np.isfinite(w)):
+            raise ValueError(f'tool wrench must be 6 finite values, got {w!r}')
+        self._tool_wrench = w
+
+    def _place_ball(self):
+        if self.scene.ball is not None:
+            self.data.mocap_pos[self.model.body('ball').mocapid[0]] = self.scene.ball.position(self.scene_time)
+
+    # ---------------------------------------------------------------- physics
+    def step(self, tau) -> SimState:
+        """Apply ``tau`` (already sanitised) for one control period."""
+        m, d = self.model, self.data
+        tau = np.asarray(tau, dtype=float)
+        d.ctrl[self._act] = tau
+        for _ in range(self.substeps):
+            mujoco.mj_step1(m, d)
+            ext, ee = self._scene_forces()
+            d.qfrc_applied[:] = ext
+            mujoco.mj_step2(m, d)
+            # Contact forces exist only after mj_step2; kinematics are still those of
+            # mj_step1, i.e. of the state the forces acted at.
+            self._tau_ext = ext[:self.n] + self._contact_torque()
+            self._ee = ee + self._contact_wrench_on_tool(d.site_xpos[self._tool_site])
+            self.t_ns += self.physics_dt_ns
+            self._place_ball()
+        self._tau = tau.copy()
+        return self.state()
+
+    def _scene_forces(self):
+        """Generalised forces of the ball spring and the tool force at the current
+        kinematics (after mj_step1), and their part of the F/T sensor's wrench."""
+        m, d = self.model, self.data
+        qfrc = np.zeros(m.nv)
+        ee = np.zeros(6)
+        p_tool = d.site_xpos[self._tool_site]
+        t = self.scene_time
+        w = self._tool_wrench.copy()
+        tf = self.scene.tool_force
+        if tf is not None and tf.t_start <= t < tf.t_end:
+            w[:3] += tf.force
+            w[3:] += tf.torque
+        if np.any(w):
+            mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
+            qfrc += self._jacp.T @ w[:3]
+            if np.any(w[3:]):
+                jacr = np.zeros((3, m.nv))
+                mujoco.mj_jacSite(m, d, None, jacr, self._tool_site)
+                qfrc += jacr.T @ w[3:]
+            ee += w
+        if self.scene.ball is not None:
+            for f, point, body in self._ball_contacts():
+                mujoco.mj_jac(m, d, self._jacp, None, point, body)
+                qfrc += self._jacp.T @ f
+                if body in self._sensor_bodies:
+                    ee[:3] += f
+                    ee[3:] += np.cross(point - p_tool, f)
+        return qfrc, ee
+
+    def _ball_contacts(self):
+        """The ball as a linear spring: F = (k δ + b δ̇) n on the robot, δ the
+        penetration depth into a robot geom, n from the ball's centre to the
+        robot's surface point, applied at that point."""
+        m, d, ball = self.model, self.data, self.scene.ball
+        g_ball = m.geom('ball').id
+        c = d.mocap_pos[m.body('ball').mocapid[0]]
+        out = []
+        seen = {}
+        for g in self._robot_geoms:
+            if np.linalg.norm(d.geom_xpos[g] - c) > ball.radius + m.geom_rbound[g]:
+                continue
+            dist = mujoco.mj_geomDistance(m, d, g_ball, g, 0.01, self._fromto)
+            if dist >= 0.0:
+                continue
+            pen = -dist
+            point = self._fromto[3:6].copy()
+            n = point - c
+            nn = np.linalg.norm(n)
+            if nn < 1e-9:
+                continue
+            rate = (pen - self._ball_pen.get(g, pen)) / self.scene.physics_dt
+            mag = max(0.0, ball.stiffness * pen + ball.damping * rate)
+            seen[g] = pen
+            out.append((mag * n / nn, point, int(m.geom_bodyid[g])))
+        self._ball_pen = seen
+        return out
+
+    def _contact_torque(self) -> np.ndarray:
+        """Joint torque of MuJoCo's contact constraint forces on the robot (the
+        rows of efc_J for contacts; friction-loss and limit rows are internal)."""
+        d = self.data
+        nefc = d.nefc
+        if nefc == 0 or d.ncon == 0:
+            return np.zeros(self.n)
+        rows = np.isin(d.efc_type[:nefc], _CONTACT_TYPES)
+        if not rows.any():
+            return np.zeros(self.n)
+        J = d.efc_J[:nefc * self.model.nv].reshape(nefc, self.model.nv)
+        return (J[rows].T @ d.efc_force[:nefc][rows])[:self.n]
+
+    def _contact_wrench_on_tool(self, p_tool) -> np.ndarray:
+        m, d = self.model, self.data
+        w = np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            b1, b2 = m.geom_bodyid[con.geom1], m.geom_bodyid[con.geom2]
+            if b1 in self._sensor_bodies:
+                sign = -1.0
+            elif b2 in self._sensor_bodies:
+                sign = 1.0
+            else:
+                continue
+            mujoco.mj_contactForce(m, d, i, self._cforce)
+            frame = con.frame.reshape(3, 3)
+            f = sign * frame.T @ self._cforce[:3]
+            w[:3] += f
+            w[3:] += np.cross(con.pos - p_tool, f)
+        return w
+
+    # ---------------------------------------------------------------- helpers
+    def gravity(self, q) -> np.ndarray:
+        """g(q) from MuJoCo's own model (used only for the documented safe torque)."""
+        gd = self._grav_data
+        gd.qpos[:] = self.data.qpos
+        gd.qpos[:self.n] = q
+        gd.qvel[:] = 0.0
+        mujoco.mj_fwdPosition(self.model, gd)
+        mujoco.mj_fwdVelocity(self.model, gd)
+        return gd.qfrc_bias[:self.n].copy()
+
+    def safe_torque(self, damping: float) -> np.ndarray:
+        """The bridge's own hold when no valid command is available: gravity
+        compensation from the simulator's model plus joint damping −D q̇ (a
+        gravity-compensated damped hold, like a robot's safe stop), clamped."""
+        d = self.data
+        tau = self.gravity(d.qpos[:self.n]) - damping * d.qvel[:self.n]
+        return np.clip(tau, -self.tau_max, self.tau_max)
+
+    def tool_pose(self):
+        d = self.data
+        return d.site_xpos[self._tool_site].copy(), d.site_xmat[self._tool_site].reshape(3, 3).copy()
