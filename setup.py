@@ -13,7 +13,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml', 'README.md']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config/scenes', glob('config/scenes/*.yaml')),
+        ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
+        ('share/' + PACKAGE + '/config/nodes', glob('config/nodes/*.yaml')),
         ('share/' + PACKAGE + '/models', glob(PACKAGE + '/models/*.urdf')),
     ],
     install_requires=['setuptools'],

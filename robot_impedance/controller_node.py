@@ -13,7 +13,7 @@ not answered with a new law output.
 """
 from __future__ import annotations
 
-import numpy as np
+import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .msgconv import BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, stamp_to_ns
-from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, make_status, run_node
+from .node_util import CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
 
@@ -53,9 +53,22 @@ class ImpedanceController(Node):
         self.pub_cmd = self.create_publisher(JointState, 'joint_torque_command', CONTROL_QOS)
         self.pub_pose = self.create_publisher(PoseStamped, 'ee_pose', CONTROL_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, 'controller/status', LATCHED_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_state, CONTROL_QOS)
+        self.hot = HotInputs(self)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state)
+        self._spinner = None
         self.create_timer(v['status_period'], self._publish_status)
         self.get_logger().info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
+
+    def run(self) -> int:
+        self._spinner = BackgroundSpin(self)
+        while rclpy.ok(context=self.context):
+            self.hot.wait(0.05)
+        return 0
+
+    def close(self) -> None:
+        if self._spinner is not None:
+            self._spinner.stop()
+        self.hot.destroy()
 
     def _publish_status(self) -> None:
         v = self.params.values
@@ -89,7 +102,7 @@ class ImpedanceController(Node):
 
 
 def main(args=None):
-    raise SystemExit(run_node(ImpedanceController, args=args))
+    raise SystemExit(run_node(ImpedanceController, args=args, spin=False))
 
 
 if __name__ == '__main__':

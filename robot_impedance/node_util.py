@@ -3,14 +3,19 @@ clean SIGINT/SIGTERM handling, throttled fault counting and the status message."
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'make_status', 'run_node']
+__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'BackgroundSpin', 'make_status',
+           'run_node']
 
 # Control traffic: reliable so lockstep never loses a state or a command; a depth
 # that covers bursts without unbounded queues.
@@ -39,6 +44,79 @@ class FaultCounter:
             extra = f' ({self._since} since last report)' if self._since > 1 else ''
             self._logger.error(f'{self.what}: {reason}{extra}')
             self._last, self._since = now, 0
+
+
+class HotInputs:
+    """The control-path subscriptions, waited on directly.
+
+    rclpy's executor rebuilds a wait set over every entity of a node on each spin
+    (parameter services, timers, QoS event handlers): about 0.4 ms per wake-up here,
+    more than the whole control computation. The hot subscriptions therefore live on
+    a bare helper node ``<name>_io`` (no parameter services, no rosout) that no
+    executor spins; :meth:`wait` blocks on a wait set holding only them and runs
+    their callbacks in the calling thread. Everything else of the owner node
+    (parameters, services, timers, slow topics) is spun by :class:`BackgroundSpin`.
+    """
+
+    def __init__(self, owner: Node):
+        self.node = Node(owner.get_name() + '_io', namespace=owner.get_namespace(), context=owner.context,
+                         start_parameter_services=False, enable_rosout=False)
+        self._subs = []
+        self._ws = None
+
+    def subscribe(self, msg_type, topic: str, callback, qos=None):
+        sub = self.node.create_subscription(msg_type, topic, callback, qos or CONTROL_QOS,
+                                            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        self._subs.append(sub)
+        self._ws = None
+        return sub
+
+    def wait(self, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` for any hot message; dispatch every queued one
+        (oldest first) to its callback. Returns how many were dispatched."""
+        if self._ws is None:
+            self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.node.context.handle)
+        ws = self._ws
+        ws.clear_entities()
+        for sub in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        n = 0
+        for sub in self._subs:
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is None:
+                        break
+                    sub.callback(taken[0])
+                    n += 1
+        return n
+
+    def destroy(self) -> None:
+        self.node.destroy_node()
+
+
+class BackgroundSpin:
+    """Spins a node's slow side (parameters, services, timers) in a daemon thread."""
+
+    def __init__(self, node: Node):
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+        self._thread = threading.Thread(target=self._spin, name=f'{node.get_name()}_spin', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except (ExternalShutdownException, KeyboardInterrupt):
+            pass
+        except Exception:  # noqa: BLE001 - the context went away under us at shutdown
+            if rclpy.ok():
+                raise
+
+    def stop(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self._thread.join(timeout=1.0)
 
 
 def make_status(name: str, level_ok: bool, message: str, values: dict) -> DiagnosticStatus:

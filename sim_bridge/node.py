@@ -22,8 +22,9 @@ s ends with a clear error (on_timeout: exit) or holds with the safe torque at wa
 pace until commands resume (on_timeout: hold). realtime: one control period per
 wall period; the newest valid command is applied, a period whose command does not
 answer the latest state counts as late, and after ``max_late_periods`` consecutive
-late periods the safe torque applies (gravity compensation from the simulator's own
-model with joint damping ``safe_damping``) until a fresh command arrives.
+late periods the safe torque applies until a fresh command arrives: gravity
+compensation from the simulator's own model with a damped stop,
+τ = g(q) − safe_damping · M(q) q̇ (see Simulator.safe_torque).
 """
 from __future__ import annotations
 
@@ -32,7 +33,6 @@ import time
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, WrenchStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -41,7 +41,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from robot_impedance.msgconv import (BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state,
                                      pose_to_arrays, stamp_to_ns, wrench_to_arrays)
-from robot_impedance.node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, make_status, run_node
+from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status,
+                                      run_node)
 from robot_impedance.params import P, ParamSet
 
 from .scene import load_scene
@@ -66,7 +67,8 @@ PARAMS = [
     P('on_timeout', 'hold', 'Lockstep timeout: exit with an error, or hold with the safe torque.',
       choices=('exit', 'hold')),
     P('max_late_periods', 20, 'Consecutive late periods before the safe torque applies.', lo=1, hi=100000),
-    P('safe_damping', 5.0, 'Joint damping of the safe torque.', lo=0.0, hi=1000.0, unit='Nm s/rad'),
+    P('safe_damping', 20.0, 'Braking rate of the safe torque g(q) − rate·M(q)q̇ (capped at 0.5/control period).',
+      lo=0.0, hi=1000.0, unit='1/s'),
     P('publish_clock', False, 'Publish /clock (for nodes with use_sim_time).'),
     P('require_subscribers', ['joint_states:1'],
       "Before the first step wait until each 'topic:count' has that many subscribers.", read_only=True),
@@ -112,9 +114,11 @@ class SimBridge(Node):
         self.pub_wrench = self.create_publisher(WrenchStamped, 'ee_wrench', CONTROL_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, 'sim/status', LATCHED_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if v['publish_clock'] else None
-        self.create_subscription(JointState, 'joint_torque_command', self._on_command, CONTROL_QOS)
-        self.create_subscription(PoseStamped, 'head_pose', self._on_head, CONTROL_QOS)
-        self.create_subscription(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench, CONTROL_QOS)
+        # Every input that touches the physics is taken in the stepping thread.
+        self.hot = HotInputs(self)
+        self.hot.subscribe(JointState, 'joint_torque_command', self._on_command)
+        self.hot.subscribe(PoseStamped, 'head_pose', self._on_head)
+        self.hot.subscribe(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
         self._msg_state = make_joint_state(self.sim.joint_names)
@@ -126,8 +130,7 @@ class SimBridge(Node):
         self._cmd_wall_ns = 0
         self._state_wall_ns = 0
         self._reset_requested = False
-        self.executor_ = SingleThreadedExecutor(context=self.context)
-        self.executor_.add_node(self)
+        self._spinner = None
         log.info(f'sim_bridge: {scene.robot}, {v["mode"]}, physics {scene.physics_dt * 1e3:g} ms, '
                  f'control {scene.control_period * 1e3:g} ms, joints {list(self.sim.joint_names)}')
 
@@ -204,12 +207,11 @@ class SimBridge(Node):
     # ------------------------------------------------------------ main loop
     def _spin_until(self, pred, deadline: float) -> bool:
         """Spin callbacks until pred() or the wall deadline (perf_counter s)."""
-        ex = self.executor_
         while not pred():
             left = deadline - time.perf_counter()
             if left <= 0 or not rclpy.ok(context=self.context):
                 return pred()
-            ex.spin_once(timeout_sec=min(left, 0.05))
+            self.hot.wait(min(left, 0.05))
         return True
 
     def _graph_ready(self) -> bool:
@@ -226,7 +228,13 @@ class SimBridge(Node):
                     return False
         return True
 
+    def close(self) -> None:
+        if self._spinner is not None:
+            self._spinner.stop()
+        self.hot.destroy()
+
     def run(self) -> int:
+        self._spinner = BackgroundSpin(self)
         v = self.params.values
         if not self._spin_until(self._graph_ready, time.perf_counter() + v['start_timeout']):
             self.fault = (f'start timeout: needed subscribers {list(v["require_subscribers"])} and publishers '
@@ -305,10 +313,11 @@ class SimBridge(Node):
                 return None
             now = time.perf_counter()
             if now >= deadline:
-                self.fault = (f'lockstep timeout: no command answered the state at t={st.t_ns * 1e-9:.6f} s '
-                              f'within {v["lockstep_timeout"]} s (is the controller running?)')
-                self.get_logger().error(self.fault)
-                self._publish_status()
+                if not self.fault.startswith('lockstep timeout'):  # once per outage, not per period
+                    self.fault = (f'lockstep timeout: no command answered the state at t={st.t_ns * 1e-9:.6f} s '
+                                  f'within {v["lockstep_timeout"]} s (is the controller running?)')
+                    self.get_logger().error(self.fault)
+                    self._publish_status()
                 return None
             self._publish(st)  # re-send: a late-matching subscriber may have missed it
             resend = now + v['resend_period']

@@ -33,10 +33,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from robot_impedance.resources import find_config
+
 __all__ = ['BallConfig', 'HeadConfig', 'ToolForceConfig', 'SceneConfig', 'load_scene', 'scene_path']
-
-SCENE_DIR = Path(__file__).resolve().parent.parent / 'config' / 'scenes'
-
 
 def _vec(value, n, name):
     arr = np.asarray(value, dtype=float).reshape(-1)
@@ -200,23 +199,7 @@ class SceneConfig:
 
 def scene_path(name_or_path: str) -> Path:
     """A scene file: a path, or the name of a scene shipped in config/scenes."""
-    p = Path(name_or_path)
-    if p.suffix in ('.yaml', '.yml') and p.exists():
-        return p
-    for base in (SCENE_DIR, _installed_scene_dir()):
-        if base is not None and (base / f'{name_or_path}.yaml').exists():
-            return base / f'{name_or_path}.yaml'
-    raise FileNotFoundError(f'no scene {name_or_path!r} (a YAML path, or one of '
-                            f'{sorted(x.stem for x in SCENE_DIR.glob("*.yaml"))})')
-
-
-def _installed_scene_dir():
-    # After colcon build the YAML files live in share/robot_impedance/config/scenes.
-    try:
-        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
-        return Path(get_package_share_directory('robot_impedance')) / 'config' / 'scenes'
-    except Exception:  # noqa: BLE001 - not in an ament environment
-        return None
+    return find_config('scenes', name_or_path)
 
 
 def load_scene(name_or_path: str | None, **overrides) -> SceneConfig:

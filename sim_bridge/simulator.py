@@ -307,22 +307,33 @@ class Simulator:
         return w
 
     # ---------------------------------------------------------------- helpers
-    def gravity(self, q) -> np.ndarray:
-        """g(q) from MuJoCo's own model (used only for the documented safe torque)."""
+    def _model_terms(self, q):
+        """(g(q), M(q)) from MuJoCo's own model, on a scratch MjData."""
         gd = self._grav_data
         gd.qpos[:] = self.data.qpos
         gd.qpos[:self.n] = q
         gd.qvel[:] = 0.0
         mujoco.mj_fwdPosition(self.model, gd)
         mujoco.mj_fwdVelocity(self.model, gd)
-        return gd.qfrc_bias[:self.n].copy()
+        M = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, gd, M)
+        return gd.qfrc_bias[:self.n].copy(), M[:self.n, :self.n]
 
-    def safe_torque(self, damping: float) -> np.ndarray:
+    def gravity(self, q) -> np.ndarray:
+        """g(q) from the simulator's own model."""
+        return self._model_terms(q)[0]
+
+    def safe_torque(self, rate: float) -> np.ndarray:
         """The bridge's own hold when no valid command is available: gravity
-        compensation from the simulator's model plus joint damping −D q̇ (a
-        gravity-compensated damped hold, like a robot's safe stop), clamped."""
+        compensation from the simulator's model and a damping that brakes every
+        joint with the same time constant 1/rate, τ = g(q) − rate · M(q) q̇
+        (a gravity-compensated damped stop). Scaling by M keeps the held torque
+        stable over a control period for light distal links, where a fixed
+        Nm s/rad gain would not be; rate is capped at 0.5 / control period."""
         d = self.data
-        tau = self.gravity(d.qpos[:self.n]) - damping * d.qvel[:self.n]
+        g, M = self._model_terms(d.qpos[:self.n])
+        rate = min(float(rate), 0.5 / (self.control_dt_ns * 1e-9))
+        tau = g - rate * (M @ d.qvel[:self.n])
         return np.clip(tau, -self.tau_max, self.tau_max)
 
     def tool_pose(self):

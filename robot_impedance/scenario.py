@@ -1,0 +1,239 @@
+"""The scenario runner: every node a separate process, a bag and a report at the end.
+
+    run_scenario <scenario> [--out DIR] [--mode lockstep|realtime] [--duration S]
+
+A scenario (config/scenarios/<name>.yaml) names the nodes with their parameters, the
+topics to record with their types, and the report to write. The runner
+
+1. writes one ROS parameter file per node into ``<out>/params/`` and starts each node
+   with the command line ``ros2 run robot_impedance <exe> --ros-args --params-file
+   <file>`` would use (recorder first, the simulator last);
+2. waits until the graph is connected: the recorder subscribed to every recorded
+   topic, the controller's publishers and subscriptions present; the simulator
+   itself waits for its required subscribers before the first step;
+3. shows progress from ``sim/status`` until the simulator exits at the scenario's
+   duration, stops the other nodes with SIGINT (the recorder flushes its bag), and
+4. writes the report (plots and a metrics table) next to the bag.
+
+Exit code 0 when every node exited cleanly and the simulator reported no fault.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import yaml
+
+from .procs import REPO_ROOT, NodeProcess, ros_isolation_env, write_params_file
+from .resources import find_config
+
+__all__ = ['Scenario', 'load_scenario', 'run', 'main']
+
+START_ORDER = ('recorder', 'torque_observer', 'scbf_supervisor', 'head_pose_publisher', 'impedance_controller',
+               'sim_bridge')
+
+
+class Scenario(dict):
+    @property
+    def name(self) -> str:
+        return self['name']
+
+
+def scenario_path(name_or_path: str) -> Path:
+    return find_config('scenarios', name_or_path)
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    path = scenario_path(name_or_path)
+    with open(path) as f:
+        data = yaml.safe_load(f) or {}
+    allowed = {'name', 'description', 'mode', 'nodes', 'record', 'report'}
+    unknown = set(data) - allowed
+    if unknown:
+        raise ValueError(f'{path}: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}')
+    data.setdefault('name', path.stem)
+    data.setdefault('mode', 'lockstep')
+    nodes = data.get('nodes') or {}
+    if 'sim_bridge' not in nodes:
+        raise ValueError(f'{path}: a scenario needs a sim_bridge node')
+    unknown_nodes = set(nodes) - set(START_ORDER)
+    if unknown_nodes:
+        raise ValueError(f'{path}: unknown nodes {sorted(unknown_nodes)}; known {list(START_ORDER)}')
+    data['nodes'] = {k: dict(v or {}) for k, v in nodes.items()}
+    data['record'] = dict(data.get('record') or {})
+    return Scenario(data)
+
+
+def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None) -> dict:
+    """Per node: its parameters as the runner passes them."""
+    params = {k: dict(v) for k, v in sc['nodes'].items()}
+    sim = params['sim_bridge']
+    sim['mode'] = mode
+    sim.setdefault('on_timeout', 'exit')
+    if duration is not None:
+        sim['duration'] = float(duration)
+    record = sc['record']
+    if record:
+        params['recorder'] = {
+            'topics': [f'{t}:{ty}' for t, ty in record.items()],
+            'output': str(out / 'bag'),
+        }
+    # The simulator starts stepping only when everyone who must hear its first state
+    # is subscribed: the controller (and observer / supervisor) on joint_states, the
+    # recorder on each simulator topic it records.
+    listeners = sum(1 for k in ('impedance_controller', 'torque_observer', 'scbf_supervisor') if k in params)
+    counts = {'joint_states': listeners}
+    for topic in record:
+        if topic in ('joint_states', 'sim/external_torque', 'ee_wrench', 'sim/status'):
+            counts[topic] = counts.get(topic, 0) + 1
+    sim.setdefault('require_subscribers', [f'{t}:{n}' for t, n in counts.items() if n > 0])
+    sim.setdefault('require_publishers',
+                   ['joint_torque_command:1'] if 'impedance_controller' in params else [''])
+    return params
+
+
+class _Watcher:
+    """A small in-process node that watches the graph and the simulator's status."""
+
+    def __init__(self, env):
+        import os
+        os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE') if k in env})
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.context import Context
+
+        from .node_util import LATCHED_QOS
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, args=[])
+        self.node = rclpy.create_node('scenario_runner', context=self.context)
+        self.status = {}
+        self.node.create_subscription(DiagnosticStatus, 'sim/status', self._on_status, LATCHED_QOS)
+
+    def _on_status(self, msg) -> None:
+        self.status = {kv.key: kv.value for kv in msg.values}
+        self.status['_message'] = msg.message
+        self.status['_level'] = int.from_bytes(msg.level, 'little') if isinstance(msg.level, bytes) else msg.level
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            self.rclpy.spin_once(self.node, timeout_sec=min(left, 0.05))
+
+    def connected(self, record: dict, params: dict) -> bool:
+        n = self.node
+        for topic in record:
+            topic = topic if topic.startswith('/') else '/' + topic
+            if not any(i.node_name == 'recorder' for i in n.get_subscriptions_info_by_topic(topic)):
+                return False
+        if 'impedance_controller' in params:
+            if n.count_publishers('joint_torque_command') < 1 or n.count_subscribers('joint_states') < 1:
+                return False
+        return True
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, duration: float | None = None,
+        domain_id: int | None = None, timeout: float = 1800.0, report: bool = True, quiet: bool = False) -> dict:
+    """Run one scenario; returns a summary dict (also written to <out>/summary.json)."""
+    sc = load_scenario(name_or_path)
+    mode = mode or sc['mode']
+    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
+    out = Path(out) if out is not None else REPO_ROOT / 'out' / sc.name / stamp
+    if (out / 'bag').exists():
+        raise FileExistsError(f'{out / "bag"} exists; choose another --out')
+    out.mkdir(parents=True, exist_ok=True)
+    env = ros_isolation_env(domain_id)
+    params = _node_params(sc, out, mode, duration)
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
+    say(f'scenario {sc.name} ({mode}) -> {out}')
+    procs: dict[str, NodeProcess] = {}
+    watcher = _Watcher(env)
+    summary = {'scenario': sc.name, 'mode': mode, 'out': str(out)}
+    t_wall = time.monotonic()
+    try:
+        for exe in START_ORDER:
+            if exe not in params:
+                continue
+            if exe == 'sim_bridge':
+                deadline = time.monotonic() + 60.0
+                while not watcher.connected(sc['record'], params):
+                    _check_alive(procs)
+                    if time.monotonic() > deadline:
+                        raise TimeoutError('the nodes did not connect within 60 s; see the logs in ' + str(out / 'logs'))
+                    watcher.spin(0.05)
+                watcher.spin(0.3)  # let the endpoints that appeared last finish matching
+            pf = write_params_file(out / 'params' / f'{exe}.yaml', exe, params[exe])
+            procs[exe] = NodeProcess(exe, params_file=pf, log_path=out / 'logs' / f'{exe}.log', env=env).start()
+        sim = procs['sim_bridge']
+        total = float(params['sim_bridge'].get('duration', 0) or 0)
+        last_print = 0.0
+        t_start = time.monotonic()
+        while sim.poll() is None:
+            _check_alive({k: p for k, p in procs.items() if k != 'sim_bridge'})
+            watcher.spin(0.1)
+            if time.monotonic() - t_start > timeout:
+                raise TimeoutError(f'scenario did not finish within {timeout} s')
+            if time.monotonic() - last_print > 1.0 and watcher.status:
+                t = float(watcher.status.get('sim_time', 0))
+                wall = time.monotonic() - t_start
+                say(f'  t = {t:7.2f} / {total:g} s   real-time factor {t / max(wall, 1e-9):5.2f}')
+                last_print = time.monotonic()
+        watcher.spin(0.2)
+        summary['sim_exit_code'] = sim.returncode
+        summary['sim_status'] = dict(watcher.status)
+    finally:
+        codes = {}
+        for exe in reversed(START_ORDER):
+            if exe in procs:
+                codes[exe] = procs[exe].stop(timeout=5.0)
+        watcher.close()
+        summary['exit_codes'] = codes
+        summary['wall_time_s'] = round(time.monotonic() - t_wall, 3)
+    ok = all(c == 0 for c in codes.values()) and not summary.get('sim_status', {}).get('fault')
+    summary['ok'] = bool(ok)
+    if report and 'recorder' in procs and (out / 'bag').exists():
+        from . import report as report_mod
+        summary['report'] = report_mod.write_report(out / 'bag', out / 'report', kind=sc.get('report'))
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=str))
+    say(f'scenario {sc.name}: {"ok" if ok else "FAILED"}; exit codes {codes}; bag {out / "bag"}')
+    return summary
+
+
+def _check_alive(procs: dict) -> None:
+    for name, p in procs.items():
+        code = p.poll()
+        if code is not None:
+            tail = '\n'.join(p.log_text().splitlines()[-15:])
+            raise RuntimeError(f'{name} exited early with code {code}:\n{tail}')
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='run_scenario', description=__doc__.split('\n')[0])
+    ap.add_argument('scenario', nargs='+', help='scenario name(s) in config/scenarios, or YAML paths')
+    ap.add_argument('--out', type=Path, help='output folder (one scenario) or parent folder (several)')
+    ap.add_argument('--mode', choices=('lockstep', 'realtime'))
+    ap.add_argument('--duration', type=float, help='simulated seconds (overrides the scene)')
+    ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the run (default: the environment\'s)')
+    ap.add_argument('--no-report', action='store_true')
+    a = ap.parse_args(argv)
+    ok = True
+    for name in a.scenario:
+        out = a.out if a.out is None or len(a.scenario) == 1 else a.out / Path(name).stem
+        s = run(name, out=out, mode=a.mode, duration=a.duration, domain_id=a.domain_id, report=not a.no_report)
+        ok = ok and s['ok']
+    return 0 if ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
