@@ -84,6 +84,13 @@ class Simulator:
         self.tau_max = np.asarray(self.desc.tau_max, dtype=float)
         visc, coul, arm = scene.friction_arrays(n)
         spec = build_mjspec(self.desc, damping=visc, frictionloss=coul, armature=arm)
+        for joint in spec.joints:
+            # MuJoCo's dry friction is a soft constraint; with the default impedance a
+            # light distal joint creeps at several rad/s under a torque below the
+            # friction level. A near-hard setting makes it stick as Coulomb friction
+            # does (time constant clamped by MuJoCo to 2 physics steps).
+            joint.solimp_friction = [0.9999, 0.9999, 0.001, 0.5, 2.0]
+            joint.solref_friction = [2.0 * scene.physics_dt, 1.0]
         spec.option.timestep = scene.physics_dt
         spec.option.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
         self._add_objects(spec)
@@ -119,9 +126,10 @@ class Simulator:
         sc = self.scene
         if sc.ball is not None:
             body = world.add_body(name='ball', mocap=True, pos=list(sc.ball.start))
-            # No MuJoCo contact: the ball's force is an exact linear spring (below).
+            # No MuJoCo contact with the robot (contype/conaffinity bit 2 only; 0/0 would
+            # be discarded as visual): the ball's force is an exact linear spring (below).
             body.add_geom(name='ball', type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[sc.ball.radius, 0, 0],
-                          contype=0, conaffinity=0, rgba=[0.9, 0.4, 0.1, 0.6])
+                          contype=2, conaffinity=2, rgba=[0.9, 0.4, 0.1, 0.6])
         if sc.head is not None:
             body = world.add_body(name='head', mocap=True, pos=list(sc.head.position))
             # Real MuJoCo contact with the robot's geoms (contype 1, conaffinity 0).

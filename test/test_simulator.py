@@ -1,0 +1,213 @@
+"""The simulator core against MuJoCo's own dynamics and against an independent
+geometric computation (no ROS).
+
+The key check is the external-torque sign convention: with friction off, the
+velocity change over one semi-implicit Euler step must equal
+dt · M(q)⁻¹ (τ + τ_ext − C q̇ − g), with M, C q̇ + g from Pinocchio (the controller's
+model) and τ_ext the simulator's published ground truth. That one identity holds
+only if τ_ext has the right sign, the right magnitude and the right point of
+application, for every source: the ball's spring, the tool force, the head contact.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robot_impedance.dynamics import Dynamics
+from robot_impedance.robots import collision_capsules
+from sim_bridge.scene import BallConfig, SceneConfig, load_scene
+from sim_bridge.simulator import CommandError, Simulator, sanitize_command
+
+Q_SEED = np.array([np.pi / 4, -np.pi / 6, 0.0, -np.pi / 1.8, np.pi / 6, -np.pi / 4, 0.0])
+
+
+def _one_step_scene(**kw):
+    """The LWR4 scene with one physics step per control period, so a published
+    state is exactly one semi-implicit Euler step after the previous one."""
+    return load_scene('lwr4_gravity', control_period=0.001, **kw)
+
+
+def _closest_on_segment(a, b, p):
+    ab = b - a
+    s = np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0)
+    return a + s * ab
+
+
+def _link4_point(sim, dyn, q):
+    """A point on link 4's capsule axis, its world position, and the capsule."""
+    caps = [c for c in collision_capsules(sim.desc) if c.link == sim.desc.link_names[3]]
+    assert caps, 'the LWR4 needs a capsule on link 4'
+    cap = caps[0]
+    dyn.update(q, np.zeros(7))
+    mid_local = 0.5 * (cap.p0 + cap.p1)
+    return cap, dyn.point_position(cap.link, mid_local), dyn
+
+
+def _assert_dynamics_identity(sim, dyn, st_before, st_after, tau):
+    dt = sim.scene.physics_dt
+    dyn.update(st_before.q, st_before.dq)
+    ddq_model = np.linalg.solve(dyn.mass(), tau + st_after.tau_ext - dyn.nonlinear())
+    ddq_sim = (st_after.dq - st_before.dq) / dt
+    scale = max(1.0, np.abs(ddq_sim).max())
+    np.testing.assert_allclose(ddq_sim, ddq_model, atol=1e-6 * scale)
+
+
+def test_scene_validation_refuses_what_it_cannot_honour():
+    with pytest.raises(ValueError, match='unknown scene keys'):
+        SceneConfig.from_dict({'robott': 'panda'})
+    with pytest.raises(ValueError, match='multiple'):
+        SceneConfig.from_dict({'physics_dt': 0.001, 'control_period': 0.0015})
+    with pytest.raises(ValueError, match='unknown keys'):
+        SceneConfig.from_dict({'ball': {'stiffnes': 3.0}})
+    with pytest.raises(ValueError, match='friction'):
+        SceneConfig.from_dict({'friction': {'viscose': 1.0}})
+    with pytest.raises(FileNotFoundError, match='no scene'):
+        load_scene('no_such_scene')
+
+
+def test_ball_schedule_approach_hold_retreat():
+    b = BallConfig(start=(0, 0, 0), direction=(2, 0, 0), speed=0.05, t_start=1.0, travel=0.1, hold=10.0)
+    t1, t2, t3 = b.t_contact_phase
+    assert (t1, t2, t3) == pytest.approx((3.0, 13.0, 15.0))
+    assert b.position(0.5) == pytest.approx([0, 0, 0])
+    assert b.position(2.0) == pytest.approx([0.05, 0, 0])
+    assert b.position(8.0) == pytest.approx([0.1, 0, 0])
+    assert b.position(14.0) == pytest.approx([0.05, 0, 0])
+    assert b.position(20.0) == pytest.approx([0, 0, 0])
+
+
+def test_commands_are_checked_and_clamped():
+    tau_max = np.array([1.0, 2.0])
+    with pytest.raises(CommandError):
+        sanitize_command([np.nan, 0.0], tau_max)
+    with pytest.raises(CommandError):
+        sanitize_command([0.0, 0.0, 0.0], tau_max)
+    tau, n = sanitize_command([5.0, -5.0], tau_max)
+    assert tau.tolist() == [1.0, -2.0] and n == 2
+
+
+@pytest.mark.parametrize('robot', ['panda', 'lwr4'])
+def test_tool_force_is_external_torque_and_the_ft_reading(robot):
+    force, torque = np.array([3.0, -2.0, 5.0]), np.array([0.1, 0.2, -0.3])
+    sim = Simulator(SceneConfig.from_dict({'robot': robot, 'control_period': 0.001}))
+    dyn = Dynamics(sim.desc)
+    sim.set_tool_wrench(force, torque)
+    before = sim.state()
+    tau = sim.gravity(before.q)
+    after = sim.step(tau)
+    dyn.update(before.q, before.dq)
+    J = dyn.frame_jacobian(sim.desc.tool_frame, 'pose')
+    np.testing.assert_allclose(after.tau_ext, J.T @ np.concatenate([force, torque]), atol=1e-9)
+    np.testing.assert_allclose(after.ee_force, force, atol=1e-12)
+    np.testing.assert_allclose(after.ee_torque, torque, atol=1e-12)
+    _assert_dynamics_identity(sim, dyn, before, after, tau)
+
+
+def test_ball_is_a_1200_N_per_m_spring_on_the_link():
+    """Place the ball so that it overlaps link 4's capsule by 1 cm: the force is
+    k·δ along the line from the ball's centre to the capsule axis, and τ_ext is its
+    Jacobian transpose at the contact point."""
+    probe = Simulator(load_scene('lwr4_gravity'))
+    dyn = Dynamics(probe.desc)
+    cap, mid, _ = _link4_point(probe, dyn, Q_SEED)
+    # Push direction: horizontal, perpendicular to the link's axis.
+    a = dyn.point_position(cap.link, cap.p0)
+    b = dyn.point_position(cap.link, cap.p1)
+    axis = (b - a) / np.linalg.norm(b - a)
+    n = np.cross(axis, [0.0, 0.0, 1.0])
+    n /= np.linalg.norm(n)
+    radius, depth, k = 0.06, 0.01, 1200.0
+    centre = mid + n * (cap.radius + radius - depth)
+    scene = _one_step_scene(ball={'radius': radius, 'stiffness': k, 'damping': 0.0,
+                                             'start': centre.tolist(), 'speed': 1.0, 't_start': 100.0})
+    sim = Simulator(scene)
+    before = sim.state()
+    tau = sim.gravity(before.q)
+    after = sim.step(tau)
+    # Independent geometry: closest point on the capsule's axis, surface point.
+    on_axis = _closest_on_segment(a, b, centre)
+    direction = (on_axis - centre) / np.linalg.norm(on_axis - centre)
+    delta = cap.radius + radius - np.linalg.norm(on_axis - centre)
+    assert delta == pytest.approx(depth, abs=1e-9)
+    F = k * delta * direction
+    contact = on_axis - cap.radius * direction
+    dyn.update(before.q, before.dq)
+    # The contact point lies on link 4 (or a link it carries): Jacobian of that point.
+    J = dyn.point_jacobian(cap.link, _to_link(dyn, cap.link, contact))
+    np.testing.assert_allclose(after.tau_ext, J.T @ F, rtol=1e-6, atol=1e-6)
+    assert np.linalg.norm(after.tau_ext) > 1.0
+    _assert_dynamics_identity(sim, dyn, before, after, tau)
+    # The ball does not touch the tool: the F/T sensor reads nothing.
+    assert np.abs(after.ee_force).max() == 0.0
+
+
+def _to_link(dyn, link, p_world):
+    p0 = dyn.point_position(link, np.zeros(3))
+    ex = dyn.point_position(link, np.array([1.0, 0, 0])) - p0
+    ey = dyn.point_position(link, np.array([0, 1.0, 0])) - p0
+    ez = dyn.point_position(link, np.array([0, 0, 1.0])) - p0
+    R = np.column_stack([ex, ey, ez])
+    return R.T @ (p_world - p0)
+
+
+def test_head_contact_is_external_torque_with_the_right_sign():
+    """MuJoCo's contact with the head sphere, pressed into link 4: the published
+    τ_ext satisfies the dynamics identity, and it pushes the link away from the head."""
+    probe = Simulator(load_scene('lwr4_gravity'))
+    dyn = Dynamics(probe.desc)
+    cap, mid, _ = _link4_point(probe, dyn, Q_SEED)
+    n = np.array([0.0, 0.0, 1.0])
+    centre = mid + n * (cap.radius + 0.1 - 0.005)
+    sim = Simulator(_one_step_scene(head={'radius': 0.1, 'position': centre.tolist()}))
+    before = sim.state()
+    tau = sim.gravity(before.q)
+    after = sim.step(tau)
+    assert np.linalg.norm(after.tau_ext) > 0.1, 'the head should touch link 4'
+    _assert_dynamics_identity(sim, dyn, before, after, tau)
+    # Power of the contact torque on a motion toward the head is negative (it resists).
+    dyn.update(before.q, before.dq)
+    J = dyn.point_jacobian(cap.link, 0.5 * (cap.p0 + cap.p1))
+    toward = np.linalg.pinv(J) @ n
+    assert after.tau_ext @ toward < 0
+
+
+def test_friction_is_in_the_simulated_arm_only():
+    """Viscous friction: the dynamics identity is off by exactly −b q̇ (the arm's
+    friction is not external torque); Coulomb friction holds a small imbalance."""
+    b = np.full(7, 0.8)
+    sim = Simulator(_one_step_scene(friction={'viscous': b.tolist()}))
+    dyn = Dynamics(sim.desc)
+    before = sim.state()
+    tau = sim.gravity(before.q) + 2.0
+    sim.step(tau)
+    before = sim.state()
+    after = sim.step(tau)
+    assert np.abs(after.tau_ext).max() == 0.0
+    dt = sim.scene.physics_dt
+    dyn.update(before.q, before.dq)
+    ddq_sim = (after.dq - before.dq) / dt
+    # Semi-implicit Euler treats damping implicitly: M_eff = M + dt·B.
+    M = dyn.mass() + dt * np.diag(b)
+    ddq_model = np.linalg.solve(M, tau - dyn.nonlinear() - b * before.dq)
+    np.testing.assert_allclose(ddq_sim, ddq_model, rtol=1e-6, atol=1e-6)
+
+    coulomb = Simulator(load_scene('lwr4_gravity', friction={'coulomb': 3.0}))
+    st0 = coulomb.state()
+    for _ in range(200):
+        st = coulomb.step(coulomb.gravity(coulomb.state().q) + 1.0)  # 1 Nm < 3 Nm of dry friction
+    assert np.abs(st.q - st0.q).max() < 2e-3
+    free = Simulator(load_scene('lwr4_gravity'))
+    for _ in range(200):
+        st = free.step(free.gravity(free.state().q) + 1.0)
+    assert np.abs(st.q - st0.q).max() > 1e-3
+
+
+def test_reset_keeps_time_moving_forward():
+    sim = Simulator(load_scene('lwr4_gravity'))
+    q0 = sim.state().q
+    for _ in range(10):
+        sim.step(np.zeros(7))
+    t = sim.t_ns
+    st = sim.reset()
+    assert st.t_ns == t and np.array_equal(st.q, q0) and not st.dq.any()
+    assert sim.step(np.zeros(7)).t_ns == t + sim.control_dt_ns
