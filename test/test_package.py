@@ -1,0 +1,107 @@
+"""The package as a ROS user gets it: a valid ament_python package.xml, colcon
+sees it as ros.ament_python, ``colcon build`` installs every executable into
+lib/robot_impedance and each one starts; the parameter files load."""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from robot_impedance.procs import EXECUTABLES, REPO_ROOT, NodeProcess
+
+COLCON = shutil.which('colcon') or str(Path(sys.executable).with_name('colcon'))
+
+
+def test_package_xml_is_valid_format_3():
+    from catkin_pkg.package import parse_package
+    pkg = parse_package(str(REPO_ROOT / 'package.xml'))
+    pkg.validate()
+    assert pkg.name == 'robot_impedance' and pkg.package_format == 3
+    assert [e.content for e in pkg.exports if e.tagname == 'build_type'] == ['ament_python']
+
+
+def test_console_scripts_match_the_executables_table():
+    text = (REPO_ROOT / 'setup.py').read_text()
+    scripts = dict(re.findall(r"'(\w+) = ([\w.]+):main'", text))
+    assert scripts == EXECUTABLES
+
+
+@pytest.fixture(scope='module')
+def colcon_ws(tmp_path_factory):
+    ws = tmp_path_factory.mktemp('ws')
+    (ws / 'src').mkdir()
+    # A copy of the package as a user's checkout would be (no venv, no outputs).
+    shutil.copytree(REPO_ROOT, ws / 'src' / 'robot_impedance',
+                    ignore=shutil.ignore_patterns('.venv', '.git', 'out', 'build', 'install', 'log', '__pycache__'))
+    return ws
+
+
+@pytest.mark.timeout(300)
+def test_colcon_lists_and_builds_the_package(colcon_ws):
+    out = subprocess.run([COLCON, 'list'], cwd=colcon_ws, capture_output=True, text=True, check=True).stdout
+    assert re.search(r'^robot_impedance\s+\S+\s+\(ros\.ament_python\)$', out, re.M), out
+    res = subprocess.run([COLCON, 'build', '--event-handlers', 'console_direct-'], cwd=colcon_ws,
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    lib = colcon_ws / 'install' / 'robot_impedance' / 'lib' / 'robot_impedance'
+    for exe in EXECUTABLES:
+        assert os.access(lib / exe, os.X_OK), f'{exe} not installed in {lib}'
+    share = colcon_ws / 'install' / 'robot_impedance' / 'share'
+    assert (share / 'ament_index' / 'resource_index' / 'packages' / 'robot_impedance').exists()
+    assert (share / 'robot_impedance' / 'package.xml').exists()
+    assert list((share / 'robot_impedance' / 'config' / 'scenes').glob('*.yaml'))
+
+
+@pytest.mark.timeout(300)
+def test_installed_nodes_start(colcon_ws, tmp_path):
+    """Each installed node starts from the install space (outside the checkout), as
+    after ``source install/setup.bash``, and stops cleanly on SIGINT."""
+    install = colcon_ws / 'install'
+    env = dict(os.environ)
+    site = next(install.glob('robot_impedance/lib/python3*/site-packages'))
+    env['PYTHONPATH'] = str(site)  # not the checkout: the installed copy
+    env['AMENT_PREFIX_PATH'] = str(install / 'robot_impedance')
+    lib = install / 'robot_impedance' / 'lib' / 'robot_impedance'
+    nodes = {'sim_bridge': ['-p', 'scene:=lwr4_gravity'], 'impedance_controller': ['-p', 'robot:=lwr4'],
+             'recorder': ['-p', 'topics:=[joint_states:sensor_msgs/msg/JointState]',
+                          '-p', f'output:={tmp_path / "bag"}']}
+    for exe, args in nodes.items():
+        p = subprocess.Popen([str(lib / exe), '--ros-args', *args], env=env, cwd=tmp_path,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        time.sleep(3.0)
+        assert p.poll() is None, f'{exe} exited: {p.stdout.read()}'
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=10)
+        assert p.returncode == 0, f'{exe} exit code {p.returncode}: {out}'
+    for exe in ('report', 'run_scenario'):
+        res = subprocess.run([str(lib / exe), '--help'], env=env, capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0 and 'usage' in res.stdout.lower(), res.stdout + res.stderr
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('node', ['sim_bridge', 'impedance_controller'])
+def test_parameter_files_load(node, tmp_path):
+    """config/nodes/<node>.yaml loads with --params-file and its values are in force."""
+    from rosutil import client
+    path = REPO_ROOT / 'config' / 'nodes' / f'{node}.yaml'
+    values = yaml.safe_load(path.read_text())[node]['ros__parameters']
+    p = NodeProcess(node, params_file=path, params={'robot': 'lwr4'} if node == 'impedance_controller'
+                    else {'scene': 'lwr4_gravity'}, log_path=tmp_path / 'log')
+    with client() as c:
+        p.start()
+        try:
+            names = [k for k in values if k not in ('robot', 'scene')]
+            got = c.get_params(node, names, timeout=30)
+            for k in names:
+                want = values[k]
+                assert (list(got[k]) if isinstance(want, list) else got[k]) == want, k
+        finally:
+            p.stop()
