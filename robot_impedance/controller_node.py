@@ -63,6 +63,7 @@ class ImpedanceController(Node):
         self._spinner = BackgroundSpin(self)
         while rclpy.ok(context=self.context):
             self.hot.wait(0.05)
+            self._spinner.check()
         return 0
 
     def close(self) -> None:

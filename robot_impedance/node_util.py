@@ -105,14 +105,22 @@ class BackgroundSpin:
         self._thread = threading.Thread(target=self._spin, name=f'{node.get_name()}_spin', daemon=True)
         self._thread.start()
 
+    error: BaseException | None = None
+
     def _spin(self) -> None:
         try:
             self.executor.spin()
         except (ExternalShutdownException, KeyboardInterrupt):
             pass
-        except Exception:  # noqa: BLE001 - the context went away under us at shutdown
-            if rclpy.ok():
-                raise
+        except Exception as e:  # noqa: BLE001 - handed to the control thread
+            self.error = e
+
+    def check(self) -> None:
+        """Re-raise, in the control thread, an error that ended the spin thread
+        (a dead parameter service must not go unnoticed)."""
+        if self.error is not None:
+            raise RuntimeError(f'the node\'s service thread failed: {type(self.error).__name__}: {self.error}') \
+                from self.error
 
     def stop(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)

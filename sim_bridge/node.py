@@ -124,7 +124,7 @@ class SimBridge(Node):
         self._msg_state = make_joint_state(self.sim.joint_names)
         self._msg_ext = make_joint_state(self.sim.joint_names)
         self._msg_wrench = WrenchStamped()
-        self._clock = Clock()
+        self._clock_msg = Clock()
         self._cmd_tau: np.ndarray | None = None  # newest valid command
         self._cmd_stamp = -1                     # the state stamp it answers
         self._cmd_wall_ns = 0
@@ -183,8 +183,8 @@ class SimBridge(Node):
         self.pub_ext.publish(fill_joint_state(self._msg_ext, st.t_ns, effort=st.tau_ext))
         self.pub_wrench.publish(fill_wrench(self._msg_wrench, st.t_ns, WORLD, st.ee_force, st.ee_torque))
         if self.pub_clock is not None:
-            self._clock.clock.sec, self._clock.clock.nanosec = divmod(st.t_ns, 1_000_000_000)
-            self.pub_clock.publish(self._clock)
+            self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(st.t_ns, 1_000_000_000)
+            self.pub_clock.publish(self._clock_msg)
 
     def counters(self) -> dict:
         lat = np.array(self.latencies_ns[-100000:], dtype=float) * 1e-3
@@ -255,6 +255,7 @@ class SimBridge(Node):
         late_run = 0
         code = 0
         while rclpy.ok(context=self.context):
+            self._spinner.check()
             new = self.params.take()
             if new is not None:
                 v = new
@@ -285,7 +286,7 @@ class SimBridge(Node):
                     self.safe_periods += 1
             if self._reset_requested:
                 self._reset_requested = False
-                st = sim.reset()
+                st = sim.reset(advance=True)
                 self.get_logger().info('reset')
             else:
                 st = sim.step(tau)

@@ -148,11 +148,13 @@ class Simulator:
         return out
 
     # ---------------------------------------------------------------- state
-    def reset(self, q=None) -> SimState:
+    def reset(self, q=None, *, advance: bool = False) -> SimState:
         """Initial configuration at rest; the scene's schedule restarts. Simulated
-        time keeps running forward across resets, so no consumer sees dt <= 0."""
+        time never goes back: with ``advance`` the reset state is stamped one
+        control period after the last state, so no consumer sees dt <= 0 or takes
+        it for a re-sent state."""
         m, d = self.model, self.data
-        t_ns = getattr(self, 't_ns', 0)
+        t_ns = getattr(self, 't_ns', 0) + (self.control_dt_ns if advance else 0)
         mujoco.mj_resetData(m, d)
         q0 = q if q is not None else (self.scene.initial_q if self.scene.initial_q is not None else self.desc.q_home)
         q0 = np.asarray(q0, dtype=float)

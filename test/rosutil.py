@@ -37,36 +37,39 @@ class Client:
     def spin_for(self, seconds: float) -> None:
         self.spin_until(lambda: False, seconds)
 
-    def set_params(self, node_name: str, values: dict, timeout: float = 10.0):
+    def _call(self, srv_type, name: str, request, timeout: float):
+        """Call a service and wait for its answer. The first answer of a fresh
+        client can be lost in Fast DDS while the response writer is still matching
+        (the request side is already matched when wait_for_service returns), so the
+        call is retried; every call used here is idempotent."""
+        cli = self.node.create_client(srv_type, name)
+        try:
+            assert cli.wait_for_service(timeout_sec=timeout), f'no service {name}'
+            self.spin_for(0.1)
+            for _ in range(3):
+                fut = cli.call_async(request)
+                if self.spin_until(fut.done, timeout / 3):
+                    return fut.result()
+                cli.remove_pending_request(fut)
+            raise AssertionError(f'{name} did not answer within {timeout} s')
+        finally:
+            self.node.destroy_client(cli)
+
+    def set_params(self, node_name: str, values: dict, timeout: float = 15.0):
         """Set parameters through the node's real parameter service; returns the
         list of SetParametersResult."""
-        cli = self.node.create_client(SetParameters, f'/{node_name}/set_parameters')
-        assert cli.wait_for_service(timeout_sec=timeout), f'no parameter service on {node_name}'
         req = SetParameters.Request()
         req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        fut = cli.call_async(req)
-        assert self.spin_until(fut.done, timeout), 'set_parameters timed out'
-        self.node.destroy_client(cli)
-        return fut.result().results
+        return self._call(SetParameters, f'/{node_name}/set_parameters', req, timeout).results
 
-    def get_params(self, node_name: str, names, timeout: float = 10.0) -> dict:
-        cli = self.node.create_client(GetParameters, f'/{node_name}/get_parameters')
-        assert cli.wait_for_service(timeout_sec=timeout), f'no parameter service on {node_name}'
-        fut = cli.call_async(GetParameters.Request(names=list(names)))
-        assert self.spin_until(fut.done, timeout), 'get_parameters timed out'
-        self.node.destroy_client(cli)
-        out = {}
-        for name, pv in zip(names, fut.result().values):
-            out[name] = Parameter.from_parameter_msg(ParameterMsg(name=name, value=pv)).value
-        return out
+    def get_params(self, node_name: str, names, timeout: float = 15.0) -> dict:
+        res = self._call(GetParameters, f'/{node_name}/get_parameters', GetParameters.Request(names=list(names)),
+                         timeout)
+        return {name: Parameter.from_parameter_msg(ParameterMsg(name=name, value=pv)).value
+                for name, pv in zip(names, res.values)}
 
-    def call(self, srv_type, name: str, request, timeout: float = 10.0):
-        cli = self.node.create_client(srv_type, name)
-        assert cli.wait_for_service(timeout_sec=timeout), f'no service {name}'
-        fut = cli.call_async(request)
-        assert self.spin_until(fut.done, timeout), f'{name} timed out'
-        self.node.destroy_client(cli)
-        return fut.result()
+    def call(self, srv_type, name: str, request, timeout: float = 15.0):
+        return self._call(srv_type, name, request, timeout)
 
     def close(self) -> None:
         self.executor.shutdown()

@@ -208,6 +208,6 @@ def test_reset_keeps_time_moving_forward():
     for _ in range(10):
         sim.step(np.zeros(7))
     t = sim.t_ns
-    st = sim.reset()
-    assert st.t_ns == t and np.array_equal(st.q, q0) and not st.dq.any()
-    assert sim.step(np.zeros(7)).t_ns == t + sim.control_dt_ns
+    st = sim.reset(advance=True)
+    assert st.t_ns == t + sim.control_dt_ns and np.array_equal(st.q, q0) and not st.dq.any()
+    assert sim.step(np.zeros(7)).t_ns == t + 2 * sim.control_dt_ns
