@@ -82,6 +82,10 @@ class RobotDescription:
         dq_max: joint velocity limits [rad/s], shape (7,).
         q_home: a sensible default configuration [rad], shape (7,).
         mesh_dir: absolute directory of the collision meshes, or None.
+        armature: reflected drive (rotor) inertia per joint [kg m^2], shape (7,),
+            read from the URDF's ``<drive armature="..."/>`` element of each joint
+            (ignored by other URDF readers). Part of the rigid-body model: both
+            Pinocchio (model.armature) and MuJoCo (joint armature) get it.
 
     The arrays are read-only.
     """
@@ -97,6 +101,7 @@ class RobotDescription:
     dq_max: np.ndarray
     q_home: np.ndarray
     mesh_dir: str | None
+    armature: np.ndarray
 
     @property
     def nq(self) -> int:
@@ -245,11 +250,13 @@ def _describe(
     """Build the description; limits are read from the processed URDF itself."""
     joints = {j.get("name"): j for j in root.findall("joint")}
     links = {ln.get("name") for ln in root.findall("link")}
-    lower, upper, effort, velocity, children = [], [], [], [], []
+    lower, upper, effort, velocity, children, armature = [], [], [], [], [], []
     for jn in joint_names:
         j = joints.get(jn)
         if j is None or j.get("type") != "revolute":
             raise ValueError(f"{name}: joint {jn!r} missing or not revolute in the URDF")
+        drive = j.find("drive")
+        armature.append(float(drive.get("armature", 0.0)) if drive is not None else 0.0)
         lim = j.find("limit")
         lower.append(float(lim.get("lower")))
         upper.append(float(lim.get("upper")))
@@ -283,6 +290,7 @@ def _describe(
         dq_max=ro(velocity),
         q_home=ro(q_home),
         mesh_dir=mesh_dir,
+        armature=ro(armature),
     )
 
 
@@ -334,7 +342,8 @@ def build_pinocchio(desc: RobotDescription):
     """Pinocchio model (fixed base) of `desc.urdf`, the controller's model.
 
     Returns a ``pinocchio.Model`` whose 7 joints are exactly `desc.joint_names`, in
-    that order (asserted). It contains no friction, damping or armature.
+    that order (asserted). It contains no friction or damping; its armature is the
+    description's (the URDF's drive inertia), as in MuJoCo.
     """
     import pinocchio as pin
 
@@ -343,6 +352,7 @@ def build_pinocchio(desc: RobotDescription):
     if names != desc.joint_names or model.nq != desc.nq or model.nv != desc.nq:
         raise AssertionError(f"{desc.name}: Pinocchio joints {names} != description {desc.joint_names}")
     model.gravity.linear = np.array([0.0, 0.0, -9.81])
+    model.armature = np.array(desc.armature, dtype=float)
     return model
 
 
@@ -359,7 +369,7 @@ def build_mjspec(
       * a site ``tool`` at the origin of body `desc.tool_frame` (the task frame);
       * one ``motor`` actuator per arm joint, named like the joint, gear 1,
         ctrl = joint torque [Nm], ctrlrange = ±tau_max (ctrllimited);
-      * joint viscous damping [Nms/rad], Coulomb frictionloss [Nm] and armature
+      * joint viscous damping [Nms/rad], Coulomb frictionloss [Nm] and extra armature
         [kg m^2] per joint (arrays of 7; None = 0). These are the simulated-arm-only
         effects; the Pinocchio model has none of them;
       * capsules in place of the URDF's ``*_capsule`` cylinders (same segment and
@@ -403,7 +413,7 @@ def build_mjspec(
         joint.damping = np.array([damping[i], 0.0, 0.0])
         joint.stiffness = np.zeros(3)
         joint.frictionloss = float(frictionloss[i])
-        joint.armature = float(armature[i])
+        joint.armature = float(desc.armature[i] + armature[i])
 
     for geom in spec.geoms:
         if geom.type == mujoco.mjtGeom.mjGEOM_CYLINDER and geom.name.endswith(CAPSULE_SUFFIX):

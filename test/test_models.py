@@ -295,11 +295,13 @@ def test_limits_round_trip_into_mujoco(robot):
     assert np.all(desc.q_lower < desc.q_home) and np.all(desc.q_home < desc.q_upper)
     np.testing.assert_array_equal(m.dof_damping, 0.0)
     np.testing.assert_array_equal(m.dof_frictionloss, 0.0)
-    np.testing.assert_array_equal(m.dof_armature, 0.0)
+    # The drive inertia is part of the shared rigid-body model: both have it.
+    np.testing.assert_array_equal(m.dof_armature, desc.armature)
     np.testing.assert_allclose(m.opt.gravity, [0, 0, -9.81])
     pin_model = robot.dyn.model  # the controller's model has no friction of any kind
-    for arr in (pin_model.damping, pin_model.friction, pin_model.armature):
+    for arr in (pin_model.damping, pin_model.friction):
         np.testing.assert_array_equal(arr, 0.0)
+    np.testing.assert_array_equal(pin_model.armature, desc.armature)
     assert not desc.q_lower.flags.writeable
 
 
@@ -314,6 +316,16 @@ def test_published_limits():
     np.testing.assert_allclose(lwr.q_home, Q_D)
 
 
+def desc_armature(robot):
+    return np.asarray(robot.desc.armature)
+
+
+def test_lwr4_drive_inertia_comes_from_the_urdf():
+    desc = load_robot("lwr4")
+    assert np.all(desc.armature > 0) and desc.armature.shape == (7,)
+    np.testing.assert_array_equal(load_robot("panda").armature, 0.0)
+
+
 def test_simulated_arm_friction_goes_into_mujoco_only(robot):
     damping = np.linspace(0.5, 2.0, 7)
     friction = np.linspace(0.1, 0.7, 7)
@@ -321,7 +333,7 @@ def test_simulated_arm_friction_goes_into_mujoco_only(robot):
     m = build_mjspec(robot.desc, damping=damping, frictionloss=friction, armature=armature).compile()
     np.testing.assert_array_equal(m.dof_damping, damping)
     np.testing.assert_array_equal(m.dof_frictionloss, friction)
-    np.testing.assert_array_equal(m.dof_armature, armature)
+    np.testing.assert_array_equal(m.dof_armature, desc_armature(robot) + armature)
     with pytest.raises(ValueError, match="damping"):
         build_mjspec(robot.desc, damping=np.ones(6))
     with pytest.raises(ValueError, match="frictionloss"):

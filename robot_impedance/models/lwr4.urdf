@@ -42,6 +42,8 @@
     <origin xyz="0 0 0.1020" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="176" velocity="1.9198621771937625"/>
+    <!-- robot_impedance: reflected drive inertia [kg m^2] (docs/MODELS.md) -->
+    <drive armature="0.05"/>
   </joint>
   <!-- Whole tensor divided by 10 (decimal slip): it then mirrors link 3, which has
        the same shape and mass (iyz changes sign with the COM's y). -->
@@ -64,6 +66,8 @@
     <origin xyz="0 0 0.2085" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
     <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="176" velocity="1.9198621771937625"/>
+    <!-- robot_impedance: reflected drive inertia [kg m^2] (docs/MODELS.md) -->
+    <drive armature="0.05"/>
   </joint>
   <link name="lwr4_link2">
     <inertial>
@@ -84,6 +88,8 @@
     <origin xyz="0 0 0.1915" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="100" velocity="2.234021442552742"/>
+    <!-- robot_impedance: reflected drive inertia [kg m^2] (docs/MODELS.md) -->
+    <drive armature="0.03"/>
   </joint>
   <link name="lwr4_link3">
     <inertial>
@@ -104,6 +110,8 @@
     <origin xyz="0 0 0.2085" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="100" velocity="2.234021442552742"/>
+    <!-- robot_impedance: reflected drive inertia [kg m^2] (docs/MODELS.md) -->
+    <drive armature="0.03"/>
   </joint>
   <link name="lwr4_link4">
     <inertial>
@@ -124,6 +132,8 @@
     <origin xyz="0 0 0.1915" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="100" velocity="3.5604716740684323"/>
+    <!-- robot_impedance: reflected drive inertia [kg m^2] (docs/MODELS.md) -->
+    <drive armature="0.02"/>
   </joint>
   <link name="lwr4_link5">
     <inertial>
@@ -144,6 +154,8 @@
     <origin xyz="0 0 0.1985" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
     <limit lower="-2.0943951023931953" upper="2.0943951023931953" effort="38" velocity="3.2114058236695664"/>
+    <!-- robot_impedance: reflected drive inertia [kg m^2] (docs/MODELS.md) -->
+    <drive armature="0.01"/>
   </joint>
   <!-- Whole tensor divided by 10: as given (0.030 kg m^2 for 1.49 kg) its rms mass
        radius would be 0.18 m for a wrist that fits in a 0.1 m sphere. -->
@@ -167,6 +179,8 @@
     <origin xyz="0 0 0.0780" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597283903604" upper="2.9670597283903604" effort="38" velocity="3.2114058236695664"/>
+    <!-- robot_impedance: reflected drive inertia [kg m^2] (docs/MODELS.md) -->
+    <drive armature="0.01"/>
   </joint>
   <!-- Source tensor divided by 1000: it then matches a 0.11 kg aluminium disc of
        radius 0.036 m and thickness 0.02 m (3.7e-5, 3.7e-5, 7.0e-5). -->
