@@ -1,18 +1,32 @@
 """The `impedance_controller` node: a thin shell around robot_impedance.laws.
 
 Subscribes:  joint_states (sensor_msgs/JointState; joints matched by name)
+             external_torque (sensor_msgs/JointState effort [Nm]; the torque observer's
+                 residual r, stamped with the state it answers; law momentum_observer)
+             ee_target (geometry_msgs/PoseStamped, world: the desired tool position)
 Publishes:   joint_torque_command (sensor_msgs/JointState effort [Nm], stamped with the
-             stamp of the state it answers), ee_pose (geometry_msgs/PoseStamped of the
-             tool frame, world), controller/status (diagnostic_msgs/DiagnosticStatus)
+                 stamp of the state it answers)
+             ee_pose (geometry_msgs/PoseStamped of the tool frame, world)
+             task_observer/external_torque (sensor_msgs/JointState effort: τ̂ of the
+                 law task_observer)
+             controller/status (diagnostic_msgs/DiagnosticStatus, latched)
 
 Each state is answered once: a state whose stamp equals the last one answered (the
 simulator re-sending while it waits) gets the same command again without touching
-the law's internal state; an older stamp is ignored. A state that cannot be used
-(NaN, unknown or missing joints, wrong count) is counted, logged once per burst and
-not answered with a new law output.
+the law's internal state; an older stamp is ignored. For the law momentum_observer
+the state is answered when the residual with the same stamp has arrived too, so a
+lockstep run is deterministic; if it does not come within ``observer_timeout``
+seconds, the state is answered by the fallback law (the same task and null-space
+impedance without the residual: Case I) and the fault is reported until residuals
+come again. A state that cannot be used (NaN, unknown or missing joints, wrong
+count) is counted, logged once per burst and answered with the safe command
+g(q_last) of the last valid configuration (gravity compensation, no stiffness).
 """
 from __future__ import annotations
 
+import time
+
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -21,17 +35,35 @@ from sensor_msgs.msg import JointState
 
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
-from .msgconv import BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, stamp_to_ns
+from .msgconv import (BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, pose_to_arrays,
+                      stamp_to_ns)
 from .node_util import CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
 
+SEED1_Q_D = [0.7853981633974483, -0.5235987755982988, 0.0, -1.7453292519943295, 0.5235987755982988,
+             -0.7853981633974483, 0.0]
+SEED1_X_D = [-0.242, -0.133, 0.968]
+
 PARAMS = [
-    P('robot', 'panda', 'Robot model the controller uses.', choices=ROBOT_NAMES, read_only=True),
+    P('robot', 'lwr4', 'Robot model the controller uses.', choices=ROBOT_NAMES, read_only=True),
     P('law', 'gravity_compensation', 'Control law.', choices=tuple(sorted(LAWS))),
+    P('tool_frame', 'tool', 'Frame of the main task (tool position).', read_only=True),
+    P('x_d', SEED1_X_D, 'Desired tool position (world) until ee_target says otherwise.', lo=-5.0, hi=5.0,
+      length=3, unit='m'),
+    P('q_d', SEED1_Q_D, 'Null-space rest configuration q_d.', lo=-6.3, hi=6.3, length=7, unit='rad'),
+    P('K_p', 2000.0, 'Task stiffness (acceleration level), Cases I and III.', lo=0.0, hi=1e5, unit='1/s^2'),
+    P('K_v', 90.0, 'Task damping (acceleration level), Cases I and III.', lo=0.0, hi=1e4, unit='1/s'),
+    P('B_d', 0.4, 'Null-space damping.', lo=0.0, hi=1e3, unit='Nm s/rad'),
+    P('K_d', 8.0, 'Null-space stiffness.', lo=0.0, hi=1e4, unit='Nm/rad'),
+    P('P', 25.0, 'Case II: s = dx~ + P x~.', lo=0.0, hi=1e4, unit='1/s'),
+    P('K', 80.0, 'Case II: gain on s.', lo=0.0, hi=1e5, unit='N s/m'),
+    P('Gamma_f', 0.125, 'Case II: observer gain of eq. (6).', lo=0.0, hi=1e4),
     P('joint_damping', 0.0, 'gravity_compensation: joint damping D in τ = g(q) − D q̇.', lo=0.0, hi=100.0,
       unit='Nm s/rad'),
-    P('status_period', 0.5, 'Seconds (node clock) between status messages.', lo=0.01, hi=60.0, unit='s'),
+    P('observer_timeout', 0.1, 'momentum_observer: longest wait for the residual answering a state.',
+      lo=0.001, hi=600.0, unit='s'),
+    P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
 ]
 
 
@@ -44,26 +76,43 @@ class ImpedanceController(Node):
         self.dyn = Dynamics(self.desc)
         self.index = JointIndex(self.desc.joint_names)
         self.law = make_law(v['law'], self.dyn, v)
-        self.bad_state = FaultCounter(self.get_logger(), 'refused joint state')
+        self.fallback = make_law('nullspace_impedance', self.dyn, v) if self.law.needs_external_torque else None
+        self.p = v
+        log = self.get_logger()
+        self.bad_state = FaultCounter(log, 'refused joint state')
+        self.bad_residual = FaultCounter(log, 'refused external torque')
+        self.bad_target = FaultCounter(log, 'refused ee_target')
         self.answered = 0
         self.stale = 0
+        self.fallback_ticks = 0
+        self.fault = ''
         self._last_stamp = -1
+        self._q_valid = None
+        self._pending = None          # (stamp, q, dq, wall time) waiting for its residual
+        self._residuals = {}          # stamp -> r
         self._msg_cmd = make_joint_state(self.desc.joint_names)
+        self._msg_est = make_joint_state(self.desc.joint_names)
         self._msg_pose = PoseStamped()
         self.pub_cmd = self.create_publisher(JointState, 'joint_torque_command', CONTROL_QOS)
         self.pub_pose = self.create_publisher(PoseStamped, 'ee_pose', CONTROL_QOS)
+        self.pub_est = self.create_publisher(JointState, 'task_observer/external_torque', CONTROL_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, 'controller/status', LATCHED_QOS)
         self.hot = HotInputs(self)
         self.hot.subscribe(JointState, 'joint_states', self._on_state)
+        self.hot.subscribe(JointState, 'external_torque', self._on_residual)
+        self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
         self._spinner = None
         self.create_timer(v['status_period'], self._publish_status)
-        self.get_logger().info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
+        log.info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
 
+    # ------------------------------------------------------------ loop
     def run(self) -> int:
         self._spinner = BackgroundSpin(self)
         while rclpy.ok(context=self.context):
-            self.hot.wait(0.05)
+            self.hot.wait(0.01 if self._pending is not None else 0.05)
             self._spinner.check()
+            if self._pending is not None and time.monotonic() - self._pending[3] > self.p['observer_timeout']:
+                self._answer(*self._pending[:3], residual=None)
         return 0
 
     def close(self) -> None:
@@ -73,10 +122,12 @@ class ImpedanceController(Node):
 
     def _publish_status(self) -> None:
         v = self.params.values
-        self.pub_status.publish(make_status('impedance_controller', True, 'running', {
+        self.pub_status.publish(make_status('impedance_controller', not self.fault, self.fault or 'running', {
             'law': v['law'], 'answered': self.answered, 'refused_states': self.bad_state.count,
-            'stale_states': self.stale}))
+            'refused_residuals': self.bad_residual.count, 'refused_targets': self.bad_target.count,
+            'stale_states': self.stale, 'fallback_ticks': self.fallback_ticks, 'fault': self.fault}))
 
+    # ------------------------------------------------------------ inputs
     def _on_state(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if stamp == self._last_stamp:
@@ -89,17 +140,97 @@ class ImpedanceController(Node):
             q, dq, _ = self.index.read(msg, position=True, velocity=True)
         except BadMessage as e:
             self.bad_state(str(e))
+            self._answer_safe(stamp, f'bad joint state: {e}')
             return
+        if not self.law.needs_external_torque:
+            self._answer(stamp, q, dq, residual=None)
+            return
+        r = self._residuals.pop(stamp, None)
+        if r is not None:
+            self._answer(stamp, q, dq, residual=r)
+        else:
+            self._pending = (stamp, q, dq, time.monotonic())
+
+    def _on_residual(self, msg: JointState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp <= self._last_stamp:
+            return
+        try:
+            _, _, r = self.index.read(msg, effort=True)
+        except BadMessage as e:
+            self.bad_residual(str(e))
+            return
+        if self._pending is not None and self._pending[0] == stamp:
+            self._answer(*self._pending[:3], residual=r)
+            return
+        self._residuals[stamp] = r
+        while len(self._residuals) > 20:  # only the newest few can still be matched
+            del self._residuals[min(self._residuals)]
+
+    def _on_target(self, msg: PoseStamped) -> None:
+        try:
+            _, frame, pos, _ = pose_to_arrays(msg)
+            if frame not in ('', 'world'):
+                raise BadMessage(f'frame {frame!r} is not world')
+        except BadMessage as e:
+            self.bad_target(str(e))
+            return
+        for law in (self.law, self.fallback):
+            if law is not None and hasattr(law, 'set_target'):
+                law.set_target(pos)
+
+    # ------------------------------------------------------------ answers
+    def _refresh_params(self) -> None:
         new = self.params.take()
-        if new is not None:
-            self.law = make_law(new['law'], self.dyn, new)
+        if new is None:
+            return
+        if new['law'] != self.p['law']:
+            self.law = make_law(new['law'], self.dyn, new)   # a new law starts from rest
+            self.fallback = make_law('nullspace_impedance', self.dyn, new) if self.law.needs_external_torque \
+                else None
+            self._residuals.clear()
+            self._pending = None
+            self.get_logger().info(f'law -> {new["law"]}')
+        else:
+            self.law.configure(new)   # gains change whole, the law's state is kept
+            if self.fallback is not None:
+                self.fallback.configure(new)
+        self.p = new
+
+    def _answer(self, stamp: int, q, dq, residual) -> None:
+        self._pending = None
+        self._refresh_params()
+        law = self.law
+        if law.needs_external_torque and residual is None:
+            law = self.fallback
+            self.fallback_ticks += 1
+            if not self.fault:
+                self.fault = (f'observer silent: no external_torque for the state at {stamp * 1e-9:.6f} s within '
+                              f'{self.p["observer_timeout"]} s; using nullspace_impedance without it')
+                self.get_logger().error(self.fault)
+                self._publish_status()
+        elif self.fault.startswith('observer silent') and residual is not None:
+            self.get_logger().info('observer residuals resumed')
+            self.fault = ''
         self.dyn.update(q, dq)
-        tau = self.law.compute(LawInput(stamp * 1e-9, q, dq))
+        tau = law.compute(LawInput(stamp * 1e-9, q, dq, residual))
         self._last_stamp = stamp
+        self._q_valid = q
         self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))
         p, R = self.dyn.frame_pose(self.desc.tool_frame)
         self.pub_pose.publish(fill_pose(self._msg_pose, stamp, 'world', p, R))
+        if getattr(law, 'estimate', None) is not None and law is self.law:
+            self.pub_est.publish(fill_joint_state(self._msg_est, stamp, effort=law.estimate))
         self.answered += 1
+
+    def _answer_safe(self, stamp: int, why: str) -> None:
+        """A state that cannot be used: gravity compensation of the last valid
+        configuration, nothing else (no stiffness toward targets)."""
+        if self._q_valid is None or stamp <= self._last_stamp:
+            return
+        self.dyn.update(self._q_valid, np.zeros(self.desc.nq))
+        self._last_stamp = stamp
+        self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=self.dyn.gravity()))
 
 
 def main(args=None):

@@ -1,8 +1,19 @@
-# Defaults of the impedance_controller node; load with
+# Defaults of the impedance_controller node (the seed-1 gains); load with
 #   ros2 run robot_impedance impedance_controller --ros-args --params-file config/nodes/impedance_controller.yaml
 impedance_controller:
   ros__parameters:
-    robot: panda                  # panda | lwr4
-    law: gravity_compensation     # gravity_compensation | zero
-    joint_damping: 0.0            # Nm s/rad
+    robot: lwr4                   # panda | lwr4 (read-only)
+    law: gravity_compensation     # gravity_compensation | zero | nullspace_impedance | task_observer | momentum_observer
+    tool_frame: tool
+    x_d: [-0.242, -0.133, 0.968]  # m, world; ee_target overrides
+    q_d: [0.7853981633974483, -0.5235987755982988, 0.0, -1.7453292519943295, 0.5235987755982988, -0.7853981633974483, 0.0]
+    K_p: 2000.0                   # 1/s^2  (Cases I, III)
+    K_v: 90.0                     # 1/s    (Cases I, III)
+    B_d: 0.4                      # Nm s/rad
+    K_d: 8.0                      # Nm/rad
+    P: 25.0                       # 1/s    (Case II)
+    K: 80.0                       # N s/m  (Case II)
+    Gamma_f: 0.125                # (Case II, eq. 6)
+    joint_damping: 0.0            # Nm s/rad (gravity_compensation)
+    observer_timeout: 0.1         # s
     status_period: 0.5            # s
