@@ -111,6 +111,9 @@ class _Watcher:
         self.context = Context()
         rclpy.init(context=self.context, args=[])
         self.node = rclpy.create_node('scenario_runner', context=self.context)
+        from rclpy.executors import SingleThreadedExecutor
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
         self.status = {}
         self.node.create_subscription(DiagnosticStatus, 'sim/status', self._on_status, LATCHED_QOS)
 
@@ -125,7 +128,7 @@ class _Watcher:
             left = end - time.monotonic()
             if left <= 0:
                 return
-            self.rclpy.spin_once(self.node, timeout_sec=min(left, 0.05))
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def connected(self, record: dict, params: dict) -> bool:
         n = self.node
@@ -139,6 +142,7 @@ class _Watcher:
         return True
 
     def close(self) -> None:
+        self.executor.shutdown()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.context)
 
@@ -176,7 +180,10 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
             pf = write_params_file(out / 'params' / f'{exe}.yaml', exe, params[exe])
             procs[exe] = NodeProcess(exe, params_file=pf, log_path=out / 'logs' / f'{exe}.log', env=env).start()
         sim = procs['sim_bridge']
-        total = float(params['sim_bridge'].get('duration', 0) or 0)
+        total = float(params['sim_bridge'].get('duration', -1))
+        if total < 0:
+            from sim_bridge.scene import load_scene
+            total = load_scene(params['sim_bridge'].get('scene')).duration
         last_print = 0.0
         t_start = time.monotonic()
         while sim.poll() is None:
@@ -190,7 +197,7 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
                 say(f'  t = {t:7.2f} / {total:g} s   real-time factor {t / max(wall, 1e-9):5.2f}')
                 last_print = time.monotonic()
         watcher.spin(0.2)
-        summary['sim_exit_code'] = sim.returncode
+        summary['sim_exit_code'] = sim.poll()
         summary['sim_status'] = dict(watcher.status)
     finally:
         codes = {}
@@ -204,7 +211,8 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     summary['ok'] = bool(ok)
     if report and 'recorder' in procs and (out / 'bag').exists():
         from . import report as report_mod
-        summary['report'] = report_mod.write_report(out / 'bag', out / 'report', kind=sc.get('report'))
+        kind = sc.get('report') if sc.get('report') in report_mod.KINDS else None
+        summary['report'] = report_mod.write_report(out / 'bag', out / 'report', kind=kind).as_dict()
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=str))
     say(f'scenario {sc.name}: {"ok" if ok else "FAILED"}; exit codes {codes}; bag {out / "bag"}')
     return summary

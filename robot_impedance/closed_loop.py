@@ -1,0 +1,85 @@
+"""The closed loop in one process (no ROS): simulator, observer and law called in
+exactly the order and with exactly the inputs the nodes use, so the in-process run
+and the run through ROS in lockstep give the same numbers.
+
+Per control tick k (the ROS graph does the same, message by message):
+  1. the simulator's state k: t_k, q_k, q̇_k, the torque applied over [t_{k−1}, t_k]
+     (joint_states) and the true external torque (sim/external_torque);
+  2. the momentum observer (torque_observer) updates with state k: r_k;
+  3. the controller updates its own model with (q_k, q̇_k) and its law gives τ_k,
+     with r_k when the law uses it;
+  4. the simulator refuses/clamps τ_k as sim_bridge does and steps one period.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_bridge.scene import SceneConfig
+from sim_bridge.simulator import Simulator, sanitize_command
+
+from .dynamics import Dynamics
+from .laws import LawInput, make_law
+from .observers import MomentumObserver
+
+__all__ = ['Trace', 'run_closed_loop']
+
+
+@dataclass
+class Trace:
+    """Time series of one run, one row per control tick (state k and its answer).
+
+    t [s]; q, dq [rad, rad/s]; tau_applied [Nm] (over the period that led to the
+    state); tau_cmd [Nm] (the law's answer); tau_ext [Nm] true external torque;
+    x [m] tool position; r [Nm] momentum residual (or None); tau_hat [Nm] Case II
+    estimate (or None)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau_applied: np.ndarray
+    tau_cmd: np.ndarray
+    tau_ext: np.ndarray
+    x: np.ndarray
+    r: np.ndarray | None
+    tau_hat: np.ndarray | None
+    joint_names: tuple
+
+
+def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain: float | None = 8.0,
+                    duration: float | None = None) -> Trace:
+    """Run ``law`` on ``scene`` for ``duration`` s (default: the scene's)."""
+    sim = Simulator(scene)
+    dyn = Dynamics(sim.desc)
+    obs = None
+    if observer_gain is not None:
+        obs = MomentumObserver(Dynamics(sim.desc), observer_gain, sim.control_dt_ns * 1e-9)
+    ctl = make_law(law, dyn, params)
+    if ctl.needs_external_torque and obs is None:
+        raise ValueError(f'law {law} needs the momentum observer')
+    t_end = int(round((duration if duration is not None else scene.duration) * 1e9))
+    rows = {k: [] for k in ('t', 'q', 'dq', 'tau_applied', 'tau_cmd', 'tau_ext', 'x', 'r', 'tau_hat')}
+    st = sim.state()
+    frame = sim.desc.tool_frame
+    while True:
+        t = st.t_ns * 1e-9
+        r = obs.update(t, st.q, st.dq, st.tau) if obs is not None else None
+        dyn.update(st.q, st.dq)
+        tau = ctl.compute(LawInput(t, st.q, st.dq, r if ctl.needs_external_torque else None))
+        rows['t'].append(t)
+        rows['q'].append(st.q)
+        rows['dq'].append(st.dq)
+        rows['tau_applied'].append(st.tau)
+        rows['tau_cmd'].append(tau)
+        rows['tau_ext'].append(st.tau_ext)
+        rows['x'].append(dyn.frame_pose(frame)[0])
+        rows['r'].append(r)
+        est = getattr(ctl, 'estimate', None)
+        rows['tau_hat'].append(None if est is None else np.array(est))
+        if st.t_ns >= t_end:
+            break
+        tau_c, _ = sanitize_command(tau, sim.tau_max)
+        st = sim.step(tau_c)
+    out = {k: (np.array(v) if v[0] is not None else None) for k, v in rows.items()}
+    return Trace(joint_names=sim.joint_names, **out)
