@@ -30,6 +30,7 @@ setup(
         'console_scripts': [
             'sim_bridge = sim_bridge.node:main',
             'impedance_controller = robot_impedance.controller_node:main',
+            'torque_observer = robot_impedance.observer_node:main',
             'recorder = robot_impedance.recorder:main',
             'report = robot_impedance.report:main',
             'run_scenario = robot_impedance.scenario:main',

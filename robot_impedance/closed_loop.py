@@ -54,7 +54,11 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     dyn = Dynamics(sim.desc)
     obs = None
     if observer_gain is not None:
-        obs = MomentumObserver(Dynamics(sim.desc), observer_gain, sim.control_dt_ns * 1e-9)
+        # Built exactly as torque_observer builds it from its default parameters.
+        from .observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
+        d = {s.name: s.default for s in OBS_PARAMS}
+        obs = MomentumObserver(Dynamics(sim.desc), observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
+                               max_residual=d['max_residual'])
     ctl = make_law(law, dyn, params)
     if ctl.needs_external_torque and obs is None:
         raise ValueError(f'law {law} needs the momentum observer')

@@ -23,6 +23,7 @@ __all__ = ['EXECUTABLES', 'NodeProcess', 'write_params_file', 'ros_isolation_env
 EXECUTABLES = {
     'sim_bridge': 'sim_bridge.node',
     'impedance_controller': 'robot_impedance.controller_node',
+    'torque_observer': 'robot_impedance.observer_node',
     'recorder': 'robot_impedance.recorder',
     'report': 'robot_impedance.report',
     'run_scenario': 'robot_impedance.scenario',

@@ -139,6 +139,13 @@ class _Watcher:
         if 'impedance_controller' in params:
             if n.count_publishers('joint_torque_command') < 1 or n.count_subscribers('joint_states') < 1:
                 return False
+        if 'torque_observer' in params and 'impedance_controller' in params:
+            # The controller's hot inputs live on its <name>_io node.
+            subs = n.get_subscriptions_info_by_topic('/external_torque')
+            if not any(i.node_name == 'impedance_controller_io' for i in subs):
+                return False
+            if n.count_publishers('external_torque') < 1:
+                return False
         return True
 
     def close(self) -> None:

@@ -53,7 +53,7 @@ def _scene(scenario: dict, **overrides):
 def run_inprocess(case: str, **scene_overrides) -> tuple[Trace, dict]:
     sc = _scenario(CASES[case])
     p = controller_params(sc)
-    k_i = float(sc['nodes'].get('torque_observer', {}).get('K_I', 8.0))
+    k_i = np.asarray(sc['nodes'].get('torque_observer', {}).get('K_I', 8.0), dtype=float)
     return run_closed_loop(_scene(sc, **scene_overrides), p['law'], p, observer_gain=k_i), p
 
 
@@ -157,8 +157,8 @@ def ros_trace(bag: Path, joint_names) -> dict:
     """Joint states (deduplicated by stamp: lockstep re-sends keep the last) of a
     recorded run, as arrays keyed by stamp."""
     from .bag import joint_state_series, read_bag
-    data = read_bag(bag, topics=['joint_states'])
-    js = joint_state_series(data['joint_states'], names=joint_names)
+    data = read_bag(bag, topics=['/joint_states'])
+    js = joint_state_series(data['/joint_states'], names=joint_names)
     _, last = np.unique(js.stamp_ns[::-1], return_index=True)
     keep = len(js.stamp_ns) - 1 - last
     order = np.argsort(js.stamp_ns[keep])

@@ -6,7 +6,7 @@ description: >
 mode: lockstep
 nodes:
   sim_bridge: {scene: lwr4_ball}
-  torque_observer: {robot: lwr4, K_I: 8.0}
+  torque_observer: {robot: lwr4, K_I: [8.0, 8.0, 8.0, 8.0, 8.0, 8.0, 8.0]}
   impedance_controller:
     robot: lwr4
     law: nullspace_impedance

@@ -1,0 +1,185 @@
+"""The `torque_observer` node: a thin shell around robot_impedance.observers.
+
+Subscribes:  joint_states (sensor_msgs/JointState: q [rad], q̇ [rad/s], effort = the
+             torque APPLIED over the period that led to the state [Nm]; joints by name)
+Publishes:   external_torque (sensor_msgs/JointState, effort = the momentum residual
+             r [Nm] ≈ τ_ext filtered by K_I/(s + K_I), project sign convention:
+             torque ON the robot BY the environment),
+             external_wrench (geometry_msgs/WrenchStamped: F = J^{#T} r, world axes,
+             at the origin of the tool frame, frame_id 'world'),
+             contact (std_msgs/Bool: ‖r‖₂ > contact_threshold, or no trustworthy r),
+             torque_observer/status (diagnostic_msgs/DiagnosticStatus, latched).
+external_torque and external_wrench carry the stamp of the state they answer
+(std_msgs/Bool has no header: contact is published right after them, in order).
+
+Each state is answered once. A state whose stamp equals the last one answered (the
+simulator re-sending while it waits) gets the same three messages again without
+touching the observer; an older stamp is ignored and counted. A state that cannot
+be used (NaN, unknown or missing joints, wrong count, no effort) is counted, logged
+once per burst and not answered.
+
+The first state starts the integrator (r = 0: no contact is assumed then). A gap
+between stamps longer than ``max_dt`` (or one the filter cannot take, K_I Δt ≥ 1)
+restarts it at the new state, counted. If r becomes non-finite or ‖r‖₂ exceeds
+``max_residual`` the node latches a fault on its status (ERROR until restarted),
+restarts the integrator and publishes r = 0 with contact = True. After any restart
+other than the first, the residual has forgotten a contact that may still be
+there: contact stays True for 5/min(K_I) seconds of stamp time (the filter's
+settling time, e^-5 < 1 %). Divergence is never read as "no contact".
+
+Parameters are validated on set (robot_impedance.params) and take effect whole at
+the next state; a gain change keeps r (the filter state) and changes its bandwidth.
+"""
+from __future__ import annotations
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from .dynamics import Dynamics
+from .msgconv import BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state, stamp_to_ns
+from .node_util import CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status, run_node
+from .observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
+from .params import P, ParamSet
+from .robots import ROBOT_NAMES, load_robot
+
+WORLD = 'world'
+K_I_MAX = 100.0  # 1/s
+# The node always starts and restarts the integrator at a stamped state, so the
+# observer's nominal period only enters its K_I·dt < 1 check (K_I ≤ K_I_MAX keeps it
+# true); every interval is checked on its own in MomentumObserver.update.
+NOMINAL_DT = 1e-3  # s
+
+PARAMS = [
+    P('robot', 'panda', 'Robot model the observer uses.', choices=ROBOT_NAMES, read_only=True),
+    P('tool_frame', '', "Frame at whose origin external_wrench is given; '' = the robot's tool frame.",
+      read_only=True),
+    P('K_I', [8.0] * 7, 'Observer gain per joint, the diagonal of K_I (seed 1, eq. (8)): r is τ_ext through '
+      'K_I/(s + K_I).', lo=0.01, hi=K_I_MAX, length=7, unit='1/s'),
+    P('contact_threshold', 2.0, 'Contact when the residual norm ‖r‖₂ exceeds this.', lo=0.0, hi=1000.0,
+      unit='Nm'),
+    P('max_dt', 0.05, 'Longest gap between state stamps that is integrated; a longer one restarts the '
+      'integrator (counted as a gap).', lo=0.001, hi=10.0, unit='s'),
+    P('max_residual', 1000.0, 'A residual norm above this (or a non-finite one) is a divergence: fault '
+      'latched, contact=True, integrator restarted.', lo=1.0, hi=1e6, unit='Nm'),
+    P('status_period', 0.5, 'Seconds (node clock) between status messages.', lo=0.01, hi=60.0, unit='s'),
+]
+
+
+class TorqueObserver(Node):
+    def __init__(self):
+        super().__init__('torque_observer')
+        self.params = ParamSet(self, PARAMS)
+        v = self.params.values
+        self.desc = load_robot(v['robot'])
+        self.dyn = Dynamics(self.desc)
+        self.frame = v['tool_frame'] or self.desc.tool_frame
+        self.dyn.frame_id(self.frame)  # an unknown frame fails at start, naming the known ones
+        self.index = JointIndex(self.desc.joint_names)
+        self.obs = MomentumObserver(self.dyn, v['K_I'], NOMINAL_DT, max_dt=v['max_dt'],
+                                    max_residual=v['max_residual'])
+        self._threshold = v['contact_threshold']
+        log = self.get_logger()
+        self.bad_state = FaultCounter(log, 'refused joint state')
+        self.gap = FaultCounter(log, 'integrator restarted on a gap in the state stream')
+        self.diverged = FaultCounter(log, 'residual diverged: fault latched, integrator restarted')
+        self.answered = 0
+        self.resent = 0
+        self.stale = 0
+        self.fault: str = ''  # latched: the first divergence, until the node restarts
+        self._last_stamp = -1
+        self._hold_until_ns = -1  # contact held True until this stamp after a restart
+        self._msg_r = make_joint_state(self.desc.joint_names)
+        self._msg_w = WrenchStamped()
+        self._msg_c = Bool()
+        self.pub_r = self.create_publisher(JointState, 'external_torque', CONTROL_QOS)
+        self.pub_w = self.create_publisher(WrenchStamped, 'external_wrench', CONTROL_QOS)
+        self.pub_c = self.create_publisher(Bool, 'contact', CONTROL_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, 'torque_observer/status', LATCHED_QOS)
+        self.hot = HotInputs(self)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state)
+        self._spinner = None
+        self.create_timer(v['status_period'], self._publish_status)
+        self._publish_status()
+        log.info(f'torque_observer: {v["robot"]}, K_I {list(v["K_I"])} 1/s, wrench at {self.frame!r}')
+
+    def run(self) -> int:
+        self._spinner = BackgroundSpin(self)
+        while rclpy.ok(context=self.context):
+            self.hot.wait(0.05)
+            self._spinner.check()
+        return 0
+
+    def close(self) -> None:
+        if self._spinner is not None:
+            self._spinner.stop()
+        self.hot.destroy()
+
+    def _publish_status(self) -> None:
+        v = self.params.values
+        self.pub_status.publish(make_status('torque_observer', not self.fault, self.fault or 'running', {
+            'K_I': list(v['K_I']), 'contact_threshold': self._threshold, 'answered': self.answered,
+            'resent_states': self.resent, 'refused_states': self.bad_state.count, 'stale_states': self.stale,
+            'gaps': self.gap.count, 'faults': self.diverged.count, 'fault_latched': bool(self.fault)}))
+
+    def _configure(self, v) -> None:
+        # Validated by ParamSet already; configure() is all-or-nothing regardless.
+        self.obs.configure(K_I=v['K_I'], max_dt=v['max_dt'], max_residual=v['max_residual'])
+        self._threshold = v['contact_threshold']
+
+    def _publish_answer(self) -> None:
+        self.pub_r.publish(self._msg_r)
+        self.pub_w.publish(self._msg_w)
+        self.pub_c.publish(self._msg_c)
+
+    def _on_state(self, msg: JointState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp == self._last_stamp:
+            self.resent += 1
+            self._publish_answer()  # the same answer to a re-sent state
+            return
+        if stamp < self._last_stamp:
+            self.stale += 1
+            return
+        try:
+            q, dq, tau = self.index.read(msg, position=True, velocity=True, effort=True)
+        except BadMessage as e:
+            self.bad_state(str(e))
+            return
+        new = self.params.take()
+        if new is not None:
+            self._configure(new)
+        obs = self.obs
+        r = obs.update(stamp * 1e-9, q, dq, tau)  # inputs are finite: BadMessage checked them
+        event = obs.last
+        if event is Sample.GAP_RESET:
+            self.gap(f'{(stamp - self._last_stamp) * 1e-9:.4f} s since the last state (max_dt {obs.max_dt} s)')
+        elif event is Sample.DIVERGED:
+            bad = obs.diverged_value
+            self.diverged(f'‖r‖ = {float(bad @ bad) ** 0.5:.4g} Nm at t = {stamp * 1e-9:.6f} s')
+            if not self.fault:
+                self.fault = f'residual diverged at t = {stamp * 1e-9:.6f} s'
+            self._publish_status()
+        if event in (Sample.GAP_RESET, Sample.DIVERGED):
+            self._hold_until_ns = stamp + int(5.0 / float(obs.K_I.min()) * 1e9)
+        self._last_stamp = stamp
+        fill_joint_state(self._msg_r, stamp, effort=r)
+        if r.any():
+            w = wrench_from_torque(self.dyn, r, self.frame)  # dyn holds this state (see MomentumObserver)
+            fill_wrench(self._msg_w, stamp, WORLD, w[:3], w[3:])
+        else:
+            fill_wrench(self._msg_w, stamp, WORLD, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self._msg_c.data = contact_detected(r, self._threshold) or stamp < self._hold_until_ns
+        self._publish_answer()
+        self.answered += 1
+
+
+def main(args=None):
+    raise SystemExit(run_node(TorqueObserver, args=args, spin=False))
+
+
+if __name__ == '__main__':
+    main()

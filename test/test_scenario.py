@@ -1,0 +1,58 @@
+"""The scenario runner end to end: separate node processes in lockstep, a bag that
+holds every published message, deterministic joint trajectories, and the same
+numbers as the in-process loop."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from robot_impedance import seed1
+from robot_impedance.bag import topic_counts, topic_types
+from robot_impedance.closed_loop import run_closed_loop
+from robot_impedance.scenario import run
+
+pytestmark = pytest.mark.timeout(600)
+
+DURATION = 2.5  # s: the ball touches the arm at 1.67 s
+
+
+@pytest.fixture(scope='module')
+def two_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp('scen')
+    return [run('seed1_case3', out=base / f'run{i}', duration=DURATION, quiet=True) for i in range(2)]
+
+
+def test_runs_end_cleanly_and_record_every_message(two_runs):
+    for s in two_runs:
+        assert s['ok'], json.dumps(s, indent=1, default=str)
+        bag = f"{s['out']}/bag"
+        types = topic_types(bag)
+        counts = topic_counts(bag)
+        assert types['/joint_states'] == 'sensor_msgs/msg/JointState'
+        assert types['/ee_pose'] == 'geometry_msgs/msg/PoseStamped'
+        periods = int(s['sim_status']['periods'])
+        assert periods == round(DURATION / 0.002)
+        # Every state the simulator published (one per period plus the first), and
+        # one answer of each node per state.
+        for topic in ('/joint_states', '/sim/external_torque', '/external_torque', '/joint_torque_command',
+                      '/ee_pose'):
+            assert counts[topic] >= periods + 1, (topic, counts)
+        assert counts['/joint_states'] == counts['/sim/external_torque']
+
+
+def test_lockstep_is_deterministic_and_equals_the_inprocess_loop(two_runs):
+    names = ('lwr4_a1', 'lwr4_a2', 'lwr4_a3', 'lwr4_a4', 'lwr4_a5', 'lwr4_a6', 'lwr4_a7')
+    a, b = (seed1.ros_trace(f"{s['out']}/bag", names) for s in two_runs)
+    assert np.array_equal(a['stamp_ns'], b['stamp_ns'])
+    assert np.array_equal(a['q'], b['q']), 'two lockstep runs differ'
+    sc = seed1._scenario('seed1_case3')
+    p = seed1.controller_params(sc)
+    tr = run_closed_loop(seed1._scene(sc), p['law'], p, observer_gain=8.0, duration=DURATION)
+    cmp = seed1.compare(a, tr)
+    assert cmp['states_compared'] == len(tr.t)
+    assert cmp['max_joint_difference_rad'] < 1e-9, cmp
+    # The run did something: the ball pushed the arm.
+    assert np.abs(tr.q[-1] - tr.q[0]).max() > 1e-4
+    assert np.linalg.norm(tr.tau_ext, axis=1).max() > 0.1
