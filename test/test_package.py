@@ -71,6 +71,7 @@ def test_installed_nodes_start(colcon_ws, tmp_path):
     env['AMENT_PREFIX_PATH'] = str(install / 'robot_impedance')
     lib = install / 'robot_impedance' / 'lib' / 'robot_impedance'
     nodes = {'sim_bridge': ['-p', 'scene:=lwr4_gravity'], 'impedance_controller': ['-p', 'robot:=lwr4'],
+             'torque_observer': ['-p', 'robot:=lwr4'],
              'recorder': ['-p', 'topics:=[joint_states:sensor_msgs/msg/JointState]',
                           '-p', f'output:={tmp_path / "bag"}']}
     for exe, args in nodes.items():
@@ -87,14 +88,14 @@ def test_installed_nodes_start(colcon_ws, tmp_path):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize('node', ['sim_bridge', 'impedance_controller'])
+@pytest.mark.parametrize('node', ['sim_bridge', 'impedance_controller', 'torque_observer'])
 def test_parameter_files_load(node, tmp_path):
     """config/nodes/<node>.yaml loads with --params-file and its values are in force."""
     from rosutil import client
     path = REPO_ROOT / 'config' / 'nodes' / f'{node}.yaml'
     values = yaml.safe_load(path.read_text())[node]['ros__parameters']
-    p = NodeProcess(node, params_file=path, params={'robot': 'lwr4'} if node == 'impedance_controller'
-                    else {'scene': 'lwr4_gravity'}, log_path=tmp_path / 'log')
+    p = NodeProcess(node, params_file=path, params={'scene': 'lwr4_gravity'} if node == 'sim_bridge'
+                    else {'robot': 'lwr4'}, log_path=tmp_path / 'log')
     with client() as c:
         p.start()
         try:

@@ -1,11 +1,15 @@
 #!/usr/bin/env bash
 # The main job: each simulated arm (Panda, LWR4) under a gravity-compensating
 # controller, every node a separate ROS 2 process in lockstep, recorded to a bag,
-# with a report. Output in out/<scenario>/<time>/.  Extra arguments go to run_scenario.
+# with a report. Output in out/<scenario>/<time>/.
+#   bash tools/run_main.sh                 the main job
+#   bash tools/run_main.sh seed1 [...]     seed 1's elastic-ball experiment (Cases I-III)
+#   bash tools/run_main.sh <scenario> ...  scenarios of config/scenarios (run_scenario options)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "$ROOT/tools/venv.sh"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 cd "$ROOT"
 if [ "$#" -eq 0 ]; then set -- gravity_panda gravity_lwr4; fi
+if [ "$1" = "seed1" ]; then shift; exec python -m robot_impedance.seed1 "$@"; fi
 exec python -m robot_impedance.scenario "$@"

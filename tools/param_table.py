@@ -1,0 +1,34 @@
+"""Print the markdown parameter table of each node from its declared specs
+(the README's tables are generated with this; test_docs checks they match)."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+NODES = {
+    'sim_bridge': 'sim_bridge.node',
+    'impedance_controller': 'robot_impedance.controller_node',
+    'torque_observer': 'robot_impedance.observer_node',
+}
+
+
+def table(module: str) -> str:
+    import importlib
+    specs = importlib.import_module(module).PARAMS
+    rows = ['| parameter | default | range / choices | unit | description |', '|---|---|---|---|---|']
+    for s in specs:
+        if s.choices:
+            rng = ', '.join(repr(c) for c in s.choices)
+        elif s.lo is not None or s.hi is not None:
+            rng = f'[{s.lo}, {s.hi}]' + (f' ×{s.length}' if s.length else '')
+        else:
+            rng = ''
+        default = list(s.default) if isinstance(s.default, (list, tuple)) else s.default
+        ro = ' (read-only)' if s.read_only else ''
+        rows.append(f'| `{s.name}` | `{default}` | {rng} | {s.unit} | {s.description}{ro} |')
+    return '\n'.join(rows)
+
+
+if __name__ == '__main__':
+    for node, module in NODES.items():
+        print(f'### `{node}`\n\n{table(module)}\n')
