@@ -228,6 +228,19 @@ def main(argv=None) -> int:
         results[case] = m
         print(f'case {case}: ' + json.dumps({k: m[k] for k in ('task_error_peak_mm', 'task_error_rms_mm',
                                                                  'task_error_final_mm')}))
+    # Case II's observer gain: the seed's Γ_f = 0.125 adapts with time constants of
+    # 15-130 s here (docs/SEED1.md); how the comparison with Case I moves with it.
+    sweep = {}
+    sc2 = _scenario(CASES['II'])
+    for gf in (0.125, 1.0, 8.0, 32.0, 128.0):
+        p2 = controller_params(sc2)
+        p2['Gamma_f'] = gf
+        tr2 = run_closed_loop(_scene(sc2), p2['law'], p2, observer_gain=8.0)
+        m2 = metrics(tr2, p2, _scene(sc2))
+        sweep[gf] = {k: m2[k] for k in ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm',
+                                        'task_error_final_mm')}
+        sweep[gf]['peak_ratio_I_over_II'] = results['I']['task_error_peak_mm'] / m2['task_error_peak_mm']
+        sweep[gf]['rms_ratio_I_over_II'] = results['I']['task_error_rms_mm'] / m2['task_error_rms_mm']
     I, II, III = results['I'], results['II'], results['III']
     checks['II_vs_I_peak_ratio'] = I['task_error_peak_mm'] / II['task_error_peak_mm']
     checks['II_vs_I_rms_ratio'] = I['task_error_rms_mm'] / II['task_error_rms_mm']
@@ -247,9 +260,18 @@ def main(argv=None) -> int:
     md = ['# Seed 1, §2.4: elastic ball on the LWR4', '', '## Friction on (the scenario)', '', table, '',
           '## Friction off', '', table_nf, '', '## Checks', '']
     md += [f'- {k}: {v:.4g}' if isinstance(v, float) else f'- {k}: {v}' for k, v in checks.items()]
+    md += ['', '## Case II against its observer gain Γ_f (friction on, in process)', '',
+           '| Γ_f | peak [mm] | RMS [mm] | end of hold [mm] | final [mm] | Case I / II peak | Case I / II RMS |',
+           '|---|---|---|---|---|---|---|']
+    for gf, m2 in sweep.items():
+        md.append(f"| {gf:g} | {m2['task_error_peak_mm']:.4g} | {m2['task_error_rms_mm']:.4g} | "
+                  f"{m2['task_error_end_of_hold_mm']:.4g} | {m2['task_error_final_mm']:.4g} | "
+                  f"{m2['peak_ratio_I_over_II']:.3g} | {m2['rms_ratio_I_over_II']:.3g} |")
     md += ['', 'Figures: ' + ', '.join(sorted(x.name for x in out.glob('*.png')))]
     (out / 'report.md').write_text('\n'.join(md) + '\n')
-    (out / 'results.json').write_text(json.dumps({'cases': results, 'checks': checks}, indent=2))
+    (out / 'results.json').write_text(json.dumps({'cases': results, 'checks': checks,
+                                                  'gamma_f_sweep': {str(k): v for k, v in sweep.items()}},
+                                                 indent=2))
     print('\n'.join(md))
     print(f'\nwritten to {out}')
     return 0

@@ -120,3 +120,126 @@ def test_gain_change_takes_effect_at_the_next_tick_and_bad_values_are_refused(co
         assert c.spin_until(lambda: len(pr.cmds) == 2, 10)
         np.testing.assert_allclose(pr.index.read(pr.cmds[-1], effort=True)[2], g - 3.0 * dq, atol=1e-12)
         assert c.get_params('impedance_controller', ['joint_damping'])['joint_damping'] == 3.0
+
+
+def _law_params(**kw):
+    from robot_impedance.controller_node import PARAMS
+    p = {s.name: s.default for s in PARAMS}
+    p.update(kw)
+    return p
+
+
+def _expected(law, q, dq, r=None, **kw):
+    from robot_impedance.laws import LawInput, make_law
+    desc = load_robot('lwr4')
+    dyn = Dynamics(desc)
+    ctl = make_law(law, dyn, _law_params(law=law, **kw))
+    dyn.update(q, dq)
+    return ctl.compute(LawInput(0.001, q, dq, r))
+
+
+@pytest.fixture
+def observer_law_controller(tmp_path):
+    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'momentum_observer',
+                                                    'observer_timeout': 0.5},
+                    log_path=tmp_path / 'ctl.log')
+    p.start()
+    yield p
+    assert p.stop() == 0, p.log_text()
+
+
+def test_momentum_observer_law_waits_for_the_residual_of_the_same_state(observer_law_controller):
+    """Case III answers a state only with the residual stamped like it; a residual
+    for another stamp is not used; a NaN residual is refused; without a residual the
+    documented fallback (Case I) answers after observer_timeout and the fault shows."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rosutil import LATCHED_QOS, status_values
+    rng = np.random.default_rng(5)
+    with client() as c:
+        pr = Probe(c, 'lwr4')
+        pub_r = c.node.create_publisher(JointState, 'external_torque', CONTROL_QOS)
+        status = {}
+        c.node.create_subscription(DiagnosticStatus, 'controller/status',
+                                   lambda m: status.update(status_values(m), _msg=m.message), LATCHED_QOS)
+        _connect(c, pr)
+        assert c.spin_until(lambda: pub_r.get_subscription_count() > 0, 20)
+        q = np.array(pr.desc.q_home) + rng.normal(0, 0.05, 7)
+        dq = rng.normal(0, 0.2, 7)
+        r = rng.normal(0, 2.0, 7)
+
+        def residual(t_ns, values):
+            m = make_joint_state(pr.desc.joint_names)
+            fill_joint_state(m, t_ns, effort=values)
+            pub_r.publish(m)
+
+        residual(1_000_000, r)          # the residual may come first ...
+        c.spin_for(0.1)
+        pr.state(1_000_000, q, dq)      # ... or second: matched by stamp either way
+        assert c.spin_until(lambda: len(pr.cmds) == 1, 10)
+        tau = pr.index.read(pr.cmds[0], effort=True)[2]
+        np.testing.assert_allclose(tau, _expected('momentum_observer', q, dq, r), atol=1e-9)
+        assert np.abs(tau - _expected('nullspace_impedance', q, dq)).max() > 1e-3  # r mattered
+
+        residual(2_000_000, np.full(7, np.nan))   # refused
+        residual(7_000_000, r)                     # another state's: not used for this one
+        pr.state(2_000_000, q, dq)
+        c.spin_for(0.2)
+        assert len(pr.cmds) == 1, 'answered without its residual'
+        assert c.spin_until(lambda: len(pr.cmds) == 2, 5), 'no fallback after observer_timeout'
+        tau = pr.index.read(pr.cmds[1], effort=True)[2]
+        np.testing.assert_allclose(tau, _expected('nullspace_impedance', q, dq), atol=1e-9)
+        assert c.spin_until(lambda: 'observer silent' in status.get('fault', ''), 5), status
+        assert int(status['refused_residuals']) >= 1
+        # Residuals resume: the fault clears with the next matched answer.
+        pr.state(3_000_000, q, dq)
+        residual(3_000_000, r)
+        assert c.spin_until(lambda: len(pr.cmds) == 3, 5)
+        np.testing.assert_allclose(pr.index.read(pr.cmds[2], effort=True)[2],
+                                   _expected('momentum_observer', q, dq, r), atol=1e-9)
+        assert c.spin_until(lambda: status.get('fault') == '', 5), status
+
+
+def test_law_gains_change_at_the_next_tick(tmp_path):
+    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'nullspace_impedance'},
+                    log_path=tmp_path / 'ctl.log')
+    with client() as c:
+        p.start()
+        try:
+            pr = Probe(c, 'lwr4')
+            _connect(c, pr)
+            q = np.array(pr.desc.q_home) + 0.05
+            dq = np.full(7, 0.1)
+            pr.state(1_000_000, q, dq)
+            assert c.spin_until(lambda: len(pr.cmds) == 1, 10)
+            np.testing.assert_allclose(pr.index.read(pr.cmds[0], effort=True)[2],
+                                       _expected('nullspace_impedance', q, dq), atol=1e-9)
+            res = c.set_params('impedance_controller', {'K_p': 500.0, 'K_d': 20.0, 'x_d': [-0.2, -0.1, 0.9]})
+            assert all(r.successful for r in res)
+            for bad in ({'K_p': float('nan')}, {'K_d': -1.0}, {'x_d': [0.0, 0.0]}, {'q_d': [0.0] * 6}):
+                res = c.set_params('impedance_controller', bad)
+                assert not res[0].successful and res[0].reason, bad
+            pr.state(2_000_000, q, dq)
+            assert c.spin_until(lambda: len(pr.cmds) == 2, 10)
+            np.testing.assert_allclose(pr.index.read(pr.cmds[1], effort=True)[2],
+                                       _expected('nullspace_impedance', q, dq, K_p=500.0, K_d=20.0,
+                                                 x_d=[-0.2, -0.1, 0.9]), atol=1e-9)
+        finally:
+            assert p.stop() == 0, p.log_text()
+
+
+def test_bad_state_after_a_good_one_gets_the_safe_command(controller):
+    """The documented safe law for an unusable state: gravity compensation of the
+    last valid configuration (no stiffness, no damping on a velocity it cannot trust)."""
+    with client() as c:
+        pr = Probe(c, 'lwr4')
+        _connect(c, pr)
+        q = np.array(pr.desc.q_home) + 0.1
+        pr.state(1_000_000, q, np.zeros(7))
+        assert c.spin_until(lambda: len(pr.cmds) == 1, 10)
+        bad = q.copy()
+        bad[0] = math.nan
+        pr.state(2_000_000, bad, np.zeros(7))
+        assert c.spin_until(lambda: len(pr.cmds) == 2, 10)
+        assert stamp_to_ns(pr.cmds[1].header.stamp) == 2_000_000
+        pr.dyn.update(q, np.zeros(7))
+        np.testing.assert_allclose(pr.index.read(pr.cmds[1], effort=True)[2], pr.dyn.gravity(), atol=1e-12)

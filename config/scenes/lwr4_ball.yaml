@@ -14,10 +14,13 @@ physics_dt: 0.001
 control_period: 0.002
 initial_q: [0.7853981633974483, -0.5235987755982988, 0.0, -1.7453292519943295, 0.5235987755982988, -0.7853981633974483, 0.0]
 # Joint friction of the simulated arm only (the controller's model has none): the
-# seed attributes Case I's residual task error after contact to it.
+# seed attributes Case I's residual task error after contact to it. The LWR4 is
+# torque controlled at each joint, so the friction left at the link side is small;
+# with the seed's null-space stiffness K_d = 8 Nm/rad, Coulomb friction c leaves the
+# elbow a dead band of c / K_d (0.3 Nm: about 2 degrees).
 friction:
-  viscous: [0.5, 0.5, 0.3, 0.3, 0.1, 0.05, 0.02]
-  coulomb: [1.0, 1.0, 0.5, 0.5, 0.2, 0.1, 0.05]
+  viscous: [0.2, 0.2, 0.1, 0.1, 0.05, 0.02, 0.02]
+  coulomb: [0.3, 0.3, 0.2, 0.2, 0.1, 0.05, 0.05]
 ball:
   radius: 0.06
   stiffness: 1200.0
