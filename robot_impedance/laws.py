@@ -13,6 +13,9 @@ Laws here:
   * ``nullspace_impedance``: seed 1, eqs. (2)–(3), Case I.
   * ``task_observer``: seed 1, Theorem 1, eqs. (5)–(6), Case II.
   * ``momentum_observer``: seed 1, eq. (10) with the residual r of eq. (8), Case III.
+  * ``cartesian_nullspace_compliance``: seed 2, eqs. (13)–(16): Cartesian impedance
+    of the tool pose without inertia shaping, plus null-space compliance with Park's
+    decomposition, its stiffness and damping varied by the SCBF supervisor.
 
 Seed 1 writes its model as M q̈ + C q̇ + g + τ_ext = τ (its τ_ext is the torque the
 robot exerts on the environment); ours is M q̈ + C q̇ + g = τ + τ_ext. Derived in our
@@ -26,20 +29,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import Dynamics
+from .msgconv import matrix_from_quat
+from .msgconv import quat_from_matrix
+from .nullspace import NullBasisTracker, _log3, null_projector_terms, nullspace_torque, pose_error, solve_qD
 
-__all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver', 'LAWS',
-           'make_law']
+__all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
+           'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
 
 
 @dataclass(frozen=True)
 class LawInput:
     """One tick's measurement: t [s] (sim or wall time of the state), q [rad],
-    dq [rad/s], tau_ext [Nm] (an estimate of the external torque) or None."""
+    dq [rad/s], tau_ext [Nm] (an estimate of the external torque) or None,
+    nullspace_delta (Δk_n [Nm/rad], Δd_n [Nm s/rad]) from the SCBF supervisor or None."""
 
     t: float
     q: np.ndarray
     dq: np.ndarray
     tau_ext: np.ndarray | None = None
+    nullspace_delta: tuple | None = None
 
 
 class GravityCompensation:
@@ -209,12 +217,165 @@ class TaskObserver:
         return tau
 
 
+
+def _exp3(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th ** 2 * K @ K
+
+
+class PoseTrajectory:
+    """Timed tool poses, interpolated with a minimum-jerk profile
+    s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ (zero velocity and acceleration at each waypoint):
+    position linearly in s, orientation along the geodesic R_i exp(s log(R_iᵀ R_{i+1})).
+    Holds the first pose before the first time and the last after the end.
+    ``waypoints``: flat list of (t, x, y, z, qx, qy, qz, qw) per waypoint, world."""
+
+    def __init__(self, waypoints):
+        w = np.asarray(waypoints, dtype=float).reshape(-1)
+        if w.size == 0 or w.size % 8:
+            raise ValueError(f'pose waypoints need 8 numbers each (t, x, y, z, qx, qy, qz, qw), got {w.size}')
+        w = w.reshape(-1, 8)
+        if not np.all(np.isfinite(w)) or np.any(np.diff(w[:, 0]) <= 0):
+            raise ValueError('pose waypoint times must be finite and strictly increasing')
+        self.t = w[:, 0]
+        self.p = w[:, 1:4]
+        self.R = [matrix_from_quat(x) for x in w[:, 4:8]]
+
+    def __len__(self):
+        return len(self.t)
+
+    def sample(self, t: float):
+        """(p_D [m], R_D, v_D [m/s], ω_D [rad/s]) at time t [s], world axes."""
+        if t <= self.t[0] or len(self.t) == 1:
+            return self.p[0], self.R[0], np.zeros(3), np.zeros(3)
+        if t >= self.t[-1]:
+            return self.p[-1], self.R[-1], np.zeros(3), np.zeros(3)
+        i = int(np.searchsorted(self.t, t, side='right') - 1)
+        T = self.t[i + 1] - self.t[i]
+        tau = (t - self.t[i]) / T
+        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+        ds = 30 * tau ** 2 * (1 - tau) ** 2 / T
+        dp = self.p[i + 1] - self.p[i]
+        w = _log3(self.R[i].T @ self.R[i + 1])          # body axes of R_i
+        R = self.R[i] @ _exp3(s * w)
+        return self.p[i] + s * dp, R, ds * dp, ds * (self.R[i] @ w)
+
+
+class CartesianNullspaceCompliance:
+    """Seed 2, §III: Cartesian impedance of the tool pose plus null-space compliance.
+
+        τ = Jᵀ (K Δξ + D (ξ̇_D − ξ̇)) + g(q) + Nᵀ ((k_n + Δk_n) Z Δq − (d_n + Δd_n) v_N)
+
+    Eqs. (14) and (8), (15), (25). J is the 6×7 pose Jacobian (world axes), Δξ the
+    pose error [p_D − p; log(R_D Rᵀ)] (a proper orientation error: the rotation
+    vector of R_D Rᵀ, exact for large errors, equal to the quaternion-error form to
+    first order), K = diag(K_t I, K_r I), D = diag(D_t I, D_r I). The virtual
+    inertia is the robot's own (no inertia shaping) and, as in eqs. (13) and (17),
+    C q̇ is not compensated; G_ξ and the null-space gravity together are g(q).
+    Eq. (14) is written for a fixed reference; along a moving reference the damping
+    acts on the velocity error ξ̇_D − ξ̇ (documented addition, zero at rest).
+    Z, N, v_N: Park's decomposition (robot_impedance.nullspace, eqs. 3–6, W = M).
+    q_D: eq. (16), the configuration closest to q_mid with the tool at each waypoint
+    pose, solved once per waypoint; between waypoints it is interpolated with the
+    same minimum-jerk s (a documented simplification: exact at the waypoints).
+    Variants (parameter ``nullspace``): 'none' — no null-space motion (k_n = 0, the
+    null space only damped by d_n so it does not drift); 'compliance' — eq. (15) with
+    constant k_n, d_n; 'scbf' — eq. (15) with k_n + Δk_n, d_n + Δd_n from the
+    supervisor (``needs_supervisor``).
+    """
+
+    needs_external_torque = False
+
+    def __init__(self, dyn: Dynamics, frame: str, p):
+        self.dyn, self.frame = dyn, frame
+        self._solver_dyn = Dynamics(dyn.desc)
+        self.tracker = NullBasisTracker()
+        self.traj = None
+        self.q_D_waypoints = None
+        self.terms = None
+        self.estimate = None
+        self.configure(p)
+
+    @classmethod
+    def from_params(cls, dyn, p):
+        return cls(dyn, p['tool_frame'], p)
+
+    def configure(self, p) -> None:
+        self.Kt, self.Kr = float(p['K_t']), float(p['K_r'])
+        self.Dt, self.Dr = float(p['D_t']), float(p['D_r'])
+        self.k_n, self.d_n = float(p['k_n']), float(p['d_n'])
+        self.variant = p['nullspace']
+        self.needs_supervisor = self.variant == 'scbf'
+        wp = tuple(p['pose_waypoints'])
+        if self.traj is None or wp != getattr(self, '_wp', None):
+            self._wp = wp
+            self.traj = PoseTrajectory(wp) if len(wp) >= 8 else None
+            self.q_D_waypoints = None  # solved again from the next state
+
+    def _prepare(self, q) -> None:
+        """At the first tick: the reference (the current tool pose when no waypoints
+        are given) and q_D of every waypoint (eq. 16)."""
+        if self.traj is None:
+            p, R = self.dyn.frame_pose(self.frame)
+            self.traj = PoseTrajectory(np.concatenate(([0.0], p, quat_from_matrix(R))))
+        sd = self._solver_dyn
+        q0 = np.asarray(q, dtype=float)
+        out = []
+        for i in range(len(self.traj)):
+            q0 = solve_qD(sd, self.frame, (self.traj.p[i], self.traj.R[i]), q0=q0)
+            out.append(q0)
+        self.q_D_waypoints = np.array(out)
+
+    def q_D(self, t: float) -> np.ndarray:
+        tr, Q = self.traj, self.q_D_waypoints
+        if t <= tr.t[0] or len(tr.t) == 1:
+            return Q[0]
+        if t >= tr.t[-1]:
+            return Q[-1]
+        i = int(np.searchsorted(tr.t, t, side='right') - 1)
+        tau = (t - tr.t[i]) / (tr.t[i + 1] - tr.t[i])
+        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+        return Q[i] + s * (Q[i + 1] - Q[i])
+
+    def nominal(self, x: LawInput):
+        """(τ without the null-space delta, NullSpaceTerms, Δq): what the supervisor
+        needs (its k^d is τ − g)."""
+        dyn = self.dyn
+        if self.q_D_waypoints is None:
+            self._prepare(x.q)
+        p_D, R_D, v_D, w_D = self.traj.sample(x.t)
+        J = dyn.frame_jacobian(self.frame, 'pose')
+        e = pose_error(dyn, self.frame, (p_D, R_D), 'pose')
+        v = J @ x.dq
+        F = np.empty(6)
+        F[:3] = self.Kt * e[:3] + self.Dt * (v_D - v[:3])
+        F[3:] = self.Kr * e[3:] + self.Dr * (w_D - v[3:])
+        tau = J.T @ F + dyn.gravity()
+        self.task_error = e
+        self.terms = null_projector_terms(dyn.mass(), J, self.tracker.update(J), x.dq)
+        dq_err = self.q_D(x.t) - x.q
+        k_n = 0.0 if self.variant == 'none' else self.k_n
+        tau += nullspace_torque(self.terms, dq_err, k_n, self.d_n)
+        return tau, self.terms, dq_err
+
+    def compute(self, x: LawInput) -> np.ndarray:
+        tau, terms, dq_err = self.nominal(x)
+        if self.variant == 'scbf' and x.nullspace_delta is not None:
+            dk, dd = x.nullspace_delta
+            tau += nullspace_torque(terms, dq_err, dk, dd)   # eq. (25): Δτ_ns = Nᵀ(Δk_n Z Δq − Δd_n v_N)
+        return tau
+
+
 LAWS = {
     'gravity_compensation': GravityCompensation,
     'zero': ZeroTorque,
     'nullspace_impedance': lambda dyn, p: NullSpaceImpedance.from_params(dyn, p, use_residual=False),
     'task_observer': TaskObserver.from_params,
     'momentum_observer': lambda dyn, p: NullSpaceImpedance.from_params(dyn, p, use_residual=True),
+    'cartesian_nullspace_compliance': CartesianNullspaceCompliance.from_params,
 }
 
 
