@@ -29,7 +29,7 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -65,9 +65,9 @@ PARAMS = [
     P('D_t', 80.0, 'cartesian_nullspace_compliance: translational damping D (eq. 14).', lo=0.0, hi=1e4,
       unit='N s/m'),
     P('D_r', 3.0, 'cartesian_nullspace_compliance: rotational damping.', lo=0.0, hi=1e3, unit='Nm s/rad'),
-    P('k_n', 20.0, 'cartesian_nullspace_compliance: null-space stiffness k_n (eq. 15).', lo=0.0, hi=1e4,
+    P('k_n', 10.0, 'cartesian_nullspace_compliance: null-space stiffness k_n (eq. 15).', lo=0.0, hi=1e4,
       unit='Nm/rad'),
-    P('d_n', 5.0, 'cartesian_nullspace_compliance: null-space damping d_n (eq. 15).', lo=0.0, hi=1e4,
+    P('d_n', 4.0, 'cartesian_nullspace_compliance: null-space damping d_n (eq. 15).', lo=0.0, hi=1e4,
       unit='Nm s/rad'),
     P('nullspace', 'compliance', "cartesian_nullspace_compliance: 'none' (no null-space motion), 'compliance' "
       "(eq. 15, constant k_n, d_n) or 'scbf' (k_n + Δk_n, d_n + Δd_n from the supervisor).",
@@ -75,9 +75,12 @@ PARAMS = [
     P('pose_waypoints', [0.0], 'cartesian_nullspace_compliance: tool reference, 8 numbers per waypoint '
       '(t [s], x, y, z [m], qx, qy, qz, qw; world); [0.0] holds the tool pose of the first state.',
       lo=-1e6, hi=1e6),
+    P('decouple_task', True, 'cartesian_nullspace_compliance: compensate the Coriolis/centrifugal terms that '
+      'couple null-space motion into the task (seed 2 §II-B).'),
     P('joint_damping', 0.0, 'gravity_compensation: joint damping D in τ = g(q) − D q̇.', lo=0.0, hi=100.0,
       unit='Nm s/rad'),
-    P('observer_timeout', 0.1, 'momentum_observer: longest wait for the residual answering a state.',
+    P('observer_timeout', 0.1, 'Longest wait for the observer residual (momentum_observer) or the supervisor '
+      'delta (nullspace scbf) answering a state.',
       lo=0.001, hi=600.0, unit='s'),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
 ]
@@ -98,14 +101,16 @@ class ImpedanceController(Node):
         self.bad_state = FaultCounter(log, 'refused joint state')
         self.bad_residual = FaultCounter(log, 'refused external torque')
         self.bad_target = FaultCounter(log, 'refused ee_target')
+        self.bad_delta = FaultCounter(log, 'refused scbf/nullspace_delta')
         self.answered = 0
         self.stale = 0
         self.fallback_ticks = 0
         self.fault = ''
         self._last_stamp = -1
         self._q_valid = None
-        self._pending = None          # (stamp, q, dq, wall time) waiting for its residual
+        self._pending = None          # (stamp, q, dq, wall time) waiting for its residual / delta
         self._residuals = {}          # stamp -> r
+        self._deltas = {}             # stamp -> (Δk_n, Δd_n)
         self._msg_cmd = make_joint_state(self.desc.joint_names)
         self._msg_est = make_joint_state(self.desc.joint_names)
         self._msg_pose = PoseStamped()
@@ -117,6 +122,7 @@ class ImpedanceController(Node):
         self.hot.subscribe(JointState, 'joint_states', self._on_state)
         self.hot.subscribe(JointState, 'external_torque', self._on_residual)
         self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
+        self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
         self._spinner = None
         self.create_timer(v['status_period'], self._publish_status)
         log.info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
@@ -128,7 +134,9 @@ class ImpedanceController(Node):
             self.hot.wait(0.01 if self._pending is not None else 0.05)
             self._spinner.check()
             if self._pending is not None and time.monotonic() - self._pending[3] > self.p['observer_timeout']:
-                self._answer(*self._pending[:3], residual=None)
+                st = self._pending[0]
+                self._answer(*self._pending[:3], residual=self._residuals.pop(st, None),
+                             delta=self._deltas.pop(st, None))
         return 0
 
     def close(self) -> None:
@@ -158,14 +166,23 @@ class ImpedanceController(Node):
             self.bad_state(str(e))
             self._answer_safe(stamp, f'bad joint state: {e}')
             return
-        if not self.law.needs_external_torque:
-            self._answer(stamp, q, dq, residual=None)
+        self._pending = (stamp, q, dq, time.monotonic())
+        self._try_answer()
+
+    def _needs(self):
+        return self.law.needs_external_torque, getattr(self.law, 'needs_supervisor', False)
+
+    def _try_answer(self) -> None:
+        """Answer the pending state once every input its law needs, stamped like it,
+        has arrived (lockstep determinism)."""
+        if self._pending is None:
             return
-        r = self._residuals.pop(stamp, None)
-        if r is not None:
-            self._answer(stamp, q, dq, residual=r)
-        else:
-            self._pending = (stamp, q, dq, time.monotonic())
+        stamp = self._pending[0]
+        need_r, need_d = self._needs()
+        if (need_r and stamp not in self._residuals) or (need_d and stamp not in self._deltas):
+            return
+        self._answer(*self._pending[:3], residual=self._residuals.pop(stamp, None),
+                     delta=self._deltas.pop(stamp, None))
 
     def _on_residual(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -176,12 +193,23 @@ class ImpedanceController(Node):
         except BadMessage as e:
             self.bad_residual(str(e))
             return
-        if self._pending is not None and self._pending[0] == stamp:
-            self._answer(*self._pending[:3], residual=r)
-            return
         self._residuals[stamp] = r
         while len(self._residuals) > 20:  # only the newest few can still be matched
             del self._residuals[min(self._residuals)]
+        self._try_answer()
+
+    def _on_delta(self, msg: Vector3Stamped) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp <= self._last_stamp:
+            return
+        d = (msg.vector.x, msg.vector.y)
+        if not all(np.isfinite(d)):
+            self.bad_delta('non-finite null-space delta')
+            return
+        self._deltas[stamp] = d
+        while len(self._deltas) > 20:
+            del self._deltas[min(self._deltas)]
+        self._try_answer()
 
     def _on_target(self, msg: PoseStamped) -> None:
         try:
@@ -213,10 +241,23 @@ class ImpedanceController(Node):
                 self.fallback.configure(new)
         self.p = new
 
-    def _answer(self, stamp: int, q, dq, residual) -> None:
+    def _answer(self, stamp: int, q, dq, residual, delta=None) -> None:
         self._pending = None
         self._refresh_params()
         law = self.law
+        if getattr(law, 'needs_supervisor', False) and delta is None:
+            # Supervisor silent: its own safety shutdown (seed 2 §VI): the null-space
+            # stiffness to ~0 (k_n + Δk_n = 0.01 Nm/rad), the damping nominal.
+            delta = (-self.p['k_n'] + 0.01, 0.0)
+            self.fallback_ticks += 1
+            if not self.fault:
+                self.fault = (f'supervisor silent: no scbf/nullspace_delta for the state at {stamp * 1e-9:.6f} s '
+                              f'within {self.p["observer_timeout"]} s; null-space stiffness off')
+                self.get_logger().error(self.fault)
+                self._publish_status()
+        elif self.fault.startswith('supervisor silent') and delta is not None:
+            self.get_logger().info('supervisor resumed')
+            self.fault = ''
         if law.needs_external_torque and residual is None:
             law = self.fallback
             self.fallback_ticks += 1
@@ -229,7 +270,7 @@ class ImpedanceController(Node):
             self.get_logger().info('observer residuals resumed')
             self.fault = ''
         self.dyn.update(q, dq)
-        tau = law.compute(LawInput(stamp * 1e-9, q, dq, residual))
+        tau = law.compute(LawInput(stamp * 1e-9, q, dq, residual, delta))
         self._last_stamp = stamp
         self._q_valid = q
         self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))

@@ -277,6 +277,9 @@ class CartesianNullspaceCompliance:
     C q̇ is not compensated; G_ξ and the null-space gravity together are g(q).
     Eq. (14) is written for a fixed reference; along a moving reference the damping
     acts on the velocity error ξ̇_D − ξ̇ (documented addition, zero at rest).
+    With ``decouple_task`` (default) the Coriolis/centrifugal terms that couple the
+    null-space motion into the task are compensated, as §II-B says full decoupling
+    needs: + Jᵀ Λ (J M⁻¹ C q̇ − J̇ q̇); the task then ignores the null-space motion.
     Z, N, v_N: Park's decomposition (robot_impedance.nullspace, eqs. 3–6, W = M).
     q_D: eq. (16), the configuration closest to q_mid with the tool at each waypoint
     pose, solved once per waypoint; between waypoints it is interpolated with the
@@ -307,6 +310,7 @@ class CartesianNullspaceCompliance:
         self.Kt, self.Kr = float(p['K_t']), float(p['K_r'])
         self.Dt, self.Dr = float(p['D_t']), float(p['D_r'])
         self.k_n, self.d_n = float(p['k_n']), float(p['d_n'])
+        self.decouple = bool(p.get('decouple_task', True))
         self.variant = p['nullspace']
         self.needs_supervisor = self.variant == 'scbf'
         wp = tuple(p['pose_waypoints'])
@@ -354,6 +358,15 @@ class CartesianNullspaceCompliance:
         F[:3] = self.Kt * e[:3] + self.Dt * (v_D - v[:3])
         F[3:] = self.Kr * e[3:] + self.Dr * (w_D - v[3:])
         tau = J.T @ F + dyn.gravity()
+        if self.decouple:
+            # Seed 2 §II-B: decoupled task and null-space dynamics need a compensation
+            # of the Coriolis/centrifugal cross terms. τ_c = Jᵀ Λ (J M⁻¹ C q̇ − J̇ q̇) makes
+            # the task closed loop exactly Λ ξ̈ = K Δξ + D (ξ̇_D − ξ̇) + (external), free of
+            # the null-space velocity; the virtual inertia stays the robot's own Λ (no
+            # inertia shaping).
+            Minv = dyn.mass_inverse()
+            Lam = np.linalg.inv(J @ Minv @ J.T)
+            tau += J.T @ (Lam @ (J @ (Minv @ dyn.coriolis()) - dyn.frame_jdot_qdot(self.frame, 'pose')))
         self.task_error = e
         self.terms = null_projector_terms(dyn.mass(), J, self.tracker.update(J), x.dq)
         dq_err = self.q_D(x.t) - x.q

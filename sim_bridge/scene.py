@@ -117,13 +117,18 @@ class BallConfig:
 @dataclass(frozen=True)
 class HeadConfig:
     """A sphere standing for the operator's head; it follows ``head_pose`` when a
-    pose arrives, and sits at ``position`` until then."""
+    pose arrives, and sits at ``position`` until then. With ``contact`` false it is
+    only drawn (it passes through the arm), so that runs that are compared tick by
+    tick are not perturbed by a collision."""
 
     radius: float = 0.1
     position: tuple = (1.5, 1.5, 0.5)
+    contact: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, 'position', tuple(_vec(self.position, 3, 'head.position')))
+        if not isinstance(self.contact, bool):
+            raise ValueError('head.contact must be true or false')
         if not float(self.radius) > 0:
             raise ValueError('head.radius must be > 0')
 

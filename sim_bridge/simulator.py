@@ -134,7 +134,8 @@ class Simulator:
             body = world.add_body(name='head', mocap=True, pos=list(sc.head.position))
             # Real MuJoCo contact with the robot's geoms (contype 1, conaffinity 0).
             body.add_geom(name='head', type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[sc.head.radius, 0, 0],
-                          contype=0, conaffinity=1, rgba=[0.9, 0.8, 0.6, 0.6])
+                          contype=0 if sc.head.contact else 2, conaffinity=1 if sc.head.contact else 2,
+                          rgba=[0.9, 0.8, 0.6, 0.6])
 
     def _subtree(self, root: int) -> set:
         m = self.model

@@ -1,0 +1,263 @@
+"""The `scbf_supervisor` node: seed 2's QP (45) behind ROS topics.
+
+Subscribes:  joint_states (sensor_msgs/JointState; joints by name)
+             head_pose (geometry_msgs/PoseStamped; the operator's head, frame ``head_frame``)
+Publishes (each stamped with the stamp of the state it answers):
+             scbf/nullspace_delta (geometry_msgs/Vector3Stamped: x = Δk_n [Nm/rad],
+                 y = Δd_n [Nm s/rad], z = 1 while the safety shutdown is latched, else 0)
+             scbf/state (sensor_msgs/JointState used as a stamped record of named values,
+                 in ``position``: see STATE_FIELDS)
+             scbf_supervisor/status (diagnostic_msgs/DiagnosticStatus, latched)
+Services:    ~/reset (std_srvs/Trigger): clears a latched shutdown (the tank keeps its energy)
+
+Per state: the controller's nominal law (the same CartesianNullspaceCompliance with
+the same parameters, Δ = 0) gives k^d = τ^d − g(q) (τ_ext taken as 0) and the
+null-space terms; the SafetySupervisor (robot_impedance.scbf) builds the barrier rows
+(31)–(34) for every capsule, the tank row (41)–(43), positivity (44), solves the QP
+(45) with ProxSuite (built once, warm-started) and the answer is published.
+
+The head is taken as UNKNOWN (which the supervisor treats as the worst case: a
+latched safety shutdown of the null-space motion, never "far away") when its pose
+is non-finite, in another frame than ``head_frame``, older than ``head_max_age``
+(state stamp − head stamp), missing, or when it jumped faster than
+``head_max_speed`` since the previous pose.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from .capsules import capsules_from_dict, default_capsules
+from .controller_node import PARAMS as CONTROLLER_PARAMS
+from .dynamics import Dynamics
+from .laws import CartesianNullspaceCompliance, LawInput
+from .msgconv import BadMessage, JointIndex, fill_joint_state, make_joint_state, pose_to_arrays, set_stamp, stamp_to_ns
+from .node_util import CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status, run_node
+from .params import P, ParamSet
+from .robots import ROBOT_NAMES, load_robot
+from .scbf import BarrierParams, SafetySupervisor, SupervisorParams, TankParams
+
+STATE_FIELDS = ('h_min', 'h_min_link', 'distance_min', 'tank_energy', 'constraint_active', 'qp_status',
+                'k_n', 'd_n', 'solve_time_us', 'step_time_us', 'shutdown')
+QP_STATUS_CODES = {'solved': 0, 'infeasible': 1, 'max_iter': 2, 'failed': 3, 'head_unknown': 4, 'shutdown': 5}
+
+_SHARED = ('tool_frame', 'K_t', 'K_r', 'D_t', 'D_r', 'k_n', 'd_n', 'pose_waypoints', 'decouple_task')
+
+PARAMS = [
+    P('robot', 'panda', 'Robot model.', choices=ROBOT_NAMES, read_only=True),
+    *[s for s in CONTROLLER_PARAMS if s.name in _SHARED],
+    P('control_period', 0.001, 'Control period t_f − t_s of eqs. (42)–(43).', lo=1e-5, hi=0.1, unit='s',
+      read_only=True),
+    P('a_br', 1.0, 'Braking acceleration a_br of eq. (31).', lo=1e-3, hi=100.0, unit='m/s^2'),
+    P('r_o', 0.12, 'Protective radius of the head r_o (D_s,i = r_r,i + r_o).', lo=0.0, hi=2.0, unit='m'),
+    P('link_margin', 0.02, 'r_r,i = capsule radius + link_margin.', lo=0.0, hi=1.0, unit='m'),
+    P('gamma', 1.0, 'γ of the condition ḣ + γ h^ω ≥ 0 (eq. 32).', lo=1e-3, hi=1e4),
+    P('omega', 1.0, 'ω of the condition ḣ + γ h^ω ≥ 0 (eq. 32).', lo=0.1, hi=10.0),
+    P('beta', 1.0, 'β of W_z = diag(1, β) (eq. 28).', lo=1e-6, hi=1e6),
+    P('T0', 1.0, 'Initial tank energy T(0) (eq. 38).', lo=1e-6, hi=1e6, unit='J', read_only=True),
+    P('delta', 0.05, 'Minimum tank energy δ (eq. 38).', lo=1e-9, hi=1e6, unit='J', read_only=True),
+    P('alpha', 0.5, 'α of the Lyapunov cross term (eqs. 18, 39).', lo=1e-6, hi=1e3, unit='1/s'),
+    P('eps_k', 0.01, 'k_n + Δk_n ≥ eps_k (eq. 44).', lo=1e-9, hi=1e3, unit='Nm/rad'),
+    P('eps_d', 0.01, 'd_n + Δd_n ≥ eps_d (eq. 44).', lo=1e-9, hi=1e3, unit='Nm s/rad'),
+    P('k_max', 200.0, 'Upper bound of k_n + Δk_n (not in the seed; keeps the loop bounded).', lo=1e-3, hi=1e6,
+      unit='Nm/rad'),
+    P('d_max', 80.0, 'Upper bound of d_n + Δd_n (discrete-time stability of the damping).', lo=1e-3, hi=1e6,
+      unit='Nm s/rad'),
+    P('monitor_only', ['panda_link7', 'panda_hand'],
+      'Links whose barrier is reported but not constrained (rigid with the task frame: the null space '
+      'cannot move them).', read_only=True),
+    P('capsules_file', '', "YAML {link: {p0, p1, radius}} of the capsule model; '' = the fitted defaults.",
+      read_only=True),
+    P('head_frame', 'world', 'The frame head_pose must be in.', read_only=True),
+    P('head_max_age', 0.1, 'A head pose older than this (state stamp − head stamp) is unknown.', lo=1e-4,
+      hi=60.0, unit='s'),
+    P('head_max_speed', 2.0, 'A head jump faster than this is implausible: unknown.', lo=0.01, hi=100.0,
+      unit='m/s'),
+    P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
+]
+
+
+def _supervisor_params(v) -> SupervisorParams:
+    return SupervisorParams(
+        barrier=BarrierParams(a_br=v['a_br'], r_o=v['r_o'], link_margin=v['link_margin'], gamma=v['gamma'],
+                              omega=v['omega']),
+        tank=TankParams(T0=v['T0'], delta=v['delta'], alpha=v['alpha']),
+        k_n=v['k_n'], d_n=v['d_n'], dt=v['control_period'], beta=v['beta'], eps_k=v['eps_k'], eps_d=v['eps_d'],
+        k_max=v['k_max'], d_max=v['d_max'])
+
+
+def load_capsules(desc, path: str):
+    if not path:
+        return default_capsules(desc)
+    import yaml
+    with open(path) as f:
+        return capsules_from_dict(yaml.safe_load(f))
+
+
+class ScbfSupervisor(Node):
+    def __init__(self):
+        super().__init__('scbf_supervisor')
+        self.params = ParamSet(self, PARAMS)
+        v = self.params.values
+        self.desc = load_robot(v['robot'])
+        self.dyn = Dynamics(self.desc)
+        self.index = JointIndex(self.desc.joint_names)
+        law_p = dict(v)
+        law_p['nullspace'] = 'compliance'
+        self.law = CartesianNullspaceCompliance(self.dyn, v['tool_frame'], law_p)
+        self.sup = SafetySupervisor(self.dyn, load_capsules(self.desc, v['capsules_file']), _supervisor_params(v),
+                                    monitor_only=tuple(x for x in v['monitor_only'] if x))
+        log = self.get_logger()
+        self.bad_state = FaultCounter(log, 'refused joint state')
+        self.bad_head = FaultCounter(log, 'refused head pose')
+        self.answered = 0
+        self.unknown_head_ticks = 0
+        self._last_stamp = -1
+        self._head = None       # (stamp_ns, position)
+        self._head_prev = None
+        self._head_jump = False
+        self._reset_requested = False
+        self.last = None
+        self._msg_delta = Vector3Stamped()
+        self._msg_state = make_joint_state(STATE_FIELDS)
+        self.pub_delta = self.create_publisher(Vector3Stamped, 'scbf/nullspace_delta', CONTROL_QOS)
+        self.pub_state = self.create_publisher(JointState, 'scbf/state', CONTROL_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, 'scbf_supervisor/status', LATCHED_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.hot = HotInputs(self)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state)
+        self.hot.subscribe(PoseStamped, 'head_pose', self._on_head)
+        self._spinner = None
+        self.create_timer(v['status_period'], self._publish_status)
+        log.info(f'scbf_supervisor: {v["robot"]}, {len(self.sup.capsules)} capsules, '
+                 f'monitor only {list(v["monitor_only"])}')
+
+    def run(self) -> int:
+        self._spinner = BackgroundSpin(self)
+        while rclpy.ok(context=self.context):
+            self.hot.wait(0.05)
+            self._spinner.check()
+        return 0
+
+    def close(self) -> None:
+        if self._spinner is not None:
+            self._spinner.stop()
+        self.hot.destroy()
+
+    def _on_reset(self, request, response):
+        self._reset_requested = True
+        response.success, response.message = True, 'shutdown cleared at the next state'
+        return response
+
+    def _publish_status(self) -> None:
+        last = self.last
+        values = {'answered': self.answered, 'refused_states': self.bad_state.count,
+                  'refused_head_poses': self.bad_head.count, 'unknown_head_ticks': self.unknown_head_ticks}
+        ok = True
+        if last is not None:
+            values.update(status=last.status.value, shutdown=last.shutdown, reason=last.reason,
+                          h_min=f'{last.h_min:.6g}', tank_energy=f'{last.tank_energy:.6g}')
+            ok = not last.shutdown
+        self.pub_status.publish(make_status('scbf_supervisor', ok, last.reason if last and last.reason else 'running',
+                                            values))
+
+    # ------------------------------------------------------------ inputs
+    def _on_head(self, msg: PoseStamped) -> None:
+        v = self.params.values
+        try:
+            stamp, frame, pos, _ = pose_to_arrays(msg)
+            if frame != v['head_frame']:
+                raise BadMessage(f'frame {frame!r} is not {v["head_frame"]!r}')
+        except BadMessage as e:
+            self.bad_head(str(e))
+            self._head = None   # a broken measurement leaves the head unknown, not where it was
+            return
+        if self._head is not None and stamp > self._head[0]:
+            speed = float(np.linalg.norm(pos - self._head[1])) / ((stamp - self._head[0]) * 1e-9)
+            self._head_jump = speed > v['head_max_speed']
+            if self._head_jump:
+                self.bad_head(f'head jumped at {speed:.2f} m/s > {v["head_max_speed"]} m/s')
+        elif self._head is not None and stamp <= self._head[0]:
+            return  # out of order: only the newest valid sample is used
+        self._head_prev, self._head = self._head, (stamp, pos)
+
+    def _head_for(self, stamp: int):
+        """(position, velocity) of the head for the state at ``stamp``, or (None, None)
+        when unknown (the worst case)."""
+        v = self.params.values
+        if self._head is None or self._head_jump:
+            return None, None
+        age = (stamp - self._head[0]) * 1e-9
+        if age > v['head_max_age']:
+            return None, None
+        vel = None
+        if self._head_prev is not None:
+            dt = (self._head[0] - self._head_prev[0]) * 1e-9
+            if 0 < dt <= v['head_max_age']:
+                vel = (self._head[1] - self._head_prev[1]) / dt
+        return self._head[1], vel
+
+    def _on_state(self, msg: JointState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp == self._last_stamp:
+            self.pub_delta.publish(self._msg_delta)
+            return
+        if stamp < self._last_stamp:
+            return
+        try:
+            q, dq, _ = self.index.read(msg, position=True, velocity=True)
+        except BadMessage as e:
+            self.bad_state(str(e))
+            return
+        new = self.params.take()
+        if new is not None:
+            law_p = dict(new)
+            law_p['nullspace'] = 'compliance'
+            self.law.configure(law_p)
+        if self._reset_requested:
+            self._reset_requested = False
+            self.sup.reset()
+            self.get_logger().info('shutdown cleared by ~/reset')
+        self.dyn.update(q, dq)
+        x = LawInput(stamp * 1e-9, q, dq)
+        tau_d, terms, dq_err = self.law.nominal(x)
+        head, head_vel = self._head_for(stamp)
+        if head is None:
+            self.unknown_head_ticks += 1
+        res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel)
+        if res.shutdown and (self.last is None or not self.last.shutdown):
+            self.get_logger().error(f'safety shutdown of the null-space motion: {res.reason}')
+        self.last = res
+        self._last_stamp = stamp
+        m = self._msg_delta
+        set_stamp(m.header, stamp)
+        m.header.frame_id = ''
+        m.vector.x, m.vector.y = float(res.z[0]), float(res.z[1])
+        m.vector.z = 1.0 if res.shutdown else 0.0
+        self.pub_delta.publish(m)
+        bf_active = bool(np.any(res.active[:len(self.sup.capsules)])) if res.active is not None else False
+        link_idx = (self.desc.link_names.index(res.h_min_link) if res.h_min_link in self.desc.link_names
+                    else (-1 if res.h_min_link is None else len(self.desc.link_names)))
+        vals = [res.h_min, link_idx, res.distance_min, res.tank_energy, float(bf_active),
+                QP_STATUS_CODES.get(res.status.value, -1), res.k_n, res.d_n, res.solve_time_us, res.step_time_us,
+                float(res.shutdown)]
+        # NaN stands for "unknown" (h_min and the distance when the head is unknown).
+        self.pub_state.publish(fill_joint_state(self._msg_state, stamp,
+                                                position=[v if math.isfinite(v) else math.nan
+                                                          for v in map(float, vals)]))
+        self.answered += 1
+
+
+def main(args=None):
+    raise SystemExit(run_node(ScbfSupervisor, args=args, spin=False))
+
+
+if __name__ == '__main__':
+    main()
