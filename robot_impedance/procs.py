@@ -24,6 +24,8 @@ EXECUTABLES = {
     'sim_bridge': 'sim_bridge.node',
     'impedance_controller': 'robot_impedance.controller_node',
     'torque_observer': 'robot_impedance.observer_node',
+    'scbf_supervisor': 'robot_impedance.supervisor_node',
+    'head_pose_publisher': 'robot_impedance.head_pose_node',
     'recorder': 'robot_impedance.recorder',
     'report': 'robot_impedance.report',
     'run_scenario': 'robot_impedance.scenario',

@@ -4,7 +4,8 @@ Subscribes:  joint_states (sensor_msgs/JointState; joints by name)
              head_pose (geometry_msgs/PoseStamped; the operator's head, frame ``head_frame``)
 Publishes (each stamped with the stamp of the state it answers):
              scbf/nullspace_delta (geometry_msgs/Vector3Stamped: x = Δk_n [Nm/rad],
-                 y = Δd_n [Nm s/rad], z = 1 while the safety shutdown is latched, else 0)
+                 y = Δd_n [Nm s/rad], z = 1 while the shutdown action applies (latched, or
+                 before the first head pose), else 0)
              scbf/state (sensor_msgs/JointState used as a stamped record of named values,
                  in ``position``: see STATE_FIELDS)
              scbf_supervisor/status (diagnostic_msgs/DiagnosticStatus, latched)
@@ -123,6 +124,7 @@ class ScbfSupervisor(Node):
         self._head = None       # (stamp_ns, position)
         self._head_prev = None
         self._head_jump = False
+        self._head_seen = False
         self._reset_requested = False
         self.last = None
         self._msg_delta = Vector3Stamped()
@@ -204,6 +206,14 @@ class ScbfSupervisor(Node):
                 vel = (self._head[1] - self._head_prev[1]) / dt
         return self._head[1], vel
 
+    def _publish_delta(self, stamp: int, z, *, waiting: bool) -> None:
+        m = self._msg_delta
+        set_stamp(m.header, stamp)
+        m.header.frame_id = ''
+        m.vector.x, m.vector.y = float(z[0]), float(z[1])
+        m.vector.z = 1.0 if waiting else 0.0
+        self.pub_delta.publish(m)
+
     def _on_state(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if stamp == self._last_stamp:
@@ -231,17 +241,19 @@ class ScbfSupervisor(Node):
         head, head_vel = self._head_for(stamp)
         if head is None:
             self.unknown_head_ticks += 1
+        if head is None and not self._head_seen:
+            # Before the first head pose: the shutdown action, not latched (nothing has
+            # failed yet; the null space simply does not move toward q_D).
+            self._publish_delta(stamp, self.sup.shutdown_z(), waiting=True)
+            self._last_stamp = stamp
+            return
+        self._head_seen = True
         res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel)
         if res.shutdown and (self.last is None or not self.last.shutdown):
             self.get_logger().error(f'safety shutdown of the null-space motion: {res.reason}')
         self.last = res
         self._last_stamp = stamp
-        m = self._msg_delta
-        set_stamp(m.header, stamp)
-        m.header.frame_id = ''
-        m.vector.x, m.vector.y = float(res.z[0]), float(res.z[1])
-        m.vector.z = 1.0 if res.shutdown else 0.0
-        self.pub_delta.publish(m)
+        self._publish_delta(stamp, res.z, waiting=res.shutdown)
         bf_active = bool(np.any(res.active[:len(self.sup.capsules)])) if res.active is not None else False
         link_idx = (self.desc.link_names.index(res.h_min_link) if res.h_min_link in self.desc.link_names
                     else (-1 if res.h_min_link is None else len(self.desc.link_names)))

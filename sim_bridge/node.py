@@ -70,6 +70,8 @@ PARAMS = [
     P('safe_damping', 20.0, 'Braking rate of the safe torque g(q) − rate·M(q)q̇ (capped at 0.5/control period).',
       lo=0.0, hi=1000.0, unit='1/s'),
     P('publish_clock', False, 'Publish /clock (for nodes with use_sim_time).'),
+    P('clock_period', 0.0, '/clock every this many simulated seconds; 0 = every control period.', lo=0.0,
+      hi=1.0, unit='s', read_only=True),
     P('require_subscribers', ['joint_states:1'],
       "Before the first step wait until each 'topic:count' has that many subscribers.", read_only=True),
     P('require_publishers', ['joint_torque_command:1'],
@@ -125,6 +127,7 @@ class SimBridge(Node):
         self._msg_ext = make_joint_state(self.sim.joint_names)
         self._msg_wrench = WrenchStamped()
         self._clock_msg = Clock()
+        self._next_clock_ns = 0
         self._cmd_tau: np.ndarray | None = None  # newest valid command
         self._cmd_stamp = -1                     # the state stamp it answers
         self._cmd_wall_ns = 0
@@ -182,9 +185,10 @@ class SimBridge(Node):
         self.pub_state.publish(fill_joint_state(self._msg_state, st.t_ns, st.q, st.dq, st.tau))
         self.pub_ext.publish(fill_joint_state(self._msg_ext, st.t_ns, effort=st.tau_ext))
         self.pub_wrench.publish(fill_wrench(self._msg_wrench, st.t_ns, WORLD, st.ee_force, st.ee_torque))
-        if self.pub_clock is not None:
+        if self.pub_clock is not None and st.t_ns >= self._next_clock_ns:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(st.t_ns, 1_000_000_000)
             self.pub_clock.publish(self._clock_msg)
+            self._next_clock_ns = st.t_ns + int(round(self.params.values['clock_period'] * 1e9))
 
     def counters(self) -> dict:
         lat = np.array(self.latencies_ns[-100000:], dtype=float) * 1e-3
