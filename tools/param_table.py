@@ -9,7 +9,10 @@ NODES = {
     'sim_bridge': 'sim_bridge.node',
     'impedance_controller': 'robot_impedance.controller_node',
     'torque_observer': 'robot_impedance.observer_node',
+    'scbf_supervisor': 'robot_impedance.supervisor_node',
+    'head_pose_publisher': 'robot_impedance.head_pose_node',
 }
+START, END = '<!-- params:start -->', '<!-- params:end -->'
 
 
 def table(module: str) -> str:
@@ -29,6 +32,20 @@ def table(module: str) -> str:
     return '\n'.join(rows)
 
 
+def tables() -> str:
+    return '\n'.join(f'### `{node}`\n\n{table(module)}\n' for node, module in NODES.items())
+
+
+def readme_block(readme: str) -> str:
+    """The generated part of the README (between the markers)."""
+    return readme[readme.index(START) + len(START):readme.index(END)].strip()
+
+
 if __name__ == '__main__':
-    for node, module in NODES.items():
-        print(f'### `{node}`\n\n{table(module)}\n')
+    readme = Path(__file__).resolve().parent.parent / 'README.md'
+    if sys.argv[1:] == ['--write']:
+        text = readme.read_text()
+        new = text[:text.index(START) + len(START)] + '\n' + tables() + '\n' + text[text.index(END):]
+        readme.write_text(new)
+    else:
+        print(tables())

@@ -1,0 +1,136 @@
+"""Node-level tests of scbf_supervisor: a real process, real topics and services.
+Bad head input is treated as the worst case (a latched safety shutdown of the
+null-space motion), never as "far away"."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from robot_impedance.msgconv import fill_joint_state, fill_pose, make_joint_state, stamp_to_ns
+from robot_impedance.procs import NodeProcess
+from robot_impedance.robots import load_robot
+from robot_impedance.supervisor_node import STATE_FIELDS
+from rosutil import CONTROL_QOS, LATCHED_QOS, client, status_values
+
+pytestmark = pytest.mark.timeout(120)
+
+Q0 = [0.877, -0.969, -0.511, -2.328, -0.419, 1.437, 1.296]
+FAR = [-0.16, 0.9, 0.62]
+
+
+class Probe:
+    def __init__(self, c):
+        self.desc = load_robot('panda')
+        self.deltas, self.states, self.status = [], [], {}
+        self.pub_js = c.node.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self.pub_head = c.node.create_publisher(PoseStamped, 'head_pose', CONTROL_QOS)
+        c.node.create_subscription(Vector3Stamped, 'scbf/nullspace_delta', self.deltas.append, CONTROL_QOS)
+        c.node.create_subscription(JointState, 'scbf/state', self.states.append, CONTROL_QOS)
+        c.node.create_subscription(DiagnosticStatus, 'scbf_supervisor/status',
+                                   lambda m: self.status.update(status_values(m)), LATCHED_QOS)
+
+    def state(self, t_ns, q=Q0):
+        m = make_joint_state(self.desc.joint_names)
+        fill_joint_state(m, t_ns, np.asarray(q, float), np.zeros(7), np.zeros(7))
+        self.pub_js.publish(m)
+
+    def head(self, t_ns, pos, frame='world'):
+        self.pub_head.publish(fill_pose(PoseStamped(), t_ns, frame, pos, [0, 0, 0, 1.0]))
+
+    def field(self, msg, name):
+        return msg.position[STATE_FIELDS.index(name)]
+
+
+@pytest.fixture
+def supervisor(tmp_path):
+    p = NodeProcess('scbf_supervisor', params={'robot': 'panda', 'head_max_age': 0.05},
+                    log_path=tmp_path / 'sup.log')
+    p.start()
+    yield p
+    assert p.stop() == 0, p.log_text()
+
+
+def _step(c, pr, t_ns, n_before):
+    pr.state(t_ns)
+    assert c.spin_until(lambda: len(pr.deltas) > n_before, 10), 'no answer'
+    d = pr.deltas[-1]
+    assert stamp_to_ns(d.header.stamp) == t_ns
+    return d
+
+
+def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervisor):
+    with client() as c:
+        pr = Probe(c)
+        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
+                            pr.pub_head.get_subscription_count() > 0, 30)
+        c.spin_for(0.3)
+        # Before any head pose: the shutdown action, not latched.
+        d = _step(c, pr, 1_000_000, 0)
+        assert d.vector.z == 1.0 and d.vector.x < 0
+        # A head far away: solved, small variation, h_min positive and finite.
+        t = 2_000_000
+        pr.head(t, FAR)
+        c.spin_for(0.2)
+        d = _step(c, pr, t, len(pr.deltas))
+        assert d.vector.z == 0.0
+        assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
+        s = pr.states[-1]
+        assert pr.field(s, 'h_min') > 0 and pr.field(s, 'qp_status') == 0
+        # A NaN head: the worst case, latched shutdown; stiffness to ~0, never "far".
+        t = 3_000_000
+        pr.head(t, [math.nan, 0.0, 0.5])
+        c.spin_for(0.2)
+        d = _step(c, pr, t, len(pr.deltas))
+        assert d.vector.z == 1.0
+        assert d.vector.x == pytest.approx(-10.0 + 0.01)
+        # A good head again does not clear the latch ...
+        t = 4_000_000
+        pr.head(t, FAR)
+        c.spin_for(0.2)
+        assert _step(c, pr, t, len(pr.deltas)).vector.z == 1.0
+        # ... the reset service does.
+        assert c.call(Trigger, '/scbf_supervisor/reset', Trigger.Request()).success
+        t = 5_000_000
+        pr.head(t, FAR)
+        c.spin_for(0.2)
+        assert _step(c, pr, t, len(pr.deltas)).vector.z == 0.0
+        assert c.spin_until(lambda: int(pr.status.get('refused_head_poses', 0)) >= 1, 5), pr.status
+
+
+@pytest.mark.parametrize('fault', ['stale', 'frame', 'jump'])
+def test_stale_wrong_frame_or_jumping_head_is_the_worst_case(supervisor, fault):
+    with client() as c:
+        pr = Probe(c)
+        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
+                            pr.pub_head.get_subscription_count() > 0, 30)
+        c.spin_for(0.3)
+        pr.head(1_000_000, FAR)
+        c.spin_for(0.2)
+        assert _step(c, pr, 1_000_000, 0).vector.z == 0.0
+        if fault == 'stale':
+            t = 1_000_000 + 200_000_000          # 0.2 s after the last head pose > head_max_age
+        elif fault == 'frame':
+            t = 2_000_000
+            pr.head(t, FAR, frame='camera')
+        else:
+            t = 2_000_000
+            pr.head(t, [FAR[0], FAR[1] - 0.5, FAR[2]])  # 0.5 m in 1 ms: 500 m/s
+        c.spin_for(0.2)
+        d = _step(c, pr, t, len(pr.deltas))
+        assert d.vector.z == 1.0, fault
+        assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
+        assert pr.field(pr.states[-1], 'qp_status') in (4, 5)   # head_unknown / shutdown
+
+
+def test_gains_refused_with_a_reason(supervisor):
+    with client() as c:
+        for bad in ({'gamma': -1.0}, {'a_br': float('nan')}, {'head_max_speed': 0.0}):
+            res = c.set_params('scbf_supervisor', bad)
+            assert not res[0].successful and res[0].reason, bad
+        assert c.set_params('scbf_supervisor', {'gamma': 2.0})[0].successful
