@@ -118,7 +118,7 @@ class BackgroundSpin:
     def check(self) -> None:
         """Re-raise, in the control thread, an error that ended the spin thread
         (a dead parameter service must not go unnoticed)."""
-        if self.error is not None:
+        if self.error is not None and self.executor.context.ok():
             raise RuntimeError(f'the node\'s service thread failed: {type(self.error).__name__}: {self.error}') \
                 from self.error
 
@@ -151,11 +151,16 @@ def run_node(factory, args=None, spin=True) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - report, then exit non-zero
-        if node is not None:
+        if node is not None and not node.context.ok():
+            # A signal shut the context down under a running call (rcl raises "wait
+            # set"/"context is invalid" then): that is the clean exit it asked for.
+            code = 0
+        elif node is not None:
             node.get_logger().fatal(f'{type(e).__name__}: {e}')
+            code = 1
         else:
             print(f'fatal: {type(e).__name__}: {e}', file=sys.stderr)
-        code = 1
+            code = 1
     finally:
         if node is not None:
             close = getattr(node, 'close', None)

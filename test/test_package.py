@@ -72,6 +72,8 @@ def test_installed_nodes_start(colcon_ws, tmp_path):
     lib = install / 'robot_impedance' / 'lib' / 'robot_impedance'
     nodes = {'sim_bridge': ['-p', 'scene:=lwr4_gravity'], 'impedance_controller': ['-p', 'robot:=lwr4'],
              'torque_observer': ['-p', 'robot:=lwr4'],
+             'scbf_supervisor': ['-p', 'robot:=panda'],
+             'head_pose_publisher': ['-p', 'trajectory:=seed2_elbow'],
              'recorder': ['-p', 'topics:=[joint_states:sensor_msgs/msg/JointState]',
                           '-p', f'output:={tmp_path / "bag"}']}
     for exe, args in nodes.items():
@@ -88,18 +90,18 @@ def test_installed_nodes_start(colcon_ws, tmp_path):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize('node', ['sim_bridge', 'impedance_controller', 'torque_observer'])
+@pytest.mark.parametrize('node', ['sim_bridge', 'impedance_controller', 'torque_observer', 'head_pose_publisher'])
 def test_parameter_files_load(node, tmp_path):
     """config/nodes/<node>.yaml loads with --params-file and its values are in force."""
     from rosutil import client
     path = REPO_ROOT / 'config' / 'nodes' / f'{node}.yaml'
     values = yaml.safe_load(path.read_text())[node]['ros__parameters']
-    p = NodeProcess(node, params_file=path, params={'scene': 'lwr4_gravity'} if node == 'sim_bridge'
-                    else {'robot': 'lwr4'}, log_path=tmp_path / 'log')
+    overrides = {'sim_bridge': {'scene': 'lwr4_gravity'}, 'head_pose_publisher': {}}.get(node, {'robot': 'lwr4'})
+    p = NodeProcess(node, params_file=path, params=overrides, log_path=tmp_path / 'log')
     with client() as c:
         p.start()
         try:
-            names = [k for k in values if k not in ('robot', 'scene')]
+            names = [k for k in values if k not in overrides]
             got = c.get_params(node, names, timeout=30)
             for k in names:
                 want = values[k]

@@ -8,7 +8,7 @@ description: >
 mode: lockstep
 nodes:
   sim_bridge: {scene: panda_seed2, duration: 9.0, publish_clock: true, clock_period: 0.005}
-  head_pose_publisher: {source: trajectory, trajectory: seed2_elbow, rate: 200.0, use_sim_time: true}
+  head_pose_publisher: {source: trajectory, trajectory: seed2_elbow, rate: 200.0, t0: 0.0, use_sim_time: true}
   scbf_supervisor:
     robot: panda
     control_period: 0.001
