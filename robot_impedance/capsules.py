@@ -20,11 +20,11 @@ Fit (`fit_capsule`), for the vertices of one link in its frame:
   2. for a given u, the axis line passes through the centre of the minimum enclosing
      circle of the vertices projected on the plane ⟂ u (Welzl), whose radius R_min is
      the smallest radius of any capsule with that axis;
-  3. for a radius R ≥ R_min the shortest enclosing segment along the line is
-     [t0, t1] = [max_j(t_j + sqrt(R² - ρ_j²))... ] with t_j, ρ_j the axial and
-     radial coordinates of vertex j (each vertex beyond an end must be within R of
-     that end); R is chosen in [R_min, 1.5 R_min] to minimise the volume
-     π R² L + 4/3 π R³.
+  3. for a radius R ≥ R_min, with t_j and ρ_j the axial and radial coordinates of
+     vertex j, the shortest enclosing segment is [t0, t1] with
+     t0 = min_j (t_j + sqrt(R² - ρ_j²)), t1 = max_j (t_j - sqrt(R² - ρ_j²)) (a vertex
+     beyond an end must lie within R of that end); R is scanned over
+     [R_min, 1.5 R_min] for the smallest volume π R² (t1 - t0) + 4/3 π R³.
 The vertices come from MuJoCo's compiled model of `build_mjspec(load_robot('panda'))`:
 MuJoCo re-centres and re-orients each mesh (mesh_vert is in the mesh's inertial
 frame), so a vertex in the body (= URDF link) frame is geom_pos + R(geom_quat)·v
@@ -61,7 +61,16 @@ __all__ = [
 ]
 
 # Output of fit_panda_capsules(), rounded outward to 0.1 mm (link frame, m).
-PANDA_CAPSULES: dict[str, dict] = {}  # filled below
+PANDA_CAPSULES: dict[str, dict] = {
+    'panda_link1': {'p0': [0.0, -0.0531, 0.0014], 'p1': [0.0001, -0.0004, -0.1395], 'radius': 0.0765},
+    'panda_link2': {'p0': [0.0002, -0.1435, 0.0022], 'p1': [-0.0003, 0.0012, 0.0532], 'radius': 0.0765},
+    'panda_link3': {'p0': [0.0843, 0.0433, 0.0018], 'p1': [0.0003, 0.0002, -0.0799], 'radius': 0.0692},
+    'panda_link4': {'p0': [0.0019, -0.0018, 0.0434], 'p1': [-0.0809, 0.0844, 0.0004], 'radius': 0.0693},
+    'panda_link5': {'p0': [0.0, 0.0639, 0.003], 'p1': [0.0002, 0.0104, -0.2438], 'radius': 0.0674},
+    'panda_link6': {'p0': [0.0234, 0.0057, 0.0061], 'p1': [0.0886, 0.0093, -0.0002], 'radius': 0.075},
+    'panda_link7': {'p0': [-0.0051, -0.0051, 0.0733], 'p1': [0.0329, 0.033, 0.0807], 'radius': 0.0493},
+    'panda_hand': {'p0': [0.0001, -0.0694, 0.0408], 'p1': [-0.0001, 0.0502, 0.0499], 'radius': 0.0684},
+}
 
 
 # --------------------------------------------------------------------- config
@@ -138,12 +147,13 @@ def closest_points(A, B, point) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     B = np.asarray(B, dtype=np.float64)
     p = np.asarray(point, dtype=np.float64)
     U = B - A
-    uu = np.einsum('ij,ij->i', U, U)
-    num = np.einsum('ij,ij->i', p - A, U)
-    s = np.clip(np.divide(num, uu, out=np.zeros_like(num), where=uu > 0.0), 0.0, 1.0)
+    uu = (U * U).sum(axis=1)
+    num = ((p - A) * U).sum(axis=1)
+    # s = clip(num / uu, 0, 1); a degenerate segment (uu = 0) gives num = 0 -> s = 0.
+    s = np.minimum(np.maximum(num, 0.0) / np.maximum(uu, 1e-300), 1.0)
     rho = A + s[:, None] * U
     D = rho - p
-    return rho, np.sqrt(np.einsum('ij,ij->i', D, D)), s
+    return rho, np.sqrt((D * D).sum(axis=1)), s
 
 
 def world_segments(dyn, capsules) -> tuple[np.ndarray, np.ndarray]:
@@ -210,10 +220,13 @@ def _min_enclosing_circle(P: np.ndarray) -> tuple[np.ndarray, float]:
 
 def _frame(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors completing u (unit) to an orthonormal frame."""
+    def cross(a, b):  # np.cross is slow for single vectors in numpy 2
+        return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
+
     a = np.array((1.0, 0.0, 0.0)) if abs(u[0]) < 0.9 else np.array((0.0, 1.0, 0.0))
-    e1 = np.cross(u, a)
+    e1 = cross(u, a)
     e1 /= np.linalg.norm(e1)
-    return e1, np.cross(u, e1)
+    return e1, cross(u, e1)
 
 
 def _capsule_along(P: np.ndarray, u: np.ndarray, radius_scan: int = 61):
@@ -230,18 +243,18 @@ def _capsule_along(P: np.ndarray, u: np.ndarray, radius_scan: int = 61):
     origin = c2[0] * e1 + c2[1] * e2
     t = (P - origin) @ u
     rad2 = np.maximum(np.einsum('ij,ij->i', P - origin - t[:, None] * u, P - origin - t[:, None] * u), 0.0)
-    best = None
     r_min = max(r_min, math.sqrt(rad2.max()))
-    for R in np.linspace(r_min, 1.5 * r_min, radius_scan):
-        h = np.sqrt(np.maximum(R * R - rad2, 0.0))
-        t1 = float(np.max(t - h))
-        t0 = float(np.min(t + h))
-        if t0 > t1:  # a sphere of radius R already encloses: collapse to the middle
-            t0 = t1 = 0.5 * (t0 + t1)
-        vol = math.pi * R * R * (t1 - t0) + 4.0 / 3.0 * math.pi * R**3
-        if best is None or vol < best[0]:
-            best = (vol, origin + t0 * u, origin + t1 * u, float(R))
-    return best
+    R = np.linspace(r_min, 1.5 * r_min, radius_scan)[:, None]
+    h = np.sqrt(np.maximum(R * R - rad2[None, :], 0.0))
+    t1 = np.max(t[None, :] - h, axis=1)
+    t0 = np.min(t[None, :] + h, axis=1)
+    # Where t0 > t1 a sphere of radius R already encloses: collapse to the middle.
+    mid = 0.5 * (t0 + t1)
+    t0, t1 = np.where(t0 > t1, mid, t0), np.where(t0 > t1, mid, t1)
+    R = R[:, 0]
+    vol = math.pi * R * R * (t1 - t0) + 4.0 / 3.0 * math.pi * R**3
+    k = int(np.argmin(vol))
+    return float(vol[k]), origin + t0[k] * u, origin + t1[k] * u, float(R[k])
 
 
 def fit_capsule(points) -> tuple[np.ndarray, np.ndarray, float]:
@@ -273,7 +286,7 @@ def fit_capsule(points) -> tuple[np.ndarray, np.ndarray, float]:
     best = None
     for base in Vt:
         res = minimize(lambda a: _capsule_along(P, unit(a, base), 21)[0], np.zeros(2), method='Nelder-Mead',
-                       options={'xatol': 1e-4, 'fatol': 1e-10, 'maxiter': 200})
+                       options={'xatol': 1e-3, 'fatol': 1e-9, 'maxiter': 120})
         cand = _capsule_along(P, unit(res.x, base))
         if best is None or cand[0] < best[0]:
             best = cand
@@ -347,11 +360,14 @@ def fit_panda_capsules(desc: RobotDescription | None = None, *, round_to: float 
     out = []
     for link, P in panda_mesh_points(desc).items():
         p0, p1, _ = fit_capsule(P)
-        p0 = np.round(p0 / round_to) * round_to
-        p1 = np.round(p1 / round_to) * round_to
+        digits = max(0, -int(math.floor(math.log10(round_to))))
+        p0 = np.round(np.round(p0 / round_to) * round_to, digits) + 0.0  # + 0.0: no -0.0
+        p1 = np.round(np.round(p1 / round_to) * round_to, digits) + 0.0
         dist = capsule_distance(Capsule(link, p0, p1, 1.0), P) + 1.0
-        radius = math.ceil(dist.max() / round_to - 1e-9) * round_to
+        radius = round(math.ceil(dist.max() / round_to - 1e-9) * round_to, digits)
+        if radius < dist.max():
+            radius += round_to
         p0.setflags(write=False)
         p1.setflags(write=False)
-        out.append(Capsule(link, p0, p1, float(round(radius, 10))))
+        out.append(Capsule(link, p0, p1, float(radius)))
     return tuple(out)

@@ -1,0 +1,982 @@
+"""Safety control barrier functions, energy tank and QP of seed 2 (eqs. 21-45).
+
+Seed 2: J. M. Salt Ducaju et al., IROS 2023. The QP (45) varies the null-space
+stiffness and damping, z = [Δk_n, Δd_n] (eq. 26), as little as possible (eq. 27,
+W_z = diag(1, β), eq. 28) subject to
+  * one barrier row per link (34): the robot keeps its braking distance to the
+    operator's head (h_i ≥ 0, eq. 31) with ḣ_i + γ κ(h_i) ≥ 0 (eqs. 30, 32, 33);
+  * the energy tank (41)-(43): the stiffness variation is paid from a virtual
+    reservoir filled by the damping, which never drops below δ (eq. 38);
+  * positivity (44): k_n + Δk_n ≥ ε_k, d_n + Δd_n ≥ ε_d.
+Every equation, sign and choice is derived or justified in docs/SEED2.md.
+
+Sign conventions: M q̈ + C q̇ + g = τ + τ_ext (robot_impedance.dynamics, the seed's
+eq. 7); the QP's plant input is u = τ + τ_ext - g (eq. 21), so q̈ = M⁻¹ (u - C q̇)
+(eqs. 22, 23). World frame = robot base, metres, seconds, rad, Nm.
+
+Building blocks (pure functions on numpy arrays and frozen dataclasses):
+  barrier -> BarrierTerms (h_i, ρ_i, Δρ_i, J_i, J̇_i q̇ per link; eq. 31)
+  barrier_lie_derivatives, barrier_constraint (eqs. 32, 33), nullspace_barrier_rows (34)
+  EnergyTank (38)-(43), positivity_rows (44), SCBFQP (45, ProxSuite), SafetySupervisor.
+
+Pure module: numpy and proxsuite only (plus the project's capsules/nullspace/dynamics
+types); no ROS.
+"""
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field, fields
+from typing import Mapping, Sequence
+
+import numpy as np
+import proxsuite
+
+from .capsules import closest_points
+from .nullspace import NullSpaceTerms, alpha_bound, nullspace_input_matrix
+
+__all__ = [
+    'BarrierParams',
+    'BarrierTerms',
+    'TankParams',
+    'SupervisorParams',
+    'QPStatus',
+    'QPSolution',
+    'SupervisorResult',
+    'TankDepletedError',
+    'kappa',
+    'barrier',
+    'barrier_lie_derivatives',
+    'barrier_constraint',
+    'nullspace_barrier_rows',
+    'positivity_rows',
+    'EnergyTank',
+    'SCBFQP',
+    'SafetySupervisor',
+    'solve_qp2_exact',
+]
+
+_TINY_DIST = 1e-9  # [m] below this the head centre is on the segment: direction undefined
+
+
+def _check_positive(obj, names: Sequence[str], *, allow_zero: Sequence[str] = ()) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f'{type(obj).__name__}.{name} must be a finite number, got {v!r}')
+        if v < 0 or (v == 0 and name not in allow_zero):
+            bound = '>= 0' if name in allow_zero else '> 0'
+            raise ValueError(f'{type(obj).__name__}.{name} must be {bound}, got {v!r}')
+
+
+def _from_mapping(cls, d: Mapping):
+    names = {f.name for f in fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f'{cls.__name__}: unknown keys {sorted(unknown)}; known: {sorted(names)}')
+    return cls(**dict(d))
+
+
+# -------------------------------------------------------------------- params
+
+
+@dataclass(frozen=True)
+class BarrierParams:
+    """Parameters of the barrier h_i (eq. 31) and of its condition ḣ + γ κ(h) ≥ 0.
+
+    Attributes:
+        a_br: robot braking acceleration a_br [m/s²] (> 0).
+        r_o: protective radius of the obstacle (head) r_o [m].
+        link_margin: r_r,i = capsule radius_i + link_margin [m] (≥ 0), so
+            D_s,i = radius_i + link_margin + r_o.
+        gamma: γ of κ(h) = γ sign(h)|h|^ω [(m/s)^(1-ω)/s] (> 0).
+        omega: ω (> 0); 1 gives the linear class-K function γ h.
+        h_eps: regularisation ε [m/s] of the square root (docs/SEED2.md §h):
+            φ(x) = sign(x) (sqrt(2 a_br |x| + ε²) - ε), x = ‖Δρ‖ - D_s. ε = 0 is the seed's
+            exact term (a floor avoids 0/0 in its derivative).
+        sliding_term: include the derivative of the closest point's motion along the
+            segment in ḣ (exact derivative; the seed's eq. 33 omits it). The extra
+            term only tightens the constraint.
+    """
+
+    a_br: float = 1.0
+    r_o: float = 0.12
+    link_margin: float = 0.02
+    gamma: float = 5.0
+    omega: float = 1.0
+    h_eps: float = 1e-3
+    sliding_term: bool = True
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ('a_br', 'r_o', 'link_margin', 'gamma', 'omega', 'h_eps'),
+                        allow_zero=('r_o', 'link_margin', 'h_eps'))
+        if not isinstance(self.sliding_term, bool):
+            raise ValueError('BarrierParams.sliding_term must be a bool')
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> 'BarrierParams':
+        return _from_mapping(cls, d)
+
+
+@dataclass(frozen=True)
+class TankParams:
+    """Energy tank of eqs. (38)-(43).
+
+    Attributes:
+        T0: initial energy T(0) [J] (≥ delta).
+        delta: minimum energy δ [J] (> 0).
+        alpha: α of the Lyapunov cross term (eq. 18), used in P_D (eq. 39) [1/s]
+            (> 0; choose it below `nullspace.alpha_bound`, eq. 19).
+        T_max: optional upper bound of the tank [J] (the seed has none: inf). Bounding
+            the stored energy bounds how much stiffness increase it can ever fund.
+        margin: the QP keeps T ≥ delta + margin [J], so that solver tolerance can
+            never let T fall below δ.
+    """
+
+    T0: float = 1.0
+    delta: float = 0.05
+    alpha: float = 0.1  # below eq. (19)'s bound for the Panda at k_n = 10, d_n = 2 (docs/SEED2.md)
+    T_max: float = math.inf
+    margin: float = 1e-9
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ('T0', 'delta', 'alpha', 'margin'), allow_zero=('margin',))
+        if not (isinstance(self.T_max, (int, float)) and self.T_max >= self.T0 > self.delta + self.margin):
+            raise ValueError(f'TankParams needs T_max >= T0 > delta + margin, got {self.T_max}, {self.T0}, '
+                             f'{self.delta}, {self.margin}')
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> 'TankParams':
+        return _from_mapping(cls, d)
+
+
+@dataclass(frozen=True)
+class SupervisorParams:
+    """Everything `SafetySupervisor` needs besides the robot model and capsules.
+
+    Attributes:
+        barrier, tank: see BarrierParams, TankParams.
+        k_n: nominal null-space stiffness [Nm/rad] (eq. 15).
+        d_n: nominal null-space damping [Nm s/rad] (eq. 15).
+        dt: control period t_f - t_s [s] (eqs. 42, 43).
+        beta: β of W_z = diag(1, β) (eq. 28): β > 1 favours varying the stiffness.
+        eps_k, eps_d: positivity margins: k_n + Δk_n ≥ eps_k [Nm/rad],
+            d_n + Δd_n ≥ eps_d [Nm s/rad] (the strict inequalities of eq. 44).
+        k_max, d_max: upper bounds on the applied k_n + Δk_n [Nm/rad] and
+            d_n + Δd_n [Nm s/rad] (not in the seed: inf = the seed's QP). Implemented
+            as ProxSuite box constraints. A finite d_max keeps the discrete-time loop
+            stable (d dt / M_N < 2 for an explicit 1 kHz loop) and bounds the torque.
+        k_C: Coriolis bound of eq. (20) [kg m²/rad], only for the reported α bound
+            (`nullspace.estimate_kC`); 0 ignores the Coriolis term.
+        qp_eps_abs: ProxSuite absolute tolerance.
+        qp_max_iter: ProxSuite iteration cap.
+    """
+
+    barrier: BarrierParams = field(default_factory=BarrierParams)
+    tank: TankParams = field(default_factory=TankParams)
+    k_n: float = 10.0
+    d_n: float = 2.0
+    dt: float = 1e-3
+    beta: float = 1.0
+    eps_k: float = 1e-2
+    eps_d: float = 1e-2
+    k_max: float = math.inf
+    d_max: float = math.inf
+    k_C: float = 0.0
+    qp_eps_abs: float = 1e-9
+    qp_max_iter: int = 100
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ('k_n', 'd_n', 'dt', 'beta', 'eps_k', 'eps_d', 'k_C', 'qp_eps_abs'), allow_zero=('k_C',))
+        if self.eps_k >= self.k_n or self.eps_d >= self.d_n:
+            raise ValueError('SupervisorParams needs eps_k < k_n and eps_d < d_n (the nominal must be admissible)')
+        for name, lo in (('k_max', self.k_n), ('d_max', self.d_n)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v <= lo:
+                raise ValueError(f'SupervisorParams.{name} must exceed the nominal ({lo}), got {v!r}')
+        if not isinstance(self.qp_max_iter, int) or self.qp_max_iter < 1:
+            raise ValueError('SupervisorParams.qp_max_iter must be a positive int')
+        if not isinstance(self.barrier, BarrierParams) or not isinstance(self.tank, TankParams):
+            raise ValueError('SupervisorParams.barrier / .tank must be BarrierParams / TankParams')
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> 'SupervisorParams':
+        """From a nested mapping (e.g. YAML): {'barrier': {...}, 'tank': {...}, 'k_n': ...}."""
+        d = dict(d)
+        b = BarrierParams.from_dict(d.pop('barrier', {}))
+        t = TankParams.from_dict(d.pop('tank', {}))
+        return _from_mapping(cls, dict(d, barrier=b, tank=t))
+
+
+# -------------------------------------------------------------------- barrier
+
+
+def kappa(h, gamma: float, omega: float):
+    """Extended class-K function κ(h) = γ sign(h) |h|^ω (odd extension of γ h^ω for h < 0)."""
+    h = np.asarray(h, dtype=np.float64)
+    if omega == 1.0:
+        return gamma * h
+    return gamma * np.sign(h) * np.abs(h) ** omega
+
+
+@dataclass(frozen=True, eq=False)
+class BarrierTerms:
+    """Per-link barrier quantities at one state (seed 2, eq. 31), L links, n joints.
+
+    Attributes:
+        links: link names (L,).
+        h: h_i [m/s] (L,).
+        dist: ‖Δρ_i‖ [m], head centre to the closest segment point (L,).
+        D_s: safety distances D_s,i = r_r,i + r_o [m] (L,).
+        clearance: ‖Δρ_i‖ - capsule radius_i [m], head centre to the link surface (L,).
+        rho: closest segment points ρ_i, world [m] (L, 3).
+        drho: Δρ_i = ρ_i - ρ_o [m] (L, 3) (points from the head to the link).
+        s: segment parameter of ρ_i in [0, 1] (L,); interior: 0 < s < 1 (L,) bool.
+        J: position Jacobians of the link points at ρ_i (L, 3, n) [m/rad].
+        jdot_qdot: J̇_i q̇ [m/s²] (L, 3), the acceleration of those points at q̈ = 0.
+        v_rel: ρ̇_i - ρ̇_o = J_i q̇ - v_head [m/s] (L, 3).
+        axis: segment vectors U_i = B_i - A_i, world [m] (L, 3); axis_dot = ω_i × U_i.
+        ddot: d‖Δρ_i‖/dt = Δρ_iᵀ v_rel / ‖Δρ_i‖ [m/s] (L,).
+        phi, dphi: φ(‖Δρ_i‖ - D_s,i) [m/s] and its derivative dφ/dx [1/s] (L,).
+    """
+
+    links: tuple[str, ...]
+    h: np.ndarray
+    dist: np.ndarray
+    D_s: np.ndarray
+    clearance: np.ndarray
+    rho: np.ndarray
+    drho: np.ndarray
+    s: np.ndarray
+    interior: np.ndarray
+    J: np.ndarray
+    jdot_qdot: np.ndarray
+    v_rel: np.ndarray
+    axis: np.ndarray
+    axis_dot: np.ndarray
+    ddot: np.ndarray
+    phi: np.ndarray
+    dphi: np.ndarray
+
+    @property
+    def i_min(self) -> int:
+        """Index of the link with the smallest h."""
+        return int(np.argmin(self.h))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b for (L, 3) arrays (np.cross is ~50 µs per call in numpy 2)."""
+    return a[:, _ROT1] * b[:, _ROT2] - a[:, _ROT2] * b[:, _ROT1]
+
+
+_ROT1 = np.array((1, 2, 0))
+_ROT2 = np.array((2, 0, 1))
+
+
+def _cross_cols(r: np.ndarray, Ja: np.ndarray) -> np.ndarray:
+    """[r_l]x Ja_l for each link: r (L, 3), Ja (L, 3, n) -> (L, 3, n)."""
+    return r[:, _ROT1, None] * Ja[:, _ROT2] - r[:, _ROT2, None] * Ja[:, _ROT1]
+
+
+def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=None) -> BarrierTerms:
+    """Barrier functions h_i of all capsules (seed 2, eq. 31).
+
+        h_i = φ(‖Δρ_i‖ - D_s,i) + Δρ_iᵀ (J_i q̇ - v_head) / ‖Δρ_i‖,
+        φ(x) = sign(x) (sqrt(2 a_br |x| + ε²) - ε)          (ε = params.h_eps).
+
+    For x ≥ 0 and ε = 0 this is the seed's sqrt(2 a_br (‖Δρ‖ - D_s)) + relative speed;
+    φ ≤ sqrt(2 a_br x) for ε > 0 (conservative). Inside the safety distance (x < 0)
+    φ < 0: h is negative unless the link recedes faster than sqrt(2 a_br |x|), and it
+    is never NaN. The second term is d‖Δρ_i‖/dt: moving AWAY from the head increases h.
+
+    Args:
+        q, dq: joint state [rad, rad/s]; `dyn` must have been updated at exactly it.
+        dyn: robot_impedance.dynamics.Dynamics.
+        capsules: sequence of robots.Capsule (link frame segments, radius).
+        head_pos: ρ_o, world [m] (3,), finite (unknown heads are the caller's
+            `SafetySupervisor.step(head_pos=None)` case).
+        params: BarrierParams.
+        head_vel: ρ̇_o, world [m/s] (3,); None = 0 (the seed's static obstacle).
+
+    J_i is the Jacobian of the material point of link i that is at ρ_i now; J̇_i q̇
+    is that point's acceleration at q̈ = 0: a_o + α × r + ω × (ω × r), r = ρ_i - o_i,
+    from the link frame's classical acceleration (`Dynamics.frame_jdot_qdot`).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    dq = np.asarray(dq, dtype=np.float64)
+    if q.shape != dq.shape or (q != dyn.q).any() or (dq != dyn.dq).any():
+        raise ValueError('barrier: dyn must be updated at (q, dq) first (dyn.update(q, dq))')
+    p_o = np.asarray(head_pos, dtype=np.float64)
+    if p_o.shape != (3,) or not np.isfinite(p_o).all():
+        raise ValueError(f'head_pos must be 3 finite values [m], got {head_pos!r}')
+    v_o = np.zeros(3) if head_vel is None else np.asarray(head_vel, dtype=np.float64)
+    if v_o.shape != (3,) or not np.isfinite(v_o).all():
+        raise ValueError(f'head_vel must be 3 finite values [m/s], got {head_vel!r}')
+    L, n = len(capsules), dq.shape[0]
+    O = np.empty((L, 3))
+    Rm = np.empty((L, 3, 3))
+    J6 = np.empty((L, 6, n))
+    a6 = np.empty((L, 6))
+    for i, c in enumerate(capsules):
+        O[i], Rm[i] = dyn.frame_pose(c.link)
+        J6[i] = dyn.frame_jacobian(c.link, 'pose')
+        a6[i] = dyn.frame_jdot_qdot(c.link, 'pose')
+    P01 = np.array([(c.p0, c.p1) for c in capsules])  # (L, 2, 3), link frames
+    radius = np.array([c.radius for c in capsules])
+    AB = O[:, None, :] + P01 @ Rm.transpose(0, 2, 1)  # world end points (L, 2, 3)
+    A, B = AB[:, 0], AB[:, 1]
+    rho, dist, s = closest_points(A, B, p_o)
+    U = B - A
+    interior = (s > 0.0) & (s < 1.0) & ((U * U).sum(axis=1) > 0.0)
+    drho = rho - p_o
+    nrm = drho / np.maximum(dist, _TINY_DIST)[:, None]
+    r = rho - O
+    Jl, Ja = J6[:, :3], J6[:, 3:]
+    J = Jl - _cross_cols(r, Ja)
+    omega = Ja @ dq
+    v_rel = J @ dq - v_o
+    alpha = a6[:, 3:]
+    jdq = a6[:, :3] + _cross(alpha, r) + _cross(omega, _cross(omega, r))
+    D_s = radius + params.link_margin + params.r_o
+    x = dist - D_s
+    root = np.sqrt(np.maximum(2.0 * params.a_br * np.abs(x) + params.h_eps**2, 1e-24))
+    phi = np.sign(x) * (root - params.h_eps)
+    dphi = params.a_br / root
+    ddot = (nrm * v_rel).sum(axis=1)
+    h = phi + ddot
+    return BarrierTerms(
+        links=tuple(c.link for c in capsules), h=h, dist=dist, D_s=D_s, clearance=dist - radius, rho=rho,
+        drho=drho, s=s, interior=interior, J=J, jdot_qdot=jdq, v_rel=v_rel, axis=U,
+        axis_dot=_cross(omega, U), ddot=ddot, phi=phi, dphi=dphi)
+
+
+def barrier_lie_derivatives(terms: BarrierTerms, Minv, coriolis, params: BarrierParams):
+    """ḣ_i = Lf_i + Lg_i u along q̈ = M⁻¹ (u - C q̇) (eqs. 22, 23), head acceleration 0.
+
+    Args:
+        terms: BarrierTerms of this state.
+        Minv: M⁻¹ (n, n); coriolis: C(q, q̇) q̇ [Nm] (n,) (`Dynamics.coriolis`).
+
+    Returns (Lf (L,) [m/s²], Lg (L, n) [m/s² per Nm]) with, per link (n̂ = Δρ/‖Δρ‖,
+    v = v_rel, d = ‖Δρ‖, U the segment vector, U̇ = ω × U):
+
+        Lf = φ'(x) n̂ᵀv + (‖v‖² - (n̂ᵀv)² - S) / d + n̂ᵀ (J̇ q̇ - J M⁻¹ C q̇)
+        Lg = n̂ᵀ J M⁻¹
+        S  = (Uᵀ v + d n̂ᵀ U̇)² / ‖U‖²  if ρ is interior to the segment and
+             params.sliding_term, else 0.
+
+    S is the closest point sliding along the segment (ṡ ≠ 0); it is absent from the
+    seed's eq. (33), which differentiates with the material point frozen.
+    """
+    d = np.maximum(terms.dist, _TINY_DIST)
+    nrm = terms.drho / d[:, None]
+    JM = terms.J @ np.asarray(Minv, dtype=np.float64)  # (L, 3, n)
+    Lg = np.einsum('li,lij->lj', nrm, JM)
+    v = terms.v_rel
+    vv = np.einsum('ij,ij->i', v, v)
+    curv = vv - terms.ddot**2
+    if params.sliding_term:
+        U = terms.axis
+        uu = np.einsum('ij,ij->i', U, U)
+        t = np.einsum('ij,ij->i', U, v) + d * np.einsum('ij,ij->i', nrm, terms.axis_dot)
+        S = np.where(terms.interior, t * t / np.where(uu > 0, uu, 1.0), 0.0)
+        curv = curv - S
+    acc = terms.jdot_qdot - JM @ np.asarray(coriolis, dtype=np.float64)
+    Lf = terms.dphi * terms.ddot + curv / d + np.einsum('ij,ij->i', nrm, acc)
+    return Lf, Lg
+
+
+def barrier_constraint(terms: BarrierTerms, Minv, coriolis, params: BarrierParams):
+    """A_BF u ≤ b_BF (eqs. 29, 32, 33): ḣ_i + γ κ(h_i) ≥ 0 multiplied by ‖Δρ_i‖ > 0.
+
+        A_BF,i = -Δρ_iᵀ J_i M⁻¹                                   (32)
+        b_BF,i = a_br Δρᵀv / sqrt(2 a_br (‖Δρ‖ - D_s)) + ‖v‖² - (Δρᵀv)²/‖Δρ‖²
+                 + ‖Δρ‖ γ κ(h_i) + Δρᵀ (J̇ q̇ - J M⁻¹ C q̇)  [- ‖Δρ‖ S]   (33)
+
+    (with the regularised φ' in place of a_br / sqrt(...)). Returns (A_BF (L, n),
+    b_BF (L,)) in [m²/s² per Nm], [m²/s²].
+    """
+    Lf, Lg = barrier_lie_derivatives(terms, Minv, coriolis, params)
+    d = np.maximum(terms.dist, _TINY_DIST)
+    return -d[:, None] * Lg, d * (Lf + kappa(terms.h, params.gamma, params.omega))
+
+
+def nullspace_barrier_rows(A_BF, b_BF, B, u_nominal):
+    """Barrier rows in z = [Δk_n, Δd_n] (eq. 34): A'_BF z ≤ b'_BF.
+
+    With u = k^d + B z, B = Nᵀ [Z Δq, -v_N] (eq. 25, `nullspace.nullspace_input_matrix`):
+    A'_BF = A_BF B, b'_BF = b_BF - A_BF k^d. `u_nominal` = k^d is the nominal input in
+    the sense of eq. (21): τ^d + τ_ext - g(q) [Nm] (τ_ext an estimate, or 0).
+    """
+    A_BF = np.asarray(A_BF, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    k_d = np.asarray(u_nominal, dtype=np.float64)
+    return A_BF @ B, np.asarray(b_BF, dtype=np.float64) - A_BF @ k_d
+
+
+def positivity_rows(k_n: float, d_n: float, eps_k: float, eps_d: float):
+    """Eq. (44) with margins: -Δk_n ≤ k_n - ε_k, -Δd_n ≤ d_n - ε_d. Returns (A (2, 2), b (2,))."""
+    return -np.eye(2), np.array((k_n - eps_k, d_n - eps_d))
+
+
+# ----------------------------------------------------------------------- tank
+
+
+class TankDepletedError(RuntimeError):
+    """An update would take the tank below δ; the update was not applied."""
+
+
+class EnergyTank:
+    """Virtual energy storage of seed 2, eqs. (38)-(43), discretised per control period.
+
+    Over one period [t_s, t_f], dt = t_f - t_s, with the state of t_s:
+        ∫ P_D ≈ dt (d_n + Δd_n)/2 ‖w‖²,  w = v_N - α Z Δq            (39)
+        ∫ P_K ≈ (Δk_n(t_f) - Δk_n(t_s))/2 ‖Δq‖²                       (40)
+    (k̇_n ≈ (Δk_n(t_f) - Δk_n(t_s))/dt, so dt cancels: no division), and
+        T(t_f) = T(t_s) + ∫ P_D - ∫ P_K ≥ δ                            (38)
+    is linear in z = [Δk_n(t_f), Δd_n(t_f)]:  A_T z ≤ b_T with           (41)
+        A_T = [ ½ ‖Δq‖²,  -dt/2 ‖w‖² ]                                   (42)
+        b_T = d_n dt/2 ‖w‖² + Δk_n(t_s)/2 ‖Δq‖² + T(t_s) - δ            (43)
+    (b_T additionally minus params.margin). `update` applies exactly the same
+    discrete formula, so a z satisfying the row keeps T ≥ δ, and it refuses
+    (TankDepletedError, state unchanged) any z that would not.
+    """
+
+    def __init__(self, params: TankParams) -> None:
+        self.params = params
+        self._T = float(params.T0)
+        self._dk_prev = 0.0
+
+    @property
+    def energy(self) -> float:
+        """Stored energy T [J]."""
+        return self._T
+
+    @property
+    def dk_prev(self) -> float:
+        """Δk_n(t_s), the stiffness variation applied in the last period [Nm/rad]."""
+        return self._dk_prev
+
+    def reset(self, energy: float | None = None, dk_prev: float | None = None) -> None:
+        T = self.params.T0 if energy is None else float(energy)
+        if not (math.isfinite(T) and self.params.delta <= T <= self.params.T_max):
+            raise ValueError(f'tank energy must be in [delta, T_max], got {T}')
+        self._T = T
+        if dk_prev is not None:
+            self._dk_prev = float(dk_prev)
+
+    def row(self, dq_err_sq: float, w_sq: float, d_n: float, dt: float) -> tuple[np.ndarray, float]:
+        """(A_T (2,), b_T) of eqs. (42), (43); dq_err_sq = ‖Δq‖² [rad²], w_sq = ‖w‖² [rad²/s²]."""
+        A = np.array((0.5 * dq_err_sq, -0.5 * dt * w_sq))
+        b = 0.5 * d_n * dt * w_sq + 0.5 * self._dk_prev * dq_err_sq + self._T - self.params.delta - self.params.margin
+        return A, b
+
+    def predict(self, z, dq_err_sq: float, w_sq: float, d_n: float, dt: float) -> float:
+        """T(t_f) [J] if z = [Δk_n, Δd_n] is applied over the period (before the T_max cap)."""
+        dk, dd = float(z[0]), float(z[1])
+        return self._T + 0.5 * dt * (d_n + dd) * w_sq - 0.5 * (dk - self._dk_prev) * dq_err_sq
+
+    def update(self, z, dq_err_sq: float, w_sq: float, d_n: float, dt: float) -> float:
+        """Apply z over one period; returns the new energy [J] (capped at T_max).
+
+        Raises TankDepletedError (nothing changed) if T would drop below δ, and
+        ValueError for non-finite input.
+        """
+        T = self.predict(z, dq_err_sq, w_sq, d_n, dt)
+        if not math.isfinite(T):
+            raise ValueError(f'tank update with non-finite values: z={z}, |dq|²={dq_err_sq}, |w|²={w_sq}')
+        if T < self.params.delta:
+            raise TankDepletedError(f'tank would drop to {T:.6g} J < delta {self.params.delta:g} J')
+        self._T = min(T, self.params.T_max)
+        self._dk_prev = float(z[0])
+        return self._T
+
+
+# ------------------------------------------------------------------------- QP
+
+
+class QPStatus(str, enum.Enum):
+    SOLVED = 'solved'
+    INFEASIBLE = 'infeasible'
+    MAX_ITER = 'max_iter'
+    FAILED = 'failed'
+    HEAD_UNKNOWN = 'head_unknown'
+    SHUTDOWN = 'shutdown'
+
+
+@dataclass(frozen=True, eq=False)
+class QPSolution:
+    """One solve of the QP (45).
+
+    Attributes:
+        z: [Δk_n, Δd_n] (2,), or None unless status is SOLVED.
+        status: QPStatus (SOLVED, INFEASIBLE, MAX_ITER, FAILED).
+        reason: human-readable detail ('' when solved by ProxSuite).
+        active: (m + 2,) bool: the m rows, then the two upper bounds z ≤ z_upper,
+            active at z (slack ≤ active_tol after row normalisation).
+        max_violation: max_i (C_i z - u_i)/‖C_i‖ over the ORIGINAL rows (≤ 0 accepted).
+        iterations: ProxSuite iterations.
+        solve_time_us: ProxSuite's own solve time [µs].
+        wall_time_us: update + solve + checks, wall clock [µs].
+        solver: 'proxsuite', or 'exact' when the exact 2-D solver decided (ProxSuite
+            reported infeasible / max-iter, or its result failed the KKT check).
+    """
+
+    z: np.ndarray | None
+    status: QPStatus
+    reason: str
+    active: np.ndarray
+    max_violation: float
+    iterations: int
+    solve_time_us: float
+    wall_time_us: float
+    solver: str = 'proxsuite'
+
+
+_PROX_STATUS = {
+    proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED: QPStatus.SOLVED,
+    proxsuite.proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: QPStatus.INFEASIBLE,
+    proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: QPStatus.INFEASIBLE,
+    proxsuite.proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
+    proxsuite.proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: QPStatus.FAILED,
+    proxsuite.proxqp.QPSolverOutput.PROXQP_NOT_RUN: QPStatus.FAILED,
+}
+
+_PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def solve_qp2_exact(H, C, u, *, tol: float = 1e-12):
+    """Exact minimiser of ½ zᵀ H z s.t. C z ≤ u over z ∈ R² (H diagonal > 0), or None.
+
+    The optimum of a strictly convex QP in R² is the minimiser of the objective on
+    the affine set of at most two linearly independent active rows; so it is one of
+    z = 0, the H-projections of 0 on each line C_i z = u_i, and the intersections of
+    every pair of non-parallel lines. The feasible candidate (C z ≤ u + tol) with the
+    smallest objective is the optimum; none feasible means the QP is infeasible (an
+    exact certificate, up to tol). Vectorised; m rows give 1 + m + m(m-1)/2 candidates.
+    """
+    C = np.asarray(C, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    m = C.shape[0]
+    hinv = 1.0 / np.diag(H)
+    pairs = _PAIRS.get(m)
+    if pairs is None:
+        pairs = _PAIRS[m] = np.triu_indices(m, 1)
+    I, K = pairs
+    den = (C * C) @ hinv
+    ok1 = den > 1e-300
+    Z1 = (C * hinv) * np.where(ok1, u / np.where(ok1, den, 1.0), 0.0)[:, None]
+    a, b = C[I], C[K]
+    det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    ok2 = np.abs(det) > 1e-12
+    dets = np.where(ok2, det, 1.0)
+    Z2 = np.column_stack(((u[I] * b[:, 1] - u[K] * a[:, 1]) / dets, (a[:, 0] * u[K] - b[:, 0] * u[I]) / dets))
+    Zc = np.vstack((np.zeros((1, 2)), Z1[ok1], Z2[ok2]))
+    feas = np.all(Zc @ C.T <= u + tol, axis=1)
+    if not np.any(feas):
+        return None
+    Zf = Zc[feas]
+    f = 0.5 * (Zf * Zf) @ np.diag(H)
+    return Zf[int(np.argmin(f))].copy()
+
+
+class SCBFQP:
+    """The QP (45): min ½ zᵀ W_zᵀ W_z z  s.t.  C z ≤ u, z ≤ z_upper, z ∈ R², with ProxSuite.
+
+    Built once (``proxqp.dense.QP(2, 0, m, box_constraints=True)``, H = diag(1, β²),
+    g = 0, l = -inf, the box z ≤ z_upper) and then, each tick,
+    ``update(C=..., u=...)`` (by name; H, g, l and the box never change) and
+    ``solve()``.
+
+    Each row is divided by its norm before the solve (the barrier rows span many
+    orders of magnitude), and tightened by `feas_margin` so that a solution within
+    ProxSuite's tolerance satisfies the original rows exactly. A row with
+    ‖C_i‖ ≤ `zero_row_tol` · row_scale_i cannot be influenced by z: it is satisfied
+    iff u_i ≥ 0, else the problem is infeasible by construction (reported without
+    calling the solver); otherwise it is dropped (replaced by 0 ≤ 1).
+
+    Acceptance (docs/SEED2.md §QP): a ProxSuite SOLVED result must (1) satisfy every
+    original row (residual check), and (2) pass a KKT check with ProxSuite's
+    multipliers (stationarity, dual feasibility, complementarity); ProxSuite is run
+    with its duality-gap check on. A ProxSuite INFEASIBLE / MAX_ITER report, or a
+    failed KKT check, is decided by `solve_qp2_exact` instead (exact for n = 2): so an
+    infeasible status is always certified, and a spurious one (ProxSuite flags some
+    feasible but narrow problems at its default eps_primal_inf) never latches the
+    shutdown.
+
+    Initial guess: cold (NO_INITIAL_GUESS) by default. Measured with ProxSuite 0.8
+    (docs/SEED2.md): WARM_START_WITH_PREVIOUS_RESULT returns the previous, stale
+    solution after 0 iterations when only u changes between updates, and an explicit
+    WARM_START from the previous x, z saves no iterations on this 2-variable problem
+    while failing more often; `warm_start=True` selects the explicit WARM_START.
+    """
+
+    def __init__(self, n_in: int, beta: float, *, z_upper=None, eps_abs: float = 1e-9, max_iter: int = 100,
+                 feas_margin: float = 1e-8, active_tol: float = 1e-6, zero_row_tol: float = 1e-9,
+                 kkt_tol: float = 1e-6, warm_start: bool = False, row_names: Sequence[str] | None = None) -> None:
+        if n_in < 1:
+            raise ValueError('SCBFQP needs at least one inequality row')
+        self.n_in = int(n_in)
+        self.row_names = tuple(row_names) if row_names is not None else tuple(f'row{i}' for i in range(n_in))
+        if len(self.row_names) != self.n_in:
+            raise ValueError('row_names must have n_in entries')
+        self.feas_margin = float(feas_margin)
+        self.active_tol = float(active_tol)
+        self.zero_row_tol = float(zero_row_tol)
+        self.kkt_tol = float(kkt_tol)
+        self.warm_start = bool(warm_start)
+        self.H = np.diag((1.0, float(beta) ** 2))  # W_zᵀ W_z, W_z = diag(1, β) (eq. 28)
+        self.z_upper = np.full(2, np.inf) if z_upper is None else np.asarray(z_upper, dtype=np.float64).copy()
+        if self.z_upper.shape != (2,) or np.any(np.isnan(self.z_upper)):
+            raise ValueError(f'z_upper must be 2 numbers (inf = none), got {z_upper!r}')
+        self._qp = proxsuite.proxqp.dense.QP(2, 0, self.n_in, True)  # box constraints: z ≤ z_upper
+        st = self._qp.settings
+        st.eps_abs = float(eps_abs)
+        st.eps_rel = 0.0
+        st.check_duality_gap = True
+        st.eps_duality_gap_abs = float(eps_abs)
+        st.eps_duality_gap_rel = 0.0
+        st.eps_primal_inf = 1e-7
+        st.max_iter = int(max_iter)
+        st.max_iter_in = int(max_iter)  # bounds the worst-case time; the exact solver decides then
+        st.compute_timings = True
+        st.verbose = False
+        IG = proxsuite.proxqp.InitialGuess
+        st.initial_guess = IG.WARM_START if self.warm_start else IG.NO_INITIAL_GUESS
+        self._l = np.full(self.n_in, -np.inf)
+        self._qp.init(H=self.H, g=np.zeros(2), A=None, b=None, C=np.zeros((self.n_in, 2)), l=self._l,
+                      u=np.ones(self.n_in), l_box=np.full(2, -np.inf), u_box=self.z_upper - feas_margin)
+        self._x_prev = np.zeros(2)
+        self._y_prev = np.zeros(self.n_in)
+        # The box as rows, for the checks and the exact solver.
+        self._box_C = np.eye(2)[np.isfinite(self.z_upper)]
+        self._box_u = self.z_upper[np.isfinite(self.z_upper)]
+
+    def solve(self, C, u, *, row_scale=None) -> QPSolution:
+        """Solve min ½ zᵀ H z s.t. C z ≤ u (and z ≤ z_upper) for C (n_in, 2), u (n_in,).
+
+        row_scale (n_in,): a row counts as "no influence of z" when
+        ‖C_i‖ ≤ zero_row_tol · row_scale_i (default 1: an absolute test). Pass e.g.
+        ‖A_BF,i‖ ‖B‖ for the barrier rows, so that round-off of a structurally zero
+        product A_BF B is recognised as zero.
+        """
+        t0 = time.perf_counter_ns()
+        C = np.asarray(C, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        if C.shape != (self.n_in, 2) or u.shape != (self.n_in,):
+            raise ValueError(f'C must be ({self.n_in}, 2) and u ({self.n_in},), got {C.shape}, {u.shape}')
+        scale_ref = np.ones(self.n_in) if row_scale is None else np.asarray(row_scale, dtype=np.float64)
+        none = np.zeros(self.n_in + 2, dtype=bool)
+
+        def out(status, reason, z=None, active=none, viol=math.nan, it=0, st=math.nan, solver='proxsuite'):
+            if z is not None:
+                z.setflags(write=False)
+                active.setflags(write=False)
+            return QPSolution(z, status, reason, active, viol, it, st, (time.perf_counter_ns() - t0) / 1e3, solver)
+
+        # A sum is non-finite iff an entry is (or it overflowed: also refused).
+        if not math.isfinite(float(C.sum()) + float(u.sum()) + float(scale_ref.sum())):
+            bad = [self.row_names[i] for i in np.flatnonzero(~(np.isfinite(C).all(axis=1) & np.isfinite(u)))]
+            return out(QPStatus.FAILED, f'non-finite constraint rows or scales: {bad}')
+        norms = np.sqrt((C * C).sum(axis=1))
+        zero = norms <= self.zero_row_tol * scale_ref
+        if zero.any():
+            if (zero & (u < 0.0)).any():
+                bad = [self.row_names[i] for i in np.flatnonzero(zero & (u < 0.0))]
+                return out(QPStatus.INFEASIBLE, f'rows {bad} need u >= 0 but z has no influence on them (C_i = 0)',
+                           solver='exact')
+            scale = np.where(zero, 1.0, norms)
+            Cn = np.where(zero[:, None], 0.0, C / scale[:, None])
+            un = np.where(zero, 1.0, u / scale)
+        else:
+            Cn = C / norms[:, None]
+            un = u / norms
+        ut = un - self.feas_margin  # tightened rows handed to the solver
+        self._qp.update(C=Cn, u=ut)
+        if self.warm_start:
+            self._qp.solve(self._x_prev, None, self._y_prev)
+        else:
+            self._qp.solve()
+        res = self._qp.results
+        info = res.info
+        status = _PROX_STATUS.get(info.status, QPStatus.FAILED)
+        it, st = int(info.iter), float(info.solve_time)
+        z = np.array(res.x, dtype=np.float64)
+        reason, solver = '', 'proxsuite'
+        if status is QPStatus.SOLVED and math.isfinite(float(z.sum())):
+            if not self._kkt_ok(Cn, ut, z, res.z):
+                status, reason = QPStatus.MAX_ITER, 'ProxSuite result failed the KKT check'
+        elif status is QPStatus.SOLVED:
+            status, reason = QPStatus.FAILED, 'ProxSuite returned a non-finite z'
+        else:
+            reason = f'ProxSuite: {info.status.name}'
+        if status is not QPStatus.SOLVED and status is not QPStatus.FAILED:
+            # Decide exactly (n = 2): certify infeasibility, or recover a solution.
+            Ce = np.vstack((Cn, self._box_C))
+            ue = np.concatenate((ut, self._box_u - self.feas_margin))
+            ze = solve_qp2_exact(self.H, Ce, ue)
+            if ze is None:
+                return out(QPStatus.INFEASIBLE, f'{reason}; exact 2-D check: infeasible', it=it, st=st, solver='exact')
+            z, reason, solver = ze, f'{reason}; solved exactly', 'exact'
+        elif status is QPStatus.FAILED:
+            return out(status, reason, it=it, st=st)
+        slack = np.concatenate((un - Cn @ z, self.z_upper - z))
+        viol = -float(slack.min())
+        if viol > 0.0:
+            names = self.row_names + ('z0<=upper', 'z1<=upper')
+            return out(QPStatus.FAILED, f'residual check: row {names[int(np.argmax(-slack))]} violated by '
+                       f'{viol:.3e} (normalised)', viol=viol, it=it, st=st, solver=solver)
+        active = slack <= self.active_tol + self.feas_margin
+        if solver == 'proxsuite':
+            self._x_prev, self._y_prev = z.copy(), np.asarray(res.z[: self.n_in], dtype=np.float64).copy()
+        return out(QPStatus.SOLVED, reason, z=z, active=active, viol=viol, it=it, st=st, solver=solver)
+
+    def _kkt_ok(self, Cn, ut, z, y) -> bool:
+        """KKT of ½zᵀHz s.t. Cn z ≤ ut, z ≤ z_upper with ProxSuite's multipliers y (m + 2):
+        stationarity H z + Cnᵀ y_in + y_box = 0, y ≥ 0, complementarity y_i · slack_i = 0."""
+        y = np.asarray(y, dtype=np.float64)[: self.n_in + 2]
+        Hz = self.H.diagonal() * z
+        tol = self.kkt_tol * (1.0 + float(np.abs(Hz).max()))
+        grad = Hz + y[: self.n_in] @ Cn + y[self.n_in:]
+        slack = np.empty(self.n_in + 2)
+        slack[: self.n_in] = ut - Cn @ z
+        slack[self.n_in:] = np.minimum(self.z_upper - self.feas_margin - z, 1e6)  # inf bounds: y must be 0
+        return bool(np.abs(grad).max() <= tol and y.min() >= -tol and np.abs(y * np.minimum(slack, 1e6)).max() <= tol)
+
+
+# ----------------------------------------------------------------- supervisor
+
+
+@dataclass(frozen=True, eq=False)
+class SupervisorResult:
+    """Output of one `SafetySupervisor.step`.
+
+    Attributes:
+        z: applied [Δk_n, Δd_n] (2,) [Nm/rad, Nm s/rad].
+        delta_tau: Δτ_ns = Nᵀ (Δk_n Z Δq - Δd_n v_N) [Nm] (n,) (eq. 25), to ADD to the
+            nominal torque.
+        k_n, d_n: applied null-space stiffness k_n + Δk_n and damping d_n + Δd_n.
+        status: QPStatus of this tick (SHUTDOWN while latched).
+        shutdown: True while the safety shutdown is latched (until `reset`).
+        reason: why it is latched / failed ('' when solved).
+        active: (L + 5,) bool, active rows, in row_names order (all False when not solved).
+        row_names: ('bf:<link>', ..., 'tank', 'k_n>=eps', 'd_n>=eps', 'k_n<=k_max',
+            'd_n<=d_max').
+        h: (L,) barrier values [m/s], or None when the head is unknown.
+        h_min, h_min_link: smallest h and its link (-inf, None when unknown).
+        distance_min: smallest head-centre-to-link-surface distance [m] (nan when unknown).
+        tank_energy: T after this tick [J].
+        alpha_bound: right side of eq. (19) at the applied gains [1/s].
+        solve_time_us: ProxSuite's solve time [µs] (nan when not solved).
+        qp_time_us: QP update + solve + checks [µs]; step_time_us: the whole step [µs].
+        iterations: ProxSuite iterations.
+    """
+
+    z: np.ndarray
+    delta_tau: np.ndarray
+    k_n: float
+    d_n: float
+    status: QPStatus
+    shutdown: bool
+    reason: str
+    active: np.ndarray
+    row_names: tuple[str, ...]
+    h: np.ndarray | None
+    h_min: float
+    h_min_link: str | None
+    distance_min: float
+    tank_energy: float
+    alpha_bound: float
+    solve_time_us: float
+    qp_time_us: float
+    step_time_us: float
+    iterations: int
+
+
+class SafetySupervisor:
+    """Null-space compliance variation with SCBFs (seed 2, §IV), one `step` per tick.
+
+    Each tick: barrier rows (34) for all capsules, tank row (42)-(43), positivity
+    rows (44), QP (45); the solution is accepted only if ProxSuite reports it solved,
+    it satisfies every original row, and the tank stays ≥ δ. The tank is then
+    updated with the applied z.
+
+    Safety shutdown (seed 2 §VI: "a hypothetical infeasibility of the QP problem
+    would indicate the conditions for which a safety shutdown of the null-space motion
+    was required"): on an infeasible / failed / max-iter QP, a non-finite input, or an
+    unknown head, the supervisor LATCHES the shutdown action until `reset()`:
+        Δk_n = -k_n + ε_k   (null-space stiffness ~ 0: no spring drives the null-space
+                             motion any more),
+        Δd_n = 0            (damping at its nominal value: the designed, discretely
+                             stable value, rather than a possibly large QP value).
+    It only lowers stiffness and keeps the nominal damping, so the tank only gains
+    energy (P_K ≤ 0, P_D ≥ 0): the shutdown itself is passive.
+
+    Unknown head (`head_pos=None`, or non-finite / wrong shape): the worst case is
+    that the head could be anywhere, including on a link: every h_i must be taken
+    as -∞, no z can satisfy the barrier rows, which is exactly an infeasible QP; so
+    the shutdown is latched (status HEAD_UNKNOWN). The head is never assumed far away.
+    Staleness, frame and jump checks of the head measurement are the caller's.
+
+    Links rigidly attached to the task frame (for a 6-D pose task: panda_link7 and
+    panda_hand) cannot be moved by dynamically consistent null-space torques
+    (J M⁻¹ Nᵀ = 0), so their rows A'_BF,i are identically zero: whenever such a link
+    violates its barrier the QP is infeasible by construction and the shutdown
+    latches. That is the seed's rule applied literally (and the default); list those
+    links in `monitor_only` to report their h without constraining them, leaving
+    them to a Cartesian-level barrier (the seed's ref. [5]).
+
+    `reset()` clears the latch; the tank keeps its energy and Δk_n(t_s), so raising
+    the stiffness back from ε_k is paid from the tank (the QP may restore it
+    gradually).
+    """
+
+    def __init__(self, dyn, capsules, params: SupervisorParams, *, monitor_only: Sequence[str] = ()) -> None:
+        self.dyn = dyn
+        self.capsules = tuple(capsules)
+        if not self.capsules:
+            raise ValueError('SafetySupervisor needs at least one capsule')
+        for c in self.capsules:
+            dyn.frame_id(c.link)  # KeyError naming an unknown link, now rather than mid-run
+        links = [c.link for c in self.capsules]
+        unknown = set(monitor_only) - set(links)
+        if unknown:
+            raise ValueError(f'monitor_only names links without a capsule: {sorted(unknown)}')
+        # Rows of monitored-only links are kept (same QP size) but always satisfied.
+        self._constrained = np.array([ln not in set(monitor_only) for ln in links])
+        self.params = params
+        rows = tuple(f'bf:{c.link}' for c in self.capsules) + ('tank', 'k_n>=eps', 'd_n>=eps')
+        self.qp = SCBFQP(len(rows), params.beta, z_upper=(params.k_max - params.k_n, params.d_max - params.d_n),
+                         eps_abs=params.qp_eps_abs, max_iter=params.qp_max_iter, row_names=rows)
+        self.row_names = rows + ('k_n<=k_max', 'd_n<=d_max')
+        self.tank = EnergyTank(params.tank)
+        self._A_kd, self._b_kd = positivity_rows(params.k_n, params.d_n, params.eps_k, params.eps_d)
+        self._shutdown = False
+        self._reason = ''
+        self._z_prev = np.zeros(2)
+
+    @property
+    def shutdown(self) -> bool:
+        return self._shutdown
+
+    @property
+    def reason(self) -> str:
+        return self._reason
+
+    @property
+    def last_z(self) -> np.ndarray:
+        """The z applied at the last step (copy)."""
+        return self._z_prev.copy()
+
+    def reset(self) -> None:
+        """Clear the latched shutdown (operator action). Tank state is kept."""
+        self._shutdown = False
+        self._reason = ''
+
+    def shutdown_z(self) -> np.ndarray:
+        p = self.params
+        return np.array((-p.k_n + p.eps_k, 0.0))
+
+    def step(self, ns: NullSpaceTerms, dq_err, u_nominal, head_pos, *, head_vel=None) -> SupervisorResult:
+        """One tick. `self.dyn` must already be updated at the measured (q, q̇).
+
+        Args:
+            ns: NullSpaceTerms of this tick (`nullspace.null_projector_terms`).
+            dq_err: Δq = q_D - q [rad] (n,).
+            u_nominal: k^d = τ^d + τ_ext - g(q) [Nm] (n,), the nominal input of eq. (21)
+                (τ^d the nominal command incl. gravity compensation, τ_ext an estimate
+                of the external torque or 0).
+            head_pos: operator head ρ_o, world [m] (3,), or None if unknown/stale.
+            head_vel: head velocity, world [m/s] (3,), or None (= 0, as in the seed).
+        """
+        t0 = time.perf_counter_ns()
+        p = self.params
+        dyn = self.dyn
+        n = dyn.nq
+        dq_err = np.asarray(dq_err, dtype=np.float64)
+        u_nominal = np.asarray(u_nominal, dtype=np.float64)
+        nanres = dict(h=None, h_min=-math.inf, h_min_link=None, distance_min=math.nan)
+        status, reason, sol = None, '', None
+
+        inputs_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and np.isfinite(dq_err).all()
+                     and np.isfinite(u_nominal).all() and np.isfinite(ns.N).all() and np.isfinite(ns.v_N).all())
+        if inputs_ok:
+            with np.errstate(all='ignore'):  # overflow is caught just below
+                B = nullspace_input_matrix(ns, dq_err)
+                zdq = ns.Z @ dq_err
+                w = ns.v_N - p.tank.alpha * zdq
+                w_sq, dq_sq = float(w @ w), float(dq_err @ dq_err)
+            inputs_ok = math.isfinite(w_sq + dq_sq) and bool(np.isfinite(B).all())
+        if not inputs_ok:
+            B = np.zeros((n, 2))
+            zdq = np.zeros(ns.Z.shape[0])
+            w_sq = dq_sq = 0.0  # shutdown z only lowers stiffness: the tank cannot lose energy
+
+        head = None
+        if head_pos is not None:
+            hp = np.asarray(head_pos, dtype=np.float64)
+            if hp.shape == (3,) and np.isfinite(hp).all():
+                head = hp
+        hv = head_vel
+        if hv is not None:
+            hv = np.asarray(hv, dtype=np.float64)
+            if hv.shape != (3,) or not np.isfinite(hv).all():
+                head = None  # a broken velocity makes the head estimate unusable
+
+        terms = None
+        if head is not None:
+            terms = barrier(dyn.q, dyn.dq, dyn, self.capsules, head, p.barrier, head_vel=hv)
+            i = terms.i_min
+            nanres = dict(h=terms.h, h_min=float(terms.h[i]), h_min_link=terms.links[i],
+                          distance_min=float(np.min(terms.clearance)))
+
+        if self._shutdown:
+            status, reason = QPStatus.SHUTDOWN, self._reason
+        elif not inputs_ok:
+            status, reason = QPStatus.FAILED, 'non-finite or mis-shaped dq_err / u_nominal / null-space terms'
+        elif head is None:
+            status, reason = QPStatus.HEAD_UNKNOWN, 'head position unknown: worst case (head anywhere) is infeasible'
+        else:
+            A_BF, b_BF = barrier_constraint(terms, dyn.mass_inverse(), dyn.coriolis(), p.barrier)
+            A1, b1 = nullspace_barrier_rows(A_BF, b_BF, B, u_nominal)
+            A1 = np.where(self._constrained[:, None], A1, 0.0)
+            b1 = np.where(self._constrained, b1, 1.0)
+            A_T, b_T = self.tank.row(dq_sq, w_sq, p.d_n, p.dt)
+            C = np.vstack((A1, A_T[None, :], self._A_kd))
+            u = np.concatenate((b1, (b_T,), self._b_kd))
+            # ‖A_BF,i B‖ ≤ ‖A_BF,i‖ ‖B‖: relative test for rows z cannot influence.
+            norm_B = math.sqrt(float(np.einsum('ij,ij->', B, B)))
+            scale = np.concatenate((np.sqrt(np.einsum('ij,ij->i', A_BF, A_BF)) * norm_B, (1.0, 1.0, 1.0)))
+            sol = self.qp.solve(C, u, row_scale=scale)
+            status, reason = sol.status, sol.reason
+            if status is QPStatus.SOLVED and self.tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < p.tank.delta:
+                status, reason = QPStatus.FAILED, 'solution would deplete the tank'
+
+        if status is QPStatus.SOLVED:
+            z = sol.z
+        else:
+            if not self._shutdown:
+                self._shutdown = True
+                self._reason = f'{status.value}: {reason}'
+            z = self.shutdown_z()
+        self.tank.update(z, dq_sq, w_sq, p.d_n, p.dt)  # cannot raise: see class docstring
+        self._z_prev = np.array(z, dtype=np.float64)
+        k_tot, d_tot = p.k_n + float(z[0]), p.d_n + float(z[1])
+        try:
+            a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, float(np.linalg.norm(zdq)))
+        except ValueError:
+            a_b = math.nan
+        delta_tau = B @ z
+        zc = np.array(z, dtype=np.float64)
+        zc.setflags(write=False)
+        delta_tau.setflags(write=False)
+        active = sol.active if (sol is not None and status is QPStatus.SOLVED) else np.zeros(len(self.row_names), bool)
+        return SupervisorResult(
+            z=zc, delta_tau=delta_tau, k_n=k_tot, d_n=d_tot, status=status, shutdown=self._shutdown,
+            reason=self._reason if self._shutdown else '', active=active, row_names=self.row_names,
+            tank_energy=self.tank.energy, alpha_bound=a_b,
+            solve_time_us=sol.solve_time_us if sol is not None else math.nan,
+            qp_time_us=sol.wall_time_us if sol is not None else math.nan,
+            step_time_us=(time.perf_counter_ns() - t0) / 1e3,
+            iterations=sol.iterations if sol is not None else 0, **nanres)
