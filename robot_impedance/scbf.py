@@ -856,6 +856,25 @@ class SafetySupervisor:
         self._reason = ''
         self._z_prev = np.zeros(2)
 
+    def configure(self, params: SupervisorParams) -> None:
+        """New parameters, whole, between two ticks (a parameter change of the node).
+
+        The tank keeps its energy and the latch its state. The applied stiffness is
+        continuous across a change of the nominal k_n: Δk_n(t_s) is re-expressed
+        against the new nominal, so the tank row (42)-(43) charges any later change
+        of k_n + Δk_n from its value before the change.
+        """
+        old = self.params
+        k_total = old.k_n + self.tank.dk_prev
+        rows = self.qp.row_names
+        self.qp = SCBFQP(len(rows), params.beta, z_upper=(params.k_max - params.k_n, params.d_max - params.d_n),
+                         eps_abs=params.qp_eps_abs, max_iter=params.qp_max_iter, row_names=rows)
+        self.tank.params = params.tank
+        self.tank._dk_prev = k_total - params.k_n
+        self._z_prev = np.array((k_total - params.k_n, old.d_n + float(self._z_prev[1]) - params.d_n))
+        self._A_kd, self._b_kd = positivity_rows(params.k_n, params.d_n, params.eps_k, params.eps_d)
+        self.params = params
+
     @property
     def shutdown(self) -> bool:
         return self._shutdown

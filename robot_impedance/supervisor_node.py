@@ -64,7 +64,8 @@ PARAMS = [
     P('beta', 1.0, 'β of W_z = diag(1, β) (eq. 28).', lo=1e-6, hi=1e6),
     P('T0', 1.0, 'Initial tank energy T(0) (eq. 38).', lo=1e-6, hi=1e6, unit='J', read_only=True),
     P('delta', 0.05, 'Minimum tank energy δ (eq. 38).', lo=1e-9, hi=1e6, unit='J', read_only=True),
-    P('alpha', 0.5, 'α of the Lyapunov cross term (eqs. 18, 39).', lo=1e-6, hi=1e3, unit='1/s'),
+    P('alpha', 0.1, 'α of the Lyapunov cross term (eqs. 18, 39); below the eq. (19) bound (docs/SEED2.md).', lo=1e-6,
+      hi=1e3, unit='1/s'),
     P('eps_k', 0.01, 'k_n + Δk_n ≥ eps_k (eq. 44).', lo=1e-9, hi=1e3, unit='Nm/rad'),
     P('eps_d', 0.01, 'd_n + Δd_n ≥ eps_d (eq. 44).', lo=1e-9, hi=1e3, unit='Nm s/rad'),
     P('k_max', 200.0, 'Upper bound of k_n + Δk_n (not in the seed; keeps the loop bounded).', lo=1e-3, hi=1e6,
@@ -231,6 +232,7 @@ class ScbfSupervisor(Node):
             law_p = dict(new)
             law_p['nullspace'] = 'compliance'
             self.law.configure(law_p)
+            self.sup.configure(_supervisor_params(new))   # whole, at this tick; tank and latch kept
         if self._reset_requested:
             self._reset_requested = False
             self.sup.reset()

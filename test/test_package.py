@@ -41,6 +41,9 @@ def colcon_ws(tmp_path_factory):
     # A copy of the package as a user's checkout would be (no venv, no outputs).
     shutil.copytree(REPO_ROOT, ws / 'src' / 'robot_impedance',
                     ignore=shutil.ignore_patterns('.venv', '.git', 'out', 'build', 'install', 'log', '__pycache__'))
+    res = subprocess.run([COLCON, 'build', '--event-handlers', 'console_direct-'], cwd=ws,
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
     return ws
 
 
@@ -48,9 +51,6 @@ def colcon_ws(tmp_path_factory):
 def test_colcon_lists_and_builds_the_package(colcon_ws):
     out = subprocess.run([COLCON, 'list'], cwd=colcon_ws, capture_output=True, text=True, check=True).stdout
     assert re.search(r'^robot_impedance\s+\S+\s+\(ros\.ament_python\)$', out, re.M), out
-    res = subprocess.run([COLCON, 'build', '--event-handlers', 'console_direct-'], cwd=colcon_ws,
-                         capture_output=True, text=True)
-    assert res.returncode == 0, res.stdout + res.stderr
     lib = colcon_ws / 'install' / 'robot_impedance' / 'lib' / 'robot_impedance'
     for exe in EXECUTABLES:
         assert os.access(lib / exe, os.X_OK), f'{exe} not installed in {lib}'
@@ -76,14 +76,17 @@ def test_installed_nodes_start(colcon_ws, tmp_path):
              'head_pose_publisher': ['-p', 'trajectory:=seed2_elbow'],
              'recorder': ['-p', 'topics:=[joint_states:sensor_msgs/msg/JointState]',
                           '-p', f'output:={tmp_path / "bag"}']}
-    for exe, args in nodes.items():
-        p = subprocess.Popen([str(lib / exe), '--ros-args', *args], env=env, cwd=tmp_path,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        time.sleep(3.0)
-        assert p.poll() is None, f'{exe} exited: {p.stdout.read()}'
-        p.send_signal(signal.SIGINT)
-        out, _ = p.communicate(timeout=10)
-        assert p.returncode == 0, f'{exe} exit code {p.returncode}: {out}'
+    from rosutil import client
+    with client('package_probe') as c:
+        for exe, args in nodes.items():
+            p = subprocess.Popen([str(lib / exe), '--ros-args', *args], env=env, cwd=tmp_path,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            # Started = its node is in the graph (imports can take seconds on a busy machine).
+            up = c.spin_until(lambda: exe in c.node.get_node_names() or p.poll() is not None, 60)
+            assert up and p.poll() is None, f'{exe} did not start: {p.stdout.read() if p.poll() is not None else ""}'
+            p.send_signal(signal.SIGINT)
+            out, _ = p.communicate(timeout=30)
+            assert p.returncode == 0, f'{exe} exit code {p.returncode}: {out}'
     for exe in ('report', 'run_scenario'):
         res = subprocess.run([str(lib / exe), '--help'], env=env, capture_output=True, text=True, timeout=60)
         assert res.returncode == 0 and 'usage' in res.stdout.lower(), res.stdout + res.stderr

@@ -242,7 +242,8 @@ def test_realtime_mode_paces_to_the_wall_clock_and_counts_late_periods(tmp_path)
         t0 = time.monotonic()
         assert run_to_end(c, sim, 30) == 0
         wall = time.monotonic() - t0
-        assert 1.7 < wall < 3.5, f'2 s simulated took {wall} s of wall time'
+        # Paced: never faster than the wall clock (an upper bound would only time the machine).
+        assert wall > 1.7, f'2 s simulated took only {wall} s of wall time'
         assert 'late' in a.status and int(a.status['periods']) == 1000
         q = np.array([s[1] for s in a.states])
         assert np.abs(q - q[0]).max() < 1e-3

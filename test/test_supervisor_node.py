@@ -64,6 +64,20 @@ def _step(c, pr, t_ns, n_before):
     return d
 
 
+def _until(c, pr, t_ns, shutdown: bool, tries: int = 30):
+    """Answers to states t_ns, t_ns + 1 µs, ... until the shutdown flag is as
+    expected: head_pose and joint_states are separate topics, so on a loaded machine
+    the state may overtake the head pose it should be judged with. Returns the
+    answer, or fails after ``tries`` states (30 µs of stamps, far below any age
+    limit)."""
+    for i in range(tries):
+        d = _step(c, pr, t_ns + i * 1000, len(pr.deltas))
+        if (d.vector.z == 1.0) == shutdown:
+            return d
+        c.spin_for(0.05)
+    raise AssertionError(f'shutdown never became {shutdown}')
+
+
 def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervisor):
     with client() as c:
         pr = Probe(c)
@@ -77,8 +91,8 @@ def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervis
         t = 2_000_000
         pr.head(t, FAR)
         c.spin_for(0.2)
-        d = _step(c, pr, t, len(pr.deltas))
-        assert d.vector.z == 0.0
+        d = _until(c, pr, t, shutdown=False)
+        t = stamp_to_ns(d.header.stamp)
         assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
         s = pr.states[-1]
         assert pr.field(s, 'h_min') > 0 and pr.field(s, 'qp_status') == 0
@@ -86,8 +100,7 @@ def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervis
         t = 3_000_000
         pr.head(t, [math.nan, 0.0, 0.5])
         c.spin_for(0.2)
-        d = _step(c, pr, t, len(pr.deltas))
-        assert d.vector.z == 1.0
+        d = _until(c, pr, t, shutdown=True)
         assert d.vector.x == pytest.approx(-10.0 + 0.01)
         # A good head again does not clear the latch ...
         t = 4_000_000
@@ -99,7 +112,7 @@ def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervis
         t = 5_000_000
         pr.head(t, FAR)
         c.spin_for(0.2)
-        assert _step(c, pr, t, len(pr.deltas)).vector.z == 0.0
+        _until(c, pr, t, shutdown=False)
         assert c.spin_until(lambda: int(pr.status.get('refused_head_poses', 0)) >= 1, 5), pr.status
 
 
@@ -112,7 +125,7 @@ def test_stale_wrong_frame_or_jumping_head_is_the_worst_case(supervisor, fault):
         c.spin_for(0.3)
         pr.head(1_000_000, FAR)
         c.spin_for(0.2)
-        assert _step(c, pr, 1_000_000, 0).vector.z == 0.0
+        _until(c, pr, 1_000_000, shutdown=False)
         if fault == 'stale':
             t = 1_000_000 + 200_000_000          # 0.2 s after the last head pose > head_max_age
         elif fault == 'frame':
@@ -122,8 +135,8 @@ def test_stale_wrong_frame_or_jumping_head_is_the_worst_case(supervisor, fault):
             t = 2_000_000
             pr.head(t, [FAR[0], FAR[1] - 0.5, FAR[2]])  # 0.5 m in 1 ms: 500 m/s
         c.spin_for(0.2)
-        d = _step(c, pr, t, len(pr.deltas))
-        assert d.vector.z == 1.0, fault
+        d = _until(c, pr, t, shutdown=True)
+        t = stamp_to_ns(d.header.stamp)
         assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
         assert pr.field(pr.states[-1], 'qp_status') in (4, 5)   # head_unknown / shutdown
 
@@ -134,3 +147,15 @@ def test_gains_refused_with_a_reason(supervisor):
             res = c.set_params('scbf_supervisor', bad)
             assert not res[0].successful and res[0].reason, bad
         assert c.set_params('scbf_supervisor', {'gamma': 2.0})[0].successful
+
+
+def test_a_gain_change_reaches_the_qp_at_the_next_state(supervisor):
+    """k_n is a bound of the QP (positivity, eq. 44): after k_n changes the shutdown
+    action, Δk_n = −k_n + ε_k, follows the new value at the next state."""
+    with client() as c:
+        pr = Probe(c)
+        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0, 30)
+        c.spin_for(0.3)
+        assert _step(c, pr, 1_000_000, 0).vector.x == pytest.approx(-10.0 + 0.01)
+        assert c.set_params('scbf_supervisor', {'k_n': 20.0})[0].successful
+        assert _step(c, pr, 2_000_000, len(pr.deltas)).vector.x == pytest.approx(-20.0 + 0.01)
