@@ -37,6 +37,7 @@ setup(
             'recorder = robot_impedance.recorder:main',
             'report = robot_impedance.report:main',
             'run_scenario = robot_impedance.scenario:main',
+            'benchmark = robot_impedance.benchmark:main',
         ],
     },
 )

@@ -27,7 +27,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.node import Node
@@ -37,7 +36,7 @@ from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .msgconv import (BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, pose_to_arrays,
                       stamp_to_ns)
-from .node_util import CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status, run_node
+from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
 
@@ -86,7 +85,7 @@ PARAMS = [
 ]
 
 
-class ImpedanceController(Node):
+class ImpedanceController(HotLoop, Node):
     def __init__(self):
         super().__init__('impedance_controller')
         self.params = ParamSet(self, PARAMS)
@@ -128,21 +127,13 @@ class ImpedanceController(Node):
         log.info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
 
     # ------------------------------------------------------------ loop
-    def run(self) -> int:
-        self._spinner = BackgroundSpin(self)
-        while rclpy.ok(context=self.context):
-            self.hot.wait(0.01 if self._pending is not None else 0.05)
-            self._spinner.check()
-            if self._pending is not None and time.monotonic() - self._pending[3] > self.p['observer_timeout']:
-                st = self._pending[0]
-                self._answer(*self._pending[:3], residual=self._residuals.pop(st, None),
-                             delta=self._deltas.pop(st, None))
-        return 0
+    _wait_timeout = 0.01
 
-    def close(self) -> None:
-        if self._spinner is not None:
-            self._spinner.stop()
-        self.hot.destroy()
+    def _idle(self) -> None:
+        if self._pending is not None and time.monotonic() - self._pending[3] > self.p['observer_timeout']:
+            st = self._pending[0]
+            self._answer(*self._pending[:3], residual=self._residuals.pop(st, None),
+                         delta=self._deltas.pop(st, None))
 
     def _publish_status(self) -> None:
         v = self.params.values

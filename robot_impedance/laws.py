@@ -112,7 +112,24 @@ class _TaskTerms:
         self.nle = dyn.nonlinear()
 
 
-class NullSpaceImpedance:
+class _Seed1Law:
+    """What Cases I–III share: the tool-position target x_d, the rest configuration
+    q_d and the null-space impedance N#ᵀ (B_d q̃̇ + K_d q̃) of eqs. (3), (5), (10)."""
+
+    def _configure_common(self, p) -> None:
+        n = self.dyn.nq
+        self.x_d = np.asarray(p['x_d'], dtype=float)
+        self.q_d = np.asarray(p['q_d'], dtype=float)
+        self.Bd, self.Kd = _vec(p, 'B_d', n), _vec(p, 'K_d', n)
+
+    def set_target(self, x_d) -> None:
+        self.x_d = np.asarray(x_d, dtype=float)
+
+    def _nullspace(self, T: _TaskTerms, x: LawInput) -> np.ndarray:
+        return T.Nsharp_T @ (self.Bd * (-x.dq) + self.Kd * (self.q_d - x.q))
+
+
+class NullSpaceImpedance(_Seed1Law):
     """Resolved-acceleration task control with null-space impedance.
 
     Case I (seed 1, eqs. 2–3), with J† = J# (the M-weighted right inverse, so that
@@ -136,21 +153,15 @@ class NullSpaceImpedance:
         return cls(dyn, p['tool_frame'], p, use_residual=use_residual)
 
     def configure(self, p) -> None:
-        n = self.dyn.nq
-        self.x_d = np.asarray(p['x_d'], dtype=float)
-        self.q_d = np.asarray(p['q_d'], dtype=float)
+        self._configure_common(p)
         self.Kp, self.Kv = float(p['K_p']), float(p['K_v'])
-        self.Bd, self.Kd = _vec(p, 'B_d', n), _vec(p, 'K_d', n)
-
-    def set_target(self, x_d) -> None:
-        self.x_d = np.asarray(x_d, dtype=float)
 
     def compute(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         e = self.x_d - T.x
         de = -T.J @ x.dq
         tau = T.J.T @ (T.Lam @ (self.Kp * e + self.Kv * de - T.Jdqd))
-        tau += T.Nsharp_T @ (self.Bd * (-x.dq) + self.Kd * (self.q_d - x.q))
+        tau += self._nullspace(T, x)
         tau += T.nle
         if self.needs_external_torque:
             # − Jᵀ J#ᵀ r = − Jᵀ Λ J M⁻¹ r
@@ -159,7 +170,7 @@ class NullSpaceImpedance:
         return tau
 
 
-class TaskObserver:
+class TaskObserver(_Seed1Law):
     """Theorem 1 of seed 1 (Case II): eq. (5) with the task-error observer (6).
 
         τ = Jᵀ Λ (ẍ_d + P x̃̇ − J̇ q̇) + Jᵀ (½ Λ̇ + K) s − Jᵀ J#ᵀ τ̂
@@ -187,14 +198,8 @@ class TaskObserver:
         return cls(dyn, p['tool_frame'], p)
 
     def configure(self, p) -> None:
-        n = self.dyn.nq
-        self.x_d = np.asarray(p['x_d'], dtype=float)
-        self.q_d = np.asarray(p['q_d'], dtype=float)
+        self._configure_common(p)
         self.P, self.K, self.Gf = float(p['P']), float(p['K']), float(p['Gamma_f'])
-        self.Bd, self.Kd = _vec(p, 'B_d', n), _vec(p, 'K_d', n)
-
-    def set_target(self, x_d) -> None:
-        self.x_d = np.asarray(x_d, dtype=float)
 
     def compute(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
@@ -210,7 +215,7 @@ class TaskObserver:
                 self.estimate = self.estimate - dt * self.Gf * Js_prev
         tau = T.J.T @ (T.Lam @ (self.P * de - T.Jdqd) + (0.5 * Lam_dot + self.K * np.eye(3)) @ s)
         tau -= T.J.T @ (T.Lam @ (T.J @ (T.Minv @ self.estimate)))
-        tau += T.Nsharp_T @ (self.Bd * (-x.dq) + self.Kd * (self.q_d - x.q))
+        tau += self._nullspace(T, x)
         tau += T.nle
         self._prev = (x.t, T.Lam, T.Jsharp @ s)
         self.task_error = e

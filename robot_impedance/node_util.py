@@ -14,7 +14,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'BackgroundSpin', 'make_status',
+__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'BackgroundSpin', 'HotLoop', 'make_status',
            'run_node']
 
 # Control traffic: reliable so lockstep never loses a state or a command; a depth
@@ -125,6 +125,32 @@ class BackgroundSpin:
     def stop(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
         self._thread.join(timeout=1.0)
+
+
+class HotLoop:
+    """Mixin for a node whose control-rate inputs are ``self.hot`` (HotInputs): its
+    ``run`` spins the slow side in the background and dispatches hot messages in
+    the calling thread until shutdown; ``close`` undoes both. ``_idle`` runs after
+    each wait (e.g. a timeout check); ``_wait_timeout`` bounds each wait [s]."""
+
+    _spinner = None
+    _wait_timeout = 0.05
+
+    def _idle(self) -> None:
+        pass
+
+    def run(self) -> int:
+        self._spinner = BackgroundSpin(self)
+        while rclpy.ok(context=self.context):
+            self.hot.wait(self._wait_timeout)
+            self._spinner.check()
+            self._idle()
+        return 0
+
+    def close(self) -> None:
+        if self._spinner is not None:
+            self._spinner.stop()
+        self.hot.destroy()
 
 
 def make_status(name: str, level_ok: bool, message: str, values: dict) -> DiagnosticStatus:

@@ -32,7 +32,6 @@ the next state; a gain change keeps r (the filter state) and changes its bandwid
 """
 from __future__ import annotations
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
@@ -41,7 +40,7 @@ from std_msgs.msg import Bool
 
 from .dynamics import Dynamics
 from .msgconv import BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state, stamp_to_ns
-from .node_util import CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status, run_node
+from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -69,7 +68,7 @@ PARAMS = [
 ]
 
 
-class TorqueObserver(Node):
+class TorqueObserver(HotLoop, Node):
     def __init__(self):
         super().__init__('torque_observer')
         self.params = ParamSet(self, PARAMS)
@@ -105,18 +104,6 @@ class TorqueObserver(Node):
         self.create_timer(v['status_period'], self._publish_status)
         self._publish_status()
         log.info(f'torque_observer: {v["robot"]}, K_I {list(v["K_I"])} 1/s, wrench at {self.frame!r}')
-
-    def run(self) -> int:
-        self._spinner = BackgroundSpin(self)
-        while rclpy.ok(context=self.context):
-            self.hot.wait(0.05)
-            self._spinner.check()
-        return 0
-
-    def close(self) -> None:
-        if self._spinner is not None:
-            self._spinner.stop()
-        self.hot.destroy()
 
     def _publish_status(self) -> None:
         v = self.params.values

@@ -29,6 +29,7 @@ EXECUTABLES = {
     'recorder': 'robot_impedance.recorder',
     'report': 'robot_impedance.report',
     'run_scenario': 'robot_impedance.scenario',
+    'benchmark': 'robot_impedance.benchmark',
 }
 
 REPO_ROOT = Path(__file__).resolve().parent.parent

@@ -203,7 +203,11 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
                 wall = time.monotonic() - t_start
                 say(f'  t = {t:7.2f} / {total:g} s   real-time factor {t / max(wall, 1e-9):5.2f}')
                 last_print = time.monotonic()
-        watcher.spin(0.2)
+        # The final (latched) status carries the run's counters: wait for it.
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and watcher.status.get('_message') != 'done' and sim.poll() == 0:
+            watcher.spin(0.1)
+        watcher.spin(0.1)
         summary['sim_exit_code'] = sim.poll()
         summary['sim_status'] = dict(watcher.status)
     finally:

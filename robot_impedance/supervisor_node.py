@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.node import Node
@@ -40,7 +39,7 @@ from .controller_node import PARAMS as CONTROLLER_PARAMS
 from .dynamics import Dynamics
 from .laws import CartesianNullspaceCompliance, LawInput
 from .msgconv import BadMessage, JointIndex, fill_joint_state, make_joint_state, pose_to_arrays, set_stamp, stamp_to_ns
-from .node_util import CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status, run_node
+from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
 from .scbf import BarrierParams, SafetySupervisor, SupervisorParams, TankParams
@@ -103,7 +102,7 @@ def load_capsules(desc, path: str):
         return capsules_from_dict(yaml.safe_load(f))
 
 
-class ScbfSupervisor(Node):
+class ScbfSupervisor(HotLoop, Node):
     def __init__(self):
         super().__init__('scbf_supervisor')
         self.params = ParamSet(self, PARAMS)
@@ -141,18 +140,6 @@ class ScbfSupervisor(Node):
         self.create_timer(v['status_period'], self._publish_status)
         log.info(f'scbf_supervisor: {v["robot"]}, {len(self.sup.capsules)} capsules, '
                  f'monitor only {list(v["monitor_only"])}')
-
-    def run(self) -> int:
-        self._spinner = BackgroundSpin(self)
-        while rclpy.ok(context=self.context):
-            self.hot.wait(0.05)
-            self._spinner.check()
-        return 0
-
-    def close(self) -> None:
-        if self._spinner is not None:
-            self._spinner.stop()
-        self.hot.destroy()
 
     def _on_reset(self, request, response):
         self._reset_requested = True

@@ -29,6 +29,7 @@ compensation from the simulator's own model with a damped stop,
 from __future__ import annotations
 
 import time
+from collections import deque
 
 import numpy as np
 import rclpy
@@ -108,7 +109,7 @@ class SimBridge(Node):
         self.late = 0
         self.safe_periods = 0
         self.fault = ''
-        self.latencies_ns: list[int] = []
+        self.latencies_ns: deque = deque(maxlen=100_000)   # bounded: the last 100 s at 1 kHz
         self.periods = 0
 
         self.pub_state = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
@@ -191,7 +192,7 @@ class SimBridge(Node):
             self._next_clock_ns = st.t_ns + int(round(self.params.values['clock_period'] * 1e9))
 
     def counters(self) -> dict:
-        lat = np.array(self.latencies_ns[-100000:], dtype=float) * 1e-3
+        lat = np.array(self.latencies_ns, dtype=float) * 1e-3
         out = {
             'mode': self.params.values['mode'], 'sim_time': f'{self.sim.t_ns * 1e-9:.6f}',
             'periods': self.periods, 'late': self.late, 'safe_periods': self.safe_periods,

@@ -87,7 +87,7 @@ def test_installed_nodes_start(colcon_ws, tmp_path):
             p.send_signal(signal.SIGINT)
             out, _ = p.communicate(timeout=30)
             assert p.returncode == 0, f'{exe} exit code {p.returncode}: {out}'
-    for exe in ('report', 'run_scenario'):
+    for exe in ('report', 'run_scenario', 'benchmark'):
         res = subprocess.run([str(lib / exe), '--help'], env=env, capture_output=True, text=True, timeout=60)
         assert res.returncode == 0 and 'usage' in res.stdout.lower(), res.stdout + res.stderr
 
