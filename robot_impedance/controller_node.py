@@ -118,7 +118,7 @@ class ImpedanceController(HotLoop, Node):
         self.pub_est = self.create_publisher(JointState, 'task_observer/external_torque', CONTROL_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, 'controller/status', LATCHED_QOS)
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_states', self._on_state)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True)
         self.hot.subscribe(JointState, 'external_torque', self._on_residual)
         self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
         self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)

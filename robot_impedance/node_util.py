@@ -64,10 +64,13 @@ class HotInputs:
         self._subs = []
         self._ws = None
 
-    def subscribe(self, msg_type, topic: str, callback, qos=None):
+    def subscribe(self, msg_type, topic: str, callback, qos=None, *, newest_only: bool = False):
+        """``newest_only``: of the messages queued at a wake-up only the newest is
+        dispatched (a consumer that falls behind answers the latest state, never a
+        backlog; a burst costs one callback)."""
         sub = self.node.create_subscription(msg_type, topic, callback, qos or CONTROL_QOS,
                                             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
-        self._subs.append(sub)
+        self._subs.append((sub, newest_only))
         self._ws = None
         return sub
 
@@ -78,18 +81,25 @@ class HotInputs:
             self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.node.context.handle)
         ws = self._ws
         ws.clear_entities()
-        for sub in self._subs:
+        for sub, _ in self._subs:
             ws.add_subscription(sub.handle)
         ws.wait(max(0, int(timeout_s * 1e9)))
         n = 0
-        for sub in self._subs:
+        for sub, newest_only in self._subs:
+            last = None
             with sub.handle:
                 while True:
                     taken = sub.handle.take_message(sub.msg_type, sub.raw)
                     if taken is None:
                         break
+                    if newest_only:
+                        last = taken
+                        continue
                     sub.callback(taken[0])
                     n += 1
+            if last is not None:
+                sub.callback(last[0])
+                n += 1
         return n
 
     def destroy(self) -> None:

@@ -134,7 +134,7 @@ class ScbfSupervisor(HotLoop, Node):
         self.pub_status = self.create_publisher(DiagnosticStatus, 'scbf_supervisor/status', LATCHED_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_states', self._on_state)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True)
         self.hot.subscribe(PoseStamped, 'head_pose', self._on_head)
         self._spinner = None
         self.create_timer(v['status_period'], self._publish_status)

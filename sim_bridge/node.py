@@ -119,8 +119,8 @@ class SimBridge(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if v['publish_clock'] else None
         # Every input that touches the physics is taken in the stepping thread.
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_torque_command', self._on_command)
-        self.hot.subscribe(PoseStamped, 'head_pose', self._on_head)
+        self.hot.subscribe(JointState, 'joint_torque_command', self._on_command)  # each is checked and counted
+        self.hot.subscribe(PoseStamped, 'head_pose', self._on_head, newest_only=True)
         self.hot.subscribe(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
