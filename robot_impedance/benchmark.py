@@ -421,31 +421,18 @@ def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed
     for ``seconds`` of scenario ``name``. With ``timed`` each stage is timed per
     tick; the loop's wall time (setup excluded) gives the in-process real-time factor."""
     from sim_bridge.scene import load_scene
-    from sim_bridge.simulator import Simulator, sanitize_command
+    from sim_bridge.simulator import sanitize_command
 
     from . import seed2
-    from .capsules import default_capsules
-    from .dynamics import Dynamics
-    from .head_trajectory import load_yaml as load_head
-    from .laws import CartesianNullspaceCompliance, LawInput, make_law
-    from .scbf import SafetySupervisor
-    from .supervisor_node import _supervisor_params
+    from .laws import LawInput
     sc = seed2._scenario(name)
-    cp, sp = seed2.node_params(sc)
     simp = sc['nodes']['sim_bridge']
     over = {'duration': seconds if seconds is not None else simp.get('duration')}
     if control_period is not None:
         over['control_period'] = control_period
     scene = load_scene(simp['scene'], **{k: v for k, v in over.items() if v is not None})
     t_setup = time.perf_counter()
-    head = load_head(sc['nodes']['head_pose_publisher']['trajectory'])
-    sim = Simulator(scene)
-    dyn = Dynamics(sim.desc)
-    law = make_law(cp['law'], dyn, cp)
-    sdyn = Dynamics(sim.desc)
-    slaw = CartesianNullspaceCompliance(sdyn, sp['tool_frame'], dict(sp, nullspace='compliance'))
-    sup = SafetySupervisor(sdyn, default_capsules(sim.desc), _supervisor_params(sp),
-                           monitor_only=tuple(sp['monitor_only']))
+    sim, head, dyn, law, sdyn, slaw, sup = seed2.build_graph(sc, scene)
     setup = time.perf_counter() - t_setup
     pc, tt = time.perf_counter_ns, time.thread_time_ns
     over_ns = _clock_overhead_ns() if timed else 0

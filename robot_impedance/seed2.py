@@ -56,14 +56,12 @@ def node_params(sc: dict):
     return c, s
 
 
-def run_inprocess(variant: str) -> dict:
-    """The closed loop in one process, in the order of the ROS graph: the head at
-    the state's time, the supervisor's step on the state, the controller's law with
-    the supervisor's delta (variant ns_qp only), the simulator's step."""
+def build_graph(sc: dict, scene):
+    """The core objects of a seed-2 scenario, each as its node builds it:
+    (simulator, head trajectory, controller Dynamics and law, supervisor Dynamics,
+    its nominal law and the SafetySupervisor)."""
     from .supervisor_node import _supervisor_params
-    sc = _scenario(VARIANTS[variant])
     cp, sp = node_params(sc)
-    scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=sc['nodes']['sim_bridge'].get('duration'))
     head = load_head(sc['nodes']['head_pose_publisher']['trajectory'])
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
@@ -72,6 +70,17 @@ def run_inprocess(variant: str) -> dict:
     slaw = CartesianNullspaceCompliance(sdyn, sp['tool_frame'], dict(sp, nullspace='compliance'))
     sup = SafetySupervisor(sdyn, default_capsules(sim.desc), _supervisor_params(sp),
                            monitor_only=tuple(sp['monitor_only']))
+    return sim, head, dyn, law, sdyn, slaw, sup
+
+
+def run_inprocess(variant: str) -> dict:
+    """The closed loop in one process, in the order of the ROS graph: the head at
+    the state's time, the supervisor's step on the state, the controller's law with
+    the supervisor's delta (variant ns_qp only), the simulator's step."""
+    sc = _scenario(VARIANTS[variant])
+    sp = node_params(sc)[1]
+    scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=sc['nodes']['sim_bridge'].get('duration'))
+    sim, head, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     rows = []
     st = sim.state()
     t_end = int(round(scene.duration * 1e9))
