@@ -74,6 +74,7 @@ def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None) -> 
     sim = params['sim_bridge']
     sim['mode'] = mode
     sim.setdefault('on_timeout', 'exit')
+    sim.setdefault('summary_file', str(out / 'sim_summary.json'))
     if duration is not None:
         sim['duration'] = float(duration)
     record = sc['record']
@@ -203,13 +204,11 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
                 wall = time.monotonic() - t_start
                 say(f'  t = {t:7.2f} / {total:g} s   real-time factor {t / max(wall, 1e-9):5.2f}')
                 last_print = time.monotonic()
-        # The final (latched) status carries the run's counters: wait for it.
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and watcher.status.get('_message') != 'done' and sim.poll() == 0:
-            watcher.spin(0.1)
-        watcher.spin(0.1)
         summary['sim_exit_code'] = sim.poll()
-        summary['sim_status'] = dict(watcher.status)
+        # The run's final counters: the file the bridge writes at exit (a last status
+        # message can be lost when its publisher exits right after sending it).
+        final = Path(params['sim_bridge']['summary_file'])
+        summary['sim_status'] = json.loads(final.read_text()) if final.exists() else dict(watcher.status)
     finally:
         codes = {}
         for exe in reversed(START_ORDER):

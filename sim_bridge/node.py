@@ -80,6 +80,8 @@ PARAMS = [
     P('start_timeout', 60.0, 'Longest wait for the required subscribers and publishers.', lo=0.0, hi=3600.0,
       unit='s'),
     P('status_period', 0.5, 'Wall seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
+    P('summary_file', '', "At exit, write the final counters as JSON to this file ('' = none): a record "
+      'that does not depend on a subscriber having heard the last status.', read_only=True),
 ]
 
 
@@ -303,7 +305,12 @@ class SimBridge(Node):
             if t_end_ns is not None and st.t_ns >= t_end_ns:
                 break
         self._publish_status('done' if code == 0 else self.fault)
-        self.get_logger().info(f'sim_bridge finished: {self.counters()}')
+        final = self.counters()
+        self.get_logger().info(f'sim_bridge finished: {final}')
+        if v['summary_file']:
+            import json
+            with open(v['summary_file'], 'w') as f:
+                json.dump({k: str(x) for k, x in final.items()} | {'_message': 'done' if code == 0 else self.fault}, f)
         return code
 
     def _wait_lockstep(self, st, v):
