@@ -7,7 +7,8 @@ Per control tick k (the ROS graph does the same, message by message):
      (joint_states) and the true external torque (sim/external_torque);
   2. the momentum observer (torque_observer) updates with state k: r_k;
   3. the controller updates its own model with (q_k, q̇_k) and its law gives τ_k,
-     with r_k when the law uses it;
+     with r_k when the law uses it, and the F/T wrench of state k (ee_wrench) when
+     the law uses it;
   4. the simulator refuses/clamps τ_k as sim_bridge does and steps one period.
 """
 from __future__ import annotations
@@ -70,7 +71,8 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         t = st.t_ns * 1e-9
         r = obs.update(t, st.q, st.dq, st.tau) if obs is not None else None
         dyn.update(st.q, st.dq)
-        tau = ctl.compute(LawInput(t, st.q, st.dq, r if ctl.needs_external_torque else None))
+        w = np.concatenate([st.ee_force, st.ee_torque]) if getattr(ctl, 'needs_wrench', False) else None
+        tau = ctl.compute(LawInput(t, st.q, st.dq, r if ctl.needs_external_torque else None, None, w))
         rows['t'].append(t)
         rows['q'].append(st.q)
         rows['dq'].append(st.dq)

@@ -4,6 +4,8 @@ Subscribes:  joint_states (sensor_msgs/JointState; joints matched by name)
              external_torque (sensor_msgs/JointState effort [Nm]; the torque observer's
                  residual r, stamped with the state it answers; law momentum_observer)
              ee_target (geometry_msgs/PoseStamped, world: the desired tool position)
+             ee_wrench (geometry_msgs/WrenchStamped, world axes at the tool: the F/T
+                 sensor, stamped with the state it belongs to; law admittance)
 Publishes:   joint_torque_command (sensor_msgs/JointState effort [Nm], stamped with the
                  stamp of the state it answers)
              ee_pose (geometry_msgs/PoseStamped of the tool frame, world)
@@ -14,8 +16,11 @@ Publishes:   joint_torque_command (sensor_msgs/JointState effort [Nm], stamped w
 Each state is answered once: a state whose stamp equals the last one answered (the
 simulator re-sending while it waits) gets the same command again without touching
 the law's internal state; an older stamp is ignored. For the law momentum_observer
-the state is answered when the residual with the same stamp has arrived too, so a
-lockstep run is deterministic; if it does not come within ``observer_timeout``
+the state is answered when the residual with the same stamp has arrived too (for the
+law admittance: the ee_wrench with the same stamp), so a lockstep run is
+deterministic; a wrench that does not come in time or is refused (non-finite, other
+frame) reaches the law as missing/non-finite and the law holds the tool (its fault
+is reported); if it does not come within ``observer_timeout``
 seconds, the state is answered by the fallback law (the same task and null-space
 impedance without the residual: Case I) and the fault is reported until residuals
 come again. A state that cannot be used (NaN, unknown or missing joints, wrong
@@ -28,14 +33,14 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .msgconv import (BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, pose_to_arrays,
-                      stamp_to_ns)
+                      stamp_to_ns, wrench_to_arrays)
 from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -101,6 +106,7 @@ class ImpedanceController(HotLoop, Node):
         self.bad_residual = FaultCounter(log, 'refused external torque')
         self.bad_target = FaultCounter(log, 'refused ee_target')
         self.bad_delta = FaultCounter(log, 'refused scbf/nullspace_delta')
+        self.bad_wrench = FaultCounter(log, 'refused ee_wrench')
         self.answered = 0
         self.stale = 0
         self.fallback_ticks = 0
@@ -110,6 +116,7 @@ class ImpedanceController(HotLoop, Node):
         self._pending = None          # (stamp, q, dq, wall time) waiting for its residual / delta
         self._residuals = {}          # stamp -> r
         self._deltas = {}             # stamp -> (Δk_n, Δd_n)
+        self._wrenches = {}           # stamp -> (6,) force, torque (NaN: refused)
         self._msg_cmd = make_joint_state(self.desc.joint_names)
         self._msg_est = make_joint_state(self.desc.joint_names)
         self._msg_pose = PoseStamped()
@@ -122,6 +129,7 @@ class ImpedanceController(HotLoop, Node):
         self.hot.subscribe(JointState, 'external_torque', self._on_residual)
         self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
         self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
+        self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench)
         self._spinner = None
         self.create_timer(v['status_period'], self._publish_status)
         log.info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
@@ -133,14 +141,16 @@ class ImpedanceController(HotLoop, Node):
         if self._pending is not None and time.monotonic() - self._pending[3] > self.p['observer_timeout']:
             st = self._pending[0]
             self._answer(*self._pending[:3], residual=self._residuals.pop(st, None),
-                         delta=self._deltas.pop(st, None))
+                         delta=self._deltas.pop(st, None), wrench=self._wrenches.pop(st, None))
 
     def _publish_status(self) -> None:
         v = self.params.values
         self.pub_status.publish(make_status('impedance_controller', not self.fault, self.fault or 'running', {
             'law': v['law'], 'answered': self.answered, 'refused_states': self.bad_state.count,
             'refused_residuals': self.bad_residual.count, 'refused_targets': self.bad_target.count,
-            'stale_states': self.stale, 'fallback_ticks': self.fallback_ticks, 'fault': self.fault}))
+            'refused_wrenches': self.bad_wrench.count, 'stale_states': self.stale,
+            'fallback_ticks': self.fallback_ticks, 'fault': self.fault,
+            'law_fault': getattr(self.law, 'fault', '')}))
 
     # ------------------------------------------------------------ inputs
     def _on_state(self, msg: JointState) -> None:
@@ -161,7 +171,8 @@ class ImpedanceController(HotLoop, Node):
         self._try_answer()
 
     def _needs(self):
-        return self.law.needs_external_torque, getattr(self.law, 'needs_supervisor', False)
+        return (self.law.needs_external_torque, getattr(self.law, 'needs_supervisor', False),
+                getattr(self.law, 'needs_wrench', False))
 
     def _try_answer(self) -> None:
         """Answer the pending state once every input its law needs, stamped like it,
@@ -169,11 +180,12 @@ class ImpedanceController(HotLoop, Node):
         if self._pending is None:
             return
         stamp = self._pending[0]
-        need_r, need_d = self._needs()
-        if (need_r and stamp not in self._residuals) or (need_d and stamp not in self._deltas):
+        need_r, need_d, need_w = self._needs()
+        if ((need_r and stamp not in self._residuals) or (need_d and stamp not in self._deltas)
+                or (need_w and stamp not in self._wrenches)):
             return
         self._answer(*self._pending[:3], residual=self._residuals.pop(stamp, None),
-                     delta=self._deltas.pop(stamp, None))
+                     delta=self._deltas.pop(stamp, None), wrench=self._wrenches.pop(stamp, None))
 
     def _on_residual(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -202,6 +214,23 @@ class ImpedanceController(HotLoop, Node):
             del self._deltas[min(self._deltas)]
         self._try_answer()
 
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp <= self._last_stamp:
+            return
+        try:
+            _, frame, force, torque = wrench_to_arrays(msg)
+            if frame not in ('', 'world'):
+                raise BadMessage(f'frame {frame!r} is not world')
+            w = np.concatenate([force, torque])
+        except BadMessage as e:
+            self.bad_wrench(str(e))
+            w = np.full(6, np.nan)     # came, refused: the law holds (never read as "no force")
+        self._wrenches[stamp] = w
+        while len(self._wrenches) > 20:
+            del self._wrenches[min(self._wrenches)]
+        self._try_answer()
+
     def _on_target(self, msg: PoseStamped) -> None:
         try:
             _, frame, pos, _ = pose_to_arrays(msg)
@@ -224,6 +253,7 @@ class ImpedanceController(HotLoop, Node):
             self.fallback = make_law('nullspace_impedance', self.dyn, new) if self.law.needs_external_torque \
                 else None
             self._residuals.clear()
+            self._wrenches.clear()
             self._pending = None
             self.get_logger().info(f'law -> {new["law"]}')
         else:
@@ -232,7 +262,7 @@ class ImpedanceController(HotLoop, Node):
                 self.fallback.configure(new)
         self.p = new
 
-    def _answer(self, stamp: int, q, dq, residual, delta=None) -> None:
+    def _answer(self, stamp: int, q, dq, residual, delta=None, wrench=None) -> None:
         self._pending = None
         self._refresh_params()
         law = self.law
@@ -261,7 +291,7 @@ class ImpedanceController(HotLoop, Node):
             self.get_logger().info('observer residuals resumed')
             self.fault = ''
         self.dyn.update(q, dq)
-        tau = law.compute(LawInput(stamp * 1e-9, q, dq, residual, delta))
+        tau = law.compute(LawInput(stamp * 1e-9, q, dq, residual, delta, wrench))
         self._last_stamp = stamp
         self._q_valid = q
         self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))

@@ -41,13 +41,17 @@ __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance'
 class LawInput:
     """One tick's measurement: t [s] (sim or wall time of the state), q [rad],
     dq [rad/s], tau_ext [Nm] (an estimate of the external torque) or None,
-    nullspace_delta (Δk_n [Nm/rad], Δd_n [Nm s/rad]) from the SCBF supervisor or None."""
+    nullspace_delta (Δk_n [Nm/rad], Δd_n [Nm s/rad]) from the SCBF supervisor or None,
+    wrench (6: force [N], torque [Nm]) the environment applies to the tool, world
+    axes, at the tool point: the F/T sensor's ``ee_wrench`` stamped like the state,
+    or None when it did not come; non-finite entries mean it came but was refused."""
 
     t: float
     q: np.ndarray
     dq: np.ndarray
     tau_ext: np.ndarray | None = None
     nullspace_delta: tuple | None = None
+    wrench: np.ndarray | None = None
 
 
 class GravityCompensation:
