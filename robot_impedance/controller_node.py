@@ -37,6 +37,7 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from .admittance import PARAMS as ADMITTANCE_PARAMS
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .msgconv import (BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, pose_to_arrays,
@@ -88,6 +89,9 @@ PARAMS = [
       lo=0.001, hi=600.0, unit='s'),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
 ]
+
+
+PARAMS += ADMITTANCE_PARAMS
 
 
 class ImpedanceController(HotLoop, Node):

@@ -13,6 +13,8 @@ Laws here:
   * ``nullspace_impedance``: seed 1, eqs. (2)–(3), Case I.
   * ``task_observer``: seed 1, Theorem 1, eqs. (5)–(6), Case II.
   * ``momentum_observer``: seed 1, eq. (10) with the residual r of eq. (8), Case III.
+  * ``admittance``: seed 1, §3, eq. (12) with (14), redundancy by manipulability
+    or DCI (robot_impedance.admittance).
   * ``cartesian_nullspace_compliance``: seed 2, eqs. (13)–(16): Cartesian impedance
     of the tool pose without inertia shaping, plus null-space compliance with Park's
     decomposition, its stiffness and damping varied by the SCBF supervisor.
@@ -28,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .admittance import Admittance
 from .dynamics import Dynamics
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
@@ -398,6 +401,7 @@ LAWS = {
     'task_observer': TaskObserver.from_params,
     'momentum_observer': lambda dyn, p: NullSpaceImpedance.from_params(dyn, p, use_residual=True),
     'cartesian_nullspace_compliance': CartesianNullspaceCompliance.from_params,
+    'admittance': Admittance.from_params,
 }
 
 

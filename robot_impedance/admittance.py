@@ -1,0 +1,175 @@
+"""Seed 1, §3: the tool as a mass–damper for human co-manipulation, with
+redundancy resolution by manipulability or by the dynamic conditioning index
+(pure: numpy, Pinocchio through robot_impedance.dynamics; no rclpy).
+
+Main task: the tool position x (m = 3; orientation free, as in the seed). Desired
+tool dynamics, eq. (12):
+
+    Λ_d ẍ + D_d(ẋ) ẋ = F_ext,        Λ_d = Λ I (``virtual_mass``), D_d diagonal,
+
+with F_ext the force the operator applies to the tool, measured by the F/T sensor
+(``ee_wrench``, world axes; our sign convention: the force the environment exerts
+on the robot). Implemented on the torque-controlled arm as inverse dynamics in the
+dynamically consistent decomposition of §2 (J# = M⁻¹ Jᵀ Λ(q), N# = I − J# J,
+Λ(q) = (J M⁻¹ Jᵀ)⁻¹):
+
+    ẍ_c = Λ_d⁻¹ (F_ext − D_d ẋ),                                            (A1)
+    τ = Jᵀ Λ(q) (ẍ_c − J̇ q̇) − Jᵀ F_ext + N#ᵀ τ_0 + C q̇ + g.                 (A2)
+
+With M q̈ + C q̇ + g = τ + Jᵀ F_ext (robot_impedance.dynamics) this gives
+ẍ = J q̈ + J̇ q̇ = ẍ_c exactly (J M⁻¹ N#ᵀ = 0): the tool obeys (12) whatever the
+robot's own inertia Λ(q) — the controller shapes it to Λ_d, which is why the
+ratio Λ(q)/Λ_d is what limits stability (§3.1). The −Jᵀ F_ext term compensates
+the measured force; the sensor samples it at the state, so it acts one control
+period late (the simulation's only departure from ideal, besides joint friction).
+
+Damping, constant (``damping_mode: constant``, D_d = D I) or variable per
+principal (world) direction i by eq. (14), read as a lower saturation:
+
+    D_i(ẋ_i) = max{a e^{−b |ẋ_i|}, D_min},   a = 60 Ns/m, b = 4 s/m, D_min = 5 Ns/m.
+
+The extracted eq. (14) prints ``min{a e^{−b|x'|}, 5}``, which would never exceed
+5 Ns/m; the text says the damping varies within [5, 60] Ns/m and that "a
+saturation to the minimum value of 5 Ns/m is introduced in case of high
+velocity": that is the max above (docs/SEED1.md, §3).
+
+Null space (secondary task, ``redundancy``): τ_0 = ± k ∇ρ(q) − B_n q̇, where ρ is
+the manipulability w (ascended, gain ``k_manipulability``) or the DCI ψ of the
+tool's inertia (descended, gain ``k_dci``), gradients in
+robot_impedance.redundancy; 'none' keeps only the null-space damping B_n.
+
+Bad force input: a wrench that is missing (None), non-finite or has a force above
+``force_limit`` is not integrated. The tool is then held where it was at the first
+bad sample: F_ext is not used (neither in A1 nor in the compensation of A2) and
+ẍ_c = K_h (x_hold − x) − D_h ẋ (acceleration-level gains ``hold_stiffness``,
+``hold_damping``, independent of Λ_d), the null space damped only. The fault is
+reported in ``fault`` and lasts until ``fault_hold_time`` s of good samples have
+passed; then admittance resumes from where the tool is.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .dynamics import Dynamics
+from .params import P
+from .redundancy import RedundancyIndices
+
+__all__ = ['PARAMS', 'Admittance', 'variable_damping']
+
+PARAMS = [
+    P('virtual_mass', 1.1, 'admittance: virtual mass Λ of eq. (12), Λ_d = Λ I.', lo=0.01, hi=100.0, unit='kg'),
+    P('damping_mode', 'constant', "admittance: 'constant' (D_d = D I) or 'variable' (eq. 14 per principal "
+      "direction).", choices=('constant', 'variable')),
+    P('damping', 60.0, 'admittance: constant damping D of eq. (12).', lo=0.0, hi=1e4, unit='N s/m'),
+    P('damping_a', 60.0, 'admittance: a of eq. (14).', lo=0.0, hi=1e4, unit='N s/m'),
+    P('damping_b', 4.0, 'admittance: b of eq. (14).', lo=0.0, hi=1e3, unit='s/m'),
+    P('damping_min', 5.0, 'admittance: lower saturation of eq. (14).', lo=0.0, hi=1e4, unit='N s/m'),
+    P('redundancy', 'dci', "admittance: secondary task in the null space: 'manipulability' (maximised), 'dci' "
+      "(dynamic conditioning index of the tool inertia, minimised) or 'none'.",
+      choices=('none', 'manipulability', 'dci')),
+    P('k_manipulability', 20.0, 'admittance: gain on the manipulability gradient.', lo=0.0, hi=1e5,
+      unit='Nm/m^3'),
+    P('k_dci', 0.5, 'admittance: gain on the DCI gradient.', lo=0.0, hi=1e4, unit='Nm/kg^2'),
+    P('null_damping', 1.0, 'admittance: null-space joint damping B_n.', lo=0.0, hi=1e3, unit='Nm s/rad'),
+    P('force_limit', 100.0, 'admittance: a measured force above this is a fault (not integrated; tool held).',
+      lo=0.1, hi=1e4, unit='N'),
+    P('hold_stiffness', 400.0, 'admittance: stiffness of the fault hold (acceleration level).', lo=0.0, hi=1e5,
+      unit='1/s^2'),
+    P('hold_damping', 40.0, 'admittance: damping of the fault hold (acceleration level).', lo=0.0, hi=1e4,
+      unit='1/s'),
+    P('fault_hold_time', 0.5, 'admittance: good samples needed after a bad one before admittance resumes.',
+      lo=0.0, hi=60.0, unit='s'),
+]
+
+
+def variable_damping(v: np.ndarray, a: float, b: float, d_min: float) -> np.ndarray:
+    """Eq. (14) per direction: max{a e^{−b|v_i|}, d_min}."""
+    return np.maximum(a * np.exp(-b * np.abs(v)), d_min)
+
+
+class Admittance:
+    """The law ``admittance``: (A1)–(A2) above."""
+
+    needs_external_torque = False
+    needs_wrench = True
+
+    def __init__(self, dyn: Dynamics, frame: str, p):
+        self.dyn, self.frame = dyn, frame
+        self.indices = RedundancyIndices(dyn, frame)
+        self.estimate = None
+        self.fault = ''
+        self.faults = 0
+        self._hold = None          # x_hold while the force is not trusted
+        self._bad_t = None         # time of the last bad sample
+        self.damping_now = np.zeros(3)
+        self.index_value = float('nan')
+        self.configure(p)
+
+    @classmethod
+    def from_params(cls, dyn, p):
+        return cls(dyn, p['tool_frame'], p)
+
+    def configure(self, p) -> None:
+        self.mass = float(p['virtual_mass'])
+        self.variable = p['damping_mode'] == 'variable'
+        self.D = float(p['damping'])
+        self.a, self.b, self.d_min = float(p['damping_a']), float(p['damping_b']), float(p['damping_min'])
+        self.redundancy = p['redundancy']
+        self.k_man, self.k_dci = float(p['k_manipulability']), float(p['k_dci'])
+        self.Bn = float(p['null_damping'])
+        self.f_lim = float(p['force_limit'])
+        self.Kh, self.Dh = float(p['hold_stiffness']), float(p['hold_damping'])
+        self.t_resume = float(p['fault_hold_time'])
+
+    def _check_force(self, t: float, w, x) -> np.ndarray | None:
+        """The force to integrate, or None (hold) — with the fault bookkeeping."""
+        why = None
+        if w is None:
+            why = 'no ee_wrench for this state'
+        elif not np.all(np.isfinite(w[:3])):
+            why = 'non-finite ee_wrench'
+        elif np.linalg.norm(w[:3]) > self.f_lim:
+            why = f'ee_wrench force {np.linalg.norm(w[:3]):.1f} N above force_limit {self.f_lim:g} N'
+        if why is not None:
+            if self._hold is None:
+                self._hold = x.copy()
+                self.faults += 1
+            self.fault = f'{why}: force not integrated, tool held at {np.round(self._hold, 4).tolist()}'
+            self._bad_t = t
+            return None
+        if self._hold is not None:
+            if t - self._bad_t < self.t_resume:
+                return None
+            self._hold, self.fault = None, ''
+        return np.asarray(w[:3], dtype=float)
+
+    def compute(self, x) -> np.ndarray:
+        dyn = self.dyn
+        J6 = dyn.frame_jacobian(self.frame, 'pose')
+        J = J6[:3]
+        p = dyn.frame_pose(self.frame)[0]
+        v = J @ x.dq
+        Minv = dyn.mass_inverse()
+        Lam = np.linalg.inv(J @ Minv @ J.T)
+        F = self._check_force(x.t, x.wrench, p)
+        if F is None:
+            acc = self.Kh * (self._hold - p) - self.Dh * v
+            comp = np.zeros(3)
+        else:
+            self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
+                else np.full(3, self.D)
+            acc = (F - self.damping_now * v) / self.mass                     # (A1)
+            comp = F
+        tau = J.T @ (Lam @ (acc - dyn.frame_jdot_qdot(self.frame, 'position')) - comp)
+        tau0 = -self.Bn * x.dq
+        if F is not None and self.redundancy == 'manipulability':
+            self.index_value, g = self.indices.manipulability()
+            tau0 += self.k_man * g
+        elif F is not None and self.redundancy == 'dci':
+            self.index_value, g, _ = self.indices.dci()
+            tau0 -= self.k_dci * g
+        # N#ᵀ τ_0 = τ_0 − Jᵀ J#ᵀ τ_0 = τ_0 − Jᵀ Λ J M⁻¹ τ_0
+        tau += tau0 - J.T @ (Lam @ (J @ (Minv @ tau0)))
+        tau += dyn.nonlinear()
+        self.task_error = np.zeros(3) if self._hold is None else self._hold - p
+        return tau

@@ -1,0 +1,120 @@
+"""Redundancy-resolution indices of seed 1, §3.2, with analytic gradients (pure:
+numpy and Pinocchio, no rclpy).
+
+The main task is the tool position (m = 3, orientation free); J is its 3×n
+Jacobian in world axes (the linear rows of the LOCAL_WORLD_ALIGNED frame
+Jacobian), Λ = (J M⁻¹ Jᵀ)⁻¹ the tool's inertia (the "effective Cartesian inertia
+at the end effector" of the seed).
+
+* Kinematic manipulability (Yoshikawa), maximised:
+      w(q) = √det(J Jᵀ),
+      ∂w/∂q_k = w · tr((J Jᵀ)⁻¹ (∂J/∂q_k) Jᵀ).
+* Dynamic conditioning index (Ma and Angeles, 1990), applied as the seed does to
+  the tool's inertia Λ (3×3) instead of the joint-space inertia, minimised:
+      ψ(q) = ½ Σ_{i ≤ j} (Λ_ij − σ δ_ij)²,    σ = tr(Λ)/3,
+  the squared distance (upper triangle, unit weights) of Λ from the isotropic
+  σ I nearest to it: ψ = 0 when the tool's inertia is the same in every
+  direction and decoupled along the task axes. Ma and Angeles weight the entries
+  by W and choose σ to minimise ψ; with W = I that σ is tr(Λ)/3. Units kg².
+      ∂ψ/∂q_k = Σ_{i ≤ j} E_ij (∂Λ/∂q_k)_ij,   E = Λ − σ I
+  (the ∂σ term drops out because tr E = 0), with
+      ∂Λ/∂q_k = −Λ (∂A/∂q_k) Λ,   A = J M⁻¹ Jᵀ,
+      ∂A/∂q_k = ∂J_k M⁻¹ Jᵀ + J M⁻¹ ∂J_kᵀ − Y (∂M/∂q_k) Yᵀ,   Y = J M⁻¹.
+The Jacobian derivative is the closed form for revolute joints (joint axes z_i and
+position columns J_i in world axes, chain order 1..n):
+      ∂J_i/∂q_k = z_k × J_i  (k ≤ i),    ∂J_i/∂q_k = z_i × J_k  (k > i).
+The inertia term needs only Y (∂M/∂q_k) Yᵀ: with a_s = (M⁻¹ Jᵀ)_{:,s} (s = 1..3),
+∂(M a_s)/∂q is the q-derivative of RNEA(q, 0, a_s) on a model without gravity
+(Pinocchio's computeRNEADerivatives), so (Y ∂M_k Yᵀ)_{rs} = Y_r · ∂(M a_s)/∂q_k:
+three RNEA-derivative calls per tick. The gradients are checked against central
+finite differences in test/test_redundancy.py.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .dynamics import Dynamics
+
+__all__ = ['manipulability', 'dci', 'jacobian_derivatives', 'RedundancyIndices']
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def manipulability(J: np.ndarray) -> float:
+    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+def dci(Lam: np.ndarray) -> float:
+    E = Lam - np.trace(Lam) / Lam.shape[0] * np.eye(Lam.shape[0])
+    return float(0.5 * np.sum(np.triu(E) ** 2))
+
+
+def jacobian_derivatives(J6: np.ndarray) -> np.ndarray:
+    """dJ[k] = ∂J/∂q_k (3×n each) of the position rows of a 6×n world-axes frame
+    Jacobian of a serial chain of revolute joints (rows 3: are the axes z_i)."""
+    Jp, Z = J6[:3], J6[3:]
+    n = Jp.shape[1]
+    dJ = np.zeros((n, 3, n))
+    for k in range(n):
+        zk = Z[:, k]
+        # columns i ≥ k: z_k × J_i; columns i < k: z_i × J_k
+        dJ[k, :, k:] = np.cross(zk, Jp[:, k:].T).T
+        if k:
+            dJ[k, :, :k] = np.cross(Z[:, :k].T, Jp[:, k]).T
+    return dJ
+
+
+class RedundancyIndices:
+    """Both indices and their gradients at the configuration ``dyn`` was last
+    updated with (``dyn.update(q, dq)``; only q matters). Uses its own
+    gravity-free Pinocchio data for the inertia derivatives."""
+
+    def __init__(self, dyn: Dynamics, frame: str):
+        self.dyn, self.frame = dyn, frame
+        self._model = pin.Model(dyn.model)
+        self._model.gravity.linear[:] = 0.0
+        self._data = self._model.createData()
+        self._zero = np.zeros(self._model.nv)
+        for j in self._model.joints[1:]:
+            if j.shortname() not in ('JointModelRX', 'JointModelRY', 'JointModelRZ', 'JointModelRevoluteUnaligned'):
+                raise ValueError(f'{dyn.desc.name}: redundancy gradients assume revolute joints, got {j.shortname()}')
+
+    def _terms(self):
+        J6 = self.dyn.frame_jacobian(self.frame, 'pose')
+        J = J6[:3]
+        Minv = self.dyn.mass_inverse()
+        Y = J @ Minv
+        Lam = np.linalg.inv(Y @ J.T)
+        return J6, J, Minv, Y, Lam
+
+    def manipulability(self):
+        """(w, ∂w/∂q)."""
+        J6 = self.dyn.frame_jacobian(self.frame, 'pose')
+        J = J6[:3]
+        A = J @ J.T
+        w = float(np.sqrt(max(np.linalg.det(A), 0.0)))
+        dJ = jacobian_derivatives(J6)
+        B = np.linalg.solve(A, J)          # A⁻¹ J, so tr(A⁻¹ dJ Jᵀ) = Σ (dJ ∘ A⁻¹J)
+        grad = w * np.einsum('kij,ij->k', dJ, B)
+        return w, grad
+
+    def dci(self):
+        """(ψ, ∂ψ/∂q, Λ)."""
+        J6, J, Minv, Y, Lam = self._terms()
+        n = J.shape[1]
+        E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
+        Eu = np.triu(E)
+        psi = float(0.5 * np.sum(Eu ** 2))
+        dJ = jacobian_derivatives(J6)
+        q = self.dyn.q
+        As = (Minv @ J.T)                  # columns a_s
+        YdMY = np.empty((n, 3, 3))
+        for s in range(3):
+            dtau_dq = pin.computeRNEADerivatives(self._model, self._data, q, self._zero, As[:, s])[0]
+            YdMY[:, :, s] = (Y @ dtau_dq).T        # [k, r] = Y_r · ∂(M a_s)/∂q_k
+        dJY = np.einsum('kij,jl->kil', dJ, Y.T)    # ∂J_k M⁻¹ Jᵀ  (Y.T = M⁻¹ Jᵀ)
+        dA = dJY + dJY.transpose(0, 2, 1) - YdMY
+        dLam = -np.einsum('ij,kjl,lm->kim', Lam, dA, Lam)
+        grad = np.einsum('kij,ij->k', dLam, Eu)
+        return psi, grad, Lam
