@@ -17,6 +17,8 @@ setup(
         ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
         ('share/' + PACKAGE + '/config/nodes', glob('config/nodes/*.yaml')),
         ('share/' + PACKAGE + '/config/heads', glob('config/heads/*')),
+        ('share/' + PACKAGE + '/config/paths', glob('config/paths/*.yaml')),
+        ('share/' + PACKAGE + '/config/operators', glob('config/operators/*.yaml')),
         ('share/' + PACKAGE + '/models', glob(PACKAGE + '/models/*.urdf')),
     ],
     install_requires=['setuptools'],
@@ -38,6 +40,7 @@ setup(
             'report = robot_impedance.report:main',
             'run_scenario = robot_impedance.scenario:main',
             'benchmark = robot_impedance.benchmark:main',
+            'comanip = robot_impedance.comanip:main',
         ],
     },
 )

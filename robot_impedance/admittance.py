@@ -41,8 +41,10 @@ robot_impedance.redundancy; 'none' keeps only the null-space damping B_n.
 Bad force input: a wrench that is missing (None), non-finite or has a force above
 ``force_limit`` is not integrated. The tool is then held where it was at the first
 bad sample: F_ext is not used (neither in A1 nor in the compensation of A2) and
-ẍ_c = K_h (x_hold − x) − D_h ẋ (acceleration-level gains ``hold_stiffness``,
-``hold_damping``, independent of Λ_d), the null space damped only. The fault is
+the tool is held by a plain Cartesian spring–damper on the robot's own inertia,
+τ = Jᵀ (K_h (x_hold − x) − D_h ẋ) + N#ᵀ (−B_n q̇) + C q̇ + g (``hold_stiffness``
+[N/m], ``hold_damping`` [N s/m]: a stiffness felt in newtons per metre in every
+direction, whatever Λ(q) and Λ_d), the null space damped only. The fault is
 reported in ``fault`` and lasts until ``fault_hold_time`` s of good samples have
 passed; then admittance resumes from where the tool is.
 """
@@ -67,16 +69,16 @@ PARAMS = [
     P('redundancy', 'dci', "admittance: secondary task in the null space: 'manipulability' (maximised), 'dci' "
       "(dynamic conditioning index of the tool inertia, minimised) or 'none'.",
       choices=('none', 'manipulability', 'dci')),
-    P('k_manipulability', 20.0, 'admittance: gain on the manipulability gradient.', lo=0.0, hi=1e5,
+    P('k_manipulability', 50.0, 'admittance: gain on the manipulability gradient.', lo=0.0, hi=1e5,
       unit='Nm/m^3'),
     P('k_dci', 0.5, 'admittance: gain on the DCI gradient.', lo=0.0, hi=1e4, unit='Nm/kg^2'),
     P('null_damping', 1.0, 'admittance: null-space joint damping B_n.', lo=0.0, hi=1e3, unit='Nm s/rad'),
     P('force_limit', 100.0, 'admittance: a measured force above this is a fault (not integrated; tool held).',
       lo=0.1, hi=1e4, unit='N'),
-    P('hold_stiffness', 400.0, 'admittance: stiffness of the fault hold (acceleration level).', lo=0.0, hi=1e5,
-      unit='1/s^2'),
-    P('hold_damping', 40.0, 'admittance: damping of the fault hold (acceleration level).', lo=0.0, hi=1e4,
-      unit='1/s'),
+    P('hold_stiffness', 3000.0, 'admittance: Cartesian stiffness of the fault hold.', lo=0.0, hi=1e5,
+      unit='N/m'),
+    P('hold_damping', 100.0, 'admittance: Cartesian damping of the fault hold.', lo=0.0, hi=1e4,
+      unit='N s/m'),
     P('fault_hold_time', 0.5, 'admittance: good samples needed after a bad one before admittance resumes.',
       lo=0.0, hi=60.0, unit='s'),
 ]
@@ -153,14 +155,12 @@ class Admittance:
         Lam = np.linalg.inv(J @ Minv @ J.T)
         F = self._check_force(x.t, x.wrench, p)
         if F is None:
-            acc = self.Kh * (self._hold - p) - self.Dh * v
-            comp = np.zeros(3)
+            tau = J.T @ (self.Kh * (self._hold - p) - self.Dh * v)          # the hold
         else:
             self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
                 else np.full(3, self.D)
             acc = (F - self.damping_now * v) / self.mass                     # (A1)
-            comp = F
-        tau = J.T @ (Lam @ (acc - dyn.frame_jdot_qdot(self.frame, 'position')) - comp)
+            tau = J.T @ (Lam @ (acc - dyn.frame_jdot_qdot(self.frame, 'position')) - F)   # (A2)
         tau0 = -self.Bn * x.dq
         if F is not None and self.redundancy == 'manipulability':
             self.index_value, g = self.indices.manipulability()

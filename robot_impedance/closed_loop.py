@@ -46,11 +46,14 @@ class Trace:
     r: np.ndarray | None
     tau_hat: np.ndarray | None
     joint_names: tuple
+    extra: dict | None = None
 
 
 def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain: float | None = 8.0,
-                    duration: float | None = None) -> Trace:
-    """Run ``law`` on ``scene`` for ``duration`` s (default: the scene's)."""
+                    duration: float | None = None, probe=None) -> Trace:
+    """Run ``law`` on ``scene`` for ``duration`` s (default: the scene's).
+    ``probe(state, law, sim)``, if given, is called after each tick's answer and
+    returns a dict of numbers or arrays; they come back stacked in ``Trace.extra``."""
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     obs = None
@@ -67,6 +70,7 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     rows = {k: [] for k in ('t', 'q', 'dq', 'tau_applied', 'tau_cmd', 'tau_ext', 'x', 'r', 'tau_hat')}
     st = sim.state()
     frame = sim.desc.tool_frame
+    extra = {}
     while True:
         t = st.t_ns * 1e-9
         r = obs.update(t, st.q, st.dq, st.tau) if obs is not None else None
@@ -83,9 +87,12 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         rows['r'].append(r)
         est = getattr(ctl, 'estimate', None)
         rows['tau_hat'].append(None if est is None else np.array(est))
+        if probe is not None:
+            for k, v in probe(st, ctl, sim).items():
+                extra.setdefault(k, []).append(v)
         if st.t_ns >= t_end:
             break
         tau_c, _ = sanitize_command(tau, sim.tau_max)
         st = sim.step(tau_c)
     out = {k: (np.array(v) if v[0] is not None else None) for k, v in rows.items()}
-    return Trace(joint_names=sim.joint_names, **out)
+    return Trace(joint_names=sim.joint_names, extra={k: np.array(v) for k, v in extra.items()} or None, **out)

@@ -30,6 +30,7 @@ EXECUTABLES = {
     'report': 'robot_impedance.report',
     'run_scenario': 'robot_impedance.scenario',
     'benchmark': 'robot_impedance.benchmark',
+    'comanip': 'robot_impedance.comanip',
 }
 
 REPO_ROOT = Path(__file__).resolve().parent.parent

@@ -24,6 +24,7 @@ Example (see config/scenes/ for the shipped ones)::
       hold: 10.0
     head: {radius: 0.1, position: [0.5, 0.5, 0.5]}
     tool_force: {force: [0, 0, -5], t_start: 1.0, t_end: 2.0}
+    operator: {task: path, path: lemniscate, subject: s1, t_start: 0.5}   # sim_bridge/operator.py
 """
 from __future__ import annotations
 
@@ -34,6 +35,8 @@ import numpy as np
 import yaml
 
 from robot_impedance.resources import find_config
+
+from .operator import OperatorConfig
 
 __all__ = ['BallConfig', 'HeadConfig', 'ToolForceConfig', 'SceneConfig', 'load_scene', 'scene_path']
 
@@ -158,6 +161,12 @@ class SceneConfig:
     ball: BallConfig | None = None
     head: HeadConfig | None = None
     tool_force: ToolForceConfig | None = None
+    operator: OperatorConfig | None = None
+    # Hardware non-idealities (0 = ideal): the F/T sensor's own first-order low-pass
+    # [Hz] (what ee_wrench reports), and whole control periods between a command and
+    # its application (communication and the drives' torque loops).
+    ft_filter_hz: float = 0.0
+    actuation_delay: int = 0
     duration: float = 0.0
 
     def __post_init__(self):
@@ -172,6 +181,10 @@ class SceneConfig:
             raise ValueError(f'unknown friction keys {sorted(unknown)}; allowed: viscous, coulomb, armature')
         if self.duration < 0:
             raise ValueError('duration must be >= 0 (0 = run until stopped)')
+        if not (np.isfinite(self.ft_filter_hz) and self.ft_filter_hz >= 0):
+            raise ValueError('ft_filter_hz must be >= 0 (0 = unfiltered)')
+        if not (isinstance(self.actuation_delay, int) and 0 <= self.actuation_delay <= 100):
+            raise ValueError('actuation_delay must be a whole number of control periods in [0, 100]')
 
     @property
     def substeps(self) -> int:
@@ -192,11 +205,12 @@ class SceneConfig:
         data['ball'] = _build(BallConfig, data.get('ball'), 'ball')
         data['head'] = _build(HeadConfig, data.get('head'), 'head')
         data['tool_force'] = _build(ToolForceConfig, data.get('tool_force'), 'tool_force')
+        data['operator'] = _build(OperatorConfig, data.get('operator'), 'operator')
         if data.get('initial_q') is not None:
             data['initial_q'] = tuple(float(v) for v in data['initial_q'])
         if data.get('friction') is None:
             data['friction'] = {}
-        for k in ('physics_dt', 'control_period', 'duration'):
+        for k in ('physics_dt', 'control_period', 'duration', 'ft_filter_hz'):
             if k in data:
                 data[k] = float(data[k])
         return cls(**data)

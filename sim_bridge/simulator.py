@@ -26,6 +26,7 @@ import numpy as np
 
 from robot_impedance.robots import build_mjspec, load_robot
 
+from .operator import Operator
 from .scene import SceneConfig
 
 __all__ = ['SimState', 'Simulator', 'CommandError', 'sanitize_command']
@@ -167,6 +168,8 @@ class Simulator:
         self._tau = np.zeros(self.n)
         self._tau_ext = np.zeros(self.n)
         self._ee = np.zeros(6)
+        self._ee_raw = np.zeros(6)
+        self._queue = []
         self._tool_wrench = np.zeros(6)
         self._head_pos = None
         self._ball_pen = {}
@@ -174,6 +177,9 @@ class Simulator:
             self.set_head(self.scene.head.position)
         self._place_ball()
         mujoco.mj_forward(m, d)
+        self.operator = None
+        if self.scene.operator is not None:
+            self.operator = Operator(self.scene.operator, self.scene.physics_dt, d.site_xpos[self._tool_site].copy())
         return self.state()
 
     def state(self) -> SimState:
@@ -212,7 +218,16 @@ class Simulator:
         """Apply ``tau`` (already sanitised) for one control period."""
         m, d = self.model, self.data
         tau = np.asarray(tau, dtype=float)
+        if self.scene.actuation_delay:
+            # the command reaches the joints actuation_delay periods later; until the
+            # first one does, the first command acts
+            if not self._queue:
+                self._queue = [tau.copy()] * self.scene.actuation_delay
+            self._queue.append(tau.copy())
+            tau = self._queue.pop(0)
         d.ctrl[self._act] = tau
+        f_ft = self.scene.ft_filter_hz
+        a_ft = float(np.exp(-2 * np.pi * f_ft * self.scene.physics_dt)) if f_ft > 0 else 0.0
         for _ in range(self.substeps):
             mujoco.mj_step1(m, d)
             ext, ee = self._scene_forces()
@@ -221,7 +236,9 @@ class Simulator:
             # Contact forces exist only after mj_step2; kinematics are still those of
             # mj_step1, i.e. of the state the forces acted at.
             self._tau_ext = ext[:self.n] + self._contact_torque()
-            self._ee = ee + self._contact_wrench_on_tool(d.site_xpos[self._tool_site])
+            self._ee_raw = ee + self._contact_wrench_on_tool(d.site_xpos[self._tool_site])
+            # the F/T sensor's first-order filter (a_ft = 0: ideal)
+            self._ee = a_ft * self._ee + (1.0 - a_ft) * self._ee_raw
             self.t_ns += self.physics_dt_ns
             self._place_ball()
         self._tau = tau.copy()
@@ -240,6 +257,9 @@ class Simulator:
         if tf is not None and tf.t_start <= t < tf.t_end:
             w[:3] += tf.force
             w[3:] += tf.torque
+        if self.operator is not None:
+            mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
+            w[:3] += self.operator.force(t, p_tool.copy(), self._jacp @ d.qvel)
         if np.any(w):
             mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
             qfrc += self._jacp.T @ w[:3]

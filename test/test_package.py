@@ -87,18 +87,20 @@ def test_installed_nodes_start(colcon_ws, tmp_path):
             p.send_signal(signal.SIGINT)
             out, _ = p.communicate(timeout=30)
             assert p.returncode == 0, f'{exe} exit code {p.returncode}: {out}'
-    for exe in ('report', 'run_scenario', 'benchmark'):
+    for exe in ('report', 'run_scenario', 'benchmark', 'comanip'):
         res = subprocess.run([str(lib / exe), '--help'], env=env, capture_output=True, text=True, timeout=60)
         assert res.returncode == 0 and 'usage' in res.stdout.lower(), res.stdout + res.stderr
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize('node', ['sim_bridge', 'impedance_controller', 'torque_observer', 'head_pose_publisher'])
-def test_parameter_files_load(node, tmp_path):
-    """config/nodes/<node>.yaml loads with --params-file and its values are in force."""
+@pytest.mark.parametrize('stem', sorted(p.stem for p in (REPO_ROOT / 'config' / 'nodes').glob('*.yaml')))
+def test_parameter_files_load(stem, tmp_path):
+    """Each config/nodes/*.yaml loads with --params-file and its values are in force."""
     from rosutil import client
-    path = REPO_ROOT / 'config' / 'nodes' / f'{node}.yaml'
-    values = yaml.safe_load(path.read_text())[node]['ros__parameters']
+    path = REPO_ROOT / 'config' / 'nodes' / f'{stem}.yaml'
+    data = yaml.safe_load(path.read_text())
+    (node,) = data
+    values = data[node]['ros__parameters']
     overrides = {'sim_bridge': {'scene': 'lwr4_gravity'}, 'head_pose_publisher': {}}.get(node, {'robot': 'lwr4'})
     p = NodeProcess(node, params_file=path, params=overrides, log_path=tmp_path / 'log')
     with client() as c:

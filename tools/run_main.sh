@@ -5,6 +5,7 @@
 #   bash tools/run_main.sh                 the main job
 #   bash tools/run_main.sh seed1 [...]     seed 1's elastic-ball experiment (Cases I-III)
 #   bash tools/run_main.sh seed2 [...]     seed 2's SCBF supervisor experiment (three variants)
+#   bash tools/run_main.sh comanip [STUDY] [...]  seed 1 §3 co-manipulation: stability | writing | all (default)
 #   bash tools/run_main.sh <scenario> ...  scenarios of config/scenarios (run_scenario options)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -14,4 +15,9 @@ cd "$ROOT"
 if [ "$#" -eq 0 ]; then set -- gravity_panda gravity_lwr4; fi
 if [ "$1" = "seed1" ]; then shift; exec python -m robot_impedance.seed1 "$@"; fi
 if [ "$1" = "seed2" ]; then shift; exec python -m robot_impedance.seed2 "$@"; fi
+if [ "$1" = "comanip" ]; then
+  shift
+  case "${1:-}" in stability|writing|all) ;; *) set -- all "$@";; esac
+  exec python -m robot_impedance.comanip "$@"
+fi
 exec python -m robot_impedance.scenario "$@"

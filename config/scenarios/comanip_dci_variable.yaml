@@ -1,0 +1,21 @@
+description: >
+  Seed 1, section 3: co-manipulation on the LWR4. The simulated operator s1 guides the
+  tool along the lemniscate on a horizontal sheet (scene lwr4_comanip); the
+  controller's law admittance makes the tool a mass-damper (eq. 12) with the
+  variable damping of eq. (14) and minimises the DCI of the tool's inertia in the
+  null space. `python -m robot_impedance.comanip writing` runs every combination.
+mode: lockstep
+nodes:
+  sim_bridge: {scene: lwr4_comanip}
+  impedance_controller:
+    robot: lwr4
+    law: admittance
+    virtual_mass: 1.1
+    damping_mode: variable
+    redundancy: dci
+    observer_timeout: 10.0
+record:
+  joint_states: sensor_msgs/msg/JointState
+  joint_torque_command: sensor_msgs/msg/JointState
+  ee_wrench: geometry_msgs/msg/WrenchStamped
+  ee_pose: geometry_msgs/msg/PoseStamped

@@ -1,0 +1,585 @@
+"""Seed 1, §3: human–robot co-manipulation on the LWR4, the seed's studies in
+commands (simulation, simulated operators of sim_bridge/operator.py).
+
+    python -m robot_impedance.comanip stability [--out DIR] [--quick]
+    python -m robot_impedance.comanip writing   [--out DIR] [--quick] [--no-ros]
+    python -m robot_impedance.comanip all       [--out DIR] [--quick] [--no-ros]
+
+``stability`` (Fig. 7): in the worst-case configuration (the most uneven tool
+inertia found by a seeded search, see ``worst_case_configuration``) an operator
+holds the tool and shakes it along the direction of the largest inertia; for each
+D in [5, 60] Ns/m, α is lowered from 1 (Λ = α Λ̄, Λ̄ the largest eigenvalue there)
+and each run is judged by ``oscillation_verdict``; the full (D, α) grid is
+plotted with the smallest stable α per D, and example time histories show the
+detector's verdicts.
+
+``writing`` (Figs. 8–11): {manipulability, DCI} × {Λ = 1.1 kg with D = 60 Ns/m;
+Λ = 1.1 kg with D = 20 Ns/m; Λ = 1.1 kg with variable damping, eq. (14)}, five
+subjects each, on the path config/paths/lemniscate.yaml: the length error
+e = |l_d − l_e| (eq. 13), the execution time H and the mean contact force, plus
+DCI time histories at low and high virtual inertia (Fig. 8). All in process
+(robot_impedance.closed_loop, the nodes' core objects); unless ``--no-ros``, one
+run per combination (subject s1) goes through the ROS graph in lockstep, and its
+metrics, computed from the bag, are compared with the in-process ones.
+
+Everything measured is written to ``results.json`` and ``report.md`` beside the
+figures; nothing is assumed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from sim_bridge.operator import OperatorConfig, PlanarPath, load_path
+from sim_bridge.scene import load_scene, scene_path
+
+from .closed_loop import Trace, run_closed_loop
+from .dynamics import Dynamics
+from .procs import REPO_ROOT
+from .redundancy import dci, manipulability
+from .robots import load_robot
+
+__all__ = ['COMBOS', 'SUBJECTS', 'writing_metrics', 'oscillation_verdict', 'worst_case_configuration',
+           'run_writing', 'run_shake', 'controller_params', 'main']
+
+SCENE = 'lwr4_comanip'
+SUBJECTS = ('s1', 's2', 's3', 's4', 's5')
+COMBOS = {
+    'Man, D=60': dict(redundancy='manipulability', damping_mode='constant', damping=60.0, virtual_mass=1.1),
+    'Man, D=20': dict(redundancy='manipulability', damping_mode='constant', damping=20.0, virtual_mass=1.1),
+    'Man, variable': dict(redundancy='manipulability', damping_mode='variable', virtual_mass=1.1),
+    'DCI, D=60': dict(redundancy='dci', damping_mode='constant', damping=60.0, virtual_mass=1.1),
+    'DCI, D=20': dict(redundancy='dci', damping_mode='constant', damping=20.0, virtual_mass=1.1),
+    'DCI, variable': dict(redundancy='dci', damping_mode='variable', virtual_mass=1.1),
+}
+DONE_RADIUS = 0.01     # [m] the path is complete when the tool is this close to its end (after covering it)
+DONE_ARC = 0.02        # [m] ... and its progress along the path is within this of the path length
+T_MAX_FACTOR = 2.0     # a run lasts at most this times the subject's planned time (+ start)
+
+
+def controller_params(**overrides) -> dict:
+    """The controller's snapshot (declared defaults) for law admittance."""
+    from .controller_node import PARAMS
+    p = {s.name: s.default for s in PARAMS}
+    p.update(law='admittance', **overrides)
+    return p
+
+
+# ---------------------------------------------------------------- metrics
+def writing_metrics(t, x, force, path: PlanarPath, t_start: float) -> dict:
+    """Eq. (13) and the execution time from the tool trajectory alone (so a bag and
+    an in-process trace give the same numbers).
+
+    Progress: the arc length s* of the nearest path point, tracked within ±5 cm
+    of the last one from t_start. Complete at the first sample with
+    s* ≥ l_d − DONE_ARC and ‖x − end‖ < DONE_RADIUS (sheet plane): H is that time
+    minus t_start (the marker touches the sheet at t_start). l_e: length of the
+    tool's trace in the sheet plane over [t_start, completion] at the control
+    samples, plus the straight rest from the completion point to the path's end. Mean/peak contact force: ‖F‖ of the F/T sensor over the same interval."""
+    t, x, force = np.asarray(t), np.asarray(x), np.asarray(force)
+    i0 = int(np.searchsorted(t, t_start))
+    end = path.points[-1]
+    s_prev, done = 0.0, None
+    prog = np.zeros(len(t))
+    for i in range(i0, len(t)):
+        s_prev = path.project(x[i], s_prev)
+        prog[i] = s_prev
+        if s_prev >= path.length - DONE_ARC and np.linalg.norm(x[i, :2] - end[:2]) < DONE_RADIUS:
+            done = i
+            break
+    i1 = done if done is not None else len(t) - 1
+    seg = np.linalg.norm(np.diff(x[i0:i1 + 1, :2], axis=0), axis=1)
+    # completion fires up to DONE_RADIUS before the end: the straight rest to the
+    # end point is counted, so a perfect trace has e = 0
+    l_e = float(seg.sum()) + (float(np.linalg.norm(x[i1, :2] - end[:2])) if done is not None else 0.0)
+    fn = np.linalg.norm(force[i0:i1 + 1, :3], axis=1)
+    # deviation from the path (sheet plane): distance to the nearest path point
+    dev = np.array([np.min(np.linalg.norm(path.points[:, :2] - p[:2], axis=1)) for p in x[i0:i1 + 1:10]])
+    return {'completed': done is not None, 'l_d_m': path.length, 'l_e_m': l_e,
+            'e_m': abs(path.length - l_e), 'H_s': float(t[i1] - t_start) if done is not None else None,
+            'progress_m': float(prog[i1]), 'force_mean_N': float(fn.mean()), 'force_peak_N': float(fn.max()),
+            'deviation_rms_mm': 1e3 * float(np.sqrt(np.mean(dev ** 2))), 'deviation_max_mm': 1e3 * float(dev.max())}
+
+
+def oscillation_verdict(t, x, tau, tau_max, shake_end: float, *, v_thr: float = 0.005, ratio_thr: float = 0.5,
+                        x0=None, max_excursion: float = 0.25) -> dict:
+    """Stable or not, from a shake test's tool trajectory (the seed: "vibrations can
+    be felt by an operator shaking the end effector").
+
+    After the shake ends the operator holds still, so a stable closed loop settles.
+    The run is *unstable* if any of:
+      * oscillating: the tool's RMS speed over the last 1 s is above v_thr
+        (5 mm/s) **and** is at least ratio_thr (0.5) of its RMS speed over the
+        0.5 s right after the shake (not decaying);
+      * diverged: non-finite state, or the tool more than max_excursion (0.25 m)
+        from where the shake started;
+      * saturated: a joint torque command at its limit in more than 5 % of the
+        ticks after the shake.
+    Returns the verdict and the figures behind it."""
+    t, x, tau = np.asarray(t), np.asarray(x), np.asarray(tau)
+    x0 = x[0] if x0 is None else np.asarray(x0)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(tau))):
+        return {'stable': False, 'reason': 'non-finite state'}
+    v = np.linalg.norm(np.diff(x, axis=0), axis=1) / np.diff(t)
+    tv = t[1:]
+    after = (tv > shake_end) & (tv <= shake_end + 0.5)
+    last = tv > tv[-1] - 1.0
+    rms_after = float(np.sqrt(np.mean(v[after] ** 2))) if after.any() else 0.0
+    rms_last = float(np.sqrt(np.mean(v[last] ** 2)))
+    excursion = float(np.linalg.norm(x - x0, axis=1).max())
+    sat = float(np.mean(np.any(np.abs(tau[t > shake_end]) >= 0.999 * np.asarray(tau_max), axis=1)))
+    ratio = rms_last / rms_after if rms_after > 0 else 0.0
+    out = {'rms_speed_last_1s_mm_s': 1e3 * rms_last, 'rms_speed_after_shake_mm_s': 1e3 * rms_after,
+           'decay_ratio': ratio, 'excursion_m': excursion, 'saturated_fraction': sat}
+    if excursion > max_excursion:
+        out.update(stable=False, reason='diverged')
+    elif sat > 0.05:
+        out.update(stable=False, reason='torque saturated')
+    elif rms_last > v_thr and ratio >= ratio_thr:
+        out.update(stable=False, reason='sustained oscillation')
+    else:
+        out.update(stable=True, reason='settled')
+    return out
+
+
+def tool_inertia(dyn: Dynamics, q, frame: str = 'tool') -> np.ndarray:
+    dyn.update(np.asarray(q, dtype=float), np.zeros(dyn.nq))
+    J = dyn.frame_jacobian(frame, 'position')
+    return np.linalg.inv(J @ dyn.mass_inverse() @ J.T)
+
+
+def worst_case_configuration(robot: str = 'lwr4', samples: int = 3000, seed: int = 7) -> dict:
+    """The configuration with the most uneven tool inertia (largest λ_max/λ_min of
+    Λ(q)) among ``samples`` seeded random configurations within 80 % of the joint
+    ranges whose tool is in front of the robot above the table (0.1 ≤ z ≤ 0.6 m,
+    0.35 ≤ ‖(x, y)‖ ≤ 0.7 m) and whose manipulability is at least half that of the
+    writing configuration (no near-singular poses)."""
+    desc = load_robot(robot)
+    dyn = Dynamics(desc)
+    q_ref = np.asarray(load_scene(SCENE).initial_q)
+    dyn.update(q_ref, np.zeros(desc.nq))
+    w_ref = manipulability(dyn.frame_jacobian(desc.tool_frame, 'position'))
+    lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
+    mid, half = (lo + hi) / 2, 0.8 * (hi - lo) / 2
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(samples):
+        q = mid + half * rng.uniform(-1, 1, desc.nq)
+        dyn.update(q, np.zeros(desc.nq))
+        p = dyn.frame_pose(desc.tool_frame)[0]
+        if not (0.1 <= p[2] <= 0.6 and 0.35 <= np.hypot(p[0], p[1]) <= 0.7):
+            continue
+        J = dyn.frame_jacobian(desc.tool_frame, 'position')
+        if manipulability(J) < 0.5 * w_ref:
+            continue
+        ev = np.linalg.eigvalsh(np.linalg.inv(J @ dyn.mass_inverse() @ J.T))
+        if best is None or ev[-1] / ev[0] > best[0]:
+            best = (ev[-1] / ev[0], q)
+    q = best[1]
+    Lam_ref = tool_inertia(dyn, q_ref, desc.tool_frame)
+    Lam = tool_inertia(dyn, q, desc.tool_frame)
+    ev, V = np.linalg.eigh(Lam)
+    return {'q': q.tolist(), 'eigenvalues_kg': ev.tolist(), 'Lambda_bar_kg': float(ev[-1]),
+            'axis': V[:, -1].tolist(), 'ratio': float(ev[-1] / ev[0]),
+            'tool_position_m': dyn.frame_pose(desc.tool_frame)[0].tolist(),
+            'writing_q': q_ref.tolist(), 'writing_eigenvalues_kg': np.linalg.eigvalsh(Lam_ref).tolist(),
+            'writing_Lambda_bar_kg': float(np.linalg.eigvalsh(Lam_ref)[-1]), 'samples': samples, 'seed': seed}
+
+
+# ---------------------------------------------------------------- runs
+def _probe(st, law, sim):
+    return {'f': st.ee_force, 'D': np.array(law.damping_now), 'index': law.index_value}
+
+
+def writing_scene(subject: str, **operator):
+    sc = load_scene(SCENE)
+    op = replace(sc.operator, subject=subject, **operator)
+    return replace(sc, operator=op)
+
+
+def run_writing(combo: dict, subject: str, *, duration: float | None = None):
+    """(Trace, metrics) of one writing run in process."""
+    scene = writing_scene(subject)
+    subj = scene.operator.resolve_subject()
+    dur = duration or scene.operator.t_start + T_MAX_FACTOR * subj.plan_time
+    p = controller_params(**combo)
+    tr = run_closed_loop(scene, 'admittance', p, observer_gain=None, duration=dur, probe=_probe)
+    path = PlanarPath(load_path(scene.operator.path), tr.x[0])
+    m = writing_metrics(tr.t, tr.x, tr.extra['f'], path, scene.operator.t_start)
+    return tr, m
+
+
+def shake_scene(q, axis, *, subject='s1', duration=3.5):
+    sc = load_scene(SCENE)
+    op = OperatorConfig(task='shake', subject=subject, t_start=0.3, shake_amplitude=0.02, shake_frequency=2.0,
+                        shake_time=1.0, shake_axis=tuple(axis))
+    return replace(sc, initial_q=tuple(q), operator=op, duration=duration)
+
+
+def run_shake(q, axis, mass: float, D: float):
+    scene = shake_scene(q, axis)
+    p = controller_params(virtual_mass=mass, damping=D, damping_mode='constant', redundancy='none')
+    tr = run_closed_loop(scene, 'admittance', p, observer_gain=None, probe=_probe)
+    tau_max = np.asarray(load_robot('lwr4').tau_max)
+    v = oscillation_verdict(tr.t, tr.x, tr.tau_cmd, tau_max, scene.operator.t_start + scene.operator.shake_time)
+    return tr, v
+
+
+# ---------------------------------------------------------------- studies
+def stability_study(out: Path, quick: bool = False) -> dict:
+    wc = worst_case_configuration(samples=600 if quick else 3000)
+    Lb = wc['Lambda_bar_kg']
+    Ds = [5.0, 20.0, 60.0] if quick else [5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    alphas = [1.0, 0.1, 0.01, 0.003] if quick else [1.0, 0.5, 0.25, 0.12, 0.06, 0.04, 0.03, 0.02, 0.015, 0.01,
+                                                    0.007, 0.005, 0.003]
+    grid, examples = {}, {}
+    for D in Ds:
+        for a in alphas:
+            tr, v = run_shake(wc['q'], wc['axis'], a * Lb, D)
+            grid[(D, a)] = v
+            key = 'stable' if v['stable'] else 'unstable'
+            # keep, per verdict, the example nearest the boundary (the last seen)
+            examples[key] = (D, a, tr, v)
+            print(f'stability D={D:5.1f} α={a:5.3f} Λ={a * Lb:6.3f} kg: {v["reason"]:22s} '
+                  f'rms last 1 s {v["rms_speed_last_1s_mm_s"]:8.2f} mm/s, ratio {v["decay_ratio"]:.2f}', flush=True)
+    smallest = {}
+    for D in Ds:
+        ok = None
+        for a in alphas:       # from α = 1 down, as the seed: stop at the first unstable
+            if not grid[(D, a)]['stable']:
+                break
+            ok = a
+        smallest[D] = ok
+    _plot_stability(out, Ds, alphas, grid, smallest, examples, Lb)
+    return {'worst_case': wc, 'D': Ds, 'alpha': alphas,
+            'grid': [{'D': D, 'alpha': a, 'Lambda_kg': a * Lb, **grid[(D, a)]} for D in Ds for a in alphas],
+            'smallest_stable_alpha': {str(D): smallest[D] for D in Ds},
+            'unstable_pairs': sum(not v['stable'] for v in grid.values()), 'pairs': len(grid)}
+
+
+def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=None,
+                  low_mass: float | None = None) -> dict:
+    subjects = SUBJECTS[:2] if quick else SUBJECTS
+    res = {}
+    traces = {}
+    for name, combo in COMBOS.items():
+        res[name] = {}
+        for s in subjects:
+            tr, m = run_writing(combo, s)
+            res[name][s] = m
+            traces[(name, s)] = tr
+            print(f'writing {name:14s} {s}: e {1e3 * m["e_m"]:6.1f} mm, H {m["H_s"]} s, '
+                  f'F mean {m["force_mean_N"]:.2f} N, completed {m["completed"]}', flush=True)
+    summary = {}
+    for name in COMBOS:
+        ms = list(res[name].values())
+        done = [m for m in ms if m['completed']]
+        summary[name] = {
+            'completed': f'{len(done)}/{len(ms)}',
+            'e_mean_mm': 1e3 * float(np.mean([m['e_m'] for m in ms])),
+            'H_mean_s': float(np.mean([m['H_s'] for m in done])) if done else None,
+            'force_mean_N': float(np.mean([m['force_mean_N'] for m in ms])),
+            'deviation_rms_mm': float(np.mean([m['deviation_rms_mm'] for m in ms])),
+        }
+    # Fig. 8: DCI along the run, low and high virtual inertia, both criteria (subject s1)
+    fig8 = {}
+    for label, mass in (('low', low_mass), ('high', 1.1)):
+        if mass is None:
+            continue
+        for crit in ('manipulability', 'dci'):
+            combo = dict(redundancy=crit, damping_mode='constant', damping=20.0, virtual_mass=mass)
+            tr, m = run_writing(combo, 's1')
+            fig8[(label, crit)] = (tr, m, mass)
+            print(f'Fig. 8 {label} Λ={mass:.3f} kg {crit}: completed {m["completed"]}, '
+                  f'H {m["H_s"]}', flush=True)
+    _plot_writing(out, res, summary, traces, fig8)
+    ros_cmp = {}
+    if ros:
+        for name, combo in COMBOS.items():
+            ros_cmp[name] = ros_writing(out / 'ros' / name.replace(', ', '_').replace('=', ''), combo, 's1',
+                                        res[name]['s1'], traces[(name, 's1')], domain_id)
+            print(f'ROS {name}: {json.dumps(ros_cmp[name])}', flush=True)
+    checks = _writing_checks(summary)
+    return {'per_subject': res, 'summary': summary, 'checks': checks, 'ros': ros_cmp,
+            'fig8': {f'{k[0]} {k[1]}': {'virtual_mass_kg': v[2], **v[1],
+                                        'dci_mean': float(np.nanmean(_dci_series(v[0])[1]))}
+                     for k, v in fig8.items()}}
+
+
+def _writing_checks(summary: dict) -> dict:
+    """The seed's compromise claim, as measured (both redundancy criteria)."""
+    out = {}
+    for crit in ('Man', 'DCI'):
+        var, lo, hi = summary[f'{crit}, variable'], summary[f'{crit}, D=20'], summary[f'{crit}, D=60']
+        out[crit] = {
+            'variable_e_no_worse_than_D20': var['e_mean_mm'] <= lo['e_mean_mm'],
+            'variable_H_no_worse_than_D60': (var['H_mean_s'] is not None and hi['H_mean_s'] is not None
+                                             and var['H_mean_s'] <= hi['H_mean_s']),
+            'variable_force_no_worse_than_D60': var['force_mean_N'] <= hi['force_mean_N'],
+            'D60_e_below_D20_e': hi['e_mean_mm'] < lo['e_mean_mm'],
+        }
+    out['DCI_vs_Man'] = {name.split(', ')[1]: {
+        'e_DCI_below_Man': summary[f'DCI, {name.split(", ")[1]}']['e_mean_mm'] < summary[name]['e_mean_mm'],
+        'H_DCI_below_Man': (summary[f'DCI, {name.split(", ")[1]}']['H_mean_s'] or np.inf)
+        < (summary[name]['H_mean_s'] or np.inf)} for name in summary if name.startswith('Man')}
+    return out
+
+
+def _dci_series(tr: Trace, every: int = 10):
+    desc = load_robot('lwr4')
+    dyn = Dynamics(desc)
+    idx = np.arange(0, len(tr.t), every)
+    vals = []
+    for i in idx:
+        dyn.update(tr.q[i], tr.dq[i])
+        J = dyn.frame_jacobian(desc.tool_frame, 'position')
+        vals.append(dci(np.linalg.inv(J @ dyn.mass_inverse() @ J.T)))
+    return tr.t[idx], np.array(vals)
+
+
+# ---------------------------------------------------------------- through ROS
+def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace, domain_id=None) -> dict:
+    """One writing run through the ROS graph (lockstep), its metrics from the bag,
+    compared with the in-process run."""
+    from . import scenario as runner
+    from .bag import joint_state_series, read_bag
+    from .seed1 import compare, ros_trace
+    out.mkdir(parents=True, exist_ok=True)
+    scene = writing_scene(subject)
+    dur = float(tr.t[-1])
+    scene_file = out / 'scene.yaml'
+    with open(scene_path(SCENE)) as f:
+        sdata = yaml.safe_load(f)
+    sdata['operator']['subject'] = subject
+    sdata['duration'] = dur
+    scene_file.write_text(yaml.safe_dump(sdata))
+    sc = {'description': f'co-manipulation {combo} subject {subject}', 'mode': 'lockstep',
+          'nodes': {'sim_bridge': {'scene': str(scene_file)},
+                    'impedance_controller': {'robot': 'lwr4', 'law': 'admittance', 'observer_timeout': 10.0,
+                                             **combo}},
+          'record': {'joint_states': 'sensor_msgs/msg/JointState', 'ee_wrench': 'geometry_msgs/msg/WrenchStamped',
+                     'ee_pose': 'geometry_msgs/msg/PoseStamped',
+                     'joint_torque_command': 'sensor_msgs/msg/JointState'}}
+    sc_file = out / 'scenario.yaml'
+    sc_file.write_text(yaml.safe_dump(sc))
+    s = runner.run(str(sc_file), out=out / 'run', domain_id=domain_id, report=False)
+    bag = out / 'run' / 'bag'
+    cmp = compare(ros_trace(bag, tr.joint_names), tr)
+    data = read_bag(bag, topics=['/joint_states', '/ee_wrench'])
+    js = joint_state_series(data['/joint_states'], names=tr.joint_names)
+    # the state trajectory (deduplicated by stamp) → tool positions by the model
+    _, first = np.unique(js.stamp_ns, return_index=True)
+    desc = load_robot('lwr4')
+    dyn = Dynamics(desc)
+    t = js.stamp_ns[first] * 1e-9
+    x = []
+    for q in js.position[first]:
+        dyn.update(q, np.zeros(desc.nq))
+        x.append(dyn.frame_pose(desc.tool_frame)[0])
+    x = np.array(x)
+    wr = {}
+    for _, msg in data['/ee_wrench']:
+        st = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+        f = msg.wrench.force
+        wr[st] = (f.x, f.y, f.z)
+    F = np.array([wr.get(int(st), (np.nan,) * 3) for st in js.stamp_ns[first]])
+    path = PlanarPath(load_path(scene.operator.path), x[0])
+    m = writing_metrics(t, x, F, path, scene.operator.t_start)
+    diff = {k: abs((m[k] or 0) - (m_inproc[k] or 0)) for k in ('e_m', 'H_s', 'force_mean_N')}
+    return {'ok': s['ok'], **cmp, 'metrics': m, 'abs_difference_vs_inprocess': diff}
+
+
+# ---------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for D in Ds:
+        for a in alphas:
+            st = grid[(D, a)]['stable']
+            ax.plot(a, D, 'o' if st else 'x', color='tab:green' if st else 'tab:red', ms=6)
+    xs = [smallest[D] for D in Ds if smallest[D] is not None]
+    ys = [D for D in Ds if smallest[D] is not None]
+    ax.plot(xs, ys, 'k-', lw=1.2, label='smallest stable α (scanning down from 1)')
+    ax.set_xscale('log')
+    ax.set_xlabel(f'α (Λ = α Λ̄, Λ̄ = {Lb:.3f} kg)')
+    ax.set_ylabel('D [Ns/m]')
+    ax.set_title('Stability region, worst-case configuration (o stable, x unstable)')
+    ax.legend(loc='lower right', fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / 'fig7_stability_region.png', dpi=110)
+    plt.close(fig)
+    fig, axs = plt.subplots(len(examples), 1, figsize=(8, 3 * len(examples)), squeeze=False)
+    for axx, (key, (D, a, tr, v)) in zip(axs[:, 0], sorted(examples.items())):
+        axx.plot(tr.t, 1e3 * (tr.x - tr.x[0]))
+        axx.set_title(f'D = {D:g} Ns/m, α = {a:g}: {key} ({v["reason"]}; rms speed last 1 s '
+                      f'{v["rms_speed_last_1s_mm_s"]:.2f} mm/s, decay ratio {v["decay_ratio"]:.2f})', fontsize=9)
+        axx.set_ylabel('tool displacement [mm]')
+    axs[-1, 0].set_xlabel('t [s]')
+    fig.tight_layout()
+    fig.savefig(out / 'fig7_detector_examples.png', dpi=110)
+    plt.close(fig)
+
+
+def _plot_writing(out: Path, res, summary, traces, fig8) -> None:
+    plt = _plt()
+    markers = {'D=60': 's', 'D=20': '^', 'variable': 'o'}
+    colors = {'Man': 'tab:blue', 'DCI': 'tab:orange'}
+    for fname, names in (('fig9_e_vs_H_man_vs_dci.png', [n for n in COMBOS if 'D=60' not in n]),
+                         ('fig10_e_vs_H_dci_impedances.png', [n for n in COMBOS if n.startswith('DCI')])):
+        fig, ax = plt.subplots(figsize=(7, 5))
+        for name in names:
+            crit, imp = name.split(', ')
+            ms = [m for m in res[name].values() if m['completed']]
+            ax.plot([m['H_s'] for m in ms], [1e3 * m['e_m'] for m in ms], markers[imp], color=colors[crit],
+                    alpha=0.5, ms=5)
+            sm = summary[name]
+            if sm['H_mean_s'] is not None:
+                ax.plot(sm['H_mean_s'], sm['e_mean_mm'], markers[imp], color=colors[crit], ms=12, label=name)
+        ax.set_xlabel('execution time H [s]')
+        ax.set_ylabel('length error e [mm]')
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=110)
+        plt.close(fig)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for name in [n for n in COMBOS if n.startswith('DCI')]:
+        tr = traces[(name, 's1')]
+        fn = np.linalg.norm(tr.extra['f'], axis=1)
+        ax[0].plot(tr.t, fn, lw=0.8, label=name)
+        ax[1].bar(name, summary[name]['force_mean_N'])
+    ax[0].set_ylabel('‖F‖ [N] (subject s1)')
+    ax[0].legend(fontsize=8)
+    ax[1].set_ylabel('mean ‖F‖ [N] (5 subjects)')
+    fig.tight_layout()
+    fig.savefig(out / 'fig11_contact_force.png', dpi=110)
+    plt.close(fig)
+    if fig8:
+        fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for (label, crit), (tr, m, mass) in fig8.items():
+            axx = axs[0 if label == 'low' else 1]
+            t, v = _dci_series(tr)
+            axx.plot(t, v, '-' if crit == 'manipulability' else '--',
+                     label=f'{crit} (Λ = {mass:.3f} kg; completed {m["completed"]})')
+            axx.set_ylabel('DCI ψ [kg²]')
+            axx.legend(fontsize=8)
+        axs[1].set_xlabel('t [s]')
+        fig.tight_layout()
+        fig.savefig(out / 'fig8_dci_histories.png', dpi=110)
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    tr = traces[('DCI, variable', 's1')]
+    path = PlanarPath(load_path('lemniscate'), tr.x[0])
+    ax.plot(path.points[:, 0], path.points[:, 1], 'k--', lw=1, label='path')
+    for name in ('DCI, D=60', 'DCI, D=20', 'DCI, variable'):
+        tr = traces[(name, 's1')]
+        ax.plot(tr.x[:, 0], tr.x[:, 1], lw=0.8, label=name)
+    ax.set_aspect('equal')
+    ax.legend(fontsize=8)
+    ax.set_title('drawn paths, subject s1')
+    fig.tight_layout()
+    fig.savefig(out / 'paths_s1.png', dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------- command
+def _md(results: dict) -> str:
+    md = ['# Seed 1, §3: co-manipulation on the LWR4 (simulation)', '']
+    st = results.get('stability')
+    if st:
+        wc = st['worst_case']
+        md += ['## Stability region (Fig. 7)', '',
+               f"Worst-case configuration q = {np.round(wc['q'], 3).tolist()}: tool inertia eigenvalues "
+               f"{np.round(wc['eigenvalues_kg'], 3).tolist()} kg (ratio {wc['ratio']:.1f}); Λ̄ = "
+               f"{wc['Lambda_bar_kg']:.4f} kg (the seed's arm: 4.2456 kg). Writing configuration: eigenvalues "
+               f"{np.round(wc['writing_eigenvalues_kg'], 3).tolist()} kg.", '',
+               f"Unstable pairs: {st['unstable_pairs']} of {st['pairs']}.", '',
+               '| D [Ns/m] | smallest stable α (from 1 down) | Λ [kg] |', '|---|---|---|']
+        for D, a in st['smallest_stable_alpha'].items():
+            md.append(f"| {D} | {a if a is not None else 'none (α = 1 unstable)'} | "
+                      + ('' if a is None else f'{a * wc["Lambda_bar_kg"]:.3f}') + ' |')
+        md.append('')
+    wr = results.get('writing')
+    if wr:
+        md += ['## Writing task (Figs. 9-11)', '',
+               '| combination | completed | mean e [mm] | mean H [s] | mean ‖F‖ [N] | deviation RMS [mm] |',
+               '|---|---|---|---|---|---|']
+        for name, s in wr['summary'].items():
+            md.append(f"| {name} | {s['completed']} | {s['e_mean_mm']:.2f} | "
+                      + ('—' if s['H_mean_s'] is None else f'{s["H_mean_s"]:.2f}') + f" | {s['force_mean_N']:.2f} | "
+                      f"{s['deviation_rms_mm']:.2f} |")
+        md += ['', '### Checks (the seed\'s claims, as measured)', '', '```', json.dumps(wr['checks'], indent=1),
+               '```', '']
+        if wr['fig8']:
+            md += ['### Fig. 8 runs (subject s1, D = 20 Ns/m)', '']
+            for k, v in wr['fig8'].items():
+                md.append(f"- {k}: Λ = {v['virtual_mass_kg']:.3f} kg, completed {v['completed']}, H {v['H_s']}, "
+                          f"mean DCI {v['dci_mean']:.3f} kg²")
+            md.append('')
+        if wr['ros']:
+            md += ['### Through ROS (lockstep, subject s1) against in process', '',
+                   '| combination | states compared | max joint difference [rad] | |Δe| [m] | |ΔH| [s] | |ΔF| [N] |',
+                   '|---|---|---|---|---|---|']
+            for name, r in wr['ros'].items():
+                d = r['abs_difference_vs_inprocess']
+                md.append(f"| {name} | {r['states_compared']} | {r['max_joint_difference_rad']:.3g} | "
+                          f"{d['e_m']:.3g} | {d['H_s']:.3g} | {d['force_mean_N']:.3g} |")
+    return '\n'.join(md) + '\n'
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='comanip', description=__doc__.split('\n')[0])
+    ap.add_argument('study', choices=('stability', 'writing', 'all'))
+    ap.add_argument('--out', type=Path)
+    ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
+    ap.add_argument('--no-ros', action='store_true', help='in-process runs only')
+    ap.add_argument('--domain-id', type=int)
+    a = ap.parse_args(argv)
+    out = a.out or REPO_ROOT / 'out' / 'comanip' / datetime.now().strftime('%Y%m%d-%H%M%S')
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    low = None
+    if a.study in ('stability', 'all'):
+        results['stability'] = stability_study(out, a.quick)
+        st = results['stability']
+        a20 = st['smallest_stable_alpha'].get('20.0')
+        if a20 is not None:
+            low = a20 * st['worst_case']['Lambda_bar_kg']
+    if a.study in ('writing', 'all'):
+        results['writing'] = writing_study(out, a.quick, ros=not a.no_ros, domain_id=a.domain_id, low_mass=low)
+    results = _jsonable(results)
+    (out / 'results.json').write_text(json.dumps(results, indent=2))
+    md = _md(results)
+    (out / 'report.md').write_text(md)
+    print(md)
+    print(f'written to {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,103 @@
+"""The simulated operator (sim_bridge/operator.py) and the co-manipulation metrics."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robot_impedance.comanip import oscillation_verdict, writing_metrics
+from sim_bridge.operator import Operator, OperatorConfig, PlanarPath, load_path, load_subjects
+from sim_bridge.scene import SceneConfig
+
+P0 = np.array([-0.5, 0.0, 0.2])
+
+
+def _drive(op, seconds, tool=None):
+    """Step the operator; the tool follows the hand exactly (no resistance) unless
+    ``tool`` pins it."""
+    n = int(round(seconds / op.dt))
+    for k in range(n):
+        t = k * op.dt
+        if tool is None:
+            op.force(t, op.x_h.copy(), op.v_h.copy())
+        else:
+            op.force(t, tool, np.zeros(3))
+    return n * op.dt
+
+
+def test_five_valid_subjects_that_differ():
+    subj = load_subjects()
+    assert sorted(subj) == ['s1', 's2', 's3', 's4', 's5']
+    assert len({(s.plan_time, s.arm_stiffness, s.seed) for s in subj.values()}) == 5
+
+
+def test_lemniscate_length_and_path_projection():
+    path = PlanarPath(load_path('lemniscate'), P0)
+    # Bernoulli's lemniscate with half-width a has length 5.2441 a (a = 0.15 m)
+    assert path.length == pytest.approx(5.24411510858 * 0.15, rel=1e-3)
+    np.testing.assert_allclose(path.points[0], P0, atol=1e-12)
+    np.testing.assert_allclose(path.points[-1], P0, atol=1e-6)        # closed curve
+    s = path.project(path.at(0.3) + np.array([0.0, 0.0, 0.05]), 0.28)
+    assert s == pytest.approx(0.3, abs=2e-3)
+
+
+def test_unresisted_operator_finishes_the_plan_on_time():
+    cfg = OperatorConfig(t_start=0.2, subject_overrides={'noise_std': 0.0})
+    op = Operator(cfg, 0.001, P0)
+    _drive(op, 0.2 + op.subj.plan_time + 0.01)
+    assert op.plan_done
+    np.testing.assert_allclose(op.x_i, op.path.points[-1], atol=1e-4)   # + its small visual correction
+
+
+def test_operator_slows_down_when_the_tool_resists():
+    cfg = OperatorConfig(t_start=0.0)
+    op = Operator(cfg, 0.001, P0)
+    T = _drive(op, 5.0, tool=P0.copy())          # the tool does not move
+    assert np.linalg.norm(op.f_grip) > 2 * op.subj.comfort_force
+    assert op.phi < 0.8 * T                      # the plan clock fell behind
+    free = Operator(cfg, 0.001, P0)
+    _drive(free, 5.0)
+    assert free.phi == pytest.approx(5.0, abs=0.01)
+
+
+def test_noise_is_seeded_per_subject():
+    a, b = (Operator(OperatorConfig(subject='s2', t_start=0.0), 0.001, P0) for _ in range(2))
+    c = Operator(OperatorConfig(subject='s3', t_start=0.0), 0.001, P0)
+    for op in (a, b, c):
+        _drive(op, 1.0)
+    assert np.array_equal(a.x_h, b.x_h)
+    assert not np.allclose(a.x_h, c.x_h)
+
+
+def test_scene_refuses_bad_operator_settings():
+    with pytest.raises(ValueError):
+        SceneConfig.from_dict({'robot': 'lwr4', 'operator': {'task': 'dance'}})
+    with pytest.raises(ValueError):
+        SceneConfig.from_dict({'robot': 'lwr4', 'operator': {'speed': 3}})
+    with pytest.raises(ValueError):
+        SceneConfig.from_dict({'robot': 'lwr4', 'actuation_delay': -1})
+
+
+def test_writing_metrics_of_a_perfect_and_a_cut_trace():
+    path = PlanarPath(load_path('lemniscate'), P0)
+    t = np.linspace(0.0, 10.0, len(path.points))
+    m = writing_metrics(t, path.points, np.zeros((len(t), 3)), path, 0.0)
+    assert m['completed'] and m['e_m'] < 1e-3 and m['H_s'] == pytest.approx(10.0, abs=0.2)
+    half = len(t) // 2
+    m2 = writing_metrics(t[:half], path.points[:half], np.ones((half, 3)), path, 0.0)
+    assert not m2['completed'] and m2['H_s'] is None
+    assert m2['force_mean_N'] == pytest.approx(np.sqrt(3))
+
+
+def test_oscillation_detector_verdicts():
+    t = np.arange(0.0, 3.5, 0.002)
+    x0 = np.zeros(3)
+    decaying = np.outer(0.01 * np.exp(-3 * np.clip(t - 1.3, 0, None)) * np.sin(2 * np.pi * 3 * t), [1, 0, 0])
+    sustained = np.outer(0.005 * np.sin(2 * np.pi * 15 * t), [1, 0, 0])
+    tau = np.zeros((len(t), 7))
+    lim = np.full(7, 100.0)
+    assert oscillation_verdict(t, decaying, tau, lim, 1.3, x0=x0)['stable']
+    v = oscillation_verdict(t, sustained, tau, lim, 1.3, x0=x0)
+    assert not v['stable'] and v['reason'] == 'sustained oscillation'
+    sat = tau.copy()
+    sat[t > 2.0, 3] = 100.0
+    assert oscillation_verdict(t, decaying, sat, lim, 1.3, x0=x0)['reason'] == 'torque saturated'
