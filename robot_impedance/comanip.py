@@ -239,14 +239,12 @@ def stability_study(out: Path, quick: bool = False) -> dict:
     Ds = [5.0, 20.0, 60.0] if quick else [5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0]
     alphas = [1.0, 0.1, 0.01, 0.003] if quick else [1.0, 0.5, 0.25, 0.12, 0.06, 0.04, 0.03, 0.02, 0.015, 0.01,
                                                     0.007, 0.005, 0.003]
-    grid, examples = {}, {}
+    grid, runs = {}, {}
     for D in Ds:
         for a in alphas:
             tr, v = run_shake(wc['q'], wc['axis'], a * Lb, D)
             grid[(D, a)] = v
-            key = 'stable' if v['stable'] else 'unstable'
-            # keep, per verdict, the example nearest the boundary (the last seen)
-            examples[key] = (D, a, tr, v)
+            runs[(D, a)] = (tr.t, tr.x)
             print(f'stability D={D:5.1f} α={a:5.3f} Λ={a * Lb:6.3f} kg: {v["reason"]:22s} '
                   f'rms last 1 s {v["rms_speed_last_1s_mm_s"]:8.2f} mm/s, ratio {v["decay_ratio"]:.2f}', flush=True)
     smallest = {}
@@ -257,7 +255,17 @@ def stability_study(out: Path, quick: bool = False) -> dict:
                 break
             ok = a
         smallest[D] = ok
-    _plot_stability(out, Ds, alphas, grid, smallest, examples, Lb)
+    # the detector's verdicts on the two sides of the boundary, at the largest D
+    # that has both, and the most unstable run
+    examples = []
+    for D in reversed(Ds):
+        a_ok = smallest[D]
+        below = [a for a in alphas if a_ok is not None and a < a_ok]
+        if below:
+            examples = [(D, a_ok), (D, below[0]), (D, alphas[-1])]
+            break
+    _plot_stability(out, Ds, alphas, grid, smallest, [(D, a, *runs[(D, a)], grid[(D, a)]) for D, a in examples],
+                    Lb)
     return {'worst_case': wc, 'D': Ds, 'alpha': alphas,
             'grid': [{'D': D, 'alpha': a, 'Lambda_kg': a * Lb, **grid[(D, a)]} for D in Ds for a in alphas],
             'smallest_stable_alpha': {str(D): smallest[D] for D in Ds},
@@ -422,9 +430,12 @@ def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb) -> None
     fig.tight_layout()
     fig.savefig(out / 'fig7_stability_region.png', dpi=110)
     plt.close(fig)
+    if not examples:
+        return
     fig, axs = plt.subplots(len(examples), 1, figsize=(8, 3 * len(examples)), squeeze=False)
-    for axx, (key, (D, a, tr, v)) in zip(axs[:, 0], sorted(examples.items())):
-        axx.plot(tr.t, 1e3 * (tr.x - tr.x[0]))
+    for axx, (D, a, t, x, v) in zip(axs[:, 0], examples):
+        axx.plot(t, 1e3 * (x - x[0]))
+        key = 'stable' if v['stable'] else 'unstable'
         axx.set_title(f'D = {D:g} Ns/m, α = {a:g}: {key} ({v["reason"]}; rms speed last 1 s '
                       f'{v["rms_speed_last_1s_mm_s"]:.2f} mm/s, decay ratio {v["decay_ratio"]:.2f})', fontsize=9)
         axx.set_ylabel('tool displacement [mm]')

@@ -55,14 +55,22 @@ def jacobian_derivatives(J6: np.ndarray) -> np.ndarray:
     Jacobian of a serial chain of revolute joints (rows 3: are the axes z_i)."""
     Jp, Z = J6[:3], J6[3:]
     n = Jp.shape[1]
-    dJ = np.zeros((n, 3, n))
-    for k in range(n):
-        zk = Z[:, k]
-        # columns i ≥ k: z_k × J_i; columns i < k: z_i × J_k
-        dJ[k, :, k:] = np.cross(zk, Jp[:, k:].T).T
-        if k:
-            dJ[k, :, :k] = np.cross(Z[:, :k].T, Jp[:, k]).T
-    return dJ
+    (zx, zy, zz), (jx, jy, jz) = Z, Jp
+    # C[:, k, i] = z_k × J_i (outer products: np.cross costs ~60 µs on 7×7 pairs)
+    C = np.stack((np.outer(zy, jz) - np.outer(zz, jy), np.outer(zz, jx) - np.outer(zx, jz),
+                  np.outer(zx, jy) - np.outer(zy, jx)))
+    # column i of ∂J/∂q_k: z_k × J_i for i ≥ k, z_i × J_k = C[:, i, k] for i < k
+    D = np.where(_upper(n), C, C.transpose(0, 2, 1))
+    return D.transpose(1, 0, 2)
+
+
+_UPPER = {}
+
+
+def _upper(n: int) -> np.ndarray:
+    if n not in _UPPER:
+        _UPPER[n] = np.arange(n)[None, :] >= np.arange(n)[:, None]
+    return _UPPER[n]
 
 
 class RedundancyIndices:
@@ -96,7 +104,7 @@ class RedundancyIndices:
         w = float(np.sqrt(max(np.linalg.det(A), 0.0)))
         dJ = jacobian_derivatives(J6)
         B = np.linalg.solve(A, J)          # A⁻¹ J, so tr(A⁻¹ dJ Jᵀ) = Σ (dJ ∘ A⁻¹J)
-        grad = w * np.einsum('kij,ij->k', dJ, B)
+        grad = w * (dJ.reshape(len(dJ), -1) @ B.reshape(-1))
         return w, grad
 
     def dci(self):
@@ -113,8 +121,8 @@ class RedundancyIndices:
         for s in range(3):
             dtau_dq = pin.computeRNEADerivatives(self._model, self._data, q, self._zero, As[:, s])[0]
             YdMY[:, :, s] = (Y @ dtau_dq).T        # [k, r] = Y_r · ∂(M a_s)/∂q_k
-        dJY = np.einsum('kij,jl->kil', dJ, Y.T)    # ∂J_k M⁻¹ Jᵀ  (Y.T = M⁻¹ Jᵀ)
+        dJY = dJ @ As                              # ∂J_k M⁻¹ Jᵀ
         dA = dJY + dJY.transpose(0, 2, 1) - YdMY
-        dLam = -np.einsum('ij,kjl,lm->kim', Lam, dA, Lam)
-        grad = np.einsum('kij,ij->k', dLam, Eu)
+        dLam = -(Lam @ dA @ Lam)                   # broadcast over k
+        grad = dLam.reshape(n, -1) @ Eu.reshape(-1)
         return psi, grad, Lam

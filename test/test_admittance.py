@@ -175,3 +175,16 @@ def test_controller_node_admittance_waits_for_the_wrench_and_holds_on_nan(tmp_pa
                                 10)
     finally:
         assert proc.stop() == 0, proc.log_text()
+
+
+def test_stability_boundary_exists_in_the_worst_case_configuration():
+    """The §3.1 shake test finds both sides of a boundary: the seed's α = 1 is
+    stable, a virtual mass far below the robot's own inertia at high damping is
+    not (the detector's verdict, on the simulated arm)."""
+    wc = comanip.worst_case_configuration(samples=600)
+    ev = np.asarray(wc['eigenvalues_kg'])
+    assert ev[-1] / ev[0] > 5                      # a really uneven tool inertia
+    _, v1 = comanip.run_shake(wc['q'], wc['axis'], wc['Lambda_bar_kg'], 20.0)
+    _, v2 = comanip.run_shake(wc['q'], wc['axis'], 0.003 * wc['Lambda_bar_kg'], 60.0)
+    assert v1['stable'], v1
+    assert not v2['stable'], v2
