@@ -204,9 +204,10 @@ def writing_scene(subject: str, **operator):
     return replace(sc, operator=op)
 
 
-def run_writing(combo: dict, subject: str, *, duration: float | None = None):
-    """(Trace, metrics) of one writing run in process."""
-    scene = writing_scene(subject)
+def run_writing(combo: dict, subject: str, *, duration: float | None = None, path: str | None = None):
+    """(Trace, metrics) of one writing run in process (``path``: a config/paths
+    name; default the scene's)."""
+    scene = writing_scene(subject, **({'path': path} if path else {}))
     subj = scene.operator.resolve_subject()
     dur = duration or scene.operator.t_start + T_MAX_FACTOR * subj.plan_time
     p = controller_params(**combo)
@@ -273,14 +274,14 @@ def stability_study(out: Path, quick: bool = False) -> dict:
 
 
 def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=None,
-                  low_mass: float | None = None) -> dict:
+                  low_mass: float | None = None, path: str | None = None) -> dict:
     subjects = SUBJECTS[:2] if quick else SUBJECTS
     res = {}
     traces = {}
     for name, combo in COMBOS.items():
         res[name] = {}
         for s in subjects:
-            tr, m = run_writing(combo, s)
+            tr, m = run_writing(combo, s, path=path)
             res[name][s] = m
             traces[(name, s)] = tr
             print(f'writing {name:14s} {s}: e {1e3 * m["e_m"]:6.1f} mm, H {m["H_s"]} s, '
@@ -303,16 +304,16 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
             continue
         for crit in ('manipulability', 'dci'):
             combo = dict(redundancy=crit, damping_mode='constant', damping=20.0, virtual_mass=mass)
-            tr, m = run_writing(combo, 's1')
+            tr, m = run_writing(combo, 's1', path=path)
             fig8[(label, crit)] = (tr, m, mass)
             print(f'Fig. 8 {label} Λ={mass:.3f} kg {crit}: completed {m["completed"]}, '
                   f'H {m["H_s"]}', flush=True)
-    _plot_writing(out, res, summary, traces, fig8)
+    _plot_writing(out, res, summary, traces, fig8, path or writing_scene('s1').operator.path)
     ros_cmp = {}
     if ros:
         for name, combo in COMBOS.items():
             ros_cmp[name] = ros_writing(out / 'ros' / name.replace(', ', '_').replace('=', ''), combo, 's1',
-                                        res[name]['s1'], traces[(name, 's1')], domain_id)
+                                        res[name]['s1'], traces[(name, 's1')], domain_id, path)
             print(f'ROS {name}: {json.dumps(ros_cmp[name])}', flush=True)
     checks = _writing_checks(summary)
     return {'per_subject': res, 'summary': summary, 'checks': checks, 'ros': ros_cmp,
@@ -353,19 +354,21 @@ def _dci_series(tr: Trace, every: int = 10):
 
 
 # ---------------------------------------------------------------- through ROS
-def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace, domain_id=None) -> dict:
+def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace, domain_id=None,
+                path: str | None = None) -> dict:
     """One writing run through the ROS graph (lockstep), its metrics from the bag,
     compared with the in-process run."""
     from . import scenario as runner
     from .bag import joint_state_series, read_bag
     from .seed1 import compare, ros_trace
     out.mkdir(parents=True, exist_ok=True)
-    scene = writing_scene(subject)
+    scene = writing_scene(subject, **({'path': path} if path else {}))
     dur = float(tr.t[-1])
     scene_file = out / 'scene.yaml'
     with open(scene_path(SCENE)) as f:
         sdata = yaml.safe_load(f)
     sdata['operator']['subject'] = subject
+    sdata['operator']['path'] = scene.operator.path
     sdata['duration'] = dur
     scene_file.write_text(yaml.safe_dump(sdata))
     sc = {'description': f'co-manipulation {combo} subject {subject}', 'mode': 'lockstep',
@@ -445,7 +448,7 @@ def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb) -> None
     plt.close(fig)
 
 
-def _plot_writing(out: Path, res, summary, traces, fig8) -> None:
+def _plot_writing(out: Path, res, summary, traces, fig8, path_name: str) -> None:
     plt = _plt()
     markers = {'D=60': 's', 'D=20': '^', 'variable': 'o'}
     colors = {'Man': 'tab:blue', 'DCI': 'tab:orange'}
@@ -493,7 +496,7 @@ def _plot_writing(out: Path, res, summary, traces, fig8) -> None:
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 6))
     tr = traces[('DCI, variable', 's1')]
-    path = PlanarPath(load_path('lemniscate'), tr.x[0])
+    path = PlanarPath(load_path(path_name), tr.x[0])
     ax.plot(path.points[:, 0], path.points[:, 1], 'k--', lw=1, label='path')
     for name in ('DCI, D=60', 'DCI, D=20', 'DCI, variable'):
         tr = traces[(name, 's1')]
@@ -570,6 +573,7 @@ def main(argv=None) -> int:
     ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
     ap.add_argument('--no-ros', action='store_true', help='in-process runs only')
     ap.add_argument('--domain-id', type=int)
+    ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
     a = ap.parse_args(argv)
     out = a.out or REPO_ROOT / 'out' / 'comanip' / datetime.now().strftime('%Y%m%d-%H%M%S')
     out.mkdir(parents=True, exist_ok=True)
@@ -582,7 +586,8 @@ def main(argv=None) -> int:
         if a20 is not None:
             low = a20 * st['worst_case']['Lambda_bar_kg']
     if a.study in ('writing', 'all'):
-        results['writing'] = writing_study(out, a.quick, ros=not a.no_ros, domain_id=a.domain_id, low_mass=low)
+        results['writing'] = writing_study(out, a.quick, ros=not a.no_ros, domain_id=a.domain_id, low_mass=low,
+                                           path=a.path)
     results = _jsonable(results)
     (out / 'results.json').write_text(json.dumps(results, indent=2))
     md = _md(results)
