@@ -62,6 +62,7 @@ COMBOS = {
 DONE_RADIUS = 0.01     # [m] the path is complete when the tool is this close to its end (after covering it)
 DONE_ARC = 0.02        # [m] ... and its progress along the path is within this of the path length
 T_MAX_FACTOR = 2.0     # a run lasts at most this times the subject's planned time (+ start)
+FIG8_MASSES = [1.1, 0.2, 0.1, 0.085, 0.07, 0.06, 0.05, 0.04]   # [kg], Fig. 8's sweep
 
 
 def controller_params(**overrides) -> dict:
@@ -297,17 +298,30 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
             'force_mean_N': float(np.mean([m['force_mean_N'] for m in ms])),
             'deviation_rms_mm': float(np.mean([m['deviation_rms_mm'] for m in ms])),
         }
-    # Fig. 8: DCI along the run, low and high virtual inertia, both criteria (subject s1)
-    fig8 = {}
-    for label, mass in (('low', low_mass), ('high', 1.1)):
-        if mass is None:
-            continue
-        for crit in ('manipulability', 'dci'):
+    # Fig. 8: how low the virtual mass can go in the writing task with each criterion
+    # (subject s1, D = 20 Ns/m; masses from high to low, stop at the first failure),
+    # then the DCI along the run at low (the smallest mass both complete, or the
+    # worst-case boundary of the stability study) and high (1.1 kg) virtual inertia.
+    tau_max = np.asarray(load_robot('lwr4').tau_max)
+    masses = [1.1, 0.1] if quick else FIG8_MASSES
+    smallest_ok, fig8 = {}, {}
+    for crit in ('manipulability', 'dci'):
+        smallest_ok[crit] = None
+        for mass in masses:
             combo = dict(redundancy=crit, damping_mode='constant', damping=20.0, virtual_mass=mass)
             tr, m = run_writing(combo, 's1', path=path)
-            fig8[(label, crit)] = (tr, m, mass)
-            print(f'Fig. 8 {label} Λ={mass:.3f} kg {crit}: completed {m["completed"]}, '
-                  f'H {m["H_s"]}', flush=True)
+            m['saturated_fraction'] = float(np.mean(np.any(np.abs(tr.tau_cmd) >= 0.999 * tau_max, axis=1)))
+            ok = m['completed'] and m['saturated_fraction'] <= 0.01
+            fig8[(f'{mass:g} kg', crit)] = (tr, m, mass)
+            print(f'Fig. 8 Λ={mass:.3f} kg {crit}: completed {m["completed"]}, H {m["H_s"]}, '
+                  f'saturated {m["saturated_fraction"]:.3f}', flush=True)
+            if not ok:
+                break
+            smallest_ok[crit] = mass
+    both = [mm for mm in masses if all(smallest_ok[c] is not None and mm >= smallest_ok[c] for c in smallest_ok)]
+    low = min(both) if both else low_mass
+    fig8 = {(('low' if k[0] == f'{low:g} kg' else 'high' if k[0] == '1.1 kg' else k[0]), k[1]): v
+            for k, v in fig8.items() if k[0] in (f'{low:g} kg', '1.1 kg')}
     _plot_writing(out, res, summary, traces, fig8, path or writing_scene('s1').operator.path)
     ros_cmp = {}
     if ros:
@@ -317,6 +331,7 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
             print(f'ROS {name}: {json.dumps(ros_cmp[name])}', flush=True)
     checks = _writing_checks(summary)
     return {'per_subject': res, 'summary': summary, 'checks': checks, 'ros': ros_cmp,
+            'fig8_smallest_virtual_mass_kg': smallest_ok, 'fig8_masses_kg': masses,
             'fig8': {f'{k[0]} {k[1]}': {'virtual_mass_kg': v[2], **v[1],
                                         'dci_mean': float(np.nanmean(_dci_series(v[0])[1]))}
                      for k, v in fig8.items()}}
@@ -538,7 +553,10 @@ def _md(results: dict) -> str:
         md += ['', '### Checks (the seed\'s claims, as measured)', '', '```', json.dumps(wr['checks'], indent=1),
                '```', '']
         if wr['fig8']:
-            md += ['### Fig. 8 runs (subject s1, D = 20 Ns/m)', '']
+            md += ['### Fig. 8 (subject s1, D = 20 Ns/m)', '',
+                   f"Smallest virtual mass [kg] with which the writing task completes without torque "
+                   f"saturation (masses {wr['fig8_masses_kg']} tried from high to low): "
+                   f"{wr['fig8_smallest_virtual_mass_kg']}.", '']
             for k, v in wr['fig8'].items():
                 md.append(f"- {k}: Λ = {v['virtual_mass_kg']:.3f} kg, completed {v['completed']}, H {v['H_s']}, "
                           f"mean DCI {v['dci_mean']:.3f} kg²")
