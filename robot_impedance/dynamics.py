@@ -64,8 +64,12 @@ class Dynamics:
         self.data = self.model.createData()
         self._scratch = self.model.createData()  # for the standalone helpers
         self._cdata = self.model.createData()  # Coriolis matrix pass: keeps `data` intact
+        self._mdata = self.model.createData()  # M⁻¹ pass (computeMinverse): keeps `data` intact
+        # computeMinverse fills the upper triangle only: mirror it with this mask.
+        self._upper = np.triu(np.ones((self.model.nv, self.model.nv), dtype=bool))
         self.joint_names: tuple[str, ...] = desc.joint_names
         self.nq: int = self.model.nq
+        self._shape = (self.nq,)
         # Name -> frame id; a link (BODY) frame wins over a joint frame of the same name.
         self._frame_ids: dict[str, int] = {}
         for fid, frame in enumerate(self.model.frames):
@@ -90,8 +94,11 @@ class Dynamics:
         Raises ValueError if a shape is wrong or a value is not finite (the cached
         state is then left as it was).
         """
-        q = self._vec(q, "q")
-        dq = self._vec(dq, "dq")
+        q = np.asarray(q, dtype=np.float64)
+        dq = np.asarray(dq, dtype=np.float64)
+        if q.shape != self._shape or dq.shape != self._shape:
+            self._vec(q, "q")
+            self._vec(dq, "dq")
         # q·q + dq·dq is NaN or inf iff an entry is (barring overflow past 1e154), and
         # costs a fraction of np.isfinite(...).all() twice, without warnings.
         if not math.isfinite(q.dot(q) + dq.dot(dq)):
@@ -161,9 +168,12 @@ class Dynamics:
         """M(q)⁻¹ [1/(kg m²)], (7, 7), symmetric. Computed on first call after `update`."""
         self._check()
         if self._Minv is None:
-            self._Minv = np.linalg.inv(self.mass())
-            # Exact symmetry helps the operational-space inertia J M⁻¹ Jᵀ downstream.
-            self._Minv = _frozen(0.5 * (self._Minv + self._Minv.T))
+            # Pinocchio's O(n²) articulated-body M⁻¹ (~3 µs, vs ~14 µs for np.linalg.inv
+            # of M; equal to round-off), on its own Data. It fills the upper triangle:
+            # mirroring it makes M⁻¹ exactly symmetric, which helps the operational-space
+            # inertia J M⁻¹ Jᵀ downstream.
+            X = pin.computeMinverse(self.model, self._mdata, self._q)
+            self._Minv = _frozen(np.where(self._upper, X, X.T))
         return self._Minv
 
     # ------------------------------------------------------------- kinematics
@@ -209,6 +219,16 @@ class Dynamics:
         # Motion.vector = [linear; angular]; it views `acc`'s memory, so copy it.
         v = acc.vector.copy()
         return v[:3] if rows == 3 else v
+
+    def position_task_terms(self, frame: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p [m] (3,), J (3, 7), J̇ q̇ [m/s²] (3,)) of the origin of `frame` in one call:
+        the values of ``frame_pose(frame)[0]``, ``frame_jacobian(frame, 'position')`` and
+        ``frame_jdot_qdot(frame, 'position')`` (fresh arrays), for a per-tick task law."""
+        self._check()
+        fid = self.frame_id(frame)
+        acc = pin.getFrameClassicalAcceleration(self.model, self.data, fid, _LWA)
+        return (self._oMf[fid].homogeneous[:3, 3], pin.getFrameJacobian(self.model, self.data, fid, _LWA)[:3],
+                acc.vector[:3].copy())
 
     def point_position(self, link: str, point_in_link: np.ndarray) -> np.ndarray:
         """World position [m] (3,) of a point fixed on `link`, given in that link's frame [m]."""

@@ -24,6 +24,7 @@ and r estimates of our τ_ext; eq. (9)'s "r → −τ_ext" reads r → +τ_ext i
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,8 @@ class GravityCompensation:
         self.damping = float(p.get('joint_damping', 0.0))
 
     def compute(self, x: LawInput) -> np.ndarray:
+        if self.damping == 0.0:
+            return self.dyn.gravity().copy()  # g − 0 q̇ (q̇ finite: Dynamics.update checks it)
         return self.dyn.gravity() - self.damping * x.dq
 
 
@@ -92,24 +95,53 @@ def _vec(p, key, n):
     return np.full(n, float(v[0])) if v.size == 1 else v
 
 
+def _inv3(A: np.ndarray) -> np.ndarray:
+    """Inverse of a 3×3 matrix by its adjugate, in Python scalars (~3 µs; np.linalg.inv
+    costs ~12 µs on a 3×3 in numpy 2). Exactly singular or non-finite: np.linalg.inv
+    decides (it raises LinAlgError as before)."""
+    a, b, c, d, e, f, g, h, i = A.ravel().tolist()
+    c00, c10, c20 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c00 + b * c10 + c * c20
+    if det == 0.0 or not math.isfinite(det):
+        return np.linalg.inv(A)
+    r = 1.0 / det
+    return np.array(((c00 * r, (c * h - b * i) * r, (b * f - c * e) * r),
+                     (c10 * r, (a * i - c * g) * r, (c * d - a * f) * r),
+                     (c20 * r, (b * g - a * h) * r, (a * e - b * d) * r)))
+
+
 class _TaskTerms:
     """One tick's task-space terms for the tool position task (m = 3) in the
     dynamically consistent decomposition (seed 1, §2.2):
-    Λ = (J M⁻¹ Jᵀ)⁻¹, J# = M⁻¹ Jᵀ Λ, N# = I − J# J."""
+    Λ = (J M⁻¹ Jᵀ)⁻¹, J# = M⁻¹ Jᵀ Λ, N# = I − J# J.
 
-    __slots__ = ('x', 'J', 'Jdqd', 'Minv', 'Lam', 'Jsharp', 'Nsharp_T', 'nle')
+    Per tick only J, J̇ q̇, M⁻¹, J M⁻¹ and Λ are formed (a few small products: numpy's
+    per-call overhead, not the flops, is the cost here). J# and N#ᵀ are available
+    as properties; the laws apply N#ᵀ to a vector as f − Jᵀ Λ (J M⁻¹ f)
+    (`nullspace_torque`) instead of forming the n×n matrix."""
+
+    __slots__ = ('x', 'J', 'Jdqd', 'Minv', 'JMinv', 'Lam', 'nle')
 
     def __init__(self, dyn: Dynamics, frame: str):
-        self.x = dyn.frame_pose(frame)[0]
-        self.J = dyn.frame_jacobian(frame, 'position')
-        self.Jdqd = dyn.frame_jdot_qdot(frame, 'position')
+        self.x, self.J, self.Jdqd = dyn.position_task_terms(frame)
         self.Minv = dyn.mass_inverse()
-        self.Lam = np.linalg.inv(self.J @ self.Minv @ self.J.T)
-        self.Jsharp = self.Minv @ self.J.T @ self.Lam
+        self.JMinv = self.J @ self.Minv   # = (M⁻¹ Jᵀ)ᵀ, M⁻¹ exactly symmetric
+        self.Lam = _inv3(self.JMinv @ self.J.T)
+        self.nle = dyn.nonlinear()
+
+    @property
+    def Jsharp(self) -> np.ndarray:
+        return self.JMinv.T @ self.Lam
+
+    @property
+    def Nsharp_T(self) -> np.ndarray:
         # M N# M⁻¹ = N#ᵀ: the null-space impedance torque of eqs. (3), (5), (10)
         # with M_d = M is N#ᵀ (B_d q̃̇ + K_d q̃) (q̈_d = 0: q_d is a rest configuration).
-        self.Nsharp_T = (np.eye(self.J.shape[1]) - self.Jsharp @ self.J).T
-        self.nle = dyn.nonlinear()
+        return np.eye(self.J.shape[1]) - self.J.T @ (self.Lam @ self.JMinv)
+
+    def nullspace_torque(self, f: np.ndarray) -> np.ndarray:
+        """N#ᵀ f = f − Jᵀ Λ J M⁻¹ f."""
+        return f - self.J.T @ (self.Lam @ (self.JMinv @ f))
 
 
 class _Seed1Law:
@@ -125,8 +157,12 @@ class _Seed1Law:
     def set_target(self, x_d) -> None:
         self.x_d = np.asarray(x_d, dtype=float)
 
+    def _joint_impedance(self, x: LawInput) -> np.ndarray:
+        """f = B_d q̃̇ + K_d q̃ (q̇_d = 0), before the projection N#ᵀ."""
+        return self.Kd * (self.q_d - x.q) - self.Bd * x.dq
+
     def _nullspace(self, T: _TaskTerms, x: LawInput) -> np.ndarray:
-        return T.Nsharp_T @ (self.Bd * (-x.dq) + self.Kd * (self.q_d - x.q))
+        return T.nullspace_torque(self._joint_impedance(x))
 
 
 class NullSpaceImpedance(_Seed1Law):
@@ -158,14 +194,16 @@ class NullSpaceImpedance(_Seed1Law):
 
     def compute(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
+        J = T.J
         e = self.x_d - T.x
-        de = -T.J @ x.dq
-        tau = T.J.T @ (T.Lam @ (self.Kp * e + self.Kv * de - T.Jdqd))
-        tau += self._nullspace(T, x)
+        # τ = Jᵀ Λ (K_p x̃ + K_v x̃̇ − J̇ q̇) + N#ᵀ f + h  with N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and,
+        # for Case III, − Jᵀ J#ᵀ r = − Jᵀ Λ J M⁻¹ r: one Jᵀ Λ (...) for all task-space terms.
+        f = self._joint_impedance(x)
+        g = f + x.tau_ext if self.needs_external_torque else f
+        w = self.Kp * e - self.Kv * (J @ x.dq) - T.Jdqd - T.JMinv @ g
+        tau = J.T @ (T.Lam @ w)
+        tau += f
         tau += T.nle
-        if self.needs_external_torque:
-            # − Jᵀ J#ᵀ r = − Jᵀ Λ J M⁻¹ r
-            tau -= T.J.T @ (T.Lam @ (T.J @ (T.Minv @ x.tau_ext)))
         self.task_error = e
         return tau
 
@@ -203,21 +241,27 @@ class TaskObserver(_Seed1Law):
 
     def compute(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
+        J, Lam = T.J, T.Lam
         e = self.x_d - T.x
-        de = -T.J @ x.dq
+        de = -(J @ x.dq)
         s = de + self.P * e
-        Lam_dot = np.zeros_like(T.Lam)
+        Lam_dot = None  # 0 at the first tick
         if self._prev is not None:
             t_prev, Lam_prev, Js_prev = self._prev
             dt = x.t - t_prev
             if dt > 0:
-                Lam_dot = (T.Lam - Lam_prev) / dt
+                Lam_dot = (Lam - Lam_prev) / dt
                 self.estimate = self.estimate - dt * self.Gf * Js_prev
-        tau = T.J.T @ (T.Lam @ (self.P * de - T.Jdqd) + (0.5 * Lam_dot + self.K * np.eye(3)) @ s)
-        tau -= T.J.T @ (T.Lam @ (T.J @ (T.Minv @ self.estimate)))
-        tau += self._nullspace(T, x)
+        # τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + (½ Λ̇ + K) s] + f + h, with the
+        # null-space term N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and − Jᵀ J#ᵀ τ̂ = − Jᵀ Λ J M⁻¹ τ̂ merged.
+        f = self._joint_impedance(x)
+        inner = Lam @ (self.P * de - T.Jdqd - T.JMinv @ (self.estimate + f)) + self.K * s
+        if Lam_dot is not None:
+            inner += 0.5 * (Lam_dot @ s)
+        tau = J.T @ inner
+        tau += f
         tau += T.nle
-        self._prev = (x.t, T.Lam, T.Jsharp @ s)
+        self._prev = (x.t, Lam, T.JMinv.T @ (Lam @ s))
         self.task_error = e
         return tau
 
