@@ -19,6 +19,7 @@ ctrl, mj_step2 (constraint solve and semi-implicit Euler integration).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -35,6 +36,13 @@ _CONTACT_TYPES = (
     int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
     int(mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC),
 )
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b of two 3-vectors (np.cross costs tens of µs per call in numpy 2)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
 
 
 class CommandError(ValueError):
@@ -106,6 +114,13 @@ class Simulator:
         self._tool_site = m.site('tool').id
         self._robot_bodies = self._subtree(m.body(m.jnt_bodyid[m.joint(self.joint_names[0]).id]).id)
         self._robot_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in self._robot_bodies]
+        # Ball contact broad phase, all robot geoms at once: ids, bounding radii, bodies.
+        self._geom_ids = np.array(self._robot_geoms, dtype=int)
+        self._geom_rbound = m.geom_rbound[self._geom_ids].copy()
+        self._geom_body = [int(m.geom_bodyid[g]) for g in self._robot_geoms]
+        self._ball_geom = m.geom('ball').id if self.scene.ball is not None else -1
+        self._ball_mocap = int(m.body('ball').mocapid[0]) if self.scene.ball is not None else -1
+        self._head_mocap = int(m.body('head').mocapid[0]) if self.scene.head is not None else -1
         last_body = m.jnt_bodyid[m.joint(self.joint_names[-1]).id]
         tool_body = m.site_bodyid[self._tool_site]
         b = tool_body
@@ -193,7 +208,7 @@ class Simulator:
         p = np.asarray(position, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f'head position must be 3 finite values, got {position!r}')
-        self.data.mocap_pos[self.model.body('head').mocapid[0]] = p
+        self.data.mocap_pos[self._head_mocap] = p
 
     def set_tool_wrench(self, force, torque=(0.0, 0.0, 0.0)) -> None:
         """A wrench the scene (e.g. a simulated operator) applies at the tool point,
@@ -205,7 +220,7 @@ class Simulator:
 
     def _place_ball(self):
         if self.scene.ball is not None:
-            self.data.mocap_pos[self.model.body('ball').mocapid[0]] = self.scene.ball.position(self.scene_time)
+            self.data.mocap_pos[self._ball_mocap] = self.scene.ball.position(self.scene_time)
 
     # ---------------------------------------------------------------- physics
     def step(self, tau) -> SimState:
@@ -240,10 +255,10 @@ class Simulator:
         if tf is not None and tf.t_start <= t < tf.t_end:
             w[:3] += tf.force
             w[3:] += tf.torque
-        if np.any(w):
+        if w.any():
             mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
             qfrc += self._jacp.T @ w[:3]
-            if np.any(w[3:]):
+            if w[3:].any():
                 jacr = np.zeros((3, m.nv))
                 mujoco.mj_jacSite(m, d, None, jacr, self._tool_site)
                 qfrc += jacr.T @ w[3:]
@@ -254,7 +269,7 @@ class Simulator:
                 qfrc += self._jacp.T @ f
                 if body in self._sensor_bodies:
                     ee[:3] += f
-                    ee[3:] += np.cross(point - p_tool, f)
+                    ee[3:] += _cross3(point - p_tool, f)
         return qfrc, ee
 
     def _ball_contacts(self):
@@ -262,26 +277,29 @@ class Simulator:
         penetration depth into a robot geom, n from the ball's centre to the
         robot's surface point, applied at that point."""
         m, d, ball = self.model, self.data, self.scene.ball
-        g_ball = m.geom('ball').id
-        c = d.mocap_pos[m.body('ball').mocapid[0]]
+        g_ball = self._ball_geom
+        c = d.mocap_pos[self._ball_mocap]
         out = []
         seen = {}
-        for g in self._robot_geoms:
-            if np.linalg.norm(d.geom_xpos[g] - c) > ball.radius + m.geom_rbound[g]:
-                continue
+        # Broad phase over all robot geoms in one numpy pass: only geoms whose bounding
+        # sphere reaches the ball get the exact (costly) mj_geomDistance.
+        D = d.geom_xpos[self._geom_ids] - c
+        near = np.flatnonzero(np.sqrt((D * D).sum(axis=1)) <= ball.radius + self._geom_rbound)
+        for k in near.tolist():
+            g = self._robot_geoms[k]
             dist = mujoco.mj_geomDistance(m, d, g_ball, g, 0.01, self._fromto)
             if dist >= 0.0:
                 continue
             pen = -dist
             point = self._fromto[3:6].copy()
             n = point - c
-            nn = np.linalg.norm(n)
+            nn = math.sqrt(float(n @ n))
             if nn < 1e-9:
                 continue
             rate = (pen - self._ball_pen.get(g, pen)) / self.scene.physics_dt
             mag = max(0.0, ball.stiffness * pen + ball.damping * rate)
             seen[g] = pen
-            out.append((mag * n / nn, point, int(m.geom_bodyid[g])))
+            out.append((mag * n / nn, point, self._geom_body[k]))
         self._ball_pen = seen
         return out
 
@@ -314,7 +332,7 @@ class Simulator:
             frame = con.frame.reshape(3, 3)
             f = sign * frame.T @ self._cforce[:3]
             w[:3] += f
-            w[3:] += np.cross(con.pos - p_tool, f)
+            w[3:] += _cross3(con.pos - p_tool, f)
         return w
 
     # ---------------------------------------------------------------- helpers
