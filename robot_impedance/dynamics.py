@@ -230,6 +230,18 @@ class Dynamics:
         return (self._oMf[fid].homogeneous[:3, 3], pin.getFrameJacobian(self.model, self.data, fid, _LWA)[:3],
                 acc.vector[:3].copy())
 
+    def frames_kinematics(self, frame_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For k frame ids (`frame_id`) at once: homogeneous poses (k, 4, 4) (world),
+        pose Jacobians (k, 6, 7) and accelerations J̇ q̇ (k, 6) [linear; angular], the
+        values of `frame_pose`, ``frame_jacobian(.., 'pose')`` and
+        ``frame_jdot_qdot(.., 'pose')`` stacked (fresh arrays)."""
+        self._check()
+        m, d, oMf = self.model, self.data, self._oMf
+        H = np.array([oMf[f].homogeneous for f in frame_ids])
+        J = np.array([pin.getFrameJacobian(m, d, f, _LWA) for f in frame_ids])
+        acc = [pin.getFrameClassicalAcceleration(m, d, f, _LWA) for f in frame_ids]
+        return H, J, np.array([a.vector for a in acc])  # copied while `acc` holds the Motions
+
     def point_position(self, link: str, point_in_link: np.ndarray) -> np.ndarray:
         """World position [m] (3,) of a point fixed on `link`, given in that link's frame [m]."""
         self._check()

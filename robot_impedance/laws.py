@@ -268,11 +268,19 @@ class TaskObserver(_Seed1Law):
 
 
 def _exp3(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    """Rodrigues: exp([w]x) = I + sin θ/θ K + (1 − cos θ)/θ² K², K = [w]x, in Python
+    scalars (one array built; the numpy form costs ~10 small-array calls)."""
+    x, y, z = w.tolist()
+    th = math.sqrt(x * x + y * y + z * z)
     if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th ** 2 * K @ K
+        a, b = 1.0, 0.0
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th ** 2
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    # K² = w wᵀ − θ² I
+    return np.array(((1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y),
+                     (b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x),
+                     (b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy))))
 
 
 class PoseTrajectory:
@@ -292,6 +300,11 @@ class PoseTrajectory:
         self.t = w[:, 0]
         self.p = w[:, 1:4]
         self.R = [matrix_from_quat(x) for x in w[:, 4:8]]
+        # Per segment (constant): Δp, the body-axes rotation vector w_i = log(R_iᵀ R_{i+1})
+        # and R_i w_i (world axes), so a sample costs one exp.
+        self._dp = np.diff(self.p, axis=0)
+        self._w = [_log3(self.R[i].T @ self.R[i + 1]) for i in range(len(self.R) - 1)]
+        self._Rw = [self.R[i] @ self._w[i] for i in range(len(self.R) - 1)]
 
     def __len__(self):
         return len(self.t)
@@ -303,14 +316,14 @@ class PoseTrajectory:
         if t >= self.t[-1]:
             return self.p[-1], self.R[-1], np.zeros(3), np.zeros(3)
         i = int(np.searchsorted(self.t, t, side='right') - 1)
-        T = self.t[i + 1] - self.t[i]
-        tau = (t - self.t[i]) / T
+        T = float(self.t[i + 1] - self.t[i])
+        tau = (t - float(self.t[i])) / T
         s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
         ds = 30 * tau ** 2 * (1 - tau) ** 2 / T
-        dp = self.p[i + 1] - self.p[i]
-        w = _log3(self.R[i].T @ self.R[i + 1])          # body axes of R_i
+        dp = self._dp[i]
+        w = self._w[i]                                   # body axes of R_i
         R = self.R[i] @ _exp3(s * w)
-        return self.p[i] + s * dp, R, ds * dp, ds * (self.R[i] @ w)
+        return self.p[i] + s * dp, R, ds * dp, ds * self._Rw[i]
 
 
 class CartesianNullspaceCompliance:
@@ -358,6 +371,8 @@ class CartesianNullspaceCompliance:
     def configure(self, p) -> None:
         self.Kt, self.Kr = float(p['K_t']), float(p['K_r'])
         self.Dt, self.Dr = float(p['D_t']), float(p['D_r'])
+        self._K6 = np.array((self.Kt,) * 3 + (self.Kr,) * 3)
+        self._D6 = np.array((self.Dt,) * 3 + (self.Dr,) * 3)
         self.k_n, self.d_n = float(p['k_n']), float(p['d_n'])
         self.decouple = bool(p.get('decouple_task', True))
         self.variant = p['nullspace']
@@ -402,20 +417,19 @@ class CartesianNullspaceCompliance:
         p_D, R_D, v_D, w_D = self.traj.sample(x.t)
         J = dyn.frame_jacobian(self.frame, 'pose')
         e = pose_error(dyn, self.frame, (p_D, R_D), 'pose')
-        v = J @ x.dq
-        F = np.empty(6)
-        F[:3] = self.Kt * e[:3] + self.Dt * (v_D - v[:3])
-        F[3:] = self.Kr * e[3:] + self.Dr * (w_D - v[3:])
-        tau = J.T @ F + dyn.gravity()
+        # F = K Δξ + D (ξ̇_D − ξ̇), K = diag(K_t I, K_r I), D = diag(D_t I, D_r I).
+        F = self._K6 * e + self._D6 * (np.concatenate((v_D, w_D)) - J @ x.dq)
         if self.decouple:
             # Seed 2 §II-B: decoupled task and null-space dynamics need a compensation
             # of the Coriolis/centrifugal cross terms. τ_c = Jᵀ Λ (J M⁻¹ C q̇ − J̇ q̇) makes
             # the task closed loop exactly Λ ξ̈ = K Δξ + D (ξ̇_D − ξ̇) + (external), free of
             # the null-space velocity; the virtual inertia stays the robot's own Λ (no
-            # inertia shaping).
-            Minv = dyn.mass_inverse()
-            Lam = np.linalg.inv(J @ Minv @ J.T)
-            tau += J.T @ (Lam @ (J @ (Minv @ dyn.coriolis()) - dyn.frame_jdot_qdot(self.frame, 'pose')))
+            # inertia shaping). Jᵀ F and τ_c share one product with Jᵀ.
+            JMinv = J @ dyn.mass_inverse()
+            Lam = np.linalg.inv(JMinv @ J.T)
+            F += Lam @ (JMinv @ dyn.coriolis() - dyn.frame_jdot_qdot(self.frame, 'pose'))
+        tau = J.T @ F
+        tau += dyn.gravity()
         self.task_error = e
         self.terms = null_projector_terms(dyn.mass(), J, self.tracker.update(J), x.dq)
         dq_err = self.q_D(x.t) - x.q

@@ -263,16 +263,22 @@ def null_projector_terms(M, J, Z, dq, *, check_tol: float = 1e-8) -> NullSpaceTe
         raise ValueError(f'Z has {Z.shape[0]} rows, expected n - m = {n - J.shape[0]}')
     r = Z.shape[0]
     jz = float(np.abs(J @ Z.T).max())
-    oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
+    if r == 1:
+        z = Z[0]
+        oz = abs(float(z @ z) - 1.0)  # Z Zᵀ is 1×1: no identity to build
+    else:
+        oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
     if not (jz <= check_tol * max(1.0, float(np.abs(J).max())) and oz <= check_tol):
         raise ValueError(f'Z must be orthonormal rows spanning N(J): max|J Zᵀ| = {jz:.3e}, '
                          f'max|Z Zᵀ - I| = {oz:.3e} (a basis of another tick?)')
     ZM = Z @ M
-    M_N = ZM @ Z.T
     if r == 1:
-        N = ZM / M_N[0, 0]
-        lam = float(M_N[0, 0])
+        m_n = float(ZM[0] @ z)
+        M_N = np.array(((m_n,),))
+        N = ZM / m_n
+        lam = m_n
     else:
+        M_N = ZM @ Z.T
         M_N = 0.5 * (M_N + M_N.T)
         N = np.linalg.solve(M_N, ZM)
         # Z orthonormal: the nonzero eigenvalues of Zᵀ M_N Z are those of M_N.
@@ -367,13 +373,16 @@ def estimate_kC(desc, frame: str, kind: str = 'pose', *, n_samples: int = 200, s
 
 def _log3(R: np.ndarray) -> np.ndarray:
     """Rotation vector w (‖w‖ = angle ∈ [0, π]) with exp([w]x) = R."""
-    c = 0.5 * (np.trace(R) - 1.0)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+    c = 0.5 * ((r00 + r11 + r22) - 1.0)
     theta = math.acos(min(1.0, max(-1.0, c)))
-    v = 0.5 * np.array((R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]))  # sin θ · axis
+    v0, v1, v2 = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)  # sin θ · axis
     if theta < 1e-6:
-        return v  # sin θ ≈ θ
+        return np.array((v0, v1, v2))  # sin θ ≈ θ
     if math.pi - theta > 1e-4:
-        return (theta / math.sin(theta)) * v
+        f = theta / math.sin(theta)
+        return np.array((f * v0, f * v1, f * v2))
+    v = np.array((v0, v1, v2))
     # Near π: axis from the symmetric part, sign from v.
     B = 0.5 * (R + np.eye(3))
     k = int(np.argmax(np.diag(B)))

@@ -33,7 +33,6 @@ from typing import Mapping, Sequence
 import numpy as np
 import proxsuite
 
-from .capsules import closest_points
 from .nullspace import NullSpaceTerms, alpha_bound, nullspace_input_matrix
 
 __all__ = [
@@ -266,8 +265,9 @@ class BarrierTerms:
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a × b for (L, 3) arrays (np.cross is ~50 µs per call in numpy 2)."""
-    return a[:, _ROT1] * b[:, _ROT2] - a[:, _ROT2] * b[:, _ROT1]
+    """Row-wise a × b for (L, 3) arrays (np.cross is ~50 µs per call in numpy 2;
+    `take` is cheaper than fancy indexing)."""
+    return a.take(_ROT1, axis=1) * b.take(_ROT2, axis=1) - a.take(_ROT2, axis=1) * b.take(_ROT1, axis=1)
 
 
 _ROT1 = np.array((1, 2, 0))
@@ -276,7 +276,31 @@ _ROT2 = np.array((2, 0, 1))
 
 def _cross_cols(r: np.ndarray, Ja: np.ndarray) -> np.ndarray:
     """[r_l]x Ja_l for each link: r (L, 3), Ja (L, 3, n) -> (L, 3, n)."""
-    return r[:, _ROT1, None] * Ja[:, _ROT2] - r[:, _ROT2, None] * Ja[:, _ROT1]
+    return (r.take(_ROT1, axis=1)[:, :, None] * Ja.take(_ROT2, axis=1)
+            - r.take(_ROT2, axis=1)[:, :, None] * Ja.take(_ROT1, axis=1))
+
+
+# Per capsule set (the supervisor passes the same tuple every tick): frame ids, the
+# segment end points as homogeneous columns (L, 4, 2), radii, link names.
+_GEOMETRY: dict[tuple[int, int], tuple] = {}
+
+
+def _capsule_geometry(dyn, capsules):
+    key = (id(capsules), id(dyn))
+    hit = _GEOMETRY.get(key)
+    if hit is not None and hit[0] is capsules and hit[1] is dyn:
+        return hit[2]
+    L = len(capsules)
+    P = np.ones((L, 4, 2))
+    for i, c in enumerate(capsules):
+        P[i, :3, 0], P[i, :3, 1] = c.p0, c.p1
+    geo = ([dyn.frame_id(c.link) for c in capsules], P, np.array([c.radius for c in capsules], dtype=np.float64),
+           tuple(c.link for c in capsules))
+    if isinstance(capsules, tuple):  # immutable container: safe to reuse while it lives
+        if len(_GEOMETRY) >= 16:
+            _GEOMETRY.clear()
+        _GEOMETRY[key] = (capsules, dyn, geo)  # holds the objects: their ids stay theirs
+    return geo
 
 
 def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=None) -> BarrierTerms:
@@ -302,43 +326,51 @@ def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=N
     J_i is the Jacobian of the material point of link i that is at ρ_i now; J̇_i q̇
     is that point's acceleration at q̈ = 0: a_o + α × r + ω × (ω × r), r = ρ_i - o_i,
     from the link frame's classical acceleration (`Dynamics.frame_jdot_qdot`).
+    All capsules at once (numpy over the L links; the capsule geometry is cached
+    per capsule tuple).
     """
     q = np.asarray(q, dtype=np.float64)
     dq = np.asarray(dq, dtype=np.float64)
-    if q.shape != dq.shape or (q != dyn.q).any() or (dq != dyn.dq).any():
+    if q.shape != dq.shape or (q != dyn._q).any() or (dq != dyn._dq).any():
         raise ValueError('barrier: dyn must be updated at (q, dq) first (dyn.update(q, dq))')
     p_o = np.asarray(head_pos, dtype=np.float64)
     if p_o.shape != (3,) or not np.isfinite(p_o).all():
         raise ValueError(f'head_pos must be 3 finite values [m], got {head_pos!r}')
-    v_o = np.zeros(3) if head_vel is None else np.asarray(head_vel, dtype=np.float64)
-    if v_o.shape != (3,) or not np.isfinite(v_o).all():
-        raise ValueError(f'head_vel must be 3 finite values [m/s], got {head_vel!r}')
-    L, n = len(capsules), dq.shape[0]
-    O = np.empty((L, 3))
-    Rm = np.empty((L, 3, 3))
-    J6 = np.empty((L, 6, n))
-    a6 = np.empty((L, 6))
-    for i, c in enumerate(capsules):
-        O[i], Rm[i] = dyn.frame_pose(c.link)
-        J6[i] = dyn.frame_jacobian(c.link, 'pose')
-        a6[i] = dyn.frame_jdot_qdot(c.link, 'pose')
-    P01 = np.array([(c.p0, c.p1) for c in capsules])  # (L, 2, 3), link frames
-    radius = np.array([c.radius for c in capsules])
-    AB = O[:, None, :] + P01 @ Rm.transpose(0, 2, 1)  # world end points (L, 2, 3)
-    A, B = AB[:, 0], AB[:, 1]
-    rho, dist, s = closest_points(A, B, p_o)
+    if head_vel is None:
+        v_o = None
+    else:
+        v_o = np.asarray(head_vel, dtype=np.float64)
+        if v_o.shape != (3,) or not np.isfinite(v_o).all():
+            raise ValueError(f'head_vel must be 3 finite values [m/s], got {head_vel!r}')
+    fids, P, radius, links = _capsule_geometry(dyn, capsules)
+    H, J6, a6 = dyn.frames_kinematics(fids)
+    AB = H @ P  # world end points as columns (L, 4, 2)
+    O = H[:, :3, 3]
+    A, B = AB[:, :3, 0], AB[:, :3, 1]
+    # Closest segment points (capsules.closest_points, inlined to reuse U and the sums).
     U = B - A
-    interior = (s > 0.0) & (s < 1.0) & ((U * U).sum(axis=1) > 0.0)
+    uu = (U * U).sum(axis=1)
+    num = ((p_o - A) * U).sum(axis=1)
+    s = np.minimum(np.maximum(num, 0.0) / np.maximum(uu, 1e-300), 1.0)
+    rho = A + s[:, None] * U
     drho = rho - p_o
+    dist = np.sqrt((drho * drho).sum(axis=1))
+    interior = (s > 0.0) & (s < 1.0) & (uu > 0.0)
     nrm = drho / np.maximum(dist, _TINY_DIST)[:, None]
     r = rho - O
-    Jl, Ja = J6[:, :3], J6[:, 3:]
-    J = Jl - _cross_cols(r, Ja)
-    omega = Ja @ dq
-    v_rel = J @ dq - v_o
-    alpha = a6[:, 3:]
-    jdq = a6[:, :3] + _cross(alpha, r) + _cross(omega, _cross(omega, r))
-    D_s = radius + params.link_margin + params.r_o
+    Ja = J6[:, 3:]
+    J = J6[:, :3] - _cross_cols(r, Ja)
+    V6 = J6 @ dq  # (L, 6): [v_o; ω] of each link frame
+    omega = V6[:, 3:]
+    # ω × r, α × r and ω × U in one call.
+    X = _cross(np.concatenate((omega, a6[:, 3:], omega)), np.concatenate((r, r, U)))
+    L = len(fids)
+    w_r, axis_dot = X[:L], X[2 * L:]
+    v_rel = V6[:, :3] + w_r  # J q̇ = v_o + ω × r
+    if v_o is not None:
+        v_rel = v_rel - v_o
+    jdq = a6[:, :3] + X[L:2 * L] + _cross(omega, w_r)
+    D_s = radius + (params.link_margin + params.r_o)
     x = dist - D_s
     root = np.sqrt(np.maximum(2.0 * params.a_br * np.abs(x) + params.h_eps**2, 1e-24))
     phi = np.sign(x) * (root - params.h_eps)
@@ -346,9 +378,9 @@ def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=N
     ddot = (nrm * v_rel).sum(axis=1)
     h = phi + ddot
     return BarrierTerms(
-        links=tuple(c.link for c in capsules), h=h, dist=dist, D_s=D_s, clearance=dist - radius, rho=rho,
+        links=links, h=h, dist=dist, D_s=D_s, clearance=dist - radius, rho=rho,
         drho=drho, s=s, interior=interior, J=J, jdot_qdot=jdq, v_rel=v_rel, axis=U,
-        axis_dot=_cross(omega, U), ddot=ddot, phi=phi, dphi=dphi)
+        axis_dot=axis_dot, ddot=ddot, phi=phi, dphi=dphi)
 
 
 def barrier_lie_derivatives(terms: BarrierTerms, Minv, coriolis, params: BarrierParams):
@@ -368,22 +400,21 @@ def barrier_lie_derivatives(terms: BarrierTerms, Minv, coriolis, params: Barrier
 
     S is the closest point sliding along the segment (ṡ ≠ 0); it is absent from the
     seed's eq. (33), which differentiates with the material point frozen.
+    (Computed as n̂ᵀ J first, (L, n), then one product with M⁻¹; n̂ᵀ J M⁻¹ C q̇ = Lg C q̇.)
     """
     d = np.maximum(terms.dist, _TINY_DIST)
     nrm = terms.drho / d[:, None]
-    JM = terms.J @ np.asarray(Minv, dtype=np.float64)  # (L, 3, n)
-    Lg = np.einsum('li,lij->lj', nrm, JM)
+    Lg = (nrm[:, :, None] * terms.J).sum(axis=1) @ np.asarray(Minv, dtype=np.float64)
     v = terms.v_rel
-    vv = np.einsum('ij,ij->i', v, v)
-    curv = vv - terms.ddot**2
+    curv = (v * v).sum(axis=1) - terms.ddot**2
     if params.sliding_term:
         U = terms.axis
-        uu = np.einsum('ij,ij->i', U, U)
-        t = np.einsum('ij,ij->i', U, v) + d * np.einsum('ij,ij->i', nrm, terms.axis_dot)
+        uu = (U * U).sum(axis=1)
+        t = (U * v).sum(axis=1) + d * (nrm * terms.axis_dot).sum(axis=1)
         S = np.where(terms.interior, t * t / np.where(uu > 0, uu, 1.0), 0.0)
         curv = curv - S
-    acc = terms.jdot_qdot - JM @ np.asarray(coriolis, dtype=np.float64)
-    Lf = terms.dphi * terms.ddot + curv / d + np.einsum('ij,ij->i', nrm, acc)
+    Lf = (terms.dphi * terms.ddot + curv / d + (nrm * terms.jdot_qdot).sum(axis=1)
+          - Lg @ np.asarray(coriolis, dtype=np.float64))
     return Lf, Lg
 
 
