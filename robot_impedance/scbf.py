@@ -683,6 +683,8 @@ class SCBFQP:
         # The box as rows, for the checks and the exact solver.
         self._box_C = np.eye(2)[np.isfinite(self.z_upper)]
         self._box_u = self.z_upper[np.isfinite(self.z_upper)]
+        self._H_diag = self.H.diagonal().copy()
+        self._z_up_tight = self.z_upper - self.feas_margin
 
     def solve(self, C, u, *, row_scale=None) -> QPSolution:
         """Solve min ½ zᵀ H z s.t. C z ≤ u (and z ≤ z_upper) for C (n_in, 2), u (n_in,).
@@ -697,25 +699,23 @@ class SCBFQP:
         u = np.asarray(u, dtype=np.float64)
         if C.shape != (self.n_in, 2) or u.shape != (self.n_in,):
             raise ValueError(f'C must be ({self.n_in}, 2) and u ({self.n_in},), got {C.shape}, {u.shape}')
-        scale_ref = np.ones(self.n_in) if row_scale is None else np.asarray(row_scale, dtype=np.float64)
-        none = np.zeros(self.n_in + 2, dtype=bool)
-
-        def out(status, reason, z=None, active=none, viol=math.nan, it=0, st=math.nan, solver='proxsuite'):
-            if z is not None:
-                z.setflags(write=False)
-                active.setflags(write=False)
-            return QPSolution(z, status, reason, active, viol, it, st, (time.perf_counter_ns() - t0) / 1e3, solver)
-
+        out = self._out
         # A sum is non-finite iff an entry is (or it overflowed: also refused).
-        if not math.isfinite(float(C.sum()) + float(u.sum()) + float(scale_ref.sum())):
+        if row_scale is None:
+            scale_ref = None
+            finite = math.isfinite(float(C.sum()) + float(u.sum()))
+        else:
+            scale_ref = np.asarray(row_scale, dtype=np.float64)
+            finite = math.isfinite(float(C.sum()) + float(u.sum()) + float(scale_ref.sum()))
+        if not finite:
             bad = [self.row_names[i] for i in np.flatnonzero(~(np.isfinite(C).all(axis=1) & np.isfinite(u)))]
-            return out(QPStatus.FAILED, f'non-finite constraint rows or scales: {bad}')
+            return out(t0, QPStatus.FAILED, f'non-finite constraint rows or scales: {bad}')
         norms = np.sqrt((C * C).sum(axis=1))
-        zero = norms <= self.zero_row_tol * scale_ref
+        zero = norms <= (self.zero_row_tol if scale_ref is None else self.zero_row_tol * scale_ref)
         if zero.any():
             if (zero & (u < 0.0)).any():
                 bad = [self.row_names[i] for i in np.flatnonzero(zero & (u < 0.0))]
-                return out(QPStatus.INFEASIBLE, f'rows {bad} need u >= 0 but z has no influence on them (C_i = 0)',
+                return out(t0, QPStatus.INFEASIBLE, f'rows {bad} need u >= 0 but z has no influence on them (C_i = 0)',
                            solver='exact')
             scale = np.where(zero, 1.0, norms)
             Cn = np.where(zero[:, None], 0.0, C / scale[:, None])
@@ -735,44 +735,56 @@ class SCBFQP:
         it, st = int(info.iter), float(info.solve_time)
         z = np.array(res.x, dtype=np.float64)
         reason, solver = '', 'proxsuite'
+        Cz = None
         if status is QPStatus.SOLVED and math.isfinite(float(z.sum())):
-            if not self._kkt_ok(Cn, ut, z, res.z):
+            Cz = Cn @ z
+            if not self._kkt_ok(Cn, ut, z, res.z, Cz):
                 status, reason = QPStatus.MAX_ITER, 'ProxSuite result failed the KKT check'
         elif status is QPStatus.SOLVED:
             status, reason = QPStatus.FAILED, 'ProxSuite returned a non-finite z'
-        else:
-            reason = f'ProxSuite: {info.status.name}'
         if status is not QPStatus.SOLVED and status is not QPStatus.FAILED:
             # Decide exactly (n = 2): certify infeasibility, or recover a solution.
             Ce = np.vstack((Cn, self._box_C))
             ue = np.concatenate((ut, self._box_u - self.feas_margin))
             ze = solve_qp2_exact(self.H, Ce, ue)
             if ze is None:
-                return out(QPStatus.INFEASIBLE, f'{reason}; exact 2-D check: infeasible', it=it, st=st, solver='exact')
+                return out(t0, QPStatus.INFEASIBLE, f'{reason}; exact 2-D check: infeasible', it=it, st=st,
+                           solver='exact')
             z, reason, solver = ze, f'{reason}; solved exactly', 'exact'
+            Cz = Cn @ z
         elif status is QPStatus.FAILED:
-            return out(status, reason, it=it, st=st)
-        slack = np.concatenate((un - Cn @ z, self.z_upper - z))
+            return out(t0, status, reason, it=it, st=st)
+        slack = np.concatenate((un - Cz, self.z_upper - z))
         viol = -float(slack.min())
         if viol > 0.0:
             names = self.row_names + ('z0<=upper', 'z1<=upper')
-            return out(QPStatus.FAILED, f'residual check: row {names[int(np.argmax(-slack))]} violated by '
+            return out(t0, QPStatus.FAILED, f'residual check: row {names[int(np.argmax(-slack))]} violated by '
                        f'{viol:.3e} (normalised)', viol=viol, it=it, st=st, solver=solver)
         active = slack <= self.active_tol + self.feas_margin
         if solver == 'proxsuite':
             self._x_prev, self._y_prev = z.copy(), np.asarray(res.z[: self.n_in], dtype=np.float64).copy()
-        return out(QPStatus.SOLVED, reason, z=z, active=active, viol=viol, it=it, st=st, solver=solver)
+        return out(t0, QPStatus.SOLVED, reason, z=z, active=active, viol=viol, it=it, st=st, solver=solver)
 
-    def _kkt_ok(self, Cn, ut, z, y) -> bool:
+    def _out(self, t0, status, reason, z=None, active=None, viol=math.nan, it=0, st=math.nan, solver='proxsuite'):
+        if active is None:
+            active = np.zeros(self.n_in + 2, dtype=bool)
+        if z is not None:
+            z.setflags(write=False)
+            active.setflags(write=False)
+        return QPSolution(z, status, reason, active, viol, it, st, (time.perf_counter_ns() - t0) / 1e3, solver)
+
+    def _kkt_ok(self, Cn, ut, z, y, Cz=None) -> bool:
         """KKT of ½zᵀHz s.t. Cn z ≤ ut, z ≤ z_upper with ProxSuite's multipliers y (m + 2):
-        stationarity H z + Cnᵀ y_in + y_box = 0, y ≥ 0, complementarity y_i · slack_i = 0."""
-        y = np.asarray(y, dtype=np.float64)[: self.n_in + 2]
-        Hz = self.H.diagonal() * z
+        stationarity H z + Cnᵀ y_in + y_box = 0, y ≥ 0, complementarity y_i · slack_i = 0.
+        Cz: Cn z if the caller has it."""
+        m = self.n_in
+        y = np.asarray(y, dtype=np.float64)[: m + 2]
+        Hz = self._H_diag * z
         tol = self.kkt_tol * (1.0 + float(np.abs(Hz).max()))
-        grad = Hz + y[: self.n_in] @ Cn + y[self.n_in:]
-        slack = np.empty(self.n_in + 2)
-        slack[: self.n_in] = ut - Cn @ z
-        slack[self.n_in:] = np.minimum(self.z_upper - self.feas_margin - z, 1e6)  # inf bounds: y must be 0
+        grad = Hz + y[:m] @ Cn + y[m:]
+        slack = np.empty(m + 2)
+        slack[:m] = ut - (Cn @ z if Cz is None else Cz)
+        slack[m:] = np.minimum(self._z_up_tight - z, 1e6)  # inf bounds: y must be 0
         return bool(np.abs(grad).max() <= tol and y.min() >= -tol and np.abs(y * np.minimum(slack, 1e6)).max() <= tol)
 
 
@@ -883,6 +895,8 @@ class SafetySupervisor:
         self.row_names = rows + ('k_n<=k_max', 'd_n<=d_max')
         self.tank = EnergyTank(params.tank)
         self._A_kd, self._b_kd = positivity_rows(params.k_n, params.d_n, params.eps_k, params.eps_d)
+        self._all_constrained = bool(self._constrained.all())
+        self._buffers()
         self._shutdown = False
         self._reason = ''
         self._z_prev = np.zeros(2)
@@ -905,6 +919,18 @@ class SafetySupervisor:
         self._z_prev = np.array((k_total - params.k_n, old.d_n + float(self._z_prev[1]) - params.d_n))
         self._A_kd, self._b_kd = positivity_rows(params.k_n, params.d_n, params.eps_k, params.eps_d)
         self.params = params
+        self._buffers()
+
+    def _buffers(self) -> None:
+        """QP rows (barrier rows, tank, positivity) assembled in place each tick; the
+        positivity rows and the unit scales of the last three rows never change. (The
+        QP copies them into ProxSuite at each update; they are not kept across ticks.)"""
+        L = len(self.capsules)
+        self._C_buf = np.empty((L + 3, 2))
+        self._u_buf = np.empty(L + 3)
+        self._C_buf[L + 1:] = self._A_kd
+        self._u_buf[L + 1:] = self._b_kd
+        self._scale_buf = np.ones(L + 3)
 
     @property
     def shutdown(self) -> bool:
@@ -949,15 +975,25 @@ class SafetySupervisor:
         nanres = dict(h=None, h_min=-math.inf, h_min_link=None, distance_min=math.nan)
         status, reason, sol = None, '', None
 
-        inputs_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and np.isfinite(dq_err).all()
-                     and np.isfinite(u_nominal).all() and np.isfinite(ns.N).all() and np.isfinite(ns.v_N).all())
+        inputs_ok = dq_err.shape == (n,) and u_nominal.shape == (n,)
+        if inputs_ok and not math.isfinite(float(dq_err.sum()) + float(u_nominal.sum()) + float(ns.N.sum())
+                                           + float(ns.v_N.sum())):
+            # a non-finite sum: an entry is non-finite, or the sum merely overflowed
+            inputs_ok = bool(np.isfinite(dq_err).all() and np.isfinite(u_nominal).all() and np.isfinite(ns.N).all()
+                             and np.isfinite(ns.v_N).all())
         if inputs_ok:
             with np.errstate(all='ignore'):  # overflow is caught just below
-                B = nullspace_input_matrix(ns, dq_err)
+                # B = Nᵀ [Z Δq, -v_N] (nullspace_input_matrix), with Z Δq kept for the tank.
                 zdq = ns.Z @ dq_err
+                W = np.empty((zdq.shape[0], 2))
+                W[:, 0] = zdq
+                W[:, 1] = ns.v_N
+                W[:, 1] *= -1.0
+                B = ns.N.T @ W
                 w = ns.v_N - p.tank.alpha * zdq
                 w_sq, dq_sq = float(w @ w), float(dq_err @ dq_err)
-            inputs_ok = math.isfinite(w_sq + dq_sq) and bool(np.isfinite(B).all())
+            inputs_ok = math.isfinite(w_sq + dq_sq + float(B.sum())) or bool(
+                math.isfinite(w_sq + dq_sq) and np.isfinite(B).all())
         if not inputs_ok:
             B = np.zeros((n, 2))
             zdq = np.zeros(ns.Z.shape[0])
@@ -990,14 +1026,22 @@ class SafetySupervisor:
         else:
             A_BF, b_BF = barrier_constraint(terms, dyn.mass_inverse(), dyn.coriolis(), p.barrier)
             A1, b1 = nullspace_barrier_rows(A_BF, b_BF, B, u_nominal)
-            A1 = np.where(self._constrained[:, None], A1, 0.0)
-            b1 = np.where(self._constrained, b1, 1.0)
+            L = A1.shape[0]
             A_T, b_T = self.tank.row(dq_sq, w_sq, p.d_n, p.dt)
-            C = np.vstack((A1, A_T[None, :], self._A_kd))
-            u = np.concatenate((b1, (b_T,), self._b_kd))
+            C = self._C_buf
+            u = self._u_buf
+            C[:L] = A1
+            u[:L] = b1
+            if not self._all_constrained:
+                C[:L][~self._constrained] = 0.0
+                u[:L][~self._constrained] = 1.0
+            C[L] = A_T
+            u[L] = b_T
             # ‖A_BF,i B‖ ≤ ‖A_BF,i‖ ‖B‖: relative test for rows z cannot influence.
-            norm_B = math.sqrt(float(np.einsum('ij,ij->', B, B)))
-            scale = np.concatenate((np.sqrt(np.einsum('ij,ij->i', A_BF, A_BF)) * norm_B, (1.0, 1.0, 1.0)))
+            norm_B = math.sqrt(float((B * B).sum()))
+            scale = self._scale_buf
+            scale[:L] = np.sqrt((A_BF * A_BF).sum(axis=1))
+            scale[:L] *= norm_B
             sol = self.qp.solve(C, u, row_scale=scale)
             status, reason = sol.status, sol.reason
             if status is QPStatus.SOLVED and self.tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < p.tank.delta:
@@ -1014,7 +1058,7 @@ class SafetySupervisor:
         self._z_prev = np.array(z, dtype=np.float64)
         k_tot, d_tot = p.k_n + float(z[0]), p.d_n + float(z[1])
         try:
-            a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, float(np.linalg.norm(zdq)))
+            a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, math.sqrt(float(zdq @ zdq)))
         except ValueError:
             a_b = math.nan
         delta_tau = B @ z
