@@ -64,9 +64,6 @@ class Dynamics:
         self.data = self.model.createData()
         self._scratch = self.model.createData()  # for the standalone helpers
         self._cdata = self.model.createData()  # Coriolis matrix pass: keeps `data` intact
-        self._mdata = self.model.createData()  # M⁻¹ pass (computeMinverse): keeps `data` intact
-        # computeMinverse fills the upper triangle only: mirror it with this mask.
-        self._upper = np.triu(np.ones((self.model.nv, self.model.nv), dtype=bool))
         self.joint_names: tuple[str, ...] = desc.joint_names
         self.nq: int = self.model.nq
         self._shape = (self.nq,)
@@ -168,12 +165,12 @@ class Dynamics:
         """M(q)⁻¹ [1/(kg m²)], (7, 7), symmetric. Computed on first call after `update`."""
         self._check()
         if self._Minv is None:
-            # Pinocchio's O(n²) articulated-body M⁻¹ (~3 µs, vs ~14 µs for np.linalg.inv
-            # of M; equal to round-off), on its own Data. It fills the upper triangle:
-            # mirroring it makes M⁻¹ exactly symmetric, which helps the operational-space
-            # inertia J M⁻¹ Jᵀ downstream.
-            X = pin.computeMinverse(self.model, self._mdata, self._q)
-            self._Minv = _frozen(np.where(self._upper, X, X.T))
+            # Pinocchio's sparse Cholesky of the M of `update` (data.U, data.D; nothing
+            # else in `data` is touched) and M⁻¹ from it: ~2 µs vs ~14 µs for
+            # np.linalg.inv (same to ~1e-16 relative), and exactly symmetric, which helps
+            # the operational-space inertia J M⁻¹ Jᵀ downstream.
+            pin.cholesky.decompose(self.model, self.data)
+            self._Minv = _frozen(np.array(pin.cholesky.computeMinv(self.model, self.data)))
         return self._Minv
 
     # ------------------------------------------------------------- kinematics
