@@ -32,7 +32,7 @@ import numpy as np
 from .dynamics import Dynamics
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
-from .nullspace import NullBasisTracker, _log3, null_projector_terms, nullspace_torque, pose_error, solve_qD
+from .nullspace import NullBasisTracker, _log3, _projector_terms, nullspace_torque, pose_error, solve_qD
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
@@ -431,7 +431,9 @@ class CartesianNullspaceCompliance:
         tau = J.T @ F
         tau += dyn.gravity()
         self.task_error = e
-        self.terms = null_projector_terms(dyn.mass(), J, self.tracker.update(J), x.dq)
+        # Z from this tick's J by construction: the projector terms without re-checking it
+        # (null_projector_terms' checks are for callers passing their own Z).
+        self.terms = _projector_terms(dyn.mass(), self.tracker.update(J), np.asarray(x.dq, dtype=float))
         dq_err = self.q_D(x.t) - x.q
         k_n = 0.0 if self.variant == 'none' else self.k_n
         tau += nullspace_torque(self.terms, dq_err, k_n, self.d_n)

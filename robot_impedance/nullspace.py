@@ -67,12 +67,18 @@ class QDSolveError(RuntimeError):
 
 
 def _check_J(J) -> np.ndarray:
+    return _check_J2(J)[0]
+
+
+def _check_J2(J) -> tuple[np.ndarray, float]:
+    """(J as float64, ‖J‖_F²), or ValueError."""
     J = np.asarray(J, dtype=np.float64)
     if J.ndim != 2 or J.shape[0] >= J.shape[1]:
         raise ValueError(f'J must be (m, n) with m < n (a redundant task), got shape {J.shape}')
-    if not math.isfinite(float(np.einsum('ij,ij->', J, J))) and not np.all(np.isfinite(J)):
+    fro2 = float((J * J).sum())
+    if not math.isfinite(fro2) and not np.all(np.isfinite(J)):
         raise ValueError('J must be finite')
-    return J
+    return J, fro2
 
 
 def _check_rank(J: np.ndarray, cond_tol: float) -> None:
@@ -161,7 +167,7 @@ def null_basis(J, reference=None, *, cond_tol: float = COND_TOL) -> np.ndarray:
             the reference is nearly orthogonal to N(J).
         ValueError: bad shapes or non-finite entries.
     """
-    J = _check_J(J)
+    J, fro2 = _check_J2(J)
     m, n = J.shape
     r = n - m
     if r == 1:
@@ -169,7 +175,7 @@ def null_basis(J, reference=None, *, cond_tol: float = COND_TOL) -> np.ndarray:
         zn = math.sqrt(float(z @ z))
         # ‖z‖ = Π σ_i, so σ_min/σ_max ≥ ‖z‖ / ‖J‖_F^m: only near a singularity is the
         # (costlier) exact SVD check needed.
-        fro = math.sqrt(float(np.einsum('ij,ij->', J, J)))
+        fro = math.sqrt(fro2)
         if not (fro > 0.0 and zn >= cond_tol * fro**m):
             _check_rank(J, cond_tol)
         return (z / zn)[None, :]
@@ -271,9 +277,16 @@ def null_projector_terms(M, J, Z, dq, *, check_tol: float = 1e-8) -> NullSpaceTe
     if not (jz <= check_tol * max(1.0, float(np.abs(J).max())) and oz <= check_tol):
         raise ValueError(f'Z must be orthonormal rows spanning N(J): max|J Zᵀ| = {jz:.3e}, '
                          f'max|Z Zᵀ - I| = {oz:.3e} (a basis of another tick?)')
+    return _projector_terms(M, Z, dq)
+
+
+def _projector_terms(M: np.ndarray, Z: np.ndarray, dq: np.ndarray) -> NullSpaceTerms:
+    """`null_projector_terms` without its argument checks, for a caller whose Z comes
+    from `null_basis` of this tick's J (float64 arrays of consistent shapes)."""
+    r = Z.shape[0]
     ZM = Z @ M
     if r == 1:
-        m_n = float(ZM[0] @ z)
+        m_n = float(ZM[0] @ Z[0])
         M_N = np.array(((m_n,),))
         N = ZM / m_n
         lam = m_n
@@ -293,6 +306,8 @@ def nullspace_torque(terms: NullSpaceTerms, dq_err, k_n: float, d_n: float) -> n
     dq_err = Δq = q_D - q [rad]; k_n [Nm/rad], d_n [Nm s/rad] scalars.
     """
     dq_err = np.asarray(dq_err, dtype=np.float64)
+    if terms.N.shape[0] == 1:  # r = 1: a scalar times the single row of N
+        return (k_n * float(terms.Z[0] @ dq_err) - d_n * float(terms.v_N[0])) * terms.N[0]
     return terms.N.T @ (k_n * (terms.Z @ dq_err) - d_n * terms.v_N)
 
 

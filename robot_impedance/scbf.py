@@ -271,6 +271,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 _ROT1 = np.array((1, 2, 0))
+_rsum = np.add.reduce  # x.sum(axis) without ndarray.sum's Python wrapper
 _ROT2 = np.array((2, 0, 1))
 
 
@@ -349,12 +350,12 @@ def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=N
     A, B = AB[:, :3, 0], AB[:, :3, 1]
     # Closest segment points (capsules.closest_points, inlined to reuse U and the sums).
     U = B - A
-    uu = (U * U).sum(axis=1)
-    num = ((p_o - A) * U).sum(axis=1)
+    uu = _rsum(U * U, 1)
+    num = _rsum((p_o - A) * U, 1)
     s = np.minimum(np.maximum(num, 0.0) / np.maximum(uu, 1e-300), 1.0)
     rho = A + s[:, None] * U
     drho = rho - p_o
-    dist = np.sqrt((drho * drho).sum(axis=1))
+    dist = np.sqrt(_rsum(drho * drho, 1))
     interior = (s > 0.0) & (s < 1.0) & (uu > 0.0)
     nrm = drho / np.maximum(dist, _TINY_DIST)[:, None]
     r = rho - O
@@ -375,7 +376,7 @@ def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=N
     root = np.sqrt(np.maximum(2.0 * params.a_br * np.abs(x) + params.h_eps**2, 1e-24))
     phi = np.sign(x) * (root - params.h_eps)
     dphi = params.a_br / root
-    ddot = (nrm * v_rel).sum(axis=1)
+    ddot = _rsum(nrm * v_rel, 1)
     h = phi + ddot
     return BarrierTerms(
         links=links, h=h, dist=dist, D_s=D_s, clearance=dist - radius, rho=rho,
@@ -404,16 +405,16 @@ def barrier_lie_derivatives(terms: BarrierTerms, Minv, coriolis, params: Barrier
     """
     d = np.maximum(terms.dist, _TINY_DIST)
     nrm = terms.drho / d[:, None]
-    Lg = (nrm[:, :, None] * terms.J).sum(axis=1) @ np.asarray(Minv, dtype=np.float64)
+    Lg = _rsum(nrm[:, :, None] * terms.J, 1) @ np.asarray(Minv, dtype=np.float64)
     v = terms.v_rel
-    curv = (v * v).sum(axis=1) - terms.ddot**2
+    curv = _rsum(v * v, 1) - terms.ddot**2
     if params.sliding_term:
         U = terms.axis
-        uu = (U * U).sum(axis=1)
-        t = (U * v).sum(axis=1) + d * (nrm * terms.axis_dot).sum(axis=1)
+        uu = _rsum(U * U, 1)
+        t = _rsum(U * v, 1) + d * _rsum(nrm * terms.axis_dot, 1)
         S = np.where(terms.interior, t * t / np.where(uu > 0, uu, 1.0), 0.0)
         curv = curv - S
-    Lf = (terms.dphi * terms.ddot + curv / d + (nrm * terms.jdot_qdot).sum(axis=1)
+    Lf = (terms.dphi * terms.ddot + curv / d + _rsum(nrm * terms.jdot_qdot, 1)
           - Lg @ np.asarray(coriolis, dtype=np.float64))
     return Lf, Lg
 
@@ -710,7 +711,7 @@ class SCBFQP:
         if not finite:
             bad = [self.row_names[i] for i in np.flatnonzero(~(np.isfinite(C).all(axis=1) & np.isfinite(u)))]
             return out(t0, QPStatus.FAILED, f'non-finite constraint rows or scales: {bad}')
-        norms = np.sqrt((C * C).sum(axis=1))
+        norms = np.sqrt(_rsum(C * C, 1))
         zero = norms <= (self.zero_row_tol if scale_ref is None else self.zero_row_tol * scale_ref)
         if zero.any():
             if (zero & (u < 0.0)).any():
@@ -1040,7 +1041,7 @@ class SafetySupervisor:
             # ‖A_BF,i B‖ ≤ ‖A_BF,i‖ ‖B‖: relative test for rows z cannot influence.
             norm_B = math.sqrt(float((B * B).sum()))
             scale = self._scale_buf
-            scale[:L] = np.sqrt((A_BF * A_BF).sum(axis=1))
+            scale[:L] = np.sqrt(_rsum(A_BF * A_BF, 1))
             scale[:L] *= norm_B
             sol = self.qp.solve(C, u, row_scale=scale)
             status, reason = sol.status, sol.reason
