@@ -26,6 +26,7 @@ and r estimates of our τ_ext; eq. (9)'s "r → −τ_ext" reads r → +τ_ext i
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +35,7 @@ from .admittance import Admittance
 from .dynamics import Dynamics
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
-from .nullspace import NullBasisTracker, _log3, null_projector_terms, nullspace_torque, pose_error, solve_qD
+from .nullspace import NullBasisTracker, _log3, _projector_terms, nullspace_torque, pose_error, solve_qD
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
@@ -74,6 +75,8 @@ class GravityCompensation:
         self.damping = float(p.get('joint_damping', 0.0))
 
     def compute(self, x: LawInput) -> np.ndarray:
+        if self.damping == 0.0:
+            return self.dyn.gravity().copy()  # g − 0 q̇ (q̇ finite: Dynamics.update checks it)
         return self.dyn.gravity() - self.damping * x.dq
 
 
@@ -99,24 +102,53 @@ def _vec(p, key, n):
     return np.full(n, float(v[0])) if v.size == 1 else v
 
 
+def _inv3(A: np.ndarray) -> np.ndarray:
+    """Inverse of a 3×3 matrix by its adjugate, in Python scalars (~3 µs; np.linalg.inv
+    costs ~12 µs on a 3×3 in numpy 2). Exactly singular or non-finite: np.linalg.inv
+    decides (it raises LinAlgError as before)."""
+    a, b, c, d, e, f, g, h, i = A.ravel().tolist()
+    c00, c10, c20 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c00 + b * c10 + c * c20
+    if det == 0.0 or not math.isfinite(det):
+        return np.linalg.inv(A)
+    r = 1.0 / det
+    return np.array(((c00 * r, (c * h - b * i) * r, (b * f - c * e) * r),
+                     (c10 * r, (a * i - c * g) * r, (c * d - a * f) * r),
+                     (c20 * r, (b * g - a * h) * r, (a * e - b * d) * r)))
+
+
 class _TaskTerms:
     """One tick's task-space terms for the tool position task (m = 3) in the
     dynamically consistent decomposition (seed 1, §2.2):
-    Λ = (J M⁻¹ Jᵀ)⁻¹, J# = M⁻¹ Jᵀ Λ, N# = I − J# J."""
+    Λ = (J M⁻¹ Jᵀ)⁻¹, J# = M⁻¹ Jᵀ Λ, N# = I − J# J.
 
-    __slots__ = ('x', 'J', 'Jdqd', 'Minv', 'Lam', 'Jsharp', 'Nsharp_T', 'nle')
+    Per tick only J, J̇ q̇, M⁻¹, J M⁻¹ and Λ are formed (a few small products: numpy's
+    per-call overhead, not the flops, is the cost here). J# and N#ᵀ are available
+    as properties; the laws apply N#ᵀ to a vector as f − Jᵀ Λ (J M⁻¹ f)
+    (`nullspace_torque`) instead of forming the n×n matrix."""
+
+    __slots__ = ('x', 'J', 'Jdqd', 'Minv', 'JMinv', 'Lam', 'nle')
 
     def __init__(self, dyn: Dynamics, frame: str):
-        self.x = dyn.frame_pose(frame)[0]
-        self.J = dyn.frame_jacobian(frame, 'position')
-        self.Jdqd = dyn.frame_jdot_qdot(frame, 'position')
+        self.x, self.J, self.Jdqd = dyn.position_task_terms(frame)
         self.Minv = dyn.mass_inverse()
-        self.Lam = np.linalg.inv(self.J @ self.Minv @ self.J.T)
-        self.Jsharp = self.Minv @ self.J.T @ self.Lam
+        self.JMinv = self.J @ self.Minv   # = (M⁻¹ Jᵀ)ᵀ, M⁻¹ exactly symmetric
+        self.Lam = _inv3(self.JMinv @ self.J.T)
+        self.nle = dyn.nonlinear()
+
+    @property
+    def Jsharp(self) -> np.ndarray:
+        return self.JMinv.T @ self.Lam
+
+    @property
+    def Nsharp_T(self) -> np.ndarray:
         # M N# M⁻¹ = N#ᵀ: the null-space impedance torque of eqs. (3), (5), (10)
         # with M_d = M is N#ᵀ (B_d q̃̇ + K_d q̃) (q̈_d = 0: q_d is a rest configuration).
-        self.Nsharp_T = (np.eye(self.J.shape[1]) - self.Jsharp @ self.J).T
-        self.nle = dyn.nonlinear()
+        return np.eye(self.J.shape[1]) - self.J.T @ (self.Lam @ self.JMinv)
+
+    def nullspace_torque(self, f: np.ndarray) -> np.ndarray:
+        """N#ᵀ f = f − Jᵀ Λ J M⁻¹ f."""
+        return f - self.J.T @ (self.Lam @ (self.JMinv @ f))
 
 
 class _Seed1Law:
@@ -132,8 +164,12 @@ class _Seed1Law:
     def set_target(self, x_d) -> None:
         self.x_d = np.asarray(x_d, dtype=float)
 
+    def _joint_impedance(self, x: LawInput) -> np.ndarray:
+        """f = B_d q̃̇ + K_d q̃ (q̇_d = 0), before the projection N#ᵀ."""
+        return self.Kd * (self.q_d - x.q) - self.Bd * x.dq
+
     def _nullspace(self, T: _TaskTerms, x: LawInput) -> np.ndarray:
-        return T.Nsharp_T @ (self.Bd * (-x.dq) + self.Kd * (self.q_d - x.q))
+        return T.nullspace_torque(self._joint_impedance(x))
 
 
 class NullSpaceImpedance(_Seed1Law):
@@ -165,14 +201,16 @@ class NullSpaceImpedance(_Seed1Law):
 
     def compute(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
+        J = T.J
         e = self.x_d - T.x
-        de = -T.J @ x.dq
-        tau = T.J.T @ (T.Lam @ (self.Kp * e + self.Kv * de - T.Jdqd))
-        tau += self._nullspace(T, x)
+        # τ = Jᵀ Λ (K_p x̃ + K_v x̃̇ − J̇ q̇) + N#ᵀ f + h  with N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and,
+        # for Case III, − Jᵀ J#ᵀ r = − Jᵀ Λ J M⁻¹ r: one Jᵀ Λ (...) for all task-space terms.
+        f = self._joint_impedance(x)
+        g = f + x.tau_ext if self.needs_external_torque else f
+        w = self.Kp * e - self.Kv * (J @ x.dq) - T.Jdqd - T.JMinv @ g
+        tau = J.T @ (T.Lam @ w)
+        tau += f
         tau += T.nle
-        if self.needs_external_torque:
-            # − Jᵀ J#ᵀ r = − Jᵀ Λ J M⁻¹ r
-            tau -= T.J.T @ (T.Lam @ (T.J @ (T.Minv @ x.tau_ext)))
         self.task_error = e
         return tau
 
@@ -210,32 +248,46 @@ class TaskObserver(_Seed1Law):
 
     def compute(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
+        J, Lam = T.J, T.Lam
         e = self.x_d - T.x
-        de = -T.J @ x.dq
+        de = -(J @ x.dq)
         s = de + self.P * e
-        Lam_dot = np.zeros_like(T.Lam)
+        Lam_dot = None  # 0 at the first tick
         if self._prev is not None:
             t_prev, Lam_prev, Js_prev = self._prev
             dt = x.t - t_prev
             if dt > 0:
-                Lam_dot = (T.Lam - Lam_prev) / dt
+                Lam_dot = (Lam - Lam_prev) / dt
                 self.estimate = self.estimate - dt * self.Gf * Js_prev
-        tau = T.J.T @ (T.Lam @ (self.P * de - T.Jdqd) + (0.5 * Lam_dot + self.K * np.eye(3)) @ s)
-        tau -= T.J.T @ (T.Lam @ (T.J @ (T.Minv @ self.estimate)))
-        tau += self._nullspace(T, x)
+        # τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + (½ Λ̇ + K) s] + f + h, with the
+        # null-space term N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and − Jᵀ J#ᵀ τ̂ = − Jᵀ Λ J M⁻¹ τ̂ merged.
+        f = self._joint_impedance(x)
+        inner = Lam @ (self.P * de - T.Jdqd - T.JMinv @ (self.estimate + f)) + self.K * s
+        if Lam_dot is not None:
+            inner += 0.5 * (Lam_dot @ s)
+        tau = J.T @ inner
+        tau += f
         tau += T.nle
-        self._prev = (x.t, T.Lam, T.Jsharp @ s)
+        self._prev = (x.t, Lam, T.JMinv.T @ (Lam @ s))
         self.task_error = e
         return tau
 
 
 
 def _exp3(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    """Rodrigues: exp([w]x) = I + sin θ/θ K + (1 − cos θ)/θ² K², K = [w]x, in Python
+    scalars (one array built; the numpy form costs ~10 small-array calls)."""
+    x, y, z = w.tolist()
+    th = math.sqrt(x * x + y * y + z * z)
     if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1.0 - np.cos(th)) / th ** 2 * K @ K
+        a, b = 1.0, 0.0
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th ** 2
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    # K² = w wᵀ − θ² I
+    return np.array(((1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y),
+                     (b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x),
+                     (b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy))))
 
 
 class PoseTrajectory:
@@ -255,6 +307,11 @@ class PoseTrajectory:
         self.t = w[:, 0]
         self.p = w[:, 1:4]
         self.R = [matrix_from_quat(x) for x in w[:, 4:8]]
+        # Per segment (constant): Δp, the body-axes rotation vector w_i = log(R_iᵀ R_{i+1})
+        # and R_i w_i (world axes), so a sample costs one exp.
+        self._dp = np.diff(self.p, axis=0)
+        self._w = [_log3(self.R[i].T @ self.R[i + 1]) for i in range(len(self.R) - 1)]
+        self._Rw = [self.R[i] @ self._w[i] for i in range(len(self.R) - 1)]
 
     def __len__(self):
         return len(self.t)
@@ -266,14 +323,14 @@ class PoseTrajectory:
         if t >= self.t[-1]:
             return self.p[-1], self.R[-1], np.zeros(3), np.zeros(3)
         i = int(np.searchsorted(self.t, t, side='right') - 1)
-        T = self.t[i + 1] - self.t[i]
-        tau = (t - self.t[i]) / T
+        T = float(self.t[i + 1] - self.t[i])
+        tau = (t - float(self.t[i])) / T
         s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
         ds = 30 * tau ** 2 * (1 - tau) ** 2 / T
-        dp = self.p[i + 1] - self.p[i]
-        w = _log3(self.R[i].T @ self.R[i + 1])          # body axes of R_i
+        dp = self._dp[i]
+        w = self._w[i]                                   # body axes of R_i
         R = self.R[i] @ _exp3(s * w)
-        return self.p[i] + s * dp, R, ds * dp, ds * (self.R[i] @ w)
+        return self.p[i] + s * dp, R, ds * dp, ds * self._Rw[i]
 
 
 class CartesianNullspaceCompliance:
@@ -321,6 +378,8 @@ class CartesianNullspaceCompliance:
     def configure(self, p) -> None:
         self.Kt, self.Kr = float(p['K_t']), float(p['K_r'])
         self.Dt, self.Dr = float(p['D_t']), float(p['D_r'])
+        self._K6 = np.array((self.Kt,) * 3 + (self.Kr,) * 3)
+        self._D6 = np.array((self.Dt,) * 3 + (self.Dr,) * 3)
         self.k_n, self.d_n = float(p['k_n']), float(p['d_n'])
         self.decouple = bool(p.get('decouple_task', True))
         self.variant = p['nullspace']
@@ -365,22 +424,23 @@ class CartesianNullspaceCompliance:
         p_D, R_D, v_D, w_D = self.traj.sample(x.t)
         J = dyn.frame_jacobian(self.frame, 'pose')
         e = pose_error(dyn, self.frame, (p_D, R_D), 'pose')
-        v = J @ x.dq
-        F = np.empty(6)
-        F[:3] = self.Kt * e[:3] + self.Dt * (v_D - v[:3])
-        F[3:] = self.Kr * e[3:] + self.Dr * (w_D - v[3:])
-        tau = J.T @ F + dyn.gravity()
+        # F = K Δξ + D (ξ̇_D − ξ̇), K = diag(K_t I, K_r I), D = diag(D_t I, D_r I).
+        F = self._K6 * e + self._D6 * (np.concatenate((v_D, w_D)) - J @ x.dq)
         if self.decouple:
             # Seed 2 §II-B: decoupled task and null-space dynamics need a compensation
             # of the Coriolis/centrifugal cross terms. τ_c = Jᵀ Λ (J M⁻¹ C q̇ − J̇ q̇) makes
             # the task closed loop exactly Λ ξ̈ = K Δξ + D (ξ̇_D − ξ̇) + (external), free of
             # the null-space velocity; the virtual inertia stays the robot's own Λ (no
-            # inertia shaping).
-            Minv = dyn.mass_inverse()
-            Lam = np.linalg.inv(J @ Minv @ J.T)
-            tau += J.T @ (Lam @ (J @ (Minv @ dyn.coriolis()) - dyn.frame_jdot_qdot(self.frame, 'pose')))
+            # inertia shaping). Jᵀ F and τ_c share one product with Jᵀ.
+            JMinv = J @ dyn.mass_inverse()
+            Lam = np.linalg.inv(JMinv @ J.T)
+            F += Lam @ (JMinv @ dyn.coriolis() - dyn.frame_jdot_qdot(self.frame, 'pose'))
+        tau = J.T @ F
+        tau += dyn.gravity()
         self.task_error = e
-        self.terms = null_projector_terms(dyn.mass(), J, self.tracker.update(J), x.dq)
+        # Z from this tick's J by construction: the projector terms without re-checking it
+        # (null_projector_terms' checks are for callers passing their own Z).
+        self.terms = _projector_terms(dyn.mass(), self.tracker.update(J), np.asarray(x.dq, dtype=float))
         dq_err = self.q_D(x.t) - x.q
         k_n = 0.0 if self.variant == 'none' else self.k_n
         tau += nullspace_torque(self.terms, dq_err, k_n, self.d_n)

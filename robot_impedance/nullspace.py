@@ -67,12 +67,18 @@ class QDSolveError(RuntimeError):
 
 
 def _check_J(J) -> np.ndarray:
+    return _check_J2(J)[0]
+
+
+def _check_J2(J) -> tuple[np.ndarray, float]:
+    """(J as float64, ‖J‖_F²), or ValueError."""
     J = np.asarray(J, dtype=np.float64)
     if J.ndim != 2 or J.shape[0] >= J.shape[1]:
         raise ValueError(f'J must be (m, n) with m < n (a redundant task), got shape {J.shape}')
-    if not math.isfinite(float(np.einsum('ij,ij->', J, J))) and not np.all(np.isfinite(J)):
+    fro2 = float((J * J).sum())
+    if not math.isfinite(fro2) and not np.all(np.isfinite(J)):
         raise ValueError('J must be finite')
-    return J
+    return J, fro2
 
 
 def _check_rank(J: np.ndarray, cond_tol: float) -> None:
@@ -161,7 +167,7 @@ def null_basis(J, reference=None, *, cond_tol: float = COND_TOL) -> np.ndarray:
             the reference is nearly orthogonal to N(J).
         ValueError: bad shapes or non-finite entries.
     """
-    J = _check_J(J)
+    J, fro2 = _check_J2(J)
     m, n = J.shape
     r = n - m
     if r == 1:
@@ -169,7 +175,7 @@ def null_basis(J, reference=None, *, cond_tol: float = COND_TOL) -> np.ndarray:
         zn = math.sqrt(float(z @ z))
         # ‖z‖ = Π σ_i, so σ_min/σ_max ≥ ‖z‖ / ‖J‖_F^m: only near a singularity is the
         # (costlier) exact SVD check needed.
-        fro = math.sqrt(float(np.einsum('ij,ij->', J, J)))
+        fro = math.sqrt(fro2)
         if not (fro > 0.0 and zn >= cond_tol * fro**m):
             _check_rank(J, cond_tol)
         return (z / zn)[None, :]
@@ -263,16 +269,29 @@ def null_projector_terms(M, J, Z, dq, *, check_tol: float = 1e-8) -> NullSpaceTe
         raise ValueError(f'Z has {Z.shape[0]} rows, expected n - m = {n - J.shape[0]}')
     r = Z.shape[0]
     jz = float(np.abs(J @ Z.T).max())
-    oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
+    if r == 1:
+        z = Z[0]
+        oz = abs(float(z @ z) - 1.0)  # Z Zᵀ is 1×1: no identity to build
+    else:
+        oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
     if not (jz <= check_tol * max(1.0, float(np.abs(J).max())) and oz <= check_tol):
         raise ValueError(f'Z must be orthonormal rows spanning N(J): max|J Zᵀ| = {jz:.3e}, '
                          f'max|Z Zᵀ - I| = {oz:.3e} (a basis of another tick?)')
+    return _projector_terms(M, Z, dq)
+
+
+def _projector_terms(M: np.ndarray, Z: np.ndarray, dq: np.ndarray) -> NullSpaceTerms:
+    """`null_projector_terms` without its argument checks, for a caller whose Z comes
+    from `null_basis` of this tick's J (float64 arrays of consistent shapes)."""
+    r = Z.shape[0]
     ZM = Z @ M
-    M_N = ZM @ Z.T
     if r == 1:
-        N = ZM / M_N[0, 0]
-        lam = float(M_N[0, 0])
+        m_n = float(ZM[0] @ Z[0])
+        M_N = np.array(((m_n,),))
+        N = ZM / m_n
+        lam = m_n
     else:
+        M_N = ZM @ Z.T
         M_N = 0.5 * (M_N + M_N.T)
         N = np.linalg.solve(M_N, ZM)
         # Z orthonormal: the nonzero eigenvalues of Zᵀ M_N Z are those of M_N.
@@ -287,6 +306,8 @@ def nullspace_torque(terms: NullSpaceTerms, dq_err, k_n: float, d_n: float) -> n
     dq_err = Δq = q_D - q [rad]; k_n [Nm/rad], d_n [Nm s/rad] scalars.
     """
     dq_err = np.asarray(dq_err, dtype=np.float64)
+    if terms.N.shape[0] == 1:  # r = 1: a scalar times the single row of N
+        return (k_n * float(terms.Z[0] @ dq_err) - d_n * float(terms.v_N[0])) * terms.N[0]
     return terms.N.T @ (k_n * (terms.Z @ dq_err) - d_n * terms.v_N)
 
 
@@ -367,13 +388,16 @@ def estimate_kC(desc, frame: str, kind: str = 'pose', *, n_samples: int = 200, s
 
 def _log3(R: np.ndarray) -> np.ndarray:
     """Rotation vector w (‖w‖ = angle ∈ [0, π]) with exp([w]x) = R."""
-    c = 0.5 * (np.trace(R) - 1.0)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+    c = 0.5 * ((r00 + r11 + r22) - 1.0)
     theta = math.acos(min(1.0, max(-1.0, c)))
-    v = 0.5 * np.array((R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]))  # sin θ · axis
+    v0, v1, v2 = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)  # sin θ · axis
     if theta < 1e-6:
-        return v  # sin θ ≈ θ
+        return np.array((v0, v1, v2))  # sin θ ≈ θ
     if math.pi - theta > 1e-4:
-        return (theta / math.sin(theta)) * v
+        f = theta / math.sin(theta)
+        return np.array((f * v0, f * v1, f * v2))
+    v = np.array((v0, v1, v2))
     # Near π: axis from the symmetric part, sign from v.
     B = 0.5 * (R + np.eye(3))
     k = int(np.argmax(np.diag(B)))
