@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .dynamics import Dynamics
+from .dynamics import Dynamics, inv3
 from .params import P
 from .redundancy import RedundancyIndices
 
@@ -147,12 +147,11 @@ class Admittance:
 
     def compute(self, x) -> np.ndarray:
         dyn = self.dyn
-        J6 = dyn.frame_jacobian(self.frame, 'pose')
-        J = J6[:3]
-        p = dyn.frame_pose(self.frame)[0]
+        p, J, Jdqd = dyn.position_task_terms(self.frame)
         v = J @ x.dq
         Minv = dyn.mass_inverse()
-        Lam = np.linalg.inv(J @ Minv @ J.T)
+        JMinv = J @ Minv
+        Lam = inv3(JMinv @ J.T)
         F = self._check_force(x.t, x.wrench, p)
         if F is None:
             tau = J.T @ (self.Kh * (self._hold - p) - self.Dh * v)          # the hold
@@ -160,7 +159,7 @@ class Admittance:
             self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
                 else np.full(3, self.D)
             acc = (F - self.damping_now * v) / self.mass                     # (A1)
-            tau = J.T @ (Lam @ (acc - dyn.frame_jdot_qdot(self.frame, 'position')) - F)   # (A2)
+            tau = J.T @ (Lam @ (acc - Jdqd) - F)                              # (A2)
         tau0 = -self.Bn * x.dq
         if F is not None and self.redundancy == 'manipulability':
             self.index_value, g = self.indices.manipulability()
@@ -169,7 +168,7 @@ class Admittance:
             self.index_value, g, _ = self.indices.dci()
             tau0 -= self.k_dci * g
         # N#ᵀ τ_0 = τ_0 − Jᵀ J#ᵀ τ_0 = τ_0 − Jᵀ Λ J M⁻¹ τ_0
-        tau += tau0 - J.T @ (Lam @ (J @ (Minv @ tau0)))
+        tau += tau0 - J.T @ (Lam @ (JMinv @ tau0))
         tau += dyn.nonlinear()
         self.task_error = np.zeros(3) if self._hold is None else self._hold - p
         return tau

@@ -32,7 +32,7 @@ import pinocchio as pin
 
 from robot_impedance.robots import RobotDescription, build_pinocchio
 
-__all__ = ["Dynamics"]
+__all__ = ["Dynamics", "inv3"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _KINDS = ("position", "pose")
@@ -351,3 +351,18 @@ class Dynamics:
 def _frozen(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
+
+
+def inv3(A: np.ndarray) -> np.ndarray:
+    """Inverse of a 3×3 matrix by its adjugate, in Python scalars (~3 µs; np.linalg.inv
+    costs ~12 µs on a 3×3 in numpy 2). Exactly singular or non-finite: np.linalg.inv
+    decides (it raises LinAlgError as before)."""
+    a, b, c, d, e, f, g, h, i = A.ravel().tolist()
+    c00, c10, c20 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c00 + b * c10 + c * c20
+    if det == 0.0 or not math.isfinite(det):
+        return np.linalg.inv(A)
+    r = 1.0 / det
+    return np.array(((c00 * r, (c * h - b * i) * r, (b * f - c * e) * r),
+                     (c10 * r, (a * i - c * g) * r, (c * d - a * f) * r),
+                     (c20 * r, (b * g - a * h) * r, (a * e - b * d) * r)))

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .admittance import Admittance
-from .dynamics import Dynamics
+from .dynamics import Dynamics, inv3
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
 from .nullspace import NullBasisTracker, _log3, _projector_terms, nullspace_torque, pose_error, solve_qD
@@ -102,21 +102,6 @@ def _vec(p, key, n):
     return np.full(n, float(v[0])) if v.size == 1 else v
 
 
-def _inv3(A: np.ndarray) -> np.ndarray:
-    """Inverse of a 3×3 matrix by its adjugate, in Python scalars (~3 µs; np.linalg.inv
-    costs ~12 µs on a 3×3 in numpy 2). Exactly singular or non-finite: np.linalg.inv
-    decides (it raises LinAlgError as before)."""
-    a, b, c, d, e, f, g, h, i = A.ravel().tolist()
-    c00, c10, c20 = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * c00 + b * c10 + c * c20
-    if det == 0.0 or not math.isfinite(det):
-        return np.linalg.inv(A)
-    r = 1.0 / det
-    return np.array(((c00 * r, (c * h - b * i) * r, (b * f - c * e) * r),
-                     (c10 * r, (a * i - c * g) * r, (c * d - a * f) * r),
-                     (c20 * r, (b * g - a * h) * r, (a * e - b * d) * r)))
-
-
 class _TaskTerms:
     """One tick's task-space terms for the tool position task (m = 3) in the
     dynamically consistent decomposition (seed 1, §2.2):
@@ -133,7 +118,7 @@ class _TaskTerms:
         self.x, self.J, self.Jdqd = dyn.position_task_terms(frame)
         self.Minv = dyn.mass_inverse()
         self.JMinv = self.J @ self.Minv   # = (M⁻¹ Jᵀ)ᵀ, M⁻¹ exactly symmetric
-        self.Lam = _inv3(self.JMinv @ self.J.T)
+        self.Lam = inv3(self.JMinv @ self.J.T)
         self.nle = dyn.nonlinear()
 
     @property

@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .dynamics import Dynamics
+from .dynamics import Dynamics, inv3
 
 __all__ = ['manipulability', 'dci', 'jacobian_derivatives', 'RedundancyIndices']
 
@@ -93,7 +93,7 @@ class RedundancyIndices:
         J = J6[:3]
         Minv = self.dyn.mass_inverse()
         Y = J @ Minv
-        Lam = np.linalg.inv(Y @ J.T)
+        Lam = inv3(Y @ J.T)
         return J6, J, Minv, Y, Lam
 
     def manipulability(self):
@@ -103,7 +103,7 @@ class RedundancyIndices:
         A = J @ J.T
         w = float(np.sqrt(max(np.linalg.det(A), 0.0)))
         dJ = jacobian_derivatives(J6)
-        B = np.linalg.solve(A, J)          # A⁻¹ J, so tr(A⁻¹ dJ Jᵀ) = Σ (dJ ∘ A⁻¹J)
+        B = inv3(A) @ J                    # A⁻¹ J, so tr(A⁻¹ dJ Jᵀ) = Σ (dJ ∘ A⁻¹J)
         grad = w * (dJ.reshape(len(dJ), -1) @ B.reshape(-1))
         return w, grad
 
