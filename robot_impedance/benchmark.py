@@ -74,7 +74,10 @@ GOALS = {
 # bounded buffer is not growth).
 GROWTH_TOLERANCE_BYTES = 1 * 2 ** 20
 
-LAW_NAMES = ('gravity_compensation', 'nullspace_impedance', 'task_observer', 'momentum_observer')
+LAW_NAMES = ('gravity_compensation', 'nullspace_impedance', 'task_observer', 'momentum_observer', 'admittance')
+# The F/T wrench the admittance law is timed with (the seed-1 states have none at
+# the tool): a constant 5 N push, so the force path is the one timed.
+BENCH_WRENCH = np.array([3.0, -4.0, 0.0, 0.0, 0.0, 0.0])
 STATES_SCENARIO = 'seed1_case3'
 RATES_HZ = (1000, 500)
 # A head position for the supervisor benchmark: beside the LWR4's elbow at the seed's
@@ -243,10 +246,11 @@ def compute_benchmark(states: States, ticks: int = 9000) -> dict:
         dyn = Dynamics(desc)
         law = make_law(law_name, dyn, dict(states.params, law=law_name))
         use_r = law.needs_external_torque
+        w = BENCH_WRENCH if getattr(law, 'needs_wrench', False) else None
 
         def item(k):
             dyn.update(q[k], dq[k])
-            return law.compute(LawInput(float(t[k]), q[k], dq[k], r[k] if use_r else None))
+            return law.compute(LawInput(float(t[k]), q[k], dq[k], r[k] if use_r else None, None, w))
         return item
 
     for law_name in LAW_NAMES:
