@@ -20,6 +20,7 @@ import numpy as np
 from sim_bridge.scene import SceneConfig
 from sim_bridge.simulator import Simulator, sanitize_command
 
+from .command_limits import CommandLimiter
 from .dynamics import Dynamics
 from .laws import LawInput, make_law
 from .observers import MomentumObserver
@@ -61,6 +62,7 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         obs = MomentumObserver(Dynamics(sim.desc), observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
                                max_residual=d['max_residual'])
     ctl = make_law(law, dyn, params)
+    limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
     if ctl.needs_external_torque and obs is None:
         raise ValueError(f'law {law} needs the momentum observer')
     t_end = int(round((duration if duration is not None else scene.duration) * 1e9))
@@ -73,6 +75,7 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         dyn.update(st.q, st.dq)
         w = np.concatenate([st.ee_force, st.ee_torque]) if getattr(ctl, 'needs_wrench', False) else None
         tau = ctl.compute(LawInput(t, st.q, st.dq, r if ctl.needs_external_torque else None, None, w))
+        tau = limiter(st.t_ns, tau, dyn)   # the controller's command limits (robot_impedance.command_limits)
         rows['t'].append(t)
         rows['q'].append(st.q)
         rows['dq'].append(st.dq)

@@ -29,6 +29,7 @@ g(q_last) of the last valid configuration (gravity compensation, no stiffness).
 """
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -36,7 +37,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
+from .command_limits import CommandLimiter, LimitParams
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .msgconv import (BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, pose_to_arrays,
@@ -86,8 +89,25 @@ PARAMS = [
     P('observer_timeout', 0.1, 'Longest wait for the observer residual (momentum_observer) or the supervisor '
       'delta (nullspace scbf) answering a state.',
       lo=0.001, hi=600.0, unit='s'),
+    P('torque_limits', [0.0] * 7, 'Command saturation per joint; 0 (or more than the robot description\'s effort '
+      'limit) = that limit.', lo=0.0, hi=1000.0, length=7, unit='Nm'),
+    P('torque_rate_limit', 1000.0, 'Largest change of a joint\'s command per second of stamp time between answered '
+      'states (libfranka: 1000 Nm/s).', lo=1.0, hi=1e6, unit='Nm/s'),
+    P('ramp_time', 0.5, 'Start-up ramp: for this long (stamp time) after the first state, and after a stamp gap '
+      'above max_stamp_gap, the command blends from the hold torque g(q) - hold_damping M(q) dq to the law\'s; '
+      '0 = no ramp.', lo=0.0, hi=60.0, unit='s'),
+    P('hold_damping', 20.0, 'Damping rate d of the hold torque g(q) - d M(q) dq (ramp start, refused law output); '
+      'capped at 0.5/nominal_period.', lo=0.0, hi=1000.0, unit='1/s'),
+    P('nominal_period', 0.001, 'Control period used by the rate limit when the stamp step is not positive or above '
+      'max_stamp_gap (never dt <= 0).', lo=1e-5, hi=0.1, unit='s'),
+    P('max_stamp_gap', 0.1, 'A longer stamp step between answered states is not trusted for the rate limit '
+      '(nominal_period is used) and restarts the ramp.', lo=1e-4, hi=10.0, unit='s'),
+    P('state_timeout', 0.5, 'Watchdog: no joint_states for this long (steady clock, after the first) latches the '
+      'fault "joint_states silent".', lo=0.01, hi=600.0, unit='s'),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
 ]
+
+LIMIT_KEYS = ('torque_limits', 'torque_rate_limit', 'ramp_time', 'hold_damping', 'nominal_period', 'max_stamp_gap')
 
 
 class ImpedanceController(HotLoop, Node):
@@ -107,10 +127,16 @@ class ImpedanceController(HotLoop, Node):
         self.bad_target = FaultCounter(log, 'refused ee_target')
         self.bad_delta = FaultCounter(log, 'refused scbf/nullspace_delta')
         self.bad_wrench = FaultCounter(log, 'refused ee_wrench')
+        self.limiter = CommandLimiter.from_params(self.desc.tau_max, v)
         self.answered = 0
         self.stale = 0
         self.fallback_ticks = 0
-        self.fault = ''
+        self.published = {'joint_torque_command': 0, 'ee_pose': 0, 'task_observer/external_torque': 0}
+        self._faults_lock = threading.Lock()
+        self._active = {}             # fault key -> message, while its cause lasts
+        self._latched = {}            # fault key -> first message since the last ~/clear_faults
+        self._ns_off_latched = False  # supervisor went silent: null-space stiffness off until cleared
+        self._last_state_wall = None  # steady-clock time of the last joint_states message
         self._last_stamp = -1
         self._q_valid = None
         self._pending = None          # (stamp, q, dq, wall time) waiting for its residual / delta
@@ -131,6 +157,7 @@ class ImpedanceController(HotLoop, Node):
         self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
         self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench)
         self._spinner = None
+        self.create_service(Trigger, '~/clear_faults', self._on_clear_faults)
         self.create_timer(v['status_period'], self._publish_status)
         log.info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
 
@@ -138,25 +165,81 @@ class ImpedanceController(HotLoop, Node):
     _wait_timeout = 0.01
 
     def _idle(self) -> None:
+        if (self._last_state_wall is not None and 'state_silent' not in self._active
+                and time.monotonic() - self._last_state_wall > self.p['state_timeout']):
+            self._raise('state_silent', f'joint_states silent for more than {self.p["state_timeout"]} s: nothing to '
+                        'answer (the robot side applies its safe torque)')
         if self._pending is not None and time.monotonic() - self._pending[3] > self.p['observer_timeout']:
             st = self._pending[0]
             self._answer(*self._pending[:3], residual=self._residuals.pop(st, None),
                          delta=self._deltas.pop(st, None), wrench=self._wrenches.pop(st, None))
 
+    # ------------------------------------------------------------ faults
+    @property
+    def fault(self) -> str:
+        """The first fault whose cause is present now ('' if none)."""
+        with self._faults_lock:
+            return next(iter(self._active.values()), '')
+
+    def _raise(self, key: str, message: str) -> None:
+        with self._faults_lock:
+            new = key not in self._active
+            self._active[key] = message
+            self._latched.setdefault(key, message)
+        if new:
+            self.get_logger().error(message)
+            self._publish_status()
+
+    def _resolve(self, key: str, note: str = '') -> None:
+        if key in self._active:
+            with self._faults_lock:
+                self._active.pop(key, None)
+            if note:
+                self.get_logger().info(note)
+
+    def _on_clear_faults(self, request, response):
+        with self._faults_lock:
+            if self._active:
+                response.success = False
+                response.message = 'cause still present: ' + '; '.join(self._active.values())
+            else:
+                cleared = sorted(self._latched)
+                self._latched.clear()
+                self._ns_off_latched = False
+                response.success = True
+                response.message = f'cleared {cleared}' if cleared else 'no latched faults'
+        self.get_logger().info(f'~/clear_faults: {response.message}')
+        self._publish_status()
+        return response
+
     def _publish_status(self) -> None:
         v = self.params.values
-        self.pub_status.publish(make_status('impedance_controller', not self.fault, self.fault or 'running', {
+        lim = self.limiter
+        with self._faults_lock:
+            active = '; '.join(self._active.values())
+            latched = '; '.join(self._latched.values())
+            keys = ','.join(sorted(self._latched))
+        self.pub_status.publish(make_status('impedance_controller', not (active or latched),
+                                            active or (f'latched: {latched}' if latched else 'running'), {
             'law': v['law'], 'answered': self.answered, 'refused_states': self.bad_state.count,
             'refused_residuals': self.bad_residual.count, 'refused_targets': self.bad_target.count,
-            'refused_wrenches': self.bad_wrench.count, 'stale_states': self.stale,
-            'fallback_ticks': self.fallback_ticks, 'fault': self.fault,
-            'law_fault': getattr(self.law, 'fault', '')}))
+            'refused_deltas': self.bad_delta.count, 'refused_wrenches': self.bad_wrench.count,
+            'stale_states': self.stale, 'fallback_ticks': self.fallback_ticks, 'fault': active,
+            'latched_faults': latched, 'latched_keys': keys, 'nullspace_stiffness_off': self._ns_off_latched,
+            'law_fault': getattr(self.law, 'fault', ''), 'saturated_commands': lim.saturated,
+            'rate_limited_commands': lim.rate_limited, 'nonfinite_law_outputs': lim.nonfinite,
+            'ramp_alpha': f'{lim.ramp_alpha:.6g}', 'ramps': lim.ramps, 'nominal_dt_used': lim.bad_dt,
+            **{f'published:{k}': n for k, n in self.published.items()}}))
 
     # ------------------------------------------------------------ inputs
     def _on_state(self, msg: JointState) -> None:
+        self._last_state_wall = time.monotonic()
+        if 'state_silent' in self._active:
+            self._resolve('state_silent', 'joint_states resumed')
         stamp = stamp_to_ns(msg.header.stamp)
         if stamp == self._last_stamp:
             self.pub_cmd.publish(self._msg_cmd)  # the same answer to a re-sent state
+            self.published['joint_torque_command'] += 1
             return
         if stamp < self._last_stamp:
             self.stale += 1
@@ -165,8 +248,10 @@ class ImpedanceController(HotLoop, Node):
             q, dq, _ = self.index.read(msg, position=True, velocity=True)
         except BadMessage as e:
             self.bad_state(str(e))
+            self._raise('bad_state', f'refused joint state: {e}; answered with the hold g(q) of the last valid state')
             self._answer_safe(stamp, f'bad joint state: {e}')
             return
+        self._resolve('bad_state')
         self._pending = (stamp, q, dq, time.monotonic())
         self._try_answer()
 
@@ -260,45 +345,56 @@ class ImpedanceController(HotLoop, Node):
             self.law.configure(new)   # gains change whole, the law's state is kept
             if self.fallback is not None:
                 self.fallback.configure(new)
+        if any(new[k] != self.p[k] for k in LIMIT_KEYS):
+            self.limiter.configure(LimitParams.from_params(self.desc.tau_max, new))
         self.p = new
 
     def _answer(self, stamp: int, q, dq, residual, delta=None, wrench=None) -> None:
         self._pending = None
         self._refresh_params()
         law = self.law
-        if getattr(law, 'needs_supervisor', False) and delta is None:
-            # Supervisor silent: its own safety shutdown (seed 2 §VI): the null-space
-            # stiffness to ~0 (k_n + Δk_n = 0.01 Nm/rad), the damping nominal.
-            delta = (-self.p['k_n'] + 0.01, 0.0)
-            self.fallback_ticks += 1
-            if not self.fault:
-                self.fault = (f'supervisor silent: no scbf/nullspace_delta for the state at {stamp * 1e-9:.6f} s '
-                              f'within {self.p["observer_timeout"]} s; null-space stiffness off')
-                self.get_logger().error(self.fault)
-                self._publish_status()
-        elif self.fault.startswith('supervisor silent') and delta is not None:
-            self.get_logger().info('supervisor resumed')
-            self.fault = ''
+        if getattr(law, 'needs_supervisor', False):
+            if delta is None:
+                # Supervisor silent: the null-space target q_D is no longer vouched for.
+                # Its own safety shutdown (seed 2 §VI): null-space stiffness to ~0
+                # (k_n + Δk_n = 0.01 Nm/rad), damping nominal; latched until ~/clear_faults.
+                self.fallback_ticks += 1
+                self._ns_off_latched = True
+                self._raise('supervisor_silent',
+                            f'supervisor silent: no scbf/nullspace_delta for the state at {stamp * 1e-9:.6f} s within '
+                            f'{self.p["observer_timeout"]} s; null-space stiffness off until ~/clear_faults')
+            else:
+                self._resolve('supervisor_silent', 'supervisor deltas resumed (null-space stiffness stays off until '
+                              '~/clear_faults)' if self._ns_off_latched else '')
+            if delta is None or self._ns_off_latched:
+                delta = (-self.p['k_n'] + 0.01, max(0.0, float(delta[1])) if delta is not None else 0.0)
         if law.needs_external_torque and residual is None:
             law = self.fallback
             self.fallback_ticks += 1
-            if not self.fault:
-                self.fault = (f'observer silent: no external_torque for the state at {stamp * 1e-9:.6f} s within '
-                              f'{self.p["observer_timeout"]} s; using nullspace_impedance without it')
-                self.get_logger().error(self.fault)
-                self._publish_status()
-        elif self.fault.startswith('observer silent') and residual is not None:
-            self.get_logger().info('observer residuals resumed')
-            self.fault = ''
+            self._raise('observer_silent',
+                        f'observer silent: no external_torque for the state at {stamp * 1e-9:.6f} s within '
+                        f'{self.p["observer_timeout"]} s; using nullspace_impedance without it')
+        elif residual is not None:
+            self._resolve('observer_silent', 'observer residuals resumed')
         self.dyn.update(q, dq)
         tau = law.compute(LawInput(stamp * 1e-9, q, dq, residual, delta, wrench))
+        n_bad = self.limiter.nonfinite
+        tau = self.limiter(stamp, tau, self.dyn)
+        if self.limiter.nonfinite != n_bad:
+            self._raise('law_nonfinite', f'law {self.p["law"]} gave a non-finite torque at {stamp * 1e-9:.6f} s; '
+                        'the hold torque was commanded')
+        elif 'law_nonfinite' in self._active:
+            self._resolve('law_nonfinite')
         self._last_stamp = stamp
         self._q_valid = q
         self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))
         p, R = self.dyn.frame_pose(self.desc.tool_frame)
         self.pub_pose.publish(fill_pose(self._msg_pose, stamp, 'world', p, R))
+        self.published['joint_torque_command'] += 1
+        self.published['ee_pose'] += 1
         if getattr(law, 'estimate', None) is not None and law is self.law:
             self.pub_est.publish(fill_joint_state(self._msg_est, stamp, effort=law.estimate))
+            self.published['task_observer/external_torque'] += 1
         self.answered += 1
 
     def _answer_safe(self, stamp: int, why: str) -> None:
@@ -308,7 +404,9 @@ class ImpedanceController(HotLoop, Node):
             return
         self.dyn.update(self._q_valid, np.zeros(self.desc.nq))
         self._last_stamp = stamp
-        self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=self.dyn.gravity()))
+        tau = self.limiter(stamp, self.dyn.gravity(), self.dyn)   # rate limited and saturated like any command
+        self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))
+        self.published['joint_torque_command'] += 1
 
 
 def main(args=None):

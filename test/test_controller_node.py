@@ -17,6 +17,10 @@ from rosutil import CONTROL_QOS, client
 
 pytestmark = pytest.mark.timeout(120)
 
+# These tests check the law path, command for command: the command limits (start-up
+# ramp, torque-rate limit) are off here; test_faults_limits.py tests them.
+UNLIMITED = {'ramp_time': 0.0, 'torque_rate_limit': 1e6}
+
 
 class Probe:
     def __init__(self, c, robot):
@@ -36,7 +40,7 @@ class Probe:
 
 @pytest.fixture
 def controller(tmp_path):
-    p = NodeProcess('impedance_controller', params={'robot': 'lwr4'}, log_path=tmp_path / 'ctl.log')
+    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', **UNLIMITED}, log_path=tmp_path / 'ctl.log')
     p.start()
     yield p
     assert p.stop() == 0, p.log_text()
@@ -140,7 +144,7 @@ def _expected(law, q, dq, r=None, **kw):
 
 @pytest.fixture
 def observer_law_controller(tmp_path):
-    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'momentum_observer',
+    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'momentum_observer', **UNLIMITED,
                                                     'observer_timeout': 0.5},
                     log_path=tmp_path / 'ctl.log')
     p.start()
@@ -200,7 +204,7 @@ def test_momentum_observer_law_waits_for_the_residual_of_the_same_state(observer
 
 
 def test_law_gains_change_at_the_next_tick(tmp_path):
-    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'nullspace_impedance'},
+    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'nullspace_impedance', **UNLIMITED},
                     log_path=tmp_path / 'ctl.log')
     with client() as c:
         p.start()

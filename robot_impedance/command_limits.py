@@ -1,0 +1,177 @@
+"""Limits in the command path (pure numpy): what every torque command passes through
+between the control law and the robot, in the controller node and in the
+in-process loop alike (the same object, the same numbers).
+
+Per answered state k (stamp t_k) the law's torque τ_law goes through, in order:
+
+1. **Non-finite refusal**: a τ_law with NaN/Inf is replaced by the hold torque
+   (libfranka refuses non-finite torques; here the arm keeps being held).
+2. **Start-up ramp**: for ``ramp_time`` seconds of stamp time after the first
+   state (and again after a gap in the states, see 4) the command blends from the
+   hold torque to the law's, τ = (1 − a) τ_hold + a τ_law, a = (t_k − t_0)/ramp_time.
+   The hold torque is gravity compensation with a damped stop,
+   τ_hold = g(q) − d M(q) q̇ (d = ``hold_damping``, capped at 0.5/nominal_dt for
+   discrete-time stability). *Reading of the issue's "ramp from zero torque"*: a
+   ramp from literally zero torque lets the arm fall under gravity during the ramp
+   (and a torque-controlled arm such as the Panda never sees that zero: its
+   firmware adds g(q) to the user torque). The ramp therefore starts from "zero
+   torque on top of gravity compensation", with damping.
+3. **Torque-rate limit**: |τ_k − τ_{k−1}| ≤ ``rate_max`` · Δt per joint, Δt the
+   stamp difference between the two answered states (libfranka's 1000 Nm/s by
+   default). A Δt ≤ 0 (clock jump, use_sim_time switch) or longer than
+   ``max_dt`` is not trusted: the nominal period is used, never Δt ≤ 0. The first
+   command after a (re)start has no predecessor and is not rate limited (it is the
+   hold torque: a = 0).
+4. A stamp gap longer than ``max_dt`` between answered states also restarts the
+   ramp (the arm may have moved while the controller did not hear it).
+5. **Saturation** at each joint's torque limit ±tau_max (the robot description's
+   effort limits unless configured lower). Clipping to the box after the rate
+   limit keeps both bounds (the box is convex and the previous command is in it).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ['LimitParams', 'CommandLimiter', 'DEFAULTS']
+
+# Defaults of the controller's parameters of the same names (controller_node.PARAMS).
+DEFAULTS = {
+    'torque_limits': [0.0] * 7,     # 0 = the robot description's effort limit of that joint
+    'torque_rate_limit': 1000.0,    # Nm/s (libfranka's kMaxTorqueRate)
+    'ramp_time': 0.5,               # s of stamp time
+    'hold_damping': 20.0,           # 1/s
+    'nominal_period': 0.001,        # s
+    'max_stamp_gap': 0.1,           # s
+}
+
+
+@dataclass(frozen=True)
+class LimitParams:
+    tau_max: np.ndarray                 # (n,) [Nm], > 0
+    rate_max: float = 1000.0            # [Nm/s], > 0 (math.inf: off)
+    ramp_time: float = 0.5              # [s], 0: no ramp
+    hold_damping: float = 20.0          # [1/s]
+    nominal_dt: float = 0.001           # [s], > 0
+    max_dt: float = 0.1                 # [s], > 0
+
+    def __post_init__(self):
+        tau_max = np.asarray(self.tau_max, dtype=float).reshape(-1)
+        if tau_max.size == 0 or not np.all(np.isfinite(tau_max)) or np.any(tau_max <= 0):
+            raise ValueError(f'tau_max must be finite and positive, got {tau_max}')
+        for name in ('rate_max', 'nominal_dt', 'max_dt'):
+            v = getattr(self, name)
+            if not (v > 0) or math.isnan(v):
+                raise ValueError(f'{name} must be positive, got {v}')
+        if not (0.0 <= self.ramp_time < math.inf) or not (0.0 <= self.hold_damping < math.inf):
+            raise ValueError('ramp_time and hold_damping must be finite and non-negative')
+        object.__setattr__(self, 'tau_max', tau_max)
+
+    @classmethod
+    def from_params(cls, robot_tau_max, p) -> 'LimitParams':
+        """From the controller's parameter snapshot (missing keys: DEFAULTS). A
+        ``torque_limits`` entry of 0 (or above the robot's limit) is the robot's limit."""
+        robot = np.asarray(robot_tau_max, dtype=float).reshape(-1)
+        get = (lambda k: p.get(k, DEFAULTS[k])) if hasattr(p, 'get') else (lambda k: DEFAULTS[k])
+        lim = np.asarray(get('torque_limits'), dtype=float).reshape(-1)
+        if lim.size != robot.size:
+            raise ValueError(f'torque_limits needs {robot.size} values, got {lim.size}')
+        tau_max = np.where((lim > 0) & (lim < robot), lim, robot)
+        return cls(tau_max=tau_max, rate_max=float(get('torque_rate_limit')), ramp_time=float(get('ramp_time')),
+                   hold_damping=float(get('hold_damping')), nominal_dt=float(get('nominal_period')),
+                   max_dt=float(get('max_stamp_gap')))
+
+
+def hold_torque(dyn, damping: float, nominal_dt: float) -> np.ndarray:
+    """g(q) − d M(q) q̇ at the state ``dyn`` holds (d capped at 0.5/nominal_dt)."""
+    d = min(float(damping), 0.5 / nominal_dt)
+    g = dyn.gravity()
+    if d == 0.0:
+        return np.array(g, dtype=float)
+    return g - d * (dyn.mass() @ dyn.dq)
+
+
+class CommandLimiter:
+    """The command path's limits with their state (last command, ramp start).
+
+    ``apply(t_ns, tau_law, hold)``: ``hold`` is the hold torque or a callable that
+    returns it (evaluated only when needed). ``__call__(t_ns, tau_law, dyn)`` takes
+    it from a Dynamics-like object (gravity(), mass(), dq) that holds the state.
+    Counters: ``saturated``, ``rate_limited``, ``nonfinite`` (commands affected),
+    ``ramps`` (ramp starts), ``bad_dt`` (stamp steps replaced by the nominal period).
+    """
+
+    def __init__(self, params: LimitParams):
+        self.params = params
+        self.saturated = self.rate_limited = self.nonfinite = self.ramps = self.bad_dt = 0
+        self.reset()
+
+    @classmethod
+    def from_params(cls, robot_tau_max, p) -> 'CommandLimiter':
+        return cls(LimitParams.from_params(robot_tau_max, p))
+
+    def configure(self, params: LimitParams) -> None:
+        """New limits from the next command on; the ramp and the last command are kept."""
+        self.params = params
+
+    def reset(self) -> None:
+        """Forget the last command: the next one starts a new ramp from the hold torque."""
+        self._t0 = None
+        self._t_prev = None
+        self._prev = None
+        self.ramp_alpha = 0.0
+        self.last_dt = None
+
+    @property
+    def ramping(self) -> bool:
+        return self._t0 is not None and self.ramp_alpha < 1.0
+
+    def __call__(self, t_ns: int, tau_law, dyn) -> np.ndarray:
+        p = self.params
+        return self.apply(t_ns, tau_law, lambda: hold_torque(dyn, p.hold_damping, p.nominal_dt))
+
+    def apply(self, t_ns: int, tau_law, hold) -> np.ndarray:
+        p = self.params
+        t_ns = int(t_ns)
+        dt = None
+        if self._t_prev is not None:
+            dt = (t_ns - self._t_prev) * 1e-9
+            if dt > p.max_dt:
+                self.reset()               # a gap: the arm may have moved; ramp again
+                dt = None
+        if self._t0 is None:
+            self._t0 = t_ns
+            self.ramps += 1
+        tau = np.asarray(tau_law, dtype=float)
+        hold_v = None
+        if not np.all(np.isfinite(tau)):
+            self.nonfinite += 1
+            hold_v = np.asarray(hold() if callable(hold) else hold, dtype=float)
+            tau = hold_v
+        elapsed = (t_ns - self._t0) * 1e-9
+        a = 1.0 if p.ramp_time <= 0.0 else min(1.0, max(0.0, elapsed / p.ramp_time))
+        if a < 1.0:
+            if hold_v is None:
+                hold_v = np.asarray(hold() if callable(hold) else hold, dtype=float)
+            tau = (1.0 - a) * hold_v + a * tau
+        self.ramp_alpha = a
+        if self._prev is not None:
+            if dt is None or not (dt > 0.0):
+                self.bad_dt += 1
+                dt = p.nominal_dt
+            step = p.rate_max * dt
+            lo, hi = self._prev - step, self._prev + step
+            if np.any(tau < lo) or np.any(tau > hi):
+                self.rate_limited += 1
+                tau = np.clip(tau, lo, hi)
+        self.last_dt = dt
+        if np.any(np.abs(tau) > p.tau_max):
+            self.saturated += 1
+            tau = np.clip(tau, -p.tau_max, p.tau_max)
+        else:
+            tau = np.array(tau, dtype=float)
+        self._prev = tau
+        self._t_prev = t_ns if self._t_prev is None or t_ns > self._t_prev else self._t_prev
+        return tau.copy()
