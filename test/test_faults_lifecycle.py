@@ -1,0 +1,68 @@
+"""Lifecycle: every node, mid-run in one graph (sim_bridge in lockstep with the
+controller, the observer, the supervisor, the head publisher and the recorder),
+exits cleanly (code 0) within a second of SIGINT or SIGTERM; the recorder's bag is
+closed and readable with what it recorded. (Restarting a node rejoins the graph:
+test_faults_kill.py; the recorder's exact contents after SIGINT/SIGTERM/SIGKILL:
+test_recorder.py.)"""
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from robot_impedance.bag import topic_counts
+from robot_impedance.procs import NodeProcess
+from rosutil import LATCHED_QOS, client, status_values
+
+pytestmark = pytest.mark.timeout(240)
+
+# Signalled in this order (the simulator last, so the others are stopped mid-run).
+ORDER = ('recorder', 'head_pose_publisher', 'scbf_supervisor', 'torque_observer', 'impedance_controller',
+         'sim_bridge')
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_every_node_exits_cleanly_within_a_second(tmp_path, sig):
+    bag = tmp_path / 'bag'
+    procs = {
+        'sim_bridge': NodeProcess('sim_bridge', params={'scene': 'lwr4_gravity', 'duration': 0.0,
+                                                        'on_timeout': 'hold'}, log_path=tmp_path / 'sim.log'),
+        'impedance_controller': NodeProcess('impedance_controller', params={'robot': 'lwr4'},
+                                            log_path=tmp_path / 'ctl.log'),
+        'torque_observer': NodeProcess('torque_observer', params={'robot': 'lwr4'}, log_path=tmp_path / 'obs.log'),
+        'scbf_supervisor': NodeProcess('scbf_supervisor', params={'robot': 'panda'}, log_path=tmp_path / 'sup.log'),
+        'head_pose_publisher': NodeProcess('head_pose_publisher', log_path=tmp_path / 'head.log'),
+        'recorder': NodeProcess('recorder', params={'topics': ['joint_states:sensor_msgs/msg/JointState', 'joint_torque_command:sensor_msgs/msg/JointState'],
+                                                    'output': str(bag)}, log_path=tmp_path / 'rec.log'),
+    }
+    took = {}
+    with client() as c:
+        sim = {}
+        c.node.create_subscription(DiagnosticStatus, 'sim/status', lambda m: sim.update(status_values(m)),
+                                   LATCHED_QOS)
+        try:
+            for name in ('recorder', 'torque_observer', 'scbf_supervisor', 'head_pose_publisher',
+                         'impedance_controller', 'sim_bridge'):
+                procs[name].start()
+            # Mid-run: the simulator has stepped for a while with every node up.
+            assert c.spin_until(lambda: int(sim.get('periods', 0)) > 300, 90), sim
+            want = set(ORDER)
+            assert c.spin_until(lambda: want <= set(c.node.get_node_names()), 30), c.node.get_node_names()
+            for name in ORDER:
+                p = procs[name]
+                assert p.poll() is None, f'{name} ended early:\n{p.log_text()}'
+                t = time.monotonic()
+                p.signal(sig)
+                code = p.wait(timeout=10)
+                took[name] = time.monotonic() - t
+                assert code == 0, f'{name} exited with {code}:\n{p.log_text()}'
+        finally:
+            for p in procs.values():
+                p.stop()
+    print({k: round(v, 3) for k, v in took.items()})
+    slow = {k: v for k, v in took.items() if v >= 1.0}
+    assert not slow, f'slower than 1 s after {sig.name}: {slow}'
+    counts = topic_counts(str(bag))
+    assert counts.get('/joint_states', 0) > 0 and counts.get('/joint_torque_command', 0) > 0, counts
