@@ -139,7 +139,8 @@ class ImpedanceController(HotLoop, Node):
         self._last_state_wall = None  # steady-clock time of the last joint_states message
         self._last_stamp = -1
         self._q_valid = None
-        self._pending = None          # (stamp, q, dq, wall time) waiting for its residual / delta
+        self._pending = {}            # stamp -> (q, dq): states waiting for their residual / delta / wrench
+        self._wait_since = None       # steady-clock time since when a state has been waiting unanswered
         self._residuals = {}          # stamp -> r
         self._deltas = {}             # stamp -> (Δk_n, Δd_n)
         self._wrenches = {}           # stamp -> (6,) force, torque (NaN: refused)
@@ -169,10 +170,8 @@ class ImpedanceController(HotLoop, Node):
                 and time.monotonic() - self._last_state_wall > self.p['state_timeout']):
             self._raise('state_silent', f'joint_states silent for more than {self.p["state_timeout"]} s: nothing to '
                         'answer (the robot side applies its safe torque)')
-        if self._pending is not None and time.monotonic() - self._pending[3] > self.p['observer_timeout']:
-            st = self._pending[0]
-            self._answer(*self._pending[:3], residual=self._residuals.pop(st, None),
-                         delta=self._deltas.pop(st, None), wrench=self._wrenches.pop(st, None))
+        if self._pending and time.monotonic() - self._wait_since > self.p['observer_timeout']:
+            self._answer_pending(max(self._pending))   # the newest, with what has come for it
 
     # ------------------------------------------------------------ faults
     @property
@@ -252,7 +251,13 @@ class ImpedanceController(HotLoop, Node):
             self._answer_safe(stamp, f'bad joint state: {e}')
             return
         self._resolve('bad_state')
-        self._pending = (stamp, q, dq, time.monotonic())
+        if stamp in self._pending:
+            return                      # re-sent while it waits: it keeps its place and its wait
+        if not self._pending:
+            self._wait_since = time.monotonic()
+        self._pending[stamp] = (q, dq)
+        while len(self._pending) > 20:
+            del self._pending[min(self._pending)]
         self._try_answer()
 
     def _needs(self):
@@ -260,17 +265,27 @@ class ImpedanceController(HotLoop, Node):
                 getattr(self.law, 'needs_wrench', False))
 
     def _try_answer(self) -> None:
-        """Answer the pending state once every input its law needs, stamped like it,
-        has arrived (lockstep determinism)."""
-        if self._pending is None:
+        """Answer a waiting state once every input its law needs, stamped like it, has
+        arrived (lockstep determinism). Of several waiting states (real time: a newer
+        state came before the inputs of the older one) the newest complete one is
+        answered and the older ones dropped; the wait for the fallback runs from the
+        first unanswered state, so a stream of new states cannot postpone it."""
+        if not self._pending:
             return
-        stamp = self._pending[0]
         need_r, need_d, need_w = self._needs()
-        if ((need_r and stamp not in self._residuals) or (need_d and stamp not in self._deltas)
-                or (need_w and stamp not in self._wrenches)):
-            return
-        self._answer(*self._pending[:3], residual=self._residuals.pop(stamp, None),
-                     delta=self._deltas.pop(stamp, None), wrench=self._wrenches.pop(stamp, None))
+        ready = [st for st in self._pending if not ((need_r and st not in self._residuals)
+                                                     or (need_d and st not in self._deltas)
+                                                     or (need_w and st not in self._wrenches))]
+        if ready:
+            self._answer_pending(max(ready))
+
+    def _answer_pending(self, stamp: int) -> None:
+        q, dq = self._pending[stamp]
+        for st in [st for st in self._pending if st <= stamp]:
+            del self._pending[st]
+        self._wait_since = time.monotonic() if self._pending else None
+        self._answer(stamp, q, dq, residual=self._residuals.pop(stamp, None), delta=self._deltas.pop(stamp, None),
+                     wrench=self._wrenches.pop(stamp, None))
 
     def _on_residual(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -339,7 +354,8 @@ class ImpedanceController(HotLoop, Node):
                 else None
             self._residuals.clear()
             self._wrenches.clear()
-            self._pending = None
+            self._pending.clear()
+            self._wait_since = None
             self.get_logger().info(f'law -> {new["law"]}')
         else:
             self.law.configure(new)   # gains change whole, the law's state is kept
@@ -350,7 +366,6 @@ class ImpedanceController(HotLoop, Node):
         self.p = new
 
     def _answer(self, stamp: int, q, dq, residual, delta=None, wrench=None) -> None:
-        self._pending = None
         self._refresh_params()
         law = self.law
         if getattr(law, 'needs_supervisor', False):

@@ -89,6 +89,7 @@ class TorqueObserver(HotLoop, Node):
         self.resent = 0
         self.stale = 0
         self.fault: str = ''  # latched: the first divergence, until the node restarts
+        self.published = 0            # messages on each of external_torque, external_wrench, contact
         self._last_stamp = -1
         self._hold_until_ns = -1  # contact held True until this stamp after a restart
         self._msg_r = make_joint_state(self.desc.joint_names)
@@ -110,7 +111,9 @@ class TorqueObserver(HotLoop, Node):
         self.pub_status.publish(make_status('torque_observer', not self.fault, self.fault or 'running', {
             'K_I': list(v['K_I']), 'contact_threshold': self._threshold, 'answered': self.answered,
             'resent_states': self.resent, 'refused_states': self.bad_state.count, 'stale_states': self.stale,
-            'gaps': self.gap.count, 'faults': self.diverged.count, 'fault_latched': bool(self.fault)}))
+            'gaps': self.gap.count, 'faults': self.diverged.count, 'fault_latched': bool(self.fault),
+            'published:external_torque': self.published, 'published:external_wrench': self.published,
+            'published:contact': self.published}))
 
     def _configure(self, v) -> None:
         # Validated by ParamSet already; configure() is all-or-nothing regardless.
@@ -121,6 +124,7 @@ class TorqueObserver(HotLoop, Node):
         self.pub_r.publish(self._msg_r)
         self.pub_w.publish(self._msg_w)
         self.pub_c.publish(self._msg_c)
+        self.published += 1
 
     def _on_state(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)

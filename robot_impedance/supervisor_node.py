@@ -119,6 +119,7 @@ class ScbfSupervisor(HotLoop, Node):
         self.bad_state = FaultCounter(log, 'refused joint state')
         self.bad_head = FaultCounter(log, 'refused head pose')
         self.answered = 0
+        self.published = {'scbf/nullspace_delta': 0, 'scbf/state': 0}
         self.unknown_head_ticks = 0
         self._last_stamp = -1
         self._head = None       # (stamp_ns, position)
@@ -149,7 +150,8 @@ class ScbfSupervisor(HotLoop, Node):
     def _publish_status(self) -> None:
         last = self.last
         values = {'answered': self.answered, 'refused_states': self.bad_state.count,
-                  'refused_head_poses': self.bad_head.count, 'unknown_head_ticks': self.unknown_head_ticks}
+                  'refused_head_poses': self.bad_head.count, 'unknown_head_ticks': self.unknown_head_ticks,
+                  **{f'published:{k}': n for k, n in self.published.items()}}
         ok = True
         if last is not None:
             values.update(status=last.status.value, shutdown=last.shutdown, reason=last.reason,
@@ -201,11 +203,13 @@ class ScbfSupervisor(HotLoop, Node):
         m.vector.x, m.vector.y = float(z[0]), float(z[1])
         m.vector.z = 1.0 if waiting else 0.0
         self.pub_delta.publish(m)
+        self.published['scbf/nullspace_delta'] += 1
 
     def _on_state(self, msg: JointState) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if stamp == self._last_stamp:
             self.pub_delta.publish(self._msg_delta)
+            self.published['scbf/nullspace_delta'] += 1
             return
         if stamp < self._last_stamp:
             return
@@ -253,6 +257,7 @@ class ScbfSupervisor(HotLoop, Node):
         self.pub_state.publish(fill_joint_state(self._msg_state, stamp,
                                                 position=[v if math.isfinite(v) else math.nan
                                                           for v in map(float, vals)]))
+        self.published['scbf/state'] += 1
         self.answered += 1
 
 

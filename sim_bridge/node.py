@@ -113,6 +113,8 @@ class SimBridge(Node):
         self.fault = ''
         self.latencies_ns: deque = deque(maxlen=100_000)   # bounded: the last 100 s at 1 kHz
         self.periods = 0
+        self.published_states = 0
+        self.published_clock = 0
 
         self.pub_state = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
         self.pub_ext = self.create_publisher(JointState, 'sim/external_torque', CONTROL_QOS)
@@ -188,9 +190,11 @@ class SimBridge(Node):
         self.pub_state.publish(fill_joint_state(self._msg_state, st.t_ns, st.q, st.dq, st.tau))
         self.pub_ext.publish(fill_joint_state(self._msg_ext, st.t_ns, effort=st.tau_ext))
         self.pub_wrench.publish(fill_wrench(self._msg_wrench, st.t_ns, WORLD, st.ee_force, st.ee_torque))
+        self.published_states += 1     # one each on joint_states, sim/external_torque, ee_wrench
         if self.pub_clock is not None and st.t_ns >= self._next_clock_ns:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(st.t_ns, 1_000_000_000)
             self.pub_clock.publish(self._clock_msg)
+            self.published_clock += 1
             self._next_clock_ns = st.t_ns + int(round(self.params.values['clock_period'] * 1e9))
 
     def counters(self) -> dict:
@@ -201,6 +205,8 @@ class SimBridge(Node):
             'refused_commands': self.bad_command.count, 'clamped_commands': self.clamped.count,
             'stale_commands': self.stale_command, 'refused_head_poses': self.bad_head.count,
             'refused_tool_wrenches': self.bad_wrench.count, 'fault': self.fault,
+            'published:joint_states': self.published_states, 'published:sim/external_torque': self.published_states,
+            'published:ee_wrench': self.published_states, 'published:clock': self.published_clock,
         }
         if lat.size:
             out.update(latency_p50_us=f'{np.percentile(lat, 50):.1f}', latency_p99_us=f'{np.percentile(lat, 99):.1f}',

@@ -51,9 +51,15 @@ def test_state_that_stops_arriving_latches_a_fault_until_cleared_after_it_resume
             assert st.level == ERROR
             res = c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request())
             assert not res.success and 'cause still present' in res.message and 'joint_states silent' in res.message
-            # States resume: the cause is gone, the fault stays latched until cleared.
-            pr.state(2 * MS, q, np.zeros(7))
-            assert c.spin_until(lambda: len(pr.cmds) == 2, 10)
+            # States resume (every 20 ms from now on): the cause is gone, the fault stays
+            # latched until cleared.
+            k = [1]
+
+            def tick():
+                k[0] += 1
+                pr.state(k[0] * MS, q, np.zeros(7))
+            c.node.create_timer(0.02, tick)
+            assert c.spin_until(lambda: len(pr.cmds) >= 2, 10)
             assert c.spin_until(lambda: st.v.get('fault') == '' and 'joint_states silent' in
                                 st.v.get('latched_faults', ''), 10), st.v
             assert st.level == ERROR
