@@ -17,15 +17,32 @@ Each state is answered once: a state whose stamp equals the last one answered (t
 simulator re-sending while it waits) gets the same command again without touching
 the law's internal state; an older stamp is ignored. For the law momentum_observer
 the state is answered when the residual with the same stamp has arrived too (for the
-law admittance: the ee_wrench with the same stamp), so a lockstep run is
-deterministic; a wrench that does not come in time or is refused (non-finite, other
-frame) reaches the law as missing/non-finite and the law holds the tool (its fault
-is reported); if it does not come within ``observer_timeout``
-seconds, the state is answered by the fallback law (the same task and null-space
-impedance without the residual: Case I) and the fault is reported until residuals
-come again. A state that cannot be used (NaN, unknown or missing joints, wrong
-count) is counted, logged once per burst and answered with the safe command
-g(q_last) of the last valid configuration (gravity compensation, no stiffness).
+law admittance: the ee_wrench with the same stamp; for nullspace scbf: the
+supervisor's delta), so a lockstep run is deterministic. Several states may wait
+(real time: a newer state comes before the inputs of an older one): the newest
+complete one is answered, older ones dropped. A wrench that does not come in time or
+is refused (non-finite, other frame) reaches the law as missing/non-finite and the
+law holds the tool (its fault is reported).
+
+Every command passes the command limits (robot_impedance.command_limits): non-finite
+law output replaced by the hold torque, the start-up ramp from the hold torque
+g(q) − d M(q) q̇ ("zero torque on top of gravity compensation", with damping), the
+torque-rate limit (per second of stamp time; never dt ≤ 0) and the saturation at
+each joint's limit.
+
+Safe behaviour when an input is missing (the faults latch on controller/status
+until ``~/clear_faults`` (std_srvs/Trigger), which refuses while the cause lasts):
+- observer silent (no residual within ``observer_timeout``): the fallback law (the
+  same task and null-space impedance toward the trusted targets x_d, q_d without the
+  residual: Case I); residuals are used again as soon as they come;
+- supervisor silent (no delta within ``observer_timeout``): its safety shutdown, the
+  null-space stiffness to ~0 (k_n + Δk_n = 0.01 Nm/rad; q_D is no longer vouched
+  for), damping not below nominal; it stays off until ``~/clear_faults``;
+- joint_states silent for ``state_timeout``: nothing to answer (the robot side applies
+  its safe torque); after a stamp gap above ``max_stamp_gap`` the ramp starts again;
+- a state that cannot be used (NaN, unknown or missing joints, wrong count): counted,
+  logged once per burst and answered with g(q_last) of the last valid configuration
+  (gravity compensation, no stiffness; rate limited like any command).
 """
 from __future__ import annotations
 

@@ -16,4 +16,12 @@ impedance_controller:
     Gamma_f: 0.125                # (Case II, eq. 6)
     joint_damping: 0.0            # Nm s/rad (gravity_compensation)
     observer_timeout: 0.1         # s
+    # Command limits (robot_impedance/command_limits.py)
+    torque_limits: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # Nm; 0 = the robot description's effort limit
+    torque_rate_limit: 1000.0     # Nm/s (libfranka's)
+    ramp_time: 0.5                # s: start-up blend from g(q) - hold_damping M(q) dq to the law
+    hold_damping: 20.0            # 1/s
+    nominal_period: 0.001         # s: used by the rate limit when a stamp step is <= 0 or > max_stamp_gap
+    max_stamp_gap: 0.1            # s: a longer stamp step restarts the ramp
+    state_timeout: 0.5            # s: joint_states watchdog (fault latched, ~/clear_faults)
     status_period: 0.5            # s
