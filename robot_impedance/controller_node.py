@@ -436,6 +436,10 @@ class ImpedanceController(HotLoop, Node):
             return
         self.dyn.update(self._q_valid, np.zeros(self.desc.nq))
         self._last_stamp = stamp
+        for st in [st for st in self._pending if st <= stamp]:
+            del self._pending[st]       # never answered after a newer one
+        if not self._pending:
+            self._wait_since = None
         tau = self.limiter(stamp, self.dyn.gravity(), self.dyn)   # rate limited and saturated like any command
         self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))
         self.published['joint_torque_command'] += 1

@@ -18,8 +18,10 @@ __all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'Backgroun
            'run_node']
 
 # Control traffic: reliable so lockstep never loses a state or a command; a depth
-# that covers bursts without unbounded queues.
-CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+# that covers bursts without unbounded queues: a reliable reader (the recorder) may
+# stall for up to 1 s at 1 kHz before the writer's history overwrites a sample it has
+# not acknowledged (test_faults_nothing_lost.py).
+CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 # Status and other latched facts: a late joiner gets the last one.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -172,6 +174,18 @@ def make_status(name: str, level_ok: bool, message: str, values: dict) -> Diagno
     return st
 
 
+def _shutting_down(context, wait_s: float = 0.5) -> bool:
+    """True if the context goes down within ``wait_s``: an error raised by rcl while a
+    signal is shutting the context down (e.g. a take or a wait on an entity being
+    invalidated) can be caught before ``context.ok()`` turns False."""
+    deadline = time.monotonic() + wait_s
+    while context.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def run_node(factory, args=None, spin=True) -> int:
     """Create the node with ``factory()`` and spin it (or call its ``run()`` when
     ``spin`` is False). Returns a process exit code; SIGINT and SIGTERM end it cleanly."""
@@ -191,6 +205,8 @@ def run_node(factory, args=None, spin=True) -> int:
             # A signal shut the context down under a running call (rcl raises "wait
             # set"/"context is invalid" then): that is the clean exit it asked for.
             code = 0
+        elif node is not None and _shutting_down(node.context):
+            code = 0   # the same, caught a moment before the context said so
         elif node is not None:
             node.get_logger().fatal(f'{type(e).__name__}: {e}')
             code = 1

@@ -32,6 +32,10 @@ def _sim(tmp_path, scene, listeners):
                        log_path=tmp_path / 'sim.log')
 
 
+# observer_timeout 1 s: above the simulator's resend period (0.25 s), so a first state
+# that a late-matching producer missed is re-sent before the controller falls back.
+
+
 def _kill9(proc):
     proc.signal(signal.SIGKILL)
     proc.wait(timeout=10)
@@ -40,7 +44,7 @@ def _kill9(proc):
 def test_kill_9_of_the_observer_then_a_restart(tmp_path):
     obs = NodeProcess('torque_observer', params={'robot': 'lwr4'}, log_path=tmp_path / 'obs.log')
     ctl = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'momentum_observer',
-                                                      'observer_timeout': 0.1}, log_path=tmp_path / 'ctl.log')
+                                                      'observer_timeout': 1.0}, log_path=tmp_path / 'ctl.log')
     sim = _sim(tmp_path, 'lwr4_gravity', 2)
     obs2 = NodeProcess('torque_observer', params={'robot': 'lwr4'}, log_path=tmp_path / 'obs2.log')
     with client() as c, running(ctl, obs, sim):
@@ -74,7 +78,7 @@ def test_kill_9_of_the_observer_then_a_restart(tmp_path):
 def test_kill_9_of_the_supervisor_turns_the_nullspace_stiffness_off_until_cleared(tmp_path):
     sup = NodeProcess('scbf_supervisor', params={'robot': 'panda'}, log_path=tmp_path / 'sup.log')
     ctl = NodeProcess('impedance_controller', params={'robot': 'panda', 'law': 'cartesian_nullspace_compliance',
-                                                      'nullspace': 'scbf', 'observer_timeout': 0.1},
+                                                      'nullspace': 'scbf', 'observer_timeout': 1.0},
                       log_path=tmp_path / 'ctl.log')
     sim = _sim(tmp_path, 'panda_gravity', 2)
     sup2 = NodeProcess('scbf_supervisor', params={'robot': 'panda'}, log_path=tmp_path / 'sup2.log')
