@@ -6,11 +6,13 @@ test_faults_kill.py; the recorder's exact contents after SIGINT/SIGTERM/SIGKILL:
 test_recorder.py.)"""
 from __future__ import annotations
 
+import json
 import signal
 import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
+from std_msgs.msg import String
 
 from robot_impedance.bag import topic_counts
 from robot_impedance.procs import NodeProcess
@@ -39,15 +41,22 @@ def test_every_node_exits_cleanly_within_a_second(tmp_path, sig):
     }
     took = {}
     with client() as c:
-        sim = {}
+        sim, rec = {}, {}
         c.node.create_subscription(DiagnosticStatus, 'sim/status', lambda m: sim.update(status_values(m)),
                                    LATCHED_QOS)
+        c.node.create_subscription(String, 'recorder/status', lambda m: rec.update(json.loads(m.data)), 10)
         try:
             for name in ('recorder', 'torque_observer', 'scbf_supervisor', 'head_pose_publisher',
                          'impedance_controller', 'sim_bridge'):
                 procs[name].start()
             # Mid-run: the simulator has stepped for a while with every node up.
             assert c.spin_until(lambda: int(sim.get('periods', 0)) > 300, 90), sim
+            # ... and the recorder has recorded both topics (a late-matching endpoint
+            # pair can take a few seconds to connect when all start at once).
+            recorded = lambda: rec.get('counts', {})  # noqa: E731
+            assert c.spin_until(lambda: min(recorded().get(t, 0) for t in ('/joint_states', '/joint_torque_command'))
+                                > 0, 60), rec
+            before = dict(recorded())
             want = set(ORDER)
             assert c.spin_until(lambda: want <= set(c.node.get_node_names()), 30), c.node.get_node_names()
             for name in ORDER:
@@ -65,4 +74,4 @@ def test_every_node_exits_cleanly_within_a_second(tmp_path, sig):
     slow = {k: v for k, v in took.items() if v >= 1.0}
     assert not slow, f'slower than 1 s after {sig.name}: {slow}'
     counts = topic_counts(str(bag))
-    assert counts.get('/joint_states', 0) > 0 and counts.get('/joint_torque_command', 0) > 0, counts
+    assert all(counts.get(t, 0) >= n > 0 for t, n in before.items()), (counts, before)
