@@ -42,8 +42,8 @@ Bad force input: a wrench that is missing (None), non-finite or has a force abov
 ``force_limit`` is not integrated. The tool is then held where it was at the first
 bad sample: F_ext is not used (neither in A1 nor in the compensation of A2) and
 the tool is held by a plain Cartesian spring–damper on the robot's own inertia,
-τ = Jᵀ (K_h (x_hold − x) − D_h ẋ) + N#ᵀ (−B_n q̇) + C q̇ + g (``hold_stiffness``
-[N/m], ``hold_damping`` [N s/m]: a stiffness felt in newtons per metre in every
+τ = Jᵀ (K_h (x_hold − x) − D_h ẋ) + N#ᵀ (−B_n q̇) + C q̇ + g (``wrench_hold_stiffness``
+[N/m], ``wrench_hold_damping`` [N s/m]: a stiffness felt in newtons per metre in every
 direction, whatever Λ(q) and Λ_d), the null space damped only. The fault is
 reported in ``fault`` and lasts until ``fault_hold_time`` s of good samples have
 passed; then admittance resumes from where the tool is.
@@ -75,9 +75,9 @@ PARAMS = [
     P('null_damping', 1.0, 'admittance: null-space joint damping B_n.', lo=0.0, hi=1e3, unit='Nm s/rad'),
     P('force_limit', 100.0, 'admittance: a measured force above this is a fault (not integrated; tool held).',
       lo=0.1, hi=1e4, unit='N'),
-    P('hold_stiffness', 3000.0, 'admittance: Cartesian stiffness of the fault hold.', lo=0.0, hi=1e5,
+    P('wrench_hold_stiffness', 3000.0, 'admittance: Cartesian stiffness of the fault hold.', lo=0.0, hi=1e5,
       unit='N/m'),
-    P('hold_damping', 100.0, 'admittance: Cartesian damping of the fault hold.', lo=0.0, hi=1e4,
+    P('wrench_hold_damping', 100.0, 'admittance: Cartesian damping of the fault hold.', lo=0.0, hi=1e4,
       unit='N s/m'),
     P('fault_hold_time', 0.5, 'admittance: good samples needed after a bad one before admittance resumes.',
       lo=0.0, hi=60.0, unit='s'),
@@ -120,7 +120,7 @@ class Admittance:
         self.k_man, self.k_dci = float(p['k_manipulability']), float(p['k_dci'])
         self.Bn = float(p['null_damping'])
         self.f_lim = float(p['force_limit'])
-        self.Kh, self.Dh = float(p['hold_stiffness']), float(p['hold_damping'])
+        self.Kh, self.Dh = float(p['wrench_hold_stiffness']), float(p['wrench_hold_damping'])
         self.t_resume = float(p['fault_hold_time'])
 
     def _check_force(self, t: float, w, x) -> np.ndarray | None:

@@ -17,7 +17,7 @@ impedance_controller:
     k_dci: 0.5
     null_damping: 1.0             # Nm s/rad
     force_limit: 100.0            # N: above it the force is not integrated and the tool is held
-    hold_stiffness: 3000.0        # N/m
-    hold_damping: 100.0           # N s/m
+    wrench_hold_stiffness: 3000.0        # N/m
+    wrench_hold_damping: 100.0           # N s/m
     fault_hold_time: 0.5          # s
     observer_timeout: 0.1         # s: longest wait for the ee_wrench of a state
