@@ -104,8 +104,8 @@ PARAMS = [
       'couple null-space motion into the task (seed 2 §II-B).'),
     P('joint_damping', 0.0, 'gravity_compensation: joint damping D in τ = g(q) − D q̇.', lo=0.0, hi=100.0,
       unit='Nm s/rad'),
-    P('observer_timeout', 0.1, 'Longest wait for the observer residual (momentum_observer) or the supervisor '
-      'delta (nullspace scbf) answering a state.',
+    P('observer_timeout', 0.1, 'Longest wait for the observer residual (momentum_observer), the supervisor '
+      'delta (nullspace scbf) or the F/T ee_wrench (admittance) answering a state.',
       lo=0.001, hi=600.0, unit='s'),
     P('torque_limits', [0.0] * 7, 'Command saturation per joint; 0 (or more than the robot description\'s effort '
       'limit) = that limit.', lo=0.0, hi=1000.0, length=7, unit='Nm'),
