@@ -120,8 +120,9 @@ class TorqueObserver(HotLoop, Node):
         self.obs.configure(K_I=v['K_I'], max_dt=v['max_dt'], max_residual=v['max_residual'])
         self._threshold = v['contact_threshold']
 
-    def _publish_answer(self) -> None:
-        self.pub_r.publish(self._msg_r)
+    def _publish_answer(self, residual: bool = True) -> None:
+        if residual:
+            self.pub_r.publish(self._msg_r)
         self.pub_w.publish(self._msg_w)
         self.pub_c.publish(self._msg_c)
         self.published += 1
@@ -158,13 +159,16 @@ class TorqueObserver(HotLoop, Node):
             self._hold_until_ns = stamp + int(5.0 / float(obs.K_I.min()) * 1e9)
         self._last_stamp = stamp
         fill_joint_state(self._msg_r, stamp, effort=r)
+        # The residual is what the controller waits for (law momentum_observer): out
+        # first, the wrench estimate (~0.1 ms of math) and the contact flag after it.
+        self.pub_r.publish(self._msg_r)
         if r.any():
             w = wrench_from_torque(self.dyn, r, self.frame)  # dyn holds this state (see MomentumObserver)
             fill_wrench(self._msg_w, stamp, WORLD, w[:3], w[3:])
         else:
             fill_wrench(self._msg_w, stamp, WORLD, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self._msg_c.data = contact_detected(r, self._threshold) or stamp < self._hold_until_ns
-        self._publish_answer()
+        self._publish_answer(residual=False)
         self.answered += 1
 
 

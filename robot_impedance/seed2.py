@@ -76,11 +76,14 @@ def build_graph(sc: dict, scene):
 def run_inprocess(variant: str) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's step on the state, the controller's law with
-    the supervisor's delta (variant ns_qp only), the simulator's step."""
+    the supervisor's delta (variant ns_qp only) through the controller's command
+    limits, the simulator's step."""
     sc = _scenario(VARIANTS[variant])
     sp = node_params(sc)[1]
     scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=sc['nodes']['sim_bridge'].get('duration'))
     sim, head, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
+    from .command_limits import CommandLimiter
+    limiter = CommandLimiter.from_params(sim.desc.tau_max, node_params(sc)[0])   # as the controller
     rows = []
     st = sim.state()
     t_end = int(round(scene.duration * 1e9))
@@ -93,7 +96,7 @@ def run_inprocess(variant: str) -> dict:
         res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=np.asarray(head.velocity(t), dtype=float))
         dyn.update(st.q, st.dq)
         delta = tuple(res.z) if law.needs_supervisor else None
-        tau = law.compute(LawInput(t, st.q, st.dq, None, delta))
+        tau = limiter(st.t_ns, law.compute(LawInput(t, st.q, st.dq, None, delta)), dyn)
         n_bf = len(sup.capsules)
         rows.append(dict(t=t, q=st.q, e=np.array(law.task_error), h_min=res.h_min, distance=res.distance_min,
                          k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy, active=bool(np.any(res.active[:n_bf])),

@@ -188,8 +188,10 @@ class SimBridge(Node):
     def _publish(self, st) -> None:
         self._state_wall_ns = time.perf_counter_ns()
         self.pub_state.publish(fill_joint_state(self._msg_state, st.t_ns, st.q, st.dq, st.tau))
-        self.pub_ext.publish(fill_joint_state(self._msg_ext, st.t_ns, effort=st.tau_ext))
+        # the F/T wrench (an input of the law admittance) before the ground-truth
+        # external torque (monitoring only)
         self.pub_wrench.publish(fill_wrench(self._msg_wrench, st.t_ns, WORLD, st.ee_force, st.ee_torque))
+        self.pub_ext.publish(fill_joint_state(self._msg_ext, st.t_ns, effort=st.tau_ext))
         self.published_states += 1     # one each on joint_states, sim/external_torque, ee_wrench
         if self.pub_clock is not None and st.t_ns >= self._next_clock_ns:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(st.t_ns, 1_000_000_000)

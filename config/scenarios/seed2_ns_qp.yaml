@@ -20,7 +20,7 @@ nodes:
     nullspace: scbf
     pose_waypoints: [0.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 4.5, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 6.0, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 7.0, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 8.5, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042]
     observer_timeout: 10.0
-    ramp_time: 0.0    # seed2.run_inprocess (the in-process loop of this experiment) has no start-up ramp yet
+    ramp_time: 0.0    # the seed-2 experiment starts at rest with the tracking task: no start-up ramp
 record:
   joint_states: sensor_msgs/msg/JointState
   joint_torque_command: sensor_msgs/msg/JointState
