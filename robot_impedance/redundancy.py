@@ -36,7 +36,7 @@ import pinocchio as pin
 
 from .dynamics import Dynamics, inv3
 
-__all__ = ['manipulability', 'dci', 'jacobian_derivatives', 'RedundancyIndices']
+__all__ = ['manipulability', 'dci', 'jacobian_derivatives', 'contract_jacobian_derivatives', 'RedundancyIndices']
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -73,6 +73,20 @@ def _upper(n: int) -> np.ndarray:
     return _UPPER[n]
 
 
+def contract_jacobian_derivatives(J6: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """g_k = ⟨∂J/∂q_k, H⟩ = Σ_{r,i} (∂J/∂q_k)_{ri} H_{ri} for a 3×n H, without forming
+    ∂J (``jacobian_derivatives``): with the closed form above,
+        g_k = z_k · Σ_{i ≥ k} (J_i × H_i) + J_k · Σ_{i < k} (H_i × z_i)
+    (triple products), i.e. a suffix and a prefix sum of n cross products."""
+    (jx, jy, jz), (zx, zy, zz) = J6[:3], J6[3:]
+    hx, hy, hz = H
+    P = np.array((jy * hz - jz * hy, jz * hx - jx * hz, jx * hy - jy * hx))      # J_i × H_i
+    Q = np.array((hy * zz - hz * zy, hz * zx - hx * zz, hx * zy - hy * zx))      # H_i × z_i
+    S = np.cumsum(P[:, ::-1], axis=1)[:, ::-1]            # Σ_{i ≥ k}
+    T = np.cumsum(Q, axis=1) - Q                          # Σ_{i < k}
+    return (J6[3:] * S + J6[:3] * T).sum(axis=0)
+
+
 class RedundancyIndices:
     """Both indices and their gradients at the configuration ``dyn`` was last
     updated with (``dyn.update(q, dq)``; only q matters). Uses its own
@@ -102,27 +116,24 @@ class RedundancyIndices:
         J = J6[:3]
         A = J @ J.T
         w = float(np.sqrt(max(np.linalg.det(A), 0.0)))
-        dJ = jacobian_derivatives(J6)
-        B = inv3(A) @ J                    # A⁻¹ J, so tr(A⁻¹ dJ Jᵀ) = Σ (dJ ∘ A⁻¹J)
-        grad = w * (dJ.reshape(len(dJ), -1) @ B.reshape(-1))
-        return w, grad
+        # ∂w/∂q_k = w tr(A⁻¹ ∂J_k Jᵀ) = w ⟨∂J_k, A⁻¹ J⟩
+        return w, w * contract_jacobian_derivatives(J6, inv3(A) @ J)
 
     def dci(self):
         """(ψ, ∂ψ/∂q, Λ)."""
         J6, J, Minv, Y, Lam = self._terms()
-        n = J.shape[1]
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
         Eu = np.triu(E)
-        psi = float(0.5 * np.sum(Eu ** 2))
-        dJ = jacobian_derivatives(J6)
+        psi = float(0.5 * np.sum(Eu * Eu))
+        # ∂ψ/∂q_k = ⟨Eu, −Λ ∂A_k Λ⟩ = −⟨G, ∂A_k⟩ with G = Λ Eu Λ, and
+        # ∂A_k = ∂J_k Yᵀ + Y ∂J_kᵀ − Y ∂M_k Yᵀ:
+        #   ⟨G, ∂J_k Yᵀ + Y ∂J_kᵀ⟩ = ⟨∂J_k, (G + Gᵀ) Y⟩,
+        #   ⟨G, Y ∂M_k Yᵀ⟩ = Σ_s (Yᵀ G_{:,s}) · ∂(M a_s)/∂q_k,  a_s = (M⁻¹ Jᵀ)_{:,s} = Y_s
+        G = Lam @ Eu @ Lam
+        grad = -contract_jacobian_derivatives(J6, (G + G.T) @ Y)
         q = self.dyn.q
-        As = (Minv @ J.T)                  # columns a_s
-        YdMY = np.empty((n, 3, 3))
+        C = Y.T @ G                          # columns c_s = Yᵀ G_{:,s}
         for s in range(3):
-            dtau_dq = pin.computeRNEADerivatives(self._model, self._data, q, self._zero, As[:, s])[0]
-            YdMY[:, :, s] = (Y @ dtau_dq).T        # [k, r] = Y_r · ∂(M a_s)/∂q_k
-        dJY = dJ @ As                              # ∂J_k M⁻¹ Jᵀ
-        dA = dJY + dJY.transpose(0, 2, 1) - YdMY
-        dLam = -(Lam @ dA @ Lam)                   # broadcast over k
-        grad = dLam.reshape(n, -1) @ Eu.reshape(-1)
+            dtau_dq = pin.computeRNEADerivatives(self._model, self._data, q, self._zero, Y[s])[0]
+            grad += C[:, s] @ dtau_dq
         return psi, grad, Lam
