@@ -148,6 +148,7 @@ class Admittance:
     def compute(self, x) -> np.ndarray:
         dyn = self.dyn
         p, J, Jdqd = dyn.position_task_terms(self.frame)
+        J6 = dyn.frame_jacobian(self.frame, 'pose') if self.redundancy != 'none' else None
         v = J @ x.dq
         Minv = dyn.mass_inverse()
         JMinv = J @ Minv
@@ -162,10 +163,10 @@ class Admittance:
             tau = J.T @ (Lam @ (acc - Jdqd) - F)                              # (A2)
         tau0 = -self.Bn * x.dq
         if F is not None and self.redundancy == 'manipulability':
-            self.index_value, g = self.indices.manipulability()
+            self.index_value, g = self.indices.manipulability(J6)
             tau0 += self.k_man * g
         elif F is not None and self.redundancy == 'dci':
-            self.index_value, g, _ = self.indices.dci()
+            self.index_value, g, _ = self.indices.dci((J6, JMinv, Lam))
             tau0 -= self.k_dci * g
         # N#ᵀ τ_0 = τ_0 − Jᵀ J#ᵀ τ_0 = τ_0 − Jᵀ Λ J M⁻¹ τ_0
         tau += tau0 - J.T @ (Lam @ (JMinv @ tau0))

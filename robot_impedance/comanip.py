@@ -27,11 +27,9 @@ figures; nothing is assumed.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from dataclasses import replace
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +40,7 @@ from sim_bridge.scene import load_scene, scene_path
 
 from .closed_loop import Trace, run_closed_loop
 from .dynamics import Dynamics
-from .procs import REPO_ROOT
+from .procs import experiment_cli
 from .redundancy import dci, manipulability
 from .robots import load_robot
 
@@ -150,10 +148,14 @@ def oscillation_verdict(t, x, tau, tau_max, shake_end: float, *, v_thr: float = 
     return out
 
 
+def _inertia(dyn: Dynamics, J: np.ndarray) -> np.ndarray:
+    """Λ = (J M⁻¹ Jᵀ)⁻¹ at the configuration ``dyn`` holds, J its tool position Jacobian."""
+    return np.linalg.inv(J @ dyn.mass_inverse() @ J.T)
+
+
 def tool_inertia(dyn: Dynamics, q, frame: str = 'tool') -> np.ndarray:
     dyn.update(np.asarray(q, dtype=float), np.zeros(dyn.nq))
-    J = dyn.frame_jacobian(frame, 'position')
-    return np.linalg.inv(J @ dyn.mass_inverse() @ J.T)
+    return _inertia(dyn, dyn.frame_jacobian(frame, 'position'))
 
 
 def worst_case_configuration(robot: str = 'lwr4', samples: int = 3000, seed: int = 7) -> dict:
@@ -180,7 +182,7 @@ def worst_case_configuration(robot: str = 'lwr4', samples: int = 3000, seed: int
         J = dyn.frame_jacobian(desc.tool_frame, 'position')
         if manipulability(J) < 0.5 * w_ref:
             continue
-        ev = np.linalg.eigvalsh(np.linalg.inv(J @ dyn.mass_inverse() @ J.T))
+        ev = np.linalg.eigvalsh(_inertia(dyn, J))
         if best is None or ev[-1] / ev[0] > best[0]:
             best = (ev[-1] / ev[0], q)
     q = best[1]
@@ -196,7 +198,7 @@ def worst_case_configuration(robot: str = 'lwr4', samples: int = 3000, seed: int
 
 # ---------------------------------------------------------------- runs
 def _probe(st, law, sim):
-    return {'f': st.ee_force, 'D': np.array(law.damping_now), 'index': law.index_value}
+    return {'f': st.ee_force}
 
 
 def writing_scene(subject: str, **operator):
@@ -304,7 +306,7 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
     # worst-case boundary of the stability study) and high (1.1 kg) virtual inertia.
     tau_max = np.asarray(load_robot('lwr4').tau_max)
     masses = [1.1, 0.1] if quick else FIG8_MASSES
-    smallest_ok, fig8 = {}, {}
+    smallest_ok, runs = {}, {}
     for crit in ('manipulability', 'dci'):
         smallest_ok[crit] = None
         for mass in masses:
@@ -312,16 +314,16 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
             tr, m = run_writing(combo, 's1', path=path)
             m['saturated_fraction'] = float(np.mean(np.any(np.abs(tr.tau_cmd) >= 0.999 * tau_max, axis=1)))
             ok = m['completed'] and m['saturated_fraction'] <= 0.01
-            fig8[(f'{mass:g} kg', crit)] = (tr, m, mass)
+            runs[(mass, crit)] = (tr, m, mass)
             print(f'Fig. 8 Λ={mass:.3f} kg {crit}: completed {m["completed"]}, H {m["H_s"]}, '
                   f'saturated {m["saturated_fraction"]:.3f}', flush=True)
             if not ok:
                 break
             smallest_ok[crit] = mass
-    both = [mm for mm in masses if all(smallest_ok[c] is not None and mm >= smallest_ok[c] for c in smallest_ok)]
-    low = min(both) if both else low_mass
-    fig8 = {(('low' if k[0] == f'{low:g} kg' else 'high' if k[0] == '1.1 kg' else k[0]), k[1]): v
-            for k, v in fig8.items() if k[0] in (f'{low:g} kg', '1.1 kg')}
+    ok_masses = smallest_ok.values()
+    low = max(ok_masses) if None not in ok_masses else low_mass
+    fig8 = {(label, c): runs[(mass, c)] for label, mass in (('low', low), ('high', 1.1)) for c in smallest_ok
+            if (mass, c) in runs}
     _plot_writing(out, res, summary, traces, fig8, path or writing_scene('s1').operator.path)
     ros_cmp = {}
     if ros:
@@ -362,9 +364,7 @@ def _dci_series(tr: Trace, every: int = 10):
     idx = np.arange(0, len(tr.t), every)
     vals = []
     for i in idx:
-        dyn.update(tr.q[i], tr.dq[i])
-        J = dyn.frame_jacobian(desc.tool_frame, 'position')
-        vals.append(dci(np.linalg.inv(J @ dyn.mass_inverse() @ J.T)))
+        vals.append(dci(tool_inertia(dyn, tr.q[i], desc.tool_frame)))
     return tr.t[idx], np.array(vals)
 
 
@@ -585,16 +585,11 @@ def _jsonable(o):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='comanip', description=__doc__.split('\n')[0])
-    ap.add_argument('study', choices=('stability', 'writing', 'all'))
-    ap.add_argument('--out', type=Path)
-    ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
-    ap.add_argument('--no-ros', action='store_true', help='in-process runs only')
-    ap.add_argument('--domain-id', type=int)
-    ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
-    a = ap.parse_args(argv)
-    out = a.out or REPO_ROOT / 'out' / 'comanip' / datetime.now().strftime('%Y%m%d-%H%M%S')
-    out.mkdir(parents=True, exist_ok=True)
+    def add(ap):
+        ap.add_argument('study', choices=('stability', 'writing', 'all'))
+        ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
+        ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
+    a, out = experiment_cli('comanip', __doc__, argv, add)
     results = {}
     low = None
     if a.study in ('stability', 'all'):

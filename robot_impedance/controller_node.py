@@ -317,9 +317,14 @@ class ImpedanceController(HotLoop, Node):
         except BadMessage as e:
             self.bad_residual(str(e))
             return
-        self._residuals[stamp] = r
-        while len(self._residuals) > 20:  # only the newest few can still be matched
-            del self._residuals[min(self._residuals)]
+        self._keep(self._residuals, stamp, r)
+
+    def _keep(self, table: dict, stamp: int, value) -> None:
+        """Store an input stamped like the state it belongs to, and answer a state
+        that has now all it waits for. Only the newest few can still be matched."""
+        table[stamp] = value
+        while len(table) > 20:
+            del table[min(table)]
         self._try_answer()
 
     def _on_delta(self, msg: Vector3Stamped) -> None:
@@ -330,10 +335,7 @@ class ImpedanceController(HotLoop, Node):
         if not all(np.isfinite(d)):
             self.bad_delta('non-finite null-space delta')
             return
-        self._deltas[stamp] = d
-        while len(self._deltas) > 20:
-            del self._deltas[min(self._deltas)]
-        self._try_answer()
+        self._keep(self._deltas, stamp, d)
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -347,10 +349,7 @@ class ImpedanceController(HotLoop, Node):
         except BadMessage as e:
             self.bad_wrench(str(e))
             w = np.full(6, np.nan)     # came, refused: the law holds (never read as "no force")
-        self._wrenches[stamp] = w
-        while len(self._wrenches) > 20:
-            del self._wrenches[min(self._wrenches)]
-        self._try_answer()
+        self._keep(self._wrenches, stamp, w)
 
     def _on_target(self, msg: PoseStamped) -> None:
         try:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['EXECUTABLES', 'NodeProcess', 'write_params_file', 'ros_isolation_env']
+__all__ = ['EXECUTABLES', 'NodeProcess', 'write_params_file', 'ros_isolation_env', 'experiment_cli']
 
 # Executable name -> module with main(); setup.py's console_scripts must match
 # (test_package checks it).
@@ -34,6 +34,24 @@ EXECUTABLES = {
 }
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def experiment_cli(prog: str, doc: str, argv=None, add=None):
+    """The options every experiment command shares (``--out``, ``--no-ros``,
+    ``--domain-id``), plus those ``add(parser)`` declares: (args, output folder),
+    the folder ``out/<prog>/<time>`` unless ``--out`` names one, created."""
+    import argparse
+    from datetime import datetime
+    ap = argparse.ArgumentParser(prog=prog, description=doc.split('\n')[0])
+    if add is not None:
+        add(ap)
+    ap.add_argument('--out', type=Path)
+    ap.add_argument('--no-ros', action='store_true', help='in-process runs only')
+    ap.add_argument('--domain-id', type=int)
+    a = ap.parse_args(argv)
+    out = a.out or REPO_ROOT / 'out' / prog / datetime.now().strftime('%Y%m%d-%H%M%S')
+    out.mkdir(parents=True, exist_ok=True)
+    return a, out
 
 
 def ros_isolation_env(domain_id: int | None = None, env: dict | None = None) -> dict:

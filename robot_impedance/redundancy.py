@@ -102,26 +102,26 @@ class RedundancyIndices:
             if j.shortname() not in ('JointModelRX', 'JointModelRY', 'JointModelRZ', 'JointModelRevoluteUnaligned'):
                 raise ValueError(f'{dyn.desc.name}: redundancy gradients assume revolute joints, got {j.shortname()}')
 
-    def _terms(self):
+    def terms(self):
+        """(J6, Y = J M⁻¹, Λ) of the current configuration: what both indices need;
+        a law that has them already passes its own to ``manipulability``/``dci``."""
         J6 = self.dyn.frame_jacobian(self.frame, 'pose')
-        J = J6[:3]
-        Minv = self.dyn.mass_inverse()
-        Y = J @ Minv
-        Lam = inv3(Y @ J.T)
-        return J6, J, Minv, Y, Lam
+        Y = J6[:3] @ self.dyn.mass_inverse()
+        return J6, Y, inv3(Y @ J6[:3].T)
 
-    def manipulability(self):
+    def manipulability(self, J6=None):
         """(w, ∂w/∂q)."""
-        J6 = self.dyn.frame_jacobian(self.frame, 'pose')
+        if J6 is None:
+            J6 = self.dyn.frame_jacobian(self.frame, 'pose')
         J = J6[:3]
         A = J @ J.T
         w = float(np.sqrt(max(np.linalg.det(A), 0.0)))
         # ∂w/∂q_k = w tr(A⁻¹ ∂J_k Jᵀ) = w ⟨∂J_k, A⁻¹ J⟩
         return w, w * contract_jacobian_derivatives(J6, inv3(A) @ J)
 
-    def dci(self):
-        """(ψ, ∂ψ/∂q, Λ)."""
-        J6, J, Minv, Y, Lam = self._terms()
+    def dci(self, terms=None):
+        """(ψ, ∂ψ/∂q, Λ); ``terms``: (J6, Y, Λ) as ``terms()`` gives them."""
+        J6, Y, Lam = self.terms() if terms is None else terms
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
         Eu = np.triu(E)
         psi = float(0.5 * np.sum(Eu * Eu))

@@ -12,20 +12,17 @@ process only: the observer check of eq. (9) and the joints' return to q_d.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from sim_bridge.scene import load_scene
 
 from .closed_loop import Trace, run_closed_loop
-from .procs import REPO_ROOT
-from .resources import find_config
+from .procs import experiment_cli
+from .scenario import load_scenario
 
 __all__ = ['CASES', 'controller_params', 'metrics', 'run_inprocess', 'main']
 
@@ -33,8 +30,7 @@ CASES = {'I': 'seed1_case1', 'II': 'seed1_case2', 'III': 'seed1_case3'}
 
 
 def _scenario(name: str) -> dict:
-    with open(find_config('scenarios', name)) as f:
-        return yaml.safe_load(f)
+    return load_scenario(name)
 
 
 def controller_params(scenario: dict) -> dict:
@@ -197,13 +193,7 @@ def _table(results: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='seed1', description=__doc__.split('\n')[0])
-    ap.add_argument('--out', type=Path)
-    ap.add_argument('--no-ros', action='store_true', help='in-process runs only')
-    ap.add_argument('--domain-id', type=int)
-    a = ap.parse_args(argv)
-    out = a.out or REPO_ROOT / 'out' / 'seed1' / datetime.now().strftime('%Y%m%d-%H%M%S')
-    out.mkdir(parents=True, exist_ok=True)
+    a, out = experiment_cli('seed1', __doc__, argv)
     results, checks = {}, {}
     labels = {'I': 'Case I: null-space impedance, no observer (eqs. 2–3)',
               'II': 'Case II: task-error based observer (eqs. 5–6)',

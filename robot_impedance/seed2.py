@@ -14,14 +14,11 @@ positive gains, QP solve time.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from sim_bridge.scene import load_scene
 from sim_bridge.simulator import Simulator, sanitize_command
@@ -30,8 +27,8 @@ from .capsules import default_capsules
 from .dynamics import Dynamics
 from .head_trajectory import load_yaml as load_head
 from .laws import CartesianNullspaceCompliance, LawInput, make_law
-from .procs import REPO_ROOT
-from .resources import find_config
+from .procs import experiment_cli
+from .scenario import load_scenario
 from .scbf import SafetySupervisor
 
 __all__ = ['VARIANTS', 'run_inprocess', 'metrics', 'main']
@@ -41,8 +38,7 @@ LABELS = {'no_ns': 'No NS', 'ns': 'NS, no QP', 'ns_qp': 'NS + QP'}
 
 
 def _scenario(name):
-    with open(find_config('scenarios', name)) as f:
-        return yaml.safe_load(f)
+    return load_scenario(name)
 
 
 def node_params(sc: dict):
@@ -258,13 +254,7 @@ def _md(results: dict, chk: dict, where: str) -> list:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='seed2', description=__doc__.split('\n')[0])
-    ap.add_argument('--out', type=Path)
-    ap.add_argument('--no-ros', action='store_true', help='in-process runs only')
-    ap.add_argument('--domain-id', type=int)
-    a = ap.parse_args(argv)
-    out = a.out or REPO_ROOT / 'out' / 'seed2' / datetime.now().strftime('%Y%m%d-%H%M%S')
-    out.mkdir(parents=True, exist_ok=True)
+    a, out = experiment_cli('seed2', __doc__, argv)
     delta = node_params(_scenario(VARIANTS['ns_qp']))[1]['delta']
     md = ['# Seed 2: SCBF supervisor on the Panda', '']
     report = {}

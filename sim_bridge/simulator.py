@@ -134,6 +134,8 @@ class Simulator:
         self.physics_dt_ns = int(round(scene.physics_dt * 1e9))
         self.substeps = scene.substeps
         self.control_dt_ns = self.physics_dt_ns * self.substeps
+        f_ft = scene.ft_filter_hz    # the F/T sensor's first-order filter per physics step (0: ideal)
+        self._a_ft = float(np.exp(-2 * np.pi * f_ft * scene.physics_dt)) if f_ft > 0 else 0.0
         self.reset()
 
     # ---------------------------------------------------------------- building
@@ -183,7 +185,6 @@ class Simulator:
         self._tau = np.zeros(self.n)
         self._tau_ext = np.zeros(self.n)
         self._ee = np.zeros(6)
-        self._ee_raw = np.zeros(6)
         self._queue = []
         self._tool_wrench = np.zeros(6)
         self._head_pos = None
@@ -241,8 +242,6 @@ class Simulator:
             self._queue.append(tau.copy())
             tau = self._queue.pop(0)
         d.ctrl[self._act] = tau
-        f_ft = self.scene.ft_filter_hz
-        a_ft = float(np.exp(-2 * np.pi * f_ft * self.scene.physics_dt)) if f_ft > 0 else 0.0
         for _ in range(self.substeps):
             mujoco.mj_step1(m, d)
             ext, ee = self._scene_forces()
@@ -251,9 +250,9 @@ class Simulator:
             # Contact forces exist only after mj_step2; kinematics are still those of
             # mj_step1, i.e. of the state the forces acted at.
             self._tau_ext = ext[:self.n] + self._contact_torque()
-            self._ee_raw = ee + self._contact_wrench_on_tool(d.site_xpos[self._tool_site])
+            raw = ee + self._contact_wrench_on_tool(d.site_xpos[self._tool_site])
             # the F/T sensor's first-order filter (a_ft = 0: ideal)
-            self._ee = a_ft * self._ee + (1.0 - a_ft) * self._ee_raw
+            self._ee = self._a_ft * self._ee + (1.0 - self._a_ft) * raw
             self.t_ns += self.physics_dt_ns
             self._place_ball()
         self._tau = tau.copy()
@@ -272,11 +271,11 @@ class Simulator:
         if tf is not None and tf.t_start <= t < tf.t_end:
             w[:3] += tf.force
             w[3:] += tf.torque
-        if self.operator is not None:
+        if self.operator is not None or w.any():
             mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
+        if self.operator is not None:
             w[:3] += self.operator.force(t, p_tool.copy(), self._jacp @ d.qvel)
         if w.any():
-            mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
             qfrc += self._jacp.T @ w[:3]
             if w[3:].any():
                 jacr = np.zeros((3, m.nv))
