@@ -8,7 +8,7 @@ PACKAGE = 'robot_impedance'
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=[PACKAGE, 'sim_bridge'],
+    packages=[PACKAGE, PACKAGE + '.kernels', 'sim_bridge'],
     package_data={PACKAGE: ['models/*.urdf']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
@@ -22,7 +22,7 @@ setup(
         ('share/' + PACKAGE + '/models', glob(PACKAGE + '/models/*.urdf')),
     ],
     install_requires=['setuptools'],
-    zip_safe=True,
+    zip_safe=False,  # numba caches compiled kernels next to their modules
     maintainer='robot_impedance maintainers',
     maintainer_email='maintainers@robot-impedance.org',
     description='Null-space impedance control, torque observers and an SCBF supervisor '

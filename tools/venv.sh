@@ -19,3 +19,5 @@ fi
 export PATH="$VENV/bin:$PATH"
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 export MPLBACKEND=Agg
+# Compile (first use, ~1 min) or load the numba kernels once, so node processes start warm.
+"$VENV/bin/python" -m robot_impedance.kernels -q

@@ -1,0 +1,51 @@
+"""Compiled per-tick kernels (numba), shared by the in-process loops and the nodes.
+
+Why: on these machines one numpy call on a 7-vector or a 3×7 matrix costs 0.8–2.5 µs
+of interpreter and dispatch overhead, whatever its flops; a control tick written as
+~40 numpy calls costs ~80 µs where the arithmetic is well under 1 µs. A kernel here
+does one tick's algebra in one compiled call (~1 µs dispatch), on plain float64 arrays.
+
+Rules for kernel modules (``robot_impedance/kernels/<area>.py``):
+  * pure: numpy arrays and floats in, arrays out; no rclpy, no Pinocchio objects;
+  * compiled eagerly with explicit signatures through `kernel` below, so the cost is
+    paid at import (or, usually, a cache load of a few ms), never at the first control
+    tick, where a compile of seconds would trip a watchdog;
+  * array arguments typed with layout 'A' (``float64[:, :]``) so that Fortran-ordered
+    arrays from Pinocchio and transposed views are accepted;
+  * IEEE semantics: no fastmath; ``error_model='numpy'`` (x/0 gives inf/nan as numpy
+    does, never raises); callers keep checking finiteness where they did;
+  * the numpy/Python reference of each kernel stays in the tests, which compare them.
+
+The cache lives in each module's ``__pycache__`` (numba's default; a user-wide cache
+directory when that is not writable, or ``NUMBA_CACHE_DIR``). ``python -m
+robot_impedance.kernels`` compiles (or loads) every kernel module once and prints the
+times; tools/venv.sh runs it so that test and experiment processes start warm.
+"""
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import time
+
+import numba
+
+__all__ = ['kernel', 'warm']
+
+
+def kernel(signature: str):
+    """Decorator: an eagerly compiled, cached, GIL-free numba function of `signature`."""
+    return numba.njit(signature, cache=True, nogil=True, fastmath=False, error_model='numpy',
+                      boundscheck=False)
+
+
+def warm(verbose: bool = False) -> dict[str, float]:
+    """Import every kernel module of this package (compiling or loading each kernel);
+    returns the seconds per module."""
+    out = {}
+    for mod in pkgutil.iter_modules(__path__):
+        t0 = time.perf_counter()
+        importlib.import_module(f'{__name__}.{mod.name}')
+        out[mod.name] = time.perf_counter() - t0
+        if verbose:
+            print(f'[kernels] {mod.name}: {out[mod.name]:.2f} s')
+    return out
