@@ -43,6 +43,8 @@ def warm(verbose: bool = False) -> dict[str, float]:
     returns the seconds per module."""
     out = {}
     for mod in pkgutil.iter_modules(__path__):
+        if mod.name.startswith('_'):
+            continue
         t0 = time.perf_counter()
         importlib.import_module(f'{__name__}.{mod.name}')
         out[mod.name] = time.perf_counter() - t0
