@@ -60,8 +60,8 @@ from .admittance import PARAMS as ADMITTANCE_PARAMS
 from .command_limits import CommandLimiter, LimitParams
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
-from .msgconv import (BadMessage, JointIndex, fill_joint_state, fill_pose, make_joint_state, pose_to_arrays,
-                      stamp_to_ns, wrench_to_arrays)
+from .cdr import JointStateWire, WrenchStampedWire, header_stamp
+from .msgconv import BadMessage, fill_pose, pose_to_arrays, stamp_to_ns
 from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -138,7 +138,6 @@ class ImpedanceController(HotLoop, Node):
         v = self.params.values
         self.desc = load_robot(v['robot'])
         self.dyn = Dynamics(self.desc)
-        self.index = JointIndex(self.desc.joint_names)
         self.law = make_law(v['law'], self.dyn, v)
         self.fallback = make_law('nullspace_impedance', self.dyn, v) if self.law.needs_external_torque else None
         self.p = v
@@ -165,19 +164,23 @@ class ImpedanceController(HotLoop, Node):
         self._residuals = {}          # stamp -> r
         self._deltas = {}             # stamp -> (Δk_n, Δd_n)
         self._wrenches = {}           # stamp -> (6,) force, torque (NaN: refused)
-        self._msg_cmd = make_joint_state(self.desc.joint_names)
-        self._msg_est = make_joint_state(self.desc.joint_names)
+        # Control-rate JointStates in their wire form (robot_impedance.cdr): the state read,
+        # the command and the estimate written without rclpy message objects.
+        self._wire_state = JointStateWire(self.desc.joint_names, ('position', 'velocity', 'effort'))
+        self._wire_effort = JointStateWire(self.desc.joint_names, ('effort',))
+        self._wire_wrench = WrenchStampedWire('world')
+        self._cmd_bytes = None       # the last command sent (re-sent for a re-sent state)
         self._msg_pose = PoseStamped()
         self.pub_cmd = self.create_publisher(JointState, 'joint_torque_command', CONTROL_QOS)
         self.pub_pose = self.create_publisher(PoseStamped, 'ee_pose', CONTROL_QOS)
         self.pub_est = self.create_publisher(JointState, 'task_observer/external_torque', CONTROL_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, 'controller/status', LATCHED_QOS)
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True)
-        self.hot.subscribe(JointState, 'external_torque', self._on_residual)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True, raw=True)
+        self.hot.subscribe(JointState, 'external_torque', self._on_residual, raw=True)
         self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
         self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
-        self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench)
+        self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench, raw=True)
         self._spinner = None
         self.create_service(Trigger, '~/clear_faults', self._on_clear_faults)
         self.create_timer(v['status_period'], self._publish_status)
@@ -252,20 +255,25 @@ class ImpedanceController(HotLoop, Node):
             **{f'published:{k}': n for k, n in self.published.items()}}))
 
     # ------------------------------------------------------------ inputs
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, data: bytes) -> None:
         self._last_state_wall = time.monotonic()
         if 'state_silent' in self._active:
             self._resolve('state_silent', 'joint_states resumed')
-        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            stamp = JointStateWire.stamp(data)
+        except BadMessage as e:
+            self.bad_state(str(e))
+            return
         if stamp == self._last_stamp:
-            self.pub_cmd.publish(self._msg_cmd)  # the same answer to a re-sent state
-            self.published['joint_torque_command'] += 1
+            if self._cmd_bytes is not None:
+                self.pub_cmd.publish(self._cmd_bytes)  # the same answer to a re-sent state
+                self.published['joint_torque_command'] += 1
             return
         if stamp < self._last_stamp:
             self.stale += 1
             return
         try:
-            q, dq, _ = self.index.read(msg, position=True, velocity=True)
+            _, q, dq, _ = self._wire_state.read(data, position=True, velocity=True)
         except BadMessage as e:
             self.bad_state(str(e))
             self._raise('bad_state', f'refused joint state: {e}; answered with the hold g(q) of the last valid state')
@@ -308,12 +316,12 @@ class ImpedanceController(HotLoop, Node):
         self._answer(stamp, q, dq, residual=self._residuals.pop(stamp, None), delta=self._deltas.pop(stamp, None),
                      wrench=self._wrenches.pop(stamp, None))
 
-    def _on_residual(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        if stamp <= self._last_stamp:
-            return
+    def _on_residual(self, data: bytes) -> None:
         try:
-            _, _, r = self.index.read(msg, effort=True)
+            stamp = JointStateWire.stamp(data)
+            if stamp <= self._last_stamp:
+                return
+            _, _, _, r = self._wire_effort.read(data, effort=True)
         except BadMessage as e:
             self.bad_residual(str(e))
             return
@@ -337,12 +345,16 @@ class ImpedanceController(HotLoop, Node):
             return
         self._keep(self._deltas, stamp, d)
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+    def _on_wrench(self, data: bytes) -> None:
+        try:
+            stamp = header_stamp(data, WrenchStamped)
+        except BadMessage as e:
+            self.bad_wrench(str(e))    # no stamp to match it to: the law waits, then holds
+            return
         if stamp <= self._last_stamp:
             return
         try:
-            _, frame, force, torque = wrench_to_arrays(msg)
+            _, frame, force, torque = self._wire_wrench.read(data)
             if frame not in ('', 'world'):
                 raise BadMessage(f'frame {frame!r} is not world')
             w = np.concatenate([force, torque])
@@ -422,13 +434,12 @@ class ImpedanceController(HotLoop, Node):
             self._resolve('law_nonfinite')
         self._last_stamp = stamp
         self._q_valid = q
-        self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))
+        self._send_command(stamp, tau)
         p, R = self.dyn.frame_pose(self.desc.tool_frame)
         self.pub_pose.publish(fill_pose(self._msg_pose, stamp, 'world', p, R))
-        self.published['joint_torque_command'] += 1
         self.published['ee_pose'] += 1
         if getattr(law, 'estimate', None) is not None and law is self.law:
-            self.pub_est.publish(fill_joint_state(self._msg_est, stamp, effort=law.estimate))
+            self.pub_est.publish(self._wire_effort.encode(stamp, effort=law.estimate))
             self.published['task_observer/external_torque'] += 1
         self.answered += 1
 
@@ -444,7 +455,11 @@ class ImpedanceController(HotLoop, Node):
         if not self._pending:
             self._wait_since = None
         tau = self.limiter(stamp, self.dyn.gravity(), self.dyn)   # rate limited and saturated like any command
-        self.pub_cmd.publish(fill_joint_state(self._msg_cmd, stamp, effort=tau))
+        self._send_command(stamp, tau)
+
+    def _send_command(self, stamp: int, tau) -> None:
+        self._cmd_bytes = self._wire_effort.encode(stamp, effort=tau)
+        self.pub_cmd.publish(self._cmd_bytes)
         self.published['joint_torque_command'] += 1
 
 

@@ -66,11 +66,12 @@ class HotInputs:
         self._subs = []
         self._ws = None
 
-    def subscribe(self, msg_type, topic: str, callback, qos=None, *, newest_only: bool = False):
+    def subscribe(self, msg_type, topic: str, callback, qos=None, *, newest_only: bool = False, raw: bool = False):
         """``newest_only``: of the messages queued at a wake-up only the newest is
         dispatched (a consumer that falls behind answers the latest state, never a
-        backlog; a burst costs one callback)."""
-        sub = self.node.create_subscription(msg_type, topic, callback, qos or CONTROL_QOS,
+        backlog; a burst costs one callback). ``raw``: the callback gets the
+        serialized message (bytes; see robot_impedance.cdr), not a message object."""
+        sub = self.node.create_subscription(msg_type, topic, callback, qos or CONTROL_QOS, raw=raw,
                                             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._subs.append((sub, newest_only))
         self._ws = None

@@ -39,7 +39,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from .dynamics import Dynamics
-from .msgconv import BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state, stamp_to_ns
+from .cdr import JointStateWire, WrenchStampedWire
+from .msgconv import BadMessage
 from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
 from .params import P, ParamSet
@@ -77,7 +78,6 @@ class TorqueObserver(HotLoop, Node):
         self.dyn = Dynamics(self.desc)
         self.frame = v['tool_frame'] or self.desc.tool_frame
         self.dyn.frame_id(self.frame)  # an unknown frame fails at start, naming the known ones
-        self.index = JointIndex(self.desc.joint_names)
         self.obs = MomentumObserver(self.dyn, v['K_I'], NOMINAL_DT, max_dt=v['max_dt'],
                                     max_residual=v['max_residual'])
         self._threshold = v['contact_threshold']
@@ -92,15 +92,18 @@ class TorqueObserver(HotLoop, Node):
         self.published = 0            # messages on each of external_torque, external_wrench, contact
         self._last_stamp = -1
         self._hold_until_ns = -1  # contact held True until this stamp after a restart
-        self._msg_r = make_joint_state(self.desc.joint_names)
-        self._msg_w = WrenchStamped()
+        # The residual and the wrench estimate in their wire form (robot_impedance.cdr).
+        self._wire_state = JointStateWire(self.desc.joint_names, ('position', 'velocity', 'effort'))
+        self._wire_r = JointStateWire(self.desc.joint_names, ('effort',))
+        self._wire_w = WrenchStampedWire(WORLD)
+        self._r_bytes = self._w_bytes = None     # the last answer (re-sent for a re-sent state)
         self._msg_c = Bool()
         self.pub_r = self.create_publisher(JointState, 'external_torque', CONTROL_QOS)
         self.pub_w = self.create_publisher(WrenchStamped, 'external_wrench', CONTROL_QOS)
         self.pub_c = self.create_publisher(Bool, 'contact', CONTROL_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, 'torque_observer/status', LATCHED_QOS)
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_states', self._on_state)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state, raw=True)
         self._spinner = None
         self.create_timer(v['status_period'], self._publish_status)
         self._publish_status()
@@ -121,14 +124,20 @@ class TorqueObserver(HotLoop, Node):
         self._threshold = v['contact_threshold']
 
     def _publish_answer(self, residual: bool = True) -> None:
+        if self._r_bytes is None:
+            return                # nothing answered yet
         if residual:
-            self.pub_r.publish(self._msg_r)
-        self.pub_w.publish(self._msg_w)
+            self.pub_r.publish(self._r_bytes)
+        self.pub_w.publish(self._w_bytes)
         self.pub_c.publish(self._msg_c)
         self.published += 1
 
-    def _on_state(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+    def _on_state(self, data: bytes) -> None:
+        try:
+            stamp = JointStateWire.stamp(data)
+        except BadMessage as e:
+            self.bad_state(str(e))
+            return
         if stamp == self._last_stamp:
             self.resent += 1
             self._publish_answer()  # the same answer to a re-sent state
@@ -137,7 +146,7 @@ class TorqueObserver(HotLoop, Node):
             self.stale += 1
             return
         try:
-            q, dq, tau = self.index.read(msg, position=True, velocity=True, effort=True)
+            _, q, dq, tau = self._wire_state.read(data, position=True, velocity=True, effort=True)
         except BadMessage as e:
             self.bad_state(str(e))
             return
@@ -158,15 +167,15 @@ class TorqueObserver(HotLoop, Node):
         if event in (Sample.GAP_RESET, Sample.DIVERGED):
             self._hold_until_ns = stamp + int(5.0 / float(obs.K_I.min()) * 1e9)
         self._last_stamp = stamp
-        fill_joint_state(self._msg_r, stamp, effort=r)
         # The residual is what the controller waits for (law momentum_observer): out
         # first, the wrench estimate (~0.1 ms of math) and the contact flag after it.
-        self.pub_r.publish(self._msg_r)
+        self._r_bytes = self._wire_r.encode(stamp, effort=r)
+        self.pub_r.publish(self._r_bytes)
         if r.any():
             w = wrench_from_torque(self.dyn, r, self.frame)  # dyn holds this state (see MomentumObserver)
-            fill_wrench(self._msg_w, stamp, WORLD, w[:3], w[3:])
+            self._w_bytes = self._wire_w.encode(stamp, w[:3], w[3:])
         else:
-            fill_wrench(self._msg_w, stamp, WORLD, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            self._w_bytes = self._wire_w.encode(stamp, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         self._msg_c.data = contact_detected(r, self._threshold) or stamp < self._hold_until_ns
         self._publish_answer(residual=False)
         self.answered += 1

@@ -38,7 +38,8 @@ from .capsules import capsules_from_dict, default_capsules
 from .controller_node import PARAMS as CONTROLLER_PARAMS
 from .dynamics import Dynamics
 from .laws import CartesianNullspaceCompliance, LawInput
-from .msgconv import BadMessage, JointIndex, fill_joint_state, make_joint_state, pose_to_arrays, set_stamp, stamp_to_ns
+from .cdr import JointStateWire
+from .msgconv import BadMessage, fill_joint_state, make_joint_state, pose_to_arrays, set_stamp
 from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -109,7 +110,7 @@ class ScbfSupervisor(HotLoop, Node):
         v = self.params.values
         self.desc = load_robot(v['robot'])
         self.dyn = Dynamics(self.desc)
-        self.index = JointIndex(self.desc.joint_names)
+        self._wire_state = JointStateWire(self.desc.joint_names, ('position', 'velocity', 'effort'))
         law_p = dict(v)
         law_p['nullspace'] = 'compliance'
         self.law = CartesianNullspaceCompliance(self.dyn, v['tool_frame'], law_p)
@@ -135,7 +136,7 @@ class ScbfSupervisor(HotLoop, Node):
         self.pub_status = self.create_publisher(DiagnosticStatus, 'scbf_supervisor/status', LATCHED_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True)
+        self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True, raw=True)
         self.hot.subscribe(PoseStamped, 'head_pose', self._on_head)
         self._spinner = None
         self.create_timer(v['status_period'], self._publish_status)
@@ -205,8 +206,12 @@ class ScbfSupervisor(HotLoop, Node):
         self.pub_delta.publish(m)
         self.published['scbf/nullspace_delta'] += 1
 
-    def _on_state(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+    def _on_state(self, data: bytes) -> None:
+        try:
+            stamp = JointStateWire.stamp(data)
+        except BadMessage as e:
+            self.bad_state(str(e))
+            return
         if stamp == self._last_stamp:
             self.pub_delta.publish(self._msg_delta)
             self.published['scbf/nullspace_delta'] += 1
@@ -214,7 +219,7 @@ class ScbfSupervisor(HotLoop, Node):
         if stamp < self._last_stamp:
             return
         try:
-            q, dq, _ = self.index.read(msg, position=True, velocity=True)
+            _, q, dq, _ = self._wire_state.read(data, position=True, velocity=True)
         except BadMessage as e:
             self.bad_state(str(e))
             return

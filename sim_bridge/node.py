@@ -40,8 +40,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from robot_impedance.msgconv import (BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state,
-                                     pose_to_arrays, stamp_to_ns, wrench_to_arrays)
+from robot_impedance.cdr import JointStateWire, WrenchStampedWire
+from robot_impedance.msgconv import BadMessage, pose_to_arrays, wrench_to_arrays
 from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status,
                                       run_node)
 from robot_impedance.params import P, ParamSet
@@ -101,7 +101,6 @@ class SimBridge(Node):
             overrides['duration'] = v['duration']
         scene = load_scene(v['scene'], **overrides)
         self.sim = Simulator(scene)
-        self.index = JointIndex(self.sim.joint_names)
         log = self.get_logger()
         self.bad_command = FaultCounter(log, 'refused torque command')
         self.clamped = FaultCounter(log, 'torque command clamped at the joint limit')
@@ -123,14 +122,15 @@ class SimBridge(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if v['publish_clock'] else None
         # Every input that touches the physics is taken in the stepping thread.
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_torque_command', self._on_command)  # each is checked and counted
+        self.hot.subscribe(JointState, 'joint_torque_command', self._on_command, raw=True)  # each checked, counted
         self.hot.subscribe(PoseStamped, 'head_pose', self._on_head, newest_only=True)
         self.hot.subscribe(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
-        self._msg_state = make_joint_state(self.sim.joint_names)
-        self._msg_ext = make_joint_state(self.sim.joint_names)
-        self._msg_wrench = WrenchStamped()
+        # The control-rate messages in their wire form (robot_impedance.cdr).
+        self._wire_state = JointStateWire(self.sim.joint_names, ('position', 'velocity', 'effort'))
+        self._wire_effort = JointStateWire(self.sim.joint_names, ('effort',))
+        self._wire_wrench = WrenchStampedWire(WORLD)
         self._clock_msg = Clock()
         self._next_clock_ns = 0
         self._cmd_tau: np.ndarray | None = None  # newest valid command
@@ -143,14 +143,13 @@ class SimBridge(Node):
                  f'control {scene.control_period * 1e3:g} ms, joints {list(self.sim.joint_names)}')
 
     # ------------------------------------------------------------ callbacks
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes) -> None:
         try:
-            _, _, effort = self.index.read(msg, effort=True)
+            stamp, _, _, effort = self._wire_effort.read(data, effort=True)
             tau, n_clamped = sanitize_command(effort, self.sim.tau_max)
         except (BadMessage, CommandError) as e:
             self.bad_command(str(e))
             return
-        stamp = stamp_to_ns(msg.header.stamp)
         if stamp < self._cmd_stamp or stamp > self.sim.t_ns:
             # Out of order, or answering a state that was never published.
             self.stale_command += 1
@@ -187,11 +186,11 @@ class SimBridge(Node):
     # ------------------------------------------------------------ publishing
     def _publish(self, st) -> None:
         self._state_wall_ns = time.perf_counter_ns()
-        self.pub_state.publish(fill_joint_state(self._msg_state, st.t_ns, st.q, st.dq, st.tau))
+        self.pub_state.publish(self._wire_state.encode(st.t_ns, st.q, st.dq, st.tau))
         # the F/T wrench (an input of the law admittance) before the ground-truth
         # external torque (monitoring only)
-        self.pub_wrench.publish(fill_wrench(self._msg_wrench, st.t_ns, WORLD, st.ee_force, st.ee_torque))
-        self.pub_ext.publish(fill_joint_state(self._msg_ext, st.t_ns, effort=st.tau_ext))
+        self.pub_wrench.publish(self._wire_wrench.encode(st.t_ns, st.ee_force, st.ee_torque))
+        self.pub_ext.publish(self._wire_effort.encode(st.t_ns, effort=st.tau_ext))
         self.published_states += 1     # one each on joint_states, sim/external_torque, ee_wrench
         if self.pub_clock is not None and st.t_ns >= self._next_clock_ns:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(st.t_ns, 1_000_000_000)
