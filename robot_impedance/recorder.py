@@ -23,9 +23,23 @@ Parameters (all read-only: they fix the structure of the recording):
   MCAP chunking, see :mod:`robot_impedance.bag`.
 - ``flush_period`` (double, 1 s): a chunk is closed and metadata.yaml rewritten at
   least this often, so SIGKILL loses at most that much (0: only when a chunk is full).
-- ``executor`` (``events``|``single``): rclpy's C++ EventsExecutor (about a third of
-  the CPU of the Python one at 5 kHz) or SingleThreadedExecutor, which also gives
-  the publishers' send time; with ``events`` the MCAP publish time equals the log time.
+- ``executor`` (``batch``|``events``|``single``): how messages are taken.
+  ``batch`` (default): no executor; one wait set over the subscriptions, every
+  queued message taken at each wake-up, then a pause of ``batch_period`` so that a
+  1 kHz graph costs ~1/``batch_period`` wake-ups per second, not one per message
+  (an executor's wake-up costs ~0.4 ms here: at 5 messages per ms the recorder took
+  most of a core from the nodes it records). Each message keeps its exact times:
+  the log time is the middleware's receive time (``received_timestamp``, the system
+  clock, which is the node clock without sim time), the publish time the sender's
+  (``source_timestamp``); a batch is written in log-time order (a message the
+  middleware stamped just as a batch was taken goes into the next one). Under
+  ``use_sim_time`` the log time must come from /clock, which an executor
+  processes: there ``batch`` falls back to ``events``.
+  ``events``: rclpy's C++ EventsExecutor (about a third of the CPU of the Python
+  one at 5 kHz; the MCAP publish time equals the log time); ``single``:
+  SingleThreadedExecutor, which also gives the publishers' send time.
+- ``batch_period`` (double, 0.005 s): the pause between batches (``batch`` only);
+  the subscriptions' depth (``qos_depth``) must cover a batch.
 - ``status_period`` (double, 1 s): period of the JSON counts on ``~/status``
   (std_msgs/String); 0 disables it.
 
@@ -232,6 +246,7 @@ class Recorder(Node):
         p = self._params
         self.with_message_info = p['executor'] == 'single'
         self._offered: dict[str, list[dict[str, Any]]] = {}
+        self._subs: list[tuple[str, Any]] = []
         for spec in specs:
             offered = self._offered[spec.name] = self._publishers_qos(spec.name)
             want = subscription_qos(offered, p['qos_depth'])
@@ -242,8 +257,13 @@ class Recorder(Node):
                 reliability=ReliabilityPolicy[want['reliability'].upper()],
                 durability=DurabilityPolicy[want['durability'].upper()],
             )
-            self.create_subscription(classes[spec.name], spec.name,
-                                     self._make_callback(spec.name), qos, raw=True)
+            sub = self.create_subscription(classes[spec.name], spec.name,
+                                           self._make_callback(spec.name), qos, raw=True)
+            self._subs.append((spec.name, sub))
+        if p['executor'] == 'batch':
+            # No executor: the loop (`run_batches`) keeps these periods itself.
+            self._status = self.create_publisher(String, '~/status', 10) if p['status_period'] > 0 else None
+            return
         if p['flush_period'] > 0:
             self.create_timer(p['flush_period'], self._writer.flush)
         # Publishers found after the start (or later ones) still get their QoS recorded.
@@ -278,11 +298,16 @@ class Recorder(Node):
                 ParameterType.PARAMETER_DOUBLE,
                 'Seconds between forced chunk flushes (bounds the loss on SIGKILL); 0: off.',
                 floating_point_range=_frange(0.0, 3600.0))),
-            'executor': ('events', _descriptor(
+            'executor': ('batch', _descriptor(
                 ParameterType.PARAMETER_STRING,
-                'events (C++ EventsExecutor, cheapest) or single (Python '
-                'SingleThreadedExecutor, also records the publish time).',
-                additional_constraints='one of events, single')),
+                'batch (no executor: every queued message taken per wake-up, receive and '
+                'publish times kept; events under use_sim_time), events (C++ EventsExecutor) '
+                'or single (Python SingleThreadedExecutor, also records the publish time).',
+                additional_constraints='one of batch, events, single')),
+            'batch_period': (0.005, _descriptor(
+                ParameterType.PARAMETER_DOUBLE,
+                'executor batch: seconds between batches (the wake-up rate is at most its inverse).',
+                floating_point_range=_frange(0.0, 0.1))),
             'status_period': (1.0, _descriptor(
                 ParameterType.PARAMETER_DOUBLE,
                 'Seconds between JSON counts on ~/status; 0: off.',
@@ -301,8 +326,10 @@ class Recorder(Node):
         if params['compression'] not in bag.COMPRESSIONS:
             raise RecorderError(
                 f'compression must be one of {bag.COMPRESSIONS}, got {params["compression"]!r}')
-        if params['executor'] not in ('events', 'single'):
-            raise RecorderError(f'executor must be events or single, got {params["executor"]!r}')
+        if params['executor'] not in ('batch', 'events', 'single'):
+            raise RecorderError(f'executor must be batch, events or single, got {params["executor"]!r}')
+        if params['executor'] == 'batch' and self.get_parameter('use_sim_time').value:
+            params['executor'] = 'events'   # the log time must follow /clock, which an executor takes
         self._params = params
 
     def _discover_types(self, specs: list[TopicSpec], timeout: float) -> list[TopicSpec]:
@@ -373,6 +400,68 @@ class Recorder(Node):
 
     def _publish_status(self) -> None:
         self._status.publish(String(data=json.dumps(self.status())))
+
+    # -- the batch loop -------------------------------------------------------------
+
+    def _take_batch(self, ws: Any, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` for a message; take every queued one of every
+        topic and write them in log-time order. Returns how many were written."""
+        ws.clear_entities()
+        for _, sub in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(max(0, int(timeout_s * 1e9)))
+        batch = []
+        for topic, sub in self._subs:
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    data, info = taken
+                    batch.append((info.get('received_timestamp') or time.time_ns(), topic, data,
+                                  info.get('source_timestamp') or None))
+        if not batch:
+            return 0
+        batch.sort(key=lambda m: m[0])
+        write = self._writer.write
+        for log_ns, topic, data, pub_ns in batch:
+            if topic not in self._seen:
+                self._seen.add(topic)
+                self._refresh_offered_qos([topic])   # the sender is discovered by now
+            write(topic, data, log_ns, pub_ns)
+        return len(batch)
+
+    def run_batches(self, stop: threading.Event) -> None:
+        """The ``batch`` executor: batches until ``stop``, then what is still queued."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        p = self._params
+        ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.context.handle)
+        self._seen: set[str] = set()
+        now = time.monotonic()
+        due = {'flush': now + p['flush_period'], 'qos': now + 1.0, 'status': now + p['status_period']}
+        while not stop.is_set():
+            woke = time.monotonic()
+            self._take_batch(ws, SPIN_PERIOD_S)
+            now = time.monotonic()
+            if p['flush_period'] > 0 and now >= due['flush']:
+                self._writer.flush()
+                due['flush'] = now + p['flush_period']
+            if now >= due['qos']:
+                self._refresh_offered_qos()
+                due['qos'] = now + 1.0
+            if self._status is not None and now >= due['status']:
+                self._publish_status()
+                due['status'] = now + p['status_period']
+            rest = p['batch_period'] - (time.monotonic() - woke)
+            if rest > 0:
+                stop.wait(rest)
+        # Drain: take what is queued (and what is still arriving) until quiet.
+        start = last = time.monotonic()
+        while time.monotonic() - start < DRAIN_BUDGET_S:
+            if self._take_batch(ws, 0.005):
+                last = time.monotonic()
+            elif time.monotonic() - last >= DRAIN_QUIET_S:
+                break
 
     # -- state and shutdown ---------------------------------------------------------
 
@@ -463,7 +552,9 @@ def _run(argv: list[str], stop: threading.Event) -> int:
     node = None
     try:
         node = Recorder(context=context, stop_event=stop)
-        if node.recording:
+        if node.recording and node.executor_kind == 'batch':
+            node.run_batches(stop)
+        elif node.recording:
             executor = _make_executor(node.executor_kind, context)
             executor.add_node(node)
             while not stop.is_set():

@@ -239,7 +239,8 @@ def test_sigint_records_exactly_what_was_sent(ros, start_recorder, tmp_path: Pat
 
 
 @pytest.mark.timeout(90)
-def test_sigterm_closes_the_bag_and_keeps_publish_times(ros, start_recorder, tmp_path) -> None:
+@pytest.mark.parametrize('executor_kind', ['single', 'batch'])
+def test_sigterm_closes_the_bag_and_keeps_publish_times(ros, start_recorder, tmp_path, executor_kind) -> None:
     from mcap.reader import make_reader
 
     node, executor = ros
@@ -254,7 +255,7 @@ def test_sigterm_closes_the_bag_and_keeps_publish_times(ros, start_recorder, tmp
     proc = start_recorder(
         topics=topics_param([f'{js}:sensor_msgs/msg/JointState',
                              f'{wr}:geometry_msgs/msg/WrenchStamped']),
-        output=str(out), executor='single', compression='lz4', status_period='0.2')
+        output=str(out), executor=executor_kind, compression='lz4', status_period='0.2')
     log = lambda: recorder_log(tmp_path)  # noqa: E731
     wait_for_subscriber(executor, pubs, proc, log)
 
@@ -280,8 +281,12 @@ def test_sigterm_closes_the_bag_and_keeps_publish_times(ros, start_recorder, tmp
     for channel in channels:
         assert yaml.safe_load(channel.metadata['offered_qos_profiles'])[0]['reliability'] == (
             'reliable')
-    # the single executor passes the publisher's source timestamp: sent before received
+    # single and batch pass the publisher's source timestamp: sent before received; batch
+    # writes the receive times in order though it takes messages in bursts (a message
+    # stamped by the middleware just as a burst was taken may open the next one)
     lags = [m.log_time - m.publish_time for _, _, m in messages]
+    log_times = [m.log_time for _, _, m in messages]
+    assert all(b >= a - 1_000_000 for a, b in zip(log_times, log_times[1:]))
     assert all(0 <= lag < 5_000_000_000 for lag in lags)
     assert any(lag > 0 for lag in lags)
     info = yaml.safe_load((out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
