@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels.sim import RATE_LIMITED, SATURATED, all_finite, limit_command
+
 __all__ = ['LimitParams', 'CommandLimiter', 'DEFAULTS']
 
 # Defaults of the controller's parameters of the same names (controller_node.PARAMS).
@@ -58,7 +60,7 @@ class LimitParams:
     max_dt: float = 0.1                 # [s], > 0
 
     def __post_init__(self):
-        tau_max = np.asarray(self.tau_max, dtype=float).reshape(-1)
+        tau_max = np.array(self.tau_max, dtype=float).reshape(-1)   # an own (writable) copy, for the kernels
         if tau_max.size == 0 or not np.all(np.isfinite(tau_max)) or np.any(tau_max <= 0):
             raise ValueError(f'tau_max must be finite and positive, got {tau_max}')
         for name in ('rate_max', 'nominal_dt', 'max_dt'):
@@ -144,34 +146,45 @@ class CommandLimiter:
         if self._t0 is None:
             self._t0 = t_ns
             self.ramps += 1
-        tau = np.asarray(tau_law, dtype=float)
+        tau = _vector(tau_law)
         hold_v = None
-        if not np.all(np.isfinite(tau)):
+        if not all_finite(tau):
             self.nonfinite += 1
-            hold_v = np.asarray(hold() if callable(hold) else hold, dtype=float)
+            hold_v = _vector(hold() if callable(hold) else hold)
             tau = hold_v
         elapsed = (t_ns - self._t0) * 1e-9
         a = 1.0 if p.ramp_time <= 0.0 else min(1.0, max(0.0, elapsed / p.ramp_time))
-        if a < 1.0:
-            if hold_v is None:
-                hold_v = np.asarray(hold() if callable(hold) else hold, dtype=float)
-            tau = (1.0 - a) * hold_v + a * tau
+        if a < 1.0 and hold_v is None:
+            hold_v = _vector(hold() if callable(hold) else hold)
         self.ramp_alpha = a
-        if self._prev is not None:
+        prev = self._prev
+        step = 0.0
+        if prev is not None:
             if dt is None or not (dt > 0.0):
                 self.bad_dt += 1
                 dt = p.nominal_dt
             step = p.rate_max * dt
-            lo, hi = self._prev - step, self._prev + step
-            if np.any(tau < lo) or np.any(tau > hi):
-                self.rate_limited += 1
-                tau = np.clip(tau, lo, hi)
         self.last_dt = dt
-        if np.any(np.abs(tau) > p.tau_max):
+        # Steps 2, 3 and 5 in one compiled call (the numpy formulas, element by element).
+        out = np.empty(tau.shape[0])
+        if tau.shape != p.tau_max.shape or (hold_v is not None and hold_v.shape != tau.shape) \
+                or (prev is not None and prev.shape != tau.shape):
+            raise ValueError(f'torque of shape {tau.shape} for {p.tau_max.shape[0]} joints')
+        flags = limit_command(tau, tau if hold_v is None else hold_v, a, tau if prev is None else prev,
+                              prev is not None, step, p.tau_max, out)
+        if flags & RATE_LIMITED:
+            self.rate_limited += 1
+        if flags & SATURATED:
             self.saturated += 1
-            tau = np.clip(tau, -p.tau_max, p.tau_max)
-        else:
-            tau = np.array(tau, dtype=float)
-        self._prev = tau
+        self._prev = out
         self._t_prev = t_ns if self._t_prev is None or t_ns > self._t_prev else self._t_prev
-        return tau.copy()
+        return out.copy()
+
+
+def _vector(x) -> np.ndarray:
+    """x as a writable 1-D float64 array, what the kernels take (no copy when it is
+    one already; a read-only array, e.g. a Dynamics result, is copied)."""
+    a = np.asarray(x, dtype=float)
+    if a.ndim != 1:
+        raise ValueError(f'a torque must be a vector, got shape {a.shape}')
+    return a if a.flags.writeable else a.copy()
