@@ -101,20 +101,22 @@ class BallConfig:
         t2 = t1 + self.hold
         return t1, t2, t2 + self.travel / self.speed
 
-    def position(self, t: float) -> np.ndarray:
-        """Mover position at scene time t [s] (world frame, m)."""
+    def offset(self, t: float) -> float:
+        """The mover's distance s [m] from ``start`` along ``direction`` at scene time t [s]."""
         t1, t2, t3 = self.t_contact_phase
         if t <= self.t_start:
-            s = 0.0
-        elif t <= t1:
-            s = self.speed * (t - self.t_start)
-        elif t <= t2:
-            s = self.travel
-        elif t <= t3:
-            s = self.travel - self.speed * (t - t2)
-        else:
-            s = 0.0
-        return np.asarray(self.start) + s * np.asarray(self.direction)
+            return 0.0
+        if t <= t1:
+            return self.speed * (t - self.t_start)
+        if t <= t2:
+            return self.travel
+        if t <= t3:
+            return self.travel - self.speed * (t - t2)
+        return 0.0
+
+    def position(self, t: float) -> np.ndarray:
+        """Mover position at scene time t [s] (world frame, m)."""
+        return np.asarray(self.start) + self.offset(t) * np.asarray(self.direction)
 
 
 @dataclass(frozen=True)

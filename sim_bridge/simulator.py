@@ -20,11 +20,13 @@ ctrl, mj_step2 (constraint solve and semi-implicit Euler integration).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from robot_impedance.kernels.sim import ball_near, clamp_count
 from robot_impedance.robots import build_mjspec, load_robot
 
 from .operator import Operator
@@ -58,6 +60,13 @@ def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
     tau = np.asarray(tau, dtype=float)
     if tau.shape != tau_max.shape:
         raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
+    if tau.ndim == 1 and tau.flags.writeable and tau_max.flags.writeable:
+        # the usual case in one compiled call: the same clip and count as below
+        clamped = np.empty(tau.shape[0])
+        count = clamp_count(tau, tau_max, clamped)
+        if count < 0:
+            raise CommandError(f'non-finite torque command {tau.tolist()}')
+        return clamped, count
     if not np.all(np.isfinite(tau)):
         raise CommandError(f'non-finite torque command {tau.tolist()}')
     clamped = np.clip(tau, -tau_max, tau_max)
@@ -90,7 +99,7 @@ class Simulator:
         n = len(self.desc.joint_names)
         self.joint_names = self.desc.joint_names
         self.n = n
-        self.tau_max = np.asarray(self.desc.tau_max, dtype=float)
+        self.tau_max = np.array(self.desc.tau_max, dtype=float)   # own, writable (the kernels take it)
         visc, coul, arm = scene.friction_arrays(n)
         spec = build_mjspec(self.desc, damping=visc, frictionloss=coul, armature=arm)
         for joint in spec.joints:
@@ -131,6 +140,21 @@ class Simulator:
         self._jacp = np.zeros((3, m.nv))
         self._fromto = np.zeros(6)
         self._cforce = np.zeros(6)
+        # Views into MjData's fixed-size arrays, made once: every attribute access of
+        # the bindings builds a new numpy view (~0.5 µs), and a step reads a dozen.
+        d = self.data
+        self._q_view, self._dq_view = d.qpos[:n], d.qvel[:n]
+        self._qvel = d.qvel
+        self._qfrc_applied = d.qfrc_applied
+        self._ctrl = d.ctrl[:n] if np.array_equal(self._act, np.arange(m.nu)) else None
+        self._p_tool = d.site_xpos[self._tool_site]
+        self._geom_xpos = d.geom_xpos
+        self._zeros_n, self._zeros_6 = np.zeros(n), np.zeros(6)
+        if self.scene.ball is not None:
+            ball = self.scene.ball
+            self._ball_c = d.mocap_pos[self._ball_mocap]
+            self._ball_start, self._ball_dir = ball.start, ball.direction
+            self._near = np.zeros(len(self._robot_geoms), dtype=np.int64)
         self.physics_dt_ns = int(round(scene.physics_dt * 1e9))
         self.substeps = scene.substeps
         self.control_dt_ns = self.physics_dt_ns * self.substeps
@@ -185,10 +209,13 @@ class Simulator:
         self._tau = np.zeros(self.n)
         self._tau_ext = np.zeros(self.n)
         self._ee = np.zeros(6)
-        self._queue = []
+        self._queue = deque()
         self._tool_wrench = np.zeros(6)
+        self._tool_wrench_on = False       # whether _tool_wrench has a non-zero entry
+        self._applied = False              # whether qfrc_applied holds a non-zero force
         self._head_pos = None
         self._ball_pen = {}
+        self._ball_s = None                # the mover's travel last written to mocap_pos
         if self.scene.head is not None:
             self.set_head(self.scene.head.position)
         self._place_ball()
@@ -199,9 +226,9 @@ class Simulator:
         return self.state()
 
     def state(self) -> SimState:
-        d = self.data
-        return SimState(self.t_ns, d.qpos[:self.n].copy(), d.qvel[:self.n].copy(), self._tau.copy(),
-                        self._tau_ext.copy(), self._ee[:3].copy(), self._ee[3:].copy())
+        ee = self._ee
+        return SimState(self.t_ns, self._q_view.copy(), self._dq_view.copy(), self._tau.copy(),
+                        self._tau_ext.copy(), ee[:3].copy(), ee[3:].copy())
 
     @property
     def scene_time(self) -> float:
@@ -224,35 +251,59 @@ class Simulator:
         if w.shape != (6,) or not np.all(np.isfinite(w)):
             raise ValueError(f'tool wrench must be 6 finite values, got {w!r}')
         self._tool_wrench = w
+        self._tool_wrench_on = bool(w.any())
 
     def _place_ball(self):
+        """The mover at the scene time: BallConfig.position's start + s · direction,
+        written only when the travel s changed (it is constant outside the ramps)."""
         if self.scene.ball is not None:
-            self.data.mocap_pos[self._ball_mocap] = self.scene.ball.position(self.scene_time)
+            s = self.scene.ball.offset(self.scene_time)
+            if s != self._ball_s:
+                (x, y, z), (u, v, w) = self._ball_start, self._ball_dir
+                self._ball_c[:] = (x + s * u, y + s * v, z + s * w)
+                self._ball_s = s
 
     # ---------------------------------------------------------------- physics
     def step(self, tau) -> SimState:
         """Apply ``tau`` (already sanitised) for one control period."""
         m, d = self.model, self.data
+        n = self.n
         tau = np.asarray(tau, dtype=float)
         if self.scene.actuation_delay:
             # the command reaches the joints actuation_delay periods later; until the
             # first one does, the first command acts
             if not self._queue:
-                self._queue = [tau.copy()] * self.scene.actuation_delay
+                self._queue.extend([tau.copy()] * self.scene.actuation_delay)
             self._queue.append(tau.copy())
-            tau = self._queue.pop(0)
-        d.ctrl[self._act] = tau
+            tau = self._queue.popleft()
+        if self._ctrl is not None:
+            self._ctrl[:] = tau
+        else:
+            d.ctrl[self._act] = tau
+        a_ft = self._a_ft
         for _ in range(self.substeps):
             mujoco.mj_step1(m, d)
             ext, ee = self._scene_forces()
-            d.qfrc_applied[:] = ext
+            # qfrc_applied is rewritten only when it changes (MuJoCo never writes it)
+            if ext is not None:
+                self._qfrc_applied[:] = ext
+                self._applied = True
+            elif self._applied:
+                self._qfrc_applied[:] = 0.0
+                self._applied = False
             mujoco.mj_step2(m, d)
             # Contact forces exist only after mj_step2; kinematics are still those of
-            # mj_step1, i.e. of the state the forces acted at.
-            self._tau_ext = ext[:self.n] + self._contact_torque()
-            raw = ee + self._contact_wrench_on_tool(d.site_xpos[self._tool_site])
+            # mj_step1, i.e. of the state the forces acted at. Without MuJoCo contacts
+            # their parts are zero (and not computed).
+            contact = d.ncon > 0
+            tau_ext = self._zeros_n if ext is None else ext[:n]
+            raw = self._zeros_6 if ee is None else ee
+            if contact:
+                tau_ext = tau_ext + self._contact_torque()
+                raw = raw + self._contact_wrench_on_tool(self._p_tool)
+            self._tau_ext = tau_ext
             # the F/T sensor's first-order filter (a_ft = 0: ideal)
-            self._ee = self._a_ft * self._ee + (1.0 - self._a_ft) * raw
+            self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
             self.t_ns += self.physics_dt_ns
             self._place_ball()
         self._tau = tau.copy()
@@ -260,30 +311,36 @@ class Simulator:
 
     def _scene_forces(self):
         """Generalised forces of the ball spring and the tool force at the current
-        kinematics (after mj_step1), and their part of the F/T sensor's wrench."""
+        kinematics (after mj_step1), and their part of the F/T sensor's wrench;
+        (None, None) when the scene applies none this step."""
         m, d = self.model, self.data
-        qfrc = np.zeros(m.nv)
-        ee = np.zeros(6)
-        p_tool = d.site_xpos[self._tool_site]
+        qfrc = ee = None
+        p_tool = self._p_tool
         t = self.scene_time
-        w = self._tool_wrench.copy()
         tf = self.scene.tool_force
-        if tf is not None and tf.t_start <= t < tf.t_end:
-            w[:3] += tf.force
-            w[3:] += tf.torque
-        if self.operator is not None or w.any():
+        tf_on = tf is not None and tf.t_start <= t < tf.t_end
+        if self._tool_wrench_on or tf_on or self.operator is not None:
+            qfrc = np.zeros(m.nv)
+            ee = np.zeros(6)
+            w = self._tool_wrench.copy()
+            if tf_on:
+                w[:3] += tf.force
+                w[3:] += tf.torque
             mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
-        if self.operator is not None:
-            w[:3] += self.operator.force(t, p_tool.copy(), self._jacp @ d.qvel)
-        if w.any():
-            qfrc += self._jacp.T @ w[:3]
-            if w[3:].any():
-                jacr = np.zeros((3, m.nv))
-                mujoco.mj_jacSite(m, d, None, jacr, self._tool_site)
-                qfrc += jacr.T @ w[3:]
-            ee += w
+            if self.operator is not None:
+                w[:3] += self.operator.force(t, p_tool.copy(), self._jacp @ self._qvel)
+            if w.any():
+                qfrc += self._jacp.T @ w[:3]
+                if w[3:].any():
+                    jacr = np.zeros((3, m.nv))
+                    mujoco.mj_jacSite(m, d, None, jacr, self._tool_site)
+                    qfrc += jacr.T @ w[3:]
+                ee += w
         if self.scene.ball is not None:
             for f, point, body in self._ball_contacts():
+                if qfrc is None:
+                    qfrc = np.zeros(m.nv)
+                    ee = np.zeros(6)
                 mujoco.mj_jac(m, d, self._jacp, None, point, body)
                 qfrc += self._jacp.T @ f
                 if body in self._sensor_bodies:
@@ -297,14 +354,14 @@ class Simulator:
         robot's surface point, applied at that point."""
         m, d, ball = self.model, self.data, self.scene.ball
         g_ball = self._ball_geom
-        c = d.mocap_pos[self._ball_mocap]
+        c = self._ball_c
         out = []
         seen = {}
-        # Broad phase over all robot geoms in one numpy pass: only geoms whose bounding
-        # sphere reaches the ball get the exact (costly) mj_geomDistance.
-        D = d.geom_xpos[self._geom_ids] - c
-        near = np.flatnonzero(np.sqrt((D * D).sum(axis=1)) <= ball.radius + self._geom_rbound)
-        for k in near.tolist():
+        # Broad phase over all robot geoms in one compiled pass: only geoms whose
+        # bounding sphere reaches the ball get the exact (costly) mj_geomDistance.
+        near = self._near
+        for i in range(ball_near(self._geom_xpos, self._geom_ids, c, ball.radius, self._geom_rbound, near)):
+            k = int(near[i])
             g = self._robot_geoms[k]
             dist = mujoco.mj_geomDistance(m, d, g_ball, g, 0.01, self._fromto)
             if dist >= 0.0:
