@@ -11,6 +11,7 @@ command to the state it answers is exact.
 """
 from __future__ import annotations
 
+import array
 import math
 
 import numpy as np
@@ -40,7 +41,8 @@ def ns_to_stamp(t_ns: int) -> Time:
 
 
 def set_stamp(header, t_ns: int) -> None:
-    header.stamp.sec, header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    stamp = header.stamp
+    stamp.sec, stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
 
 
 class JointIndex:
@@ -76,13 +78,20 @@ class JointIndex:
         return perm
 
     def _field(self, values, perm, field: str, required: bool) -> np.ndarray | None:
-        if len(values) == 0 and not required:
+        n = len(values)
+        if n == 0 and not required:
             return None
-        if len(values) != self.n:
-            raise BadMessage(f'{field} has {len(values)} values for {self.n} joints')
+        if n != self.n:
+            raise BadMessage(f'{field} has {n} values for {self.n} joints')
+        # rclpy gives float64[] fields as array.array('d'): numpy reads it through the
+        # buffer protocol, and the fancy index makes the (robot-ordered) copy.
         arr = np.asarray(values, dtype=float)[perm]
-        if not np.all(np.isfinite(arr)):
-            raise BadMessage(f'non-finite {field}: {arr.tolist()}')
+        # Python's sum of the values is finite iff they all are (barring an overflow
+        # of finite values, which the exact test below then lets through); it costs a
+        # tenth of np.isfinite(...).all().
+        if not math.isfinite(sum(arr.tolist()) if not isinstance(values, array.array) else sum(values)):
+            if not np.all(np.isfinite(arr)):
+                raise BadMessage(f'non-finite {field}: {arr.tolist()}')
         return arr
 
     def read(self, msg: JointState, *, position=False, velocity=False, effort=False):
@@ -102,13 +111,32 @@ def make_joint_state(joint_names, frame_id: str = '') -> JointState:
     return msg
 
 
+def _doubles(values) -> array.array:
+    """A float64 sequence as array.array('d'), what rclpy keeps for float64[] fields
+    (its setter copies an array.array with one memcpy; anything else, a numpy array
+    too, element by element)."""
+    a = np.asarray(values, dtype=float)
+    if a.ndim != 1:
+        raise TypeError(f'a JointState field takes a sequence of floats, got shape {a.shape}')
+    return array.array('d', a.tobytes())
+
+
 def fill_joint_state(msg: JointState, t_ns: int, position=None, velocity=None, effort=None) -> JointState:
     set_stamp(msg.header, t_ns)
-    # Assigning a numpy array is rclpy's fast path for float64 sequences; copies keep
-    # the message independent of the caller's buffers.
-    msg.position = [] if position is None else np.array(position, dtype=float)
-    msg.velocity = [] if velocity is None else np.array(velocity, dtype=float)
-    msg.effort = [] if effort is None else np.array(effort, dtype=float)
+    # Fresh arrays (copies) keep the message independent of the caller's buffers; an
+    # absent field is emptied (left alone when it is empty already).
+    if position is not None:
+        msg.position = _doubles(position)
+    elif len(msg.position):
+        msg.position = []
+    if velocity is not None:
+        msg.velocity = _doubles(velocity)
+    elif len(msg.velocity):
+        msg.velocity = []
+    if effort is not None:
+        msg.effort = _doubles(effort)
+    elif len(msg.effort):
+        msg.effort = []
     return msg
 
 
