@@ -69,33 +69,40 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     if ctl.needs_external_torque and obs is None:
         raise ValueError(f'law {law} needs the momentum observer')
     t_end = int(round((duration if duration is not None else scene.duration) * 1e9))
-    rows = {k: [] for k in ('t', 'q', 'dq', 'tau_applied', 'tau_cmd', 'tau_ext', 'x', 'r', 'tau_hat')}
+    keys = ('t', 'q', 'dq', 'tau_applied', 'tau_cmd', 'tau_ext', 'x', 'r', 'tau_hat')
+    rows = {k: [] for k in keys}
+    # the columns' appends, looked up once (not per tick)
+    (t_rows, q_rows, dq_rows, applied_rows, cmd_rows, ext_rows, x_rows, r_rows,
+     hat_rows) = (rows[k].append for k in keys)
+    needs_r = ctl.needs_external_torque
+    needs_w = getattr(ctl, 'needs_wrench', False)
     st = sim.state()
     frame = sim.desc.tool_frame
+    tau_max = sim.tau_max
     extra = {}
     while True:
         t = st.t_ns * 1e-9
         r = obs.update(t, st.q, st.dq, st.tau) if obs is not None else None
         dyn.update(st.q, st.dq)
-        w = np.concatenate([st.ee_force, st.ee_torque]) if getattr(ctl, 'needs_wrench', False) else None
-        tau = ctl.compute(LawInput(t, st.q, st.dq, r if ctl.needs_external_torque else None, None, w))
+        w = np.concatenate([st.ee_force, st.ee_torque]) if needs_w else None
+        tau = ctl.compute(LawInput(t, st.q, st.dq, r if needs_r else None, None, w))
         tau = limiter(st.t_ns, tau, dyn)   # the controller's command limits (robot_impedance.command_limits)
-        rows['t'].append(t)
-        rows['q'].append(st.q)
-        rows['dq'].append(st.dq)
-        rows['tau_applied'].append(st.tau)
-        rows['tau_cmd'].append(tau)
-        rows['tau_ext'].append(st.tau_ext)
-        rows['x'].append(dyn.frame_pose(frame)[0])
-        rows['r'].append(r)
+        t_rows(t)
+        q_rows(st.q)
+        dq_rows(st.dq)
+        applied_rows(st.tau)
+        cmd_rows(tau)
+        ext_rows(st.tau_ext)
+        x_rows(dyn.frame_pose(frame)[0])
+        r_rows(r)
         est = getattr(ctl, 'estimate', None)
-        rows['tau_hat'].append(None if est is None else np.array(est))
+        hat_rows(None if est is None else np.array(est))
         if probe is not None:
             for k, v in probe(st, ctl, sim).items():
                 extra.setdefault(k, []).append(v)
         if st.t_ns >= t_end:
             break
-        tau_c, _ = sanitize_command(tau, sim.tau_max)
+        tau_c, _ = sanitize_command(tau, tau_max)
         st = sim.step(tau_c)
     out = {k: (np.array(v) if v[0] is not None else None) for k, v in rows.items()}
     return Trace(joint_names=sim.joint_names, extra={k: np.array(v) for k, v in extra.items()} or None, **out)

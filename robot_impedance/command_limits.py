@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels.sim import RATE_LIMITED, SATURATED, all_finite, limit_command
+from .kernels.sim import NONFINITE, RATE_LIMITED, SATURATED, limit_command
 
 __all__ = ['LimitParams', 'CommandLimiter', 'DEFAULTS']
 
@@ -146,16 +146,8 @@ class CommandLimiter:
         if self._t0 is None:
             self._t0 = t_ns
             self.ramps += 1
-        tau = _vector(tau_law)
-        hold_v = None
-        if not all_finite(tau):
-            self.nonfinite += 1
-            hold_v = _vector(hold() if callable(hold) else hold)
-            tau = hold_v
         elapsed = (t_ns - self._t0) * 1e-9
         a = 1.0 if p.ramp_time <= 0.0 else min(1.0, max(0.0, elapsed / p.ramp_time))
-        if a < 1.0 and hold_v is None:
-            hold_v = _vector(hold() if callable(hold) else hold)
         self.ramp_alpha = a
         prev = self._prev
         step = 0.0
@@ -165,13 +157,19 @@ class CommandLimiter:
                 dt = p.nominal_dt
             step = p.rate_max * dt
         self.last_dt = dt
-        # Steps 2, 3 and 5 in one compiled call (the numpy formulas, element by element).
+        tau = _vector(tau_law, p.tau_max.shape)
+        hold_v = _vector(hold() if callable(hold) else hold, tau.shape) if a < 1.0 else None
+        # 1, 2, 3 and 5 in one compiled call (the numpy formulas, element by element);
+        # a non-finite law torque is refused by it, and the hold torque takes its place.
         out = np.empty(tau.shape[0])
-        if tau.shape != p.tau_max.shape or (hold_v is not None and hold_v.shape != tau.shape) \
-                or (prev is not None and prev.shape != tau.shape):
-            raise ValueError(f'torque of shape {tau.shape} for {p.tau_max.shape[0]} joints')
-        flags = limit_command(tau, tau if hold_v is None else hold_v, a, tau if prev is None else prev,
-                              prev is not None, step, p.tau_max, out)
+        flags = _limit(tau, hold_v, a, prev, step, p.tau_max, out)
+        if flags & NONFINITE:
+            self.nonfinite += 1
+            if hold_v is None:
+                hold_v = _vector(hold() if callable(hold) else hold, tau.shape)
+            flags = _limit(hold_v, hold_v, a, prev, step, p.tau_max, out)
+            if flags & NONFINITE:          # the hold is not finite either: numpy's way, NaN through
+                out[:], flags = _limit_numpy(hold_v, hold_v, a, prev, step, p.tau_max)
         if flags & RATE_LIMITED:
             self.rate_limited += 1
         if flags & SATURATED:
@@ -181,10 +179,38 @@ class CommandLimiter:
         return out.copy()
 
 
-def _vector(x) -> np.ndarray:
-    """x as a writable 1-D float64 array, what the kernels take (no copy when it is
-    one already; a read-only array, e.g. a Dynamics result, is copied)."""
+def _vector(x, shape) -> np.ndarray:
+    """x as a float64 array of ``shape`` (no copy when it is one already)."""
     a = np.asarray(x, dtype=float)
-    if a.ndim != 1:
-        raise ValueError(f'a torque must be a vector, got shape {a.shape}')
-    return a if a.flags.writeable else a.copy()
+    if a.shape != shape:
+        raise ValueError(f'a torque of shape {a.shape}, expected {shape}')
+    return a
+
+
+def _limit(tau, hold, a, prev, step, tau_max, out) -> int:
+    """kernels.sim.limit_command; arrays numba does not take (read-only ones, e.g.
+    Dynamics results) are copied first."""
+    args = (tau, tau if hold is None else hold, a, tau if prev is None else prev, prev is not None,
+            step, tau_max, out)
+    try:
+        return limit_command(*args)
+    except TypeError:
+        return limit_command(*(np.array(v) if isinstance(v, np.ndarray) and not v.flags.writeable else v
+                               for v in args))
+
+
+def _limit_numpy(tau, hold, a, prev, step, tau_max) -> tuple[np.ndarray, int]:
+    """The numpy formulas of limit_command, with its flags: the reference, used for
+    values the kernel refuses (a hold torque that is not finite either)."""
+    flags = 0
+    if a < 1.0:
+        tau = (1.0 - a) * hold + a * tau
+    if prev is not None:
+        lo, hi = prev - step, prev + step
+        if np.any(tau < lo) or np.any(tau > hi):
+            flags |= RATE_LIMITED
+            tau = np.clip(tau, lo, hi)
+    if np.any(np.abs(tau) > tau_max):
+        flags |= SATURATED
+        tau = np.clip(tau, -tau_max, tau_max)
+    return tau, flags

@@ -60,10 +60,13 @@ def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
     tau = np.asarray(tau, dtype=float)
     if tau.shape != tau_max.shape:
         raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
-    if tau.ndim == 1 and tau.flags.writeable and tau_max.flags.writeable:
+    if tau.ndim == 1:
         # the usual case in one compiled call: the same clip and count as below
         clamped = np.empty(tau.shape[0])
-        count = clamp_count(tau, tau_max, clamped)
+        try:
+            count = clamp_count(tau, tau_max, clamped)
+        except TypeError:                  # read-only arrays, which numba does not take
+            count = clamp_count(np.array(tau), np.array(tau_max, dtype=float), clamped)
         if count < 0:
             raise CommandError(f'non-finite torque command {tau.tolist()}')
         return clamped, count

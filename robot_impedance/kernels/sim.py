@@ -3,8 +3,7 @@
 What they replace is numpy glue around small vectors, each a handful of numpy calls
 of 1–6 µs whatever their flops: the ball's broad phase over the robot's geoms, the
 bridge's refusal and clamping of a torque command, the controller's ramp, rate
-limit and saturation (robot_impedance.command_limits), and the gather of one
-JointState field with its finiteness check (robot_impedance.msgconv).
+limit and saturation (robot_impedance.command_limits).
 
 Every kernel does exactly the element-wise operations of the numpy code it
 replaces, in the same order, so the results are bit-identical; in particular the
@@ -21,11 +20,12 @@ import numba
 
 from . import kernel
 
-__all__ = ['ball_near', 'all_finite', 'clamp_count', 'limit_command', 'gather_checked']
+__all__ = ['ball_near', 'all_finite', 'clamp_count', 'limit_command', 'RATE_LIMITED', 'SATURATED', 'NONFINITE']
 
 # limit_command's flags
 RATE_LIMITED = 1
 SATURATED = 2
+NONFINITE = 4
 
 
 @numba.njit(inline='always')
@@ -87,8 +87,12 @@ def limit_command(tau, hold, a, prev, has_prev, step, tau_max, out):
       a < 1: the ramp, τ = (1 − a) τ_hold + a τ (``hold`` is not read otherwise);
       has_prev: clip τ to [prev − step, prev + step] when any joint is outside;
       clip τ to ±tau_max when any |τ| exceeds it.
-    Returns the flags RATE_LIMITED | SATURATED of the limits that acted."""
+    Returns the flags RATE_LIMITED | SATURATED of the limits that acted, or
+    NONFINITE alone (out untouched) when tau has a NaN or an infinity."""
     n = tau.shape[0]
+    for i in range(n):
+        if not math.isfinite(tau[i]):
+            return NONFINITE
     for i in range(n):
         out[i] = tau[i]
     if a < 1.0:
@@ -118,15 +122,3 @@ def limit_command(tau, hold, a, prev, has_prev, step, tau_max, out):
             hi = tau_max[i]
             out[i] = _clip(out[i], lo, hi)
     return flags
-
-
-@kernel('boolean(float64[:], int64[:], float64[:])')
-def gather_checked(values, perm, out):
-    """out[i] = values[perm[i]]; returns whether every value is finite."""
-    ok = True
-    for i in range(perm.shape[0]):
-        x = values[perm[i]]
-        out[i] = x
-        if not math.isfinite(x):
-            ok = False
-    return ok
