@@ -33,11 +33,13 @@ neighbourhood of an initial configuration" of §3.1.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 import yaml
 
+from robot_impedance.kernels.sim import path_project
 from robot_impedance.resources import find_config
 
 __all__ = ['Subject', 'OperatorConfig', 'PlanarPath', 'Operator', 'load_subjects', 'load_path']
@@ -112,25 +114,45 @@ class PlanarPath:
         v = np.interp(self.s, s, uv[:, 1])
         self.points = np.stack([origin[0] + u, origin[1] + v, np.full(n, origin[2])], axis=1)
         self.origin = np.asarray(origin, dtype=float)
+        self.origin_z = float(self.origin[2])
+
+        # the same numbers as Python floats, for the per-step evaluations (a numpy
+        # call on a 3-vector costs ~1 µs, a float operation ~0.05 µs)
+        self._s_list = self.s.tolist()
+        self._pts_list = [tuple(p) for p in self.points.tolist()]
+        self._uv = np.ascontiguousarray(self.points[:, :2])
+
+    def _segment(self, s: float):
+        """(i, s clamped to the path): the resampled segment [i, i + 1] holding s."""
+        s = min(max(s, 0.0), self.length)
+        return min(int(s / self.length * (len(self._s_list) - 1)), len(self._s_list) - 2), s
+
+    def at_tuple(self, s: float) -> tuple:
+        """``at`` as a tuple of floats."""
+        i, s = self._segment(s)
+        si = self._s_list
+        f = (s - si[i]) / (si[i + 1] - si[i])
+        (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
+        return a0 + f * (b0 - a0), a1 + f * (b1 - a1), a2 + f * (b2 - a2)
+
+    def tangent_tuple(self, s: float) -> tuple:
+        """``tangent`` as a tuple of floats."""
+        i, _ = self._segment(s)
+        (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
+        d0, d1, d2 = b0 - a0, b1 - a1, b2 - a2
+        nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)   # np.linalg.norm's sum, in its order
+        return d0 / nd, d1 / nd, d2 / nd
 
     def at(self, s: float) -> np.ndarray:
-        s = min(max(s, 0.0), self.length)
-        i = min(int(s / self.length * (len(self.s) - 1)), len(self.s) - 2)
-        f = (s - self.s[i]) / (self.s[i + 1] - self.s[i])
-        return self.points[i] + f * (self.points[i + 1] - self.points[i])
+        return np.array(self.at_tuple(s))
 
     def tangent(self, s: float) -> np.ndarray:
-        i = min(int(min(max(s, 0.0), self.length) / self.length * (len(self.s) - 1)), len(self.s) - 2)
-        d = self.points[i + 1] - self.points[i]
-        return d / max(np.linalg.norm(d), 1e-12)
+        return np.array(self.tangent_tuple(s))
 
-    def project(self, p: np.ndarray, s_near: float, window: float = 0.05) -> float:
+    def project(self, p, s_near: float, window: float = 0.05) -> float:
         """Arc length of the path point nearest to p (sheet plane) within
         ``window`` m of arc length around ``s_near``."""
-        lo = np.searchsorted(self.s, s_near - window)
-        hi = np.searchsorted(self.s, s_near + window) + 1
-        d = self.points[lo:hi, :2] - p[:2]
-        return float(self.s[lo + int(np.argmin(np.einsum('ij,ij->i', d, d)))])
+        return path_project(self.s, self._uv, float(s_near), float(window), float(p[0]), float(p[1]))
 
 
 def _min_jerk(u: float):
@@ -170,76 +192,103 @@ class OperatorConfig:
 
 class Operator:
     """State and force of the simulated operator; call ``force`` once per physics
-    step with the tool position and velocity at that step."""
+    step with the tool position and velocity at that step.
+
+    The per-step arithmetic is done on Python floats (3-vectors as tuples): the same
+    IEEE operations, in the same order, as numpy's on arrays, at a tenth of the
+    cost; the state is exposed as arrays (``x_h``, ``v_h``, ``x_i``, ``f_grip``)."""
 
     def __init__(self, cfg: OperatorConfig, dt: float, tool_p: np.ndarray):
         self.cfg, self.dt = cfg, float(dt)
-        self.subj = cfg.resolve_subject()
+        self.subj = s = cfg.resolve_subject()
         p0 = np.asarray(tool_p, dtype=float).copy()
         self.x0 = p0
         self.path = PlanarPath(load_path(cfg.path), p0) if cfg.task == 'path' else None
-        self.x_h = p0.copy()
-        self.v_h = np.zeros(3)
+        self._x0 = tuple(p0.tolist())
+        self._x_h = self._x0
+        self._v_h = (0.0, 0.0, 0.0)
         self.phi = 0.0
         self.s_seen = 0.0
-        self.noise = np.zeros(2)
+        self._noise = (0.0, 0.0)
         self._rng = np.random.default_rng(self.subj.seed)
+        # OU noise, exact discretisation: n ← a n + b w, w ~ N(0, 1) (numpy's exp and sqrt)
+        a = np.exp(-2 * np.pi * s.noise_hz * self.dt)
+        self._noise_a, self._noise_b = float(a), float(s.noise_std * np.sqrt(1 - a * a))
         nd = max(int(round(self.subj.reaction_delay / self.dt)), 0) + 1
-        self._buf_p = np.tile(p0, (nd, 1))
-        self._buf_f = np.zeros(nd)
+        self._buf_p = [self._x0] * nd        # what the operator saw, τ_r ago (ring buffer)
+        self._buf_f = [0.0] * nd
         self._k = 0
-        self.f_grip = np.zeros(3)
-        self.x_i = p0.copy()
+        self._f_grip = (0.0, 0.0, 0.0)
+        self._x_i = self._x0
         self.t = 0.0
+
+    x_h = property(lambda self: np.array(self._x_h), doc='hand position [m]')
+    v_h = property(lambda self: np.array(self._v_h), doc='hand velocity [m/s]')
+    x_i = property(lambda self: np.array(self._x_i), doc='intention [m]')
+    f_grip = property(lambda self: np.array(self._f_grip), doc='force on the tool [N]')
+    noise = property(lambda self: np.array(self._noise), doc='motor noise in the sheet plane [m]')
 
     @property
     def plan_done(self) -> bool:
         return self.path is not None and self.phi >= self.subj.plan_time
 
-    def _intention(self, t: float, p_seen: np.ndarray, f_seen: float):
-        """(x_i, ẋ_i) at scene time t."""
+    def _intention(self, t: float, p_seen: tuple, f_seen: float):
+        """(x_i, ẋ_i) at scene time t, as tuples."""
         c, s = self.cfg, self.subj
         if t < c.t_start:
-            return self.x0, np.zeros(3)
+            return self._x0, (0.0, 0.0, 0.0)
         if self.path is None:
             tt = t - c.t_start
             if tt >= c.shake_time:
-                return self.x0, np.zeros(3)
+                return self._x0, (0.0, 0.0, 0.0)
             w = 2 * np.pi * c.shake_frequency
-            ax = np.asarray(c.shake_axis)
-            return self.x0 + c.shake_amplitude * np.sin(w * tt) * ax, c.shake_amplitude * w * np.cos(w * tt) * ax
+            a_sin = c.shake_amplitude * float(np.sin(w * tt))
+            a_cos = c.shake_amplitude * w * float(np.cos(w * tt))
+            x0, ax = self._x0, c.shake_axis
+            return (tuple(x0[k] + a_sin * ax[k] for k in range(3)), tuple(a_cos * ax[k] for k in range(3)))
         rho = min(1.0, s.comfort_force / f_seen) if f_seen > 0 else 1.0
         self.phi = min(self.phi + rho * self.dt, s.plan_time)
         sm, dsm = _min_jerk(self.phi / s.plan_time)
-        L = self.path.length
+        path = self.path
+        L = path.length
         arc = L * sm
-        target = self.path.at(arc)
-        vel = self.path.tangent(arc) * L * dsm / s.plan_time * rho
-        self.s_seen = self.path.project(p_seen, self.s_seen)
-        corr = self.path.at(self.s_seen) - p_seen
-        corr[2] = 0.0
+        target = path.at_tuple(arc)
+        vel = tuple(d * L * dsm / s.plan_time * rho for d in path.tangent_tuple(arc))
+        self.s_seen = path.project(p_seen, self.s_seen)
+        seen = path.at_tuple(self.s_seen)
         # motor noise (OU, exact discretisation), sheet plane
-        a = np.exp(-2 * np.pi * s.noise_hz * self.dt)
-        self.noise = a * self.noise + s.noise_std * np.sqrt(1 - a * a) * self._rng.standard_normal(2)
-        x_i = target + s.correction * corr
-        x_i[:2] += self.noise
-        x_i[2] = self.path.origin[2]
+        w0, w1 = self._rng.standard_normal(2).tolist()
+        a, b = self._noise_a, self._noise_b
+        n0, n1 = self._noise
+        self._noise = n0, n1 = a * n0 + b * w0, a * n1 + b * w1
+        # x_i = target + k_c (seen − p_seen) in the sheet plane, + noise; at the sheet's height
+        k_c = s.correction
+        x_i = (target[0] + k_c * (seen[0] - p_seen[0]) + n0, target[1] + k_c * (seen[1] - p_seen[1]) + n1,
+               path.origin_z)
         return x_i, vel
 
-    def force(self, t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """F_grip on the tool [N] for one physics step at scene time t."""
+    def force(self, t: float, p, v) -> np.ndarray:
+        """F_grip on the tool [N] for one physics step at scene time t (p, v: the
+        tool's position and velocity, not kept)."""
         s = self.subj
         nd = len(self._buf_p)
         j = self._k % nd                         # oldest sample = τ_r ago
-        p_seen, f_seen = self._buf_p[j].copy(), float(self._buf_f[j])
-        self.x_i, v_i = self._intention(t, p_seen, f_seen)
-        f_arm = s.arm_stiffness * (self.x_i - self.x_h) + s.arm_damping * (v_i - self.v_h)
-        f_grip = s.grip_stiffness * (self.x_h - p) + s.grip_damping * (self.v_h - v)
-        self.v_h = self.v_h + self.dt * (f_arm - f_grip) / s.hand_mass
-        self.x_h = self.x_h + self.dt * self.v_h
+        x_i, v_i = self._intention(t, self._buf_p[j], self._buf_f[j])
+        self._x_i = x_i
+        p = tuple(np.asarray(p, dtype=float).tolist())
+        v = tuple(np.asarray(v, dtype=float).tolist())
+        ka, da, kg, dg = s.arm_stiffness, s.arm_damping, s.grip_stiffness, s.grip_damping
+        dt, m = self.dt, s.hand_mass
+        x_h, v_h = self._x_h, self._v_h
+        f_grip = tuple(kg * (x_h[k] - p[k]) + dg * (v_h[k] - v[k]) for k in range(3))
+        v_h = tuple(v_h[k] + dt * ((ka * (x_i[k] - x_h[k]) + da * (v_i[k] - v_h[k])) - f_grip[k]) / m
+                    for k in range(3))
+        self._v_h = v_h
+        self._x_h = tuple(x_h[k] + dt * v_h[k] for k in range(3))
         self._buf_p[j] = p
-        self._buf_f[j] = np.linalg.norm(f_grip)
+        g0, g1, g2 = f_grip
+        self._buf_f[j] = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)   # np.linalg.norm's sum, in its order
         self._k += 1
-        self.f_grip = f_grip
+        self._f_grip = f_grip
         self.t = t
-        return f_grip
+        return np.array(f_grip)

@@ -3,7 +3,8 @@
 What they replace is numpy glue around small vectors, each a handful of numpy calls
 of 1–6 µs whatever their flops: the ball's broad phase over the robot's geoms, the
 bridge's refusal and clamping of a torque command, the controller's ramp, rate
-limit and saturation (robot_impedance.command_limits).
+limit and saturation (robot_impedance.command_limits), and the simulated operator's
+search of the path point nearest to the tool (sim_bridge.operator).
 
 Every kernel does exactly the element-wise operations of the numpy code it
 replaces, in the same order, so the results are bit-identical; in particular the
@@ -20,7 +21,7 @@ import numba
 
 from . import kernel
 
-__all__ = ['ball_near', 'all_finite', 'clamp_count', 'limit_command', 'RATE_LIMITED', 'SATURATED', 'NONFINITE']
+__all__ = ['ball_near', 'all_finite', 'clamp_count', 'limit_command', 'path_project', 'RATE_LIMITED', 'SATURATED', 'NONFINITE']
 
 # limit_command's flags
 RATE_LIMITED = 1
@@ -122,3 +123,39 @@ def limit_command(tau, hold, a, prev, has_prev, step, tau_max, out):
             hi = tau_max[i]
             out[i] = _clip(out[i], lo, hi)
     return flags
+
+
+@numba.njit(inline='always')
+def _search_left(a, v):
+    """np.searchsorted(a, v) (side 'left') on a sorted a: the first i with a[i] >= v."""
+    lo = 0
+    hi = a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@kernel('float64(float64[:], float64[:, :], float64, float64, float64, float64)')
+def path_project(s, points, s_near, window, px, py):
+    """sim_bridge.operator.PlanarPath.project: the arc length s[k] of the path point
+    nearest to (px, py) in the sheet plane among those within ``window`` of arc
+    length around ``s_near`` (the first of equal ones, as np.argmin; a NaN distance
+    wins, as there)."""
+    lo = _search_left(s, s_near - window)
+    hi = min(_search_left(s, s_near + window) + 1, s.shape[0])
+    best = lo
+    d_best = math.inf
+    for k in range(lo, hi):
+        d0 = points[k, 0] - px
+        d1 = points[k, 1] - py
+        d = d0 * d0 + d1 * d1
+        if d != d:
+            return s[k]
+        if d < d_best:
+            d_best = d
+            best = k
+    return s[best]
