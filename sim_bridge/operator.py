@@ -253,7 +253,9 @@ class Operator:
         L = path.length
         arc = L * sm
         target = path.at_tuple(arc)
-        vel = tuple(d * L * dsm / s.plan_time * rho for d in path.tangent_tuple(arc))
+        d0, d1, d2 = path.tangent_tuple(arc)
+        T = s.plan_time
+        vel = (d0 * L * dsm / T * rho, d1 * L * dsm / T * rho, d2 * L * dsm / T * rho)
         self.s_seen = path.project(p_seen, self.s_seen)
         seen = path.at_tuple(self.s_seen)
         # motor noise (OU, exact discretisation), sheet plane
@@ -276,17 +278,23 @@ class Operator:
         x_i, v_i = self._intention(t, self._buf_p[j], self._buf_f[j])
         self._x_i = x_i
         p = tuple(np.asarray(p, dtype=float).tolist())
-        v = tuple(np.asarray(v, dtype=float).tolist())
+        v = np.asarray(v, dtype=float).tolist()
         ka, da, kg, dg = s.arm_stiffness, s.arm_damping, s.grip_stiffness, s.grip_damping
         dt, m = self.dt, s.hand_mass
-        x_h, v_h = self._x_h, self._v_h
-        f_grip = tuple(kg * (x_h[k] - p[k]) + dg * (v_h[k] - v[k]) for k in range(3))
-        v_h = tuple(v_h[k] + dt * ((ka * (x_i[k] - x_h[k]) + da * (v_i[k] - v_h[k])) - f_grip[k]) / m
-                    for k in range(3))
-        self._v_h = v_h
-        self._x_h = tuple(x_h[k] + dt * v_h[k] for k in range(3))
+        (xh0, xh1, xh2), (vh0, vh1, vh2) = self._x_h, self._v_h
+        (xi0, xi1, xi2), (vi0, vi1, vi2) = x_i, v_i
+        (p0, p1, p2), (u0, u1, u2) = p, v
+        # F_grip = K_g (x_h − x) + D_g (ẋ_h − ẋ); F_arm = K_a (x_i − x_h) + D_a (ẋ_i − ẋ_h)
+        g0, g1, g2 = kg * (xh0 - p0) + dg * (vh0 - u0), kg * (xh1 - p1) + dg * (vh1 - u1), \
+            kg * (xh2 - p2) + dg * (vh2 - u2)
+        a0, a1, a2 = ka * (xi0 - xh0) + da * (vi0 - vh0), ka * (xi1 - xh1) + da * (vi1 - vh1), \
+            ka * (xi2 - xh2) + da * (vi2 - vh2)
+        # semi-implicit Euler of the hand
+        vh0, vh1, vh2 = vh0 + dt * (a0 - g0) / m, vh1 + dt * (a1 - g1) / m, vh2 + dt * (a2 - g2) / m
+        self._v_h = vh0, vh1, vh2
+        self._x_h = xh0 + dt * vh0, xh1 + dt * vh1, xh2 + dt * vh2
+        f_grip = g0, g1, g2
         self._buf_p[j] = p
-        g0, g1, g2 = f_grip
         self._buf_f[j] = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)   # np.linalg.norm's sum, in its order
         self._k += 1
         self._f_grip = f_grip

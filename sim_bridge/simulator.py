@@ -323,22 +323,21 @@ class Simulator:
         tf = self.scene.tool_force
         tf_on = tf is not None and tf.t_start <= t < tf.t_end
         if self._tool_wrench_on or tf_on or self.operator is not None:
-            qfrc = np.zeros(m.nv)
-            ee = np.zeros(6)
             w = self._tool_wrench.copy()
             if tf_on:
                 w[:3] += tf.force
                 w[3:] += tf.torque
             mujoco.mj_jacSite(m, d, self._jacp, None, self._tool_site)
             if self.operator is not None:
-                w[:3] += self.operator.force(t, p_tool.copy(), self._jacp @ self._qvel)
-            if w.any():
-                qfrc += self._jacp.T @ w[:3]
-                if w[3:].any():
+                w[:3] += self.operator.force(t, p_tool, self._jacp @ self._qvel)
+            wl = w.tolist()
+            if any(wl):
+                qfrc = self._jacp.T @ w[:3]
+                if any(wl[3:]):
                     jacr = np.zeros((3, m.nv))
                     mujoco.mj_jacSite(m, d, None, jacr, self._tool_site)
                     qfrc += jacr.T @ w[3:]
-                ee += w
+                ee = w                     # the tool's part of the F/T wrench (w is ours)
         if self.scene.ball is not None:
             for f, point, body in self._ball_contacts():
                 if qfrc is None:
