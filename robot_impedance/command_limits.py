@@ -180,23 +180,20 @@ class CommandLimiter:
 
 
 def _vector(x, shape) -> np.ndarray:
-    """x as a float64 array of ``shape`` (no copy when it is one already)."""
+    """x as a float64 array of ``shape`` that the kernels take: no copy when it is one
+    already; a read-only one (e.g. a Dynamics result) is copied, numba refusing it
+    (and its refusal, an exception, costs ~0.3 ms)."""
     a = np.asarray(x, dtype=float)
     if a.shape != shape:
         raise ValueError(f'a torque of shape {a.shape}, expected {shape}')
-    return a
+    return a if a.flags.writeable else a.copy()
 
 
 def _limit(tau, hold, a, prev, step, tau_max, out) -> int:
-    """kernels.sim.limit_command; arrays numba does not take (read-only ones, e.g.
-    Dynamics results) are copied first."""
-    args = (tau, tau if hold is None else hold, a, tau if prev is None else prev, prev is not None,
-            step, tau_max, out)
-    try:
-        return limit_command(*args)
-    except TypeError:
-        return limit_command(*(np.array(v) if isinstance(v, np.ndarray) and not v.flags.writeable else v
-                               for v in args))
+    """kernels.sim.limit_command on writable arrays (tau, hold: _vector's; prev, out
+    and tau_max: the limiter's own)."""
+    return limit_command(tau, tau if hold is None else hold, a, tau if prev is None else prev, prev is not None,
+                         step, tau_max, out)
 
 
 def _limit_numpy(tau, hold, a, prev, step, tau_max) -> tuple[np.ndarray, int]:

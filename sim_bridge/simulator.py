@@ -60,13 +60,12 @@ def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
     tau = np.asarray(tau, dtype=float)
     if tau.shape != tau_max.shape:
         raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
-    if tau.ndim == 1:
-        # the usual case in one compiled call: the same clip and count as below
+    if tau.ndim == 1 and tau.dtype == np.float64 and tau_max.dtype == np.float64:
+        # the usual case in one compiled call: the same clip and count as below (numba
+        # takes no read-only array, and refusing one costs ~0.3 ms: copies then)
         clamped = np.empty(tau.shape[0])
-        try:
-            count = clamp_count(tau, tau_max, clamped)
-        except TypeError:                  # read-only arrays, which numba does not take
-            count = clamp_count(np.array(tau), np.array(tau_max, dtype=float), clamped)
+        count = clamp_count(tau if tau.flags.writeable else tau.copy(),
+                            tau_max if tau_max.flags.writeable else tau_max.copy(), clamped)
         if count < 0:
             raise CommandError(f'non-finite torque command {tau.tolist()}')
         return clamped, count
