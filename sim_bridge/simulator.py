@@ -152,6 +152,9 @@ class Simulator:
         self._p_tool = d.site_xpos[self._tool_site]
         self._geom_xpos = d.geom_xpos
         self._zeros_n, self._zeros_6 = np.zeros(n), np.zeros(6)
+        # whether the scene itself may apply forces (else only a set_tool_wrench does)
+        self._scene_active = self.scene.ball is not None or self.scene.tool_force is not None \
+            or self.scene.operator is not None
         if self.scene.ball is not None:
             ball = self.scene.ball
             self._ball_c = d.mocap_pos[self._ball_mocap]
@@ -283,9 +286,10 @@ class Simulator:
         else:
             d.ctrl[self._act] = tau
         a_ft = self._a_ft
+        ball = self.scene.ball is not None
         for _ in range(self.substeps):
             mujoco.mj_step1(m, d)
-            ext, ee = self._scene_forces()
+            ext, ee = self._scene_forces() if self._scene_active or self._tool_wrench_on else (None, None)
             # qfrc_applied is rewritten only when it changes (MuJoCo never writes it)
             if ext is not None:
                 self._qfrc_applied[:] = ext
@@ -307,7 +311,8 @@ class Simulator:
             # the F/T sensor's first-order filter (a_ft = 0: ideal)
             self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
             self.t_ns += self.physics_dt_ns
-            self._place_ball()
+            if ball:
+                self._place_ball()
         self._tau = tau.copy()
         return self.state()
 
@@ -369,14 +374,16 @@ class Simulator:
                 continue
             pen = -dist
             point = self._fromto[3:6].copy()
-            n = point - c
-            nn = math.sqrt(float(n @ n))
+            # n = point − c, ‖n‖ and F = mag n / ‖n‖ on floats (the same operations as
+            # numpy's on the 3-vectors, n·n summed in order)
+            n0, n1, n2 = (point - c).tolist()
+            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
             if nn < 1e-9:
                 continue
             rate = (pen - self._ball_pen.get(g, pen)) / self.scene.physics_dt
             mag = max(0.0, ball.stiffness * pen + ball.damping * rate)
             seen[g] = pen
-            out.append((mag * n / nn, point, self._geom_body[k]))
+            out.append((np.array((mag * n0 / nn, mag * n1 / nn, mag * n2 / nn)), point, self._geom_body[k]))
         self._ball_pen = seen
         return out
 
