@@ -142,23 +142,25 @@ def fill_joint_state(msg: JointState, t_ns: int, position=None, velocity=None, e
 
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of a rotation matrix, w >= 0."""
-    m = np.asarray(R, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    # on Python floats (a numpy scalar index costs ~0.1 µs; the arithmetic is the same)
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float).tolist()
+    tr = m00 + m11 + m22
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        q = [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s]
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s]
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s]
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
+    x, y, z, w = q
+    n = math.sqrt(x * x + y * y + z * z + w * w)     # np.linalg.norm's sum, in its order
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array((-x, -y, -z, -w) if w < 0 else (x, y, z, w))
 
 
 def matrix_from_quat(q) -> np.ndarray:
@@ -174,43 +176,59 @@ def matrix_from_quat(q) -> np.ndarray:
     ])
 
 
+def _floats3(v) -> list:
+    """A 3-vector as three Python floats (what the message's float64 fields hold)."""
+    out = np.asarray(v, dtype=float).ravel().tolist()
+    if len(out) != 3:
+        raise ValueError(f'expected 3 values, got {len(out)}')
+    return out
+
+
+def _finite(*values) -> bool:
+    """Whether all the floats are finite: their sum is, unless one is not (or finite
+    ones overflowed, which the exact test then lets through)."""
+    return math.isfinite(sum(values)) or all(math.isfinite(v) for v in values)
+
+
 def pose_to_arrays(msg: PoseStamped):
     """(t_ns, frame_id, position (3,), quaternion xyzw (4,)); raises BadMessage on non-finite."""
     p, o = msg.pose.position, msg.pose.orientation
-    pos = np.array([p.x, p.y, p.z])
-    quat = np.array([o.x, o.y, o.z, o.w])
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))):
-        raise BadMessage(f'non-finite pose {pos.tolist()} {quat.tolist()}')
-    return stamp_to_ns(msg.header.stamp), msg.header.frame_id, pos, quat
+    pos = (p.x, p.y, p.z)
+    quat = (o.x, o.y, o.z, o.w)
+    if not _finite(*pos, *quat):
+        raise BadMessage(f'non-finite pose {list(pos)} {list(quat)}')
+    return stamp_to_ns(msg.header.stamp), msg.header.frame_id, np.array(pos), np.array(quat)
 
 
 def fill_pose(msg: PoseStamped, t_ns: int, frame_id: str, position, R_or_quat) -> PoseStamped:
     set_stamp(msg.header, t_ns)
     msg.header.frame_id = frame_id
-    p = msg.pose.position
-    p.x, p.y, p.z = (float(v) for v in position)
+    pose = msg.pose
+    p = pose.position
+    p.x, p.y, p.z = _floats3(position)
     q = np.asarray(R_or_quat, dtype=float)
     if q.shape == (3, 3):
         q = quat_from_matrix(q)
-    o = msg.pose.orientation
-    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    o = pose.orientation
+    o.x, o.y, o.z, o.w = q.ravel().tolist()
     return msg
 
 
 def wrench_to_arrays(msg: WrenchStamped):
     """(t_ns, frame_id, force (3,), torque (3,)); raises BadMessage on non-finite."""
     f, m = msg.wrench.force, msg.wrench.torque
-    force = np.array([f.x, f.y, f.z])
-    torque = np.array([m.x, m.y, m.z])
-    if not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))):
-        raise BadMessage(f'non-finite wrench {force.tolist()} {torque.tolist()}')
-    return stamp_to_ns(msg.header.stamp), msg.header.frame_id, force, torque
+    force = (f.x, f.y, f.z)
+    torque = (m.x, m.y, m.z)
+    if not _finite(*force, *torque):
+        raise BadMessage(f'non-finite wrench {list(force)} {list(torque)}')
+    return stamp_to_ns(msg.header.stamp), msg.header.frame_id, np.array(force), np.array(torque)
 
 
 def fill_wrench(msg: WrenchStamped, t_ns: int, frame_id: str, force, torque) -> WrenchStamped:
     set_stamp(msg.header, t_ns)
     msg.header.frame_id = frame_id
-    f, m = msg.wrench.force, msg.wrench.torque
-    f.x, f.y, f.z = (float(v) for v in force)
-    m.x, m.y, m.z = (float(v) for v in torque)
+    w = msg.wrench
+    f, m = w.force, w.torque
+    f.x, f.y, f.z = _floats3(force)
+    m.x, m.y, m.z = _floats3(torque)
     return msg

@@ -316,9 +316,9 @@ def test_joint_state_round_trip_and_permutation():
     got_q, got_dq, got_e = idx.read(pm, position=True, velocity=True)
     assert np.array_equal(got_q, q) and np.array_equal(got_dq, dq) and got_e is None
     # an absent field is emptied; huge but finite values are values
-    fill_joint_state(msg, 8, effort=np.full(7, 1e300))
+    fill_joint_state(msg, 8, effort=np.full(7, 1.7e308))
     assert len(msg.position) == 0 and len(msg.velocity) == 0
-    assert np.array_equal(idx.read(msg, effort=True)[2], np.full(7, 1e300))
+    assert np.array_equal(idx.read(msg, effort=True)[2], np.full(7, 1.7e308))   # its sum overflows
     with pytest.raises(BadMessage, match='position has 0 values'):
         idx.read(msg, position=True)
     with pytest.raises(TypeError):
@@ -341,3 +341,57 @@ def test_joint_index_refuses_nonfinite_and_wrong_counts(bad):
         idx.read(fill_joint_state(msg, 1, np.ones(6)), position=True)
     with pytest.raises(BadMessage, match='unknown joint names'):
         JointIndex(NAMES[:6] + ['x']).read(fill_joint_state(msg, 1, np.ones(7)), position=True)
+
+
+def _quat_ref(R):
+    m = np.asarray(R, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def test_pose_and_wrench_conversions_match_the_numpy_reference():
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+
+    from robot_impedance.msgconv import fill_pose, fill_wrench, pose_to_arrays, quat_from_matrix, wrench_to_arrays
+    rng = np.random.default_rng(RNG_SEED)
+    for k in range(2000):
+        A = rng.normal(size=(3, 3))
+        Q, _ = np.linalg.qr(A)
+        R = Q * np.sign(np.linalg.det(Q))              # a rotation, every branch of the trace test
+        if k % 5 == 0:
+            R = R @ np.diag([1.0, -1.0, -1.0])
+        assert np.array_equal(quat_from_matrix(R), _quat_ref(R)), k
+    for R in (np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])):
+        assert np.array_equal(quat_from_matrix(R), _quat_ref(R))
+    pos = rng.normal(size=3)
+    t_ns, frame, p, q = pose_to_arrays(fill_pose(PoseStamped(), 3_000_000_001, 'world', pos, R))
+    assert (t_ns, frame) == (3_000_000_001, 'world') and np.array_equal(p, pos) and np.array_equal(q, _quat_ref(R))
+    force, torque = rng.normal(size=(2, 3))
+    _, frame, f, m = wrench_to_arrays(fill_wrench(WrenchStamped(), 5, 'tool', force, list(torque)))
+    assert frame == 'tool' and np.array_equal(f, force) and np.array_equal(m, torque)
+    msg = fill_wrench(WrenchStamped(), 5, 'tool', [1.7e308, 1.7e308, 1.7e308], [0.0, 0.0, -1e300])
+    assert np.array_equal(wrench_to_arrays(msg)[2], np.full(3, 1.7e308))   # the sum overflows: still finite
+    for bad in (np.nan, np.inf):
+        msg.wrench.torque.y = bad
+        with pytest.raises(BadMessage, match='non-finite wrench'):
+            wrench_to_arrays(msg)
+        pm = fill_pose(PoseStamped(), 1, 'w', pos, [0.0, 0.0, 0.0, 1.0])
+        pm.pose.position.z = bad
+        with pytest.raises(BadMessage, match='non-finite pose'):
+            pose_to_arrays(pm)
+    with pytest.raises(ValueError):
+        fill_wrench(msg, 1, 'tool', [1.0, 2.0], [0.0, 0.0, 0.0])
