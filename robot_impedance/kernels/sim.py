@@ -21,7 +21,7 @@ import numba
 
 from . import kernel
 
-__all__ = ['ball_near', 'all_finite', 'clamp_count', 'limit_command', 'path_project', 'RATE_LIMITED', 'SATURATED', 'NONFINITE']
+__all__ = ['ball_near', 'clamp_count', 'limit_command', 'path_project', 'RATE_LIMITED', 'SATURATED', 'NONFINITE']
 
 # limit_command's flags
 RATE_LIMITED = 1
@@ -51,15 +51,6 @@ def ball_near(geom_xpos, ids, c, radius, rbound, out):
             out[m] = k
             m += 1
     return m
-
-
-@kernel('boolean(float64[:])')
-def all_finite(x):
-    """np.all(np.isfinite(x))."""
-    for i in range(x.shape[0]):
-        if not math.isfinite(x[i]):
-            return False
-    return True
 
 
 @kernel('int64(float64[:], float64[:], float64[:])')
