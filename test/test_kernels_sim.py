@@ -162,6 +162,9 @@ def test_ball_broad_phase_is_the_numpy_test():
         ids = rng.choice(15, 9, replace=False).astype(np.int64)
         rbound = rng.uniform(0.0, 0.5, 9)
         c, radius = rng.uniform(-1, 1, 3), float(rng.uniform(0.01, 0.5))
+        # three geoms on the boundary (to rounding), where a changed test would differ
+        D = xpos[ids[:3]] - c
+        rbound[:3] = np.sqrt((D * D).sum(axis=1)) - radius + np.array([0.0, 1e-15, -1e-15])
         out = np.zeros(9, dtype=np.int64)
         m = ball_near(xpos, ids, c, radius, rbound, out)
         D = xpos[ids] - c
