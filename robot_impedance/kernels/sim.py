@@ -10,8 +10,11 @@ Every kernel does exactly the element-wise operations of the numpy code it
 replaces, in the same order, so the results are bit-identical; in particular the
 clamps are numpy's ``np.clip`` of floats, min(max(x, lo), hi) with
 max(x, lo) = x if x is NaN or x > lo else lo (and min alike), so that a NaN
-propagates and a tie keeps the bound as there. No reductions with a changed
-summation order are done here.
+propagates and a tie keeps the bound as there; the few sums (of squares) are taken
+in numpy's order for 3-vectors, left to right.
+
+The eager signatures take writable arrays only: numba refuses a read-only one (e.g.
+a Dynamics result) with a TypeError that costs ~0.3 ms, so callers copy those first.
 """
 from __future__ import annotations
 
