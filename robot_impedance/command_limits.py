@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels.sim import NONFINITE, RATE_LIMITED, SATURATED, limit_command
+
 __all__ = ['LimitParams', 'CommandLimiter', 'DEFAULTS']
 
 # Defaults of the controller's parameters of the same names (controller_node.PARAMS).
@@ -58,7 +60,7 @@ class LimitParams:
     max_dt: float = 0.1                 # [s], > 0
 
     def __post_init__(self):
-        tau_max = np.asarray(self.tau_max, dtype=float).reshape(-1)
+        tau_max = np.array(self.tau_max, dtype=float).reshape(-1)   # an own (writable) copy, for the kernels
         if tau_max.size == 0 or not np.all(np.isfinite(tau_max)) or np.any(tau_max <= 0):
             raise ValueError(f'tau_max must be finite and positive, got {tau_max}')
         for name in ('rate_max', 'nominal_dt', 'max_dt'):
@@ -144,34 +146,68 @@ class CommandLimiter:
         if self._t0 is None:
             self._t0 = t_ns
             self.ramps += 1
-        tau = np.asarray(tau_law, dtype=float)
-        hold_v = None
-        if not np.all(np.isfinite(tau)):
-            self.nonfinite += 1
-            hold_v = np.asarray(hold() if callable(hold) else hold, dtype=float)
-            tau = hold_v
         elapsed = (t_ns - self._t0) * 1e-9
         a = 1.0 if p.ramp_time <= 0.0 else min(1.0, max(0.0, elapsed / p.ramp_time))
-        if a < 1.0:
-            if hold_v is None:
-                hold_v = np.asarray(hold() if callable(hold) else hold, dtype=float)
-            tau = (1.0 - a) * hold_v + a * tau
         self.ramp_alpha = a
-        if self._prev is not None:
+        prev = self._prev
+        step = 0.0
+        if prev is not None:
             if dt is None or not (dt > 0.0):
                 self.bad_dt += 1
                 dt = p.nominal_dt
             step = p.rate_max * dt
-            lo, hi = self._prev - step, self._prev + step
-            if np.any(tau < lo) or np.any(tau > hi):
-                self.rate_limited += 1
-                tau = np.clip(tau, lo, hi)
         self.last_dt = dt
-        if np.any(np.abs(tau) > p.tau_max):
+        tau = _vector(tau_law, p.tau_max.shape)
+        hold_v = _vector(hold() if callable(hold) else hold, tau.shape) if a < 1.0 else None
+        # 1, 2, 3 and 5 in one compiled call (the numpy formulas, element by element);
+        # a non-finite law torque is refused by it, and the hold torque takes its place.
+        out = np.empty(tau.shape[0])
+        flags = _limit(tau, hold_v, a, prev, step, p.tau_max, out)
+        if flags & NONFINITE:
+            self.nonfinite += 1
+            if hold_v is None:
+                hold_v = _vector(hold() if callable(hold) else hold, tau.shape)
+            flags = _limit(hold_v, hold_v, a, prev, step, p.tau_max, out)
+            if flags & NONFINITE:          # the hold is not finite either: numpy's way, NaN through
+                out[:], flags = _limit_numpy(hold_v, hold_v, a, prev, step, p.tau_max)
+        if flags & RATE_LIMITED:
+            self.rate_limited += 1
+        if flags & SATURATED:
             self.saturated += 1
-            tau = np.clip(tau, -p.tau_max, p.tau_max)
-        else:
-            tau = np.array(tau, dtype=float)
-        self._prev = tau
+        self._prev = out
         self._t_prev = t_ns if self._t_prev is None or t_ns > self._t_prev else self._t_prev
-        return tau.copy()
+        return out.copy()
+
+
+def _vector(x, shape) -> np.ndarray:
+    """x as a float64 array of ``shape`` that the kernels take: no copy when it is one
+    already; a read-only one (e.g. a Dynamics result) is copied, numba refusing it
+    (and its refusal, an exception, costs ~0.3 ms)."""
+    a = np.asarray(x, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f'a torque of shape {a.shape}, expected {shape}')
+    return a if a.flags.writeable else a.copy()
+
+
+def _limit(tau, hold, a, prev, step, tau_max, out) -> int:
+    """kernels.sim.limit_command on writable arrays (tau, hold: _vector's; prev, out
+    and tau_max: the limiter's own)."""
+    return limit_command(tau, tau if hold is None else hold, a, tau if prev is None else prev, prev is not None,
+                         step, tau_max, out)
+
+
+def _limit_numpy(tau, hold, a, prev, step, tau_max) -> tuple[np.ndarray, int]:
+    """The numpy formulas of limit_command, with its flags: the reference, used for
+    values the kernel refuses (a hold torque that is not finite either)."""
+    flags = 0
+    if a < 1.0:
+        tau = (1.0 - a) * hold + a * tau
+    if prev is not None:
+        lo, hi = prev - step, prev + step
+        if np.any(tau < lo) or np.any(tau > hi):
+            flags |= RATE_LIMITED
+            tau = np.clip(tau, lo, hi)
+    if np.any(np.abs(tau) > tau_max):
+        flags |= SATURATED
+        tau = np.clip(tau, -tau_max, tau_max)
+    return tau, flags
