@@ -33,6 +33,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import proxsuite
 
+from .kernels import scbf as _kq
 from .nullspace import NullSpaceTerms, alpha_bound, nullspace_input_matrix
 
 __all__ = [
@@ -54,9 +55,12 @@ __all__ = [
     'SCBFQP',
     'SafetySupervisor',
     'solve_qp2_exact',
+    'QP_SOLVERS',
 ]
 
 _TINY_DIST = 1e-9  # [m] below this the head centre is on the segment: direction undefined
+
+QP_SOLVERS = ('exact', 'proxsuite')  # SCBFQP(solver=...), SupervisorParams.qp_solver
 
 
 def _check_positive(obj, names: Sequence[str], *, allow_zero: Sequence[str] = ()) -> None:
@@ -168,8 +172,9 @@ class SupervisorParams:
             stable (d dt / M_N < 2 for an explicit 1 kHz loop) and bounds the torque.
         k_C: Coriolis bound of eq. (20) [kg m²/rad], only for the reported α bound
             (`nullspace.estimate_kC`); 0 ignores the Coriolis term.
-        qp_eps_abs: ProxSuite absolute tolerance.
-        qp_max_iter: ProxSuite iteration cap.
+        qp_eps_abs: ProxSuite absolute tolerance (qp_solver 'proxsuite').
+        qp_max_iter: ProxSuite iteration cap (qp_solver 'proxsuite').
+        qp_solver: 'exact' (default: the exact 2-D solve, `SCBFQP`) or 'proxsuite'.
     """
 
     barrier: BarrierParams = field(default_factory=BarrierParams)
@@ -185,6 +190,7 @@ class SupervisorParams:
     k_C: float = 0.0
     qp_eps_abs: float = 1e-9
     qp_max_iter: int = 100
+    qp_solver: str = 'exact'
 
     def __post_init__(self) -> None:
         _check_positive(self, ('k_n', 'd_n', 'dt', 'beta', 'eps_k', 'eps_d', 'k_C', 'qp_eps_abs'), allow_zero=('k_C',))
@@ -196,6 +202,8 @@ class SupervisorParams:
                 raise ValueError(f'SupervisorParams.{name} must exceed the nominal ({lo}), got {v!r}')
         if not isinstance(self.qp_max_iter, int) or self.qp_max_iter < 1:
             raise ValueError('SupervisorParams.qp_max_iter must be a positive int')
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f'SupervisorParams.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}')
         if not isinstance(self.barrier, BarrierParams) or not isinstance(self.tank, TankParams):
             raise ValueError('SupervisorParams.barrier / .tank must be BarrierParams / TankParams')
 
@@ -548,11 +556,13 @@ class QPSolution:
         active: (m + 2,) bool: the m rows, then the two upper bounds z ≤ z_upper,
             active at z (slack ≤ active_tol after row normalisation).
         max_violation: max_i (C_i z - u_i)/‖C_i‖ over the ORIGINAL rows (≤ 0 accepted).
-        iterations: ProxSuite iterations.
-        solve_time_us: ProxSuite's own solve time [µs].
+        iterations: ProxSuite iterations (0 for the exact solver).
+        solve_time_us: the solver's own solve time [µs]: ProxSuite's, or the exact
+            kernel's call.
         wall_time_us: update + solve + checks, wall clock [µs].
-        solver: 'proxsuite', or 'exact' when the exact 2-D solver decided (ProxSuite
-            reported infeasible / max-iter, or its result failed the KKT check).
+        solver: 'proxsuite', or 'exact' when the exact 2-D solver decided (SCBFQP's
+            default solver; with solver='proxsuite': ProxSuite reported infeasible /
+            max-iter, or its result failed the KKT check).
     """
 
     z: np.ndarray | None
@@ -576,6 +586,10 @@ _PROX_STATUS = {
 }
 
 _PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+# Feasibility tolerance of the exact kernel's candidates, relative to 1 + |u_i| + ‖z‖∞ (the
+# candidate's own round-off); far below SCBFQP's feas_margin, so the residual check holds.
+_EXACT_TOL = 1e-12
 
 
 def solve_qp2_exact(H, C, u, *, tol: float = 1e-12):
@@ -614,41 +628,56 @@ def solve_qp2_exact(H, C, u, *, tol: float = 1e-12):
 
 
 class SCBFQP:
-    """The QP (45): min ½ zᵀ W_zᵀ W_z z  s.t.  C z ≤ u, z ≤ z_upper, z ∈ R², with ProxSuite.
+    """The QP (45): min ½ zᵀ W_zᵀ W_z z  s.t.  C z ≤ u, z ≤ z_upper, z ∈ R².
 
-    Built once (``proxqp.dense.QP(2, 0, m, box_constraints=True)``, H = diag(1, β²),
-    g = 0, l = -inf, the box z ≤ z_upper) and then, each tick,
-    ``update(C=..., u=...)`` (by name; H, g, l and the box never change) and
-    ``solve()``.
+    Two solvers (``solver``), same preparation, same acceptance, same statuses:
+
+    * ``'exact'`` (the supervisor's default, `SupervisorParams.qp_solver`): the exact 2-D active-set/vertex solve in one compiled
+      kernel (`robot_impedance.kernels.scbf.qp2_solve`, the method of
+      `solve_qp2_exact`): the optimum of a strictly convex QP in R² is z = 0, the
+      H-projection of 0 on one row's line, or the intersection of two rows' lines; the
+      feasible candidate of least objective is the optimum, and no feasible candidate
+      certifies infeasibility. No iterations, no tolerance-driven termination: ~1-3 µs
+      for the supervisor's 13 rows (ProxSuite needs 10-15 iterations, ~130 µs, once a
+      barrier row is active). test/test_kernels_scbf.py checks it against ProxSuite on
+      random feasible and infeasible problems and on the seed-2 experiment's QPs.
+    * ``'proxsuite'`` (this class's default, for its direct users): ProxSuite, built once (``proxqp.dense.QP(2, 0, m,
+      box_constraints=True)``, H = diag(1, β²), g = 0, l = -inf, the box z ≤ z_upper)
+      and then, each tick, ``update(C=..., u=...)`` (by name; H, g, l and the box never
+      change) and ``solve()``; its answer is certified as below.
 
     Each row is divided by its norm before the solve (the barrier rows span many
     orders of magnitude), and tightened by `feas_margin` so that a solution within
-    ProxSuite's tolerance satisfies the original rows exactly. A row with
+    the solver's tolerance satisfies the original rows exactly. A row with
     ‖C_i‖ ≤ `zero_row_tol` · row_scale_i cannot be influenced by z: it is satisfied
     iff u_i ≥ 0, else the problem is infeasible by construction (reported without
-    calling the solver); otherwise it is dropped (replaced by 0 ≤ 1).
+    calling the solver); otherwise it is dropped (replaced by 0 ≤ 1). Every solution
+    must satisfy every original row (residual check, else FAILED).
 
-    Acceptance (docs/SEED2.md §QP): a ProxSuite SOLVED result must (1) satisfy every
-    original row (residual check), and (2) pass a KKT check with ProxSuite's
-    multipliers (stationarity, dual feasibility, complementarity); ProxSuite is run
-    with its duality-gap check on. A ProxSuite INFEASIBLE / MAX_ITER report, or a
-    failed KKT check, is decided by `solve_qp2_exact` instead (exact for n = 2): so an
-    infeasible status is always certified, and a spurious one (ProxSuite flags some
-    feasible but narrow problems at its default eps_primal_inf) never latches the
-    shutdown.
+    ProxSuite acceptance (docs/SEED2.md §QP): a ProxSuite SOLVED result must also pass
+    a KKT check with ProxSuite's multipliers (stationarity, dual feasibility,
+    complementarity); ProxSuite is run with its duality-gap check on. A ProxSuite
+    INFEASIBLE / MAX_ITER report, or a failed KKT check, is decided by
+    `solve_qp2_exact` instead (exact for n = 2): so an infeasible status is always
+    certified, and a spurious one (ProxSuite flags some feasible but narrow problems
+    at its default eps_primal_inf) never latches the shutdown.
 
-    Initial guess: cold (NO_INITIAL_GUESS) by default. Measured with ProxSuite 0.8
-    (docs/SEED2.md): WARM_START_WITH_PREVIOUS_RESULT returns the previous, stale
-    solution after 0 iterations when only u changes between updates, and an explicit
-    WARM_START from the previous x, z saves no iterations on this 2-variable problem
-    while failing more often; `warm_start=True` selects the explicit WARM_START.
+    ProxSuite initial guess: cold (NO_INITIAL_GUESS) by default. Measured with
+    ProxSuite 0.8 (docs/SEED2.md): WARM_START_WITH_PREVIOUS_RESULT returns the previous,
+    stale solution after 0 iterations when only u changes between updates, and an
+    explicit WARM_START from the previous x, z saves no iterations on this 2-variable
+    problem while failing more often; `warm_start=True` selects the explicit WARM_START.
     """
 
     def __init__(self, n_in: int, beta: float, *, z_upper=None, eps_abs: float = 1e-9, max_iter: int = 100,
                  feas_margin: float = 1e-8, active_tol: float = 1e-6, zero_row_tol: float = 1e-9,
-                 kkt_tol: float = 1e-6, warm_start: bool = False, row_names: Sequence[str] | None = None) -> None:
+                 kkt_tol: float = 1e-6, warm_start: bool = False, row_names: Sequence[str] | None = None,
+                 solver: str = 'proxsuite') -> None:
         if n_in < 1:
             raise ValueError('SCBFQP needs at least one inequality row')
+        if solver not in QP_SOLVERS:
+            raise ValueError(f'SCBFQP solver must be one of {QP_SOLVERS}, got {solver!r}')
+        self.solver = solver
         self.n_in = int(n_in)
         self.row_names = tuple(row_names) if row_names is not None else tuple(f'row{i}' for i in range(n_in))
         if len(self.row_names) != self.n_in:
@@ -662,6 +691,20 @@ class SCBFQP:
         self.z_upper = np.full(2, np.inf) if z_upper is None else np.asarray(z_upper, dtype=np.float64).copy()
         if self.z_upper.shape != (2,) or np.any(np.isnan(self.z_upper)):
             raise ValueError(f'z_upper must be 2 numbers (inf = none), got {z_upper!r}')
+        self._H_diag = self.H.diagonal().copy()
+        self._z_up_tight = self.z_upper - self.feas_margin
+        self._ones = np.ones(self.n_in)
+        self._info = np.empty(2)
+        # The box as rows, for the checks and the exact solver.
+        self._box_C = np.eye(2)[np.isfinite(self.z_upper)]
+        self._box_u = self.z_upper[np.isfinite(self.z_upper)]
+        self._x_prev = np.zeros(2)
+        self._y_prev = np.zeros(self.n_in)
+        self._qp = None
+        if solver == 'proxsuite':
+            self._init_proxsuite(eps_abs, max_iter)
+
+    def _init_proxsuite(self, eps_abs: float, max_iter: int) -> None:
         self._qp = proxsuite.proxqp.dense.QP(2, 0, self.n_in, True)  # box constraints: z ≤ z_upper
         st = self._qp.settings
         st.eps_abs = float(eps_abs)
@@ -678,14 +721,7 @@ class SCBFQP:
         st.initial_guess = IG.WARM_START if self.warm_start else IG.NO_INITIAL_GUESS
         self._l = np.full(self.n_in, -np.inf)
         self._qp.init(H=self.H, g=np.zeros(2), A=None, b=None, C=np.zeros((self.n_in, 2)), l=self._l,
-                      u=np.ones(self.n_in), l_box=np.full(2, -np.inf), u_box=self.z_upper - feas_margin)
-        self._x_prev = np.zeros(2)
-        self._y_prev = np.zeros(self.n_in)
-        # The box as rows, for the checks and the exact solver.
-        self._box_C = np.eye(2)[np.isfinite(self.z_upper)]
-        self._box_u = self.z_upper[np.isfinite(self.z_upper)]
-        self._H_diag = self.H.diagonal().copy()
-        self._z_up_tight = self.z_upper - self.feas_margin
+                      u=np.ones(self.n_in), l_box=np.full(2, -np.inf), u_box=self.z_upper - self.feas_margin)
 
     def solve(self, C, u, *, row_scale=None) -> QPSolution:
         """Solve min ½ zᵀ H z s.t. C z ≤ u (and z ≤ z_upper) for C (n_in, 2), u (n_in,).
@@ -695,6 +731,44 @@ class SCBFQP:
         ‖A_BF,i‖ ‖B‖ for the barrier rows, so that round-off of a structurally zero
         product A_BF B is recognised as zero.
         """
+        if self._qp is not None:
+            return self._solve_proxsuite(C, u, row_scale)
+        t0 = time.perf_counter_ns()
+        C = np.asarray(C, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        m = self.n_in
+        if C.shape != (m, 2) or u.shape != (m,):
+            raise ValueError(f'C must be ({m}, 2) and u ({m},), got {C.shape}, {u.shape}')
+        scale = self._ones if row_scale is None else np.asarray(row_scale, dtype=np.float64)
+        if scale.shape != (m,):
+            raise ValueError(f'row_scale must be ({m},), got {scale.shape}')
+        z = np.empty(2)
+        active = np.empty(m + 2, dtype=bool)
+        info = self._info
+        t1 = time.perf_counter_ns()
+        code = _kq.qp2_solve(C, u, scale, self._H_diag, self.z_upper, self.feas_margin, self.zero_row_tol,
+                             self.active_tol, _EXACT_TOL, z, active, info)
+        st = (time.perf_counter_ns() - t1) / 1e3
+        out = self._out
+        if code == _kq.QP_SOLVED:
+            return out(t0, QPStatus.SOLVED, '', z=z, active=active, viol=float(info[0]), st=st, solver='exact')
+        if code == _kq.QP_INFEASIBLE:
+            return out(t0, QPStatus.INFEASIBLE, 'exact 2-D solve: infeasible', st=st, solver='exact')
+        if code == _kq.QP_ZERO_ROW_INFEASIBLE:
+            norms = np.sqrt(_rsum(C * C, 1))
+            bad = [self.row_names[i] for i in np.flatnonzero((norms <= self.zero_row_tol * scale) & (u < 0.0))]
+            return out(t0, QPStatus.INFEASIBLE, f'rows {bad} need u >= 0 but z has no influence on them (C_i = 0)',
+                       solver='exact')
+        if code == _kq.QP_NONFINITE:
+            bad = [self.row_names[i] for i in np.flatnonzero(~(np.isfinite(C).all(axis=1) & np.isfinite(u)))]
+            return out(t0, QPStatus.FAILED, f'non-finite constraint rows or scales: {bad}', solver='exact')
+        names = self.row_names + ('z0<=upper', 'z1<=upper')
+        viol = float(info[0])
+        return out(t0, QPStatus.FAILED, f'residual check: row {names[int(info[1])]} violated by {viol:.3e} '
+                   '(normalised)', viol=viol, st=st, solver='exact')
+
+    def _solve_proxsuite(self, C, u, row_scale) -> QPSolution:
+        """`solve` with ProxSuite (solver='proxsuite'), certified as the class says."""
         t0 = time.perf_counter_ns()
         C = np.asarray(C, dtype=np.float64)
         u = np.asarray(u, dtype=np.float64)
@@ -842,7 +916,7 @@ class SafetySupervisor:
     """Null-space compliance variation with SCBFs (seed 2, §IV), one `step` per tick.
 
     Each tick: barrier rows (34) for all capsules, tank row (42)-(43), positivity
-    rows (44), QP (45); the solution is accepted only if ProxSuite reports it solved,
+    rows (44), QP (45); the solution is accepted only if the QP reports it solved,
     it satisfies every original row, and the tank stays ≥ δ. The tank is then
     updated with the applied z.
 
@@ -892,11 +966,11 @@ class SafetySupervisor:
         self.params = params
         rows = tuple(f'bf:{c.link}' for c in self.capsules) + ('tank', 'k_n>=eps', 'd_n>=eps')
         self.qp = SCBFQP(len(rows), params.beta, z_upper=(params.k_max - params.k_n, params.d_max - params.d_n),
-                         eps_abs=params.qp_eps_abs, max_iter=params.qp_max_iter, row_names=rows)
+                         eps_abs=params.qp_eps_abs, max_iter=params.qp_max_iter, row_names=rows,
+                         solver=params.qp_solver)
         self.row_names = rows + ('k_n<=k_max', 'd_n<=d_max')
         self.tank = EnergyTank(params.tank)
         self._A_kd, self._b_kd = positivity_rows(params.k_n, params.d_n, params.eps_k, params.eps_d)
-        self._all_constrained = bool(self._constrained.all())
         self._buffers()
         self._shutdown = False
         self._reason = ''
@@ -914,7 +988,8 @@ class SafetySupervisor:
         k_total = old.k_n + self.tank.dk_prev
         rows = self.qp.row_names
         self.qp = SCBFQP(len(rows), params.beta, z_upper=(params.k_max - params.k_n, params.d_max - params.d_n),
-                         eps_abs=params.qp_eps_abs, max_iter=params.qp_max_iter, row_names=rows)
+                         eps_abs=params.qp_eps_abs, max_iter=params.qp_max_iter, row_names=rows,
+                         solver=params.qp_solver)
         self.tank.params = params.tank
         self.tank._dk_prev = k_total - params.k_n
         self._z_prev = np.array((k_total - params.k_n, old.d_n + float(self._z_prev[1]) - params.d_n))
@@ -932,6 +1007,9 @@ class SafetySupervisor:
         self._C_buf[L + 1:] = self._A_kd
         self._u_buf[L + 1:] = self._b_kd
         self._scale_buf = np.ones(L + 3)
+        self._norms = np.empty(3)
+        self._zeros_n = np.zeros(self.dyn.nq)
+        self._zeros3 = np.zeros(3)
 
     @property
     def shutdown(self) -> bool:
@@ -976,29 +1054,26 @@ class SafetySupervisor:
         nanres = dict(h=None, h_min=-math.inf, h_min_link=None, distance_min=math.nan)
         status, reason, sol = None, '', None
 
-        inputs_ok = dq_err.shape == (n,) and u_nominal.shape == (n,)
-        if inputs_ok and not math.isfinite(float(dq_err.sum()) + float(u_nominal.sum()) + float(ns.N.sum())
-                                           + float(ns.v_N.sum())):
-            # a non-finite sum: an entry is non-finite, or the sum merely overflowed
-            inputs_ok = bool(np.isfinite(dq_err).all() and np.isfinite(u_nominal).all() and np.isfinite(ns.N).all()
-                             and np.isfinite(ns.v_N).all())
+        # B = Nᵀ [Z Δq, -v_N] (eq. 25, nullspace_input_matrix), Z Δq, ‖Δq‖², ‖w‖² (tank,
+        # eqs. 39, 40) and ‖Z Δq‖² in one kernel, which also checks finiteness (overflow too).
+        Z = np.asarray(ns.Z, dtype=np.float64)
+        N = np.asarray(ns.N, dtype=np.float64)
+        v_N = np.asarray(ns.v_N, dtype=np.float64)
+        r = N.shape[0] if N.ndim == 2 else -1
+        inputs_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and N.shape == (r, n) and Z.shape == (r, n)
+                     and v_N.shape == (r,))
+        B = np.empty((n, 2))
+        zdq = np.empty(max(r, 0))
+        norms = self._norms
         if inputs_ok:
-            with np.errstate(all='ignore'):  # overflow is caught just below
-                # B = Nᵀ [Z Δq, -v_N] (nullspace_input_matrix), with Z Δq kept for the tank.
-                zdq = ns.Z @ dq_err
-                W = np.empty((zdq.shape[0], 2))
-                W[:, 0] = zdq
-                W[:, 1] = ns.v_N
-                W[:, 1] *= -1.0
-                B = ns.N.T @ W
-                w = ns.v_N - p.tank.alpha * zdq
-                w_sq, dq_sq = float(w @ w), float(dq_err @ dq_err)
-            inputs_ok = math.isfinite(w_sq + dq_sq + float(B.sum())) or bool(
-                math.isfinite(w_sq + dq_sq) and np.isfinite(B).all())
-        if not inputs_ok:
-            B = np.zeros((n, 2))
-            zdq = np.zeros(ns.Z.shape[0])
-            w_sq = dq_sq = 0.0  # shutdown z only lowers stiffness: the tank cannot lose energy
+            inputs_ok = _kq.input_terms(Z, N, v_N, dq_err, u_nominal, p.tank.alpha, B, zdq, norms)
+        if inputs_ok:
+            dq_sq, w_sq, zdq_sq = float(norms[0]), float(norms[1]), float(norms[2])
+            u_rows = u_nominal
+        else:
+            B[:] = 0.0
+            zdq_sq = dq_sq = w_sq = 0.0  # shutdown z only lowers stiffness: the tank cannot lose energy
+            u_rows = self._zeros_n
 
         head = None
         if head_pos is not None:
@@ -1011,12 +1086,25 @@ class SafetySupervisor:
             if hv.shape != (3,) or not np.isfinite(hv).all():
                 head = None  # a broken velocity makes the head estimate unusable
 
-        terms = None
         if head is not None:
-            terms = barrier(dyn.q, dyn.dq, dyn, self.capsules, head, p.barrier, head_vel=hv)
-            i = terms.i_min
-            nanres = dict(h=terms.h, h_min=float(terms.h[i]), h_min_link=terms.links[i],
-                          distance_min=float(np.min(terms.clearance)))
+            # Barrier h_i (31) and rows (32)-(34) of every capsule in one kernel
+            # (scbf.barrier, barrier_constraint and nullspace_barrier_rows, fused).
+            L = len(self.capsules)
+            fids, P, radius, links = _capsule_geometry(dyn, self.capsules)
+            Hf, J6, a6 = dyn.frames_kinematics(fids)
+            C = self._C_buf
+            u = self._u_buf
+            scale = self._scale_buf
+            h = np.empty(L)
+            dist = np.empty(L)
+            clearance = np.empty(L)
+            bp = p.barrier
+            _kq.barrier_rows(Hf, J6, a6, P, radius, dyn.dq, head, self._zeros3 if hv is None else hv, bp.a_br,
+                             bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
+                             dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u, scale, h, dist,
+                             clearance)
+            i = int(h.argmin())
+            nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=float(clearance.min()))
 
         if self._shutdown:
             status, reason = QPStatus.SHUTDOWN, self._reason
@@ -1025,24 +1113,9 @@ class SafetySupervisor:
         elif head is None:
             status, reason = QPStatus.HEAD_UNKNOWN, 'head position unknown: worst case (head anywhere) is infeasible'
         else:
-            A_BF, b_BF = barrier_constraint(terms, dyn.mass_inverse(), dyn.coriolis(), p.barrier)
-            A1, b1 = nullspace_barrier_rows(A_BF, b_BF, B, u_nominal)
-            L = A1.shape[0]
-            A_T, b_T = self.tank.row(dq_sq, w_sq, p.d_n, p.dt)
-            C = self._C_buf
-            u = self._u_buf
-            C[:L] = A1
-            u[:L] = b1
-            if not self._all_constrained:
-                C[:L][~self._constrained] = 0.0
-                u[:L][~self._constrained] = 1.0
+            A_T, b_T = self.tank.row(dq_sq, w_sq, p.d_n, p.dt)  # (42), (43)
             C[L] = A_T
             u[L] = b_T
-            # ‖A_BF,i B‖ ≤ ‖A_BF,i‖ ‖B‖: relative test for rows z cannot influence.
-            norm_B = math.sqrt(float((B * B).sum()))
-            scale = self._scale_buf
-            scale[:L] = np.sqrt(_rsum(A_BF * A_BF, 1))
-            scale[:L] *= norm_B
             sol = self.qp.solve(C, u, row_scale=scale)
             status, reason = sol.status, sol.reason
             if status is QPStatus.SOLVED and self.tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < p.tank.delta:
@@ -1059,7 +1132,7 @@ class SafetySupervisor:
         self._z_prev = np.array(z, dtype=np.float64)
         k_tot, d_tot = p.k_n + float(z[0]), p.d_n + float(z[1])
         try:
-            a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, math.sqrt(float(zdq @ zdq)))
+            a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, math.sqrt(zdq_sq))
         except ValueError:
             a_b = math.nan
         delta_tau = B @ z

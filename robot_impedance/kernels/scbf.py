@@ -1,0 +1,356 @@
+"""Kernels of the SCBF supervisor (seed 2): capsule distances and barrier rows
+(eqs. 31-34), the null-space input matrix and tank norms (eqs. 25, 39-43), and the
+exact 2-D solve of the QP (45).
+
+Each kernel is the compiled form of the numpy code it replaced in robot_impedance.scbf
+(that code stays, as the reference, in test/test_kernels_scbf.py); same formulas, same
+order of the floating-point operations where it matters (sums of 2 or 3 terms), so the
+results agree to round-off (~1e-15 relative). Conventions as in robot_impedance.scbf:
+world frame = robot base, [m, s, rad, Nm].
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import types as nt
+
+from . import kernel
+
+# Input arrays are typed read-only (so that Dynamics' and NullSpaceTerms' frozen arrays
+# are accepted without a copy; writable arrays convert to them), outputs writable;
+# layout 'A' throughout (see robot_impedance.kernels).
+R1, R2, R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2, 3))
+B1 = nt.Array(nt.boolean, 1, 'A', readonly=True)
+W1, W2 = nt.float64[:], nt.float64[:, :]
+WB1 = nt.boolean[:]
+I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
+f8, b1 = nt.float64, nt.boolean
+
+__all__ = ['input_terms', 'barrier_rows', 'qp2_solve', 'QP_SOLVED', 'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE',
+           'QP_NONFINITE', 'QP_RESIDUAL']
+
+_TINY_DIST = 1e-9  # [m] as scbf._TINY_DIST: below it the head centre is on the segment
+
+# Return codes of qp2_solve.
+QP_SOLVED = 0
+QP_INFEASIBLE = 1            # no candidate satisfies every row: infeasible (exact certificate)
+QP_ZERO_ROW_INFEASIBLE = 2   # a row z cannot influence (C_i = 0) has u_i < 0
+QP_NONFINITE = 3             # a non-finite entry in C, u or the row scales (or their sum overflows)
+QP_RESIDUAL = 4              # the solution violates an original row (cannot happen barring round-off)
+
+
+@kernel(b1(R2, R2, R1, R1, R1, f8, W2, W1, W1))
+def input_terms(Z, N, v_N, dq_err, u_nom, alpha, B, zdq, norms):
+    """B = Nᵀ [Z Δq, -v_N] (n, 2) (eqs. 25, 34) and the tank's norms (eqs. 39, 40).
+
+    Writes B, zdq = Z Δq (r,) and norms = (‖Δq‖², ‖w‖², ‖Z Δq‖²), w = v_N - α Z Δq.
+    Returns False (outputs then meaningless) when dq_err, u_nom, N or v_N has a
+    non-finite entry, or B, ‖w‖² + ‖Δq‖² is not finite (overflow): the supervisor's
+    "non-finite or mis-shaped inputs" case.
+    """
+    r, n = N.shape
+    for j in range(n):
+        if not (math.isfinite(dq_err[j]) and math.isfinite(u_nom[j])):
+            return False
+    for i in range(r):
+        if not math.isfinite(v_N[i]):
+            return False
+        for j in range(n):
+            if not math.isfinite(N[i, j]):
+                return False
+    zsq = 0.0
+    w_sq = 0.0
+    for i in range(r):
+        acc = 0.0
+        for j in range(n):
+            acc += Z[i, j] * dq_err[j]
+        zdq[i] = acc
+        zsq += acc * acc
+        w = v_N[i] - alpha * acc
+        w_sq += w * w
+    dq_sq = 0.0
+    for j in range(n):
+        dq_sq += dq_err[j] * dq_err[j]
+    ok = math.isfinite(w_sq + dq_sq)
+    for j in range(n):
+        b0 = 0.0
+        b1 = 0.0
+        for i in range(r):
+            b0 += N[i, j] * zdq[i]
+            b1 += N[i, j] * (-v_N[i])
+        B[j, 0] = b0
+        B[j, 1] = b1
+        ok = ok and math.isfinite(b0) and math.isfinite(b1)
+    norms[0] = dq_sq
+    norms[1] = w_sq
+    norms[2] = zsq
+    return ok
+
+
+@kernel(nt.void(R3, R3, R2, R3, R1, R1, R1, R1, f8, f8, f8, f8, f8, b1, R2, R1, R2, R1, B1,
+                W2, W1, W1, W1, W1, W1))
+def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, omega, sliding,
+                 Minv, cor, B, u_nom, constrained, C, u, scale, h, dist, clearance):
+    """Barrier rows in z of every capsule (seed 2, eqs. 31-34), one pass per link.
+
+    Inputs per link l (L links, n joints): the link frame's pose Hf[l] (4, 4), pose
+    Jacobian J6[l] (6, n) and acceleration a6[l] (6,) [linear; angular]
+    (`Dynamics.frames_kinematics`), the segment end points as homogeneous columns
+    P[l] (4, 2) and radius[l]; the joint velocity dq, head position p_o and velocity
+    v_o (zeros for a static head); BarrierParams a_br, d_extra = link_margin + r_o,
+    h_eps, gamma, omega, sliding; M⁻¹, C q̇ (n,), B = Nᵀ [Z Δq, -v_N] (n, 2), the
+    nominal input k^d (n,), and which links are constrained.
+
+    Writes, for l < L: C[l] = A'_BF,l = A_BF,l B and u[l] = b'_BF,l = b_BF,l - A_BF,l k^d
+    (eq. 34; 0 ≤ 1 for a monitored-only link), scale[l] = ‖A_BF,l‖ ‖B‖ (the QP's
+    zero-row test), h[l] (eq. 31), dist[l] = ‖Δρ_l‖ and clearance[l] = ‖Δρ_l‖ - radius_l.
+
+    Per link, exactly as scbf.barrier / barrier_lie_derivatives / barrier_constraint /
+    nullspace_barrier_rows (see their docstrings for the derivation):
+        ρ = A + s U (closest segment point), Δρ = ρ - ρ_o, d = max(‖Δρ‖, 1e-9), n̂ = Δρ/d
+        J = J_v - [r]x J_ω (Jacobian of the material point at ρ), r = ρ - o
+        v = J q̇ - v_o, J̇ q̇ = a_o + α × r + ω × (ω × r), U̇ = ω × U
+        h = φ(‖Δρ‖ - D_s) + n̂ᵀ v                                              (31)
+        Lg = n̂ᵀ J M⁻¹, Lf = φ' n̂ᵀv + (‖v‖² - (n̂ᵀv)² - S)/d + n̂ᵀ J̇ q̇ - Lg C q̇    (32, 33)
+        A_BF = -d Lg, b_BF = d (Lf + κ(h))                                      (32, 33)
+    """
+    L = Hf.shape[0]
+    n = dq.shape[0]
+    nB = 0.0
+    for j in range(n):
+        nB += B[j, 0] * B[j, 0] + B[j, 1] * B[j, 1]
+    norm_B = math.sqrt(nB)
+    Jp = np.empty((3, n))
+    nJ = np.empty(n)
+    for l in range(L):
+        H = Hf[l]
+        # World end points A, B of the segment (H @ P) and the frame origin O.
+        A0 = H[0, 0] * P[l, 0, 0] + H[0, 1] * P[l, 1, 0] + H[0, 2] * P[l, 2, 0] + H[0, 3] * P[l, 3, 0]
+        A1 = H[1, 0] * P[l, 0, 0] + H[1, 1] * P[l, 1, 0] + H[1, 2] * P[l, 2, 0] + H[1, 3] * P[l, 3, 0]
+        A2 = H[2, 0] * P[l, 0, 0] + H[2, 1] * P[l, 1, 0] + H[2, 2] * P[l, 2, 0] + H[2, 3] * P[l, 3, 0]
+        B0 = H[0, 0] * P[l, 0, 1] + H[0, 1] * P[l, 1, 1] + H[0, 2] * P[l, 2, 1] + H[0, 3] * P[l, 3, 1]
+        B1 = H[1, 0] * P[l, 0, 1] + H[1, 1] * P[l, 1, 1] + H[1, 2] * P[l, 2, 1] + H[1, 3] * P[l, 3, 1]
+        B2 = H[2, 0] * P[l, 0, 1] + H[2, 1] * P[l, 1, 1] + H[2, 2] * P[l, 2, 1] + H[2, 3] * P[l, 3, 1]
+        # Closest segment point (capsules.closest_points): s = clip((p_o - A)·U / U·U, 0, 1).
+        U0, U1, U2 = B0 - A0, B1 - A1, B2 - A2
+        uu = U0 * U0 + U1 * U1 + U2 * U2
+        num = (p_o[0] - A0) * U0 + (p_o[1] - A1) * U1 + (p_o[2] - A2) * U2
+        s = min(max(num, 0.0) / max(uu, 1e-300), 1.0)
+        r0, r1, r2 = A0 + s * U0, A1 + s * U1, A2 + s * U2  # ρ
+        e0, e1, e2 = r0 - p_o[0], r1 - p_o[1], r2 - p_o[2]  # Δρ
+        dst = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        interior = s > 0.0 and s < 1.0 and uu > 0.0
+        d = max(dst, _TINY_DIST)
+        n0, n1, n2 = e0 / d, e1 / d, e2 / d  # n̂
+        r0, r1, r2 = r0 - H[0, 3], r1 - H[1, 3], r2 - H[2, 3]  # r = ρ - o
+        # J = J_v - r × J_ω (column-wise) and V6 = J6 q̇ = [v_o; ω].
+        vo0 = vo1 = vo2 = w0 = w1 = w2 = 0.0
+        for j in range(n):
+            ja0, ja1, ja2 = J6[l, 3, j], J6[l, 4, j], J6[l, 5, j]
+            Jp[0, j] = J6[l, 0, j] - (r1 * ja2 - r2 * ja1)
+            Jp[1, j] = J6[l, 1, j] - (r2 * ja0 - r0 * ja2)
+            Jp[2, j] = J6[l, 2, j] - (r0 * ja1 - r1 * ja0)
+            vo0 += J6[l, 0, j] * dq[j]
+            vo1 += J6[l, 1, j] * dq[j]
+            vo2 += J6[l, 2, j] * dq[j]
+            w0 += ja0 * dq[j]
+            w1 += ja1 * dq[j]
+            w2 += ja2 * dq[j]
+        # ω × r, α × r, ω × U.
+        wr0, wr1, wr2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0
+        al0, al1, al2 = a6[l, 3], a6[l, 4], a6[l, 5]
+        ar0, ar1, ar2 = al1 * r2 - al2 * r1, al2 * r0 - al0 * r2, al0 * r1 - al1 * r0
+        ud0, ud1, ud2 = w1 * U2 - w2 * U1, w2 * U0 - w0 * U2, w0 * U1 - w1 * U0
+        v0, v1, v2 = vo0 + wr0 - v_o[0], vo1 + wr1 - v_o[1], vo2 + wr2 - v_o[2]  # v_rel
+        # J̇ q̇ = a_o + α × r + ω × (ω × r)
+        jd0 = a6[l, 0] + ar0 + (w1 * wr2 - w2 * wr1)
+        jd1 = a6[l, 1] + ar1 + (w2 * wr0 - w0 * wr2)
+        jd2 = a6[l, 2] + ar2 + (w0 * wr1 - w1 * wr0)
+        # h (eq. 31) with the regularised φ (docs/SEED2.md §h).
+        D_s = radius[l] + d_extra
+        x = dst - D_s
+        root = math.sqrt(max(2.0 * a_br * abs(x) + h_eps * h_eps, 1e-24))
+        sg = 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+        phi = sg * (root - h_eps)
+        dphi = a_br / root
+        ddot = n0 * v0 + n1 * v1 + n2 * v2
+        hl = phi + ddot
+        h[l] = hl
+        dist[l] = dst
+        clearance[l] = dst - radius[l]
+        # Lie derivatives (eqs. 32, 33): Lg = (n̂ᵀ J) M⁻¹, Lf.
+        for j in range(n):
+            nJ[j] = n0 * Jp[0, j] + n1 * Jp[1, j] + n2 * Jp[2, j]
+        curv = (v0 * v0 + v1 * v1 + v2 * v2) - ddot * ddot
+        if sliding:
+            t = (U0 * v0 + U1 * v1 + U2 * v2) + d * (n0 * ud0 + n1 * ud1 + n2 * ud2)
+            S = t * t / (uu if uu > 0.0 else 1.0) if interior else 0.0
+            curv = curv - S
+        Lgc = 0.0
+        if omega == 1.0:
+            kap = gamma * hl
+        else:
+            sh = 1.0 if hl > 0.0 else (-1.0 if hl < 0.0 else (hl if hl != hl else 0.0))
+            kap = gamma * sh * abs(hl) ** omega
+        # A_BF = -d Lg; rows in z: A_BF B, b_BF - A_BF k^d; ‖A_BF‖.
+        c0 = 0.0
+        c1 = 0.0
+        ak = 0.0
+        aa = 0.0
+        for k in range(n):
+            lg = 0.0
+            for j in range(n):
+                lg += nJ[j] * Minv[j, k]
+            Lgc += lg * cor[k]
+            a = -d * lg
+            c0 += a * B[k, 0]
+            c1 += a * B[k, 1]
+            ak += a * u_nom[k]
+            aa += a * a
+        Lf = dphi * ddot + curv / d + (n0 * jd0 + n1 * jd1 + n2 * jd2) - Lgc
+        b = d * (Lf + kap)
+        scale[l] = math.sqrt(aa) * norm_B
+        if constrained[l]:
+            C[l, 0] = c0
+            C[l, 1] = c1
+            u[l] = b - ak
+        else:
+            C[l, 0] = 0.0
+            C[l, 1] = 0.0
+            u[l] = 1.0
+
+
+@kernel(b1(R2, R1, I1, nt.int64, f8, f8, f8))
+def _feasible(Cn, ut, idx, k, x0, x1, tol):
+    """Every used row idx[:k] of Cn x ≤ ut holds within tol · (1 + |ut_i| + ‖x‖∞)."""
+    zmag = max(abs(x0), abs(x1))
+    for t in range(k):
+        i = idx[t]
+        if Cn[i, 0] * x0 + Cn[i, 1] * x1 > ut[i] + tol * (1.0 + abs(ut[i]) + zmag):
+            return False
+    return True
+
+
+@kernel(nt.int64(R2, R1, R1, R1, R1, f8, f8, f8, f8, W1, WB1, W1))
+def qp2_solve(C, u, row_scale, Hd, z_upper, feas_margin, zero_row_tol, active_tol, tol, z, active, info):
+    """The QP (45), min ½ zᵀ H z s.t. C z ≤ u, z ≤ z_upper, z ∈ R², solved exactly.
+
+    H = diag(Hd) > 0 (Hd = (1, β²), eq. 28), C (m, 2), u (m,); z_upper entries may be
+    inf (no bound). Same preparation and acceptance as SCBFQP (robot_impedance.scbf):
+      * a non-finite entry of C, u or row_scale (or an overflowing sum): QP_NONFINITE;
+      * a row with ‖C_i‖ ≤ zero_row_tol · row_scale_i cannot be influenced by z: it is
+        dropped if u_i ≥ 0, else QP_ZERO_ROW_INFEASIBLE (info[1] = its index);
+      * every other row is divided by its norm and tightened by feas_margin, as are
+        the finite upper bounds (z_j ≤ z_upper_j - feas_margin).
+    Exact solve (as scbf.solve_qp2_exact): the optimum of a strictly convex QP in R² is
+    the minimiser of the objective on the affine set of at most two linearly
+    independent active rows, so it is one of: z = 0, the H-projection of 0 on one
+    row's line (z = H⁻¹ c u / cᵀ H⁻¹ c), or the intersection of two non-parallel lines
+    (Cramer, |det| > 1e-12 for unit rows). Candidates in that order, rows in order,
+    pairs (i < k) in row-major order; the feasible candidate (`_feasible`: the
+    tolerance covers the candidate's own round-off) of least objective wins, the first
+    on ties. None feasible: QP_INFEASIBLE, an exact certificate (up to tol).
+    Then the residual check against the ORIGINAL normalised rows and bounds (max
+    violation > 0: QP_RESIDUAL, info[1] = the row, m + j for bound j) and the active
+    set (slack ≤ active_tol + feas_margin) in `active` (m + 2,).
+
+    Writes z (2,) (valid for QP_SOLVED), active, info = (max violation, row index).
+    """
+    m = C.shape[0]
+    info[0] = math.nan
+    info[1] = -1.0
+    total = 0.0
+    for i in range(m):
+        c0, c1, ui, si = C[i, 0], C[i, 1], u[i], row_scale[i]
+        if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(ui) and math.isfinite(si)):
+            return QP_NONFINITE
+        total += c0 + c1 + ui + si
+    if not math.isfinite(total):
+        return QP_NONFINITE
+    # Normalised rows Cn z ≤ un (dropped zero rows: 0 ≤ 1), then the finite bounds.
+    mb = m + 2
+    Cn = np.zeros((mb, 2))
+    un = np.ones(mb)
+    idx = np.empty(mb, dtype=np.int64)  # the rows in use
+    k = 0
+    for i in range(m):
+        nrm = math.sqrt(C[i, 0] * C[i, 0] + C[i, 1] * C[i, 1])
+        if nrm <= zero_row_tol * row_scale[i]:
+            if u[i] < 0.0:
+                info[1] = i
+                return QP_ZERO_ROW_INFEASIBLE
+            continue
+        Cn[i, 0] = C[i, 0] / nrm
+        Cn[i, 1] = C[i, 1] / nrm
+        un[i] = u[i] / nrm
+        idx[k] = i
+        k += 1
+    for j in range(2):
+        if math.isfinite(z_upper[j]):
+            Cn[m + j, j] = 1.0
+            un[m + j] = z_upper[j]
+            idx[k] = m + j
+            k += 1
+        else:
+            un[m + j] = z_upper[j]  # +inf: never active
+    ut = un - feas_margin  # the tightened rows the solve works on
+    h0, h1 = Hd[0], Hd[1]
+    hi0, hi1 = 1.0 / h0, 1.0 / h1
+    # z = 0 first: it is the optimum whenever feasible (f = 0).
+    if _feasible(Cn, ut, idx, k, 0.0, 0.0, tol):
+        best_f, b0, b1, found = 0.0, 0.0, 0.0, True
+    else:
+        best_f, b0, b1, found = math.inf, 0.0, 0.0, False
+    # Projections of 0 on each row's line.
+    for t in range(k):
+        i = idx[t]
+        a0, a1 = Cn[i, 0], Cn[i, 1]
+        den = a0 * a0 * hi0 + a1 * a1 * hi1
+        if not den > 1e-300:
+            continue
+        f = ut[i] / den
+        x0, x1 = a0 * hi0 * f, a1 * hi1 * f
+        fx = 0.5 * (x0 * x0 * h0 + x1 * x1 * h1)
+        if fx < best_f and _feasible(Cn, ut, idx, k, x0, x1, tol):
+            best_f, b0, b1, found = fx, x0, x1, True
+    # Intersections of two non-parallel lines.
+    for t in range(k):
+        i = idx[t]
+        a0, a1 = Cn[i, 0], Cn[i, 1]
+        for t2 in range(t + 1, k):
+            i2 = idx[t2]
+            q0, q1 = Cn[i2, 0], Cn[i2, 1]
+            det = a0 * q1 - a1 * q0
+            if not abs(det) > 1e-12:
+                continue
+            x0 = (ut[i] * q1 - ut[i2] * a1) / det
+            x1 = (a0 * ut[i2] - q0 * ut[i]) / det
+            fx = 0.5 * (x0 * x0 * h0 + x1 * x1 * h1)
+            if fx < best_f and _feasible(Cn, ut, idx, k, x0, x1, tol):
+                best_f, b0, b1, found = fx, x0, x1, True
+    if not found:
+        return QP_INFEASIBLE
+    z[0] = b0
+    z[1] = b1
+    # Residual check on the original (normalised, untightened) rows and bounds; the
+    # active set.
+    viol = -math.inf
+    arg = 0
+    for i in range(m):
+        sl = un[i] - (Cn[i, 0] * b0 + Cn[i, 1] * b1)
+        if -sl > viol:
+            viol = -sl
+            arg = i
+        active[i] = sl <= active_tol + feas_margin
+    for j in range(2):
+        sl = z_upper[j] - z[j]
+        if -sl > viol:
+            viol = -sl
+            arg = m + j
+        active[m + j] = sl <= active_tol + feas_margin
+    info[0] = viol
+    info[1] = arg
+    if viol > 0.0:
+        return QP_RESIDUAL
+    return QP_SOLVED
