@@ -35,7 +35,8 @@ from .admittance import Admittance
 from .dynamics import Dynamics, inv3
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
-from .nullspace import NullBasisTracker, _log3, _projector_terms, nullspace_torque, pose_error, solve_qD
+from .nullspace import (NullBasisTracker, _log3, _projector_terms, cartesian_compliance_tick, nullspace_torque,
+                        pose_error, solve_qD)
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
@@ -403,40 +404,58 @@ class CartesianNullspaceCompliance:
     def nominal(self, x: LawInput):
         """(τ without the null-space delta, NullSpaceTerms, Δq): what the supervisor
         needs (its k^d is τ − g)."""
+        return self._tick(x, None)
+
+    def _tick(self, x: LawInput, delta):
+        """(τ, NullSpaceTerms, Δq) of this tick, τ including Nᵀ(Δk_n Z Δq − Δd_n v_N) for
+        delta = (Δk_n, Δd_n) (eq. 25), none for delta None.
+
+        F = K Δξ + D (ξ̇_D − ξ̇), K = diag(K_t I, K_r I), D = diag(D_t I, D_r I), and with
+        ``decouple``: seed 2 §II-B, decoupled task and null-space dynamics need a
+        compensation of the Coriolis/centrifugal cross terms. τ_c = Jᵀ Λ (J M⁻¹ C q̇ − J̇ q̇)
+        makes the task closed loop exactly Λ ξ̈ = K Δξ + D (ξ̇_D − ξ̇) + (external), free of
+        the null-space velocity; the virtual inertia stays the robot's own Λ (no inertia
+        shaping). Jᵀ F and τ_c share one product with Jᵀ. Z from this tick's J
+        (null_basis), N, v_N of Park's decomposition (eqs. 5, 6, W = M).
+        r = 1 (a 7-joint arm, 6-D pose task): one kernel
+        (nullspace.cartesian_compliance_tick); otherwise the numpy form below.
+        """
         dyn = self.dyn
         if self.q_D_waypoints is None:
             self._prepare(x.q)
         p_D, R_D, v_D, w_D = self.traj.sample(x.t)
         J = dyn.frame_jacobian(self.frame, 'pose')
+        k_n = 0.0 if self.variant == 'none' else self.k_n
+        q = np.asarray(x.q, dtype=float)
+        dq = np.asarray(x.dq, dtype=float)
+        if J.shape[1] - J.shape[0] == 1:
+            jdq = dyn.frame_jdot_qdot(self.frame, 'pose') if self.decouple else None
+            tau, e, self.terms, dq_err = cartesian_compliance_tick(
+                dyn, J, jdq, dyn.frame_pose(self.frame), (p_D, R_D, v_D, w_D), q, dq, self.q_D(x.t), self._K6,
+                self._D6, self.decouple, k_n, self.d_n, delta)
+            self.task_error = e
+            return tau, self.terms, dq_err
         e = pose_error(dyn, self.frame, (p_D, R_D), 'pose')
-        # F = K Δξ + D (ξ̇_D − ξ̇), K = diag(K_t I, K_r I), D = diag(D_t I, D_r I).
-        F = self._K6 * e + self._D6 * (np.concatenate((v_D, w_D)) - J @ x.dq)
+        F = self._K6 * e + self._D6 * (np.concatenate((v_D, w_D)) - J @ dq)
         if self.decouple:
-            # Seed 2 §II-B: decoupled task and null-space dynamics need a compensation
-            # of the Coriolis/centrifugal cross terms. τ_c = Jᵀ Λ (J M⁻¹ C q̇ − J̇ q̇) makes
-            # the task closed loop exactly Λ ξ̈ = K Δξ + D (ξ̇_D − ξ̇) + (external), free of
-            # the null-space velocity; the virtual inertia stays the robot's own Λ (no
-            # inertia shaping). Jᵀ F and τ_c share one product with Jᵀ.
             JMinv = J @ dyn.mass_inverse()
             Lam = np.linalg.inv(JMinv @ J.T)
             F += Lam @ (JMinv @ dyn.coriolis() - dyn.frame_jdot_qdot(self.frame, 'pose'))
         tau = J.T @ F
         tau += dyn.gravity()
         self.task_error = e
-        # Z from this tick's J by construction: the projector terms without re-checking it
-        # (null_projector_terms' checks are for callers passing their own Z).
-        self.terms = _projector_terms(dyn.mass(), self.tracker.update(J), np.asarray(x.dq, dtype=float))
-        dq_err = self.q_D(x.t) - x.q
-        k_n = 0.0 if self.variant == 'none' else self.k_n
+        self.terms = _projector_terms(dyn.mass(), self.tracker.update(J), dq)
+        dq_err = self.q_D(x.t) - q
         tau += nullspace_torque(self.terms, dq_err, k_n, self.d_n)
+        if delta is not None:
+            tau += nullspace_torque(self.terms, dq_err, delta[0], delta[1])   # eq. (25)
         return tau, self.terms, dq_err
 
     def compute(self, x: LawInput) -> np.ndarray:
-        tau, terms, dq_err = self.nominal(x)
         if self.variant == 'scbf' and x.nullspace_delta is not None:
-            dk, dd = x.nullspace_delta
-            tau += nullspace_torque(terms, dq_err, dk, dd)   # eq. (25): Δτ_ns = Nᵀ(Δk_n Z Δq − Δd_n v_N)
-        return tau
+            # eq. (25): + Δτ_ns = Nᵀ(Δk_n Z Δq − Δd_n v_N)
+            return self._tick(x, x.nullspace_delta)[0]
+        return self._tick(x, None)[0]
 
 
 LAWS = {

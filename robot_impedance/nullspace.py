@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import Dynamics
+from .kernels import nullspace as _kn
 
 __all__ = [
     'SingularJacobianError',
@@ -43,6 +44,7 @@ __all__ = [
     'NullSpaceTerms',
     'null_projector_terms',
     'nullspace_torque',
+    'cartesian_compliance_tick',
     'nullspace_input_matrix',
     'alpha_bound',
     'nullspace_coriolis',
@@ -300,6 +302,64 @@ def _projector_terms(M: np.ndarray, Z: np.ndarray, dq: np.ndarray) -> NullSpaceT
     return NullSpaceTerms(Z=_ro(Z.copy()), N=_ro(N), v_N=_ro(v_N), M_N=_ro(M_N), lambda_max=lam)
 
 
+_ZEROS_NN = np.zeros((1, 1))
+_ZEROS_N = np.zeros(1)
+
+
+def _terms_r1(Z: np.ndarray, N: np.ndarray, m_n: float, v: float) -> NullSpaceTerms:
+    """NullSpaceTerms (read-only arrays) of the r = 1 kernels' outputs."""
+    return NullSpaceTerms(Z=_ro(Z), N=_ro(N), v_N=_ro(np.array((v,))), M_N=_ro(np.array(((m_n,),))), lambda_max=m_n)
+
+
+def _check_r1(J: np.ndarray, zn: float, fro2: float, cond_tol: float) -> None:
+    """null_basis' checks for r = 1 from the kernel's ‖z‖ and ‖J‖_F² (ValueError for a
+    non-finite J, SingularJacobianError for a (near-)singular one)."""
+    if not math.isfinite(fro2) and not np.all(np.isfinite(J)):
+        raise ValueError('J must be finite')
+    # ‖z‖ = Π σ_i, so σ_min/σ_max ≥ ‖z‖ / ‖J‖_F^m: only near a singularity is the
+    # (costlier) exact SVD check needed.
+    fro = math.sqrt(fro2)
+    if not (fro > 0.0 and zn >= cond_tol * fro ** J.shape[0]):
+        _check_rank(J, cond_tol)
+
+
+def cartesian_compliance_tick(dyn: Dynamics, J, jdq, pose, ref, q, dq, q_D, K6, D6, decouple: bool, k_n: float,
+                              d_n: float, delta=None, *, cond_tol: float = COND_TOL):
+    """The torque of seed 2's Cartesian impedance with null-space compliance (laws.
+    CartesianNullspaceCompliance, eqs. 14, 8, 15, 25) for r = 1, in one kernel call:
+
+        τ = Jᵀ (K e + D (ξ̇_D − J q̇) [+ Λ (J M⁻¹ C q̇ − J̇ q̇)]) + g + Nᵀ (k_n Z Δq − d_n v_N)
+            [+ Nᵀ (Δk_n Z Δq − Δd_n v_N)]
+
+    Args: dyn updated at (q, dq); J its 6 × n pose Jacobian of the tool (m = n − 1),
+    jdq its J̇ q̇ (6,) (read only with decouple); pose = (p, R) of the tool, ref = (p_D, R_D, v_D, ω_D); q_D (n,); K6, D6 the
+    diagonals of K, D; decouple: the bracketed Coriolis compensation; delta = (Δk_n,
+    Δd_n) or None. Returns (τ (n,), e = [p_D − p; log(R_D Rᵀ)] (6,), NullSpaceTerms,
+    Δq = q_D − q). Z is null_basis(J) (same checks: ValueError for a non-finite J,
+    SingularJacobianError near a singularity), the terms those of null_projector_terms.
+    """
+    n = J.shape[1]
+    p, R = pose
+    p_D, R_D, v_D, w_D = ref
+    if decouple:
+        Minv, cor = dyn.mass_inverse(), dyn.coriolis()
+    else:  # not read by the kernel
+        Minv, cor, jdq = _ZEROS_NN, _ZEROS_N, _ZEROS_N
+    dk, dd = (0.0, 0.0) if delta is None else (float(delta[0]), float(delta[1]))
+    tau = np.empty(n)
+    e = np.empty(6)
+    Z = np.empty((1, n))
+    N = np.empty((1, n))
+    dq_err = np.empty(n)
+    zn, fro2, m_n, v, ok = _kn.cartesian_tick(J, Minv, cor, jdq, dyn.mass(), dyn.gravity(), p, R, p_D, R_D, v_D,
+                                              w_D, dq, q, q_D, K6, D6, decouple, k_n, d_n, dk, dd, tau, e, Z, N,
+                                              dq_err)
+    if not ok:
+        raise np.linalg.LinAlgError('Singular matrix')  # J M⁻¹ Jᵀ exactly singular, as np.linalg.inv
+    _check_r1(J, zn, fro2, cond_tol)
+    return tau, e, _terms_r1(Z, N, m_n, v), dq_err
+
+
 def nullspace_torque(terms: NullSpaceTerms, dq_err, k_n: float, d_n: float) -> np.ndarray:
     """τ_ns = Nᵀ (k_n Z Δq - d_n v_N) [Nm], (n,) (seed 2, eq. 15).
 
@@ -329,8 +389,10 @@ def alpha_bound(k_n: float, d_n: float, lambda_max: float, k_C: float, zdq_norm:
     with the largest λ over the workspace, the smallest stiffness and damping the QP
     may command (k_n + Δk_n ≥ ε_k, ...) and ‖Z Δq‖ ≤ ‖q_upper - q_lower‖.
     """
-    vals = (k_n, d_n, lambda_max, k_C, zdq_norm)
-    if not all(math.isfinite(v) for v in vals) or k_n <= 0 or d_n <= 0 or lambda_max <= 0 or k_C < 0 or zdq_norm < 0:
+    isf = math.isfinite
+    if not (isf(k_n) and isf(d_n) and isf(lambda_max) and isf(k_C) and isf(zdq_norm)) or k_n <= 0 or d_n <= 0 \
+            or lambda_max <= 0 or k_C < 0 or zdq_norm < 0:
+        vals = (k_n, d_n, lambda_max, k_C, zdq_norm)
         raise ValueError(f'alpha_bound needs k_n, d_n, lambda_max > 0 and k_C, |Z dq| >= 0, got {vals}')
     return min(math.sqrt(k_n / lambda_max), 2.0 * k_n / d_n, d_n / (2.0 * (lambda_max + k_C * zdq_norm)))
 

@@ -289,6 +289,21 @@ def _cross_cols(r: np.ndarray, Ja: np.ndarray) -> np.ndarray:
             - r.take(_ROT2, axis=1)[:, :, None] * Ja.take(_ROT1, axis=1))
 
 
+def _finite3(v: np.ndarray) -> bool:
+    """All 3 entries of v finite (np.isfinite(v).all() costs ~4 µs here)."""
+    x, y, z = v.tolist()
+    return math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+
+
+def _frozen_new(cls, values: dict):
+    """An instance of the frozen dataclass `cls` with its fields set from `values` (every
+    field), without the generated __init__'s one object.__setattr__ per field (~0.3 µs
+    each, 19 fields for SupervisorResult): the same object, still frozen."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj
+
+
 # Per capsule set (the supervisor passes the same tuple every tick): frame ids, the
 # segment end points as homogeneous columns (L, 4, 2), radii, link names.
 _GEOMETRY: dict[tuple[int, int], tuple] = {}
@@ -846,7 +861,9 @@ class SCBFQP:
         if z is not None:
             z.setflags(write=False)
             active.setflags(write=False)
-        return QPSolution(z, status, reason, active, viol, it, st, (time.perf_counter_ns() - t0) / 1e3, solver)
+        return _frozen_new(QPSolution, dict(z=z, status=status, reason=reason, active=active, max_violation=viol,
+                                            iterations=it, solve_time_us=st,
+                                            wall_time_us=(time.perf_counter_ns() - t0) / 1e3, solver=solver))
 
     def _kkt_ok(self, Cn, ut, z, y, Cz=None) -> bool:
         """KKT of ½zᵀHz s.t. Cn z ≤ ut, z ≤ z_upper with ProxSuite's multipliers y (m + 2):
@@ -1078,12 +1095,12 @@ class SafetySupervisor:
         head = None
         if head_pos is not None:
             hp = np.asarray(head_pos, dtype=np.float64)
-            if hp.shape == (3,) and np.isfinite(hp).all():
+            if hp.shape == (3,) and _finite3(hp):
                 head = hp
         hv = head_vel
         if hv is not None:
             hv = np.asarray(hv, dtype=np.float64)
-            if hv.shape != (3,) or not np.isfinite(hv).all():
+            if hv.shape != (3,) or not _finite3(hv):
                 head = None  # a broken velocity makes the head estimate unusable
 
         if head is not None:
@@ -1099,12 +1116,11 @@ class SafetySupervisor:
             dist = np.empty(L)
             clearance = np.empty(L)
             bp = p.barrier
-            _kq.barrier_rows(Hf, J6, a6, P, radius, dyn.dq, head, self._zeros3 if hv is None else hv, bp.a_br,
-                             bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
-                             dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u, scale, h, dist,
-                             clearance)
-            i = int(h.argmin())
-            nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=float(clearance.min()))
+            i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dyn.dq, head, self._zeros3 if hv is None else hv,
+                                        bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
+                                        bp.sliding_term, dyn.mass_inverse(), dyn.coriolis(), B, u_rows,
+                                        self._constrained, C, u, scale, h, dist, clearance)
+            nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min)
 
         if self._shutdown:
             status, reason = QPStatus.SHUTDOWN, self._reason
@@ -1129,22 +1145,23 @@ class SafetySupervisor:
                 self._reason = f'{status.value}: {reason}'
             z = self.shutdown_z()
         self.tank.update(z, dq_sq, w_sq, p.d_n, p.dt)  # cannot raise: see class docstring
-        self._z_prev = np.array(z, dtype=np.float64)
-        k_tot, d_tot = p.k_n + float(z[0]), p.d_n + float(z[1])
+        z0, z1 = z.tolist()
+        k_tot, d_tot = p.k_n + z0, p.d_n + z1
         try:
             a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, math.sqrt(zdq_sq))
         except ValueError:
             a_b = math.nan
         delta_tau = B @ z
-        zc = np.array(z, dtype=np.float64)
+        zc = z  # fresh: the QP's read-only solution or shutdown_z's new array
         zc.setflags(write=False)
+        self._z_prev = zc  # read-only; last_z hands out copies
         delta_tau.setflags(write=False)
         active = sol.active if (sol is not None and status is QPStatus.SOLVED) else np.zeros(len(self.row_names), bool)
-        return SupervisorResult(
+        return _frozen_new(SupervisorResult, dict(
             z=zc, delta_tau=delta_tau, k_n=k_tot, d_n=d_tot, status=status, shutdown=self._shutdown,
             reason=self._reason if self._shutdown else '', active=active, row_names=self.row_names,
             tank_energy=self.tank.energy, alpha_bound=a_b,
             solve_time_us=sol.solve_time_us if sol is not None else math.nan,
             qp_time_us=sol.wall_time_us if sol is not None else math.nan,
             step_time_us=(time.perf_counter_ns() - t0) / 1e3,
-            iterations=sol.iterations if sol is not None else 0, **nanres)
+            iterations=sol.iterations if sol is not None else 0, **nanres))

@@ -88,8 +88,8 @@ def input_terms(Z, N, v_N, dq_err, u_nom, alpha, B, zdq, norms):
     return ok
 
 
-@kernel(nt.void(R3, R3, R2, R3, R1, R1, R1, R1, f8, f8, f8, f8, f8, b1, R2, R1, R2, R1, B1,
-                W2, W1, W1, W1, W1, W1))
+@kernel(nt.Tuple((nt.int64, f8))(R3, R3, R2, R3, R1, R1, R1, R1, f8, f8, f8, f8, f8, b1, R2, R1, R2, R1, B1,
+                                  W2, W1, W1, W1, W1, W1))
 def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, omega, sliding,
                  Minv, cor, B, u_nom, constrained, C, u, scale, h, dist, clearance):
     """Barrier rows in z of every capsule (seed 2, eqs. 31-34), one pass per link.
@@ -105,6 +105,7 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
     Writes, for l < L: C[l] = A'_BF,l = A_BF,l B and u[l] = b'_BF,l = b_BF,l - A_BF,l k^d
     (eq. 34; 0 ≤ 1 for a monitored-only link), scale[l] = ‖A_BF,l‖ ‖B‖ (the QP's
     zero-row test), h[l] (eq. 31), dist[l] = ‖Δρ_l‖ and clearance[l] = ‖Δρ_l‖ - radius_l.
+    Returns (index of the smallest h (the first on ties, as np.argmin), smallest clearance).
 
     Per link, exactly as scbf.barrier / barrier_lie_derivatives / barrier_constraint /
     nullspace_barrier_rows (see their docstrings for the derivation):
@@ -123,6 +124,8 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
     norm_B = math.sqrt(nB)
     Jp = np.empty((3, n))
     nJ = np.empty(n)
+    i_min = 0
+    c_min = math.inf
     for l in range(L):
         H = Hf[l]
         # World end points A, B of the segment (H @ P) and the frame origin O.
@@ -179,6 +182,9 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
         h[l] = hl
         dist[l] = dst
         clearance[l] = dst - radius[l]
+        if hl < h[i_min] or (hl != hl and h[i_min] == h[i_min]):
+            i_min = l  # np.argmin: the first minimum; a NaN wins (it cannot occur: dist, v finite)
+        c_min = min(c_min, clearance[l])
         # Lie derivatives (eqs. 32, 33): Lg = (n̂ᵀ J) M⁻¹, Lf.
         for j in range(n):
             nJ[j] = n0 * Jp[0, j] + n1 * Jp[1, j] + n2 * Jp[2, j]
@@ -219,6 +225,7 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
             C[l, 0] = 0.0
             C[l, 1] = 0.0
             u[l] = 1.0
+    return i_min, c_min
 
 
 @kernel(b1(R2, R1, I1, nt.int64, f8, f8, f8))

@@ -1,0 +1,247 @@
+"""Kernels of Park's null-space decomposition (seed 2, eqs. 3-6, 15, 25) and of the
+seed-2 law's tick (eq. 14 with the null-space compliance, robot_impedance.laws).
+
+Compiled forms of numpy code in robot_impedance.nullspace and laws (references in
+test/test_kernels_scbf.py): the cofactor basis of N(J) for r = 1 (nullspace.null_basis),
+the projector terms N, v_N, M_N for r = 1 (nullspace._projector_terms), the rotation
+log (nullspace._log3) and the whole torque of CartesianNullspaceCompliance.
+Conventions as there: world axes, [m, rad, s, Nm].
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import types as nt
+
+from . import kernel
+
+__all__ = ['cofactor_null', 'projector_r1', 'log3', 'cartesian_tick']
+
+# Inputs read-only (accepts Dynamics' frozen arrays), outputs writable; layout 'A'.
+R1, R2 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2))
+W1, W2 = nt.float64[:], nt.float64[:, :]
+f8, b1 = nt.float64, nt.boolean
+
+
+@kernel(f8(W2))
+def _det_inplace(A):
+    """det(A) by LU with partial pivoting (as LAPACK getrf), destroying A."""
+    k = A.shape[0]
+    det = 1.0
+    for c in range(k):
+        p = c
+        big = abs(A[c, c])
+        for i in range(c + 1, k):
+            if abs(A[i, c]) > big:
+                big = abs(A[i, c])
+                p = i
+        if big == 0.0:
+            return 0.0
+        if p != c:
+            for j in range(k):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+            det = -det
+        piv = A[c, c]
+        det *= piv
+        for i in range(c + 1, k):
+            f = A[i, c] / piv
+            if f != 0.0:
+                for j in range(c + 1, k):
+                    A[i, j] -= f * A[c, j]
+    return det
+
+
+@kernel(nt.Tuple((f8, f8))(R2, W1))
+def cofactor_null(J, z):
+    """Unit null vector of J (m, n), m = n - 1 (nullspace.null_basis, r = 1).
+
+    z_j = (-1)^j det(J without column j) (the generalised cross product of the rows of
+    J: J z = 0, ‖z‖ = sqrt(det(J Jᵀ)), sign such that det([zᵀ; J]) > 0), written
+    normalised into z (n,). Returns (‖z‖ before normalising, ‖J‖_F²) for the caller's
+    rank test (‖z‖ = Π σ_i).
+    """
+    m, n = J.shape
+    fro2 = 0.0
+    for i in range(m):
+        for j in range(n):
+            fro2 += J[i, j] * J[i, j]
+    A = np.empty((m, m))
+    zz = 0.0
+    for j in range(n):
+        for i in range(m):
+            c = 0
+            for k in range(n):
+                if k != j:
+                    A[i, c] = J[i, k]
+                    c += 1
+        d = _det_inplace(A)
+        zj = d if j % 2 == 0 else -d
+        z[j] = zj
+        zz += zj * zj
+    zn = math.sqrt(zz)
+    for j in range(n):
+        z[j] = z[j] / zn
+    return zn, fro2
+
+
+@kernel(nt.Tuple((f8, f8))(R2, R2, R1, W2))
+def projector_r1(Z, M, dq, N):
+    """Park's terms for r = 1 (eq. 6 with W = M; nullspace._projector_terms):
+    N = Z M / (Z M Zᵀ) (1, n) written into N; returns (M_N = Z M Zᵀ [kg m²], v_N = N q̇)."""
+    n = M.shape[0]
+    m_n = 0.0
+    for k in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += Z[0, j] * M[j, k]
+        N[0, k] = acc
+        m_n += acc * Z[0, k]
+    v = 0.0
+    for k in range(n):
+        N[0, k] = N[0, k] / m_n
+        v += N[0, k] * dq[k]
+    return m_n, v
+
+
+@kernel(nt.void(R2, W1))
+def log3(R, w):
+    """Rotation vector w (‖w‖ = angle ∈ [0, π]) with exp([w]x) = R (nullspace._log3)."""
+    c = 0.5 * ((R[0, 0] + R[1, 1] + R[2, 2]) - 1.0)
+    theta = math.acos(min(1.0, max(-1.0, c)))
+    v0 = 0.5 * (R[2, 1] - R[1, 2])  # sin θ · axis
+    v1 = 0.5 * (R[0, 2] - R[2, 0])
+    v2 = 0.5 * (R[1, 0] - R[0, 1])
+    if theta < 1e-6:
+        w[0], w[1], w[2] = v0, v1, v2  # sin θ ≈ θ
+        return
+    if math.pi - theta > 1e-4:
+        f = theta / math.sin(theta)
+        w[0], w[1], w[2] = f * v0, f * v1, f * v2
+        return
+    # Near π: axis from the symmetric part B = (R + I)/2, sign from v.
+    k = 0
+    bk = 0.5 * (R[0, 0] + 1.0)
+    for i in range(1, 3):
+        bi = 0.5 * (R[i, i] + 1.0)
+        if bi > bk:
+            k, bk = i, bi
+    s = math.sqrt(max(bk, 1e-300))
+    a = np.empty(3)
+    for i in range(3):
+        a[i] = 0.5 * (R[i, k] + (1.0 if i == k else 0.0)) / s
+    an = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    a0, a1, a2 = a[0] / an, a[1] / an, a[2] / an
+    if a0 * v0 + a1 * v1 + a2 * v2 < 0:
+        a0, a1, a2 = -a0, -a1, -a2
+    w[0], w[1], w[2] = theta * a0, theta * a1, theta * a2
+
+
+@kernel(nt.Tuple((f8, f8, f8, f8, b1))(
+    R2, R2, R1, R1, R2, R1, R1, R2, R1, R2, R1, R1, R1, R1, R1, R1, R1, b1, f8, f8, f8, f8,
+    W1, W1, W2, W2, W1))
+def cartesian_tick(J, Minv, cor, jdq, M, g, p, R, p_D, R_D, v_D, w_D, dq, q, q_D, K6, D6, decouple,
+                   k_n, d_n, dk, dd, tau, e, Z, N, dq_err):
+    """One tick of CartesianNullspaceCompliance (seed 2, eqs. 14, 8, 15, 25), r = 1:
+
+        e   = [p_D − p; log(R_D Rᵀ)]                            (pose error, world axes)
+        F   = K e + D (ξ̇_D − J q̇)  [+ Λ (J M⁻¹ C q̇ − J̇ q̇), Λ = (J M⁻¹ Jᵀ)⁻¹, if decouple]
+        τ   = Jᵀ F + g + Nᵀ (k_n Z Δq − d_n v_N) + Nᵀ (Δk_n Z Δq − Δd_n v_N)
+    with Z the unit cofactor null vector of J (eq. 5), N = Z M / (Z M Zᵀ), v_N = N q̇
+    (eq. 6, W = M), Δq = q_D − q; dk = dd = 0 for no delta.
+
+    J (6, n) pose Jacobian, M⁻¹, C q̇, J̇ q̇ (6,), M, g(q); p, R the tool pose; p_D, R_D,
+    v_D, w_D the reference; K6, D6 the diagonals of K, D. Writes tau (n,), e (6,),
+    Z (1, n), N (1, n), dq_err (n,). Returns (‖z‖, ‖J‖_F², M_N, v_N, Λ⁻¹ non-singular);
+    the caller applies null_basis' rank test with the first two.
+    """
+    n = J.shape[1]
+    # Pose error: e = [p_D − p; log3(R_D Rᵀ)].
+    RDRt = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            RDRt[i, j] = R_D[i, 0] * R[j, 0] + R_D[i, 1] * R[j, 1] + R_D[i, 2] * R[j, 2]
+    w = np.empty(3)
+    log3(RDRt, w)
+    for i in range(3):
+        e[i] = p_D[i] - p[i]
+        e[3 + i] = w[i]
+    # F = K e + D (ξ̇_D − J q̇)
+    F = np.empty(6)
+    for i in range(6):
+        Jdq = 0.0
+        for j in range(n):
+            Jdq += J[i, j] * dq[j]
+        xd = v_D[i] if i < 3 else w_D[i - 3]
+        F[i] = K6[i] * e[i] + D6[i] * (xd - Jdq)
+    ok = True
+    if decouple:
+        # F += Λ (J M⁻¹ C q̇ − J̇ q̇): solve (J M⁻¹ Jᵀ) x = J M⁻¹ C q̇ − J̇ q̇ (LU, partial pivoting).
+        JMinv = np.empty((6, n))
+        for i in range(6):
+            for k in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += J[i, j] * Minv[j, k]
+                JMinv[i, k] = acc
+        A = np.empty((6, 6))
+        b = np.empty(6)
+        for i in range(6):
+            for k in range(6):
+                acc = 0.0
+                for j in range(n):
+                    acc += JMinv[i, j] * J[k, j]
+                A[i, k] = acc
+            acc = 0.0
+            for j in range(n):
+                acc += JMinv[i, j] * cor[j]
+            b[i] = acc - jdq[i]
+        for c in range(6):
+            pr = c
+            big = abs(A[c, c])
+            for i in range(c + 1, 6):
+                if abs(A[i, c]) > big:
+                    big = abs(A[i, c])
+                    pr = i
+            if big == 0.0:
+                ok = False
+                break
+            if pr != c:
+                for j in range(6):
+                    A[c, j], A[pr, j] = A[pr, j], A[c, j]
+                b[c], b[pr] = b[pr], b[c]
+            for i in range(c + 1, 6):
+                f = A[i, c] / A[c, c]
+                for j in range(c + 1, 6):
+                    A[i, j] -= f * A[c, j]
+                b[i] -= f * b[c]
+        if ok:
+            for i in range(5, -1, -1):
+                acc = b[i]
+                for j in range(i + 1, 6):
+                    acc -= A[i, j] * b[j]
+                b[i] = acc / A[i, i]
+            for i in range(6):
+                F[i] += b[i]
+    # τ = Jᵀ F + g
+    for j in range(n):
+        acc = 0.0
+        for i in range(6):
+            acc += J[i, j] * F[i]
+        tau[j] = acc + g[j]
+    # Null space (r = 1): Z, N, v_N; Nᵀ ((k_n Z Δq − d_n v_N) + (Δk_n Z Δq − Δd_n v_N)).
+    z = Z[0]
+    zn, fro2 = cofactor_null(J, z)
+    m_n, v = projector_r1(Z, M, dq, N)
+    zdq = 0.0
+    for j in range(n):
+        dq_err[j] = q_D[j] - q[j]
+        zdq += Z[0, j] * dq_err[j]
+    s1 = k_n * zdq - d_n * v
+    s2 = dk * zdq - dd * v
+    for j in range(n):
+        tau[j] += s1 * N[0, j]
+    if dk != 0.0 or dd != 0.0:
+        for j in range(n):
+            tau[j] += s2 * N[0, j]
+    return zn, fro2, m_n, v, ok
