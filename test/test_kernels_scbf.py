@@ -1,0 +1,618 @@
+"""Compiled kernels of the SCBF supervisor and of the seed-2 law against their numpy
+references (robot_impedance.kernels.scbf, robot_impedance.kernels.nullspace).
+
+Each reference below is the numpy implementation the kernel replaced, typed in here
+(so that it stays fixed while the module changes); every kernel must equal it to
+round-off (~1e-12 relative) on random states of the Panda and the LWR4. The exact QP
+solve is also checked against ProxSuite (SCBFQP(solver='proxsuite')) on random
+feasible and infeasible problems, degenerate rows, and the QPs of the seed-2
+experiment, and the supervisor with either solver. No timed assertions. Seeded.
+Run: .venv/bin/python -m pytest -q test/test_kernels_scbf.py
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from robot_impedance.capsules import default_capsules
+from robot_impedance.dynamics import Dynamics
+from robot_impedance.kernels import nullspace as kn
+from robot_impedance.kernels import scbf as kq
+from robot_impedance.nullspace import (
+    SingularJacobianError,
+    cartesian_compliance_tick,
+    null_basis,
+    null_projector_terms,
+)
+from robot_impedance.robots import load_robot
+from robot_impedance.scbf import (
+    BarrierParams,
+    QPStatus,
+    SafetySupervisor,
+    SCBFQP,
+    SupervisorParams,
+    positivity_rows,
+)
+
+SEED = 20261214
+TINY = 1e-9
+
+
+def close(a, b, rtol=1e-12):
+    """a == b to rtol relative to the largest |b| (entries near 0 compared absolutely)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert a.shape == b.shape
+    scale = max(1.0, float(np.max(np.abs(b)))) if b.size else 1.0
+    np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * scale)
+
+
+class Robot:
+    def __init__(self, name):
+        self.name = name
+        self.desc = load_robot(name)
+        self.dyn = Dynamics(self.desc)
+        self.caps = default_capsules(self.desc)
+        self.frame = self.desc.tool_frame
+        self.lo, self.hi = np.asarray(self.desc.q_lower), np.asarray(self.desc.q_upper)
+
+    def random_state(self, rng, vel=1.0):
+        q = rng.uniform(self.lo + 0.1, self.hi - 0.1)
+        dq = rng.normal(scale=vel, size=7)
+        self.dyn.update(q, dq)
+        return q, dq
+
+    def head_near(self, rng, scale=0.2):
+        link = self.caps[rng.integers(len(self.caps))].link
+        return self.dyn.frame_pose(link)[0] + rng.normal(scale=scale, size=3)
+
+
+@pytest.fixture(scope='module', params=['panda', 'lwr4'])
+def robot(request):
+    return Robot(request.param)
+
+
+# ------------------------------------------------------- numpy references
+
+
+def ref_barrier_rows(dyn, caps, p_o, v_o, bp: BarrierParams, B, u_nom, constrained):
+    """The numpy code of scbf.barrier + barrier_lie_derivatives + barrier_constraint +
+    nullspace_barrier_rows (+ the supervisor's row assembly) before the kernel."""
+    fids = [dyn.frame_id(c.link) for c in caps]
+    H, J6, a6 = dyn.frames_kinematics(fids)
+    L = len(caps)
+    P = np.ones((L, 4, 2))
+    for i, c in enumerate(caps):
+        P[i, :3, 0], P[i, :3, 1] = c.p0, c.p1
+    radius = np.array([c.radius for c in caps])
+    dq = dyn.dq
+    AB = H @ P
+    O = H[:, :3, 3]
+    A, Bp = AB[:, :3, 0], AB[:, :3, 1]
+    U = Bp - A
+    uu = (U * U).sum(1)
+    num = ((p_o - A) * U).sum(1)
+    s = np.minimum(np.maximum(num, 0.0) / np.maximum(uu, 1e-300), 1.0)
+    rho = A + s[:, None] * U
+    drho = rho - p_o
+    dist = np.sqrt((drho * drho).sum(1))
+    interior = (s > 0.0) & (s < 1.0) & (uu > 0.0)
+    d = np.maximum(dist, TINY)
+    nrm = drho / d[:, None]
+    r = rho - O
+    Ja = J6[:, 3:]
+    J = J6[:, :3] - np.cross(r[:, :, None], Ja, axisa=1, axisb=1, axisc=1)
+    V6 = J6 @ dq
+    omega = V6[:, 3:]
+    w_r = np.cross(omega, r)
+    v_rel = V6[:, :3] + w_r - v_o
+    jdq = a6[:, :3] + np.cross(a6[:, 3:], r) + np.cross(omega, w_r)
+    axis_dot = np.cross(omega, U)
+    D_s = radius + (bp.link_margin + bp.r_o)
+    x = dist - D_s
+    root = np.sqrt(np.maximum(2.0 * bp.a_br * np.abs(x) + bp.h_eps**2, 1e-24))
+    phi = np.sign(x) * (root - bp.h_eps)
+    dphi = bp.a_br / root
+    ddot = (nrm * v_rel).sum(1)
+    h = phi + ddot
+    # Lie derivatives (32), (33)
+    Lg = np.einsum('lk,lkn->ln', nrm, J) @ dyn.mass_inverse()
+    curv = (v_rel * v_rel).sum(1) - ddot**2
+    if bp.sliding_term:
+        t = (U * v_rel).sum(1) + d * (nrm * axis_dot).sum(1)
+        curv = curv - np.where(interior, t * t / np.where(uu > 0, uu, 1.0), 0.0)
+    Lf = dphi * ddot + curv / d + (nrm * jdq).sum(1) - Lg @ dyn.coriolis()
+    kap = bp.gamma * h if bp.omega == 1.0 else bp.gamma * np.sign(h) * np.abs(h) ** bp.omega
+    A_BF, b_BF = -d[:, None] * Lg, d * (Lf + kap)
+    C = A_BF @ B
+    u = b_BF - A_BF @ u_nom
+    C[~constrained] = 0.0
+    u[~constrained] = 1.0
+    scale = np.linalg.norm(A_BF, axis=1) * np.linalg.norm(B)
+    return dict(C=C, u=u, scale=scale, h=h, dist=dist, clearance=dist - radius)
+
+
+def ref_input_terms(Z, N, v_N, dq_err, alpha):
+    zdq = Z @ dq_err
+    B = np.column_stack((N.T @ zdq, -(N.T @ v_N)))
+    w = v_N - alpha * zdq
+    return B, zdq, (dq_err @ dq_err, w @ w, zdq @ zdq)
+
+
+def ref_qp_exact(H, C, u, tol=1e-12):
+    """scbf.solve_qp2_exact's enumeration, with the kernel's candidate tolerance
+    tol (1 + |u_i| + ‖z‖∞)."""
+    m = C.shape[0]
+    hinv = 1.0 / np.diag(H)
+    cands = [np.zeros(2)]
+    for i in range(m):
+        den = (C[i] * C[i]) @ hinv
+        if den > 1e-300:
+            cands.append(C[i] * hinv * (u[i] / den))
+    for i in range(m):
+        for k in range(i + 1, m):
+            a, b = C[i], C[k]
+            det = a[0] * b[1] - a[1] * b[0]
+            if abs(det) > 1e-12:
+                cands.append(np.array(((u[i] * b[1] - u[k] * a[1]) / det, (a[0] * u[k] - b[0] * u[i]) / det)))
+    best = None
+    for z in cands:
+        if np.all(C @ z <= u + tol * (1 + np.abs(u) + np.abs(z).max())):
+            f = 0.5 * z @ H @ z
+            if best is None or f < best[0]:
+                best = (f, z)
+    return None if best is None else best[1]
+
+
+def ref_scbfqp(C, u, scale, beta, z_upper, fm=1e-8, zero_tol=1e-9, active_tol=1e-6):
+    """SCBFQP's preparation and checks around the exact solve: (status, z, active)."""
+    m = C.shape[0]
+    if not (np.isfinite(C).all() and np.isfinite(u).all() and np.isfinite(scale).all()):
+        return 'failed', None, None
+    norms = np.linalg.norm(C, axis=1)
+    zero = norms <= zero_tol * scale
+    if (zero & (u < 0)).any():
+        return 'infeasible', None, None
+    sc = np.where(zero, 1.0, norms)
+    Cn = np.where(zero[:, None], 0.0, C / sc[:, None])
+    un = np.where(zero, 1.0, u / sc)
+    fin = np.isfinite(z_upper)
+    Ce = np.vstack((Cn[~zero], np.eye(2)[fin]))
+    ue = np.concatenate((un[~zero], z_upper[fin])) - fm
+    z = ref_qp_exact(np.diag((1.0, beta**2)), Ce, ue)
+    if z is None:
+        return 'infeasible', None, None
+    slack = np.concatenate((un - Cn @ z, z_upper - z))
+    if slack.min() < 0:
+        return 'failed', z, None
+    return 'solved', z, slack <= active_tol + fm
+
+
+def ref_log3(R):
+    c = 0.5 * (np.trace(R) - 1.0)
+    th = math.acos(min(1.0, max(-1.0, c)))
+    v = 0.5 * np.array((R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]))
+    if th < 1e-6:
+        return v
+    if math.pi - th > 1e-4:
+        return th / math.sin(th) * v
+    Bs = 0.5 * (R + np.eye(3))
+    k = int(np.argmax(np.diag(Bs)))
+    axis = Bs[:, k] / math.sqrt(max(Bs[k, k], 1e-300))
+    axis /= np.linalg.norm(axis)
+    return th * (axis if axis @ v >= 0 else -axis)
+
+
+def ref_cartesian(dyn, frame, p_D, R_D, v_D, w_D, q, dq, q_D, K6, D6, decouple, k_n, d_n, delta):
+    """CartesianNullspaceCompliance.nominal/compute in numpy, as before the kernel."""
+    J = dyn.frame_jacobian(frame, 'pose')
+    p, R = dyn.frame_pose(frame)
+    e = np.concatenate((p_D - p, ref_log3(R_D @ R.T)))
+    F = K6 * e + D6 * (np.concatenate((v_D, w_D)) - J @ dq)
+    if decouple:
+        JMinv = J @ dyn.mass_inverse()
+        F += np.linalg.inv(JMinv @ J.T) @ (JMinv @ dyn.coriolis() - dyn.frame_jdot_qdot(frame, 'pose'))
+    tau = J.T @ F + dyn.gravity()
+    idx = [[k for k in range(7) if k != j] for j in range(7)]
+    z = np.array([(-1) ** j * np.linalg.det(J[:, idx[j]]) for j in range(7)])
+    Z = (z / np.linalg.norm(z))[None, :]
+    ZM = Z @ dyn.mass()
+    m_n = float(ZM[0] @ Z[0])
+    N = ZM / m_n
+    v_N = float(N[0] @ dq)
+    dq_err = q_D - q
+    zdq = float(Z[0] @ dq_err)
+    tau = tau + (k_n * zdq - d_n * v_N) * N[0]
+    if delta is not None:
+        tau = tau + (delta[0] * zdq - delta[1] * v_N) * N[0]
+    return tau, e, Z, N, m_n, v_N, dq_err
+
+
+def random_rotation(rng, angle=None):
+    w = rng.normal(size=3)
+    w /= np.linalg.norm(w)
+    th = rng.uniform(0, math.pi) if angle is None else angle
+    K = np.array(((0, -w[2], w[1]), (w[2], 0, -w[0]), (-w[1], w[0], 0)))
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+
+
+# ------------------------------------------------------ barrier rows (31-34)
+
+
+def test_barrier_rows_equal_numpy(robot):
+    rng = np.random.default_rng(SEED)
+    dyn, caps = robot.dyn, robot.caps
+    L = len(caps)
+    fids = [dyn.frame_id(c.link) for c in caps]
+    P = np.ones((L, 4, 2))
+    for i, c in enumerate(caps):
+        P[i, :3, 0], P[i, :3, 1] = c.p0, c.p1
+    radius = np.array([c.radius for c in caps])
+    n_inside = n_interior = 0
+    for k in range(60):
+        q, dq = robot.random_state(rng)
+        bp = BarrierParams(a_br=rng.uniform(0.5, 3), r_o=rng.uniform(0, 0.2), link_margin=rng.uniform(0, 0.05),
+                           gamma=rng.uniform(0.5, 10), omega=(1.0, 0.5, 1.7)[k % 3],
+                           h_eps=(1e-3, 0.0, 0.05)[k % 3], sliding_term=bool(k % 4))
+        head = robot.head_near(rng, scale=(0.05, 0.2, 0.5)[k % 3])
+        if k % 10 == 0:  # the head centre exactly on a capsule's segment point
+            c = caps[k // 10 % L]
+            head = dyn.point_positions(c.link, np.vstack((0.5 * (c.p0 + c.p1),)))[0]
+        hv = rng.normal(scale=0.5, size=3) if k % 2 else np.zeros(3)
+        B = rng.normal(size=(7, 2))
+        u_nom = rng.normal(scale=10, size=7)
+        constrained = rng.random(L) < 0.8
+        ref = ref_barrier_rows(dyn, caps, head, hv, bp, B, u_nom, constrained)
+        H, J6, a6 = dyn.frames_kinematics(fids)
+        C, u, scale = np.full((L + 3, 2), 7.0), np.full(L + 3, 7.0), np.full(L + 3, 7.0)
+        h, dist, clear = np.empty(L), np.empty(L), np.empty(L)
+        i_min, c_min = kq.barrier_rows(H, J6, a6, P, radius, dyn.dq, head, hv, bp.a_br, bp.link_margin + bp.r_o,
+                                       bp.h_eps, bp.gamma, bp.omega, bp.sliding_term, dyn.mass_inverse(),
+                                       dyn.coriolis(), B, u_nom, constrained, C, u, scale, h, dist, clear)
+        # Head centre on a segment: n̂ = Δρ / 1e-9 with |Δρ| ~ 1e-17 is round-off of the
+        # end points (H @ P summed in another order), amplified 1e8 in h and the rows.
+        on_segment = k % 10 == 0
+        for name, got in (('C', C[:L]), ('u', u[:L]), ('scale', scale[:L]), ('h', h), ('dist', dist),
+                          ('clearance', clear)):
+            tol = 1e-6 if on_segment and name not in ('dist', 'clearance') else (1e-11 if name in ('C', 'u') else 1e-12)
+            close(got, ref[name], rtol=tol)
+        assert np.all(C[L:] == 7.0) and np.all(u[L:] == 7.0)  # only the barrier rows are written
+        assert i_min == int(np.argmin(ref['h'])) and c_min == pytest.approx(ref['clearance'].min(), rel=1e-13)
+        n_inside += bool(np.any(ref['dist'] < radius + bp.r_o + bp.link_margin))
+        n_interior += 1
+    assert n_inside >= 10  # the x < 0 branch of φ was exercised
+
+
+def test_input_terms_equal_numpy_and_flag_nonfinite():
+    rng = np.random.default_rng(SEED + 1)
+    for r in (1, 4):
+        for _ in range(30):
+            Z = np.linalg.qr(rng.normal(size=(7, r)))[0].T
+            N = rng.normal(size=(r, 7))
+            v_N, dq_err, u_nom = rng.normal(size=r), rng.normal(size=7), rng.normal(size=7)
+            alpha = rng.uniform(0, 1)
+            B, zdq, norms = np.empty((7, 2)), np.empty(r), np.empty(3)
+            assert kq.input_terms(Z, N, v_N, dq_err, u_nom, alpha, B, zdq, norms)
+            Br, zr, nr = ref_input_terms(Z, N, v_N, dq_err, alpha)
+            close(B, Br)
+            close(zdq, zr)
+            close(norms, nr)
+        # Each non-finite input (and an overflowing B) is refused.
+        base = dict(Z=Z, N=N, v_N=v_N, dq_err=dq_err, u_nom=u_nom)
+        for name in ('N', 'v_N', 'dq_err', 'u_nom', 'Z'):
+            for bad in (np.nan, np.inf):
+                a = dict(base)
+                a[name] = base[name].copy()
+                a[name].flat[0] = bad
+                assert not kq.input_terms(a['Z'], a['N'], a['v_N'], a['dq_err'], a['u_nom'], 0.1, B, zdq, norms)
+        big = dict(base, N=np.full((r, 7), 1e300), dq_err=np.full(7, 1e10))
+        assert not kq.input_terms(big['Z'], big['N'], big['v_N'], big['dq_err'], big['u_nom'], 0.1, B, zdq, norms)
+
+
+# ------------------------------------------------------------- QP (45)
+
+
+def random_qp(rng, m, feasible):
+    C = rng.normal(size=(m, 2)) * rng.uniform(0.1, 10, (m, 1))
+    u = rng.normal(scale=2.0, size=m) * np.linalg.norm(C, axis=1)
+    if feasible:
+        u = np.maximum(u, C @ rng.uniform(-2, 2, 2) + rng.choice((0.0, 1e-6, 0.01)))
+    return C, u
+
+
+def degenerate_qp(rng, m):
+    """Rows with exact duplicates, antiparallel pairs (strips), near-parallel pairs,
+    zero rows (u ≥ 0 and u < 0), huge and tiny scales."""
+    C, u = random_qp(rng, m, rng.random() < 0.6)
+    kind = rng.integers(6)
+    i, k = rng.choice(m, 2, replace=False)
+    if kind == 0:
+        C[k], u[k] = C[i], u[i]  # duplicate
+    elif kind == 1:
+        C[k], u[k] = -C[i] * rng.uniform(0.5, 2), -u[i] * rng.uniform(0.5, 2) + rng.normal(scale=0.1)  # strip
+    elif kind == 2:
+        C[k] = C[i] + rng.normal(scale=1e-11, size=2)  # near-parallel
+        u[k] = u[i] + rng.normal(scale=1e-3)
+    elif kind == 3:
+        C[k] = 0.0
+        u[k] = rng.choice((0.0, 1.0, -1e-3))  # zero row
+    elif kind == 4:
+        C[k] *= 1e8
+        u[k] *= 1e8
+        C[i] *= 1e-8
+        u[i] *= 1e-8
+    else:
+        C[k] = 1e-12 * rng.normal(size=2)  # below zero_row_tol only with the row scale
+    return C, u
+
+
+def kernel_qp(C, u, scale, beta, z_upper):
+    m = C.shape[0]
+    z, active, info = np.empty(2), np.empty(m + 2, dtype=bool), np.empty(2)
+    code = kq.qp2_solve(C, u, scale, np.array((1.0, beta**2)), z_upper, 1e-8, 1e-9, 1e-6, 1e-12, z, active, info)
+    return code, z, active
+
+
+def test_qp_kernel_equals_numpy_exact():
+    rng = np.random.default_rng(SEED + 2)
+    names = {kq.QP_SOLVED: 'solved', kq.QP_INFEASIBLE: 'infeasible', kq.QP_ZERO_ROW_INFEASIBLE: 'infeasible',
+             kq.QP_NONFINITE: 'failed', kq.QP_RESIDUAL: 'failed'}
+    seen = {}
+    for k in range(1500):
+        m = int(rng.integers(1, 14))
+        beta = float(rng.choice((0.5, 1.0, 3.0)))
+        z_upper = np.array([rng.choice((np.inf, rng.uniform(0.5, 5))) for _ in range(2)])
+        if m >= 2 and k % 3 == 0:
+            C, u = degenerate_qp(rng, m)
+        else:
+            C, u = random_qp(rng, m, rng.random() < 0.6)
+        scale = np.ones(m) if k % 2 else rng.uniform(0.5, 1e4, m)
+        if k % 97 == 0:
+            (C if k % 2 else u).flat[int(rng.integers(u.size))] = np.nan
+        code, z, active = kernel_qp(C, u, scale, beta, z_upper)
+        st, zr, ar = ref_scbfqp(C, u, scale, beta, z_upper)
+        assert names[code] == st, (k, code, st)
+        seen[st] = seen.get(st, 0) + 1
+        if st == 'solved':
+            close(z, zr)
+            np.testing.assert_array_equal(active, ar)
+    assert seen.get('solved', 0) > 500 and seen.get('infeasible', 0) > 300 and seen.get('failed', 0) >= 10
+
+
+def prox_vs_exact(C, u, scale, beta, z_upper, names):
+    ex = SCBFQP(len(u), beta, z_upper=z_upper, solver='exact', row_names=names).solve(C, u, row_scale=scale)
+    px = SCBFQP(len(u), beta, z_upper=z_upper, solver='proxsuite', row_names=names).solve(C, u, row_scale=scale)
+    return ex, px
+
+
+def assert_same_answer(ex, px, beta):
+    assert ex.status is px.status, (ex.status, ex.reason, px.status, px.reason)
+    if ex.status is QPStatus.SOLVED:
+        assert ex.solver == 'exact' and ex.iterations == 0
+        H = np.diag((1.0, beta**2))
+        fe, fp = 0.5 * ex.z @ H @ ex.z, 0.5 * px.z @ H @ px.z
+        assert fe <= fp + 1e-9 * (1 + fp)  # exact is never worse
+        np.testing.assert_allclose(ex.z, px.z, atol=1e-5 * (1 + np.abs(px.z).max()))
+        assert ex.z.flags.writeable is False and ex.active.flags.writeable is False
+    else:
+        assert ex.z is None and not ex.active.any()
+
+
+def test_exact_qp_matches_proxsuite_random():
+    rng = np.random.default_rng(SEED + 3)
+    counts = {}
+    for k in range(600):
+        m = 11
+        beta = float(rng.choice((0.5, 1.0, 3.0)))
+        z_upper = np.array((rng.choice((np.inf, rng.uniform(1, 10))), rng.choice((np.inf, rng.uniform(1, 10)))))
+        C, u = random_qp(rng, m - 2, rng.random() < 0.6)
+        A_kd, b_kd = positivity_rows(10.0, 2.0, 0.01, 0.01)
+        C, u = np.vstack((C, A_kd)), np.concatenate((u, b_kd))
+        ex, px = prox_vs_exact(C, u, None, beta, z_upper, None)
+        assert_same_answer(ex, px, beta)
+        counts[ex.status] = counts.get(ex.status, 0) + 1
+    assert counts.get(QPStatus.SOLVED, 0) > 200 and counts.get(QPStatus.INFEASIBLE, 0) > 100
+
+
+def test_exact_qp_degenerate_rows_and_faults():
+    rng = np.random.default_rng(SEED + 4)
+    for _ in range(300):
+        C, u = degenerate_qp(rng, 8)
+        ex, px = prox_vs_exact(C, u, np.ones(8), 1.0, np.full(2, np.inf), None)
+        assert_same_answer(ex, px, 1.0)
+    names = tuple('abcde')
+    qp = SCBFQP(5, 1.0, solver='exact', row_names=names)
+    C = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0]])
+    u = np.array([-1.0, -1.0, 5.0, 5.0, 10.0])
+    sol = qp.solve(C, u)  # z₁ ≥ 1 and z₁ ≤ -1
+    assert sol.status is QPStatus.INFEASIBLE and sol.z is None and sol.solver == 'exact'
+    C2, u2 = C.copy(), np.array([-1e-3, 1.0, 1.0, 1.0, 1.0])
+    C2[0] = 0.0
+    sol = qp.solve(C2, u2)
+    assert sol.status is QPStatus.INFEASIBLE and "'a'" in sol.reason
+    u2[0] = 0.0
+    sol = qp.solve(C2, u2)
+    assert sol.status is QPStatus.SOLVED and np.allclose(sol.z, 0.0)
+    for bad in (np.nan, np.inf, -np.inf):
+        C3 = C.copy()
+        C3[4, 1] = bad
+        sol = qp.solve(C3, u)
+        assert sol.status is QPStatus.FAILED and "'e'" in sol.reason
+        sol = qp.solve(C, u, row_scale=np.array([1, 1, bad, 1, 1.0]))
+        assert sol.status is QPStatus.FAILED
+    # Upper bounds (the box), tightened like the rows.
+    qp = SCBFQP(2, 1.0, z_upper=(0.5, np.inf), row_names=('a', 'b'), solver='exact')
+    assert qp.solve(np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([-1.0, 10.0])).status is QPStatus.INFEASIBLE
+    sol = qp.solve(np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([-0.2, -3.0]))
+    np.testing.assert_allclose(sol.z, (0.2 + 1e-8, 3.0 + 1e-8), atol=1e-12)
+    assert sol.active.tolist() == [True, True, False, False]
+    assert qp.solve(np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([-0.5, -3.0])).status is QPStatus.INFEASIBLE
+    sol = qp.solve(np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([-0.5 + 5e-7, -3.0]))
+    assert sol.status is QPStatus.SOLVED and sol.active.tolist() == [True, True, True, False]
+    with pytest.raises(ValueError):
+        SCBFQP(2, 1.0, solver='osqp')
+    with pytest.raises(ValueError):
+        SupervisorParams(qp_solver='osqp')
+
+
+def test_exact_qp_matches_proxsuite_on_the_experiment():
+    """The QPs of the seed-2 experiment (seed2_ns_qp, the barrier row of panda_link3
+    active for seconds), captured from the in-process loop, solved by both."""
+    from robot_impedance import benchmark
+
+    captured = []
+    orig = SCBFQP.solve
+
+    def spy(self, C, u, *, row_scale=None):
+        captured.append((np.array(C), np.array(u), np.array(row_scale), self._H_diag[1] ** 0.5,
+                         self.z_upper.copy(), self.row_names))
+        return orig(self, C, u, row_scale=row_scale)
+
+    SCBFQP.solve = spy
+    try:
+        benchmark.seed2_loop('seed2_ns_qp', 1.5, timed=False)
+    finally:
+        SCBFQP.solve = orig
+    assert len(captured) > 1000
+    n_active = 0
+    for C, u, scale, beta, z_upper, names in captured[::5]:
+        ex, px = prox_vs_exact(C, u, scale, beta, z_upper, names)
+        assert_same_answer(ex, px, beta)
+        n_active += bool(ex.status is QPStatus.SOLVED and ex.active[:len(u) - 3].any())
+    assert n_active > 50
+
+
+@pytest.mark.parametrize('name', ['panda', 'lwr4'])
+def test_supervisor_exact_equals_proxsuite(name):
+    """Both solvers drive the supervisor to the same z, status and tank on random
+    states near the head (ProxSuite to its tolerance)."""
+    rob = Robot(name)
+    rng = np.random.default_rng(SEED + 5)
+    kind = 'pose' if name == 'panda' else 'position'
+    sups = {s: SafetySupervisor(rob.dyn, rob.caps, SupervisorParams(qp_solver=s, d_max=30.0))
+            for s in ('exact', 'proxsuite')}
+    n_solved = 0
+    for _ in range(150):
+        q, dq = rob.random_state(rng, vel=0.5)
+        J = rob.dyn.frame_jacobian(rob.frame, kind)
+        ns = null_projector_terms(rob.dyn.mass(), J, null_basis(J), dq)
+        head = rob.head_near(rng, 0.3)
+        dq_err = rng.normal(scale=0.3, size=7)
+        u_nom = rng.normal(scale=5, size=7)
+        res = {s: sup.step(ns, dq_err, u_nom, head) for s, sup in sups.items()}
+        e, p = res['exact'], res['proxsuite']
+        assert e.status is p.status and e.shutdown == p.shutdown
+        np.testing.assert_allclose(e.z, p.z, atol=1e-5 * (1 + np.abs(p.z).max()))
+        np.testing.assert_allclose(e.delta_tau, p.delta_tau, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(e.h, p.h, rtol=1e-14)
+        assert e.h_min_link == p.h_min_link and e.distance_min == p.distance_min
+        n_solved += e.status is QPStatus.SOLVED
+        for sup in sups.values():
+            sup.reset()
+            sup.tank.reset(dk_prev=0.0)
+    assert n_solved > 20
+    # Unknown / broken head: worst case, latched, with either solver.
+    for sup in sups.values():
+        for hp, hv in ((None, None), (np.array((np.nan, 0, 0)), None), (head, np.array((0, np.inf, 0)))):
+            sup.reset()
+            r = sup.step(ns, dq_err, u_nom, hp, head_vel=hv)
+            assert r.status is QPStatus.HEAD_UNKNOWN and r.shutdown
+            np.testing.assert_array_equal(r.z, sup.shutdown_z())
+        sup.reset()
+        bad = dq_err.copy()
+        bad[2] = np.nan
+        r = sup.step(ns, bad, u_nom, head)
+        assert r.status is QPStatus.FAILED and r.shutdown and np.isfinite(r.delta_tau).all()
+        r = sup.step(ns, dq_err, u_nom, head)
+        assert r.status is QPStatus.SHUTDOWN and r.shutdown  # latched until reset
+
+
+# ------------------------------------------------------ null space (3-6, 14-16)
+
+
+def test_cofactor_and_projector_kernels_equal_numpy(robot):
+    rng = np.random.default_rng(SEED + 6)
+    idx = [[k for k in range(7) if k != j] for j in range(7)]
+    for _ in range(40):
+        q, dq = robot.random_state(rng)
+        J = robot.dyn.frame_jacobian(robot.frame, 'pose')
+        z = np.empty(7)
+        zn, fro2 = kn.cofactor_null(J, z)
+        zr = np.array([(-1) ** j * np.linalg.det(J[:, idx[j]]) for j in range(7)])
+        assert zn == pytest.approx(np.linalg.norm(zr), rel=1e-12) and fro2 == pytest.approx((J * J).sum(), rel=1e-14)
+        close(z, zr / np.linalg.norm(zr))
+        close(z[None, :], null_basis(J))
+        assert np.abs(J @ z).max() < 1e-12
+        M = robot.dyn.mass()
+        N = np.empty((1, 7))
+        m_n, v = kn.projector_r1(z[None, :], M, dq, N)
+        ref = null_projector_terms(M, J, z[None, :], dq)
+        close(N, ref.N)
+        assert m_n == pytest.approx(ref.M_N[0, 0], rel=1e-13) and v == pytest.approx(ref.v_N[0], rel=1e-11, abs=1e-13)
+
+
+def test_log3_kernel_equals_numpy():
+    rng = np.random.default_rng(SEED + 7)
+    w = np.empty(3)
+    angles = [None] * 200 + [0.0, 1e-9, 1e-7, 2e-6, math.pi - 2e-4, math.pi - 5e-5, math.pi - 1e-9, math.pi]
+    for a in angles:
+        R = random_rotation(rng, a)
+        kn.log3(R, w)
+        close(w, ref_log3(R))
+
+
+def test_cartesian_tick_equals_numpy(robot):
+    rng = np.random.default_rng(SEED + 8)
+    K6 = np.array((800.0,) * 3 + (40.0,) * 3)
+    D6 = np.array((60.0,) * 3 + (5.0,) * 3)
+    for k in range(60):
+        q, dq = robot.random_state(rng)
+        dyn = robot.dyn
+        p, R = dyn.frame_pose(robot.frame)
+        p_D = p + rng.normal(scale=0.05, size=3)
+        R_D = random_rotation(rng, rng.uniform(0, 0.5) if k % 5 else math.pi - 1e-6) @ R
+        v_D, w_D = rng.normal(scale=0.1, size=3), rng.normal(scale=0.1, size=3)
+        q_D = q + rng.normal(scale=0.2, size=7)
+        decouple = bool(k % 2)
+        delta = None if k % 3 == 0 else (rng.normal(scale=5), rng.normal())
+        k_n, d_n = (0.0 if k % 7 == 0 else 10.0), 2.0
+        near_pi = k % 5 == 0  # θ = acos(c) near π: dθ = dc / sin θ amplifies round-off ~1e6
+        ref = ref_cartesian(dyn, robot.frame, p_D, R_D, v_D, w_D, q, dq, q_D, K6, D6, decouple, k_n, d_n, delta)
+        J = dyn.frame_jacobian(robot.frame, 'pose')
+        jdq = dyn.frame_jdot_qdot(robot.frame, 'pose')
+        tau, e, terms, dq_err = cartesian_compliance_tick(dyn, J, jdq, (p, R), (p_D, R_D, v_D, w_D), q, dq, q_D, K6,
+                                                          D6, decouple, k_n, d_n, delta)
+        # Λ by LU solve vs np.linalg.inv: cond(J M⁻¹ Jᵀ) · 1e-16; near π the pose error's.
+        close(tau, ref[0], rtol=1e-7 if near_pi else 1e-10)
+        close(e, ref[1], rtol=1e-9 if near_pi else 1e-12)
+        close(terms.Z, ref[2])
+        close(terms.N, ref[3])
+        assert terms.M_N[0, 0] == pytest.approx(ref[4], rel=1e-13) and terms.lambda_max == terms.M_N[0, 0]
+        assert terms.v_N[0] == pytest.approx(ref[5], rel=1e-11, abs=1e-13)
+        close(dq_err, ref[6])
+        for a in (terms.Z, terms.N, terms.v_N, terms.M_N):
+            assert not a.flags.writeable
+
+
+def test_cartesian_tick_refuses_singular_and_nonfinite():
+    rob = Robot('panda')
+    dyn = rob.dyn
+    q = np.zeros(7)
+    q[3] = -0.5  # joints 1, 3, 5 aligned at q = 0 except the elbow: the Panda is fine here
+    dyn.update(q, np.zeros(7))
+    J = dyn.frame_jacobian(rob.frame, 'pose')
+    args = (dyn.frame_jdot_qdot(rob.frame, 'pose'), dyn.frame_pose(rob.frame),
+            (np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3)), q, np.zeros(7), q, np.ones(6), np.ones(6), True,
+            10.0, 2.0)
+    Js = J.copy()
+    Js[:, 6] = Js[:, 4]  # two equal columns: rank 5
+    Js[:, 0] = Js[:, 2]
+    with pytest.raises(SingularJacobianError):
+        cartesian_compliance_tick(dyn, Js, *args)
+    Jn = J.copy()
+    Jn[2, 3] = np.nan
+    with pytest.raises(ValueError):
+        cartesian_compliance_tick(dyn, Jn, *args)
+    tau = cartesian_compliance_tick(dyn, J, *args)[0]
+    assert np.isfinite(tau).all()
