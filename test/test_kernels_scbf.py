@@ -616,3 +616,39 @@ def test_cartesian_tick_refuses_singular_and_nonfinite():
         cartesian_compliance_tick(dyn, Jn, *args)
     tau = cartesian_compliance_tick(dyn, J, *args)[0]
     assert np.isfinite(tau).all()
+
+
+@pytest.mark.parametrize('variant', ['scbf', 'compliance', 'none'])
+def test_law_equals_numpy(variant):
+    """CartesianNullspaceCompliance.compute / nominal (the kernel path) against the
+    numpy law on a trajectory of random states (Panda, waypoints, delta)."""
+    from robot_impedance.laws import CartesianNullspaceCompliance, LawInput
+
+    rob = Robot('panda')
+    rng = np.random.default_rng(SEED + 9)
+    q0 = np.array((0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8))
+    rob.dyn.update(q0, np.zeros(7))
+    p0, _ = rob.dyn.frame_pose(rob.frame)
+    wp = [0.0, *p0, 0.0, 1.0, 0.0, 0.0, 1.0, *(p0 + (0.05, 0.0, -0.05)), 0.0, 1.0, 0.0, 0.0]
+    params = dict(K_t=600.0, K_r=30.0, D_t=50.0, D_r=4.0, k_n=10.0, d_n=2.0, decouple_task=True,
+                  nullspace=variant, pose_waypoints=wp, tool_frame=rob.frame)
+    law = CartesianNullspaceCompliance(rob.dyn, rob.frame, params)
+    for k in range(30):
+        t = 0.05 * k
+        q = q0 + rng.normal(scale=0.05, size=7)
+        dq = rng.normal(scale=0.3, size=7)
+        rob.dyn.update(q, dq)
+        delta = (rng.normal(scale=3), rng.normal()) if k % 2 else None
+        tau = law.compute(LawInput(t, q, dq, None, delta))
+        p_D, R_D, v_D, w_D = law.traj.sample(t)
+        d = delta if variant == 'scbf' else None
+        ref = ref_cartesian(rob.dyn, rob.frame, p_D, R_D, v_D, w_D, q, dq, law.q_D(t), law._K6, law._D6, True,
+                            0.0 if variant == 'none' else 10.0, 2.0, d)
+        close(tau, ref[0], rtol=1e-10)
+        close(law.task_error, ref[1])
+        tau_n, terms, dq_err = law.nominal(LawInput(t, q, dq))
+        ref_n = ref_cartesian(rob.dyn, rob.frame, p_D, R_D, v_D, w_D, q, dq, law.q_D(t), law._K6, law._D6, True,
+                              0.0 if variant == 'none' else 10.0, 2.0, None)
+        close(tau_n, ref_n[0], rtol=1e-10)
+        close(terms.N, ref_n[3])
+        close(dq_err, ref_n[6])
