@@ -318,13 +318,46 @@ def _capsule_geometry(dyn, capsules):
     P = np.ones((L, 4, 2))
     for i, c in enumerate(capsules):
         P[i, :3, 0], P[i, :3, 1] = c.p0, c.p1
-    geo = ([dyn.frame_id(c.link) for c in capsules], P, np.array([c.radius for c in capsules], dtype=np.float64),
-           tuple(c.link for c in capsules))
+    fids = [dyn.frame_id(c.link) for c in capsules]
+    geo = (fids, P, np.array([c.radius for c in capsules], dtype=np.float64), tuple(c.link for c in capsules),
+           _chain_constants(dyn.model, fids))
     if isinstance(capsules, tuple):  # immutable container: safe to reuse while it lives
         if len(_GEOMETRY) >= 16:
             _GEOMETRY.clear()
         _GEOMETRY[key] = (capsules, dyn, geo)  # holds the objects: their ids stay theirs
     return geo
+
+
+_AXES = {'JointModelRX': (1.0, 0.0, 0.0), 'JointModelRY': (0.0, 1.0, 0.0), 'JointModelRZ': (0.0, 0.0, 1.0)}
+
+
+def _chain_constants(model, fids):
+    """The Pinocchio model's constants for kernels.scbf.chain_frames (parents, joint
+    placements, unit axes, coordinate indices, the frames' joints and placements), or
+    None when a joint is not a 1-DoF revolute joint (then Dynamics.frames_kinematics
+    is used)."""
+    nj = model.njoints
+    parents = np.array(list(model.parents), dtype=np.int64)
+    JP = np.zeros((nj, 4, 4))
+    AX = np.zeros((nj, 3))
+    QI = np.zeros(nj, dtype=np.int64)
+    for i in range(1, nj):
+        j = model.joints[i]
+        name = j.shortname()
+        if j.nq != 1 or j.nv != 1 or j.idx_q != j.idx_v:
+            return None
+        if name in _AXES:
+            AX[i] = _AXES[name]
+        elif name == 'JointModelRevoluteUnaligned':
+            AX[i] = np.asarray(j.extract().axis, dtype=np.float64)
+            AX[i] /= np.linalg.norm(AX[i])
+        else:
+            return None
+        JP[i] = model.jointPlacements[i].homogeneous
+        QI[i] = j.idx_q
+    FJ = np.array([model.frames[f].parentJoint for f in fids], dtype=np.int64)
+    FP = np.array([model.frames[f].placement.homogeneous for f in fids], dtype=np.float64).reshape(len(fids), 4, 4)
+    return parents, JP, AX, QI, FJ, FP
 
 
 def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=None) -> BarrierTerms:
@@ -366,7 +399,7 @@ def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=N
         v_o = np.asarray(head_vel, dtype=np.float64)
         if v_o.shape != (3,) or not np.isfinite(v_o).all():
             raise ValueError(f'head_vel must be 3 finite values [m/s], got {head_vel!r}')
-    fids, P, radius, links = _capsule_geometry(dyn, capsules)
+    fids, P, radius, links, _ = _capsule_geometry(dyn, capsules)
     H, J6, a6 = dyn.frames_kinematics(fids)
     AB = H @ P  # world end points as columns (L, 4, 2)
     O = H[:, :3, 3]
@@ -1025,6 +1058,9 @@ class SafetySupervisor:
         self._u_buf[L + 1:] = self._b_kd
         self._scale_buf = np.ones(L + 3)
         self._norms = np.empty(3)
+        self._Hf = np.empty((L, 4, 4))  # chain_frames' outputs, read at once by barrier_rows
+        self._J6 = np.empty((L, 6, self.dyn.nq))
+        self._a6 = np.empty((L, 6))
         self._zeros_n = np.zeros(self.dyn.nq)
         self._zeros3 = np.zeros(3)
 
@@ -1107,8 +1143,15 @@ class SafetySupervisor:
             # Barrier h_i (31) and rows (32)-(34) of every capsule in one kernel
             # (scbf.barrier, barrier_constraint and nullspace_barrier_rows, fused).
             L = len(self.capsules)
-            fids, P, radius, links = _capsule_geometry(dyn, self.capsules)
-            Hf, J6, a6 = dyn.frames_kinematics(fids)
+            fids, P, radius, links, chain = _capsule_geometry(dyn, self.capsules)
+            dq_state = dyn.dq
+            if chain is not None:
+                # The link frames' poses, Jacobians, J̇ q̇ (Dynamics.frames_kinematics' values,
+                # test_kernels_scbf checks them) in one kernel from the model's constants.
+                Hf, J6, a6 = self._Hf, self._J6, self._a6
+                _kq.chain_frames(dyn.q, dq_state, *chain, Hf, J6, a6)
+            else:
+                Hf, J6, a6 = dyn.frames_kinematics(fids)
             C = self._C_buf
             u = self._u_buf
             scale = self._scale_buf
@@ -1116,7 +1159,7 @@ class SafetySupervisor:
             dist = np.empty(L)
             clearance = np.empty(L)
             bp = p.barrier
-            i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dyn.dq, head, self._zeros3 if hv is None else hv,
+            i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dq_state, head, self._zeros3 if hv is None else hv,
                                         bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
                                         bp.sliding_term, dyn.mass_inverse(), dyn.coriolis(), B, u_rows,
                                         self._constrained, C, u, scale, h, dist, clearance)

@@ -284,6 +284,28 @@ def test_barrier_rows_equal_numpy(robot):
     assert n_inside >= 10  # the x < 0 branch of φ was exercised
 
 
+def test_chain_frames_equal_pinocchio(robot):
+    """The kernel's link-frame kinematics equal Dynamics.frames_kinematics (Pinocchio)."""
+    from robot_impedance.scbf import _chain_constants
+
+    rng = np.random.default_rng(SEED + 10)
+    dyn = robot.dyn
+    fids = [dyn.frame_id(c.link) for c in robot.caps] + [dyn.frame_id(robot.frame)]
+    chain = _chain_constants(dyn.model, fids)
+    assert chain is not None
+    L = len(fids)
+    Hf, J6, a6 = np.empty((L, 4, 4)), np.empty((L, 6, 7)), np.empty((L, 6))
+    for k in range(100):
+        q = rng.uniform(robot.lo - 0.5, robot.hi + 0.5)
+        dq = rng.normal(scale=(0.0, 1.0, 3.0)[k % 3], size=7)
+        dyn.update(q, dq)
+        H, J, a = dyn.frames_kinematics(fids)
+        kq.chain_frames(q, dq, *chain, Hf, J6, a6)
+        close(Hf, H)
+        close(J6, J)
+        close(a6, a)
+
+
 def test_input_terms_equal_numpy_and_flag_nonfinite():
     rng = np.random.default_rng(SEED + 1)
     for r in (1, 4):

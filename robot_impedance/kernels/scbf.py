@@ -27,7 +27,7 @@ WB1 = nt.boolean[:]
 I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
 f8, b1 = nt.float64, nt.boolean
 
-__all__ = ['input_terms', 'barrier_rows', 'qp2_solve', 'QP_SOLVED', 'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE',
+__all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'qp2_solve', 'QP_SOLVED', 'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE',
            'QP_NONFINITE', 'QP_RESIDUAL']
 
 _TINY_DIST = 1e-9  # [m] as scbf._TINY_DIST: below it the head centre is on the segment
@@ -38,6 +38,104 @@ QP_INFEASIBLE = 1            # no candidate satisfies every row: infeasible (exa
 QP_ZERO_ROW_INFEASIBLE = 2   # a row z cannot influence (C_i = 0) has u_i < 0
 QP_NONFINITE = 3             # a non-finite entry in C, u or the row scales (or their sum overflows)
 QP_RESIDUAL = 4              # the solution violates an original row (cannot happen barring round-off)
+
+
+@kernel(nt.void(R1, R1, I1, R3, R2, I1, I1, R3, nt.float64[:, :, :], nt.float64[:, :, :], W2))
+def chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6):
+    """Poses, pose Jacobians and accelerations at q̈ = 0 of L frames of a chain of
+    revolute joints: the values of `Dynamics.frames_kinematics` (Pinocchio's oMf,
+    getFrameJacobian and getFrameClassicalAcceleration, LOCAL_WORLD_ALIGNED), from
+    the model's constants, without its ~24 Python-level Pinocchio calls.
+
+    Joint i ≥ 1 (0 is the universe): parent parents[i], placement jplace[i] (4, 4) in
+    its parent's frame, unit axis axes[i] (its own frame), coordinate q[qidx[i]]
+    (nq = nv = 1). Frame l: on joint fjoint[l] with placement fplace[l] (4, 4).
+    World quantities per joint, recursively from the base at rest:
+        R_i = R_p P_i Rot(a_i, q_i), o_i = o_p + R_p t_i, â_i = R_i a_i (world axis)
+        ω_i = ω_p + â_i q̇_i,   α_i = α_p + ω_p × â_i q̇_i
+        ä_i = ä_p + α_p × (o_i − o_p) + ω_p × (ω_p × (o_i − o_p))   (o_i is fixed on the parent)
+    Frame l on joint i at o = o_i + R_i t_l, r = o − o_i: Hf = [R_i R_l, o], J6 columns
+    [â_j × (o − o_j); â_j] for the joints j supporting i (others 0), a6 = [ä_i + α_i × r
+    + ω_i × (ω_i × r); α_i] (classical: the point's acceleration at q̈ = 0).
+    Writes Hf (L, 4, 4), J6 (L, 6, n), a6 (L, 6).
+    """
+    nj = parents.shape[0]
+    n = q.shape[0]
+    oR = np.zeros((nj, 3, 3))
+    op = np.zeros((nj, 3))
+    aw = np.zeros((nj, 3))
+    w = np.zeros((nj, 3))
+    al = np.zeros((nj, 3))
+    ac = np.zeros((nj, 3))
+    for k in range(3):
+        oR[0, k, k] = 1.0
+    Rp = np.empty((3, 3))
+    Rj = np.empty((3, 3))
+    for i in range(1, nj):
+        p = parents[i]
+        # R_p P_i and o_i
+        for a in range(3):
+            for b in range(3):
+                Rp[a, b] = oR[p, a, 0] * jplace[i, 0, b] + oR[p, a, 1] * jplace[i, 1, b] + oR[p, a, 2] * jplace[i, 2, b]
+            op[i, a] = op[p, a] + (oR[p, a, 0] * jplace[i, 0, 3] + oR[p, a, 1] * jplace[i, 1, 3]
+                                   + oR[p, a, 2] * jplace[i, 2, 3])
+        # Rot(a, q) by Rodrigues: I + sin q K + (1 − cos q) K²
+        x, y, z = axes[i, 0], axes[i, 1], axes[i, 2]
+        qi = q[qidx[i]]
+        sn, cs = math.sin(qi), math.cos(qi)
+        c1 = 1.0 - cs
+        Rj[0, 0], Rj[0, 1], Rj[0, 2] = cs + c1 * x * x, c1 * x * y - sn * z, c1 * x * z + sn * y
+        Rj[1, 0], Rj[1, 1], Rj[1, 2] = c1 * x * y + sn * z, cs + c1 * y * y, c1 * y * z - sn * x
+        Rj[2, 0], Rj[2, 1], Rj[2, 2] = c1 * x * z - sn * y, c1 * y * z + sn * x, cs + c1 * z * z
+        for a in range(3):
+            for b in range(3):
+                oR[i, a, b] = Rp[a, 0] * Rj[0, b] + Rp[a, 1] * Rj[1, b] + Rp[a, 2] * Rj[2, b]
+            aw[i, a] = Rp[a, 0] * x + Rp[a, 1] * y + Rp[a, 2] * z  # Rot(a, q) a = a
+        qd = dq[qidx[i]]
+        r0, r1, r2 = op[i, 0] - op[p, 0], op[i, 1] - op[p, 1], op[i, 2] - op[p, 2]
+        w0, w1, w2 = w[p, 0], w[p, 1], w[p, 2]
+        g0, g1, g2 = aw[i, 0] * qd, aw[i, 1] * qd, aw[i, 2] * qd
+        w[i, 0], w[i, 1], w[i, 2] = w0 + g0, w1 + g1, w2 + g2
+        al[i, 0] = al[p, 0] + (w1 * g2 - w2 * g1)
+        al[i, 1] = al[p, 1] + (w2 * g0 - w0 * g2)
+        al[i, 2] = al[p, 2] + (w0 * g1 - w1 * g0)
+        x0, x1, x2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # ω_p × r
+        b0, b1_, b2 = al[p, 0], al[p, 1], al[p, 2]
+        ac[i, 0] = ac[p, 0] + (b1_ * r2 - b2 * r1) + (w1 * x2 - w2 * x1)
+        ac[i, 1] = ac[p, 1] + (b2 * r0 - b0 * r2) + (w2 * x0 - w0 * x2)
+        ac[i, 2] = ac[p, 2] + (b0 * r1 - b1_ * r0) + (w0 * x1 - w1 * x0)
+    L = fjoint.shape[0]
+    for l in range(L):
+        i = fjoint[l]
+        for a in range(3):
+            for b in range(3):
+                Hf[l, a, b] = oR[i, a, 0] * fplace[l, 0, b] + oR[i, a, 1] * fplace[l, 1, b] + oR[i, a, 2] * fplace[l, 2, b]
+            Hf[l, a, 3] = op[i, a] + (oR[i, a, 0] * fplace[l, 0, 3] + oR[i, a, 1] * fplace[l, 1, 3]
+                                      + oR[i, a, 2] * fplace[l, 2, 3])
+            Hf[l, 3, a] = 0.0
+        Hf[l, 3, 3] = 1.0
+        o0, o1, o2 = Hf[l, 0, 3], Hf[l, 1, 3], Hf[l, 2, 3]
+        r0, r1, r2 = o0 - op[i, 0], o1 - op[i, 1], o2 - op[i, 2]
+        w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
+        b0, b1_, b2 = al[i, 0], al[i, 1], al[i, 2]
+        x0, x1, x2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0
+        a6[l, 0] = ac[i, 0] + (b1_ * r2 - b2 * r1) + (w1 * x2 - w2 * x1)
+        a6[l, 1] = ac[i, 1] + (b2 * r0 - b0 * r2) + (w2 * x0 - w0 * x2)
+        a6[l, 2] = ac[i, 2] + (b0 * r1 - b1_ * r0) + (w0 * x1 - w1 * x0)
+        a6[l, 3], a6[l, 4], a6[l, 5] = b0, b1_, b2
+        for k in range(6):
+            for c in range(n):
+                J6[l, k, c] = 0.0
+        j = i
+        while j > 0:
+            c = qidx[j]
+            e0, e1, e2 = aw[j, 0], aw[j, 1], aw[j, 2]
+            d0, d1, d2 = o0 - op[j, 0], o1 - op[j, 1], o2 - op[j, 2]
+            J6[l, 0, c] = e1 * d2 - e2 * d1
+            J6[l, 1, c] = e2 * d0 - e0 * d2
+            J6[l, 2, c] = e0 * d1 - e1 * d0
+            J6[l, 3, c], J6[l, 4, c], J6[l, 5, c] = e0, e1, e2
+            j = parents[j]
 
 
 @kernel(b1(R2, R2, R1, R1, R1, f8, W2, W1, W1))
