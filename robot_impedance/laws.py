@@ -33,6 +33,7 @@ import numpy as np
 
 from .admittance import Admittance
 from .dynamics import Dynamics, inv3
+from .kernels import nullspace as _kn
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
 from .nullspace import (NullBasisTracker, _log3, _projector_terms, cartesian_compliance_tick, nullspace_torque,
@@ -298,25 +299,34 @@ class PoseTrajectory:
         self._dp = np.diff(self.p, axis=0)
         self._w = [_log3(self.R[i].T @ self.R[i + 1]) for i in range(len(self.R) - 1)]
         self._Rw = [self.R[i] @ self._w[i] for i in range(len(self.R) - 1)]
+        # The same as stacked float arrays for the kernel (kernels.nullspace.pose_reference).
+        self._P = np.ascontiguousarray(self.p)
+        self._Rs = np.array(self.R, dtype=float).reshape(-1, 3, 3)
+        self._W = np.array(self._w, dtype=float).reshape(-1, 3)
+        self._RW = np.array(self._Rw, dtype=float).reshape(-1, 3)
+        self._noQ = np.empty((0, 0))
+        self._noq = np.empty(0)
 
     def __len__(self):
         return len(self.t)
 
     def sample(self, t: float):
-        """(p_D [m], R_D, v_D [m/s], ω_D [rad/s]) at time t [s], world axes."""
-        if t <= self.t[0] or len(self.t) == 1:
-            return self.p[0], self.R[0], np.zeros(3), np.zeros(3)
-        if t >= self.t[-1]:
-            return self.p[-1], self.R[-1], np.zeros(3), np.zeros(3)
-        i = int(np.searchsorted(self.t, t, side='right') - 1)
-        T = float(self.t[i + 1] - self.t[i])
-        tau = (t - float(self.t[i])) / T
-        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
-        ds = 30 * tau ** 2 * (1 - tau) ** 2 / T
-        dp = self._dp[i]
-        w = self._w[i]                                   # body axes of R_i
-        R = self.R[i] @ _exp3(s * w)
-        return self.p[i] + s * dp, R, ds * dp, ds * self._Rw[i]
+        """(p_D [m], R_D, v_D [m/s], ω_D [rad/s]) at time t [s], world axes.
+
+        s = s((t − t_i)/T_i), ṡ = 30 τ² (1 − τ)² / T_i on the segment holding t:
+        p_D = p_i + s Δp_i, R_D = R_i exp(s w_i), v_D = ṡ Δp_i, ω_D = ṡ R_i w_i (one kernel,
+        kernels.nullspace.pose_reference)."""
+        return self.reference(t)[:4]
+
+    def reference(self, t: float, Q=None):
+        """(p_D, R_D, v_D, ω_D, q_D) at time t: `sample` and, with Q (one row per
+        waypoint, e.g. q_D of each waypoint), Q interpolated with the same s (else None)."""
+        p, R, v, w = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(3)
+        qD = np.empty(Q.shape[1]) if Q is not None else None
+        if not _kn.pose_reference(float(t), self.t, self._P, self._Rs, self._dp, self._W, self._RW,
+                                  self._noQ if Q is None else Q, p, R, v, w, self._noq if qD is None else qD):
+            raise ValueError(f'PoseTrajectory: time must be a number, got {t!r}')
+        return p, R, v, w, qD
 
 
 class CartesianNullspaceCompliance:
@@ -423,7 +433,7 @@ class CartesianNullspaceCompliance:
         dyn = self.dyn
         if self.q_D_waypoints is None:
             self._prepare(x.q)
-        p_D, R_D, v_D, w_D = self.traj.sample(x.t)
+        p_D, R_D, v_D, w_D, q_D = self.traj.reference(x.t, self.q_D_waypoints)  # q_D(t): eq. (16), interpolated
         J = dyn.frame_jacobian(self.frame, 'pose')
         k_n = 0.0 if self.variant == 'none' else self.k_n
         q = np.asarray(x.q, dtype=float)
@@ -431,7 +441,7 @@ class CartesianNullspaceCompliance:
         if J.shape[1] - J.shape[0] == 1:
             jdq = dyn.frame_jdot_qdot(self.frame, 'pose') if self.decouple else None
             tau, e, self.terms, dq_err = cartesian_compliance_tick(
-                dyn, J, jdq, dyn.frame_pose(self.frame), (p_D, R_D, v_D, w_D), q, dq, self.q_D(x.t), self._K6,
+                dyn, J, jdq, dyn.frame_pose(self.frame), (p_D, R_D, v_D, w_D), q, dq, q_D, self._K6,
                 self._D6, self.decouple, k_n, self.d_n, delta)
             self.task_error = e
             return tau, self.terms, dq_err
@@ -445,7 +455,7 @@ class CartesianNullspaceCompliance:
         tau += dyn.gravity()
         self.task_error = e
         self.terms = _projector_terms(dyn.mass(), self.tracker.update(J), dq)
-        dq_err = self.q_D(x.t) - q
+        dq_err = q_D - q
         tau += nullspace_torque(self.terms, dq_err, k_n, self.d_n)
         if delta is not None:
             tau += nullspace_torque(self.terms, dq_err, delta[0], delta[1])   # eq. (25)

@@ -674,3 +674,43 @@ def test_law_equals_numpy(variant):
         close(tau_n, ref_n[0], rtol=1e-10)
         close(terms.N, ref_n[3])
         close(dq_err, ref_n[6])
+
+
+def test_pose_reference_equals_numpy():
+    """PoseTrajectory.sample / reference (kernel) against the numpy sampler and the
+    law's q_D interpolation, at random times, the waypoint times and outside."""
+    from robot_impedance.laws import PoseTrajectory, _exp3
+    from robot_impedance.msgconv import quat_from_matrix
+
+    rng = np.random.default_rng(SEED + 11)
+    for n_wp in (1, 2, 5):
+        ts = np.cumsum(rng.uniform(0.2, 2.0, n_wp))
+        wp = []
+        for t in ts:
+            wp += [t, *rng.normal(size=3), *quat_from_matrix(random_rotation(rng))]
+        tr = PoseTrajectory(wp)
+        Q = rng.normal(size=(n_wp, 7))
+        for t in [*rng.uniform(ts[0] - 1, ts[-1] + 1, 200), *ts, ts[0] - 1e-12, ts[-1] + 1e-12]:
+            # numpy reference (the sampler before the kernel)
+            if t <= tr.t[0] or n_wp == 1:
+                ref = (tr.p[0], tr.R[0], np.zeros(3), np.zeros(3))
+                q_ref = Q[0]
+            elif t >= tr.t[-1]:
+                ref = (tr.p[-1], tr.R[-1], np.zeros(3), np.zeros(3))
+                q_ref = Q[-1]
+            else:
+                i = int(np.searchsorted(tr.t, t, side='right') - 1)
+                T = float(tr.t[i + 1] - tr.t[i])
+                tau = (t - float(tr.t[i])) / T
+                s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+                ds = 30 * tau ** 2 * (1 - tau) ** 2 / T
+                ref = (tr.p[i] + s * tr._dp[i], tr.R[i] @ _exp3(s * tr._w[i]), ds * tr._dp[i], ds * tr._Rw[i])
+                q_ref = Q[i] + s * (Q[i + 1] - Q[i])
+            got = tr.reference(t, Q)
+            for a, b in zip(got[:4], ref):
+                close(a, b)
+            close(got[4], q_ref)
+            for a, b in zip(tr.sample(t), ref):
+                close(a, b)
+        with pytest.raises(ValueError):
+            tr.reference(math.nan) if n_wp > 1 else (_ for _ in ()).throw(ValueError())

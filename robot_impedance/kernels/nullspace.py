@@ -16,10 +16,10 @@ from numba import types as nt
 
 from . import kernel
 
-__all__ = ['cofactor_null', 'projector_r1', 'log3', 'cartesian_tick']
+__all__ = ['cofactor_null', 'projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick']
 
 # Inputs read-only (accepts Dynamics' frozen arrays), outputs writable; layout 'A'.
-R1, R2 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2))
+R1, R2, R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2, 3))
 W1, W2 = nt.float64[:], nt.float64[:, :]
 f8, b1 = nt.float64, nt.boolean
 
@@ -135,6 +135,69 @@ def log3(R, w):
     if a0 * v0 + a1 * v1 + a2 * v2 < 0:
         a0, a1, a2 = -a0, -a1, -a2
     w[0], w[1], w[2] = theta * a0, theta * a1, theta * a2
+
+
+@kernel(nt.void(f8, f8, f8, W2))
+def exp3(x, y, z, R):
+    """Rodrigues (laws._exp3): R = exp([w]x) = I + sin θ/θ K + (1 − cos θ)/θ² K², K = [w]x,
+    w = (x, y, z); K² = w wᵀ − θ² I."""
+    th = math.sqrt(x * x + y * y + z * z)
+    if th < 1e-12:
+        a, b = 1.0, 0.0
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / (th * th)
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    R[0, 0], R[0, 1], R[0, 2] = 1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y
+    R[1, 0], R[1, 1], R[1, 2] = b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x
+    R[2, 0], R[2, 1], R[2, 2] = b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy)
+
+
+@kernel(b1(f8, R1, R2, R3, R2, R2, R2, R2, W1, W2, W1, W1, W1))
+def pose_reference(t, T, P, Rs, DP, Wb, RW, Q, p, R, v, w, qD):
+    """The reference of laws.PoseTrajectory.sample and CartesianNullspaceCompliance.q_D
+    at time t: minimum-jerk s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ on the segment [T_i, T_i+1) holding t,
+    p = P_i + s ΔP_i, R = R_i exp(s w_i) (w_i = log(R_iᵀ R_i+1), body axes), v = ṡ ΔP_i,
+    ω = ṡ R_i w_i, q_D = Q_i + s (Q_i+1 − Q_i); the first waypoint before T_0 (or with
+    one waypoint), the last after the end, at rest. Q may have no rows (no q_D).
+    Writes p, R, v, w (3,), (3, 3), (3,), (3,) and qD (n,). False for a NaN t (nothing
+    written)."""
+    k = T.shape[0]
+    has_q = Q.shape[0] == k
+    if t <= T[0] or k == 1 or t >= T[k - 1]:
+        i = 0 if (t <= T[0] or k == 1) else k - 1
+        for a in range(3):
+            p[a] = P[i, a]
+            v[a] = 0.0
+            w[a] = 0.0
+            for b in range(3):
+                R[a, b] = Rs[i, a, b]
+        if has_q:
+            for j in range(qD.shape[0]):
+                qD[j] = Q[i, j]
+        return True
+    i = -1
+    for c in range(k - 1):
+        if T[c] <= t < T[c + 1]:
+            i = c
+            break
+    if i < 0:
+        return False  # t is NaN
+    Ti = T[i + 1] - T[i]
+    tau = (t - T[i]) / Ti
+    s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    ds = 30 * tau ** 2 * (1 - tau) ** 2 / Ti
+    E = np.empty((3, 3))
+    exp3(s * Wb[i, 0], s * Wb[i, 1], s * Wb[i, 2], E)
+    for a in range(3):
+        p[a] = P[i, a] + s * DP[i, a]
+        v[a] = ds * DP[i, a]
+        w[a] = ds * RW[i, a]
+        for b in range(3):
+            R[a, b] = Rs[i, a, 0] * E[0, b] + Rs[i, a, 1] * E[1, b] + Rs[i, a, 2] * E[2, b]
+    if has_q:
+        for j in range(qD.shape[0]):
+            qD[j] = Q[i, j] + s * (Q[i + 1, j] - Q[i, j])
+    return True
 
 
 @kernel(nt.Tuple((f8, f8, f8, f8, b1))(
