@@ -409,8 +409,9 @@ def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD
         'statuses': statuses, 'ticks': int(len(idx)),
         'rows': {
             'supervisor_step': dict(step, what='SafetySupervisor.step: barrier rows + tank + QP + checks'),
-            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, ProxSuite update + solve, residual check'),
-            'proxsuite_solve': dict(solve, what="ProxSuite's own solve time (the QP's floor)"),
+            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel, or ProxSuite), residual check'),
+            'proxsuite_solve': dict(solve, what="the QP solver's own solve time (qp_solver exact: the kernel; "
+                                   "proxsuite: ProxSuite's)"),
             'nullspace_terms': dict(_stats_us(t_ns), what='dyn.update + pose Jacobian + null basis + projector terms'),
         },
         'ratio_qp_to_solve_p50': round(qp['p50_us'] / solve['p50_us'], 2) if solve['p50_us'] > 0 else math.nan,
@@ -507,8 +508,9 @@ def seed2_supervisor_benchmark(ticks: int = 9000, name: str = 'seed2_ns_qp') -> 
         'statuses': r['statuses'], 'ticks': len(T['supervisor_step']),
         'rows': {
             'supervisor_step': dict(step, what='SafetySupervisor.step: barrier rows + tank + QP + checks'),
-            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, ProxSuite update + solve, residual check'),
-            'proxsuite_solve': dict(solve, what="ProxSuite's own solve time (the QP's floor)"),
+            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel, or ProxSuite), residual check'),
+            'proxsuite_solve': dict(solve, what="the QP solver's own solve time (qp_solver exact: the kernel; "
+                                   "proxsuite: ProxSuite's)"),
             'supervisor_tick': dict(_stats_us(T['supervisor_tick']),
                                     what='dyn.update + law.nominal (null-space terms) + SafetySupervisor.step: '
                                     'the scbf_supervisor node\'s compute'),

@@ -307,8 +307,11 @@ _ZEROS_N = np.zeros(1)
 
 
 def _terms_r1(Z: np.ndarray, N: np.ndarray, m_n: float, v: float) -> NullSpaceTerms:
-    """NullSpaceTerms (read-only arrays) of the r = 1 kernels' outputs."""
-    return NullSpaceTerms(Z=_ro(Z), N=_ro(N), v_N=_ro(np.array((v,))), M_N=_ro(np.array(((m_n,),))), lambda_max=m_n)
+    """NullSpaceTerms (read-only arrays) of the r = 1 kernels' outputs. Built without the
+    frozen dataclass' __init__ (one object.__setattr__ per field): same object."""
+    t = object.__new__(NullSpaceTerms)
+    t.__dict__.update(Z=_ro(Z), N=_ro(N), v_N=_ro(np.array((v,))), M_N=_ro(np.array(((m_n,),))), lambda_max=m_n)
+    return t
 
 
 def _check_r1(J: np.ndarray, zn: float, fro2: float, cond_tol: float) -> None:
