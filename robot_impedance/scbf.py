@@ -1058,6 +1058,10 @@ class SafetySupervisor:
         self._u_buf[L + 1:] = self._b_kd
         self._scale_buf = np.ones(L + 3)
         self._norms = np.empty(3)
+        self._B = np.empty((self.dyn.nq, 2))
+        self._zdq = np.empty(1)
+        self._dist = np.empty(L)
+        self._clearance = np.empty(L)
         self._Hf = np.empty((L, 4, 4))  # chain_frames' outputs, read at once by barrier_rows
         self._J6 = np.empty((L, 6, self.dyn.nq))
         self._a6 = np.empty((L, 6))
@@ -1115,8 +1119,10 @@ class SafetySupervisor:
         r = N.shape[0] if N.ndim == 2 else -1
         inputs_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and N.shape == (r, n) and Z.shape == (r, n)
                      and v_N.shape == (r,))
-        B = np.empty((n, 2))
-        zdq = np.empty(max(r, 0))
+        B = self._B  # buffers: Δτ_ns = B z below is a fresh array
+        if r != self._zdq.shape[0]:
+            self._zdq = np.empty(max(r, 0))
+        zdq = self._zdq
         norms = self._norms
         if inputs_ok:
             inputs_ok = _kq.input_terms(Z, N, v_N, dq_err, u_nominal, p.tank.alpha, B, zdq, norms)
@@ -1155,9 +1161,8 @@ class SafetySupervisor:
             C = self._C_buf
             u = self._u_buf
             scale = self._scale_buf
-            h = np.empty(L)
-            dist = np.empty(L)
-            clearance = np.empty(L)
+            h = np.empty(L)  # fresh: the result holds it
+            dist, clearance = self._dist, self._clearance
             bp = p.barrier
             i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dq_state, head, self._zeros3 if hv is None else hv,
                                         bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
