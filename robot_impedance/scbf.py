@@ -936,9 +936,10 @@ class SupervisorResult:
         distance_min: smallest head-centre-to-link-surface distance [m] (nan when unknown).
         tank_energy: T after this tick [J].
         alpha_bound: right side of eq. (19) at the applied gains [1/s].
-        solve_time_us: ProxSuite's solve time [µs] (nan when not solved).
+        solve_time_us: the QP solver's own solve time [µs] (exact kernel or ProxSuite;
+            nan when the QP was not solved).
         qp_time_us: QP update + solve + checks [µs]; step_time_us: the whole step [µs].
-        iterations: ProxSuite iterations.
+        iterations: ProxSuite iterations (0 with the exact solver).
     """
 
     z: np.ndarray
