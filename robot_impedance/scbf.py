@@ -790,6 +790,12 @@ class SCBFQP:
         scale = self._ones if row_scale is None else np.asarray(row_scale, dtype=np.float64)
         if scale.shape != (m,):
             raise ValueError(f'row_scale must be ({m},), got {scale.shape}')
+        return self._solve_exact(C, u, scale, t0)
+
+    def _solve_exact(self, C: np.ndarray, u: np.ndarray, scale: np.ndarray, t0: int) -> QPSolution:
+        """`solve` with the exact kernel, for float64 C (n_in, 2), u and scale (n_in,)
+        (checked by `solve`; the supervisor passes its own buffers); t0 the start time."""
+        m = self.n_in
         z = np.empty(2)
         active = np.empty(m + 2, dtype=bool)
         info = self._info
@@ -1181,7 +1187,9 @@ class SafetySupervisor:
             A_T, b_T = self.tank.row(dq_sq, w_sq, p.d_n, p.dt)  # (42), (43)
             C[L] = A_T
             u[L] = b_T
-            sol = self.qp.solve(C, u, row_scale=scale)
+            qp = self.qp
+            sol = qp.solve(C, u, row_scale=scale) if qp.solver != 'exact' else qp._solve_exact(C, u, scale,
+                                                                                                time.perf_counter_ns())
             status, reason = sol.status, sol.reason
             if status is QPStatus.SOLVED and self.tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < p.tank.delta:
                 status, reason = QPStatus.FAILED, 'solution would deplete the tank'

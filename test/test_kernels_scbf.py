@@ -484,18 +484,18 @@ def test_exact_qp_matches_proxsuite_on_the_experiment():
     from robot_impedance import benchmark
 
     captured = []
-    orig = SCBFQP.solve
+    orig = SCBFQP._solve_exact  # the supervisor's call (qp_solver 'exact', the default)
 
-    def spy(self, C, u, *, row_scale=None):
-        captured.append((np.array(C), np.array(u), np.array(row_scale), self._H_diag[1] ** 0.5,
+    def spy(self, C, u, scale, t0):
+        captured.append((np.array(C), np.array(u), np.array(scale), self._H_diag[1] ** 0.5,
                          self.z_upper.copy(), self.row_names))
-        return orig(self, C, u, row_scale=row_scale)
+        return orig(self, C, u, scale, t0)
 
-    SCBFQP.solve = spy
+    SCBFQP._solve_exact = spy
     try:
         benchmark.seed2_loop('seed2_ns_qp', 1.5, timed=False)
     finally:
-        SCBFQP.solve = orig
+        SCBFQP._solve_exact = orig
     assert len(captured) > 1000
     n_active = 0
     for C, u, scale, beta, z_upper, names in captured[::5]:
