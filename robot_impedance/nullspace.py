@@ -94,7 +94,8 @@ def _check_rank(J: np.ndarray, cond_tol: float) -> None:
 
 
 def _cofactor_null_vector(J: np.ndarray) -> np.ndarray:
-    """Generalised cross product of the m = n-1 rows of J (unnormalised), shape (n,).
+    """Generalised cross product of the m = n-1 rows of J (unnormalised), shape (n,)
+    (numpy form; `null_basis` uses its kernel, kernels.nullspace.cofactor_null).
 
     z_j = (-1)^j det(J without column j) (0-based j). Laplace expansion of the (n, n)
     matrix [aᵀ; J] along its first row gives aᵀ z = det([aᵀ; J]); with a = any row of
@@ -169,18 +170,17 @@ def null_basis(J, reference=None, *, cond_tol: float = COND_TOL) -> np.ndarray:
             the reference is nearly orthogonal to N(J).
         ValueError: bad shapes or non-finite entries.
     """
+    J = np.asarray(J, dtype=np.float64)
+    if J.ndim == 2 and J.shape[1] - J.shape[0] == 1:
+        # r = 1: the cofactor vector in one kernel (kernels.nullspace.cofactor_null), then
+        # the same finiteness and rank tests (_check_r1).
+        Z = np.empty((1, J.shape[1]))
+        zn, fro2 = _kn.cofactor_null(J, Z[0])
+        _check_r1(J, zn, fro2, cond_tol)
+        return Z
     J, fro2 = _check_J2(J)
     m, n = J.shape
     r = n - m
-    if r == 1:
-        z = _cofactor_null_vector(J)
-        zn = math.sqrt(float(z @ z))
-        # ‖z‖ = Π σ_i, so σ_min/σ_max ≥ ‖z‖ / ‖J‖_F^m: only near a singularity is the
-        # (costlier) exact SVD check needed.
-        fro = math.sqrt(fro2)
-        if not (fro > 0.0 and zn >= cond_tol * fro**m):
-            _check_rank(J, cond_tol)
-        return (z / zn)[None, :]
     _check_rank(J, cond_tol)
     if reference is None:
         _, _, Vt = np.linalg.svd(J)
@@ -286,18 +286,16 @@ def _projector_terms(M: np.ndarray, Z: np.ndarray, dq: np.ndarray) -> NullSpaceT
     """`null_projector_terms` without its argument checks, for a caller whose Z comes
     from `null_basis` of this tick's J (float64 arrays of consistent shapes)."""
     r = Z.shape[0]
+    if r == 1:  # one kernel (kernels.nullspace.projector_r1): N = Z M / (Z M Zᵀ), v_N = N q̇
+        N = np.empty((1, Z.shape[1]))
+        m_n, v = _kn.projector_r1(Z, M, dq, N)
+        return _terms_r1(Z.copy(), N, m_n, v)
     ZM = Z @ M
-    if r == 1:
-        m_n = float(ZM[0] @ Z[0])
-        M_N = np.array(((m_n,),))
-        N = ZM / m_n
-        lam = m_n
-    else:
-        M_N = ZM @ Z.T
-        M_N = 0.5 * (M_N + M_N.T)
-        N = np.linalg.solve(M_N, ZM)
-        # Z orthonormal: the nonzero eigenvalues of Zᵀ M_N Z are those of M_N.
-        lam = float(np.linalg.eigvalsh(M_N)[-1])
+    M_N = ZM @ Z.T
+    M_N = 0.5 * (M_N + M_N.T)
+    N = np.linalg.solve(M_N, ZM)
+    # Z orthonormal: the nonzero eigenvalues of Zᵀ M_N Z are those of M_N.
+    lam = float(np.linalg.eigvalsh(M_N)[-1])
     v_N = N @ dq
     return NullSpaceTerms(Z=_ro(Z.copy()), N=_ro(N), v_N=_ro(v_N), M_N=_ro(M_N), lambda_max=lam)
 
