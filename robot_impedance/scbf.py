@@ -1158,23 +1158,26 @@ class SafetySupervisor:
             L = len(self.capsules)
             fids, P, radius, links, chain = _capsule_geometry(dyn, self.capsules)
             dq_state = dyn.dq
-            if chain is not None:
-                # The link frames' poses, Jacobians, J̇ q̇ (Dynamics.frames_kinematics' values,
-                # test_kernels_scbf checks them) in one kernel from the model's constants.
-                Hf, J6, a6 = self._Hf, self._J6, self._a6
-                _kq.chain_frames(dyn.q, dq_state, *chain, Hf, J6, a6)
-            else:
-                Hf, J6, a6 = dyn.frames_kinematics(fids)
             C = self._C_buf
             u = self._u_buf
             scale = self._scale_buf
             h = np.empty(L)  # fresh: the result holds it
             dist, clearance = self._dist, self._clearance
             bp = p.barrier
-            i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dq_state, head, self._zeros3 if hv is None else hv,
-                                        bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
-                                        bp.sliding_term, dyn.mass_inverse(), dyn.coriolis(), B, u_rows,
-                                        self._constrained, C, u, scale, h, dist, clearance)
+            v_o = self._zeros3 if hv is None else hv
+            if chain is not None:
+                # The link frames' poses, Jacobians, J̇ q̇ (Dynamics.frames_kinematics' values,
+                # test_kernels_scbf checks them) from the model's constants, then the rows: one call.
+                i, c_min = _kq.chain_barrier_rows(
+                    dyn.q, dq_state, *chain, self._Hf, self._J6, self._a6, P, radius, head, v_o, bp.a_br,
+                    bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term, dyn.mass_inverse(),
+                    dyn.coriolis(), B, u_rows, self._constrained, C, u, scale, h, dist, clearance)
+            else:
+                Hf, J6, a6 = dyn.frames_kinematics(fids)
+                i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dq_state, head, v_o, bp.a_br,
+                                            bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
+                                            dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u,
+                                            scale, h, dist, clearance)
             nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min)
 
         if self._shutdown:

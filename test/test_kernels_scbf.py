@@ -714,3 +714,36 @@ def test_pose_reference_equals_numpy():
                 close(a, b)
         with pytest.raises(ValueError):
             tr.reference(math.nan) if n_wp > 1 else (_ for _ in ()).throw(ValueError())
+
+
+@pytest.mark.parametrize('name', ['panda', 'lwr4'])
+def test_supervisor_chain_kernel_equals_frames_kinematics_path(name, monkeypatch):
+    """The supervisor's kernel kinematics (chain_barrier_rows) and its fallback through
+    Dynamics.frames_kinematics (models with other joints) give the same step."""
+    import robot_impedance.scbf as scbf_mod
+
+    rob = Robot(name)
+    rng = np.random.default_rng(SEED + 12)
+    kind = 'pose' if name == 'panda' else 'position'
+    # Two capsule tuples (the geometry is cached per tuple); the fast one's cached first.
+    fast = SafetySupervisor(rob.dyn, tuple(list(rob.caps)), SupervisorParams(d_max=30.0))
+    assert scbf_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
+    monkeypatch.setattr(scbf_mod, '_chain_constants', lambda model, fids: None)
+    slow = SafetySupervisor(rob.dyn, tuple(list(rob.caps)), SupervisorParams(d_max=30.0))
+    assert slow.capsules is not fast.capsules
+    for _ in range(60):
+        q, dq = rob.random_state(rng, vel=0.5)
+        J = rob.dyn.frame_jacobian(rob.frame, kind)
+        ns = null_projector_terms(rob.dyn.mass(), J, null_basis(J), dq)
+        head, hv = rob.head_near(rng, 0.3), rng.normal(scale=0.3, size=3)
+        dq_err, u_nom = rng.normal(scale=0.3, size=7), rng.normal(scale=5, size=7)
+        a = fast.step(ns, dq_err, u_nom, head, head_vel=hv)
+        b = slow.step(ns, dq_err, u_nom, head, head_vel=hv)
+        assert a.status is b.status and a.h_min_link == b.h_min_link
+        close(a.h, b.h)
+        close(a.z, b.z, rtol=1e-9)
+        assert a.distance_min == pytest.approx(b.distance_min, rel=1e-13)
+        fast.reset()
+        slow.reset()
+    assert scbf_mod._capsule_geometry(rob.dyn, slow.capsules)[4] is None  # the fallback really ran
+    assert scbf_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None

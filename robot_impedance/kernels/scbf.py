@@ -27,7 +27,7 @@ WB1 = nt.boolean[:]
 I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
 f8, b1 = nt.float64, nt.boolean
 
-__all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'qp2_solve', 'QP_SOLVED', 'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE',
+__all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'chain_barrier_rows', 'qp2_solve', 'QP_SOLVED', 'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE',
            'QP_NONFINITE', 'QP_RESIDUAL']
 
 _TINY_DIST = 1e-9  # [m] as scbf._TINY_DIST: below it the head centre is on the segment
@@ -324,6 +324,20 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
             C[l, 1] = 0.0
             u[l] = 1.0
     return i_min, c_min
+
+
+@kernel(nt.Tuple((nt.int64, f8))(R1, R1, I1, R3, R2, I1, I1, R3, nt.float64[:, :, :], nt.float64[:, :, :], W2,
+                                  R3, R1, R1, R1, f8, f8, f8, f8, f8, b1, R2, R1, R2, R1, B1,
+                                  W2, W1, W1, W1, W1, W1))
+def chain_barrier_rows(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6, P, radius, p_o, v_o, a_br,
+                       d_extra, h_eps, gamma, omega, sliding, Minv, cor, B, u_nom, constrained, C, u, scale, h, dist,
+                       clearance):
+    """`chain_frames` then `barrier_rows` in one call (the supervisor's per-tick path):
+    the link frames' kinematics into the scratch arrays Hf, J6, a6, then the barrier
+    rows from them. Returns barrier_rows' (index of the smallest h, smallest clearance)."""
+    chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
+    return barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, omega, sliding, Minv, cor,
+                        B, u_nom, constrained, C, u, scale, h, dist, clearance)
 
 
 @kernel(b1(R2, R1, I1, nt.int64, f8, f8, f8))
