@@ -409,7 +409,8 @@ def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD
         'statuses': statuses, 'ticks': int(len(idx)),
         'rows': {
             'supervisor_step': dict(step, what='SafetySupervisor.step: barrier rows + tank + QP + checks'),
-            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel, or ProxSuite), residual check'),
+            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel or ProxSuite), '
+                                  'residual check'),
             'proxsuite_solve': dict(solve, what="the QP solver's own solve time (qp_solver exact: the kernel; "
                                    "proxsuite: ProxSuite's)"),
             'nullspace_terms': dict(_stats_us(t_ns), what='dyn.update + pose Jacobian + null basis + projector terms'),
@@ -508,7 +509,8 @@ def seed2_supervisor_benchmark(ticks: int = 9000, name: str = 'seed2_ns_qp') -> 
         'statuses': r['statuses'], 'ticks': len(T['supervisor_step']),
         'rows': {
             'supervisor_step': dict(step, what='SafetySupervisor.step: barrier rows + tank + QP + checks'),
-            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel, or ProxSuite), residual check'),
+            'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel or ProxSuite), '
+                                  'residual check'),
             'proxsuite_solve': dict(solve, what="the QP solver's own solve time (qp_solver exact: the kernel; "
                                    "proxsuite: ProxSuite's)"),
             'supervisor_tick': dict(_stats_us(T['supervisor_tick']),

@@ -263,7 +263,8 @@ class TaskObserver(_Seed1Law):
 
 def _exp3(w: np.ndarray) -> np.ndarray:
     """Rodrigues: exp([w]x) = I + sin θ/θ K + (1 − cos θ)/θ² K², K = [w]x, in Python
-    scalars (one array built; the numpy form costs ~10 small-array calls)."""
+    scalars (one array built; the numpy form costs ~10 small-array calls). The sampler
+    uses its kernel form (kernels.nullspace.exp3); this one is test_kernels_scbf's reference."""
     x, y, z = w.tolist()
     th = math.sqrt(x * x + y * y + z * z)
     if th < 1e-12:

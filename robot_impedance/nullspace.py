@@ -333,9 +333,9 @@ def cartesian_compliance_tick(dyn: Dynamics, J, jdq, pose, ref, q, dq, q_D, K6, 
             [+ Nᵀ (Δk_n Z Δq − Δd_n v_N)]
 
     Args: dyn updated at (q, dq); J its 6 × n pose Jacobian of the tool (m = n − 1),
-    jdq its J̇ q̇ (6,) (read only with decouple); pose = (p, R) of the tool, ref = (p_D, R_D, v_D, ω_D); q_D (n,); K6, D6 the
-    diagonals of K, D; decouple: the bracketed Coriolis compensation; delta = (Δk_n,
-    Δd_n) or None. Returns (τ (n,), e = [p_D − p; log(R_D Rᵀ)] (6,), NullSpaceTerms,
+    jdq its J̇ q̇ (6,) (read only with decouple); pose = (p, R) of the tool,
+    ref = (p_D, R_D, v_D, ω_D); q_D (n,); K6, D6 the diagonals of K, D; decouple: the
+    bracketed Coriolis compensation; delta = (Δk_n, Δd_n) or None. Returns (τ (n,), e = [p_D − p; log(R_D Rᵀ)] (6,), NullSpaceTerms,
     Δq = q_D − q). Z is null_basis(J) (same checks: ValueError for a non-finite J,
     SingularJacobianError near a singularity), the terms those of null_projector_terms.
     """

@@ -680,8 +680,8 @@ class SCBFQP:
 
     Two solvers (``solver``), same preparation, same acceptance, same statuses:
 
-    * ``'exact'`` (the supervisor's default, `SupervisorParams.qp_solver`): the exact 2-D active-set/vertex solve in one compiled
-      kernel (`robot_impedance.kernels.scbf.qp2_solve`, the method of
+    * ``'exact'`` (the supervisor's default, `SupervisorParams.qp_solver`): the exact
+      2-D active-set/vertex solve in one compiled kernel (`robot_impedance.kernels.scbf.qp2_solve`, the method of
       `solve_qp2_exact`): the optimum of a strictly convex QP in R² is z = 0, the
       H-projection of 0 on one row's line, or the intersection of two rows' lines; the
       feasible candidate of least objective is the optimum, and no feasible candidate

@@ -27,8 +27,8 @@ WB1 = nt.boolean[:]
 I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
 f8, b1 = nt.float64, nt.boolean
 
-__all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'chain_barrier_rows', 'qp2_solve', 'QP_SOLVED', 'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE',
-           'QP_NONFINITE', 'QP_RESIDUAL']
+__all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'chain_barrier_rows', 'qp2_solve', 'QP_SOLVED',
+           'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE', 'QP_NONFINITE', 'QP_RESIDUAL']
 
 _TINY_DIST = 1e-9  # [m] as scbf._TINY_DIST: below it the head centre is on the segment
 
@@ -109,7 +109,8 @@ def chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
         i = fjoint[l]
         for a in range(3):
             for b in range(3):
-                Hf[l, a, b] = oR[i, a, 0] * fplace[l, 0, b] + oR[i, a, 1] * fplace[l, 1, b] + oR[i, a, 2] * fplace[l, 2, b]
+                Hf[l, a, b] = (oR[i, a, 0] * fplace[l, 0, b] + oR[i, a, 1] * fplace[l, 1, b]
+                               + oR[i, a, 2] * fplace[l, 2, b])
             Hf[l, a, 3] = op[i, a] + (oR[i, a, 0] * fplace[l, 0, 3] + oR[i, a, 1] * fplace[l, 1, 3]
                                       + oR[i, a, 2] * fplace[l, 2, 3])
             Hf[l, 3, a] = 0.0
