@@ -15,7 +15,8 @@ Per state: the controller's nominal law (the same CartesianNullspaceCompliance w
 the same parameters, Δ = 0) gives k^d = τ^d − g(q) (τ_ext taken as 0) and the
 null-space terms; the SafetySupervisor (robot_impedance.scbf) builds the barrier rows
 (31)–(34) for every capsule, the tank row (41)–(43), positivity (44), solves the QP
-(45) with ProxSuite (built once, warm-started) and the answer is published.
+(45) (parameter ``qp_solver``: the compiled exact 2-D solve by default, or ProxSuite
+certified by it) and the answer is published.
 
 The head is taken as UNKNOWN (which the supervisor treats as the worst case: a
 latched safety shutdown of the null-space motion, never "far away") when its pose
@@ -43,7 +44,7 @@ from .msgconv import BadMessage, fill_joint_state, make_joint_state, pose_to_arr
 from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
-from .scbf import BarrierParams, SafetySupervisor, SupervisorParams, TankParams
+from .scbf import QP_SOLVERS, BarrierParams, SafetySupervisor, SupervisorParams, TankParams
 
 STATE_FIELDS = ('h_min', 'h_min_link', 'distance_min', 'tank_energy', 'constraint_active', 'qp_status',
                 'k_n', 'd_n', 'solve_time_us', 'step_time_us', 'shutdown')
@@ -82,6 +83,8 @@ PARAMS = [
       hi=60.0, unit='s'),
     P('head_max_speed', 2.0, 'A head jump faster than this is implausible: unknown.', lo=0.01, hi=100.0,
       unit='m/s'),
+    P('qp_solver', 'exact', 'QP (45) solver: exact (the compiled exact 2-D vertex solve) or proxsuite '
+      '(ProxSuite, its answer certified by the exact solve).', choices=QP_SOLVERS),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
 ]
 
@@ -92,7 +95,7 @@ def _supervisor_params(v) -> SupervisorParams:
                               omega=v['omega']),
         tank=TankParams(T0=v['T0'], delta=v['delta'], alpha=v['alpha']),
         k_n=v['k_n'], d_n=v['d_n'], dt=v['control_period'], beta=v['beta'], eps_k=v['eps_k'], eps_d=v['eps_d'],
-        k_max=v['k_max'], d_max=v['d_max'])
+        k_max=v['k_max'], d_max=v['d_max'], qp_solver=v['qp_solver'])
 
 
 def load_capsules(desc, path: str):
