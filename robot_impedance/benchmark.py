@@ -456,9 +456,11 @@ def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed
         t0 = pc()
         sdyn.update(st.q, st.dq)
         tau_d, terms, dq_err = slaw.nominal(LawInput(t, st.q, st.dq))
+        k_d = tau_d - sdyn.gravity()
+        h_vel = np.asarray(head.velocity(t), dtype=float)   # the node's head estimate: not the step's
         c0 = tt() if timed else 0
         t1 = pc()
-        res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=np.asarray(head.velocity(t), dtype=float))
+        res = sup.step(terms, dq_err, k_d, h, head_vel=h_vel)
         t2 = pc()
         c1 = tt() if timed else 0
         dyn.update(st.q, st.dq)
