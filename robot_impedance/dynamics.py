@@ -76,6 +76,8 @@ class Dynamics:
         self._M_view = self.data.M
         self._nle_view = self.data.nle
         self._g_view = self.data.g
+        for v in (self._M_view, self._nle_view, self._g_view):
+            v.setflags(write=False)  # the views `raw_terms` hands out (Pinocchio writes its own memory)
         self._oMf = self.data.oMf
         self._q = np.zeros(self.nq)
         self._dq = np.zeros(self.nq)
@@ -145,6 +147,14 @@ class Dynamics:
         if self._g is None:
             self._g = _frozen(self._g_view.copy())
         return self._g
+
+    def raw_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, h, g) of the last `update` as read-only views on Pinocchio's own buffers,
+        not copies: valid only until the next `update`, for a per-tick kernel that reads
+        them at once (saves the copies of `mass`, `nonlinear`, `gravity`). Anything kept
+        past the tick takes those accessors instead."""
+        self._check()
+        return self._M_view, self._nle_view, self._g_view
 
     def coriolis(self) -> np.ndarray:
         """Coriolis and centrifugal torque C(q, q̇) q̇ = h - g [Nm], (7,)."""

@@ -33,6 +33,7 @@ import numpy as np
 
 from .admittance import Admittance
 from .dynamics import Dynamics, inv3
+from .kernels import laws as _k
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
 from .nullspace import NullBasisTracker, _log3, _projector_terms, nullspace_torque, pose_error, solve_qD
@@ -136,6 +137,9 @@ class _TaskTerms:
         return f - self.J.T @ (self.Lam @ (self.JMinv @ f))
 
 
+_NO_LAM = np.zeros((3, 3))  # Λ_prev placeholder at the first tick (not read)
+
+
 class _Seed1Law:
     """What Cases I–III share: the tool-position target x_d, the rest configuration
     q_d and the null-space impedance N#ᵀ (B_d q̃̇ + K_d q̃) of eqs. (3), (5), (10)."""
@@ -185,6 +189,26 @@ class NullSpaceImpedance(_Seed1Law):
         self.Kp, self.Kv = float(p['K_p']), float(p['K_v'])
 
     def compute(self, x: LawInput) -> np.ndarray:
+        # The tick's algebra below in one compiled call (kernels.laws.seed1_impedance);
+        # the numpy form (`_compute_numpy`) decides whatever the kernel does not take:
+        # a singular or non-finite J M⁻¹ Jᵀ (inv3 raises as before), missing τ_ext, a
+        # wrong size or type.
+        dyn = self.dyn
+        p, J, Jdqd = dyn.position_task_terms(self.frame)
+        nle = dyn.raw_terms()[1]
+        use_r = self.needs_external_torque
+        try:
+            tau, e, det = _k.seed1_impedance(J, Jdqd, dyn.mass_inverse(), nle, self.x_d, p, self.q_d, x.q, x.dq,
+                                             self.Kd, self.Bd, self.Kp, self.Kv,
+                                             x.tau_ext if use_r else nle, use_r)
+        except TypeError:
+            det = math.nan
+        if det != 0.0 and math.isfinite(det):
+            self.task_error = e
+            return tau
+        return self._compute_numpy(x)
+
+    def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J = T.J
         e = self.x_d - T.x
@@ -232,6 +256,34 @@ class TaskObserver(_Seed1Law):
         self.P, self.K, self.Gf = float(p['P']), float(p['K']), float(p['Gamma_f'])
 
     def compute(self, x: LawInput) -> np.ndarray:
+        # The tick below in one compiled call (kernels.laws.seed1_task_observer), the τ̂
+        # update included; the numpy form (`_compute_numpy`) decides whatever the kernel
+        # does not take (a singular or non-finite J M⁻¹ Jᵀ, a wrong size or type), before
+        # anything is changed.
+        dyn = self.dyn
+        p, J, Jdqd = dyn.position_task_terms(self.frame)
+        prev = self._prev
+        if prev is None:
+            have, Lam_prev, Js_prev, dt = False, _NO_LAM, self.estimate, 0.0
+        else:
+            t_prev, Lam_prev, Js_prev = prev
+            dt = x.t - t_prev
+            have = dt > 0
+        try:
+            tau, e, Lam, Js, est, det = _k.seed1_task_observer(
+                J, Jdqd, dyn.mass_inverse(), dyn.raw_terms()[1], self.x_d, p, self.q_d, x.q, x.dq, self.Kd,
+                self.Bd, self.P, self.K, self.estimate, Lam_prev, Js_prev, float(dt), dt * self.Gf, have)
+        except TypeError:
+            det = math.nan
+        if not (det != 0.0 and math.isfinite(det)):
+            return self._compute_numpy(x)
+        if have:
+            self.estimate = est
+        self._prev = (x.t, Lam, Js)
+        self.task_error = e
+        return tau
+
+    def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J, Lam = T.J, T.Lam
         e = self.x_d - T.x
