@@ -50,9 +50,12 @@ passed; then admittance resumes from where the tool is.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .dynamics import Dynamics, inv3
+from .kernels import laws as _k
 from .params import P
 from .redundancy import RedundancyIndices
 
@@ -125,13 +128,19 @@ class Admittance:
 
     def _check_force(self, t: float, w, x) -> np.ndarray | None:
         """The force to integrate, or None (hold) — with the fault bookkeeping."""
-        why = None
+        why = f = None
         if w is None:
             why = 'no ee_wrench for this state'
-        elif not np.all(np.isfinite(w[:3])):
-            why = 'non-finite ee_wrench'
-        elif np.linalg.norm(w[:3]) > self.f_lim:
-            why = f'ee_wrench force {np.linalg.norm(w[:3]):.1f} N above force_limit {self.f_lim:g} N'
+        else:
+            # In Python scalars (the numpy form costs ~5 µs a tick): finite, then ‖f‖.
+            f = np.asarray(w[:3], dtype=float)
+            fx, fy, fz = f.tolist()
+            if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+                why = 'non-finite ee_wrench'
+            else:
+                norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+                if norm > self.f_lim:
+                    why = f'ee_wrench force {norm:.1f} N above force_limit {self.f_lim:g} N'
         if why is not None:
             if self._hold is None:
                 self._hold = x.copy()
@@ -143,9 +152,42 @@ class Admittance:
             if t - self._bad_t < self.t_resume:
                 return None
             self._hold, self.fault = None, ''
-        return np.asarray(w[:3], dtype=float)
+        return f
 
     def compute(self, x) -> np.ndarray:
+        # The algebra of (A1)–(A2) in two compiled calls (kernels.laws.admittance_terms
+        # before the force check, admittance_torque after the null-space gradient); the
+        # numpy form (`_compute_numpy`) decides what the kernels do not take (a singular
+        # or non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before
+        # the fault bookkeeping has seen the sample.
+        dyn = self.dyn
+        p, J, Jdqd = dyn.position_task_terms(self.frame)
+        Minv = dyn.mass_inverse()
+        try:
+            v, JMinv, Lam, det = _k.admittance_terms(J, Minv, x.dq)
+        except TypeError:
+            det = math.nan
+        if not (det != 0.0 and math.isfinite(det)):
+            return self._compute_numpy(x)
+        F = self._check_force(x.t, x.wrench, p)
+        k, grad = 0.0, v                    # no gradient term (grad not read when k = 0)
+        if F is not None:
+            self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
+                else np.full(3, self.D)
+            if self.redundancy == 'manipulability':
+                self.index_value, grad = self.indices.manipulability(dyn.frame_jacobian(self.frame, 'pose'))
+                k = self.k_man
+            elif self.redundancy == 'dci':
+                self.index_value, grad, _ = self.indices.dci((dyn.frame_jacobian(self.frame, 'pose'), JMinv, Lam))
+                k = -self.k_dci
+        hold = p if self._hold is None else self._hold
+        tau = _k.admittance_torque(J, JMinv, Lam, Jdqd, dyn.raw_terms()[1], x.dq, v, p if F is None else F,
+                                   self.damping_now, self.mass, F is None, hold, p, self.Kh, self.Dh, self.Bn,
+                                   grad, k)
+        self.task_error = np.zeros(3) if self._hold is None else self._hold - p
+        return tau
+
+    def _compute_numpy(self, x) -> np.ndarray:
         dyn = self.dyn
         p, J, Jdqd = dyn.position_task_terms(self.frame)
         J6 = dyn.frame_jacobian(self.frame, 'pose') if self.redundancy != 'none' else None

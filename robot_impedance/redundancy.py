@@ -31,10 +31,13 @@ finite differences in test/test_redundancy.py.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
 from .dynamics import Dynamics, inv3
+from .kernels import redundancy as _k
 
 __all__ = ['manipulability', 'dci', 'jacobian_derivatives', 'contract_jacobian_derivatives', 'RedundancyIndices']
 
@@ -113,6 +116,15 @@ class RedundancyIndices:
         """(w, ∂w/∂q)."""
         if J6 is None:
             J6 = self.dyn.frame_jacobian(self.frame, 'pose')
+        # Compiled (kernels.redundancy.manipulability_gradient); the numpy form below
+        # when J Jᵀ is singular or not finite (inv3 raises as before) or J6 is not 6×n.
+        if J6.shape == (6, self.dyn.nq):
+            w, g, det = _k.manipulability_gradient(J6)
+            if det != 0.0 and math.isfinite(det):
+                return w, g
+        return self._manipulability_numpy(J6)
+
+    def _manipulability_numpy(self, J6):
         J = J6[:3]
         A = J @ J.T
         w = float(np.sqrt(max(np.linalg.det(A), 0.0)))
@@ -122,6 +134,15 @@ class RedundancyIndices:
     def dci(self, terms=None):
         """(ψ, ∂ψ/∂q, Λ); ``terms``: (J6, Y, Λ) as ``terms()`` gives them."""
         J6, Y, Lam = self.terms() if terms is None else terms
+        n = self.dyn.nq
+        if J6.shape == (6, n) and Y.shape == (3, n) and Lam.shape == (3, 3):
+            # The three RNEA-derivative calls, then the rest of the algebra below (ψ, G,
+            # the ∂J contraction, the ∂M terms) in one compiled call
+            # (kernels.redundancy.dci_gradient).
+            q, m, d, z = self.dyn.q, self._model, self._data, self._zero
+            D = [pin.computeRNEADerivatives(m, d, q, z, Y[s])[0] for s in range(3)]
+            psi, grad = _k.dci_gradient(J6, Y, Lam, D[0], D[1], D[2])
+            return psi, grad, Lam
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
         Eu = np.triu(E)
         psi = float(0.5 * np.sum(Eu * Eu))
