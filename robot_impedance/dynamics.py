@@ -76,7 +76,9 @@ class Dynamics:
         self._M_view = self.data.M
         self._nle_view = self.data.nle
         self._g_view = self.data.g
-        for v in (self._M_view, self._nle_view, self._g_view):
+        self._C_view = self._cdata.C
+        self._C_done = False
+        for v in (self._M_view, self._nle_view, self._g_view, self._C_view):
             v.setflags(write=False)  # the views `raw_terms` hands out (Pinocchio writes its own memory)
         self._oMf = self.data.oMf
         self._q = np.zeros(self.nq)
@@ -113,6 +115,7 @@ class Dynamics:
         self._dq = dq.copy()
         # Results are copied out of Pinocchio's buffers on first read (then cached).
         self._M = self._nle = self._g = self._C = self._Minv = None
+        self._C_done = False
         self._ready = True
 
     @property
@@ -168,8 +171,19 @@ class Dynamics:
         """
         self._check()
         if self._C is None:
-            self._C = _frozen(pin.computeCoriolisMatrix(self.model, self._cdata, self._q, self._dq).copy())
+            self._C = _frozen(self.coriolis_matrix_view().copy())
         return self._C
+
+    def coriolis_matrix_view(self) -> np.ndarray:
+        """C(q, q̇) as `coriolis_matrix` gives it, but a read-only view on Pinocchio's
+        buffer, not a copy: valid only until the next `update` (for a per-tick kernel
+        that reads it at once). Computed on first call after `update` (shared with
+        `coriolis_matrix`, which then only copies it)."""
+        self._check()
+        if not self._C_done:
+            pin.computeCoriolisMatrix(self.model, self._cdata, self._q, self._dq)
+            self._C_done = True
+        return self._C_view
 
     def mass_inverse(self) -> np.ndarray:
         """M(q)⁻¹ [1/(kg m²)], (7, 7), symmetric. Computed on first call after `update`."""

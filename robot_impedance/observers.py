@@ -65,6 +65,7 @@ from enum import Enum
 import numpy as np
 
 from robot_impedance.dynamics import Dynamics
+from robot_impedance.kernels import laws as _k
 
 __all__ = ['MomentumObserver', 'Sample', 'contact_detected', 'wrench_from_torque']
 
@@ -237,16 +238,20 @@ class MomentumObserver:
             return self._r.copy()
         dyn = self.dyn
         dyn.update(q, dq)
-        p = dyn.mass() @ dq
-        r = self._r + self.K_I * (p - self._p - dt * (tau + self._beta + self._r))
-        if not r.dot(r) <= self._max_r2:  # NaN fails too
+        # p = M q̇, r = r_prev + K_I ⊙ (p − p_prev − Δt (τ + β_prev + r_prev)) and the next
+        # β = Cᵀ q̇ − g in one compiled call (kernels.laws.momentum_update) on the
+        # model's own buffers; β is not kept if r diverged.
+        M, _, g = dyn.raw_terms()
+        r, p, beta, r2 = _k.momentum_update(M, dyn.coriolis_matrix_view(), g, dq, self._r, self._p, self._beta,
+                                            self.K_I, dt, tau)
+        if not r2 <= self._max_r2:  # NaN fails too
             self.diverged_value = r
             self._restart(q, dq, t)
             self.divergences += 1
             self.last = Sample.DIVERGED
             return self._r.copy()
         self._r, self._p, self._t = r, p, t
-        self._beta = dyn.coriolis_matrix().T @ dq - dyn.gravity()
+        self._beta = beta
         self.last = Sample.INTEGRATED
         return r.copy()
 
@@ -296,19 +301,9 @@ def wrench_from_torque(dyn: Dynamics, r, frame: str, *, eps: float = 1e-6) -> np
     if r.shape != (dyn.nq,):
         raise ValueError(f'r must have shape ({dyn.nq},), got {r.shape}')
     J = dyn.frame_jacobian(frame, 'pose')
-    JMinv = J @ dyn.mass_inverse()
-    A = JMinv @ J.T
-    s, V = np.linalg.eigh(0.5 * (A + A.T))
-    s = np.maximum(s, 0.0)
-    if not s[-1] > 0.0:  # J = 0: no wrench can be told from r
-        return np.zeros(6)
-    s_thr = eps * s[-1]
-    lam2 = max(0.0, s_thr * s_thr - s[0] * s[0])
-    if lam2 == 0.0:
-        s_inv = 1.0 / s
-    else:
-        s_inv = s / (s * s + lam2)
-    return V @ (s_inv * (V.T @ (JMinv @ r)))
+    # Compiled (kernels.laws.wrench_from_torque): the damped inverse above, with the
+    # eigen-decomposition by Jacobi rotations (LAPACK's eigh alone costs ~20 µs here).
+    return _k.wrench_from_torque(J, dyn.mass_inverse(), r, float(eps))
 
 
 def contact_detected(r, threshold: float) -> bool:

@@ -140,7 +140,8 @@ class RedundancyIndices:
             # the ∂J contraction, the ∂M terms) in one compiled call
             # (kernels.redundancy.dci_gradient).
             q, m, d, z = self.dyn.q, self._model, self._data, self._zero
-            D = [pin.computeRNEADerivatives(m, d, q, z, Y[s])[0] for s in range(3)]
+            # (Pinocchio returns views on data.dtau_dq: each is copied before the next call)
+            D = [pin.computeRNEADerivatives(m, d, q, z, Y[s])[0].copy() for s in range(3)]
             psi, grad = _k.dci_gradient(J6, Y, Lam, D[0], D[1], D[2])
             return psi, grad, Lam
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
