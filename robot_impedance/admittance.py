@@ -107,6 +107,7 @@ class Admittance:
         self._hold = None          # x_hold while the force is not trusted
         self._bad_t = None         # time of the last bad sample
         self.damping_now = np.zeros(3)
+        self._v, self._Y, self._Lam = np.empty(3), np.empty((3, dyn.nq)), np.empty((3, 3))  # kernel buffers
         self.index_value = float('nan')
         self.configure(p)
 
@@ -163,8 +164,9 @@ class Admittance:
         dyn = self.dyn
         p, J, Jdqd = dyn.position_task_terms(self.frame)
         Minv = dyn.mass_inverse()
+        v, JMinv, Lam = self._v, self._Y, self._Lam   # this tick's intermediates (not kept)
         try:
-            v, JMinv, Lam, det = _k.admittance_terms(J, Minv, x.dq)
+            det = _k.admittance_terms(J, Minv, x.dq, v, JMinv, Lam)
         except TypeError:
             det = math.nan
         if not (det != 0.0 and math.isfinite(det)):

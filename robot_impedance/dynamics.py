@@ -193,8 +193,9 @@ class Dynamics:
             # else in `data` is touched) and M⁻¹ from it: ~2 µs vs ~14 µs for
             # np.linalg.inv (same to ~1e-16 relative), and exactly symmetric, which helps
             # the operational-space inertia J M⁻¹ Jᵀ downstream.
+            # (computeMinv returns a fresh array of its own: no copy needed.)
             pin.cholesky.decompose(self.model, self.data)
-            self._Minv = _frozen(np.array(pin.cholesky.computeMinv(self.model, self.data)))
+            self._Minv = _frozen(pin.cholesky.computeMinv(self.model, self.data))
         return self._Minv
 
     # ------------------------------------------------------------- kinematics

@@ -42,7 +42,7 @@ __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance'
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class LawInput:
     """One tick's measurement: t [s] (sim or wall time of the state), q [rad],
     dq [rad/s], tau_ext [Nm] (an estimate of the external torque) or None,
@@ -57,6 +57,14 @@ class LawInput:
     tau_ext: np.ndarray | None = None
     nullspace_delta: tuple | None = None
     wrench: np.ndarray | None = None
+
+    def __init__(self, t: float, q: np.ndarray, dq: np.ndarray, tau_ext: np.ndarray | None = None,
+                 nullspace_delta: tuple | None = None, wrench: np.ndarray | None = None):
+        # The generated frozen __init__ sets each field through object.__setattr__
+        # (~2.5 µs a tick); writing the instance dict directly is the same, in half.
+        d = self.__dict__
+        d['t'], d['q'], d['dq'], d['tau_ext'], d['nullspace_delta'], d['wrench'] = \
+            t, q, dq, tau_ext, nullspace_delta, wrench
 
 
 class GravityCompensation:
@@ -198,15 +206,16 @@ class NullSpaceImpedance(_Seed1Law):
         nle = dyn.raw_terms()[1]
         use_r = self.needs_external_torque
         try:
-            tau, e, det = _k.seed1_impedance(J, Jdqd, dyn.mass_inverse(), nle, self.x_d, p, self.q_d, x.q, x.dq,
-                                             self.Kd, self.Bd, self.Kp, self.Kv,
-                                             x.tau_ext if use_r else nle, use_r)
+            out = _k.seed1_impedance(J, Jdqd, dyn.mass_inverse(), nle, self.x_d, p, self.q_d, x.q, x.dq,
+                                     self.Kd, self.Bd, self.Kp, self.Kv, x.tau_ext if use_r else nle, use_r)
         except TypeError:
-            det = math.nan
-        if det != 0.0 and math.isfinite(det):
-            self.task_error = e
-            return tau
-        return self._compute_numpy(x)
+            return self._compute_numpy(x)
+        n = dyn.nq
+        det = out[n + 3]                      # out = [τ | x̃ | det]
+        if not (det != 0.0 and math.isfinite(det)):
+            return self._compute_numpy(x)
+        self.task_error = out[n:n + 3]
+        return out[:n]
 
     def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
@@ -270,18 +279,20 @@ class TaskObserver(_Seed1Law):
             dt = x.t - t_prev
             have = dt > 0
         try:
-            tau, e, Lam, Js, est, det = _k.seed1_task_observer(
+            out = _k.seed1_task_observer(
                 J, Jdqd, dyn.mass_inverse(), dyn.raw_terms()[1], self.x_d, p, self.q_d, x.q, x.dq, self.Kd,
                 self.Bd, self.P, self.K, self.estimate, Lam_prev, Js_prev, float(dt), dt * self.Gf, have)
         except TypeError:
-            det = math.nan
+            return self._compute_numpy(x)
+        n = dyn.nq
+        det = out[3 * n + 12]                 # out = [τ | x̃ | J# s | τ̂ | Λ | det]
         if not (det != 0.0 and math.isfinite(det)):
             return self._compute_numpy(x)
         if have:
-            self.estimate = est
-        self._prev = (x.t, Lam, Js)
-        self.task_error = e
-        return tau
+            self.estimate = out[2 * n + 3:3 * n + 3]
+        self._prev = (x.t, out[3 * n + 3:3 * n + 12].reshape(3, 3), out[n + 3:2 * n + 3])
+        self.task_error = out[n:n + 3]
+        return out[:n]
 
     def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)

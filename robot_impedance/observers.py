@@ -122,6 +122,7 @@ class MomentumObserver:
         self._r = np.zeros(self.n)
         self._p = np.zeros(self.n)
         self._beta = np.zeros(self.n)
+        self._spare = (np.empty(self.n), np.empty(self.n), np.empty(self.n))  # next (r, p, β)
 
     # ------------------------------------------------------------ settings
 
@@ -241,17 +242,20 @@ class MomentumObserver:
         # p = M q̇, r = r_prev + K_I ⊙ (p − p_prev − Δt (τ + β_prev + r_prev)) and the next
         # β = Cᵀ q̇ − g in one compiled call (kernels.laws.momentum_update) on the
         # model's own buffers; β is not kept if r diverged.
+        # The results go to spare buffers, swapped with the state's on success (the
+        # state's arrays are this object's own: `r` and `update` hand out copies).
         M, _, g = dyn.raw_terms()
-        r, p, beta, r2 = _k.momentum_update(M, dyn.coriolis_matrix_view(), g, dq, self._r, self._p, self._beta,
-                                            self.K_I, dt, tau)
+        r, p, beta = self._spare
+        r2 = _k.momentum_update(M, dyn.coriolis_matrix_view(), g, dq, self._r, self._p, self._beta,
+                                self.K_I, dt, tau, r, p, beta)
         if not r2 <= self._max_r2:  # NaN fails too
-            self.diverged_value = r
+            self.diverged_value = r.copy()
             self._restart(q, dq, t)
             self.divergences += 1
             self.last = Sample.DIVERGED
             return self._r.copy()
-        self._r, self._p, self._t = r, p, t
-        self._beta = beta
+        self._spare = (self._r, self._p, self._beta)
+        self._r, self._p, self._beta, self._t = r, p, beta, t
         self.last = Sample.INTEGRATED
         return r.copy()
 

@@ -12,7 +12,9 @@ calling module, which keeps the documentation. Conventions of the callers:
     the wrong size. The caller takes its numpy path (which raises, or does what it
     always did) unless the det is finite and non-zero, so a kernel never sees an
     input the numpy code would have refused;
-  * arrays come back freshly allocated (the caller may keep them).
+  * arrays come back freshly allocated (the caller may keep them), several results in
+    one array where the caller keeps them (each array handed back to Python costs
+    ~1 µs); intermediates the caller does not keep go to buffers it passes.
 
 The numpy references these are compared with live in test/test_kernels_laws.py.
 """
@@ -84,20 +86,22 @@ def _sizes_ok(n, a, b, c, d, e, f):
     return a.size == n and b.size == n and c.size == n and d.size == n and e.size == n and f.size == n
 
 
-@kernel(_sig(f'Tuple(({_OV}, {_OV}, float64))', _M, _V, _M, _V, _V, _V, _V, _V, _V, _V, _V,
-             'float64', 'float64', _V, 'boolean'))
+@kernel(_sig(_OV, _M, _V, _M, _V, _V, _V, _V, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
 def seed1_impedance(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, use_r):
-    """Cases I and III (laws.NullSpaceImpedance): (τ, x̃, det) with
+    """Cases I and III (laws.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
         f = K_d (q_d − q) − B_d q̇,   g = f + r (use_r) or f,
-        τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x."""
+        τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x
+    (one result array: each array handed back to Python costs ~1 µs)."""
     n = J.shape[1]
-    tau, e = np.empty(n), np.empty(3)
+    out = np.empty(n + 4)
+    tau, e = out[:n], out[n:n + 3]
     Y, Lam = np.empty((3, n)), np.empty((3, 3))
     ok = (_sizes_ok(n, nle, q_d, q, dq, Kd, Bd) and Jdqd.size == 3 and x_d.size == 3 and x.size == 3
           and (r.size == n or not use_r))
     if not ok:
-        return tau, e, math.nan
-    det = _task_inertia(J, Minv, Y, Lam)
+        out[n + 3] = math.nan
+        return out
+    out[n + 3] = _task_inertia(J, Minv, Y, Lam)
     f, g = np.empty(n), np.empty(n)
     for k in range(n):
         f[k] = Kd[k] * (q_d[k] - q[k]) - Bd[k] * dq[k]
@@ -115,27 +119,31 @@ def seed1_impedance(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, u
     u2 = Lam[2, 0] * w[0] + Lam[2, 1] * w[1] + Lam[2, 2] * w[2]
     for k in range(n):
         tau[k] = J[0, k] * u0 + J[1, k] * u1 + J[2, k] * u2 + f[k] + nle[k]
-    return tau, e, det
+    return out
 
 
-@kernel(_sig(f'Tuple(({_OV}, {_OV}, {_OM}, {_OV}, {_OV}, float64))', _M, _V, _M, _V, _V, _V, _V, _V, _V,
-             _V, _V, 'float64', 'float64', _V, _M, _V, 'float64', 'float64', 'boolean'))
+@kernel(_sig(_OV, _M, _V, _M, _V, _V, _V, _V, _V, _V, _V, _V, 'float64', 'float64', _V, _M, _V, 'float64',
+             'float64', 'boolean'))
 def seed1_task_observer(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, P, K, est, Lam_prev, Js_prev, dt,
                         c, have_prev):
-    """Case II (laws.TaskObserver), one tick: (τ, x̃, Λ, J# s, τ̂, det) with
+    """Case II (laws.TaskObserver), one tick: one array
+    [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det] with
         τ̂ = τ̂_prev − c J# s_prev (c = Δt Γ_f) if have_prev else τ̂_prev,
         x̃̇ = −J q̇,  s = x̃̇ + P x̃,  f = K_d (q_d − q) − B_d q̇,
         τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + K s + ½ Λ̇ s] + f + h,
     Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out)."""
     n = J.shape[1]
-    tau, e, Js, est_new = np.empty(n), np.empty(3), np.empty(n), np.empty(n)
-    Y, Lam = np.empty((3, n)), np.empty((3, 3))
+    out = np.empty(3 * n + 13)
+    tau, e, Js, est_new = out[:n], out[n:n + 3], out[n + 3:2 * n + 3], out[2 * n + 3:3 * n + 3]
+    Lam = out[3 * n + 3:3 * n + 12].reshape((3, 3))
+    Y = np.empty((3, n))
     ok = (_sizes_ok(n, nle, q_d, q, dq, Kd, Bd) and _sizes_ok(n, est, Js_prev, est, est, est, est)
           and Jdqd.size == 3 and x_d.size == 3 and x.size == 3 and Lam_prev.shape[0] == 3
           and Lam_prev.shape[1] == 3)
     if not ok:
-        return tau, e, Lam, Js, est_new, math.nan
-    det = _task_inertia(J, Minv, Y, Lam)
+        out[3 * n + 12] = math.nan
+        return out
+    out[3 * n + 12] = _task_inertia(J, Minv, Y, Lam)
     f, g = np.empty(n), np.empty(n)
     for k in range(n):
         est_new[k] = est[k] - c * Js_prev[k] if have_prev else est[k]
@@ -164,23 +172,24 @@ def seed1_task_observer(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, P, K, es
     for k in range(n):
         tau[k] = J[0, k] * inner[0] + J[1, k] * inner[1] + J[2, k] * inner[2] + f[k] + nle[k]
         Js[k] = Y[0, k] * Ls[0] + Y[1, k] * Ls[1] + Y[2, k] * Ls[2]
-    return tau, e, Lam, Js, est_new, det
+    return out
 
 
-@kernel(_sig(f'Tuple(({_OV}, {_OM}, {_OM}, float64))', _M, _M, _V))
-def admittance_terms(J, Minv, dq):
-    """(v = J q̇, Y = J M⁻¹, Λ = (Y Jᵀ)⁻¹, det(Y Jᵀ)) of the admittance tick."""
+@kernel(_sig('float64', _M, _M, _V, 'float64[:]', _W, _W))
+def admittance_terms(J, Minv, dq, v, Y, Lam):
+    """v = J q̇, Y = J M⁻¹, Λ = (Y Jᵀ)⁻¹ of the admittance tick, into the caller's
+    buffers (3; 3×n; 3×3); returns det(Y Jᵀ), NaN if a size does not fit."""
     n = J.shape[1]
-    v, Y, Lam = np.empty(3), np.empty((3, n)), np.empty((3, 3))
-    if dq.size != n:
-        return v, Y, Lam, math.nan
+    if dq.size != n or v.size != 3 or Y.shape[0] != 3 or Y.shape[1] != n or Lam.shape[0] != 3 \
+            or Lam.shape[1] != 3:
+        return math.nan
     det = _task_inertia(J, Minv, Y, Lam)
     for i in range(3):
         acc = 0.0
         for k in range(n):
             acc += J[i, k] * dq[k]
         v[i] = acc
-    return v, Y, Lam, det
+    return det
 
 
 @kernel(_sig(_OV, _M, _M, _M, _V, _V, _V, _V, _V, _V, 'float64', 'boolean', _V, _V, 'float64', 'float64',
@@ -218,17 +227,19 @@ def admittance_torque(J, Y, Lam, Jdqd, nle, dq, v, F, damping, mass, held, hold,
     return tau
 
 
-@kernel(_sig(f'Tuple(({_OV}, {_OV}, {_OV}, float64))', _M, _M, _V, _V, _V, _V, _V, _V, 'float64', _V))
-def momentum_update(M, C, g, dq, r_prev, p_prev, beta_prev, K_I, dt, tau):
-    """One integrated sample of the momentum residual (observers.MomentumObserver):
+@kernel(_sig('float64', _M, _M, _V, _V, _V, _V, _V, _V, 'float64', _V, 'float64[:]', 'float64[:]',
+             'float64[:]'))
+def momentum_update(M, C, g, dq, r_prev, p_prev, beta_prev, K_I, dt, tau, r, p, beta):
+    """One integrated sample of the momentum residual (observers.MomentumObserver),
+    into the caller's buffers r, p, β (n each, none of them an input):
         p = M q̇,   r = r_prev + K_I ⊙ (p − p_prev − Δt (τ + β_prev + r_prev)),
-        β = Cᵀ q̇ − g   (for the next sample),
-    returns (r, p, β, r·r); r·r is NaN if a size does not fit."""
+        β = Cᵀ q̇ − g   (for the next sample);
+    returns r·r, NaN if a size does not fit."""
     n = dq.size
-    r, p, beta = np.empty(n), np.empty(n), np.empty(n)
     if not (M.shape[0] == n and M.shape[1] == n and C.shape[0] == n and C.shape[1] == n
-            and _sizes_ok(n, g, r_prev, p_prev, beta_prev, K_I, tau)):
-        return r, p, beta, math.nan
+            and _sizes_ok(n, g, r_prev, p_prev, beta_prev, K_I, tau) and r.size == n and p.size == n
+            and beta.size == n):
+        return math.nan
     r2 = 0.0
     for i in range(n):
         acc, bc = 0.0, 0.0
@@ -239,7 +250,7 @@ def momentum_update(M, C, g, dq, r_prev, p_prev, beta_prev, K_I, dt, tau):
         beta[i] = bc - g[i]
         r[i] = r_prev[i] + K_I[i] * (acc - p_prev[i] - dt * (tau[i] + beta_prev[i] + r_prev[i]))
         r2 += r[i] * r[i]
-    return r, p, beta, r2
+    return r2
 
 
 @kernel(_sig('void', _W, _W))
