@@ -162,11 +162,11 @@ class Admittance:
         # or non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before
         # the fault bookkeeping has seen the sample.
         dyn = self.dyn
-        p, J, Jdqd = dyn.position_task_terms(self.frame)
-        Minv = dyn.mass_inverse()
+        p, J6, Jdqd = dyn.tool_task_terms(self.frame)
+        J = J6[:3]
         v, JMinv, Lam = self._v, self._Y, self._Lam   # this tick's intermediates (not kept)
         try:
-            det = _k.admittance_terms(J, Minv, x.dq, v, JMinv, Lam)
+            det = _k.admittance_terms(J, dyn.raw_terms()[0], x.dq, v, JMinv, Lam)
         except TypeError:
             det = math.nan
         if not (det != 0.0 and math.isfinite(det)):
@@ -177,10 +177,10 @@ class Admittance:
             self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
                 else np.full(3, self.D)
             if self.redundancy == 'manipulability':
-                self.index_value, grad = self.indices.manipulability(dyn.frame_jacobian(self.frame, 'pose'))
+                self.index_value, grad = self.indices.manipulability(J6)
                 k = self.k_man
             elif self.redundancy == 'dci':
-                self.index_value, grad, _ = self.indices.dci((dyn.frame_jacobian(self.frame, 'pose'), JMinv, Lam))
+                self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam))
                 k = -self.k_dci
         hold = p if self._hold is None else self._hold
         tau = _k.admittance_torque(J, JMinv, Lam, Jdqd, dyn.raw_terms()[1], x.dq, v, p if F is None else F,

@@ -203,10 +203,10 @@ class NullSpaceImpedance(_Seed1Law):
         # wrong size or type.
         dyn = self.dyn
         p, J, Jdqd = dyn.position_task_terms(self.frame)
-        nle = dyn.raw_terms()[1]
+        M, nle, _ = dyn.raw_terms()
         use_r = self.needs_external_torque
         try:
-            out = _k.seed1_impedance(J, Jdqd, dyn.mass_inverse(), nle, self.x_d, p, self.q_d, x.q, x.dq,
+            out = _k.seed1_impedance(J, Jdqd, M, nle, self.x_d, p, self.q_d, x.q, x.dq,
                                      self.Kd, self.Bd, self.Kp, self.Kv, x.tau_ext if use_r else nle, use_r)
         except TypeError:
             return self._compute_numpy(x)
@@ -280,7 +280,7 @@ class TaskObserver(_Seed1Law):
             have = dt > 0
         try:
             out = _k.seed1_task_observer(
-                J, Jdqd, dyn.mass_inverse(), dyn.raw_terms()[1], self.x_d, p, self.q_d, x.q, x.dq, self.Kd,
+                J, Jdqd, *dyn.raw_terms()[:2], self.x_d, p, self.q_d, x.q, x.dq, self.Kd,
                 self.Bd, self.P, self.K, self.estimate, Lam_prev, Js_prev, float(dt), dt * self.Gf, have)
         except TypeError:
             return self._compute_numpy(x)

@@ -306,8 +306,9 @@ def wrench_from_torque(dyn: Dynamics, r, frame: str, *, eps: float = 1e-6) -> np
         raise ValueError(f'r must have shape ({dyn.nq},), got {r.shape}')
     J = dyn.frame_jacobian(frame, 'pose')
     # Compiled (kernels.laws.wrench_from_torque): the damped inverse above, with the
-    # eigen-decomposition by Jacobi rotations (LAPACK's eigh alone costs ~20 µs here).
-    return _k.wrench_from_torque(J, dyn.mass_inverse(), r, float(eps))
+    # eigen-decomposition by Jacobi rotations (LAPACK's eigh alone costs ~20 µs here)
+    # and J M⁻¹ solved with M's Cholesky factor.
+    return _k.wrench_from_torque(J, dyn.raw_terms()[0], r, float(eps))
 
 
 def contact_detected(r, threshold: float) -> bool:

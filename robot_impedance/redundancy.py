@@ -100,6 +100,9 @@ class RedundancyIndices:
         self._model = pin.Model(dyn.model)
         self._model.gravity.linear[:] = 0.0
         self._data = self._model.createData()
+        # One data per RNEA-derivative call of `dci`: Pinocchio hands out views on
+        # data.dtau_dq, so the three results can be read together without copies.
+        self._dci_data = [self._model.createData() for _ in range(3)]
         self._zero = np.zeros(self._model.nv)
         for j in self._model.joints[1:]:
             if j.shortname() not in ('JointModelRX', 'JointModelRY', 'JointModelRZ', 'JointModelRevoluteUnaligned'):
@@ -139,10 +142,10 @@ class RedundancyIndices:
             # The three RNEA-derivative calls, then the rest of the algebra below (ψ, G,
             # the ∂J contraction, the ∂M terms) in one compiled call
             # (kernels.redundancy.dci_gradient).
-            q, m, d, z = self.dyn.q, self._model, self._data, self._zero
-            # (Pinocchio returns views on data.dtau_dq: each is copied before the next call)
-            D = [pin.computeRNEADerivatives(m, d, q, z, Y[s])[0].copy() for s in range(3)]
-            psi, grad = _k.dci_gradient(J6, Y, Lam, D[0], D[1], D[2])
+            q, m, d, z = self.dyn.q, self._model, self._dci_data, self._zero
+            psi, grad = _k.dci_gradient(J6, Y, Lam, pin.computeRNEADerivatives(m, d[0], q, z, Y[0])[0],
+                                        pin.computeRNEADerivatives(m, d[1], q, z, Y[1])[0],
+                                        pin.computeRNEADerivatives(m, d[2], q, z, Y[2])[0])
             return psi, grad, Lam
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
         Eu = np.triu(E)

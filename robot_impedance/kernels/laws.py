@@ -5,8 +5,9 @@ Each kernel does, in one compiled call, the algebra a law's tick does after its
 Pinocchio calls; the equations (and their numbers in seed 1) are those of the
 calling module, which keeps the documentation. Conventions of the callers:
 
-  * J (3, n) is the tool position Jacobian, M⁻¹ (n, n) the inverse joint inertia
-    (exactly symmetric: `Dynamics.mass_inverse`), Y = J M⁻¹, Λ = (Y Jᵀ)⁻¹ (3, 3);
+  * J (3, n) is the tool position Jacobian, M (n, n) the joint inertia, Y = J M⁻¹
+    (solved with M's Cholesky factor, no M⁻¹ formed: `Dynamics.mass_inverse` and its
+    copy cost ~4 µs a tick, and Y agrees with J @ M⁻¹ to ~1e-15), Λ = (Y Jᵀ)⁻¹ (3, 3);
   * Λ is the closed-form inverse of `dynamics.inv3`, evaluated with the same
     operations; a kernel that forms Λ returns det(Y Jᵀ) last, NaN if an input has
     the wrong size. The caller takes its numpy path (which raises, or does what it
@@ -58,19 +59,51 @@ def inv3_into(A, out):
     return det
 
 
+@kernel(_sig('boolean', _M, _M, _W))
+def _solve_mass(J, M, Y):
+    """Y = J M⁻¹ (m×n) by the Cholesky factor of the symmetric positive definite M
+    (M Y_rᵀ = J_rᵀ for each row r): no M⁻¹ formed, the same to ~1e-15 relative on
+    these arms. False (Y not written) if M is not positive definite or a shape does
+    not fit."""
+    m, n = J.shape
+    if M.shape[0] != n or M.shape[1] != n or Y.shape[0] != m or Y.shape[1] != n:
+        return False
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:                     # NaN fails too
+            return False
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            acc = M[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / L[j, j]
+    z = np.empty(n)
+    for r in range(m):
+        for i in range(n):                  # L z = J_rᵀ
+            acc = J[r, i]
+            for k in range(i):
+                acc -= L[i, k] * z[k]
+            z[i] = acc / L[i, i]
+        for i in range(n - 1, -1, -1):      # Lᵀ y = z
+            acc = z[i]
+            for k in range(i + 1, n):
+                acc -= L[k, i] * Y[r, k]
+            Y[r, i] = acc / L[i, i]
+    return True
+
+
 @kernel(_sig('float64', _M, _M, _W, _W))
-def _task_inertia(J, Minv, Y, Lam):
-    """Y = J M⁻¹ and Λ = (Y Jᵀ)⁻¹ into the buffers; returns det(Y Jᵀ), NaN if the
-    shapes do not fit (J 3×n, M⁻¹ n×n, Y 3×n, Λ 3×3)."""
+def _task_inertia(J, M, Y, Lam):
+    """Y = J M⁻¹ (from M itself, `_solve_mass`) and Λ = (Y Jᵀ)⁻¹ into the buffers;
+    returns det(Y Jᵀ), NaN if M is not positive definite or the shapes do not fit
+    (J 3×n, M n×n, Y 3×n, Λ 3×3)."""
     n = J.shape[1]
-    if J.shape[0] != 3 or Minv.shape[0] != n or Minv.shape[1] != n:
+    if J.shape[0] != 3 or not _solve_mass(J, M, Y):
         return math.nan
-    for r in range(3):
-        for c in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += J[r, k] * Minv[k, c]
-            Y[r, c] = acc
     A = np.empty((3, 3))
     for r in range(3):
         for c in range(3):
@@ -87,7 +120,7 @@ def _sizes_ok(n, a, b, c, d, e, f):
 
 
 @kernel(_sig(_OV, _M, _V, _M, _V, _V, _V, _V, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
-def seed1_impedance(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, use_r):
+def seed1_impedance(J, Jdqd, M, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, use_r):
     """Cases I and III (laws.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
         f = K_d (q_d − q) − B_d q̇,   g = f + r (use_r) or f,
         τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x
@@ -101,7 +134,7 @@ def seed1_impedance(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, u
     if not ok:
         out[n + 3] = math.nan
         return out
-    out[n + 3] = _task_inertia(J, Minv, Y, Lam)
+    out[n + 3] = _task_inertia(J, M, Y, Lam)
     f, g = np.empty(n), np.empty(n)
     for k in range(n):
         f[k] = Kd[k] * (q_d[k] - q[k]) - Bd[k] * dq[k]
@@ -124,7 +157,7 @@ def seed1_impedance(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, u
 
 @kernel(_sig(_OV, _M, _V, _M, _V, _V, _V, _V, _V, _V, _V, _V, 'float64', 'float64', _V, _M, _V, 'float64',
              'float64', 'boolean'))
-def seed1_task_observer(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, P, K, est, Lam_prev, Js_prev, dt,
+def seed1_task_observer(J, Jdqd, M, nle, x_d, x, q_d, q, dq, Kd, Bd, P, K, est, Lam_prev, Js_prev, dt,
                         c, have_prev):
     """Case II (laws.TaskObserver), one tick: one array
     [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det] with
@@ -143,7 +176,7 @@ def seed1_task_observer(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, P, K, es
     if not ok:
         out[3 * n + 12] = math.nan
         return out
-    out[3 * n + 12] = _task_inertia(J, Minv, Y, Lam)
+    out[3 * n + 12] = _task_inertia(J, M, Y, Lam)
     f, g = np.empty(n), np.empty(n)
     for k in range(n):
         est_new[k] = est[k] - c * Js_prev[k] if have_prev else est[k]
@@ -176,14 +209,14 @@ def seed1_task_observer(J, Jdqd, Minv, nle, x_d, x, q_d, q, dq, Kd, Bd, P, K, es
 
 
 @kernel(_sig('float64', _M, _M, _V, 'float64[:]', _W, _W))
-def admittance_terms(J, Minv, dq, v, Y, Lam):
+def admittance_terms(J, M, dq, v, Y, Lam):
     """v = J q̇, Y = J M⁻¹, Λ = (Y Jᵀ)⁻¹ of the admittance tick, into the caller's
     buffers (3; 3×n; 3×3); returns det(Y Jᵀ), NaN if a size does not fit."""
     n = J.shape[1]
     if dq.size != n or v.size != 3 or Y.shape[0] != 3 or Y.shape[1] != n or Lam.shape[0] != 3 \
             or Lam.shape[1] != 3:
         return math.nan
-    det = _task_inertia(J, Minv, Y, Lam)
+    det = _task_inertia(J, M, Y, Lam)
     for i in range(3):
         acc = 0.0
         for k in range(n):
@@ -307,19 +340,17 @@ def _sym_eig(A, V):
 
 
 @kernel(_sig(_OV, _M, _M, _V, 'float64'))
-def wrench_from_torque(J6, Minv, r, eps):
+def wrench_from_torque(J6, M, r, eps):
     """F = Λ J M⁻¹ r (observers.wrench_from_torque) with A = J M⁻¹ Jᵀ inverted through
     its eigen-decomposition, damped: Λ = V diag(s_i/(s_i² + λ²)) Vᵀ,
     λ² = max(0, (ε s_max)² − s_min²), s clipped at 0; F = 0 when s_max ≤ 0.
-    Sizes are the caller's to check (J6 6×n, M⁻¹ n×n, r n)."""
+    All NaN if M is not positive definite or a size does not fit (J6 6×n, M n×n, r n)."""
     m, n = J6.shape
     Y = np.empty((m, n))
-    for i in range(m):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += J6[i, k] * Minv[k, j]
-            Y[i, j] = acc
+    F = np.zeros(m)
+    if r.size != n or not _solve_mass(J6, M, Y):
+        F[:] = math.nan
+        return F
     A = np.empty((m, m))
     for i in range(m):
         for j in range(m):
@@ -336,7 +367,6 @@ def wrench_from_torque(J6, Minv, r, eps):
     s = np.empty(m)
     for i in range(m):
         s[i] = max(S[i, i], 0.0)
-    F = np.zeros(m)
     if not s[m - 1] > 0.0:
         return F
     s_thr = eps * s[m - 1]
