@@ -252,6 +252,16 @@ class Dynamics:
         return (self._oMf[fid].homogeneous[:3, 3], pin.getFrameJacobian(self.model, self.data, fid, _LWA)[:3],
                 acc.vector[:3].copy())
 
+    def frame_terms(self, fid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For the frame id `fid` (`frame_id`): its homogeneous pose (4, 4) (world), pose
+        Jacobian (6, 7) and J̇ q̇ (6,) [linear; angular], the values of `frame_pose`,
+        ``frame_jacobian(.., 'pose')`` and ``frame_jdot_qdot(.., 'pose')`` unsliced, in
+        one call (fresh arrays), for a per-tick kernel."""
+        self._check()
+        m, d = self.model, self.data
+        acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
+        return self._oMf[fid].homogeneous, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
+
     def tool_task_terms(self, frame: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p [m] (3,), J (6, 7), J̇ q̇ [m/s²] (3,)): `position_task_terms` with the whole
         pose Jacobian (its first three rows are the position Jacobian), for a law that

@@ -154,12 +154,24 @@ class _Seed1Law:
 
     def _configure_common(self, p) -> None:
         n = self.dyn.nq
-        self.x_d = np.asarray(p['x_d'], dtype=float)
-        self.q_d = np.asarray(p['q_d'], dtype=float)
-        self.Bd, self.Kd = _vec(p, 'B_d', n), _vec(p, 'K_d', n)
+        self._fid = None  # the tool's frame id, looked up at the first tick (an unknown frame raises there)
+        self._set_gains(np.asarray(p['x_d'], dtype=float), np.asarray(p['q_d'], dtype=float),
+                        _vec(p, 'B_d', n), _vec(p, 'K_d', n))
 
     def set_target(self, x_d) -> None:
-        self.x_d = np.asarray(x_d, dtype=float)
+        self._set_gains(np.asarray(x_d, dtype=float), self.q_d, self.Bd, self.Kd)
+
+    def _set_gains(self, x_d, q_d, Bd, Kd) -> None:
+        """x_d, q_d, B_d, K_d become views on one new array G = [x_d | q_d | K_d | B_d],
+        what the kernels read (one argument for four). Of other sizes they are kept as
+        given (G = None) and the numpy path decides, as before."""
+        n = self.dyn.nq
+        if x_d.shape == (3,) and q_d.shape == Bd.shape == Kd.shape == (n,):
+            G = np.concatenate((x_d, q_d, Kd, Bd))
+            self.x_d, self.q_d, self.Kd, self.Bd = G[:3], G[3:3 + n], G[3 + n:3 + 2 * n], G[3 + 2 * n:]
+            self._gains = G
+        else:
+            self.x_d, self.q_d, self.Bd, self.Kd, self._gains = x_d, q_d, Bd, Kd, None
 
     def _joint_impedance(self, x: LawInput) -> np.ndarray:
         """f = B_d q̃̇ + K_d q̃ (q̇_d = 0), before the projection N#ᵀ."""
@@ -202,12 +214,14 @@ class NullSpaceImpedance(_Seed1Law):
         # a singular or non-finite J M⁻¹ Jᵀ (inv3 raises as before), missing τ_ext, a
         # wrong size or type.
         dyn = self.dyn
-        p, J, Jdqd = dyn.position_task_terms(self.frame)
+        if self._fid is None:
+            self._fid = dyn.frame_id(self.frame)
+        H, J6, a6 = dyn.frame_terms(self._fid)
         M, nle, _ = dyn.raw_terms()
         use_r = self.needs_external_torque
         try:
-            out = _k.seed1_impedance(J, Jdqd, M, nle, self.x_d, p, self.q_d, x.q, x.dq,
-                                     self.Kd, self.Bd, self.Kp, self.Kv, x.tau_ext if use_r else nle, use_r)
+            out = _k.seed1_impedance(J6, a6, H, M, nle, self._gains, x.q, x.dq, self.Kp, self.Kv,
+                                     x.tau_ext if use_r else nle, use_r)
         except TypeError:
             return self._compute_numpy(x)
         n = dyn.nq
@@ -270,7 +284,9 @@ class TaskObserver(_Seed1Law):
         # does not take (a singular or non-finite J M⁻¹ Jᵀ, a wrong size or type), before
         # anything is changed.
         dyn = self.dyn
-        p, J, Jdqd = dyn.position_task_terms(self.frame)
+        if self._fid is None:
+            self._fid = dyn.frame_id(self.frame)
+        H, J6, a6 = dyn.frame_terms(self._fid)
         prev = self._prev
         if prev is None:
             have, Lam_prev, Js_prev, dt = False, _NO_LAM, self.estimate, 0.0
@@ -279,9 +295,8 @@ class TaskObserver(_Seed1Law):
             dt = x.t - t_prev
             have = dt > 0
         try:
-            out = _k.seed1_task_observer(
-                J, Jdqd, *dyn.raw_terms()[:2], self.x_d, p, self.q_d, x.q, x.dq, self.Kd,
-                self.Bd, self.P, self.K, self.estimate, Lam_prev, Js_prev, float(dt), dt * self.Gf, have)
+            out = _k.seed1_task_observer(J6, a6, H, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
+                                         self.estimate, Lam_prev, Js_prev, float(dt), dt * self.Gf, have)
         except TypeError:
             return self._compute_numpy(x)
         n = dyn.nq

@@ -119,34 +119,42 @@ def _sizes_ok(n, a, b, c, d, e, f):
     return a.size == n and b.size == n and c.size == n and d.size == n and e.size == n and f.size == n
 
 
-@kernel(_sig(_OV, _M, _V, _M, _V, _V, _V, _V, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
-def seed1_impedance(J, Jdqd, M, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, use_r):
+@kernel(_sig('boolean', _M, _V, _M, _M, _V, _V, _V, _V))
+def _seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq):
+    n = J6.shape[1]
+    return (J6.shape[0] >= 3 and a6.size >= 3 and H.shape[0] >= 3 and H.shape[1] >= 4 and M.shape[0] == n
+            and M.shape[1] == n and nle.size == n and G.size == 3 + 3 * n and q.size == n and dq.size == n)
+
+
+@kernel(_sig(_OV, _M, _V, _M, _M, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
+def seed1_impedance(J6, a6, H, M, nle, G, q, dq, Kp, Kv, r, use_r):
     """Cases I and III (laws.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
         f = K_d (q_d − q) − B_d q̇,   g = f + r (use_r) or f,
-        τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x
-    (one result array: each array handed back to Python costs ~1 µs)."""
-    n = J.shape[1]
+        τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x,
+    J = J6[:3], J̇ q̇ = a6[:3], x = H[:3, 3] (the tool frame's pose Jacobian, acceleration
+    and homogeneous pose), G = [x_d (3) | q_d | K_d | B_d] (n each). One result array:
+    each array handed back to Python costs ~1 µs."""
+    n = J6.shape[1]
     out = np.empty(n + 4)
     tau, e = out[:n], out[n:n + 3]
     Y, Lam = np.empty((3, n)), np.empty((3, 3))
-    ok = (_sizes_ok(n, nle, q_d, q, dq, Kd, Bd) and Jdqd.size == 3 and x_d.size == 3 and x.size == 3
-          and (r.size == n or not use_r))
-    if not ok:
+    if not (_seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq) and (r.size == n or not use_r)):
         out[n + 3] = math.nan
         return out
+    J = J6[:3]
     out[n + 3] = _task_inertia(J, M, Y, Lam)
     f, g = np.empty(n), np.empty(n)
     for k in range(n):
-        f[k] = Kd[k] * (q_d[k] - q[k]) - Bd[k] * dq[k]
+        f[k] = G[3 + n + k] * (G[3 + k] - q[k]) - G[3 + 2 * n + k] * dq[k]
         g[k] = f[k] + r[k] if use_r else f[k]
     w = np.empty(3)
     for i in range(3):
-        e[i] = x_d[i] - x[i]
+        e[i] = G[i] - H[i, 3]
         Jdq, Yg = 0.0, 0.0
         for k in range(n):
             Jdq += J[i, k] * dq[k]
             Yg += Y[i, k] * g[k]
-        w[i] = Kp * e[i] - Kv * Jdq - Jdqd[i] - Yg
+        w[i] = Kp * e[i] - Kv * Jdq - a6[i] - Yg
     u0 = Lam[0, 0] * w[0] + Lam[0, 1] * w[1] + Lam[0, 2] * w[2]
     u1 = Lam[1, 0] * w[0] + Lam[1, 1] * w[1] + Lam[1, 2] * w[2]
     u2 = Lam[2, 0] * w[0] + Lam[2, 1] * w[1] + Lam[2, 2] * w[2]
@@ -155,43 +163,42 @@ def seed1_impedance(J, Jdqd, M, nle, x_d, x, q_d, q, dq, Kd, Bd, Kp, Kv, r, use_
     return out
 
 
-@kernel(_sig(_OV, _M, _V, _M, _V, _V, _V, _V, _V, _V, _V, _V, 'float64', 'float64', _V, _M, _V, 'float64',
-             'float64', 'boolean'))
-def seed1_task_observer(J, Jdqd, M, nle, x_d, x, q_d, q, dq, Kd, Bd, P, K, est, Lam_prev, Js_prev, dt,
-                        c, have_prev):
+@kernel(_sig(_OV, _M, _V, _M, _M, _V, _V, _V, _V, 'float64', 'float64', _V, _M, _V, 'float64', 'float64',
+             'boolean'))
+def seed1_task_observer(J6, a6, H, M, nle, G, q, dq, P, K, est, Lam_prev, Js_prev, dt, c, have_prev):
     """Case II (laws.TaskObserver), one tick: one array
     [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det] with
         τ̂ = τ̂_prev − c J# s_prev (c = Δt Γ_f) if have_prev else τ̂_prev,
         x̃̇ = −J q̇,  s = x̃̇ + P x̃,  f = K_d (q_d − q) − B_d q̇,
         τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + K s + ½ Λ̇ s] + f + h,
-    Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out)."""
-    n = J.shape[1]
+    Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out); J6, a6, H, G as in
+    `seed1_impedance`."""
+    n = J6.shape[1]
     out = np.empty(3 * n + 13)
     tau, e, Js, est_new = out[:n], out[n:n + 3], out[n + 3:2 * n + 3], out[2 * n + 3:3 * n + 3]
     Lam = out[3 * n + 3:3 * n + 12].reshape((3, 3))
     Y = np.empty((3, n))
-    ok = (_sizes_ok(n, nle, q_d, q, dq, Kd, Bd) and _sizes_ok(n, est, Js_prev, est, est, est, est)
-          and Jdqd.size == 3 and x_d.size == 3 and x.size == 3 and Lam_prev.shape[0] == 3
-          and Lam_prev.shape[1] == 3)
-    if not ok:
+    if not (_seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq) and est.size == n and Js_prev.size == n
+            and Lam_prev.shape[0] == 3 and Lam_prev.shape[1] == 3):
         out[3 * n + 12] = math.nan
         return out
+    J = J6[:3]
     out[3 * n + 12] = _task_inertia(J, M, Y, Lam)
     f, g = np.empty(n), np.empty(n)
     for k in range(n):
         est_new[k] = est[k] - c * Js_prev[k] if have_prev else est[k]
-        f[k] = Kd[k] * (q_d[k] - q[k]) - Bd[k] * dq[k]
+        f[k] = G[3 + n + k] * (G[3 + k] - q[k]) - G[3 + 2 * n + k] * dq[k]
         g[k] = est_new[k] + f[k]
     de, s, w = np.empty(3), np.empty(3), np.empty(3)
     for i in range(3):
-        e[i] = x_d[i] - x[i]
+        e[i] = G[i] - H[i, 3]
         Jdq, Yg = 0.0, 0.0
         for k in range(n):
             Jdq += J[i, k] * dq[k]
             Yg += Y[i, k] * g[k]
         de[i] = -Jdq
         s[i] = de[i] + P * e[i]
-        w[i] = P * de[i] - Jdqd[i] - Yg
+        w[i] = P * de[i] - a6[i] - Yg
     inner, Ls = np.empty(3), np.empty(3)
     for i in range(3):
         inner[i] = (Lam[i, 0] * w[0] + Lam[i, 1] * w[1] + Lam[i, 2] * w[2]) + K * s[i]
