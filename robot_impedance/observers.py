@@ -240,10 +240,10 @@ class MomentumObserver:
         dyn = self.dyn
         dyn.update(q, dq)
         # p = M q̇, r = r_prev + K_I ⊙ (p − p_prev − Δt (τ + β_prev + r_prev)) and the next
-        # β = Cᵀ q̇ − g in one compiled call (kernels.laws.momentum_update) on the
-        # model's own buffers; β is not kept if r diverged.
-        # The results go to spare buffers, swapped with the state's on success (the
-        # state's arrays are this object's own: `r` and `update` hand out copies).
+        # β = Cᵀ q̇ − g in one compiled call (kernels.laws.momentum_update) on the model's
+        # own buffers. The results go to spare arrays, swapped with the state's only if r
+        # is kept (the state's arrays are this object's own: `r` and `update` hand out
+        # copies).
         M, _, g = dyn.raw_terms()
         r, p, beta = self._spare
         r2 = _k.momentum_update(M, dyn.coriolis_matrix_view(), g, dq, self._r, self._p, self._beta,

@@ -122,7 +122,10 @@ class RedundancyIndices:
         # Compiled (kernels.redundancy.manipulability_gradient); the numpy form below
         # when J Jᵀ is singular or not finite (inv3 raises as before) or J6 is not 6×n.
         if J6.shape == (6, self.dyn.nq):
-            w, g, det = _k.manipulability_gradient(J6)
+            try:
+                w, g, det = _k.manipulability_gradient(J6)
+            except TypeError:       # not float64: numpy takes it
+                det = math.nan
             if det != 0.0 and math.isfinite(det):
                 return w, g
         return self._manipulability_numpy(J6)
@@ -141,12 +144,14 @@ class RedundancyIndices:
         if J6.shape == (6, n) and Y.shape == (3, n) and Lam.shape == (3, 3):
             # The three RNEA-derivative calls, then the rest of the algebra below (ψ, G,
             # the ∂J contraction, the ∂M terms) in one compiled call
-            # (kernels.redundancy.dci_gradient).
+            # (kernels.redundancy.dci_gradient); numpy takes what is not float64.
             q, m, d, z = self.dyn.q, self._model, self._dci_data, self._zero
-            psi, grad = _k.dci_gradient(J6, Y, Lam, pin.computeRNEADerivatives(m, d[0], q, z, Y[0])[0],
-                                        pin.computeRNEADerivatives(m, d[1], q, z, Y[1])[0],
-                                        pin.computeRNEADerivatives(m, d[2], q, z, Y[2])[0])
-            return psi, grad, Lam
+            D = [pin.computeRNEADerivatives(m, d[s], q, z, Y[s])[0] for s in range(3)]
+            try:
+                psi, grad = _k.dci_gradient(J6, Y, Lam, D[0], D[1], D[2])
+                return psi, grad, Lam
+            except TypeError:
+                pass
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
         Eu = np.triu(E)
         psi = float(0.5 * np.sum(Eu * Eu))
