@@ -20,7 +20,8 @@ Jacobians are stacked [linear; angular].
 Model: `robots.build_pinocchio(desc)`, built from the same processed URDF as the
 simulated arm (see docs/MODELS.md). It has no friction, damping or armature.
 
-Pure module: numpy and pinocchio only; no ROS.
+Pure module: numpy, pinocchio and one compiled input check (robot_impedance.kernels);
+no ROS.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from robot_impedance.kernels.laws import all_finite as _all_finite
 from robot_impedance.robots import RobotDescription, build_pinocchio
 
 __all__ = ["Dynamics", "inv3"]
@@ -100,13 +102,12 @@ class Dynamics:
         if q.shape != self._shape or dq.shape != self._shape:
             self._vec(q, "q")
             self._vec(dq, "dq")
-        # q·q + dq·dq is NaN or inf iff an entry is (barring overflow past 1e154), and
-        # costs a fraction of np.isfinite(...).all() twice, without warnings.
-        if not math.isfinite(q.dot(q) + dq.dot(dq)):
+        # One compiled pass (kernels.laws.all_finite) instead of np.isfinite(...).all()
+        # twice; the per-array check only runs to name the culprit.
+        if not _all_finite(q, dq, dq, 0.0):
             for name, a in (("q", q), ("dq", dq)):
                 if not np.all(np.isfinite(a)):
                     raise ValueError(f"{name} must be finite, got {a}")
-            # else: both finite, the squares merely overflowed; let it through.
         # Kinematics (pos, vel, acc at q̈ = 0), M, nle, g, joint Jacobians. Pinocchio 3+
         # fills both triangles of M (test_models checks M == Mᵀ exactly).
         pin.computeAllTerms(self.model, self.data, q, dq)

@@ -214,10 +214,9 @@ class MomentumObserver:
         t = float(t)
         q, dq = self._arr(q, 'q'), self._arr(dq, 'dq')
         tau = self._arr(tau_applied, 'tau_applied')
-        # One finiteness test for all inputs (NaN or inf in any entry makes the sum
-        # non-finite, barring overflow past 1e154); the slow per-array check only
-        # runs to name the culprit.
-        if not math.isfinite(t + q.dot(q) + dq.dot(dq) + tau.dot(tau)):
+        # One compiled finiteness test for all inputs (kernels.laws.all_finite); the
+        # slow per-array check only runs to name the culprit.
+        if not _k.all_finite(q, dq, tau, t):
             if not math.isfinite(t):
                 raise ValueError(f't must be finite, got {t}')
             for name, a in (('q', q), ('dq', dq), ('tau_applied', tau)):

@@ -305,3 +305,18 @@ def test_wrench_of_a_zero_jacobian_is_zero_and_jacobi_diagonalises():
         assert np.all(np.diff(np.diag(D)) >= 0)
         np.testing.assert_allclose(V.T @ V, np.eye(6), atol=1e-14)
         np.testing.assert_allclose(V @ np.diag(np.diag(D)) @ V.T, S, atol=1e-13 * np.abs(S).max())
+
+
+def test_all_finite_flags_any_nan_or_inf_and_not_large_values():
+    a = np.ones(7)
+    assert K.all_finite(a, a, a, 0.0) and K.all_finite(a * 1e300, a * 1e300, a, 1e300)   # no overflow
+    for bad in (np.nan, np.inf, -np.inf):
+        for i in range(3):
+            arrs = [a.copy(), a.copy(), a.copy()]
+            arrs[i][4] = bad
+            assert not K.all_finite(*arrs, 0.0)
+        assert not K.all_finite(a, a, a, bad)
+    dyn = Dynamics(load_robot('lwr4'))
+    with pytest.raises(ValueError, match='dq must be finite'):
+        dyn.update(np.zeros(7), np.array([0, 0, 0, np.inf, 0, 0, 0.0]))
+    dyn.update(np.full(7, 1e200), np.zeros(7))     # finite, squares would overflow: let through

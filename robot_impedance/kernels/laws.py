@@ -27,7 +27,7 @@ import numpy as np
 
 from . import kernel
 
-__all__ = ['inv3_into', 'seed1_impedance', 'seed1_task_observer', 'admittance_terms', 'admittance_torque',
+__all__ = ['all_finite', 'inv3_into', 'seed1_impedance', 'seed1_task_observer', 'admittance_terms', 'admittance_torque',
            'momentum_update', 'wrench_from_torque']
 
 # Inputs are typed read-only (a writable array converts to them, not the reverse):
@@ -41,6 +41,21 @@ _OM = 'float64[:, ::1]'
 
 def _sig(ret: str, *args: str) -> str:
     return f'{ret}({", ".join(args)})'
+
+
+@kernel(_sig('boolean', _V, _V, _V, 'float64'))
+def all_finite(a, b, c, t):
+    """True iff every entry of a, b, c and t is finite (x · 0 is 0 for a finite x and
+    NaN for NaN or ±inf; no overflow, unlike a sum of squares), for the input checks
+    of `Dynamics.update` and `MomentumObserver.update` (~1 µs less than numpy's)."""
+    z = t * 0.0
+    for i in range(a.size):
+        z += a[i] * 0.0
+    for i in range(b.size):
+        z += b[i] * 0.0
+    for i in range(c.size):
+        z += c[i] * 0.0
+    return z == 0.0
 
 
 @kernel(_sig('float64', _M, _W))
