@@ -83,6 +83,7 @@ class Dynamics:
         for v in (self._M_view, self._nle_view, self._g_view, self._C_view):
             v.setflags(write=False)  # the views `raw_terms` hands out (Pinocchio writes its own memory)
         self._oMf = self.data.oMf
+        self._placements = {}  # frame id -> data.oMf[fid] (see frame_terms)
         self._q = np.zeros(self.nq)
         self._dq = np.zeros(self.nq)
         self._ready = False
@@ -260,8 +261,13 @@ class Dynamics:
         one call (fresh arrays), for a per-tick kernel."""
         self._check()
         m, d = self.model, self.data
+        X = self._placements.get(fid)
+        if X is None:
+            # data.oMf[fid] is a proxy that reads the element at each access (it follows
+            # every update): indexing the vector costs ~1 µs, so it is kept.
+            X = self._placements[fid] = self._oMf[fid]
         acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
-        return self._oMf[fid].homogeneous, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
+        return X.homogeneous, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
 
     def tool_task_terms(self, frame: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p [m] (3,), J (6, 7), J̇ q̇ [m/s²] (3,)): `position_task_terms` with the whole
