@@ -108,6 +108,7 @@ class Admittance:
         self._bad_t = None         # time of the last bad sample
         self.damping_now = np.zeros(3)
         self._v, self._Y, self._Lam = np.empty(3), np.empty((3, dyn.nq)), np.empty((3, 3))  # kernel buffers
+        self._fid = None
         self.index_value = float('nan')
         self.configure(p)
 
@@ -162,8 +163,10 @@ class Admittance:
         # or non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before
         # the fault bookkeeping has seen the sample.
         dyn = self.dyn
-        p, J6, Jdqd = dyn.tool_task_terms(self.frame)
-        J = J6[:3]
+        if self._fid is None:
+            self._fid = dyn.frame_id(self.frame)  # at the first tick (an unknown frame raises there)
+        H, J6, a6 = dyn.frame_terms(self._fid)
+        p, J, Jdqd = H[:3, 3], J6[:3], a6[:3]
         v, JMinv, Lam = self._v, self._Y, self._Lam   # this tick's intermediates (not kept)
         try:
             det = _k.admittance_terms(J, dyn.raw_terms()[0], x.dq, v, JMinv, Lam)

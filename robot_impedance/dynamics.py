@@ -269,16 +269,6 @@ class Dynamics:
         acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
         return X.homogeneous, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
 
-    def tool_task_terms(self, frame: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(p [m] (3,), J (6, 7), J̇ q̇ [m/s²] (3,)): `position_task_terms` with the whole
-        pose Jacobian (its first three rows are the position Jacobian), for a law that
-        needs both (one Jacobian call instead of two). Fresh arrays."""
-        self._check()
-        fid = self.frame_id(frame)
-        acc = pin.getFrameClassicalAcceleration(self.model, self.data, fid, _LWA)
-        return (self._oMf[fid].homogeneous[:3, 3], pin.getFrameJacobian(self.model, self.data, fid, _LWA),
-                acc.vector[:3].copy())
-
     def frames_kinematics(self, frame_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For k frame ids (`frame_id`) at once: homogeneous poses (k, 4, 4) (world),
         pose Jacobians (k, 6, 7) and accelerations J̇ q̇ (k, 6) [linear; angular], the
