@@ -145,9 +145,6 @@ class _TaskTerms:
         return f - self.J.T @ (self.Lam @ (self.JMinv @ f))
 
 
-_NO_LAM = np.zeros((3, 3))  # Λ_prev placeholder at the first tick (not read)
-
-
 class _Seed1Law:
     """What Cases I–III share: the tool-position target x_d, the rest configuration
     q_d and the null-space impedance N#ᵀ (B_d q̃̇ + K_d q̃) of eqs. (3), (5), (10)."""
@@ -267,7 +264,8 @@ class TaskObserver(_Seed1Law):
     def __init__(self, dyn: Dynamics, frame: str, p):
         self.dyn, self.frame = dyn, frame
         self.estimate = np.zeros(dyn.nq)
-        self._prev = None  # (t, Λ, J# s)
+        self._prev = None  # (t, Λ, J# s) of the last tick, or (t, the kernel's array holding them)
+        self._no_prev = np.zeros(3 * dyn.nq + 13)  # the kernel's `prev` at the first tick (not read)
         self.configure(p)
 
     @classmethod
@@ -287,27 +285,36 @@ class TaskObserver(_Seed1Law):
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)
         H, J6, a6 = dyn.frame_terms(self._fid)
+        n = dyn.nq
         prev = self._prev
         if prev is None:
-            have, Lam_prev, Js_prev, dt = False, _NO_LAM, self.estimate, 0.0
-        else:
-            t_prev, Lam_prev, Js_prev = prev
-            dt = x.t - t_prev
-            have = dt > 0
+            have, prev_out, dt = False, self._no_prev, 0.0
+        elif len(prev) == 2:                  # (t, the kernel's array of that tick)
+            dt = x.t - prev[0]
+            have, prev_out = dt > 0, prev[1]
+        else:                                 # (t, Λ, J# s) of a tick the numpy path did
+            dt = x.t - prev[0]
+            have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0]))
         try:
             out = _k.seed1_task_observer(J6, a6, H, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
-                                         self.estimate, Lam_prev, Js_prev, float(dt), dt * self.Gf, have)
+                                         self.estimate, prev_out, float(dt), dt * self.Gf, have)
         except TypeError:
             return self._compute_numpy(x)
-        n = dyn.nq
         det = out[3 * n + 12]                 # out = [τ | x̃ | J# s | τ̂ | Λ | det]
         if not (det != 0.0 and math.isfinite(det)):
             return self._compute_numpy(x)
         if have:
             self.estimate = out[2 * n + 3:3 * n + 3]
-        self._prev = (x.t, out[3 * n + 3:3 * n + 12].reshape(3, 3), out[n + 3:2 * n + 3])
+        self._prev = (x.t, out)
         self.task_error = out[n:n + 3]
         return out[:n]
+
+    def _prev_terms(self):
+        """(t, Λ, J# s) of the last tick, from either form of `_prev`."""
+        if len(self._prev) == 3:
+            return self._prev
+        n, (t, out) = self.dyn.nq, self._prev
+        return t, out[3 * n + 3:3 * n + 12].reshape(3, 3), out[n + 3:2 * n + 3]
 
     def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
@@ -317,7 +324,7 @@ class TaskObserver(_Seed1Law):
         s = de + self.P * e
         Lam_dot = None  # 0 at the first tick
         if self._prev is not None:
-            t_prev, Lam_prev, Js_prev = self._prev
+            t_prev, Lam_prev, Js_prev = self._prev_terms()
             dt = x.t - t_prev
             if dt > 0:
                 Lam_dot = (Lam - Lam_prev) / dt

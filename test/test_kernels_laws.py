@@ -89,8 +89,8 @@ def test_nullspace_impedance_kernel_equals_the_numpy_path(robot):
             _close(a.task_error, b.task_error)
             if name == 'task_observer':
                 _close(a.estimate, b.estimate)
-                _close(a._prev[1], b._prev[1])
-                _close(a._prev[2], b._prev[2])
+                _close(a._prev_terms()[1], b._prev_terms()[1])
+                _close(a._prev_terms()[2], b._prev_terms()[2])
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
@@ -122,6 +122,19 @@ def test_task_observer_matches_eqs_5_6(robot):
         _close(tau, ref, 1e-10)
         _close(law.estimate, est) if est.any() else np.testing.assert_array_equal(law.estimate, est)
         prev = (t, Lam, Jsharp @ s)
+
+
+def test_task_observer_alternates_between_kernel_and_numpy_ticks():
+    """A tick the kernel does not take (here a list state) hands its τ̂, Λ and J# s on to
+    the next kernel tick and back: the same torques as numpy all along."""
+    desc = load_robot('panda')
+    dyn = Dynamics(desc)
+    a, b = make_law('task_observer', dyn, _seed1_params(desc)), make_law('task_observer', dyn, _seed1_params(desc))
+    for k, (q, dq, _) in enumerate(_states(desc, 12, 9)):
+        dyn.update(q, dq)
+        xa = LawInput(0.002 * k, list(q) if k % 3 == 1 else q, dq)
+        _close(a.compute(xa), b._compute_numpy(LawInput(0.002 * k, q, dq)))
+        _close(a.estimate, b.estimate) if b.estimate.any() else None
 
 
 def test_seed1_laws_refuse_what_the_numpy_path_refused():

@@ -178,25 +178,27 @@ def seed1_impedance(J6, a6, H, M, nle, G, q, dq, Kp, Kv, r, use_r):
     return out
 
 
-@kernel(_sig(_OV, _M, _V, _M, _M, _V, _V, _V, _V, 'float64', 'float64', _V, _M, _V, 'float64', 'float64',
+@kernel(_sig(_OV, _M, _V, _M, _M, _V, _V, _V, _V, 'float64', 'float64', _V, _V, 'float64', 'float64',
              'boolean'))
-def seed1_task_observer(J6, a6, H, M, nle, G, q, dq, P, K, est, Lam_prev, Js_prev, dt, c, have_prev):
+def seed1_task_observer(J6, a6, H, M, nle, G, q, dq, P, K, est, prev, dt, c, have_prev):
     """Case II (laws.TaskObserver), one tick: one array
     [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det] with
         τ̂ = τ̂_prev − c J# s_prev (c = Δt Γ_f) if have_prev else τ̂_prev,
         x̃̇ = −J q̇,  s = x̃̇ + P x̃,  f = K_d (q_d − q) − B_d q̇,
         τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + K s + ½ Λ̇ s] + f + h,
-    Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out); J6, a6, H, G as in
-    `seed1_impedance`."""
+    Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out); J# s_prev and Λ_prev
+    are read from ``prev``, the previous tick's array (not read unless have_prev);
+    J6, a6, H, G as in `seed1_impedance`."""
     n = J6.shape[1]
     out = np.empty(3 * n + 13)
     tau, e, Js, est_new = out[:n], out[n:n + 3], out[n + 3:2 * n + 3], out[2 * n + 3:3 * n + 3]
     Lam = out[3 * n + 3:3 * n + 12].reshape((3, 3))
     Y = np.empty((3, n))
-    if not (_seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq) and est.size == n and Js_prev.size == n
-            and Lam_prev.shape[0] == 3 and Lam_prev.shape[1] == 3):
+    if not (_seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq) and est.size == n and prev.size == 3 * n + 13):
         out[3 * n + 12] = math.nan
         return out
+    Js_prev = prev[n + 3:2 * n + 3]
+    Lam_prev = prev[3 * n + 3:3 * n + 12]
     J = J6[:3]
     out[3 * n + 12] = _task_inertia(J, M, Y, Lam)
     f, g = np.empty(n), np.empty(n)
@@ -222,7 +224,7 @@ def seed1_task_observer(J6, a6, H, M, nle, G, q, dq, P, K, est, Lam_prev, Js_pre
         for i in range(3):
             acc = 0.0
             for j in range(3):
-                acc += (Lam[i, j] - Lam_prev[i, j]) / dt * s[j]
+                acc += (Lam[i, j] - Lam_prev[3 * i + j]) / dt * s[j]
             inner[i] += 0.5 * acc
     for k in range(n):
         tau[k] = J[0, k] * inner[0] + J[1, k] * inner[1] + J[2, k] * inner[2] + f[k] + nle[k]
