@@ -165,8 +165,8 @@ class Admittance:
         dyn = self.dyn
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)  # at the first tick (an unknown frame raises there)
-        H, J6, a6 = dyn.frame_terms(self._fid)
-        p, J, Jdqd = H[:3, 3], J6[:3], a6[:3]
+        p, J6, a6 = dyn.frame_terms(self._fid)
+        p, J, Jdqd = p.copy(), J6[:3], a6[:3]      # p: a view on the model's buffer, kept below
         v, JMinv, Lam = self._v, self._Y, self._Lam   # this tick's intermediates (not kept)
         try:
             det = _k.admittance_terms(J, dyn.raw_terms()[0], x.dq, v, JMinv, Lam)

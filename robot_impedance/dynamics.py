@@ -83,7 +83,7 @@ class Dynamics:
         for v in (self._M_view, self._nle_view, self._g_view, self._C_view):
             v.setflags(write=False)  # the views `raw_terms` hands out (Pinocchio writes its own memory)
         self._oMf = self.data.oMf
-        self._placements = {}  # frame id -> data.oMf[fid] (see frame_terms)
+        self._origins = {}  # frame id -> view on data.oMf[fid].translation (see frame_terms)
         self._q = np.zeros(self.nq)
         self._dq = np.zeros(self.nq)
         self._ready = False
@@ -255,19 +255,23 @@ class Dynamics:
                 acc.vector[:3].copy())
 
     def frame_terms(self, fid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For the frame id `fid` (`frame_id`): its homogeneous pose (4, 4) (world), pose
-        Jacobian (6, 7) and J̇ q̇ (6,) [linear; angular], the values of `frame_pose`,
-        ``frame_jacobian(.., 'pose')`` and ``frame_jdot_qdot(.., 'pose')`` unsliced, in
-        one call (fresh arrays), for a per-tick kernel."""
+        """For the frame id `fid` (`frame_id`), in one call for a per-tick kernel: the
+        origin's position p [m] (3,) (world) as a read-only view on the model's own
+        buffer (valid until the next `update`: it follows the buffer; copy it to keep
+        it), the pose Jacobian (6, 7) and J̇ q̇ (6,) [linear; angular] (fresh arrays): the
+        values of ``frame_pose(..)[0]``, ``frame_jacobian(.., 'pose')`` and
+        ``frame_jdot_qdot(.., 'pose')``."""
         self._check()
         m, d = self.model, self.data
-        X = self._placements.get(fid)
-        if X is None:
-            # data.oMf[fid] is a proxy that reads the element at each access (it follows
-            # every update): indexing the vector costs ~1 µs, so it is kept.
-            X = self._placements[fid] = self._oMf[fid]
+        p = self._origins.get(fid)
+        if p is None:
+            # data.oMf[fid].translation views the placement's memory in the model's
+            # buffer, which every update rewrites in place: taken once (indexing oMf
+            # and forming the 4×4 pose costs ~2 µs a tick).
+            p = self._origins[fid] = self._oMf[fid].translation
+            p.setflags(write=False)
         acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
-        return X.homogeneous, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
+        return p, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
 
     def frames_kinematics(self, frame_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For k frame ids (`frame_id`) at once: homogeneous poses (k, 4, 4) (world),

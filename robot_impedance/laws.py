@@ -213,11 +213,11 @@ class NullSpaceImpedance(_Seed1Law):
         dyn = self.dyn
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)
-        H, J6, a6 = dyn.frame_terms(self._fid)
+        p, J6, a6 = dyn.frame_terms(self._fid)
         M, nle, _ = dyn.raw_terms()
         use_r = self.needs_external_torque
         try:
-            out = _k.seed1_impedance(J6, a6, H, M, nle, self._gains, x.q, x.dq, self.Kp, self.Kv,
+            out = _k.seed1_impedance(J6, a6, p, M, nle, self._gains, x.q, x.dq, self.Kp, self.Kv,
                                      x.tau_ext if use_r else nle, use_r)
         except TypeError:
             return self._compute_numpy(x)
@@ -284,7 +284,7 @@ class TaskObserver(_Seed1Law):
         dyn = self.dyn
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)
-        H, J6, a6 = dyn.frame_terms(self._fid)
+        p, J6, a6 = dyn.frame_terms(self._fid)
         n = dyn.nq
         prev = self._prev
         if prev is None:
@@ -296,7 +296,7 @@ class TaskObserver(_Seed1Law):
             dt = x.t - prev[0]
             have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0]))
         try:
-            out = _k.seed1_task_observer(J6, a6, H, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
+            out = _k.seed1_task_observer(J6, a6, p, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
                                          self.estimate, prev_out, float(dt), dt * self.Gf, have)
         except TypeError:
             return self._compute_numpy(x)

@@ -333,3 +333,23 @@ def test_all_finite_flags_any_nan_or_inf_and_not_large_values():
     with pytest.raises(ValueError, match='dq must be finite'):
         dyn.update(np.zeros(7), np.array([0, 0, 0, np.inf, 0, 0, 0.0]))
     dyn.update(np.full(7, 1e200), np.zeros(7))     # finite, squares would overflow: let through
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_dynamics_fast_accessors_equal_the_copying_ones(robot):
+    """raw_terms, coriolis_matrix_view and frame_terms (views that follow the model's
+    buffers) give the values of the copying accessors at every update."""
+    desc = load_robot(robot)
+    dyn = Dynamics(desc)
+    fid = dyn.frame_id(desc.tool_frame)
+    for q, dq, _ in _states(desc, 5, 10):
+        dyn.update(q, dq)
+        p, J6, a6 = dyn.frame_terms(fid)
+        np.testing.assert_array_equal(p, dyn.frame_pose(desc.tool_frame)[0])
+        np.testing.assert_array_equal(J6, dyn.frame_jacobian(desc.tool_frame, 'pose'))
+        np.testing.assert_array_equal(a6, dyn.frame_jdot_qdot(desc.tool_frame, 'pose'))
+        for view, copy in zip(dyn.raw_terms(), (dyn.mass(), dyn.nonlinear(), dyn.gravity())):
+            np.testing.assert_array_equal(view, copy)
+            assert not view.flags.writeable
+        np.testing.assert_array_equal(dyn.coriolis_matrix_view(), dyn.coriolis_matrix())
+        assert not p.flags.writeable and not dyn.coriolis_matrix_view().flags.writeable

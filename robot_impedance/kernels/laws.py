@@ -134,26 +134,26 @@ def _sizes_ok(n, a, b, c, d, e, f):
     return a.size == n and b.size == n and c.size == n and d.size == n and e.size == n and f.size == n
 
 
-@kernel(_sig('boolean', _M, _V, _M, _M, _V, _V, _V, _V))
-def _seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq):
+@kernel(_sig('boolean', _M, _V, _V, _M, _V, _V, _V, _V))
+def _seed1_sizes_ok(J6, a6, x, M, nle, G, q, dq):
     n = J6.shape[1]
-    return (J6.shape[0] >= 3 and a6.size >= 3 and H.shape[0] >= 3 and H.shape[1] >= 4 and M.shape[0] == n
+    return (J6.shape[0] >= 3 and a6.size >= 3 and x.size == 3 and M.shape[0] == n
             and M.shape[1] == n and nle.size == n and G.size == 3 + 3 * n and q.size == n and dq.size == n)
 
 
-@kernel(_sig(_OV, _M, _V, _M, _M, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
-def seed1_impedance(J6, a6, H, M, nle, G, q, dq, Kp, Kv, r, use_r):
+@kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
+def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r):
     """Cases I and III (laws.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
         f = K_d (q_d − q) − B_d q̇,   g = f + r (use_r) or f,
         τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x,
-    J = J6[:3], J̇ q̇ = a6[:3], x = H[:3, 3] (the tool frame's pose Jacobian, acceleration
-    and homogeneous pose), G = [x_d (3) | q_d | K_d | B_d] (n each). One result array:
+    J = J6[:3], J̇ q̇ = a6[:3] (the tool frame's pose Jacobian and acceleration), x its
+    position, G = [x_d (3) | q_d | K_d | B_d] (n each). One result array:
     each array handed back to Python costs ~1 µs."""
     n = J6.shape[1]
     out = np.empty(n + 4)
     tau, e = out[:n], out[n:n + 3]
     Y, Lam = np.empty((3, n)), np.empty((3, 3))
-    if not (_seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq) and (r.size == n or not use_r)):
+    if not (_seed1_sizes_ok(J6, a6, x, M, nle, G, q, dq) and (r.size == n or not use_r)):
         out[n + 3] = math.nan
         return out
     J = J6[:3]
@@ -164,7 +164,7 @@ def seed1_impedance(J6, a6, H, M, nle, G, q, dq, Kp, Kv, r, use_r):
         g[k] = f[k] + r[k] if use_r else f[k]
     w = np.empty(3)
     for i in range(3):
-        e[i] = G[i] - H[i, 3]
+        e[i] = G[i] - x[i]
         Jdq, Yg = 0.0, 0.0
         for k in range(n):
             Jdq += J[i, k] * dq[k]
@@ -178,9 +178,9 @@ def seed1_impedance(J6, a6, H, M, nle, G, q, dq, Kp, Kv, r, use_r):
     return out
 
 
-@kernel(_sig(_OV, _M, _V, _M, _M, _V, _V, _V, _V, 'float64', 'float64', _V, _V, 'float64', 'float64',
+@kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, _V, 'float64', 'float64',
              'boolean'))
-def seed1_task_observer(J6, a6, H, M, nle, G, q, dq, P, K, est, prev, dt, c, have_prev):
+def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, have_prev):
     """Case II (laws.TaskObserver), one tick: one array
     [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det] with
         τ̂ = τ̂_prev − c J# s_prev (c = Δt Γ_f) if have_prev else τ̂_prev,
@@ -188,13 +188,13 @@ def seed1_task_observer(J6, a6, H, M, nle, G, q, dq, P, K, est, prev, dt, c, hav
         τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + K s + ½ Λ̇ s] + f + h,
     Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out); J# s_prev and Λ_prev
     are read from ``prev``, the previous tick's array (not read unless have_prev);
-    J6, a6, H, G as in `seed1_impedance`."""
+    J6, a6, x, G as in `seed1_impedance`."""
     n = J6.shape[1]
     out = np.empty(3 * n + 13)
     tau, e, Js, est_new = out[:n], out[n:n + 3], out[n + 3:2 * n + 3], out[2 * n + 3:3 * n + 3]
     Lam = out[3 * n + 3:3 * n + 12].reshape((3, 3))
     Y = np.empty((3, n))
-    if not (_seed1_sizes_ok(J6, a6, H, M, nle, G, q, dq) and est.size == n and prev.size == 3 * n + 13):
+    if not (_seed1_sizes_ok(J6, a6, x, M, nle, G, q, dq) and est.size == n and prev.size == 3 * n + 13):
         out[3 * n + 12] = math.nan
         return out
     Js_prev = prev[n + 3:2 * n + 3]
@@ -208,7 +208,7 @@ def seed1_task_observer(J6, a6, H, M, nle, G, q, dq, P, K, est, prev, dt, c, hav
         g[k] = est_new[k] + f[k]
     de, s, w = np.empty(3), np.empty(3), np.empty(3)
     for i in range(3):
-        e[i] = G[i] - H[i, 3]
+        e[i] = G[i] - x[i]
         Jdq, Yg = 0.0, 0.0
         for k in range(n):
             Jdq += J[i, k] * dq[k]
