@@ -20,7 +20,8 @@ Jacobians are stacked [linear; angular].
 Model: `robots.build_pinocchio(desc)`, built from the same processed URDF as the
 simulated arm (see docs/MODELS.md). It has no friction, damping or armature.
 
-Pure module: numpy and pinocchio only; no ROS.
+Pure module: numpy, pinocchio and one compiled input check (robot_impedance.kernels);
+no ROS.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from robot_impedance.kernels.laws import all_finite as _all_finite
 from robot_impedance.robots import RobotDescription, build_pinocchio
 
 __all__ = ["Dynamics", "inv3"]
@@ -76,7 +78,12 @@ class Dynamics:
         self._M_view = self.data.M
         self._nle_view = self.data.nle
         self._g_view = self.data.g
+        self._C_view = self._cdata.C
+        self._C_done = False
+        for v in (self._M_view, self._nle_view, self._g_view, self._C_view):
+            v.setflags(write=False)  # the views `raw_terms` hands out (Pinocchio writes its own memory)
         self._oMf = self.data.oMf
+        self._origins = {}  # frame id -> view on data.oMf[fid].translation (see frame_terms)
         self._q = np.zeros(self.nq)
         self._dq = np.zeros(self.nq)
         self._ready = False
@@ -96,13 +103,12 @@ class Dynamics:
         if q.shape != self._shape or dq.shape != self._shape:
             self._vec(q, "q")
             self._vec(dq, "dq")
-        # q·q + dq·dq is NaN or inf iff an entry is (barring overflow past 1e154), and
-        # costs a fraction of np.isfinite(...).all() twice, without warnings.
-        if not math.isfinite(q.dot(q) + dq.dot(dq)):
+        # One compiled pass (kernels.laws.all_finite) instead of np.isfinite(...).all()
+        # twice; the per-array check only runs to name the culprit.
+        if not _all_finite(q, dq, dq, 0.0):
             for name, a in (("q", q), ("dq", dq)):
                 if not np.all(np.isfinite(a)):
                     raise ValueError(f"{name} must be finite, got {a}")
-            # else: both finite, the squares merely overflowed; let it through.
         # Kinematics (pos, vel, acc at q̈ = 0), M, nle, g, joint Jacobians. Pinocchio 3+
         # fills both triangles of M (test_models checks M == Mᵀ exactly).
         pin.computeAllTerms(self.model, self.data, q, dq)
@@ -111,6 +117,7 @@ class Dynamics:
         self._dq = dq.copy()
         # Results are copied out of Pinocchio's buffers on first read (then cached).
         self._M = self._nle = self._g = self._C = self._Minv = None
+        self._C_done = False
         self._ready = True
 
     @property
@@ -146,6 +153,14 @@ class Dynamics:
             self._g = _frozen(self._g_view.copy())
         return self._g
 
+    def raw_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, h, g) of the last `update` as read-only views on Pinocchio's own buffers,
+        not copies: valid only until the next `update`, for a per-tick kernel that reads
+        them at once (saves the copies of `mass`, `nonlinear`, `gravity`). Anything kept
+        past the tick takes those accessors instead."""
+        self._check()
+        return self._M_view, self._nle_view, self._g_view
+
     def coriolis(self) -> np.ndarray:
         """Coriolis and centrifugal torque C(q, q̇) q̇ = h - g [Nm], (7,)."""
         return self.nonlinear() - self.gravity()
@@ -158,8 +173,19 @@ class Dynamics:
         """
         self._check()
         if self._C is None:
-            self._C = _frozen(pin.computeCoriolisMatrix(self.model, self._cdata, self._q, self._dq).copy())
+            self._C = _frozen(self.coriolis_matrix_view().copy())
         return self._C
+
+    def coriolis_matrix_view(self) -> np.ndarray:
+        """C(q, q̇) as `coriolis_matrix` gives it, but a read-only view on Pinocchio's
+        buffer, not a copy: valid only until the next `update` (for a per-tick kernel
+        that reads it at once). Computed on first call after `update` (shared with
+        `coriolis_matrix`, which then only copies it)."""
+        self._check()
+        if not self._C_done:
+            pin.computeCoriolisMatrix(self.model, self._cdata, self._q, self._dq)
+            self._C_done = True
+        return self._C_view
 
     def mass_inverse(self) -> np.ndarray:
         """M(q)⁻¹ [1/(kg m²)], (7, 7), symmetric. Computed on first call after `update`."""
@@ -169,8 +195,9 @@ class Dynamics:
             # else in `data` is touched) and M⁻¹ from it: ~2 µs vs ~14 µs for
             # np.linalg.inv (same to ~1e-16 relative), and exactly symmetric, which helps
             # the operational-space inertia J M⁻¹ Jᵀ downstream.
+            # (computeMinv returns a fresh array of its own: no copy needed.)
             pin.cholesky.decompose(self.model, self.data)
-            self._Minv = _frozen(np.array(pin.cholesky.computeMinv(self.model, self.data)))
+            self._Minv = _frozen(pin.cholesky.computeMinv(self.model, self.data))
         return self._Minv
 
     # ------------------------------------------------------------- kinematics
@@ -226,6 +253,25 @@ class Dynamics:
         acc = pin.getFrameClassicalAcceleration(self.model, self.data, fid, _LWA)
         return (self._oMf[fid].homogeneous[:3, 3], pin.getFrameJacobian(self.model, self.data, fid, _LWA)[:3],
                 acc.vector[:3].copy())
+
+    def frame_terms(self, fid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For the frame id `fid` (`frame_id`), in one call for a per-tick kernel: the
+        origin's position p [m] (3,) (world) as a read-only view on the model's own
+        buffer (valid until the next `update`: it follows the buffer; copy it to keep
+        it), the pose Jacobian (6, 7) and J̇ q̇ (6,) [linear; angular] (fresh arrays): the
+        values of ``frame_pose(..)[0]``, ``frame_jacobian(.., 'pose')`` and
+        ``frame_jdot_qdot(.., 'pose')``."""
+        self._check()
+        m, d = self.model, self.data
+        p = self._origins.get(fid)
+        if p is None:
+            # data.oMf[fid].translation views the placement's memory in the model's
+            # buffer, which every update rewrites in place: taken once (indexing oMf
+            # and forming the 4×4 pose costs ~2 µs a tick).
+            p = self._origins[fid] = self._oMf[fid].translation
+            p.setflags(write=False)
+        acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
+        return p, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
 
     def frames_kinematics(self, frame_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For k frame ids (`frame_id`) at once: homogeneous poses (k, 4, 4) (world),

@@ -33,6 +33,7 @@ import numpy as np
 
 from .admittance import Admittance
 from .dynamics import Dynamics, inv3
+from .kernels import laws as _k
 from .kernels import nullspace as _kn
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
@@ -43,7 +44,7 @@ __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance'
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class LawInput:
     """One tick's measurement: t [s] (sim or wall time of the state), q [rad],
     dq [rad/s], tau_ext [Nm] (an estimate of the external torque) or None,
@@ -58,6 +59,14 @@ class LawInput:
     tau_ext: np.ndarray | None = None
     nullspace_delta: tuple | None = None
     wrench: np.ndarray | None = None
+
+    def __init__(self, t: float, q: np.ndarray, dq: np.ndarray, tau_ext: np.ndarray | None = None,
+                 nullspace_delta: tuple | None = None, wrench: np.ndarray | None = None):
+        # The generated frozen __init__ sets each field through object.__setattr__
+        # (~2.5 µs a tick); writing the instance dict directly is the same, in half.
+        d = self.__dict__
+        d['t'], d['q'], d['dq'], d['tau_ext'], d['nullspace_delta'], d['wrench'] = \
+            t, q, dq, tau_ext, nullspace_delta, wrench
 
 
 class GravityCompensation:
@@ -144,12 +153,24 @@ class _Seed1Law:
 
     def _configure_common(self, p) -> None:
         n = self.dyn.nq
-        self.x_d = np.asarray(p['x_d'], dtype=float)
-        self.q_d = np.asarray(p['q_d'], dtype=float)
-        self.Bd, self.Kd = _vec(p, 'B_d', n), _vec(p, 'K_d', n)
+        self._fid = None  # the tool's frame id, looked up at the first tick (an unknown frame raises there)
+        self._set_gains(np.asarray(p['x_d'], dtype=float), np.asarray(p['q_d'], dtype=float),
+                        _vec(p, 'B_d', n), _vec(p, 'K_d', n))
 
     def set_target(self, x_d) -> None:
-        self.x_d = np.asarray(x_d, dtype=float)
+        self._set_gains(np.asarray(x_d, dtype=float), self.q_d, self.Bd, self.Kd)
+
+    def _set_gains(self, x_d, q_d, Bd, Kd) -> None:
+        """x_d, q_d, B_d, K_d become views on one new array G = [x_d | q_d | K_d | B_d],
+        what the kernels read (one argument for four). Of other sizes they are kept as
+        given (G = None) and the numpy path decides, as before."""
+        n = self.dyn.nq
+        if x_d.shape == (3,) and q_d.shape == Bd.shape == Kd.shape == (n,):
+            G = np.concatenate((x_d, q_d, Kd, Bd))
+            self.x_d, self.q_d, self.Kd, self.Bd = G[:3], G[3:3 + n], G[3 + n:3 + 2 * n], G[3 + 2 * n:]
+            self._gains = G
+        else:
+            self.x_d, self.q_d, self.Bd, self.Kd, self._gains = x_d, q_d, Bd, Kd, None
 
     def _joint_impedance(self, x: LawInput) -> np.ndarray:
         """f = B_d q̃̇ + K_d q̃ (q̇_d = 0), before the projection N#ᵀ."""
@@ -187,6 +208,29 @@ class NullSpaceImpedance(_Seed1Law):
         self.Kp, self.Kv = float(p['K_p']), float(p['K_v'])
 
     def compute(self, x: LawInput) -> np.ndarray:
+        # The tick's algebra below in one compiled call (kernels.laws.seed1_impedance);
+        # the numpy form (`_compute_numpy`) decides whatever the kernel does not take:
+        # a singular or non-finite J M⁻¹ Jᵀ (inv3 raises as before), missing τ_ext, a
+        # wrong size or type.
+        dyn = self.dyn
+        if self._fid is None:
+            self._fid = dyn.frame_id(self.frame)
+        p, J6, a6 = dyn.frame_terms(self._fid)
+        M, nle, _ = dyn.raw_terms()
+        use_r = self.needs_external_torque
+        try:
+            out = _k.seed1_impedance(J6, a6, p, M, nle, self._gains, x.q, x.dq, self.Kp, self.Kv,
+                                     x.tau_ext if use_r else nle, use_r)
+        except TypeError:
+            return self._compute_numpy(x)
+        n = dyn.nq
+        det = out[n + 3]                      # out = [τ | x̃ | det]
+        if not (det != 0.0 and math.isfinite(det)):
+            return self._compute_numpy(x)
+        self.task_error = out[n:n + 3]
+        return out[:n]
+
+    def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J = T.J
         e = self.x_d - T.x
@@ -222,7 +266,8 @@ class TaskObserver(_Seed1Law):
     def __init__(self, dyn: Dynamics, frame: str, p):
         self.dyn, self.frame = dyn, frame
         self.estimate = np.zeros(dyn.nq)
-        self._prev = None  # (t, Λ, J# s)
+        self._prev = None  # (t, Λ, J# s) of the last tick, or (t, the kernel's array holding them)
+        self._no_prev = np.zeros(3 * dyn.nq + 13)  # the kernel's `prev` at the first tick (not read)
         self.configure(p)
 
     @classmethod
@@ -234,6 +279,46 @@ class TaskObserver(_Seed1Law):
         self.P, self.K, self.Gf = float(p['P']), float(p['K']), float(p['Gamma_f'])
 
     def compute(self, x: LawInput) -> np.ndarray:
+        # The tick below in one compiled call (kernels.laws.seed1_task_observer), the τ̂
+        # update included; the numpy form (`_compute_numpy`) decides whatever the kernel
+        # does not take (a singular or non-finite J M⁻¹ Jᵀ, a wrong size or type), before
+        # anything is changed.
+        dyn = self.dyn
+        if self._fid is None:
+            self._fid = dyn.frame_id(self.frame)
+        p, J6, a6 = dyn.frame_terms(self._fid)
+        n = dyn.nq
+        prev = self._prev
+        if prev is None:
+            have, prev_out, dt = False, self._no_prev, 0.0
+        elif len(prev) == 2:                  # (t, the kernel's array of that tick)
+            dt = x.t - prev[0]
+            have, prev_out = dt > 0, prev[1]
+        else:                                 # (t, Λ, J# s) of a tick the numpy path did
+            dt = x.t - prev[0]
+            have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0]))
+        try:
+            out = _k.seed1_task_observer(J6, a6, p, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
+                                         self.estimate, prev_out, float(dt), dt * self.Gf, have)
+        except TypeError:
+            return self._compute_numpy(x)
+        det = out[3 * n + 12]                 # out = [τ | x̃ | J# s | τ̂ | Λ | det]
+        if not (det != 0.0 and math.isfinite(det)):
+            return self._compute_numpy(x)
+        if have:
+            self.estimate = out[2 * n + 3:3 * n + 3]
+        self._prev = (x.t, out)
+        self.task_error = out[n:n + 3]
+        return out[:n]
+
+    def _prev_terms(self):
+        """(t, Λ, J# s) of the last tick, from either form of `_prev`."""
+        if len(self._prev) == 3:
+            return self._prev
+        n, (t, out) = self.dyn.nq, self._prev
+        return t, out[3 * n + 3:3 * n + 12].reshape(3, 3), out[n + 3:2 * n + 3]
+
+    def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J, Lam = T.J, T.Lam
         e = self.x_d - T.x
@@ -241,7 +326,7 @@ class TaskObserver(_Seed1Law):
         s = de + self.P * e
         Lam_dot = None  # 0 at the first tick
         if self._prev is not None:
-            t_prev, Lam_prev, Js_prev = self._prev
+            t_prev, Lam_prev, Js_prev = self._prev_terms()
             dt = x.t - t_prev
             if dt > 0:
                 Lam_dot = (Lam - Lam_prev) / dt

@@ -65,6 +65,7 @@ from enum import Enum
 import numpy as np
 
 from robot_impedance.dynamics import Dynamics
+from robot_impedance.kernels import laws as _k
 
 __all__ = ['MomentumObserver', 'Sample', 'contact_detected', 'wrench_from_torque']
 
@@ -121,6 +122,7 @@ class MomentumObserver:
         self._r = np.zeros(self.n)
         self._p = np.zeros(self.n)
         self._beta = np.zeros(self.n)
+        self._spare = (np.empty(self.n), np.empty(self.n), np.empty(self.n))  # next (r, p, β)
 
     # ------------------------------------------------------------ settings
 
@@ -212,10 +214,9 @@ class MomentumObserver:
         t = float(t)
         q, dq = self._arr(q, 'q'), self._arr(dq, 'dq')
         tau = self._arr(tau_applied, 'tau_applied')
-        # One finiteness test for all inputs (NaN or inf in any entry makes the sum
-        # non-finite, barring overflow past 1e154); the slow per-array check only
-        # runs to name the culprit.
-        if not math.isfinite(t + q.dot(q) + dq.dot(dq) + tau.dot(tau)):
+        # One compiled finiteness test for all inputs (kernels.laws.all_finite); the
+        # slow per-array check only runs to name the culprit.
+        if not _k.all_finite(q, dq, tau, t):
             if not math.isfinite(t):
                 raise ValueError(f't must be finite, got {t}')
             for name, a in (('q', q), ('dq', dq), ('tau_applied', tau)):
@@ -237,16 +238,23 @@ class MomentumObserver:
             return self._r.copy()
         dyn = self.dyn
         dyn.update(q, dq)
-        p = dyn.mass() @ dq
-        r = self._r + self.K_I * (p - self._p - dt * (tau + self._beta + self._r))
-        if not r.dot(r) <= self._max_r2:  # NaN fails too
-            self.diverged_value = r
+        # p = M q̇, r = r_prev + K_I ⊙ (p − p_prev − Δt (τ + β_prev + r_prev)) and the next
+        # β = Cᵀ q̇ − g in one compiled call (kernels.laws.momentum_update) on the model's
+        # own buffers. The results go to spare arrays, swapped with the state's only if r
+        # is kept (the state's arrays are this object's own: `r` and `update` hand out
+        # copies).
+        M, _, g = dyn.raw_terms()
+        r, p, beta = self._spare
+        r2 = _k.momentum_update(M, dyn.coriolis_matrix_view(), g, dq, self._r, self._p, self._beta,
+                                self.K_I, dt, tau, r, p, beta)
+        if not r2 <= self._max_r2:  # NaN fails too
+            self.diverged_value = r.copy()
             self._restart(q, dq, t)
             self.divergences += 1
             self.last = Sample.DIVERGED
             return self._r.copy()
-        self._r, self._p, self._t = r, p, t
-        self._beta = dyn.coriolis_matrix().T @ dq - dyn.gravity()
+        self._spare = (self._r, self._p, self._beta)
+        self._r, self._p, self._beta, self._t = r, p, beta, t
         self.last = Sample.INTEGRATED
         return r.copy()
 
@@ -296,19 +304,10 @@ def wrench_from_torque(dyn: Dynamics, r, frame: str, *, eps: float = 1e-6) -> np
     if r.shape != (dyn.nq,):
         raise ValueError(f'r must have shape ({dyn.nq},), got {r.shape}')
     J = dyn.frame_jacobian(frame, 'pose')
-    JMinv = J @ dyn.mass_inverse()
-    A = JMinv @ J.T
-    s, V = np.linalg.eigh(0.5 * (A + A.T))
-    s = np.maximum(s, 0.0)
-    if not s[-1] > 0.0:  # J = 0: no wrench can be told from r
-        return np.zeros(6)
-    s_thr = eps * s[-1]
-    lam2 = max(0.0, s_thr * s_thr - s[0] * s[0])
-    if lam2 == 0.0:
-        s_inv = 1.0 / s
-    else:
-        s_inv = s / (s * s + lam2)
-    return V @ (s_inv * (V.T @ (JMinv @ r)))
+    # Compiled (kernels.laws.wrench_from_torque): the damped inverse above, with the
+    # eigen-decomposition by Jacobi rotations (LAPACK's eigh alone costs ~20 µs here)
+    # and J M⁻¹ solved with M's Cholesky factor.
+    return _k.wrench_from_torque(J, dyn.raw_terms()[0], r, float(eps))
 
 
 def contact_detected(r, threshold: float) -> bool:
