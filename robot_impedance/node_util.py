@@ -87,8 +87,11 @@ class HotInputs:
         for sub, _ in self._subs:
             ws.add_subscription(sub.handle)
         ws.wait(max(0, int(timeout_s * 1e9)))
+        ready = ws.get_ready_entities('subscription')   # an empty take costs ~2.5 µs: only these
         n = 0
         for sub, newest_only in self._subs:
+            if sub.handle.pointer not in ready:
+                continue
             last = None
             with sub.handle:
                 while True:
