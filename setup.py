@@ -41,6 +41,7 @@ setup(
             'run_scenario = robot_impedance.scenario:main',
             'benchmark = robot_impedance.benchmark:main',
             'comanip = robot_impedance.comanip:main',
+            'compile_kernels = robot_impedance.kernels:main',
         ],
     },
 )

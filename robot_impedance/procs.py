@@ -31,6 +31,7 @@ EXECUTABLES = {
     'run_scenario': 'robot_impedance.scenario',
     'benchmark': 'robot_impedance.benchmark',
     'comanip': 'robot_impedance.comanip',
+    'compile_kernels': 'robot_impedance.kernels',
 }
 
 REPO_ROOT = Path(__file__).resolve().parent.parent

@@ -29,7 +29,7 @@ import time
 
 import numba
 
-__all__ = ['kernel', 'warm']
+__all__ = ['kernel', 'main', 'warm']
 
 
 def kernel(signature: str):
@@ -51,3 +51,16 @@ def warm(verbose: bool = False) -> dict[str, float]:
         if verbose:
             print(f'[kernels] {mod.name}: {out[mod.name]:.2f} s')
     return out
+
+
+def main(argv=None) -> int:
+    """``compile_kernels [-q]`` (``ros2 run robot_impedance compile_kernels``): compile or
+    load every kernel once, e.g. right after ``colcon build``, so that the nodes'
+    first start does not spend a minute compiling."""
+    import sys
+    argv = sys.argv[1:] if argv is None else argv
+    t0 = time.perf_counter()
+    warm(verbose='-q' not in argv)
+    if '-q' not in argv:
+        print(f'[kernels] all in {time.perf_counter() - t0:.2f} s')
+    return 0

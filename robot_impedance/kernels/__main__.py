@@ -1,7 +1,5 @@
 """``python -m robot_impedance.kernels [-q]``: compile or load every kernel (warms the cache)."""
-import sys
-
-from robot_impedance.kernels import warm
+from robot_impedance.kernels import main
 
 if __name__ == '__main__':
-    warm(verbose='-q' not in sys.argv[1:])
+    raise SystemExit(main())
