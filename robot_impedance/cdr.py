@@ -41,6 +41,8 @@ __all__ = ['JointStateWire', 'WrenchStampedWire', 'encode_joint_state', 'header_
 
 _FIELDS = ('position', 'velocity', 'effort')
 _ENCAPSULATION = b'\x00\x01\x00\x00'   # CDR little endian, no options
+_CDR_LE = _ENCAPSULATION[:2]           # what a reader checks: the options bytes (XTypes uses
+                                       # them for the end padding) do not change the layout
 _BODY = len(_ENCAPSULATION)            # alignment counts from here
 
 
@@ -59,7 +61,7 @@ def header_stamp(data, msg_type) -> int:
     """The stamp [ns] of a serialized message that begins with a std_msgs/Header
     (JointState, WrenchStamped, ...): at a fixed place, so it is known even when the
     rest of the message is refused. Raises BadMessage if there is none."""
-    if len(data) >= 12 and data[:4] == _ENCAPSULATION:
+    if len(data) >= 12 and data[:2] == _CDR_LE:
         sec, nsec = struct.unpack_from('<iI', data, 4)
         return sec * 1_000_000_000 + nsec
     try:
@@ -175,7 +177,7 @@ class JointStateWire:
     # ------------------------------------------------------------- reading
     def matches(self, data) -> bool:
         """True if ``data`` has this layout (same frame, names in this order, counts)."""
-        if len(data) < self._layout.size or data[:4] != _ENCAPSULATION:
+        if len(data) < self._layout.size or data[:2] != _CDR_LE:
             return False
         if data[12:self._layout.prefix_end] != self._prefix:   # not our zero padding: each piece
             for at, want in self._fixed[:-3]:
@@ -252,7 +254,7 @@ class WrenchStampedWire:
     def read(self, data):
         """(t_ns, frame_id, force (3,), torque (3,)) like msgconv.wrench_to_arrays;
         raises BadMessage on non-finite values or an undecodable buffer."""
-        if len(data) >= self._at + 48 and data[:4] == _ENCAPSULATION and data[12:12 + len(self._fixed)] == self._fixed:
+        if len(data) >= self._at + 48 and data[:2] == _CDR_LE and data[12:12 + len(self._fixed)] == self._fixed:
             sec, nsec = struct.unpack_from('<iI', data, 4)
             v = self._values.unpack_from(data, self._at)
             s = sum(v)

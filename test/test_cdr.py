@@ -106,6 +106,13 @@ def test_read_refuses_what_jointindex_refuses():
             for data in (wire.encode(5, *vals), _rclpy_bytes(names, 5, *vals)):
                 with pytest.raises(BadMessage, match=f'non-finite {("position", "velocity", "effort")[f]}'):
                     wire.read(data, position=True, velocity=True, effort=True)
+    # big endian (another CDR kind): read through rclpy, which refuses or decodes it alike
+    with pytest.raises(BadMessage):
+        wire.read(b'\x00\x00' + wire.encode(5, q, q, q)[2:], position=True)
+    # the encapsulation's options bytes (end padding in XTypes) do not change the layout
+    data = bytearray(wire.encode(5, q + 1, q, q))
+    data[3] = 2
+    assert wire.matches(bytes(data)) and np.array_equal(wire.read(bytes(data), position=True)[1], q + 1)
     # huge finite values whose sum overflows are not refused
     big = np.full(7, 1e308)
     assert np.array_equal(wire.read(wire.encode(5, big, big, big), position=True)[1], big)
