@@ -35,9 +35,9 @@ from rclpy.serialization import deserialize_message
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from .msgconv import BadMessage, JointIndex, stamp_to_ns, wrench_to_arrays
+from .msgconv import BadMessage, JointIndex, quat_from_matrix, stamp_to_ns, wrench_to_arrays
 
-__all__ = ['JointStateWire', 'WrenchStampedWire', 'encode_joint_state', 'header_stamp']
+__all__ = ['JointStateWire', 'PoseStampedWire', 'WrenchStampedWire', 'encode_joint_state', 'header_stamp']
 
 _FIELDS = ('position', 'velocity', 'effort')
 _ENCAPSULATION = b'\x00\x01\x00\x00'   # CDR little endian, no options
@@ -227,9 +227,11 @@ class JointStateWire:
                 *self._index.read(msg, position=position, velocity=velocity, effort=effort))
 
 
-class WrenchStampedWire:
-    """Writes and reads the serialized geometry_msgs/WrenchStamped of one frame:
-    header, then force and torque (six float64, 8-aligned)."""
+class _StampedDoubles:
+    """A message that is a std_msgs/Header of one frame followed by ``n`` float64
+    (8-aligned): WrenchStamped (force, torque), PoseStamped (position, orientation)."""
+
+    n = 0
 
     def __init__(self, frame_id: str):
         buf = bytearray(_ENCAPSULATION)
@@ -238,35 +240,64 @@ class WrenchStampedWire:
         self._fixed = bytes(buf[12:])
         _pad(buf, 8)
         self._at = len(buf)
-        buf.extend(b'\x00' * 48)
+        buf.extend(b'\x00' * (8 * self.n))
         self._buf = buf
-        self._values = struct.Struct('<6d')
+        self._values = struct.Struct(f'<{self.n}d')
         self.frame_id = frame_id
 
-    def encode(self, t_ns: int, force, torque) -> bytes:
+    def _encode(self, t_ns: int, values) -> bytes:
         buf = self._buf
         struct.pack_into('<iI', buf, 4, *divmod(int(t_ns), 1_000_000_000))
+        self._values.pack_into(buf, self._at, *values)
+        return bytes(buf)
+
+    def _read(self, data):
+        """(t_ns, values) of a message in this frame's layout, else None."""
+        if len(data) >= self._at + 8 * self.n and data[:2] == _CDR_LE and \
+                data[12:12 + len(self._fixed)] == self._fixed:
+            sec, nsec = struct.unpack_from('<iI', data, 4)
+            return sec * 1_000_000_000 + nsec, self._values.unpack_from(data, self._at)
+        return None
+
+
+class WrenchStampedWire(_StampedDoubles):
+    """Writes and reads the serialized geometry_msgs/WrenchStamped of one frame."""
+
+    n = 6
+
+    def encode(self, t_ns: int, force, torque) -> bytes:
         fx, fy, fz = force
         mx, my, mz = torque
-        self._values.pack_into(buf, self._at, fx, fy, fz, mx, my, mz)
-        return bytes(buf)
+        return self._encode(t_ns, (fx, fy, fz, mx, my, mz))
 
     def read(self, data):
         """(t_ns, frame_id, force (3,), torque (3,)) like msgconv.wrench_to_arrays;
         raises BadMessage on non-finite values or an undecodable buffer."""
-        if len(data) >= self._at + 48 and data[:2] == _CDR_LE and data[12:12 + len(self._fixed)] == self._fixed:
-            sec, nsec = struct.unpack_from('<iI', data, 4)
-            v = self._values.unpack_from(data, self._at)
+        got = self._read(data)
+        if got is not None:
+            t_ns, v = got
             s = sum(v)
             if s - s != 0.0 and not all(map(math.isfinite, v)):
                 raise BadMessage(f'non-finite wrench {list(v[:3])} {list(v[3:])}')
             a = np.array(v)
-            return sec * 1_000_000_000 + nsec, self.frame_id, a[:3], a[3:]
+            return t_ns, self.frame_id, a[:3], a[3:]
         try:
             msg = deserialize_message(bytes(data), WrenchStamped)
         except Exception as e:  # noqa: BLE001 - a malformed buffer is a bad message
             raise BadMessage(f'undecodable WrenchStamped ({type(e).__name__}: {e})') from None
         return wrench_to_arrays(msg)
+
+
+class PoseStampedWire(_StampedDoubles):
+    """Writes the serialized geometry_msgs/PoseStamped of one frame (the controller's
+    ee_pose); the quaternion as msgconv.quat_from_matrix gives it."""
+
+    n = 7
+
+    def encode(self, t_ns: int, position, R) -> bytes:
+        px, py, pz = position
+        qx, qy, qz, qw = quat_from_matrix(R).tolist()
+        return self._encode(t_ns, (px, py, pz, qx, qy, qz, qw))
 
 
 def encode_joint_state(joint_names, t_ns: int, position=None, velocity=None, effort=None,

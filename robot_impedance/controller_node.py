@@ -60,8 +60,8 @@ from .admittance import PARAMS as ADMITTANCE_PARAMS
 from .command_limits import CommandLimiter, LimitParams
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
-from .cdr import JointStateWire, WrenchStampedWire, header_stamp
-from .msgconv import BadMessage, fill_pose, pose_to_arrays, stamp_to_ns
+from .cdr import JointStateWire, PoseStampedWire, WrenchStampedWire, header_stamp
+from .msgconv import BadMessage, pose_to_arrays, stamp_to_ns
 from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -169,8 +169,8 @@ class ImpedanceController(HotLoop, Node):
         self._wire_state = JointStateWire(self.desc.joint_names, ('position', 'velocity', 'effort'))
         self._wire_effort = JointStateWire(self.desc.joint_names, ('effort',))
         self._wire_wrench = WrenchStampedWire('world')
+        self._wire_pose = PoseStampedWire('world')
         self._cmd_bytes = None       # the last command sent (re-sent for a re-sent state)
-        self._msg_pose = PoseStamped()
         self.pub_cmd = self.create_publisher(JointState, 'joint_torque_command', CONTROL_QOS)
         self.pub_pose = self.create_publisher(PoseStamped, 'ee_pose', CONTROL_QOS)
         self.pub_est = self.create_publisher(JointState, 'task_observer/external_torque', CONTROL_QOS)
@@ -436,7 +436,7 @@ class ImpedanceController(HotLoop, Node):
         self._q_valid = q
         self._send_command(stamp, tau)
         p, R = self.dyn.frame_pose(self.desc.tool_frame)
-        self.pub_pose.publish(fill_pose(self._msg_pose, stamp, 'world', p, R))
+        self.pub_pose.publish(self._wire_pose.encode(stamp, p, R))
         self.published['ee_pose'] += 1
         if getattr(law, 'estimate', None) is not None and law is self.law:
             self.pub_est.publish(self._wire_effort.encode(stamp, effort=law.estimate))

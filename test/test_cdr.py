@@ -181,3 +181,21 @@ def test_wrench(frame):
         wire.read(wire.encode(1, (0, math.nan, 0), (0, 0, 0)))
     with pytest.raises(BadMessage, match='non-finite wrench'):
         wire.read(serialize_message(fill_wrench(WrenchStamped(), 1, frame, (0, 0, 0), (math.inf, 0, 0))))
+
+
+@pytest.mark.parametrize('frame', ['world', 'base_link'])
+def test_pose(frame):
+    """PoseStampedWire: what rclpy deserializes is msgconv.fill_pose's message."""
+    from geometry_msgs.msg import PoseStamped
+
+    from robot_impedance.cdr import PoseStampedWire
+    from robot_impedance.msgconv import fill_pose, matrix_from_quat
+    wire = PoseStampedWire(frame)
+    rng = np.random.default_rng(4)
+    for t in STAMPS:
+        p = rng.normal(size=3)
+        q = rng.normal(size=4)
+        R = matrix_from_quat(q)
+        got = deserialize_message(wire.encode(t, p, R), PoseStamped)
+        want = fill_pose(PoseStamped(), t, frame, p, R)
+        assert got == want
