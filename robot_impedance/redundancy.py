@@ -23,11 +23,21 @@ at the end effector" of the seed).
 The Jacobian derivative is the closed form for revolute joints (joint axes z_i and
 position columns J_i in world axes, chain order 1..n):
       ∂J_i/∂q_k = z_k × J_i  (k ≤ i),    ∂J_i/∂q_k = z_i × J_k  (k > i).
-The inertia term needs only Y (∂M/∂q_k) Yᵀ: with a_s = (M⁻¹ Jᵀ)_{:,s} (s = 1..3),
-∂(M a_s)/∂q is the q-derivative of RNEA(q, 0, a_s) on a model without gravity
-(Pinocchio's computeRNEADerivatives), so (Y ∂M_k Yᵀ)_{rs} = Y_r · ∂(M a_s)/∂q_k:
-three RNEA-derivative calls per tick. The gradients are checked against central
-finite differences in test/test_redundancy.py.
+The inertia term needs only ⟨G, Y (∂M/∂q_k) Yᵀ⟩ for a 3×3 G: a contraction with
+the rank-3 Yᵀ G Y that the composite-inertia recursion gives in closed form, in
+one pass over the chain (kernels.redundancy.inertia_derivative_contraction, which
+documents the derivation): with the joints' world twists S_i, the velocity fields
+V_b = J_b Yᵀ of the bodies (J_b body b's world Jacobian) and the momenta
+P_k = Σ_{b ≥ k} I_b V_b of the bodies joint k carries,
+      ⟨G, Y ∂M_k Yᵀ⟩ = −2 Σ_{s,t} Gs_st (S_k × V_k e_s) · P_k e_t,   Gs = (G + Gᵀ)/2.
+The kernel runs its own kinematics from the joint placements and body inertias of
+the Pinocchio model (``chain_constants``); no Pinocchio call per tick. The numpy
+path (inputs the kernel does not take) keeps the equivalent form through
+Pinocchio: (Y ∂M_k Yᵀ)_{rs} = Y_r · ∂(M a_s)/∂q_k with a_s = (M⁻¹ Jᵀ)_{:,s},
+∂(M a_s)/∂q the q-derivative of RNEA(q, 0, a_s) on a model without gravity
+(computeRNEADerivatives), three calls. The gradients are checked against central
+finite differences in test/test_redundancy.py, the kernel against Pinocchio's
+RNEA derivatives in test/test_kernels_redundancy.py.
 """
 from __future__ import annotations
 
@@ -39,9 +49,14 @@ import pinocchio as pin
 from .dynamics import Dynamics, inv3
 from .kernels import redundancy as _k
 
-__all__ = ['manipulability', 'dci', 'jacobian_derivatives', 'contract_jacobian_derivatives', 'RedundancyIndices']
+__all__ = ['manipulability', 'dci', 'jacobian_derivatives', 'contract_jacobian_derivatives', 'chain_constants',
+           'RedundancyIndices']
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# Joint types the gradients handle, with the rotation axis (in the joint's frame) of
+# the axis-aligned ones; RevoluteUnaligned carries its own.
+_REVOLUTE = {'JointModelRX': (1.0, 0.0, 0.0), 'JointModelRY': (0.0, 1.0, 0.0), 'JointModelRZ': (0.0, 0.0, 1.0),
+             'JointModelRevoluteUnaligned': None}
 
 
 def manipulability(J: np.ndarray) -> float:
@@ -90,9 +105,33 @@ def contract_jacobian_derivatives(J6: np.ndarray, H: np.ndarray) -> np.ndarray:
     return (J6[3:] * S + J6[:3] * T).sum(axis=0)
 
 
+def chain_constants(model: pin.Model) -> tuple[np.ndarray, np.ndarray]:
+    """(parent, chain) of a model of revolute joints, for
+    kernels.redundancy.inertia_derivative_contraction: parent[i] the index of joint i's
+    parent joint (−1: the base), chain[i] joint i's placement in its parent, its axis
+    and the inertia of the body it carries (columns ``kernels.redundancy.CHAIN_*``).
+    Joint i is Pinocchio's joint i + 1, its coordinate q_i (one per revolute joint)."""
+    n = model.njoints - 1
+    parent = np.array([model.parents[j] - 1 for j in range(1, n + 1)], dtype=np.int64)
+    chain = np.zeros((n, _k.CHAIN_WIDTH))
+    for i in range(n):
+        joint, X, inertia = model.joints[i + 1], model.jointPlacements[i + 1], model.inertias[i + 1]
+        axis = _REVOLUTE[joint.shortname()]
+        if axis is None:
+            axis = joint.extract().axis
+        chain[i, _k.CHAIN_R0:_k.CHAIN_R0 + 9] = X.rotation.ravel()
+        chain[i, _k.CHAIN_P0:_k.CHAIN_P0 + 3] = X.translation
+        chain[i, _k.CHAIN_AXIS:_k.CHAIN_AXIS + 3] = axis
+        chain[i, _k.CHAIN_MASS] = inertia.mass
+        chain[i, _k.CHAIN_COM:_k.CHAIN_COM + 3] = inertia.lever
+        chain[i, _k.CHAIN_IC:_k.CHAIN_IC + 9] = inertia.inertia.ravel()
+    return parent, chain
+
+
 class RedundancyIndices:
     """Both indices and their gradients at the configuration ``dyn`` was last
-    updated with (``dyn.update(q, dq)``; only q matters). Uses its own
+    updated with (``dyn.update(q, dq)``; only q matters). The compiled DCI gradient
+    reads the model's constants (``chain_constants``); the numpy path uses its own
     gravity-free Pinocchio data for the inertia derivatives."""
 
     def __init__(self, dyn: Dynamics, frame: str):
@@ -100,13 +139,11 @@ class RedundancyIndices:
         self._model = pin.Model(dyn.model)
         self._model.gravity.linear[:] = 0.0
         self._data = self._model.createData()
-        # One data per RNEA-derivative call of `dci`: Pinocchio hands out views on
-        # data.dtau_dq, so the three results can be read together without copies.
-        self._dci_data = [self._model.createData() for _ in range(3)]
         self._zero = np.zeros(self._model.nv)
         for j in self._model.joints[1:]:
-            if j.shortname() not in ('JointModelRX', 'JointModelRY', 'JointModelRZ', 'JointModelRevoluteUnaligned'):
+            if j.shortname() not in _REVOLUTE:
                 raise ValueError(f'{dyn.desc.name}: redundancy gradients assume revolute joints, got {j.shortname()}')
+        self._parent, self._chain = chain_constants(self._model)
 
     def terms(self):
         """(J6, Y = J M⁻¹, Λ) of the current configuration: what both indices need;
@@ -142,13 +179,11 @@ class RedundancyIndices:
         J6, Y, Lam = self.terms() if terms is None else terms
         n = self.dyn.nq
         if J6.shape == (6, n) and Y.shape == (3, n) and Lam.shape == (3, 3):
-            # The three RNEA-derivative calls, then the rest of the algebra below (ψ, G,
-            # the ∂J contraction, the ∂M terms) in one compiled call
+            # The algebra below (ψ, G, the ∂J contraction, the ∂M contraction, here
+            # from the model's constants at q) in one compiled call
             # (kernels.redundancy.dci_gradient); numpy takes what is not float64.
-            q, m, d, z = self.dyn.q, self._model, self._dci_data, self._zero
-            D = [pin.computeRNEADerivatives(m, d[s], q, z, Y[s])[0] for s in range(3)]
             try:
-                psi, grad = _k.dci_gradient(J6, Y, Lam, D[0], D[1], D[2])
+                psi, grad = _k.dci_gradient(J6, Y, Lam, self.dyn.q, self._parent, self._chain)
                 return psi, grad, Lam
             except TypeError:
                 pass

@@ -1,8 +1,10 @@
 """Per-tick kernels of the redundancy indices' gradients (robot_impedance.redundancy):
-the contraction of the Jacobian derivative ∂J/∂q with a 3×n matrix, without forming
-∂J, and the algebra of the manipulability and DCI gradients around it. Equations and
-their derivation: robot_impedance.redundancy. The numpy references these are
-compared with live in test/test_kernels_laws.py."""
+the contractions of the Jacobian derivative ∂J/∂q with a 3×n matrix and of the
+inertia derivative ∂M/∂q with a rank-3 n×n matrix, neither derivative formed, and
+the algebra of the manipulability and DCI gradients around them. Equations:
+robot_impedance.redundancy (the ∂M contraction's derivation: its kernel below). The
+numpy references these are compared with live in test/test_kernels_laws.py and
+test/test_kernels_redundancy.py."""
 from __future__ import annotations
 
 import math
@@ -12,7 +14,8 @@ import numpy as np
 from . import kernel
 from .laws import _M, inv3_into
 
-__all__ = ['contract_jacobian_derivatives', 'manipulability_gradient', 'dci_gradient']
+__all__ = ['contract_jacobian_derivatives', 'inertia_derivative_contraction', 'manipulability_gradient',
+           'dci_gradient']
 
 
 @kernel(f'float64[::1]({_M}, {_M})')
@@ -42,6 +45,131 @@ def contract_jacobian_derivatives(J6, H):
     return g
 
 
+# Columns of the `chain` array of `inertia_derivative_contraction`: one row per joint
+# (revolute, chain order, parents first), the joint's constants from the Pinocchio model
+# (robot_impedance.redundancy.chain_constants).
+CHAIN_R0 = 0       # 9: rotation of the joint placement in the parent joint's frame, row-major
+CHAIN_P0 = 9       # 3: translation of the joint placement in the parent joint's frame
+CHAIN_AXIS = 12    # 3: unit rotation axis in the joint's frame
+CHAIN_MASS = 15    # 1: mass of the body the joint carries
+CHAIN_COM = 16     # 3: its centre of mass in the joint's frame
+CHAIN_IC = 19      # 9: its rotational inertia about the centre of mass, joint axes, row-major
+CHAIN_WIDTH = 28
+
+
+@kernel(f'float64[::1](float64[:], int64[:], {_M}, {_M}, {_M})')
+def inertia_derivative_contraction(q, parent, chain, Y, G):
+    """g_k = ⟨G, Y (∂M/∂q_k) Yᵀ⟩ = Σ_{s,t} G_st a_sᵀ (∂M/∂q_k) a_t (a_s = Y_s, the rows of
+    the 3×n Y), without forming ∂M, for the revolute chain ``parent``/``chain`` at q.
+
+    World frame, spatial vectors [linear; angular] about the world origin. From the
+    joint placements the kinematics gives each joint's pose (R_i, p_i), its twist
+    S_i = (p_i × z_i, z_i) (z_i = R_i × axis) and body i's spatial inertia I_i. With
+    M = Σ_b J_bᵀ I_b J_b (J_b: columns S_i for the joints i ≤ b that carry body b):
+        ∂S_i/∂q_k = S_k × S_i,   ∂I_b/∂q_k = S_k ×* I_b − I_b S_k×     (k ≤ i, k ≤ b)
+    (motion cross product ×, its dual ×* = −×ᵀ). For the velocity fields of body b,
+    V_b = J_b Yᵀ (6×3, column s the twist of b at q̇ = a_s), ∂V_b/∂q_k = S_k × (V_b − V_k),
+    and with Gs = (G + Gᵀ)/2 (∂M is symmetric) the two terms of ∂I_b cancel the
+    V_b part of ∂V_b's, leaving
+        g_k = −2 Σ_{s,t} Gs_st (S_k × V_k e_s) · P_k e_t,   P_k = Σ_{b ≥ k} I_b V_b,
+    P_k the momenta (linear; angular about the origin) of the bodies k carries, one per
+    field. Body b at twist (v, ω) (v: velocity of the point at the origin) has
+    h = m (v + ω × c) and L = c × h + I_c ω (c, I_c: its centre of mass and rotational
+    inertia in world axes)."""
+    n = q.shape[0]
+    Gs = np.empty((3, 3))
+    for s in range(3):
+        for t in range(3):
+            Gs[s, t] = 0.5 * (G[s, t] + G[t, s])
+    R = np.empty((n, 3, 3))                  # joint frames in world: rotation, origin
+    o = np.empty((n, 3))
+    S = np.empty((n, 6))                     # joint twists S_i
+    V = np.empty((n, 6, 3))                  # body velocity fields V_b
+    P = np.empty((n, 6, 3))                  # momenta I_b V_b, then summed over the subtree
+    Rj, Rl = np.empty((3, 3)), np.empty((3, 3))
+    cw, RI, Icw = np.empty(3), np.empty((3, 3)), np.empty((3, 3))
+    for i in range(n):
+        # local rotation R0 · Rot(axis, q_i) (Rodrigues), then composed with the parent's
+        ax, ay, az = chain[i, CHAIN_AXIS], chain[i, CHAIN_AXIS + 1], chain[i, CHAIN_AXIS + 2]
+        c, sn = math.cos(q[i]), math.sin(q[i])
+        u = 1.0 - c
+        Rj[0, 0], Rj[0, 1], Rj[0, 2] = c + u * ax * ax, u * ax * ay - sn * az, u * ax * az + sn * ay
+        Rj[1, 0], Rj[1, 1], Rj[1, 2] = u * ax * ay + sn * az, c + u * ay * ay, u * ay * az - sn * ax
+        Rj[2, 0], Rj[2, 1], Rj[2, 2] = u * ax * az - sn * ay, u * ay * az + sn * ax, c + u * az * az
+        for r in range(3):
+            for col in range(3):
+                Rl[r, col] = (chain[i, CHAIN_R0 + 3 * r] * Rj[0, col] + chain[i, CHAIN_R0 + 3 * r + 1] * Rj[1, col]
+                              + chain[i, CHAIN_R0 + 3 * r + 2] * Rj[2, col])
+        pa = parent[i]
+        for r in range(3):
+            p0 = chain[i, CHAIN_P0 + r]
+            if pa < 0:
+                o[i, r] = p0
+                for col in range(3):
+                    R[i, r, col] = Rl[r, col]
+            else:
+                o[i, r] = o[pa, r] + (R[pa, r, 0] * chain[i, CHAIN_P0] + R[pa, r, 1] * chain[i, CHAIN_P0 + 1]
+                                      + R[pa, r, 2] * chain[i, CHAIN_P0 + 2])
+                for col in range(3):
+                    R[i, r, col] = R[pa, r, 0] * Rl[0, col] + R[pa, r, 1] * Rl[1, col] + R[pa, r, 2] * Rl[2, col]
+        zx = R[i, 0, 0] * ax + R[i, 0, 1] * ay + R[i, 0, 2] * az
+        zy = R[i, 1, 0] * ax + R[i, 1, 1] * ay + R[i, 1, 2] * az
+        zz = R[i, 2, 0] * ax + R[i, 2, 1] * ay + R[i, 2, 2] * az
+        px, py, pz = o[i, 0], o[i, 1], o[i, 2]
+        S[i, 0], S[i, 1], S[i, 2] = py * zz - pz * zy, pz * zx - px * zz, px * zy - py * zx
+        S[i, 3], S[i, 4], S[i, 5] = zx, zy, zz
+        for r in range(6):
+            for s in range(3):
+                V[i, r, s] = (V[pa, r, s] if pa >= 0 else 0.0) + S[i, r] * Y[s, i]
+        # body i in world axes: centre of mass cw, rotational inertia Icw = R I_c Rᵀ
+        m = chain[i, CHAIN_MASS]
+        for r in range(3):
+            cw[r] = o[i, r] + (R[i, r, 0] * chain[i, CHAIN_COM] + R[i, r, 1] * chain[i, CHAIN_COM + 1]
+                               + R[i, r, 2] * chain[i, CHAIN_COM + 2])
+        for r in range(3):
+            for col in range(3):
+                RI[r, col] = (R[i, r, 0] * chain[i, CHAIN_IC + col] + R[i, r, 1] * chain[i, CHAIN_IC + 3 + col]
+                              + R[i, r, 2] * chain[i, CHAIN_IC + 6 + col])
+        for r in range(3):
+            for col in range(3):
+                Icw[r, col] = RI[r, 0] * R[i, col, 0] + RI[r, 1] * R[i, col, 1] + RI[r, 2] * R[i, col, 2]
+        for s in range(3):
+            vx, vy, vz = V[i, 0, s], V[i, 1, s], V[i, 2, s]
+            wx, wy, wz = V[i, 3, s], V[i, 4, s], V[i, 5, s]
+            hx = m * (vx + (wy * cw[2] - wz * cw[1]))
+            hy = m * (vy + (wz * cw[0] - wx * cw[2]))
+            hz = m * (vz + (wx * cw[1] - wy * cw[0]))
+            P[i, 0, s], P[i, 1, s], P[i, 2, s] = hx, hy, hz
+            P[i, 3, s] = (cw[1] * hz - cw[2] * hy) + (Icw[0, 0] * wx + Icw[0, 1] * wy + Icw[0, 2] * wz)
+            P[i, 4, s] = (cw[2] * hx - cw[0] * hz) + (Icw[1, 0] * wx + Icw[1, 1] * wy + Icw[1, 2] * wz)
+            P[i, 5, s] = (cw[0] * hy - cw[1] * hx) + (Icw[2, 0] * wx + Icw[2, 1] * wy + Icw[2, 2] * wz)
+    for i in range(n - 1, -1, -1):          # P_k = Σ over the subtree (children come after parents)
+        pa = parent[i]
+        if pa >= 0:
+            for r in range(6):
+                for s in range(3):
+                    P[pa, r, s] += P[i, r, s]
+    g = np.empty(n)
+    for k in range(n):
+        svx, svy, svz, swx, swy, swz = S[k, 0], S[k, 1], S[k, 2], S[k, 3], S[k, 4], S[k, 5]
+        acc = 0.0
+        for s in range(3):
+            vx, vy, vz = V[k, 0, s], V[k, 1, s], V[k, 2, s]
+            wx, wy, wz = V[k, 3, s], V[k, 4, s], V[k, 5, s]
+            # X = S_k × V_k e_s = (ω_S × v + v_S × ω, ω_S × ω)
+            xvx = (swy * vz - swz * vy) + (svy * wz - svz * wy)
+            xvy = (swz * vx - swx * vz) + (svz * wx - svx * wz)
+            xvz = (swx * vy - swy * vx) + (svx * wy - svy * wx)
+            xwx = swy * wz - swz * wy
+            xwy = swz * wx - swx * wz
+            xwz = swx * wy - swy * wx
+            for t in range(3):
+                acc += Gs[s, t] * ((xvx * P[k, 0, t] + xvy * P[k, 1, t] + xvz * P[k, 2, t])
+                                   + (xwx * P[k, 3, t] + xwy * P[k, 4, t] + xwz * P[k, 5, t]))
+        g[k] = -2.0 * acc
+    return g
+
+
 @kernel(f'Tuple((float64, float64[::1], float64))({_M})')
 def manipulability_gradient(J6):
     """(w, ∂w/∂q, det(J Jᵀ)): w = √max(det(J Jᵀ), 0), ∂w/∂q_k = w ⟨∂J_k, (J Jᵀ)⁻¹ J⟩,
@@ -66,11 +194,12 @@ def manipulability_gradient(J6):
     return w, g, det
 
 
-@kernel(f'Tuple((float64, float64[::1]))({_M}, {_M}, {_M}, {_M}, {_M}, {_M})')
-def dci_gradient(J6, Y, Lam, D0, D1, D2):
-    """(ψ, ∂ψ/∂q) of the DCI, given J6, Y = J M⁻¹, Λ and D_s = ∂(M a_s)/∂q (n×n) for
-    a_s = Y_s (s = 0, 1, 2):  E = Λ − tr(Λ)/3 I, Eu = triu(E), ψ = ½ ‖Eu‖², G = Λ Eu Λ,
-        ∂ψ/∂q = −⟨∂J, (G + Gᵀ) Y⟩ + Σ_s (Yᵀ G)_{:,s}ᵀ D_s."""
+@kernel(f'Tuple((float64, float64[::1]))({_M}, {_M}, {_M}, float64[:], int64[:], {_M})')
+def dci_gradient(J6, Y, Lam, q, parent, chain):
+    """(ψ, ∂ψ/∂q) of the DCI, given J6, Y = J M⁻¹ and Λ at q, and the chain's constants
+    (``inertia_derivative_contraction``): E = Λ − tr(Λ)/3 I, Eu = triu(E), ψ = ½ ‖Eu‖²,
+    G = Λ Eu Λ,
+        ∂ψ/∂q_k = −⟨∂J_k, (G + Gᵀ) Y⟩ + ⟨G, Y ∂M_k Yᵀ⟩."""
     n = J6.shape[1]
     sigma = (Lam[0, 0] + Lam[1, 1] + Lam[2, 2]) / 3.0
     Eu = np.zeros((3, 3))
@@ -95,21 +224,7 @@ def dci_gradient(J6, Y, Lam, D0, D1, D2):
             H[r, k] = ((G[r, 0] + G[0, r]) * Y[0, k] + (G[r, 1] + G[1, r]) * Y[1, k]
                        + (G[r, 2] + G[2, r]) * Y[2, k])
     grad = contract_jacobian_derivatives(J6, H)
+    dM = inertia_derivative_contraction(q, parent, chain, Y, G)
     for k in range(n):
-        grad[k] = -grad[k]
-    C = np.empty((n, 3))                    # columns c_s = Yᵀ G_{:,s}
-    for j in range(n):
-        for s in range(3):
-            C[j, s] = Y[0, j] * G[0, s] + Y[1, j] * G[1, s] + Y[2, j] * G[2, s]
-    for k in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += C[j, 0] * D0[j, k]
-        acc2 = 0.0
-        for j in range(n):
-            acc2 += C[j, 1] * D1[j, k]
-        acc3 = 0.0
-        for j in range(n):
-            acc3 += C[j, 2] * D2[j, k]
-        grad[k] = ((grad[k] + acc) + acc2) + acc3
+        grad[k] = dM[k] - grad[k]
     return 0.5 * psi2, grad
