@@ -87,6 +87,14 @@ PARAMS = [
 ]
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+_ZERO3 = _frozen(np.zeros(3))     # the task error while admitting (read-only: shared by every tick)
+
+
 def variable_damping(v: np.ndarray, a: float, b: float, d_min: float) -> np.ndarray:
     """Eq. (14) per direction: max{a e^{−b|v_i|}, d_min}."""
     return np.maximum(a * np.exp(-b * np.abs(v)), d_min)
@@ -108,6 +116,7 @@ class Admittance:
         self._bad_t = None         # time of the last bad sample
         self.damping_now = np.zeros(3)
         self._v, self._Y, self._Lam = np.empty(3), np.empty((3, dyn.nq)), np.empty((3, 3))  # kernel buffers
+        self._grad = np.empty(dyn.nq)       # the DCI gradient of this tick
         self._fid = None
         self.index_value = float('nan')
         self.configure(p)
@@ -120,6 +129,7 @@ class Admittance:
         self.mass = float(p['virtual_mass'])
         self.variable = p['damping_mode'] == 'variable'
         self.D = float(p['damping'])
+        self._damping_constant = _frozen(np.full(3, self.D))   # D_d = D I, the same array each tick
         self.a, self.b, self.d_min = float(p['damping_a']), float(p['damping_b']), float(p['damping_min'])
         self.redundancy = p['redundancy']
         self.k_man, self.k_dci = float(p['k_manipulability']), float(p['k_dci'])
@@ -158,18 +168,21 @@ class Admittance:
 
     def compute(self, x) -> np.ndarray:
         # The algebra of (A1)–(A2) in two compiled calls (kernels.laws.admittance_terms
-        # before the force check, admittance_torque after the null-space gradient); the
-        # numpy form (`_compute_numpy`) decides what the kernels do not take (a singular
-        # or non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before
-        # the fault bookkeeping has seen the sample.
+        # before the force check, admittance_torque after the null-space gradient, the
+        # DCI's written into a buffer by kernels.redundancy.dci_gradient_into); the numpy
+        # form (`_compute_numpy`) decides what the kernels do not take (a singular or
+        # non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before the
+        # fault bookkeeping has seen the sample.
         dyn = self.dyn
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)  # at the first tick (an unknown frame raises there)
+        # p: a view on the model's buffer, read in this tick only (the hold copies it)
         p, J6, a6 = dyn.frame_terms(self._fid)
-        p, J, Jdqd = p.copy(), J6[:3], a6[:3]      # p: a view on the model's buffer, kept below
+        J = J6[:3]
+        M, nle, _ = dyn.raw_terms()
         v, JMinv, Lam = self._v, self._Y, self._Lam   # this tick's intermediates (not kept)
         try:
-            det = _k.admittance_terms(J, dyn.raw_terms()[0], x.dq, v, JMinv, Lam)
+            det = _k.admittance_terms(J, M, x.dq, v, JMinv, Lam)
         except TypeError:
             det = math.nan
         if not (det != 0.0 and math.isfinite(det)):
@@ -178,19 +191,23 @@ class Admittance:
         k, grad = 0.0, v                    # no gradient term (grad not read when k = 0)
         if F is not None:
             self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
-                else np.full(3, self.D)
-            if self.redundancy == 'manipulability':
+                else self._damping_constant
+            if self.redundancy == 'dci':
+                grad, k = self._grad, -self.k_dci
+                try:
+                    self.index_value = self.indices.dci_into(J6, JMinv, Lam, grad)
+                except TypeError:           # not float64: the numpy form
+                    self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam))
+            elif self.redundancy == 'manipulability':
                 self.index_value, grad = self.indices.manipulability(J6)
                 k = self.k_man
-            elif self.redundancy == 'dci':
-                self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam))
-                k = -self.k_dci
-        hold = p if self._hold is None else self._hold
-        tau = _k.admittance_torque(J, JMinv, Lam, Jdqd, dyn.raw_terms()[1], x.dq, v, p if F is None else F,
-                                   self.damping_now, self.mass, F is None, hold, p, self.Kh, self.Dh, self.Bn,
-                                   grad, k)
-        self.task_error = np.zeros(3) if self._hold is None else self._hold - p
-        return tau
+        if self._hold is None:
+            hold, self.task_error = p, _ZERO3
+        else:
+            hold, self.task_error = self._hold, self._hold - p
+        return _k.admittance_torque(J, JMinv, Lam, a6[:3], nle, x.dq, v, p if F is None else F,
+                                    self.damping_now, self.mass, F is None, hold, p, self.Kh, self.Dh, self.Bn,
+                                    grad, k)
 
     def _compute_numpy(self, x) -> np.ndarray:
         dyn = self.dyn

@@ -15,7 +15,7 @@ from . import kernel
 from .laws import _M, inv3_into
 
 __all__ = ['contract_jacobian_derivatives', 'inertia_derivative_contraction', 'manipulability_gradient',
-           'dci_gradient']
+           'dci_gradient', 'dci_gradient_into']
 
 
 @kernel(f'float64[::1]({_M}, {_M})')
@@ -194,11 +194,11 @@ def manipulability_gradient(J6):
     return w, g, det
 
 
-@kernel(f'Tuple((float64, float64[::1]))({_M}, {_M}, {_M}, float64[:], int64[:], {_M})')
-def dci_gradient(J6, Y, Lam, q, parent, chain):
-    """(ψ, ∂ψ/∂q) of the DCI, given J6, Y = J M⁻¹ and Λ at q, and the chain's constants
-    (``inertia_derivative_contraction``): E = Λ − tr(Λ)/3 I, Eu = triu(E), ψ = ½ ‖Eu‖²,
-    G = Λ Eu Λ,
+@kernel(f'float64({_M}, {_M}, {_M}, float64[:], int64[:], {_M}, float64[:])')
+def dci_gradient_into(J6, Y, Lam, q, parent, chain, grad):
+    """ψ of the DCI, and ∂ψ/∂q into the caller's ``grad`` (n), given J6, Y = J M⁻¹ and
+    Λ at q, and the chain's constants (``inertia_derivative_contraction``):
+    E = Λ − tr(Λ)/3 I, Eu = triu(E), ψ = ½ ‖Eu‖², G = Λ Eu Λ,
         ∂ψ/∂q_k = −⟨∂J_k, (G + Gᵀ) Y⟩ + ⟨G, Y ∂M_k Yᵀ⟩."""
     n = J6.shape[1]
     sigma = (Lam[0, 0] + Lam[1, 1] + Lam[2, 2]) / 3.0
@@ -223,8 +223,16 @@ def dci_gradient(J6, Y, Lam, q, parent, chain):
         for k in range(n):
             H[r, k] = ((G[r, 0] + G[0, r]) * Y[0, k] + (G[r, 1] + G[1, r]) * Y[1, k]
                        + (G[r, 2] + G[2, r]) * Y[2, k])
-    grad = contract_jacobian_derivatives(J6, H)
-    dM = inertia_derivative_contraction(q, parent, chain, Y, G)
+    gJ = contract_jacobian_derivatives(J6, H)
+    gM = inertia_derivative_contraction(q, parent, chain, Y, G)
     for k in range(n):
-        grad[k] = dM[k] - grad[k]
-    return 0.5 * psi2, grad
+        grad[k] = gM[k] - gJ[k]
+    return 0.5 * psi2
+
+
+@kernel(f'Tuple((float64, float64[::1]))({_M}, {_M}, {_M}, float64[:], int64[:], {_M})')
+def dci_gradient(J6, Y, Lam, q, parent, chain):
+    """(ψ, ∂ψ/∂q) of ``dci_gradient_into``, the gradient in a fresh array."""
+    grad = np.empty(J6.shape[1])
+    psi = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad)
+    return psi, grad
