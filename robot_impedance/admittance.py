@@ -56,6 +56,7 @@ import numpy as np
 
 from .dynamics import Dynamics, inv3
 from .kernels import laws as _k
+from .kernels import redundancy as _kr
 from .params import P
 from .redundancy import RedundancyIndices
 
@@ -116,7 +117,6 @@ class Admittance:
         self._bad_t = None         # time of the last bad sample
         self.damping_now = np.zeros(3)
         self._v, self._Y, self._Lam = np.empty(3), np.empty((3, dyn.nq)), np.empty((3, 3))  # kernel buffers
-        self._grad = np.empty(dyn.nq)       # the DCI gradient of this tick
         self._fid = None
         self.index_value = float('nan')
         self.configure(p)
@@ -167,12 +167,12 @@ class Admittance:
         return f
 
     def compute(self, x) -> np.ndarray:
-        # The algebra of (A1)–(A2) in two compiled calls (kernels.laws.admittance_terms
-        # before the force check, admittance_torque after the null-space gradient, the
-        # DCI's written into a buffer by kernels.redundancy.dci_gradient_into); the numpy
-        # form (`_compute_numpy`) decides what the kernels do not take (a singular or
-        # non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before the
-        # fault bookkeeping has seen the sample.
+        # The algebra of (A1)–(A2) in two compiled calls: kernels.laws.admittance_terms
+        # before the force check, then admittance_torque after the null-space gradient
+        # (kernels.redundancy.admittance_dci_torque: the DCI gradient and τ in one call).
+        # The numpy form (`_compute_numpy`) decides what the kernels do not take (a
+        # singular or non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type),
+        # before the fault bookkeeping has seen the sample.
         dyn = self.dyn
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)  # at the first tick (an unknown frame raises there)
@@ -188,23 +188,26 @@ class Admittance:
         if not (det != 0.0 and math.isfinite(det)):
             return self._compute_numpy(x)
         F = self._check_force(x.t, x.wrench, p)
+        if self._hold is None:
+            self.task_error = _ZERO3
+        else:
+            self.task_error = self._hold - p
         k, grad = 0.0, v                    # no gradient term (grad not read when k = 0)
         if F is not None:
             self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
                 else self._damping_constant
             if self.redundancy == 'dci':
-                grad, k = self._grad, -self.k_dci
-                try:
-                    self.index_value = self.indices.dci_into(J6, JMinv, Lam, grad)
-                except TypeError:           # not float64: the numpy form
-                    self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam))
-            elif self.redundancy == 'manipulability':
+                # the DCI gradient and τ in one call (the inputs are those admittance_terms took)
+                ind = self.indices
+                out = _kr.admittance_dci_torque(J6, JMinv, Lam, a6, nle, x.dq, v, F, self.damping_now, self.mass,
+                                                self.Bn, self.k_dci, dyn.q, ind.parent, ind.chain)
+                n = dyn.nq
+                self.index_value = float(out[n])
+                return out[:n]
+            if self.redundancy == 'manipulability':
                 self.index_value, grad = self.indices.manipulability(J6)
                 k = self.k_man
-        if self._hold is None:
-            hold, self.task_error = p, _ZERO3
-        else:
-            hold, self.task_error = self._hold, self._hold - p
+        hold = p if self._hold is None else self._hold
         return _k.admittance_torque(J, JMinv, Lam, a6[:3], nle, x.dq, v, p if F is None else F,
                                     self.damping_now, self.mass, F is None, hold, p, self.Kh, self.Dh, self.Bn,
                                     grad, k)

@@ -143,7 +143,7 @@ class RedundancyIndices:
         for j in self._model.joints[1:]:
             if j.shortname() not in _REVOLUTE:
                 raise ValueError(f'{dyn.desc.name}: redundancy gradients assume revolute joints, got {j.shortname()}')
-        self._parent, self._chain = chain_constants(self._model)
+        self.parent, self.chain = chain_constants(self._model)   # for the compiled DCI gradient
 
     def terms(self):
         """(J6, Y = J M⁻¹, Λ) of the current configuration: what both indices need;
@@ -178,7 +178,7 @@ class RedundancyIndices:
         """ψ, and ∂ψ/∂q into ``grad`` (float64, n), for a caller that has checked the
         terms itself (J6 6×n, Y 3×n, Λ 3×3, float64: as kernels.laws.admittance_terms
         takes them) and uses the gradient before the next call (no array per tick)."""
-        return _k.dci_gradient_into(J6, Y, Lam, self.dyn.q, self._parent, self._chain, grad)
+        return _k.dci_gradient_into(J6, Y, Lam, self.dyn.q, self.parent, self.chain, grad)
 
     def dci(self, terms=None):
         """(ψ, ∂ψ/∂q, Λ); ``terms``: (J6, Y, Λ) as ``terms()`` gives them."""
@@ -189,7 +189,7 @@ class RedundancyIndices:
             # from the model's constants at q) in one compiled call
             # (kernels.redundancy.dci_gradient); numpy takes what is not float64.
             try:
-                psi, grad = _k.dci_gradient(J6, Y, Lam, self.dyn.q, self._parent, self._chain)
+                psi, grad = _k.dci_gradient(J6, Y, Lam, self.dyn.q, self.parent, self.chain)
                 return psi, grad, Lam
             except TypeError:
                 pass

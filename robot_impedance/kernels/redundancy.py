@@ -12,10 +12,10 @@ import math
 import numpy as np
 
 from . import kernel
-from .laws import _M, inv3_into
+from .laws import _M, _V, admittance_torque, inv3_into
 
 __all__ = ['contract_jacobian_derivatives', 'inertia_derivative_contraction', 'manipulability_gradient',
-           'dci_gradient', 'dci_gradient_into']
+           'dci_gradient', 'dci_gradient_into', 'admittance_dci_torque']
 
 
 @kernel(f'float64[::1]({_M}, {_M})')
@@ -236,3 +236,22 @@ def dci_gradient(J6, Y, Lam, q, parent, chain):
     grad = np.empty(J6.shape[1])
     psi = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad)
     return psi, grad
+
+
+@kernel(f'float64[::1]({_M}, {_M}, {_M}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, float64, float64, float64, '
+        f'float64[:], int64[:], {_M})')
+def admittance_dci_torque(J6, Y, Lam, a6, nle, dq, v, F, damping, mass, Bn, k_dci, q, parent, chain):
+    """[τ | ψ] (n + 1) of the admittance tick that admits F with the DCI in the null
+    space, in one call: ψ and ∇ψ of ``dci_gradient_into``, then τ of
+    kernels.laws.admittance_torque with τ_0 = −B_n q̇ − k_dci ∇ψ (robot_impedance.admittance,
+    A1–A2); J6 the tool's 6×n Jacobian, a6 its classical acceleration at q̈ = 0
+    (rows 0:3: J̇ q̇)."""
+    n = J6.shape[1]
+    grad = np.empty(n)
+    psi = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad)
+    tau = admittance_torque(J6[:3], Y, Lam, a6[:3], nle, dq, v, F, damping, mass, False, F, F, 0.0, 0.0, Bn,
+                            grad, -k_dci)
+    out = np.empty(n + 1)
+    out[:n] = tau
+    out[n] = psi
+    return out
