@@ -174,12 +174,6 @@ class RedundancyIndices:
         # ∂w/∂q_k = w tr(A⁻¹ ∂J_k Jᵀ) = w ⟨∂J_k, A⁻¹ J⟩
         return w, w * contract_jacobian_derivatives(J6, inv3(A) @ J)
 
-    def dci_into(self, J6, Y, Lam, grad) -> float:
-        """ψ, and ∂ψ/∂q into ``grad`` (float64, n), for a caller that has checked the
-        terms itself (J6 6×n, Y 3×n, Λ 3×3, float64: as kernels.laws.admittance_terms
-        takes them) and uses the gradient before the next call (no array per tick)."""
-        return _k.dci_gradient_into(J6, Y, Lam, self.dyn.q, self.parent, self.chain, grad)
-
     def dci(self, terms=None):
         """(ψ, ∂ψ/∂q, Λ); ``terms``: (J6, Y, Λ) as ``terms()`` gives them."""
         J6, Y, Lam = self.terms() if terms is None else terms
@@ -193,6 +187,9 @@ class RedundancyIndices:
                 return psi, grad, Lam
             except TypeError:
                 pass
+        return self._dci_numpy(J6, Y, Lam)
+
+    def _dci_numpy(self, J6, Y, Lam):
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
         Eu = np.triu(E)
         psi = float(0.5 * np.sum(Eu * Eu))

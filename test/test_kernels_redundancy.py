@@ -1,0 +1,178 @@
+"""The closed-form contraction of the inertia derivative ∂M/∂q (the DCI gradient's
+inertia term, kernels.redundancy.inertia_derivative_contraction) against numpy
+references written here: the same recursion in spatial algebra on Pinocchio's own
+kinematics, Pinocchio's RNEA derivatives and central finite differences of M(q) —
+on both robots and on a branched chain with unaligned axes; and the DCI kernels
+built on it against each other and the numpy path."""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from robot_impedance import comanip
+from robot_impedance.dynamics import Dynamics, inv3
+from robot_impedance.kernels import laws as K
+from robot_impedance.kernels import redundancy as KR
+from robot_impedance.laws import LawInput, make_law
+from robot_impedance.redundancy import RedundancyIndices, chain_constants, dci
+from robot_impedance.robots import load_robot
+
+ROBOTS = ['lwr4', 'panda']
+
+
+def _close(a, b, rel):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    scale = max(float(np.abs(b).max()), 1e-300)
+    assert float(np.abs(a - b).max()) <= rel * scale, (a, b)
+
+
+def _cross_motion(s):
+    """6×6 matrix of s × (motion vectors [linear; angular])."""
+    v, w = s[:3], s[3:]
+    X = np.zeros((6, 6))
+    X[:3, :3] = X[3:, 3:] = pin.skew(w)
+    X[:3, 3:] = pin.skew(v)
+    return X
+
+
+def _reference(model, q, Y, G):
+    """g_k = −2 ⟨Gs, (S_k × V_k)ᵀ P_k⟩ in world spatial algebra from Pinocchio's
+    kinematics: S = the WORLD joint Jacobian, I_b = oMi_b · inertia_b, V_b = J_b Yᵀ
+    (J_b: the columns of b's supporting joints), P_k = Σ_{b in subtree(k)} I_b V_b."""
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q)
+    S = data.J.copy()
+    n = model.nv
+    Gs = 0.5 * (G + G.T)
+    V, IV = {}, {}
+    for b in range(1, model.njoints):
+        Jb = np.zeros((6, n))
+        for j in model.supports[b][1:]:
+            Jb[:, j - 1] = S[:, j - 1]
+        V[b] = Jb @ Y.T
+        IV[b] = data.oMi[b].act(model.inertias[b]).matrix() @ V[b]
+    g = np.zeros(n)
+    for k in range(1, model.njoints):
+        P = sum(IV[b] for b in model.subtrees[k])
+        g[k - 1] = -2.0 * np.sum(Gs * ((_cross_motion(S[:, k - 1]) @ V[k]).T @ P))
+    return g
+
+
+def _by_rnea(model, q, Y, G):
+    """⟨G, Y ∂M_k Yᵀ⟩ = Σ_{r,s} G_rs Y_r · ∂(M a_s)/∂q_k through computeRNEADerivatives
+    (q̇ = 0, no gravity), a_s = Y_s."""
+    m = pin.Model(model)
+    m.gravity.linear[:] = 0.0
+    data = m.createData()
+    D = [pin.computeRNEADerivatives(m, data, q, np.zeros(m.nv), Y[s])[0].copy() for s in range(3)]
+    return np.array([sum(G[r, s] * (Y[r] @ D[s][:, k]) for r in range(3) for s in range(3))
+                     for k in range(m.nv)])
+
+
+def _by_finite_differences(model, q, Y, G, h=1e-6):
+    data = model.createData()
+    g = np.zeros(model.nv)
+    for k in range(model.nv):
+        e = np.zeros(model.nv)
+        e[k] = h
+        dM = (pin.crba(model, data, q + e).copy() - pin.crba(model, data, q - e).copy()) / (2 * h)
+        g[k] = np.sum(G * (Y @ dM @ Y.T))
+    return g
+
+
+def _branched_model():
+    """Five revolute joints, two branches from joint 2 (3 and 4 → 5), every joint type
+    the gradients take, random placements and inertias."""
+    rng = np.random.default_rng(11)
+    model = pin.Model()
+    axis = rng.normal(size=3)
+    joints = [pin.JointModelRZ(), pin.JointModelRevoluteUnaligned(axis / np.linalg.norm(axis)),
+              pin.JointModelRX(), pin.JointModelRY(), pin.JointModelRevoluteUnaligned(np.array([0.0, -1.0, 0.0]))]
+    for i, (parent, joint) in enumerate(zip([0, 1, 2, 2, 4], joints)):
+        placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(scale=0.3, size=3))
+        jid = model.addJoint(parent, joint, placement, f'j{i}')
+        model.appendBodyToJoint(jid, pin.Inertia.Random(), pin.SE3.Identity())
+    return model
+
+
+def _cases():
+    for robot in ROBOTS:
+        yield robot, Dynamics(load_robot(robot)).model
+    yield 'branched', _branched_model()
+
+
+@pytest.mark.parametrize('name, model', list(_cases()), ids=lambda v: v if isinstance(v, str) else '')
+def test_inertia_contraction_matches_the_references(name, model):
+    parent, chain = chain_constants(model)
+    assert list(parent) == [model.parents[j] - 1 for j in range(1, model.njoints)]
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        q = rng.uniform(-2.5, 2.5, model.nq)
+        Y, G = rng.normal(size=(3, model.nv)), rng.normal(size=(3, 3))
+        g = KR.inertia_derivative_contraction(q, parent, chain, Y, G)
+        _close(g, _reference(model, q, Y, G), 1e-12)
+        _close(g, _by_rnea(model, q, Y, G), 1e-11)
+        _close(g, _by_finite_differences(model, q, Y, G), 1e-7)
+
+
+def test_inertia_contraction_reads_only_the_symmetric_part_of_g():
+    model = Dynamics(load_robot('lwr4')).model
+    parent, chain = chain_constants(model)
+    rng = np.random.default_rng(2)
+    q, Y, G = rng.uniform(-1, 1, 7), rng.normal(size=(3, 7)), rng.normal(size=(3, 3))
+    A = G - G.T                                           # Y ∂M Yᵀ is symmetric: ⟨A, ·⟩ = 0
+    _close(KR.inertia_derivative_contraction(q, parent, chain, Y, G + A),
+           KR.inertia_derivative_contraction(q, parent, chain, Y, G), 1e-13)
+    assert np.abs(KR.inertia_derivative_contraction(q, parent, chain, Y, A)).max() \
+        <= 1e-13 * np.abs(KR.inertia_derivative_contraction(q, parent, chain, Y, G)).max()
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_dci_kernels_agree_with_each_other_and_the_numpy_path(robot):
+    desc = load_robot(robot)
+    dyn = Dynamics(desc)
+    ind = RedundancyIndices(dyn, desc.tool_frame)
+    rng = np.random.default_rng(8)
+    lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
+    for _ in range(5):
+        q = lo + (hi - lo) * rng.uniform(0.1, 0.9, desc.nq)
+        dq = rng.normal(size=desc.nq)
+        dyn.update(q, dq)
+        J6, Y, Lam = ind.terms()
+        psi, g, L = ind.dci((J6, Y, Lam))
+        psi_np, g_np, _ = ind._dci_numpy(J6, Y, Lam)         # the RNEA-derivative form
+        assert psi == pytest.approx(psi_np, rel=1e-12) and L is Lam
+        _close(g, g_np, 1e-10)
+        buf = np.full(desc.nq, np.nan)
+        assert KR.dci_gradient_into(J6, Y, Lam, q, ind.parent, ind.chain, buf) == psi
+        np.testing.assert_array_equal(buf, g)
+        # the admittance's fused call: τ of admittance_torque with τ_0 = −B_n q̇ − k ∇ψ, then ψ
+        p, _, a6 = dyn.frame_terms(dyn.frame_id(desc.tool_frame))
+        nle, v = dyn.nonlinear(), J6[:3] @ dq
+        F, D = rng.normal(size=3), rng.uniform(5.0, 60.0, 3)
+        out = KR.admittance_dci_torque(J6, Y, Lam, a6, nle, dq, v, F, D, 1.1, 0.7, 0.5, q, ind.parent, ind.chain)
+        tau = K.admittance_torque(J6[:3], Y, Lam, a6[:3], nle, dq, v, F, D, 1.1, False, F, F, 0.0, 0.0, 0.7, g, -0.5)
+        np.testing.assert_array_equal(out[:-1], tau)
+        assert out[-1] == psi
+
+
+def test_admittance_with_the_dci_equals_its_numpy_path():
+    desc = load_robot('lwr4')
+    p = dict(comanip.controller_params(redundancy='dci'), tool_frame=desc.tool_frame)
+    dk, dn = Dynamics(desc), Dynamics(desc)
+    fast, slow = make_law('admittance', dk, p), make_law('admittance', dn, p)
+    rng = np.random.default_rng(4)
+    lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
+    for i in range(5):
+        q, dq = lo + (hi - lo) * rng.uniform(0.1, 0.9, 7), rng.normal(size=7)
+        x = LawInput(0.002 * i, q, dq, None, None, np.r_[rng.normal(size=3) * 5.0, 0.0, 0.0, 0.0])
+        dk.update(q, dq)
+        dn.update(q, dq)
+        tau = fast.compute(x)
+        _close(tau, slow._compute_numpy(x), 1e-10)
+        assert fast.index_value == pytest.approx(slow.index_value, rel=1e-12)
+        J = dn.frame_jacobian(desc.tool_frame, 'position')
+        assert fast.index_value == pytest.approx(dci(inv3(J @ dn.mass_inverse() @ J.T)), rel=1e-10)
+        assert not fast.task_error.any() and not fast.fault
