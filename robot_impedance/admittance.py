@@ -137,22 +137,39 @@ class Admittance:
         self.f_lim = float(p['force_limit'])
         self.Kh, self.Dh = float(p['wrench_hold_stiffness']), float(p['wrench_hold_damping'])
         self.t_resume = float(p['fault_hold_time'])
+        g = np.empty(_kr.N_GAINS)            # the constants of kernels.redundancy.admittance_dci_step
+        g[_kr.GAIN_MASS], g[_kr.GAIN_BN], g[_kr.GAIN_K_DCI] = self.mass, self.Bn, self.k_dci
+        g[_kr.GAIN_VARIABLE], g[_kr.GAIN_D] = float(self.variable), self.D
+        g[_kr.GAIN_A], g[_kr.GAIN_B], g[_kr.GAIN_D_MIN] = self.a, self.b, self.d_min
+        self._gains = g
 
     def _check_force(self, t: float, w, x) -> np.ndarray | None:
         """The force to integrate, or None (hold) — with the fault bookkeeping."""
-        why = f = None
+        f, why = self._force_verdict(w)
+        return self._book(t, f, why, x)
+
+    def _force_verdict(self, w) -> tuple[np.ndarray | None, str | None]:
+        """(f, why): the measured force and why it is not to be integrated (None: it is
+        good); no bookkeeping."""
         if w is None:
-            why = 'no ee_wrench for this state'
-        else:
-            # In Python scalars (the numpy form costs ~5 µs a tick): finite, then ‖f‖.
-            f = np.asarray(w[:3], dtype=float)
-            fx, fy, fz = f.tolist()
-            if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
-                why = 'non-finite ee_wrench'
-            else:
-                norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-                if norm > self.f_lim:
-                    why = f'ee_wrench force {norm:.1f} N above force_limit {self.f_lim:g} N'
+            return None, 'no ee_wrench for this state'
+        # In Python scalars (the numpy form costs ~5 µs a tick): finite, then ‖f‖.
+        f = np.asarray(w[:3], dtype=float)
+        fx, fy, fz = f.tolist()
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            return f, 'non-finite ee_wrench'
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if norm > self.f_lim:
+            return f, f'ee_wrench force {norm:.1f} N above force_limit {self.f_lim:g} N'
+        return f, None
+
+    def _admits(self, t: float, why) -> bool:
+        """Whether `_book` will return the force (and not hold), without booking."""
+        return why is None and (self._hold is None or t - self._bad_t >= self.t_resume)
+
+    def _book(self, t: float, f, why, x) -> np.ndarray | None:
+        """The fault bookkeeping of a sample with verdict (f, why) at tool position x:
+        the force to integrate, or None (hold)."""
         if why is not None:
             if self._hold is None:
                 self._hold = x.copy()
@@ -167,19 +184,37 @@ class Admittance:
         return f
 
     def compute(self, x) -> np.ndarray:
-        # The algebra of (A1)–(A2) in two compiled calls: kernels.laws.admittance_terms
-        # before the force check, then admittance_torque after the null-space gradient
-        # (kernels.redundancy.admittance_dci_torque: the DCI gradient and τ in one call).
-        # The numpy form (`_compute_numpy`) decides what the kernels do not take (a
-        # singular or non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type),
-        # before the fault bookkeeping has seen the sample.
+        # The algebra of (A1)–(A2) in compiled calls. Admitting with the DCI (the
+        # default): one call, kernels.redundancy.admittance_dci_step, taken only when
+        # the sample is to be integrated and the kernel's det(J M⁻¹ Jᵀ) is finite and
+        # non-zero, the bookkeeping done after it; otherwise (nothing booked yet) the
+        # general form: kernels.laws.admittance_terms before the force check,
+        # admittance_torque after the null-space gradient. The numpy form
+        # (`_compute_numpy`) decides what the kernels do not take (a singular or
+        # non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before the
+        # fault bookkeeping has seen the sample.
         dyn = self.dyn
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)  # at the first tick (an unknown frame raises there)
         # p: a view on the model's buffer, read in this tick only (the hold copies it)
         p, J6, a6 = dyn.frame_terms(self._fid)
-        J = J6[:3]
         M, nle, _ = dyn.raw_terms()
+        if self.redundancy == 'dci':
+            f, why = self._force_verdict(x.wrench)
+            if self._admits(x.t, why):
+                ind = self.indices
+                try:
+                    out = _kr.admittance_dci_step(J6, a6, M, nle, x.dq, f, self._gains, dyn.q, ind.parent, ind.chain)
+                except TypeError:
+                    out = None
+                n = dyn.nq
+                if out is not None and out[n + 1] != 0.0 and math.isfinite(out[n + 1]):
+                    self._book(x.t, f, why, p)            # admits: ends a finished hold
+                    self.task_error = _ZERO3
+                    self.damping_now = out[n + 2:]
+                    self.index_value = float(out[n])
+                    return out[:n]
+        J = J6[:3]
         v, JMinv, Lam = self._v, self._Y, self._Lam   # this tick's intermediates (not kept)
         try:
             det = _k.admittance_terms(J, M, x.dq, v, JMinv, Lam)
@@ -196,17 +231,12 @@ class Admittance:
         if F is not None:
             self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
                 else self._damping_constant
-            if self.redundancy == 'dci':
-                # the DCI gradient and τ in one call (the inputs are those admittance_terms took)
-                ind = self.indices
-                out = _kr.admittance_dci_torque(J6, JMinv, Lam, a6, nle, x.dq, v, F, self.damping_now, self.mass,
-                                                self.Bn, self.k_dci, dyn.q, ind.parent, ind.chain)
-                n = dyn.nq
-                self.index_value = float(out[n])
-                return out[:n]
             if self.redundancy == 'manipulability':
                 self.index_value, grad = self.indices.manipulability(J6)
                 k = self.k_man
+            elif self.redundancy == 'dci':
+                self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam))
+                k = -self.k_dci
         hold = p if self._hold is None else self._hold
         return _k.admittance_torque(J, JMinv, Lam, a6[:3], nle, x.dq, v, p if F is None else F,
                                     self.damping_now, self.mass, F is None, hold, p, self.Kh, self.Dh, self.Bn,

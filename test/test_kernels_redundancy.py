@@ -148,31 +148,70 @@ def test_dci_kernels_agree_with_each_other_and_the_numpy_path(robot):
         buf = np.full(desc.nq, np.nan)
         assert KR.dci_gradient_into(J6, Y, Lam, q, ind.parent, ind.chain, buf) == psi
         np.testing.assert_array_equal(buf, g)
-        # the admittance's fused call: τ of admittance_torque with τ_0 = −B_n q̇ − k ∇ψ, then ψ
+        # the admittance's one call: terms, damping (constant, eq. 14), ψ, ∇ψ and τ
         p, _, a6 = dyn.frame_terms(dyn.frame_id(desc.tool_frame))
-        nle, v = dyn.nonlinear(), J6[:3] @ dq
-        F, D = rng.normal(size=3), rng.uniform(5.0, 60.0, 3)
-        out = KR.admittance_dci_torque(J6, Y, Lam, a6, nle, dq, v, F, D, 1.1, 0.7, 0.5, q, ind.parent, ind.chain)
-        tau = K.admittance_torque(J6[:3], Y, Lam, a6[:3], nle, dq, v, F, D, 1.1, False, F, F, 0.0, 0.0, 0.7, g, -0.5)
-        np.testing.assert_array_equal(out[:-1], tau)
-        assert out[-1] == psi
+        M, nle, _ = dyn.raw_terms()
+        F = rng.normal(size=3)
+        for variable in (0.0, 1.0):
+            gains = np.empty(KR.N_GAINS)
+            gains[[KR.GAIN_MASS, KR.GAIN_BN, KR.GAIN_K_DCI, KR.GAIN_VARIABLE, KR.GAIN_D, KR.GAIN_A, KR.GAIN_B,
+                   KR.GAIN_D_MIN]] = 1.1, 0.7, 0.5, variable, 60.0, 60.0, 4.0, 5.0
+            out = KR.admittance_dci_step(J6, a6, M, nle, dq, F, gains, q, ind.parent, ind.chain)
+            n = desc.nq
+            v, Yk, Lk = np.empty(3), np.empty((3, n)), np.empty((3, 3))
+            assert out[n + 1] == K.admittance_terms(J6[:3], M, dq, v, Yk, Lk)
+            D = np.maximum(60.0 * np.exp(-4.0 * np.abs(v)), 5.0) if variable else np.full(3, 60.0)
+            _close(out[n + 2:], D, 1e-15)
+            psi_k, g_k = KR.dci_gradient(J6, Yk, Lk, q, ind.parent, ind.chain)
+            assert out[n] == psi_k
+            tau = K.admittance_torque(J6[:3], Yk, Lk, a6[:3], nle, dq, v, F, out[n + 2:], 1.1, False, F, F,
+                                      0.0, 0.0, 0.7, g_k, -0.5)
+            np.testing.assert_array_equal(out[:n], tau)
 
 
-def test_admittance_with_the_dci_equals_its_numpy_path():
+def test_admittance_dci_step_reports_a_singular_task_inertia():
     desc = load_robot('lwr4')
-    p = dict(comanip.controller_params(redundancy='dci'), tool_frame=desc.tool_frame)
+    dyn = Dynamics(desc)
+    ind = RedundancyIndices(dyn, desc.tool_frame)
+    dyn.update(np.full(7, 0.3), np.zeros(7))
+    _, J6, a6 = dyn.frame_terms(dyn.frame_id(desc.tool_frame))
+    M, nle, _ = dyn.raw_terms()
+    J6 = J6.copy()
+    J6[2] = 0.0                                               # J M⁻¹ Jᵀ singular
+    out = KR.admittance_dci_step(J6, a6, M, nle, np.zeros(7), np.ones(3), np.ones(KR.N_GAINS), dyn.q,
+                                 ind.parent, ind.chain)
+    assert out[8] == 0.0
+    out = KR.admittance_dci_step(J6[:, :6], a6, M, nle, np.zeros(7), np.ones(3), np.ones(KR.N_GAINS), dyn.q,
+                                 ind.parent, ind.chain)
+    assert np.isnan(out[7])                                   # sizes do not fit
+
+
+@pytest.mark.parametrize('mode', ['constant', 'variable'])
+def test_admittance_with_the_dci_equals_its_numpy_path(mode):
+    """Tick by tick against a twin that only takes the numpy form, through a fault:
+    good samples, bad ones (held), good ones within fault_hold_time (still held), then
+    admitting again."""
+    desc = load_robot('lwr4')
+    p = dict(comanip.controller_params(redundancy='dci', damping_mode=mode), tool_frame=desc.tool_frame)
     dk, dn = Dynamics(desc), Dynamics(desc)
     fast, slow = make_law('admittance', dk, p), make_law('admittance', dn, p)
     rng = np.random.default_rng(4)
     lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
-    for i in range(5):
-        q, dq = lo + (hi - lo) * rng.uniform(0.1, 0.9, 7), rng.normal(size=7)
-        x = LawInput(0.002 * i, q, dq, None, None, np.r_[rng.normal(size=3) * 5.0, 0.0, 0.0, 0.0])
+    q0 = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
+    bad = {3: None, 4: np.array([np.nan, 0, 0, 0, 0, 0]), 5: np.array([500.0, 0, 0, 0, 0, 0])}
+    for i in range(12):
+        q, dq = q0 + 0.01 * i, 0.3 * rng.normal(size=7)
+        w = bad.get(i, np.r_[rng.normal(size=3) * 5.0, 0.0, 0.0, 0.0])
+        x = LawInput(0.15 * i, q, dq, None, None, w)      # fault_hold_time 0.5 s: held until i = 9
         dk.update(q, dq)
         dn.update(q, dq)
         tau = fast.compute(x)
         _close(tau, slow._compute_numpy(x), 1e-10)
+        assert (fast.fault, fast.faults) == (slow.fault, slow.faults)
+        np.testing.assert_allclose(fast.task_error, slow.task_error, rtol=0, atol=1e-15)
+        _close(fast.damping_now, slow.damping_now, 1e-15)
         assert fast.index_value == pytest.approx(slow.index_value, rel=1e-12)
-        J = dn.frame_jacobian(desc.tool_frame, 'position')
-        assert fast.index_value == pytest.approx(dci(inv3(J @ dn.mass_inverse() @ J.T)), rel=1e-10)
-        assert not fast.task_error.any() and not fast.fault
+        assert bool(fast.fault) == (3 <= i < 9)
+        if not fast.fault:
+            J = dn.frame_jacobian(desc.tool_frame, 'position')
+            assert fast.index_value == pytest.approx(dci(inv3(J @ dn.mass_inverse() @ J.T)), rel=1e-10)

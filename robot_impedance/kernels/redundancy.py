@@ -12,10 +12,10 @@ import math
 import numpy as np
 
 from . import kernel
-from .laws import _M, _V, admittance_torque, inv3_into
+from .laws import _M, _V, admittance_terms, admittance_torque, inv3_into
 
 __all__ = ['contract_jacobian_derivatives', 'inertia_derivative_contraction', 'manipulability_gradient',
-           'dci_gradient', 'dci_gradient_into', 'admittance_dci_torque']
+           'dci_gradient', 'dci_gradient_into', 'admittance_dci_step']
 
 
 @kernel(f'float64[::1]({_M}, {_M})')
@@ -238,20 +238,40 @@ def dci_gradient(J6, Y, Lam, q, parent, chain):
     return psi, grad
 
 
-@kernel(f'float64[::1]({_M}, {_M}, {_M}, {_V}, {_V}, {_V}, {_V}, {_V}, {_V}, float64, float64, float64, '
-        f'float64[:], int64[:], {_M})')
-def admittance_dci_torque(J6, Y, Lam, a6, nle, dq, v, F, damping, mass, Bn, k_dci, q, parent, chain):
-    """[τ | ψ] (n + 1) of the admittance tick that admits F with the DCI in the null
-    space, in one call: ψ and ∇ψ of ``dci_gradient_into``, then τ of
-    kernels.laws.admittance_torque with τ_0 = −B_n q̇ − k_dci ∇ψ (robot_impedance.admittance,
-    A1–A2); J6 the tool's 6×n Jacobian, a6 its classical acceleration at q̈ = 0
-    (rows 0:3: J̇ q̇)."""
+# Entries of the `gains` array of `admittance_dci_step` (robot_impedance.admittance PARAMS).
+GAIN_MASS, GAIN_BN, GAIN_K_DCI, GAIN_VARIABLE, GAIN_D, GAIN_A, GAIN_B, GAIN_D_MIN = range(8)
+N_GAINS = 8
+
+
+@kernel(f'float64[::1]({_M}, {_V}, {_M}, {_V}, {_V}, {_V}, {_V}, float64[:], int64[:], {_M})')
+def admittance_dci_step(J6, a6, M, nle, dq, F, gains, q, parent, chain):
+    """[τ | ψ | det | D_d] (n + 5) of an admittance tick that admits F with the DCI in
+    the null space (robot_impedance.admittance, A1–A2), in one call: v = J q̇, Y = J M⁻¹,
+    Λ and det(Y Jᵀ) of kernels.laws.admittance_terms (J = J6[:3]); the damping D_d,
+    constant (D I) or eq. (14) per direction, max{a e^{−b|v_i|}, D_min}; ψ and ∇ψ of
+    ``dci_gradient_into``; τ of kernels.laws.admittance_torque with
+    τ_0 = −B_n q̇ − k_dci ∇ψ. a6 is the tool's classical acceleration at q̈ = 0
+    (rows 0:3: J̇ q̇), ``gains`` the GAIN_* entries. When det is 0 or not finite
+    (or a size does not fit: NaN) only det is written, the rest is not meaningful."""
     n = J6.shape[1]
+    out = np.full(n + 5, np.nan)
+    J = J6[:3]
+    v, Y, Lam = np.empty(3), np.empty((3, n)), np.empty((3, 3))
+    det = admittance_terms(J, M, dq, v, Y, Lam)
+    out[n + 1] = det
+    if not (det != 0.0 and math.isfinite(det)):
+        return out
+    damping = np.empty(3)
+    for i in range(3):
+        if gains[GAIN_VARIABLE] != 0.0:
+            d = gains[GAIN_A] * math.exp(-gains[GAIN_B] * abs(v[i]))
+            damping[i] = d if (d >= gains[GAIN_D_MIN] or d != d) else gains[GAIN_D_MIN]   # np.maximum
+        else:
+            damping[i] = gains[GAIN_D]
+        out[n + 2 + i] = damping[i]
     grad = np.empty(n)
-    psi = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad)
-    tau = admittance_torque(J6[:3], Y, Lam, a6[:3], nle, dq, v, F, damping, mass, False, F, F, 0.0, 0.0, Bn,
-                            grad, -k_dci)
-    out = np.empty(n + 1)
+    out[n] = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad)
+    tau = admittance_torque(J, Y, Lam, a6[:3], nle, dq, v, F, damping, gains[GAIN_MASS], False, F, F, 0.0, 0.0,
+                            gains[GAIN_BN], grad, -gains[GAIN_K_DCI])
     out[:n] = tau
-    out[n] = psi
     return out
