@@ -97,14 +97,9 @@ def _branched_model():
     return model
 
 
-def _cases():
-    for robot in ROBOTS:
-        yield robot, Dynamics(load_robot(robot)).model
-    yield 'branched', _branched_model()
-
-
-@pytest.mark.parametrize('name, model', list(_cases()), ids=lambda v: v if isinstance(v, str) else '')
-def test_inertia_contraction_matches_the_references(name, model):
+@pytest.mark.parametrize('name', ROBOTS + ['branched'])
+def test_inertia_contraction_matches_the_references(name):
+    model = _branched_model() if name == 'branched' else Dynamics(load_robot(name)).model
     parent, chain = chain_constants(model)
     assert list(parent) == [model.parents[j] - 1 for j in range(1, model.njoints)]
     rng = np.random.default_rng(5)
