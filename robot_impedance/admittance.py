@@ -56,6 +56,7 @@ import numpy as np
 
 from .dynamics import Dynamics, inv3
 from .kernels import laws as _k
+from .kernels import redundancy as _kr
 from .params import P
 from .redundancy import RedundancyIndices
 
@@ -85,6 +86,14 @@ PARAMS = [
     P('fault_hold_time', 0.5, 'admittance: good samples needed after a bad one before admittance resumes.',
       lo=0.0, hi=60.0, unit='s'),
 ]
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+_ZERO3 = _frozen(np.zeros(3))     # the task error while admitting (read-only: shared by every tick)
 
 
 def variable_damping(v: np.ndarray, a: float, b: float, d_min: float) -> np.ndarray:
@@ -120,6 +129,7 @@ class Admittance:
         self.mass = float(p['virtual_mass'])
         self.variable = p['damping_mode'] == 'variable'
         self.D = float(p['damping'])
+        self._damping_constant = _frozen(np.full(3, self.D))   # D_d = D I, the same array each tick
         self.a, self.b, self.d_min = float(p['damping_a']), float(p['damping_b']), float(p['damping_min'])
         self.redundancy = p['redundancy']
         self.k_man, self.k_dci = float(p['k_manipulability']), float(p['k_dci'])
@@ -127,22 +137,39 @@ class Admittance:
         self.f_lim = float(p['force_limit'])
         self.Kh, self.Dh = float(p['wrench_hold_stiffness']), float(p['wrench_hold_damping'])
         self.t_resume = float(p['fault_hold_time'])
+        g = np.empty(_kr.N_GAINS)            # the constants of kernels.redundancy.admittance_dci_step
+        g[_kr.GAIN_MASS], g[_kr.GAIN_BN], g[_kr.GAIN_K_DCI] = self.mass, self.Bn, self.k_dci
+        g[_kr.GAIN_VARIABLE], g[_kr.GAIN_D] = float(self.variable), self.D
+        g[_kr.GAIN_A], g[_kr.GAIN_B], g[_kr.GAIN_D_MIN] = self.a, self.b, self.d_min
+        self._gains = g
 
     def _check_force(self, t: float, w, x) -> np.ndarray | None:
         """The force to integrate, or None (hold) — with the fault bookkeeping."""
-        why = f = None
+        f, why = self._force_verdict(w)
+        return self._book(t, f, why, x)
+
+    def _force_verdict(self, w) -> tuple[np.ndarray | None, str | None]:
+        """(f, why): the measured force and why it is not to be integrated (None: it is
+        good); no bookkeeping."""
         if w is None:
-            why = 'no ee_wrench for this state'
-        else:
-            # In Python scalars (the numpy form costs ~5 µs a tick): finite, then ‖f‖.
-            f = np.asarray(w[:3], dtype=float)
-            fx, fy, fz = f.tolist()
-            if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
-                why = 'non-finite ee_wrench'
-            else:
-                norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-                if norm > self.f_lim:
-                    why = f'ee_wrench force {norm:.1f} N above force_limit {self.f_lim:g} N'
+            return None, 'no ee_wrench for this state'
+        # In Python scalars (the numpy form costs ~5 µs a tick): finite, then ‖f‖.
+        f = np.asarray(w[:3], dtype=float)
+        fx, fy, fz = f.tolist()
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            return f, 'non-finite ee_wrench'
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if norm > self.f_lim:
+            return f, f'ee_wrench force {norm:.1f} N above force_limit {self.f_lim:g} N'
+        return f, None
+
+    def _admits(self, t: float, why) -> bool:
+        """Whether `_book` will return the force (and not hold), without booking."""
+        return why is None and (self._hold is None or t - self._bad_t >= self.t_resume)
+
+    def _book(self, t: float, f, why, x) -> np.ndarray | None:
+        """The fault bookkeeping of a sample with verdict (f, why) at tool position x:
+        the force to integrate, or None (hold)."""
         if why is not None:
             if self._hold is None:
                 self._hold = x.copy()
@@ -157,28 +184,53 @@ class Admittance:
         return f
 
     def compute(self, x) -> np.ndarray:
-        # The algebra of (A1)–(A2) in two compiled calls (kernels.laws.admittance_terms
-        # before the force check, admittance_torque after the null-space gradient); the
-        # numpy form (`_compute_numpy`) decides what the kernels do not take (a singular
-        # or non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before
-        # the fault bookkeeping has seen the sample.
+        # The algebra of (A1)–(A2) in compiled calls. Admitting with the DCI (the
+        # default): one call, kernels.redundancy.admittance_dci_step, taken only when
+        # the sample is to be integrated and the kernel's det(J M⁻¹ Jᵀ) is finite and
+        # non-zero, the bookkeeping done after it; otherwise (nothing booked yet) the
+        # general form: kernels.laws.admittance_terms before the force check,
+        # admittance_torque after the null-space gradient. The numpy form
+        # (`_compute_numpy`) decides what the kernels do not take (a singular or
+        # non-finite J M⁻¹ Jᵀ: inv3 raises as before; a wrong size or type), before the
+        # fault bookkeeping has seen the sample.
         dyn = self.dyn
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)  # at the first tick (an unknown frame raises there)
+        # p: a view on the model's buffer, read in this tick only (the hold copies it)
         p, J6, a6 = dyn.frame_terms(self._fid)
-        p, J, Jdqd = p.copy(), J6[:3], a6[:3]      # p: a view on the model's buffer, kept below
+        M, nle, _ = dyn.raw_terms()
+        if self.redundancy == 'dci':
+            f, why = self._force_verdict(x.wrench)
+            if self._admits(x.t, why):
+                ind = self.indices
+                try:
+                    out = _kr.admittance_dci_step(J6, a6, M, nle, x.dq, f, self._gains, dyn.q, ind.parent, ind.chain)
+                except TypeError:
+                    out = None
+                n = dyn.nq
+                if out is not None and out[n + 1] != 0.0 and math.isfinite(out[n + 1]):
+                    self._book(x.t, f, why, p)            # admits: ends a finished hold
+                    self.task_error = _ZERO3
+                    self.damping_now = out[n + 2:]
+                    self.index_value = float(out[n])
+                    return out[:n]
+        J = J6[:3]
         v, JMinv, Lam = self._v, self._Y, self._Lam   # this tick's intermediates (not kept)
         try:
-            det = _k.admittance_terms(J, dyn.raw_terms()[0], x.dq, v, JMinv, Lam)
+            det = _k.admittance_terms(J, M, x.dq, v, JMinv, Lam)
         except TypeError:
             det = math.nan
         if not (det != 0.0 and math.isfinite(det)):
             return self._compute_numpy(x)
         F = self._check_force(x.t, x.wrench, p)
+        if self._hold is None:
+            self.task_error = _ZERO3
+        else:
+            self.task_error = self._hold - p
         k, grad = 0.0, v                    # no gradient term (grad not read when k = 0)
         if F is not None:
             self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
-                else np.full(3, self.D)
+                else self._damping_constant
             if self.redundancy == 'manipulability':
                 self.index_value, grad = self.indices.manipulability(J6)
                 k = self.k_man
@@ -186,11 +238,9 @@ class Admittance:
                 self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam))
                 k = -self.k_dci
         hold = p if self._hold is None else self._hold
-        tau = _k.admittance_torque(J, JMinv, Lam, Jdqd, dyn.raw_terms()[1], x.dq, v, p if F is None else F,
-                                   self.damping_now, self.mass, F is None, hold, p, self.Kh, self.Dh, self.Bn,
-                                   grad, k)
-        self.task_error = np.zeros(3) if self._hold is None else self._hold - p
-        return tau
+        return _k.admittance_torque(J, JMinv, Lam, a6[:3], nle, x.dq, v, p if F is None else F,
+                                    self.damping_now, self.mass, F is None, hold, p, self.Kh, self.Dh, self.Bn,
+                                    grad, k)
 
     def _compute_numpy(self, x) -> np.ndarray:
         dyn = self.dyn
