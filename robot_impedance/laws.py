@@ -37,8 +37,8 @@ from .kernels import laws as _k
 from .kernels import nullspace as _kn
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
-from .nullspace import (NullBasisTracker, _log3, _projector_terms, cartesian_compliance_tick, nullspace_torque,
-                        pose_error, solve_qD)
+from .nullspace import (COND_TOL, NullBasisTracker, _check_r1, _log3, _projector_terms, _terms_r1,
+                        cartesian_compliance_tick, nullspace_torque, pose_error, solve_qD)
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
@@ -449,9 +449,26 @@ class CartesianNullspaceCompliance:
         self.tracker = NullBasisTracker()
         self.traj = None
         self.q_D_waypoints = None
-        self.terms = None
+        self._terms = None
+        self._last = None   # (kernel output, M_N, v_N) of the last kernel tick; `terms` built from it on demand
+        self._fid = None    # the tool's frame id and a view on its rotation, at the first tick
+        self._R = None
         self.estimate = None
         self.configure(p)
+
+    @property
+    def terms(self):
+        """NullSpaceTerms of the last tick (None before the first). The kernel tick only
+        keeps its output array: the terms are built from it at the first read."""
+        if self._terms is None and self._last is not None:
+            out, m_n, v = self._last
+            n = self.dyn.nq
+            self._terms = _terms_r1(out[n + 6:2 * n + 6].reshape(1, n), out[2 * n + 6:3 * n + 6].reshape(1, n), m_n, v)
+        return self._terms
+
+    @terms.setter
+    def terms(self, value):
+        self._terms, self._last = value, None
 
     @classmethod
     def from_params(cls, dyn, p):
@@ -462,6 +479,7 @@ class CartesianNullspaceCompliance:
         self.Dt, self.Dr = float(p['D_t']), float(p['D_r'])
         self._K6 = np.array((self.Kt,) * 3 + (self.Kr,) * 3)
         self._D6 = np.array((self.Dt,) * 3 + (self.Dr,) * 3)
+        self._KD = np.concatenate((self._K6, self._D6))  # the kernel's gains argument
         self.k_n, self.d_n = float(p['k_n']), float(p['d_n'])
         self.decouple = bool(p.get('decouple_task', True))
         self.variant = p['nullspace']
@@ -502,9 +520,10 @@ class CartesianNullspaceCompliance:
         needs (its k^d is τ − g)."""
         return self._tick(x, None)
 
-    def _tick(self, x: LawInput, delta):
+    def _tick(self, x: LawInput, delta, terms: bool = True):
         """(τ, NullSpaceTerms, Δq) of this tick, τ including Nᵀ(Δk_n Z Δq − Δd_n v_N) for
-        delta = (Δk_n, Δd_n) (eq. 25), none for delta None.
+        delta = (Δk_n, Δd_n) (eq. 25), none for delta None; with ``terms`` False (compute)
+        the NullSpaceTerms are not built (None returned; `terms` builds them on demand).
 
         F = K Δξ + D (ξ̇_D − ξ̇), K = diag(K_t I, K_r I), D = diag(D_t I, D_r I), and with
         ``decouple``: seed 2 §II-B, decoupled task and null-space dynamics need a
@@ -515,10 +534,45 @@ class CartesianNullspaceCompliance:
         (null_basis), N, v_N of Park's decomposition (eqs. 5, 6, W = M).
         r = 1 (a 7-joint arm, 6-D pose task): one kernel
         (nullspace.cartesian_compliance_tick); otherwise the numpy form below.
+        Per tick (r = 1) the whole of it, the reference included, is one kernel on the
+        model's raw terms (kernels.nullspace.cartesian_law_tick: no M⁻¹, no copies);
+        whatever it does not take (a NaN time, an exactly singular J M⁻¹ Jᵀ, a wrong
+        type) is decided by the path above it, which raises as before.
         """
         dyn = self.dyn
         if self.q_D_waypoints is None:
             self._prepare(x.q)
+        fid = self._fid
+        if fid is None:
+            fid = self._fid = dyn.frame_id(self.frame)
+            # data.oMf[fid].rotation views the placement in the model's buffer, which every
+            # update rewrites in place (as Dynamics.frame_terms' origin): taken once.
+            self._R = dyn.data.oMf[fid].rotation
+            self._R.setflags(write=False)
+        p, J, jdq = dyn.frame_terms(fid)
+        if J.shape[1] - J.shape[0] == 1:
+            M, nle, g = dyn.raw_terms()
+            k_n = 0.0 if self.variant == 'none' else self.k_n
+            dk, dd = (0.0, 0.0) if delta is None else (delta[0], delta[1])
+            n = J.shape[1]
+            out = np.empty(4 * n + 6)
+            tr = self.traj
+            try:
+                zn, fro2, m_n, v, code = _kn.cartesian_law_tick(
+                    x.t, tr.t, tr._P, tr._Rs, tr._dp, tr._W, tr._RW, self.q_D_waypoints, J, jdq, p, self._R, M, nle,
+                    g, x.q, x.dq, self._KD, self.decouple, k_n, self.d_n, dk, dd, out)
+            except TypeError:
+                code = -1
+            if code == _kn.LAW_OK:
+                _check_r1(J, zn, fro2, COND_TOL)   # null_basis' tests (ValueError, SingularJacobianError)
+                self._terms, self._last = None, (out, m_n, v)
+                self.task_error = out[n:n + 6]
+                return out[:n], self.terms if terms else None, out[3 * n + 6:]
+        return self._tick_parts(x, delta)
+
+    def _tick_parts(self, x: LawInput, delta):
+        """`_tick` from the model's accessors (the numpy form for r ≠ 1)."""
+        dyn = self.dyn
         p_D, R_D, v_D, w_D, q_D = self.traj.reference(x.t, self.q_D_waypoints)  # q_D(t): eq. (16), interpolated
         J = dyn.frame_jacobian(self.frame, 'pose')
         k_n = 0.0 if self.variant == 'none' else self.k_n
@@ -550,8 +604,8 @@ class CartesianNullspaceCompliance:
     def compute(self, x: LawInput) -> np.ndarray:
         if self.variant == 'scbf' and x.nullspace_delta is not None:
             # eq. (25): + Δτ_ns = Nᵀ(Δk_n Z Δq − Δd_n v_N)
-            return self._tick(x, x.nullspace_delta)[0]
-        return self._tick(x, None)[0]
+            return self._tick(x, x.nullspace_delta, False)[0]
+        return self._tick(x, None, False)[0]
 
 
 LAWS = {

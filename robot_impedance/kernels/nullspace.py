@@ -16,11 +16,13 @@ from numba import types as nt
 
 from . import kernel
 
-__all__ = ['cofactor_null', 'projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick']
+__all__ = ['cofactor_null', 'projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
+           'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD']
 
 # Inputs read-only (accepts Dynamics' frozen arrays), outputs writable; layout 'A'.
 R1, R2, R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2, 3))
 W1, W2 = nt.float64[:], nt.float64[:, :]
+C1 = nt.float64[::1]  # a contiguous output (sliced into reshaped rows)
 f8, b1 = nt.float64, nt.boolean
 
 
@@ -200,24 +202,12 @@ def pose_reference(t, T, P, Rs, DP, Wb, RW, Q, p, R, v, w, qD):
     return True
 
 
-@kernel(nt.Tuple((f8, f8, f8, f8, b1))(
-    R2, R2, R1, R1, R2, R1, R1, R2, R1, R2, R1, R1, R1, R1, R1, R1, R1, b1, f8, f8, f8, f8,
-    W1, W1, W2, W2, W1))
-def cartesian_tick(J, Minv, cor, jdq, M, g, p, R, p_D, R_D, v_D, w_D, dq, q, q_D, K6, D6, decouple,
-                   k_n, d_n, dk, dd, tau, e, Z, N, dq_err):
-    """One tick of CartesianNullspaceCompliance (seed 2, eqs. 14, 8, 15, 25), r = 1:
-
-        e   = [p_D − p; log(R_D Rᵀ)]                            (pose error, world axes)
-        F   = K e + D (ξ̇_D − J q̇)  [+ Λ (J M⁻¹ C q̇ − J̇ q̇), Λ = (J M⁻¹ Jᵀ)⁻¹, if decouple]
-        τ   = Jᵀ F + g + Nᵀ (k_n Z Δq − d_n v_N) + Nᵀ (Δk_n Z Δq − Δd_n v_N)
-    with Z the unit cofactor null vector of J (eq. 5), N = Z M / (Z M Zᵀ), v_N = N q̇
-    (eq. 6, W = M), Δq = q_D − q; dk = dd = 0 for no delta.
-
-    J (6, n) pose Jacobian, M⁻¹, C q̇, J̇ q̇ (6,), M, g(q); p, R the tool pose; p_D, R_D,
-    v_D, w_D the reference; K6, D6 the diagonals of K, D. Writes tau (n,), e (6,),
-    Z (1, n), N (1, n), dq_err (n,). Returns (‖z‖, ‖J‖_F², M_N, v_N, Λ⁻¹ non-singular);
-    the caller applies null_basis' rank test with the first two.
-    """
+@kernel(b1(R2, R2, R1, R1, R1, R1, R2, R1, R2, R1, R1, R1, R1, R1, b1, W1, W1))
+def _task_torque(J, JMinv, cor, jdq, g, p, R, p_D, R_D, v_D, w_D, dq, K6, D6, decouple, tau, e):
+    """The task part of the seed-2 tick (eq. 14 with the decoupling): writes
+    e = [p_D − p; log(R_D Rᵀ)] and tau = Jᵀ F + g with F = K e + D (ξ̇_D − J q̇)
+    [+ Λ (J M⁻¹ C q̇ − J̇ q̇), Λ = (J M⁻¹ Jᵀ)⁻¹, if decouple; JMinv = J M⁻¹ (6, n)].
+    False when J M⁻¹ Jᵀ is exactly singular (LU pivot 0; tau then without Λ (...))."""
     n = J.shape[1]
     # Pose error: e = [p_D − p; log3(R_D Rᵀ)].
     RDRt = np.empty((3, 3))
@@ -240,13 +230,6 @@ def cartesian_tick(J, Minv, cor, jdq, M, g, p, R, p_D, R_D, v_D, w_D, dq, q, q_D
     ok = True
     if decouple:
         # F += Λ (J M⁻¹ C q̇ − J̇ q̇): solve (J M⁻¹ Jᵀ) x = J M⁻¹ C q̇ − J̇ q̇ (LU, partial pivoting).
-        JMinv = np.empty((6, n))
-        for i in range(6):
-            for k in range(n):
-                acc = 0.0
-                for j in range(n):
-                    acc += J[i, j] * Minv[j, k]
-                JMinv[i, k] = acc
         A = np.empty((6, 6))
         b = np.empty(6)
         for i in range(6):
@@ -292,7 +275,16 @@ def cartesian_tick(J, Minv, cor, jdq, M, g, p, R, p_D, R_D, v_D, w_D, dq, q, q_D
         for i in range(6):
             acc += J[i, j] * F[i]
         tau[j] = acc + g[j]
-    # Null space (r = 1): Z, N, v_N; Nᵀ ((k_n Z Δq − d_n v_N) + (Δk_n Z Δq − Δd_n v_N)).
+    return ok
+
+
+@kernel(nt.Tuple((f8, f8, f8, f8))(R2, R2, R1, R1, R1, f8, f8, f8, f8, W1, W2, W2, W1))
+def _nullspace_part(J, M, dq, q, q_D, k_n, d_n, dk, dd, tau, Z, N, dq_err):
+    """The null-space part (eqs. 5, 6, 15, 25), r = 1: Z the unit cofactor null vector
+    of J, N = Z M / (Z M Zᵀ), v_N = N q̇, Δq = q_D − q (written into Z, N (1, n),
+    dq_err); tau += Nᵀ (k_n Z Δq − d_n v_N) + Nᵀ (Δk_n Z Δq − Δd_n v_N).
+    Returns (‖z‖, ‖J‖_F², M_N, v_N)."""
+    n = J.shape[1]
     z = Z[0]
     zn, fro2 = cofactor_null(J, z)
     m_n, v = projector_r1(Z, M, dq, N)
@@ -307,4 +299,108 @@ def cartesian_tick(J, Minv, cor, jdq, M, g, p, R, p_D, R_D, v_D, w_D, dq, q, q_D
     if dk != 0.0 or dd != 0.0:
         for j in range(n):
             tau[j] += s2 * N[0, j]
+    return zn, fro2, m_n, v
+
+
+@kernel(nt.Tuple((f8, f8, f8, f8, b1))(
+    R2, R2, R1, R1, R2, R1, R1, R2, R1, R2, R1, R1, R1, R1, R1, R1, R1, b1, f8, f8, f8, f8,
+    W1, W1, W2, W2, W1))
+def cartesian_tick(J, Minv, cor, jdq, M, g, p, R, p_D, R_D, v_D, w_D, dq, q, q_D, K6, D6, decouple,
+                   k_n, d_n, dk, dd, tau, e, Z, N, dq_err):
+    """One tick of CartesianNullspaceCompliance (seed 2, eqs. 14, 8, 15, 25), r = 1:
+
+        e   = [p_D − p; log(R_D Rᵀ)]                            (pose error, world axes)
+        F   = K e + D (ξ̇_D − J q̇)  [+ Λ (J M⁻¹ C q̇ − J̇ q̇), Λ = (J M⁻¹ Jᵀ)⁻¹, if decouple]
+        τ   = Jᵀ F + g + Nᵀ (k_n Z Δq − d_n v_N) + Nᵀ (Δk_n Z Δq − Δd_n v_N)
+    with Z the unit cofactor null vector of J (eq. 5), N = Z M / (Z M Zᵀ), v_N = N q̇
+    (eq. 6, W = M), Δq = q_D − q; dk = dd = 0 for no delta.
+
+    J (6, n) pose Jacobian, M⁻¹, C q̇, J̇ q̇ (6,), M, g(q); p, R the tool pose; p_D, R_D,
+    v_D, w_D the reference; K6, D6 the diagonals of K, D. Writes tau (n,), e (6,),
+    Z (1, n), N (1, n), dq_err (n,). Returns (‖z‖, ‖J‖_F², M_N, v_N, Λ⁻¹ non-singular);
+    the caller applies null_basis' rank test with the first two.
+    (`cartesian_law_tick` is the law's per-tick form: reference, M⁻¹ and C q̇ inside.)
+    """
+    n = J.shape[1]
+    JMinv = np.empty((6, n))
+    if decouple:
+        for i in range(6):
+            for k in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += J[i, j] * Minv[j, k]
+                JMinv[i, k] = acc
+    ok = _task_torque(J, JMinv, cor, jdq, g, p, R, p_D, R_D, v_D, w_D, dq, K6, D6, decouple, tau, e)
+    zn, fro2, m_n, v = _nullspace_part(J, M, dq, q, q_D, k_n, d_n, dk, dd, tau, Z, N, dq_err)
     return zn, fro2, m_n, v, ok
+
+
+# Return codes of cartesian_law_tick.
+LAW_OK = 0
+LAW_BAD_TIME = 1       # the reference time is NaN (pose_reference wrote nothing)
+LAW_SINGULAR = 2       # J M⁻¹ Jᵀ exactly singular (LU pivot 0)
+LAW_NOT_PD = 3         # M not numerically positive definite (Cholesky pivot ≤ 0 or NaN)
+
+
+@kernel(nt.Tuple((f8, f8, f8, f8, nt.int64))(
+    f8, R1, R2, R3, R2, R2, R2, R2, R2, R1, R1, R2, R2, R1, R1, R1, R1, R1, b1, f8, f8, f8, f8, C1))
+def cartesian_law_tick(t, T, P, Rs, DP, Wb, RW, Q, J, jdq, p, R, M, nle, g, q, dq, KD, decouple, k_n, d_n, dk, dd,
+                       out):
+    """CartesianNullspaceCompliance's whole tick (seed 2, eqs. 14, 8, 15, 16, 25), r = 1,
+    from the model's raw terms: the reference at t (`pose_reference` of the trajectory
+    arrays T, P, Rs, DP, Wb, RW and the waypoints' q_D rows Q), then `cartesian_tick`'s
+    torque with J M⁻¹ = (M⁻¹ Jᵀ)ᵀ from a Cholesky solve with M (M = L Lᵀ; no M⁻¹ formed)
+    and C q̇ = h − g.
+
+    J (6, n), J̇ q̇ (6,), p, R the tool pose; M, h = nle, g, q, q̇ of the state; KD = [K6 | D6]
+    (12,). Writes out = [τ (n) | e (6) | Z (n) | N (n) | Δq (n)] (4n + 6, contiguous).
+    Returns (‖z‖, ‖J‖_F², M_N, v_N, code): LAW_OK, or LAW_BAD_TIME / LAW_SINGULAR /
+    LAW_NOT_PD, for which the caller's numpy-side path decides (raises as before).
+    """
+    n = J.shape[1]
+    p_D = np.empty(3)
+    R_D = np.empty((3, 3))
+    v_D = np.empty(3)
+    w_D = np.empty(3)
+    q_D = np.empty(n)
+    if not pose_reference(t, T, P, Rs, DP, Wb, RW, Q, p_D, R_D, v_D, w_D, q_D):
+        return 0.0, 0.0, 0.0, 0.0, LAW_BAD_TIME
+    cor = np.empty(n)
+    for j in range(n):
+        cor[j] = nle[j] - g[j]
+    JMinv = np.empty((6, n))
+    if decouple:
+        # M = L Lᵀ (Cholesky), then each row of J M⁻¹ by two triangular solves.
+        Lc = np.zeros((n, n))
+        for j in range(n):
+            d = M[j, j]
+            for k in range(j):
+                d -= Lc[j, k] * Lc[j, k]
+            if not d > 0.0:
+                return 0.0, 0.0, 0.0, 0.0, LAW_NOT_PD
+            d = math.sqrt(d)
+            Lc[j, j] = d
+            for i in range(j + 1, n):
+                acc = M[i, j]
+                for k in range(j):
+                    acc -= Lc[i, k] * Lc[j, k]
+                Lc[i, j] = acc / d
+        y = np.empty(n)
+        for i in range(6):
+            for j in range(n):      # L y = J_i
+                acc = J[i, j]
+                for k in range(j):
+                    acc -= Lc[j, k] * y[k]
+                y[j] = acc / Lc[j, j]
+            for j in range(n - 1, -1, -1):  # Lᵀ x = y
+                acc = y[j]
+                for k in range(j + 1, n):
+                    acc -= Lc[k, j] * JMinv[i, k]
+                JMinv[i, j] = acc / Lc[j, j]
+    tau = out[:n]
+    ok = _task_torque(J, JMinv, cor, jdq, g, p, R, p_D, R_D, v_D, w_D, dq, KD[:6], KD[6:], decouple, tau,
+                      out[n:n + 6])
+    Z = out[n + 6:2 * n + 6].reshape((1, n))
+    N = out[2 * n + 6:3 * n + 6].reshape((1, n))
+    zn, fro2, m_n, v = _nullspace_part(J, M, dq, q, q_D, k_n, d_n, dk, dd, tau, Z, N, out[3 * n + 6:])
+    return zn, fro2, m_n, v, (LAW_OK if ok else LAW_SINGULAR)
