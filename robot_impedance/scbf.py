@@ -803,6 +803,12 @@ class SCBFQP:
         code = _kq.qp2_solve(C, u, scale, self._H_diag, self.z_upper, self.feas_margin, self.zero_row_tol,
                              self.active_tol, _EXACT_TOL, z, active, info)
         st = (time.perf_counter_ns() - t1) / 1e3
+        return self._exact_solution(code, C, u, scale, z, active, st, t0)
+
+    def _exact_solution(self, code: int, C, u, scale, z, active, st: float, t0: int) -> QPSolution:
+        """The QPSolution of qp2_solve's `code` (its z, active, self._info written), st the
+        solve time [µs], t0 the start time (also for SafetySupervisor's fused kernel)."""
+        info = self._info
         out = self._out
         if code == _kq.QP_SOLVED:
             return out(t0, QPStatus.SOLVED, '', z=z, active=active, viol=float(info[0]), st=st, solver='exact')
@@ -1074,6 +1080,9 @@ class SafetySupervisor:
         self._a6 = np.empty((L, 6))
         self._zeros_n = np.zeros(self.dyn.nq)
         self._zeros3 = np.zeros(3)
+        self._tank_buf = np.empty(6)  # the fused kernel's tank state and constants, written per tick
+        self._kpar_src = None         # (BarrierParams, SCBFQP) the kernel constants below were made for
+        self._bpar = self._qpar = None
 
     @property
     def shutdown(self) -> bool:
@@ -1108,27 +1117,104 @@ class SafetySupervisor:
                 of the external torque or 0).
             head_pos: operator head ρ_o, world [m] (3,), or None if unknown/stale.
             head_vel: head velocity, world [m/s] (3,), or None (= 0, as in the seed).
+
+        For a chain of revolute joints and the exact QP solver (the supervisor's
+        default) the algebra below is one kernel call (kernels.scbf.supervisor_step:
+        input terms, link kinematics, barrier rows, tank row, QP, Δτ_ns); otherwise, or
+        when that kernel refuses M, the same kernels one by one (`_step_parts`).
         """
         t0 = time.perf_counter_ns()
-        p = self.params
-        dyn = self.dyn
-        n = dyn.nq
+        n = self.dyn.nq
         dq_err = np.asarray(dq_err, dtype=np.float64)
         u_nominal = np.asarray(u_nominal, dtype=np.float64)
-        nanres = dict(h=None, h_min=-math.inf, h_min_link=None, distance_min=math.nan)
-        status, reason, sol = None, '', None
-
-        # B = Nᵀ [Z Δq, -v_N] (eq. 25, nullspace_input_matrix), Z Δq, ‖Δq‖², ‖w‖² (tank,
-        # eqs. 39, 40) and ‖Z Δq‖² in one kernel, which also checks finiteness (overflow too).
         Z = np.asarray(ns.Z, dtype=np.float64)
         N = np.asarray(ns.N, dtype=np.float64)
         v_N = np.asarray(ns.v_N, dtype=np.float64)
         r = N.shape[0] if N.ndim == 2 else -1
-        inputs_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and N.shape == (r, n) and Z.shape == (r, n)
+        shapes_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and N.shape == (r, n) and Z.shape == (r, n)
                      and v_N.shape == (r,))
-        B = self._B  # buffers: Δτ_ns = B z below is a fresh array
         if r != self._zdq.shape[0]:
             self._zdq = np.empty(max(r, 0))
+        head = None
+        if head_pos is not None:
+            hp = np.asarray(head_pos, dtype=np.float64)
+            if hp.shape == (3,) and _finite3(hp):
+                head = hp
+        hv = head_vel
+        if hv is not None:
+            hv = np.asarray(hv, dtype=np.float64)
+            if hv.shape != (3,) or not _finite3(hv):
+                head = None  # a broken velocity makes the head estimate unusable
+        geo = _capsule_geometry(self.dyn, self.capsules)
+        if shapes_ok and geo[4] is not None and self.qp.solver == 'exact':
+            res = self._step_fused(t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo)
+            if res is not None:
+                return res
+        return self._step_parts(t0, ns, Z, N, v_N, dq_err, u_nominal, shapes_ok, head, hv, geo)
+
+    def _step_fused(self, t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo):
+        """`step` through kernels.scbf.supervisor_step (one call); None when it refuses M
+        (not positive definite: `_step_parts` decides)."""
+        p = self.params
+        dyn = self.dyn
+        n = dyn.nq
+        fids, P, radius, links, chain = geo
+        L = len(fids)
+        qp = self.qp
+        bp = p.barrier
+        if self._kpar_src is not (bp, qp):
+            # Constant per parameter set / QP: BarrierParams and qp2_solve's tolerances.
+            self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
+                                   1.0 if bp.sliding_term else 0.0))
+            self._qpar = np.array((qp.feas_margin, qp.zero_row_tol, qp.active_tol, _EXACT_TOL))
+            self._kpar_src = (bp, qp)
+        tank, tp = self.tank, p.tank
+        tb = self._tank_buf
+        tb[0], tb[1], tb[2], tb[3], tb[4], tb[5] = tank._dk_prev, tank._T, tp.delta, tp.margin, p.d_n, p.dt
+        have_head = head is not None
+        h = np.empty(L)  # fresh: the result holds them
+        z = np.empty(2)
+        active = np.empty(qp.n_in + 2, dtype=bool)
+        dtau = np.empty(n)
+        B, C, u, scale, norms = self._B, self._C_buf, self._u_buf, self._scale_buf, self._norms
+        M, nle, g = dyn.raw_terms()
+        t1 = time.perf_counter_ns()
+        inputs_ok, i, c_min, code = _kq.supervisor_step(
+            dyn.q, dyn.dq, *chain, P, radius, head if have_head else self._zeros3, self._zeros3 if hv is None else hv,
+            self._bpar, M, nle, g, Z, N, v_N, dq_err, u_nominal, tp.alpha, self._constrained, tb, have_head,
+            not self._shutdown, qp._H_diag, qp.z_upper, self._qpar, B, self._zdq, norms, C, u, scale, h, self._dist,
+            self._clearance, z, active, qp._info, dtau)
+        st = (time.perf_counter_ns() - t1) / 1e3
+        if code == _kq.STEP_NOT_PD:
+            return None
+        nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min) if have_head else None
+        sol = None
+        dq_sq, w_sq, zdq_sq = norms.tolist()  # all 0 for refused inputs
+        if self._shutdown:
+            status, reason = QPStatus.SHUTDOWN, self._reason
+        elif not inputs_ok:
+            status, reason = QPStatus.FAILED, 'non-finite or mis-shaped dq_err / u_nominal / null-space terms'
+        elif not have_head:
+            status, reason = QPStatus.HEAD_UNKNOWN, 'head position unknown: worst case (head anywhere) is infeasible'
+        else:
+            # The QP's time: the kernel call (rows and solve) and the QPSolution.
+            sol = qp._exact_solution(code, C, u, scale, z, active, st, t1)
+            status, reason = sol.status, sol.reason
+            if status is QPStatus.SOLVED and tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < tp.delta:
+                status, reason = QPStatus.FAILED, 'solution would deplete the tank'
+        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, ns, B,
+                            dtau if status is QPStatus.SOLVED else None, nanres)
+
+    def _step_parts(self, t0, ns, Z, N, v_N, dq_err, u_nominal, inputs_ok, head, hv, geo):
+        """`step` kernel by kernel (any model, either QP solver)."""
+        p = self.params
+        dyn = self.dyn
+        nanres = None
+        status, reason, sol = None, '', None
+
+        # B = Nᵀ [Z Δq, -v_N] (eq. 25, nullspace_input_matrix), Z Δq, ‖Δq‖², ‖w‖² (tank,
+        # eqs. 39, 40) and ‖Z Δq‖² in one kernel, which also checks finiteness (overflow too).
+        B = self._B  # buffers: Δτ_ns = B z below is a fresh array
         zdq = self._zdq
         norms = self._norms
         if inputs_ok:
@@ -1141,22 +1227,11 @@ class SafetySupervisor:
             zdq_sq = dq_sq = w_sq = 0.0  # shutdown z only lowers stiffness: the tank cannot lose energy
             u_rows = self._zeros_n
 
-        head = None
-        if head_pos is not None:
-            hp = np.asarray(head_pos, dtype=np.float64)
-            if hp.shape == (3,) and _finite3(hp):
-                head = hp
-        hv = head_vel
-        if hv is not None:
-            hv = np.asarray(hv, dtype=np.float64)
-            if hv.shape != (3,) or not _finite3(hv):
-                head = None  # a broken velocity makes the head estimate unusable
-
         if head is not None:
             # Barrier h_i (31) and rows (32)-(34) of every capsule in one kernel
             # (scbf.barrier, barrier_constraint and nullspace_barrier_rows, fused).
             L = len(self.capsules)
-            fids, P, radius, links, chain = _capsule_geometry(dyn, self.capsules)
+            fids, P, radius, links, chain = geo
             dq_state = dyn.dq
             C = self._C_buf
             u = self._u_buf
@@ -1196,7 +1271,13 @@ class SafetySupervisor:
             status, reason = sol.status, sol.reason
             if status is QPStatus.SOLVED and self.tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < p.tank.delta:
                 status, reason = QPStatus.FAILED, 'solution would deplete the tank'
+        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, ns, B, None, nanres)
 
+    def _finish(self, t0, sol, status, reason, dq_sq, w_sq, zdq_sq, ns, B, delta_tau, nanres) -> SupervisorResult:
+        """The tick's end, whichever path computed it: the applied z (the QP's, or the
+        latched shutdown's), the tank update, the result. delta_tau: B z of the QP's z if
+        the caller has it."""
+        p = self.params
         if status is QPStatus.SOLVED:
             z = sol.z
         else:
@@ -1204,6 +1285,7 @@ class SafetySupervisor:
                 self._shutdown = True
                 self._reason = f'{status.value}: {reason}'
             z = self.shutdown_z()
+            delta_tau = None
         self.tank.update(z, dq_sq, w_sq, p.d_n, p.dt)  # cannot raise: see class docstring
         z0, z1 = z.tolist()
         k_tot, d_tot = p.k_n + z0, p.d_n + z1
@@ -1211,12 +1293,15 @@ class SafetySupervisor:
             a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, math.sqrt(zdq_sq))
         except ValueError:
             a_b = math.nan
-        delta_tau = B @ z
+        if delta_tau is None:
+            delta_tau = B @ z
         zc = z  # fresh: the QP's read-only solution or shutdown_z's new array
         zc.setflags(write=False)
         self._z_prev = zc  # read-only; last_z hands out copies
         delta_tau.setflags(write=False)
         active = sol.active if (sol is not None and status is QPStatus.SOLVED) else np.zeros(len(self.row_names), bool)
+        if nanres is None:
+            nanres = dict(h=None, h_min=-math.inf, h_min_link=None, distance_min=math.nan)
         return _frozen_new(SupervisorResult, dict(
             z=zc, delta_tau=delta_tau, k_n=k_tot, d_n=d_tot, status=status, shutdown=self._shutdown,
             reason=self._reason if self._shutdown else '', active=active, row_names=self.row_names,

@@ -484,18 +484,20 @@ def test_exact_qp_matches_proxsuite_on_the_experiment():
     from robot_impedance import benchmark
 
     captured = []
-    orig = SCBFQP._solve_exact  # the supervisor's call (qp_solver 'exact', the default)
+    # Every exact solve of the supervisor (its fused kernel or SCBFQP._solve_exact) ends in
+    # _exact_solution, with the QP's rows as solved.
+    orig = SCBFQP._exact_solution
 
-    def spy(self, C, u, scale, t0):
+    def spy(self, code, C, u, scale, *rest):
         captured.append((np.array(C), np.array(u), np.array(scale), self._H_diag[1] ** 0.5,
                          self.z_upper.copy(), self.row_names))
-        return orig(self, C, u, scale, t0)
+        return orig(self, code, C, u, scale, *rest)
 
-    SCBFQP._solve_exact = spy
+    SCBFQP._exact_solution = spy
     try:
         benchmark.seed2_loop('seed2_ns_qp', 1.5, timed=False)
     finally:
-        SCBFQP._solve_exact = orig
+        SCBFQP._exact_solution = orig
     assert len(captured) > 1000
     n_active = 0
     for C, u, scale, beta, z_upper, names in captured[::5]:

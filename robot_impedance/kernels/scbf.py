@@ -27,7 +27,8 @@ WB1 = nt.boolean[:]
 I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
 f8, b1 = nt.float64, nt.boolean
 
-__all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'chain_barrier_rows', 'qp2_solve', 'QP_SOLVED',
+__all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'chain_barrier_rows', 'qp2_solve', 'spd_inverse',
+           'supervisor_step', 'STEP_NO_QP', 'STEP_NOT_PD', 'QP_SOLVED',
            'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE', 'QP_NONFINITE', 'QP_RESIDUAL']
 
 _TINY_DIST = 1e-9  # [m] as scbf._TINY_DIST: below it the head centre is on the segment
@@ -474,3 +475,114 @@ def qp2_solve(C, u, row_scale, Hd, z_upper, feas_margin, zero_row_tol, active_to
     if viol > 0.0:
         return QP_RESIDUAL
     return QP_SOLVED
+
+
+@kernel(b1(R2, W2))
+def spd_inverse(M, Minv):
+    """M⁻¹ of a symmetric positive definite M (n, n) by Cholesky, M = L Lᵀ, and n pairs
+    of triangular solves, written into Minv (exactly symmetric: the lower triangle is
+    mirrored). False (Minv meaningless) when a pivot is not > 0 (not positive definite,
+    or NaN)."""
+    n = M.shape[0]
+    Lc = np.zeros((n, n))
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d -= Lc[j, k] * Lc[j, k]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        Lc[j, j] = d
+        for i in range(j + 1, n):
+            acc = M[i, j]
+            for k in range(j):
+                acc -= Lc[i, k] * Lc[j, k]
+            Lc[i, j] = acc / d
+    y = np.empty(n)
+    for c in range(n):
+        # L y = e_c (y_j = 0 for j < c), then Lᵀ x = y; x is column c of M⁻¹ (rows ≥ c kept).
+        for j in range(n):
+            if j < c:
+                y[j] = 0.0
+                continue
+            acc = 1.0 if j == c else 0.0
+            for k in range(c, j):
+                acc -= Lc[j, k] * y[k]
+            y[j] = acc / Lc[j, j]
+        for j in range(n - 1, c - 1, -1):
+            acc = y[j]
+            for k in range(j + 1, n):
+                acc -= Lc[k, j] * Minv[k, c]
+            Minv[j, c] = acc / Lc[j, j]
+    for c in range(n):
+        for j in range(c):
+            Minv[j, c] = Minv[c, j]
+    return True
+
+
+# supervisor_step's code when the QP was not run (shutdown latched, inputs refused, no
+# head) and when M is not positive definite (the caller's separate-kernel path decides).
+STEP_NO_QP = -1
+STEP_NOT_PD = -2
+
+
+@kernel(nt.Tuple((b1, nt.int64, f8, nt.int64))(
+    R1, R1, I1, R3, R2, I1, I1, R3, R3, R1, R1, R1, R1, R2, R1, R1, R2, R2, R1, R1, R1, f8, B1, R1, b1, b1,
+    R1, R1, R1, W2, W1, W1, W2, W1, W1, W1, W1, W1, W1, WB1, W1, W1))
+def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radius, p_o, v_o, bpar, M, nle, g, Z, N,
+                    v_N, dq_err, u_nom, alpha, constrained, tank, have_head, solve, Hd, z_upper, qpar, B, zdq, norms,
+                    C, u, scale, h, dist, clearance, z, active, info, dtau):
+    """SafetySupervisor.step's algebra in one call (seed 2, eqs. 25, 31-34, 39-45), for a
+    chain of revolute joints and the exact QP solver: `input_terms`; with have_head,
+    the link kinematics (`chain_frames`) and the barrier rows (`barrier_rows`) with
+    M⁻¹ (`spd_inverse`) and C q̇ = h − g from the model's raw M, h = nle, g; with solve
+    (and the inputs accepted), the tank row (42), (43) into C[L], u[L] and `qp2_solve`,
+    and Δτ_ns = B z (eq. 25) of its solution into dtau.
+
+    bpar = (a_br, link_margin + r_o, h_eps, γ, ω, sliding ≠ 0); tank = (Δk_n(t_s), T(t_s),
+    δ, margin, d_n, dt); qpar = (feas_margin, zero_row_tol, active_tol, tol) of
+    `qp2_solve`; Hd, z_upper as there. The other arguments and outputs are those of the
+    three kernels (C, u hold the positivity rows in C[L + 1:], u[L + 1:] on entry). With
+    inputs refused, B and norms are zero and the rows use k^d = 0 (as the supervisor).
+    Returns (inputs accepted, index of the smallest h, smallest clearance (nan without
+    head), qp2_solve's code, or STEP_NO_QP, or STEP_NOT_PD (nothing else meaningful)).
+    """
+    n = q.shape[0]
+    L = fjoint.shape[0]
+    ok = input_terms(Z, N, v_N, dq_err, u_nom, alpha, B, zdq, norms)
+    ur = np.empty(n)
+    for j in range(n):
+        ur[j] = u_nom[j] if ok else 0.0
+    if not ok:
+        for j in range(n):
+            B[j, 0] = 0.0
+            B[j, 1] = 0.0
+        norms[0] = norms[1] = norms[2] = 0.0
+    i_min = 0
+    c_min = math.nan
+    if have_head:
+        Minv = np.empty((n, n))
+        if not spd_inverse(M, Minv):
+            return ok, 0, math.nan, STEP_NOT_PD
+        cor = np.empty(n)
+        for j in range(n):
+            cor[j] = nle[j] - g[j]
+        Hf = np.empty((L, 4, 4))
+        J6 = np.empty((L, 6, n))
+        a6 = np.empty((L, 6))
+        chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
+        i_min, c_min = barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, bpar[0], bpar[1], bpar[2], bpar[3], bpar[4],
+                                    bpar[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, dist, clearance)
+    if not (solve and ok and have_head):
+        return ok, i_min, c_min, STEP_NO_QP
+    # Tank row (42), (43), as EnergyTank.row (same order of operations).
+    dq_sq, w_sq = norms[0], norms[1]
+    d_n, dt = tank[4], tank[5]
+    C[L, 0] = 0.5 * dq_sq
+    C[L, 1] = -0.5 * dt * w_sq
+    u[L] = 0.5 * d_n * dt * w_sq + 0.5 * tank[0] * dq_sq + tank[1] - tank[2] - tank[3]
+    code = qp2_solve(C, u, scale, Hd, z_upper, qpar[0], qpar[1], qpar[2], qpar[3], z, active, info)
+    if code == QP_SOLVED:
+        for j in range(n):
+            dtau[j] = B[j, 0] * z[0] + B[j, 1] * z[1]
+    return ok, i_min, c_min, code
