@@ -1162,7 +1162,8 @@ class SafetySupervisor:
         L = len(fids)
         qp = self.qp
         bp = p.barrier
-        if self._kpar_src is not (bp, qp):
+        src = self._kpar_src
+        if src is None or src[0] is not bp or src[1] is not qp:
             # Constant per parameter set / QP: BarrierParams and qp2_solve's tolerances.
             self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
                                    1.0 if bp.sliding_term else 0.0))
