@@ -270,12 +270,17 @@ def null_projector_terms(M, J, Z, dq, *, check_tol: float = 1e-8) -> NullSpaceTe
     if Z.shape[0] + J.shape[0] != n:
         raise ValueError(f'Z has {Z.shape[0]} rows, expected n - m = {n - J.shape[0]}')
     r = Z.shape[0]
-    jz = float(np.abs(J @ Z.T).max())
     if r == 1:
-        z = Z[0]
-        oz = abs(float(z @ z) - 1.0)  # Z Zᵀ is 1×1: no identity to build
-    else:
-        oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
+        # The checks' maxima and the projector terms in one kernel (kernels.nullspace.
+        # checked_projector_r1); the same tests on them.
+        N = np.empty((1, n))
+        jz, jmax, zz, m_n, v = _kn.checked_projector_r1(M, J, Z, dq, N)
+        if not (jz <= check_tol * max(1.0, jmax) and abs(zz - 1.0) <= check_tol):
+            raise ValueError(f'Z must be orthonormal rows spanning N(J): max|J Zᵀ| = {jz:.3e}, '
+                             f'max|Z Zᵀ - I| = {abs(zz - 1.0):.3e} (a basis of another tick?)')
+        return _terms_r1(Z.copy(), N, m_n, v)
+    jz = float(np.abs(J @ Z.T).max())
+    oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
     if not (jz <= check_tol * max(1.0, float(np.abs(J).max())) and oz <= check_tol):
         raise ValueError(f'Z must be orthonormal rows spanning N(J): max|J Zᵀ| = {jz:.3e}, '
                          f'max|Z Zᵀ - I| = {oz:.3e} (a basis of another tick?)')

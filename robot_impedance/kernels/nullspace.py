@@ -16,7 +16,7 @@ from numba import types as nt
 
 from . import kernel
 
-__all__ = ['cofactor_null', 'projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
+__all__ = ['cofactor_null', 'projector_r1', 'checked_projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
            'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD']
 
 # Inputs read-only (accepts Dynamics' frozen arrays), outputs writable; layout 'A'.
@@ -404,3 +404,30 @@ def cartesian_law_tick(t, T, P, Rs, DP, Wb, RW, Q, J, jdq, p, R, M, nle, g, q, d
     N = out[2 * n + 6:3 * n + 6].reshape((1, n))
     zn, fro2, m_n, v = _nullspace_part(J, M, dq, q, q_D, k_n, d_n, dk, dd, tau, Z, N, out[3 * n + 6:])
     return zn, fro2, m_n, v, (LAW_OK if ok else LAW_SINGULAR)
+
+
+@kernel(nt.Tuple((f8, f8, f8, f8, f8))(R2, R2, R2, R1, W2))
+def checked_projector_r1(M, J, Z, dq, N):
+    """nullspace.null_projector_terms for r = 1 in one call: its argument checks'
+    quantities max |J Zᵀ|, max |J| and z·z (Z = [z], (1, n)), and `projector_r1`'s
+    N = Z M / (Z M Zᵀ) (into N) and M_N, v_N. Returns (max|J Zᵀ|, max|J|, z·z, M_N, v_N);
+    NaN entries make the maxima NaN (the caller's tests then fail, as numpy's)."""
+    m, n = J.shape
+    jz = 0.0
+    jmax = 0.0
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            a = J[i, j]
+            acc += a * Z[0, j]
+            aa = abs(a)
+            if aa > jmax or aa != aa:  # a NaN sticks (later comparisons with it are false)
+                jmax = aa
+        a = abs(acc)
+        if a > jz or a != a:
+            jz = a
+    zz = 0.0
+    for j in range(n):
+        zz += Z[0, j] * Z[0, j]
+    m_n, v = projector_r1(Z, M, dq, N)
+    return jz, jmax, zz, m_n, v
