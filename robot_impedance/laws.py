@@ -560,11 +560,13 @@ class CartesianNullspaceCompliance:
             try:
                 zn, fro2, m_n, v, code = _kn.cartesian_law_tick(
                     x.t, tr.t, tr._P, tr._Rs, tr._dp, tr._W, tr._RW, self.q_D_waypoints, J, jdq, p, self._R, M, nle,
-                    g, x.q, x.dq, self._KD, self.decouple, k_n, self.d_n, dk, dd, out)
+                    g, x.q, x.dq, self._KD, self.decouple, k_n, self.d_n, dk, dd, COND_TOL, out)
             except TypeError:
                 code = -1
+            if code == _kn.LAW_RANK_CHECK:
+                _check_r1(J, zn, fro2, COND_TOL)   # null_basis' exact tests (ValueError, SingularJacobianError)
+                code = _kn.LAW_OK
             if code == _kn.LAW_OK:
-                _check_r1(J, zn, fro2, COND_TOL)   # null_basis' tests (ValueError, SingularJacobianError)
                 self._terms, self._last = None, (out, m_n, v)
                 self.task_error = out[n:n + 6]
                 return out[:n], self.terms if terms else None, out[3 * n + 6:]

@@ -822,7 +822,8 @@ def test_cartesian_law_tick_equals_numpy(robot, decouple):
         M, nle, g = dyn.raw_terms()
         out = np.empty(34)
         zn, fro2, m_n, v, code = kn.cartesian_law_tick(t, tr.t, tr._P, tr._Rs, tr._dp, tr._W, tr._RW, Q, J6, a6, pp,
-                                                       R, M, nle, g, q, dq, KD, decouple, k_n, d_n, dk, dd, out)
+                                                       R, M, nle, g, q, dq, KD, decouple, k_n, d_n, dk, dd, 1e-6,
+                                                       out)
         assert code == kn.LAW_OK
         p_D, R_D, v_D, w_D, q_D = tr.reference(t, Q)
         ref = ref_cartesian(dyn, robot.frame, p_D, R_D, v_D, w_D, q, dq, q_D, KD[:6], KD[6:], decouple, k_n, d_n,
@@ -836,10 +837,19 @@ def test_cartesian_law_tick_equals_numpy(robot, decouple):
         assert zn == pytest.approx(math.sqrt(np.linalg.det(J6 @ J6.T)), rel=1e-9)
         assert fro2 == pytest.approx(float((J6 * J6).sum()), rel=1e-14)
     args = (tr.t, tr._P, tr._Rs, tr._dp, tr._W, tr._RW, Q, J6, a6, pp, R)
-    assert kn.cartesian_law_tick(math.nan, *args, M, nle, g, q, dq, KD, decouple, 10.0, 2.0, 0.0, 0.0, out)[4] \
-        == kn.LAW_BAD_TIME
-    code = kn.cartesian_law_tick(0.1, *args, -np.eye(7), nle, g, q, dq, KD, decouple, 10.0, 2.0, 0.0, 0.0, out)[4]
+    rest = (q, dq, KD, decouple, 10.0, 2.0, 0.0, 0.0, 1e-6, out)
+    assert kn.cartesian_law_tick(math.nan, *args, M, nle, g, *rest)[4] == kn.LAW_BAD_TIME
+    code = kn.cartesian_law_tick(0.1, *args, -np.eye(7), nle, g, *rest)[4]
     assert code == (kn.LAW_NOT_PD if decouple else kn.LAW_OK)  # M⁻¹ only read with decouple
+    # Singular (two pairs of equal columns: rank 5): the quick rank test hands over to the exact one.
+    Js = J6.copy()
+    Js[:, 6] = Js[:, 4]
+    Js[:, 0] = Js[:, 2]
+    assert kn.cartesian_law_tick(0.1, *args[:7], Js, *args[8:], M, nle, g, *rest)[4] == kn.LAW_RANK_CHECK
+    Jn = J6.copy()
+    Jn[1, 1] = np.nan
+    assert kn.cartesian_law_tick(0.1, *args[:7], Jn, *args[8:], M, nle, g, *rest)[4] in (kn.LAW_RANK_CHECK,
+                                                                                         kn.LAW_SINGULAR)
 
 
 def test_law_falls_back_and_raises_as_before():

@@ -17,7 +17,7 @@ from numba import types as nt
 from . import kernel
 
 __all__ = ['cofactor_null', 'projector_r1', 'checked_projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
-           'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD']
+           'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD', 'LAW_RANK_CHECK']
 
 # Inputs read-only (accepts Dynamics' frozen arrays), outputs writable; layout 'A'.
 R1, R2, R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2, 3))
@@ -340,12 +340,14 @@ LAW_OK = 0
 LAW_BAD_TIME = 1       # the reference time is NaN (pose_reference wrote nothing)
 LAW_SINGULAR = 2       # J M⁻¹ Jᵀ exactly singular (LU pivot 0)
 LAW_NOT_PD = 3         # M not numerically positive definite (Cholesky pivot ≤ 0 or NaN)
+LAW_RANK_CHECK = 4     # out written, but ‖z‖ / ‖J‖_F^m is below cond_tol (or J is not finite): the
+                       # caller's exact tests (nullspace._check_r1) decide
 
 
 @kernel(nt.Tuple((f8, f8, f8, f8, nt.int64))(
-    f8, R1, R2, R3, R2, R2, R2, R2, R2, R1, R1, R2, R2, R1, R1, R1, R1, R1, b1, f8, f8, f8, f8, C1))
+    f8, R1, R2, R3, R2, R2, R2, R2, R2, R1, R1, R2, R2, R1, R1, R1, R1, R1, b1, f8, f8, f8, f8, f8, C1))
 def cartesian_law_tick(t, T, P, Rs, DP, Wb, RW, Q, J, jdq, p, R, M, nle, g, q, dq, KD, decouple, k_n, d_n, dk, dd,
-                       out):
+                       cond_tol, out):
     """CartesianNullspaceCompliance's whole tick (seed 2, eqs. 14, 8, 15, 16, 25), r = 1,
     from the model's raw terms: the reference at t (`pose_reference` of the trajectory
     arrays T, P, Rs, DP, Wb, RW and the waypoints' q_D rows Q), then `cartesian_tick`'s
@@ -355,7 +357,9 @@ def cartesian_law_tick(t, T, P, Rs, DP, Wb, RW, Q, J, jdq, p, R, M, nle, g, q, d
     J (6, n), J̇ q̇ (6,), p, R the tool pose; M, h = nle, g, q, q̇ of the state; KD = [K6 | D6]
     (12,). Writes out = [τ (n) | e (6) | Z (n) | N (n) | Δq (n)] (4n + 6, contiguous).
     Returns (‖z‖, ‖J‖_F², M_N, v_N, code): LAW_OK, or LAW_BAD_TIME / LAW_SINGULAR /
-    LAW_NOT_PD, for which the caller's numpy-side path decides (raises as before).
+    LAW_NOT_PD, for which the caller's numpy-side path decides (raises as before), or
+    LAW_RANK_CHECK when null_basis' quick rank test (‖J‖_F > 0 and ‖z‖ ≥ cond_tol ‖J‖_F^m,
+    ‖z‖ = Π σ_i, nullspace._check_r1) does not pass: the caller's exact tests decide.
     """
     n = J.shape[1]
     p_D = np.empty(3)
@@ -403,7 +407,12 @@ def cartesian_law_tick(t, T, P, Rs, DP, Wb, RW, Q, J, jdq, p, R, M, nle, g, q, d
     Z = out[n + 6:2 * n + 6].reshape((1, n))
     N = out[2 * n + 6:3 * n + 6].reshape((1, n))
     zn, fro2, m_n, v = _nullspace_part(J, M, dq, q, q_D, k_n, d_n, dk, dd, tau, Z, N, out[3 * n + 6:])
-    return zn, fro2, m_n, v, (LAW_OK if ok else LAW_SINGULAR)
+    if not ok:
+        return zn, fro2, m_n, v, LAW_SINGULAR
+    fro = math.sqrt(fro2)
+    if not (math.isfinite(fro2) and fro > 0.0 and zn >= cond_tol * fro ** J.shape[0]):
+        return zn, fro2, m_n, v, LAW_RANK_CHECK
+    return zn, fro2, m_n, v, LAW_OK
 
 
 @kernel(nt.Tuple((f8, f8, f8, f8, f8))(R2, R2, R2, R1, W2))
