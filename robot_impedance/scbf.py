@@ -289,6 +289,15 @@ def _cross_cols(r: np.ndarray, Ja: np.ndarray) -> np.ndarray:
             - r.take(_ROT2, axis=1)[:, :, None] * Ja.take(_ROT1, axis=1))
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _f64(a) -> np.ndarray:
+    """np.asarray(a, dtype=np.float64), without the call for what already is a float64
+    ndarray (the supervisor's inputs every tick; ~0.4 µs saved each)."""
+    return a if type(a) is np.ndarray and a.dtype is _F64 else np.asarray(a, dtype=np.float64)
+
+
 def _finite3(v: np.ndarray) -> bool:
     """All 3 entries of v finite (np.isfinite(v).all() costs ~4 µs here)."""
     x, y, z = v.tolist()
@@ -1035,6 +1044,7 @@ class SafetySupervisor:
         self.tank = EnergyTank(params.tank)
         self._A_kd, self._b_kd = positivity_rows(params.k_n, params.d_n, params.eps_k, params.eps_d)
         self._buffers()
+        self._geo = None  # _capsule_geometry of (dyn, capsules), at the first step
         self._shutdown = False
         self._reason = ''
         self._z_prev = np.zeros(2)
@@ -1125,11 +1135,11 @@ class SafetySupervisor:
         """
         t0 = time.perf_counter_ns()
         n = self.dyn.nq
-        dq_err = np.asarray(dq_err, dtype=np.float64)
-        u_nominal = np.asarray(u_nominal, dtype=np.float64)
-        Z = np.asarray(ns.Z, dtype=np.float64)
-        N = np.asarray(ns.N, dtype=np.float64)
-        v_N = np.asarray(ns.v_N, dtype=np.float64)
+        dq_err = _f64(dq_err)
+        u_nominal = _f64(u_nominal)
+        Z = _f64(ns.Z)
+        N = _f64(ns.N)
+        v_N = _f64(ns.v_N)
         r = N.shape[0] if N.ndim == 2 else -1
         shapes_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and N.shape == (r, n) and Z.shape == (r, n)
                      and v_N.shape == (r,))
@@ -1137,15 +1147,17 @@ class SafetySupervisor:
             self._zdq = np.empty(max(r, 0))
         head = None
         if head_pos is not None:
-            hp = np.asarray(head_pos, dtype=np.float64)
+            hp = _f64(head_pos)
             if hp.shape == (3,) and _finite3(hp):
                 head = hp
         hv = head_vel
         if hv is not None:
-            hv = np.asarray(hv, dtype=np.float64)
+            hv = _f64(hv)
             if hv.shape != (3,) or not _finite3(hv):
                 head = None  # a broken velocity makes the head estimate unusable
-        geo = _capsule_geometry(self.dyn, self.capsules)
+        geo = self._geo
+        if geo is None:  # this supervisor's capsules and model never change: looked up once
+            geo = self._geo = _capsule_geometry(self.dyn, self.capsules)
         if shapes_ok and geo[4] is not None and self.qp.solver == 'exact':
             res = self._step_fused(t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo)
             if res is not None:
