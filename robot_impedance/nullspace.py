@@ -65,6 +65,14 @@ class QDSolveError(RuntimeError):
     """solve_qD found no configuration meeting its tolerances (eq. 16)."""
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _f64(a) -> np.ndarray:
+    """np.asarray(a, dtype=np.float64), without the call for a float64 ndarray (per tick)."""
+    return a if type(a) is np.ndarray and a.dtype is _F64 else np.asarray(a, dtype=np.float64)
+
+
 # --------------------------------------------------------------------------- basis
 
 
@@ -170,7 +178,7 @@ def null_basis(J, reference=None, *, cond_tol: float = COND_TOL) -> np.ndarray:
             the reference is nearly orthogonal to N(J).
         ValueError: bad shapes or non-finite entries.
     """
-    J = np.asarray(J, dtype=np.float64)
+    J = _f64(J)
     if J.ndim == 2 and J.shape[1] - J.shape[0] == 1:
         # r = 1: the cofactor vector in one kernel (kernels.nullspace.cofactor_null), then
         # the same finiteness and rank tests (_check_r1).
@@ -260,10 +268,7 @@ def null_projector_terms(M, J, Z, dq, *, check_tol: float = 1e-8) -> NullSpaceTe
     With W = M the projected torque Nᵀ F_N produces no task acceleration:
     J M⁻¹ Nᵀ = J Zᵀ (Z M Zᵀ)⁻¹ = 0 (dynamic consistency, seed 2 §II-B, [19]).
     """
-    M = np.asarray(M, dtype=np.float64)
-    J = np.asarray(J, dtype=np.float64)
-    Z = np.asarray(Z, dtype=np.float64)
-    dq = np.asarray(dq, dtype=np.float64)
+    M, J, Z, dq = _f64(M), _f64(J), _f64(Z), _f64(dq)
     n = M.shape[0]
     if M.shape != (n, n) or J.ndim != 2 or J.shape[1] != n or Z.ndim != 2 or Z.shape[1] != n or dq.shape != (n,):
         raise ValueError(f'shapes: M {M.shape}, J {J.shape}, Z {Z.shape}, dq {dq.shape} are inconsistent')

@@ -958,7 +958,8 @@ class SupervisorResult:
         tank_energy: T after this tick [J].
         alpha_bound: right side of eq. (19) at the applied gains [1/s].
         solve_time_us: the QP solver's own solve time [µs] (exact kernel or ProxSuite;
-            nan when the QP was not solved).
+            nan when the QP was not solved). With the fused step kernel (the default
+            exact solver on a revolute chain) the rows and the solve are one call: its time.
         qp_time_us: QP update + solve + checks [µs]; step_time_us: the whole step [µs].
         iterations: ProxSuite iterations (0 with the exact solver).
     """
@@ -1211,7 +1212,14 @@ class SafetySupervisor:
             status, reason = QPStatus.HEAD_UNKNOWN, 'head position unknown: worst case (head anywhere) is infeasible'
         else:
             # The QP's time: the kernel call (rows and solve) and the QPSolution.
-            sol = qp._exact_solution(code, C, u, scale, z, active, st, t1)
+            if code == _kq.QP_SOLVED:  # SCBFQP._out's SOLVED solution, built here
+                z.setflags(write=False)
+                active.setflags(write=False)
+                sol = _frozen_new(QPSolution, dict(
+                    z=z, status=QPStatus.SOLVED, reason='', active=active, max_violation=float(qp._info[0]),
+                    iterations=0, solve_time_us=st, wall_time_us=(time.perf_counter_ns() - t1) / 1e3, solver='exact'))
+            else:
+                sol = qp._exact_solution(code, C, u, scale, z, active, st, t1)
             status, reason = sol.status, sol.reason
             if status is QPStatus.SOLVED and tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < tp.delta:
                 status, reason = QPStatus.FAILED, 'solution would deplete the tank'

@@ -484,20 +484,22 @@ def test_exact_qp_matches_proxsuite_on_the_experiment():
     from robot_impedance import benchmark
 
     captured = []
-    # Every exact solve of the supervisor (its fused kernel or SCBFQP._solve_exact) ends in
-    # _exact_solution, with the QP's rows as solved.
-    orig = SCBFQP._exact_solution
+    # The supervisor's solves (its fused kernel, kernels.scbf.supervisor_step, on the
+    # Panda): the QP's rows C, u, scales (arguments 32-34) as solved, H (26), z_upper (27).
+    orig = kq.supervisor_step
 
-    def spy(self, code, C, u, scale, *rest):
-        captured.append((np.array(C), np.array(u), np.array(scale), self._H_diag[1] ** 0.5,
-                         self.z_upper.copy(), self.row_names))
-        return orig(self, code, C, u, scale, *rest)
+    def spy(*a):
+        out = orig(*a)
+        if out[3] >= 0:  # qp2_solve ran
+            names = tuple(f'row{i}' for i in range(len(a[33])))
+            captured.append((np.array(a[32]), np.array(a[33]), np.array(a[34]), a[26][1] ** 0.5, a[27].copy(), names))
+        return out
 
-    SCBFQP._exact_solution = spy
+    kq.supervisor_step = spy
     try:
         benchmark.seed2_loop('seed2_ns_qp', 1.5, timed=False)
     finally:
-        SCBFQP._exact_solution = orig
+        kq.supervisor_step = orig
     assert len(captured) > 1000
     n_active = 0
     for C, u, scale, beta, z_upper, names in captured[::5]:
