@@ -537,7 +537,7 @@ class CartesianNullspaceCompliance:
         Per tick (r = 1) the whole of it, the reference included, is one kernel on the
         model's raw terms (kernels.nullspace.cartesian_law_tick: no M⁻¹, no copies);
         whatever it does not take (a NaN time, an exactly singular J M⁻¹ Jᵀ, a wrong
-        type) is decided by the path above it, which raises as before.
+        type or size) is decided by `_tick_parts`, which raises as before.
         """
         dyn = self.dyn
         if self.q_D_waypoints is None:
@@ -573,7 +573,9 @@ class CartesianNullspaceCompliance:
         return self._tick_parts(x, delta)
 
     def _tick_parts(self, x: LawInput, delta):
-        """`_tick` from the model's accessors (the numpy form for r ≠ 1)."""
+        """`_tick` from the model's accessors: for r = 1 through
+        nullspace.cartesian_compliance_tick (M⁻¹, copies), otherwise the numpy form below.
+        What decides whatever kernels.nullspace.cartesian_law_tick refuses."""
         dyn = self.dyn
         p_D, R_D, v_D, w_D, q_D = self.traj.reference(x.t, self.q_D_waypoints)  # q_D(t): eq. (16), interpolated
         J = dyn.frame_jacobian(self.frame, 'pose')

@@ -843,6 +843,8 @@ def test_cartesian_law_tick_equals_numpy(robot, decouple):
     assert kn.cartesian_law_tick(math.nan, *args, M, nle, g, *rest)[4] == kn.LAW_BAD_TIME
     code = kn.cartesian_law_tick(0.1, *args, -np.eye(7), nle, g, *rest)[4]
     assert code == (kn.LAW_NOT_PD if decouple else kn.LAW_OK)  # M⁻¹ only read with decouple
+    assert kn.cartesian_law_tick(0.1, *args, M, nle, g, q[:6], dq, *rest[2:])[4] == kn.LAW_BAD_INPUT
+    assert kn.cartesian_law_tick(0.1, *args[:6], Q[:2], *args[7:], M, nle, g, *rest)[4] == kn.LAW_BAD_INPUT
     # Singular (two pairs of equal columns: rank 5): the quick rank test hands over to the exact one.
     Js = J6.copy()
     Js[:, 6] = Js[:, 4]

@@ -17,7 +17,8 @@ from numba import types as nt
 from . import kernel
 
 __all__ = ['cofactor_null', 'projector_r1', 'checked_projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
-           'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD', 'LAW_RANK_CHECK']
+           'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD', 'LAW_RANK_CHECK',
+           'LAW_BAD_INPUT']
 
 # Inputs read-only (accepts Dynamics' frozen arrays), outputs writable; layout 'A'.
 R1, R2, R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2, 3))
@@ -342,6 +343,7 @@ LAW_SINGULAR = 2       # J M⁻¹ Jᵀ exactly singular (LU pivot 0)
 LAW_NOT_PD = 3         # M not numerically positive definite (Cholesky pivot ≤ 0 or NaN)
 LAW_RANK_CHECK = 4     # out written, but ‖z‖ / ‖J‖_F^m is below cond_tol (or J is not finite): the
                        # caller's exact tests (nullspace._check_r1) decide
+LAW_BAD_INPUT = 5      # inconsistent sizes (nothing read past them, nothing written)
 
 
 @kernel(nt.Tuple((f8, f8, f8, f8, nt.int64))(
@@ -357,11 +359,16 @@ def cartesian_law_tick(t, T, P, Rs, DP, Wb, RW, Q, J, jdq, p, R, M, nle, g, q, d
     J (6, n), J̇ q̇ (6,), p, R the tool pose; M, h = nle, g, q, q̇ of the state; KD = [K6 | D6]
     (12,). Writes out = [τ (n) | e (6) | Z (n) | N (n) | Δq (n)] (4n + 6, contiguous).
     Returns (‖z‖, ‖J‖_F², M_N, v_N, code): LAW_OK, or LAW_BAD_TIME / LAW_SINGULAR /
-    LAW_NOT_PD, for which the caller's numpy-side path decides (raises as before), or
+    LAW_NOT_PD / LAW_BAD_INPUT, for which the caller's numpy-side path decides (raises as before), or
     LAW_RANK_CHECK when null_basis' quick rank test (‖J‖_F > 0 and ‖z‖ ≥ cond_tol ‖J‖_F^m,
     ‖z‖ = Π σ_i, nullspace._check_r1) does not pass: the caller's exact tests decide.
     """
     n = J.shape[1]
+    if not (J.shape[0] == 6 and jdq.shape[0] == 6 and p.shape[0] == 3 and R.shape[0] == 3 and R.shape[1] == 3
+            and M.shape[0] == n and M.shape[1] == n and nle.shape[0] == n and g.shape[0] == n and q.shape[0] == n
+            and dq.shape[0] == n and KD.shape[0] == 12 and out.shape[0] == 4 * n + 6 and Q.shape[1] == n
+            and Q.shape[0] == T.shape[0] and T.shape[0] >= 1):
+        return 0.0, 0.0, 0.0, 0.0, LAW_BAD_INPUT
     p_D = np.empty(3)
     R_D = np.empty((3, 3))
     v_D = np.empty(3)
