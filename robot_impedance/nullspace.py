@@ -65,6 +65,14 @@ class QDSolveError(RuntimeError):
     """solve_qD found no configuration meeting its tolerances (eq. 16)."""
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _f64(a) -> np.ndarray:
+    """np.asarray(a, dtype=np.float64), without the call for a float64 ndarray (per tick)."""
+    return a if type(a) is np.ndarray and a.dtype is _F64 else np.asarray(a, dtype=np.float64)
+
+
 # --------------------------------------------------------------------------- basis
 
 
@@ -170,7 +178,7 @@ def null_basis(J, reference=None, *, cond_tol: float = COND_TOL) -> np.ndarray:
             the reference is nearly orthogonal to N(J).
         ValueError: bad shapes or non-finite entries.
     """
-    J = np.asarray(J, dtype=np.float64)
+    J = _f64(J)
     if J.ndim == 2 and J.shape[1] - J.shape[0] == 1:
         # r = 1: the cofactor vector in one kernel (kernels.nullspace.cofactor_null), then
         # the same finiteness and rank tests (_check_r1).
@@ -260,22 +268,24 @@ def null_projector_terms(M, J, Z, dq, *, check_tol: float = 1e-8) -> NullSpaceTe
     With W = M the projected torque Nᵀ F_N produces no task acceleration:
     J M⁻¹ Nᵀ = J Zᵀ (Z M Zᵀ)⁻¹ = 0 (dynamic consistency, seed 2 §II-B, [19]).
     """
-    M = np.asarray(M, dtype=np.float64)
-    J = np.asarray(J, dtype=np.float64)
-    Z = np.asarray(Z, dtype=np.float64)
-    dq = np.asarray(dq, dtype=np.float64)
+    M, J, Z, dq = _f64(M), _f64(J), _f64(Z), _f64(dq)
     n = M.shape[0]
     if M.shape != (n, n) or J.ndim != 2 or J.shape[1] != n or Z.ndim != 2 or Z.shape[1] != n or dq.shape != (n,):
         raise ValueError(f'shapes: M {M.shape}, J {J.shape}, Z {Z.shape}, dq {dq.shape} are inconsistent')
     if Z.shape[0] + J.shape[0] != n:
         raise ValueError(f'Z has {Z.shape[0]} rows, expected n - m = {n - J.shape[0]}')
     r = Z.shape[0]
-    jz = float(np.abs(J @ Z.T).max())
     if r == 1:
-        z = Z[0]
-        oz = abs(float(z @ z) - 1.0)  # Z Zᵀ is 1×1: no identity to build
-    else:
-        oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
+        # The checks' maxima and the projector terms in one kernel (kernels.nullspace.
+        # checked_projector_r1); the same tests on them.
+        N = np.empty((1, n))
+        jz, jmax, zz, m_n, v = _kn.checked_projector_r1(M, J, Z, dq, N)
+        if not (jz <= check_tol * max(1.0, jmax) and abs(zz - 1.0) <= check_tol):
+            raise ValueError(f'Z must be orthonormal rows spanning N(J): max|J Zᵀ| = {jz:.3e}, '
+                             f'max|Z Zᵀ - I| = {abs(zz - 1.0):.3e} (a basis of another tick?)')
+        return _terms_r1(Z.copy(), N, m_n, v)
+    jz = float(np.abs(J @ Z.T).max())
+    oz = float(np.abs(Z @ Z.T - np.eye(r)).max())
     if not (jz <= check_tol * max(1.0, float(np.abs(J).max())) and oz <= check_tol):
         raise ValueError(f'Z must be orthonormal rows spanning N(J): max|J Zᵀ| = {jz:.3e}, '
                          f'max|Z Zᵀ - I| = {oz:.3e} (a basis of another tick?)')
