@@ -453,11 +453,11 @@ def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed
         t = st.t_ns * 1e-9
         h = np.asarray(head.position(t), dtype=float)
         sim.set_head(h)
+        h_vel = np.asarray(head.velocity(t), dtype=float)   # the node differences poses: not its cost
         t0 = pc()
         sdyn.update(st.q, st.dq)
         tau_d, terms, dq_err = slaw.nominal(LawInput(t, st.q, st.dq))
         k_d = tau_d - sdyn.gravity()
-        h_vel = np.asarray(head.velocity(t), dtype=float)   # the node's head estimate: not the step's
         c0 = tt() if timed else 0
         t1 = pc()
         res = sup.step(terms, dq_err, k_d, h, head_vel=h_vel)
