@@ -69,40 +69,59 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     if ctl.needs_external_torque and obs is None:
         raise ValueError(f'law {law} needs the momentum observer')
     t_end = int(round((duration if duration is not None else scene.duration) * 1e9))
-    keys = ('t', 'q', 'dq', 'tau_applied', 'tau_cmd', 'tau_ext', 'x', 'r', 'tau_hat')
-    rows = {k: [] for k in keys}
-    # the columns' appends, looked up once (not per tick)
-    (t_rows, q_rows, dq_rows, applied_rows, cmd_rows, ext_rows, x_rows, r_rows,
-     hat_rows) = (rows[k].append for k in keys)
     needs_r = ctl.needs_external_torque
     needs_w = getattr(ctl, 'needs_wrench', False)
-    st = sim.state()
-    frame = sim.desc.tool_frame
+    n = sim.n
+    fid = dyn.frame_id(sim.desc.tool_frame)
     tau_max = sim.tau_max
+    # The trace's rows, preallocated (one per tick: the states t_0, t_0 + T, ... up to
+    # the first at or after t_end) and written in place; each tick's q, q̇ and applied
+    # torque are read by the observer and the law straight from their rows (a row is
+    # written once, so anything that keeps one keeps that tick's values, as it kept
+    # the SimState's arrays before).
+    cap = 1 + max(0, -(-(t_end - sim.t_ns) // sim.control_dt_ns))
+    T = np.empty(cap)
+    Q, DQ, TA, TC, TE = (np.empty((cap, n)) for _ in range(5))
+    X = np.empty((cap, 3))
+    R = np.empty((cap, n)) if obs is not None else None
+    H = None                     # the law's estimate, if it has one (allocated at the first tick)
     extra = {}
+    st = None
+    i = 0
     while True:
-        t = st.t_ns * 1e-9
-        r = obs.update(t, st.q, st.dq, st.tau) if obs is not None else None
-        dyn.update(st.q, st.dq)
-        w = np.concatenate([st.ee_force, st.ee_torque]) if needs_w else None
-        tau = ctl.compute(LawInput(t, st.q, st.dq, r if needs_r else None, None, w))
-        tau = limiter(st.t_ns, tau, dyn)   # the controller's command limits (robot_impedance.command_limits)
-        t_rows(t)
-        q_rows(st.q)
-        dq_rows(st.dq)
-        applied_rows(st.tau)
-        cmd_rows(tau)
-        ext_rows(st.tau_ext)
-        x_rows(dyn.frame_pose(frame)[0])
-        r_rows(r)
+        if i == cap:             # never expected (the count above is exact); grow all the same
+            cap *= 2
+            T, Q, DQ, TA, TC, TE, X, R, H = (None if a is None else np.concatenate([a, np.empty_like(a)])
+                                            for a in (T, Q, DQ, TA, TC, TE, X, R, H))
+        q, dq, tau_applied = Q[i], DQ[i], TA[i]
+        t_ns = sim.read_state(q, dq, tau_applied, TE[i])
+        if probe is not None:
+            st = sim.state()     # the probe takes the state as the nodes see it
+        t = t_ns * 1e-9
+        T[i] = t
+        r = obs.update(t, q, dq, tau_applied) if obs is not None else None
+        dyn.update(q, dq)
+        w = sim.wrench() if needs_w else None
+        tau = ctl.compute(LawInput(t, q, dq, r if needs_r else None, None, w))
+        tau = limiter(t_ns, tau, dyn)   # the controller's command limits (robot_impedance.command_limits)
+        TC[i] = tau
+        X[i] = dyn.frame_origin(fid)
+        if r is not None:
+            R[i] = r
         est = getattr(ctl, 'estimate', None)
-        hat_rows(None if est is None else np.array(est))
+        if est is not None:
+            if H is None:
+                H = np.full((cap, n), np.nan) if i == 0 else None
+            if H is not None:
+                H[i] = est
         if probe is not None:
             for k, v in probe(st, ctl, sim).items():
                 extra.setdefault(k, []).append(v)
-        if st.t_ns >= t_end:
+        i += 1
+        if t_ns >= t_end:
             break
         tau_c, _ = sanitize_command(tau, tau_max)
-        st = sim.step(tau_c)
-    out = {k: (np.array(v) if v[0] is not None else None) for k, v in rows.items()}
-    return Trace(joint_names=sim.joint_names, extra={k: np.array(v) for k, v in extra.items()} or None, **out)
+        sim.advance(tau_c)
+    return Trace(t=T[:i], q=Q[:i], dq=DQ[:i], tau_applied=TA[:i], tau_cmd=TC[:i], tau_ext=TE[:i], x=X[:i],
+                 r=None if R is None else R[:i], tau_hat=None if H is None else H[:i], joint_names=sim.joint_names,
+                 extra={k: np.array(v) for k, v in extra.items()} or None)

@@ -263,6 +263,15 @@ class Dynamics:
         ``frame_jdot_qdot(.., 'pose')``."""
         self._check()
         m, d = self.model, self.data
+        acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
+        return self.frame_origin(fid), pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
+
+    def frame_origin(self, fid: int) -> np.ndarray:
+        """Position [m] (3,) (world) of the origin of the frame id `fid` (`frame_id`):
+        the value of ``frame_pose(..)[0]``, but a read-only view on the model's own
+        buffer, not a copy: valid until the next `update` (it follows the buffer; copy
+        it to keep it)."""
+        self._check()
         p = self._origins.get(fid)
         if p is None:
             # data.oMf[fid].translation views the placement's memory in the model's
@@ -270,8 +279,7 @@ class Dynamics:
             # and forming the 4×4 pose costs ~2 µs a tick).
             p = self._origins[fid] = self._oMf[fid].translation
             p.setflags(write=False)
-        acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
-        return p, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
+        return p
 
     def frames_kinematics(self, frame_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For k frame ids (`frame_id`) at once: homogeneous poses (k, 4, 4) (world),

@@ -271,6 +271,26 @@ class Simulator:
     # ---------------------------------------------------------------- physics
     def step(self, tau) -> SimState:
         """Apply ``tau`` (already sanitised) for one control period."""
+        self.advance(tau)
+        return self.state()
+
+    def read_state(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_ext: np.ndarray) -> int:
+        """The state `state` gives, written into the caller's (n,) arrays instead of a
+        fresh SimState (for a loop that keeps its own rows: building the state costs
+        ~5 µs a tick); returns t_ns. The F/T wrench is `wrench`."""
+        q[:] = self._q_view
+        dq[:] = self._dq_view
+        tau[:] = self._tau
+        tau_ext[:] = self._tau_ext
+        return self.t_ns
+
+    def wrench(self) -> np.ndarray:
+        """The state's F/T wrench [force; torque] (6,) (a fresh array; SimState's
+        ee_force and ee_torque concatenated)."""
+        return self._ee.copy()
+
+    def advance(self, tau) -> None:
+        """`step` without building the state (read it with `state` or `read_state`)."""
         m, d = self.model, self.data
         n = self.n
         tau = np.asarray(tau, dtype=float)
@@ -314,7 +334,6 @@ class Simulator:
             if ball:
                 self._place_ball()
         self._tau = tau.copy()
-        return self.state()
 
     def _scene_forces(self):
         """Generalised forces of the ball spring and the tool force at the current
