@@ -23,7 +23,7 @@ from sim_bridge.simulator import Simulator, sanitize_command
 from .command_limits import CommandLimiter
 from .dynamics import Dynamics
 from .laws import LawInput, make_law
-from .observers import MomentumObserver
+from .observers import MomentumObserver, Sample
 
 __all__ = ['Trace', 'run_closed_loop']
 
@@ -62,7 +62,10 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         # Built exactly as torque_observer builds it from its default parameters.
         from .observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
         d = {s.name: s.default for s in OBS_PARAMS}
-        obs = MomentumObserver(Dynamics(sim.desc), observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
+        # Its model is the controller's own object here (the node has its own, of the same
+        # robot): both update it with the same state each tick, and its terms are a
+        # function of that state only, so the observer's update is the controller's too.
+        obs = MomentumObserver(dyn, observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
                                max_residual=d['max_residual'])
     ctl = make_law(law, dyn, params)
     limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
@@ -100,7 +103,8 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         t = t_ns * 1e-9
         T[i] = t
         r = obs.update(t, q, dq, tau_applied) if obs is not None else None
-        dyn.update(q, dq)
+        if obs is None or obs.last is Sample.NOT_AFTER_LAST:
+            dyn.update(q, dq)    # (every other outcome of the observer's update updated dyn with q, q̇)
         w = sim.wrench() if needs_w else None
         tau = ctl.compute(LawInput(t, q, dq, r if needs_r else None, None, w))
         tau = limiter(t_ns, tau, dyn)   # the controller's command limits (robot_impedance.command_limits)
