@@ -39,6 +39,8 @@ from .kernels.sim import NONFINITE, RATE_LIMITED, SATURATED, limit_command
 
 __all__ = ['LimitParams', 'CommandLimiter', 'DEFAULTS']
 
+_F64 = np.dtype(np.float64)
+
 # Defaults of the controller's parameters of the same names (controller_node.PARAMS).
 DEFAULTS = {
     'torque_limits': [0.0] * 7,     # 0 = the robot description's effort limit of that joint
@@ -137,17 +139,23 @@ class CommandLimiter:
     def apply(self, t_ns: int, tau_law, hold) -> np.ndarray:
         p = self.params
         t_ns = int(t_ns)
+        t_prev = self._t_prev
         dt = None
-        if self._t_prev is not None:
-            dt = (t_ns - self._t_prev) * 1e-9
+        if t_prev is not None:
+            dt = (t_ns - t_prev) * 1e-9
             if dt > p.max_dt:
                 self.reset()               # a gap: the arm may have moved; ramp again
-                dt = None
-        if self._t0 is None:
-            self._t0 = t_ns
+                dt = t_prev = None
+        t0 = self._t0
+        if t0 is None:
+            t0 = self._t0 = t_ns
             self.ramps += 1
-        elapsed = (t_ns - self._t0) * 1e-9
-        a = 1.0 if p.ramp_time <= 0.0 else min(1.0, max(0.0, elapsed / p.ramp_time))
+        if p.ramp_time <= 0.0:
+            a = 1.0
+        else:
+            # min(1, max(0, elapsed / ramp_time)) (elapsed = (t_ns − t0)·1e-9 s, finite)
+            a = (t_ns - t0) * 1e-9 / p.ramp_time
+            a = 1.0 if a >= 1.0 else (a if a > 0.0 else 0.0)
         self.ramp_alpha = a
         prev = self._prev
         step = 0.0
@@ -157,41 +165,44 @@ class CommandLimiter:
                 dt = p.nominal_dt
             step = p.rate_max * dt
         self.last_dt = dt
-        tau = _vector(tau_law, p.tau_max.shape)
+        tau_max = p.tau_max
+        tau = _vector(tau_law, tau_max.shape)
         hold_v = _vector(hold() if callable(hold) else hold, tau.shape) if a < 1.0 else None
         # 1, 2, 3 and 5 in one compiled call (the numpy formulas, element by element);
         # a non-finite law torque is refused by it, and the hold torque takes its place.
         out = np.empty(tau.shape[0])
-        flags = _limit(tau, hold_v, a, prev, step, p.tau_max, out)
-        if flags & NONFINITE:
-            self.nonfinite += 1
-            if hold_v is None:
-                hold_v = _vector(hold() if callable(hold) else hold, tau.shape)
-            flags = _limit(hold_v, hold_v, a, prev, step, p.tau_max, out)
-            if flags & NONFINITE:          # the hold is not finite either: numpy's way, NaN through
-                out[:], flags = _limit_numpy(hold_v, hold_v, a, prev, step, p.tau_max)
-        if flags & RATE_LIMITED:
-            self.rate_limited += 1
-        if flags & SATURATED:
-            self.saturated += 1
+        flags = limit_command(tau, tau if hold_v is None else hold_v, a, tau if prev is None else prev,
+                              prev is not None, step, tau_max, out)
+        if flags:
+            if flags & NONFINITE:
+                self.nonfinite += 1
+                if hold_v is None:
+                    hold_v = _vector(hold() if callable(hold) else hold, tau.shape)
+                flags = _limit(hold_v, hold_v, a, prev, step, tau_max, out)
+                if flags & NONFINITE:          # the hold is not finite either: numpy's way, NaN through
+                    out[:], flags = _limit_numpy(hold_v, hold_v, a, prev, step, tau_max)
+            if flags & RATE_LIMITED:
+                self.rate_limited += 1
+            if flags & SATURATED:
+                self.saturated += 1
         self._prev = out
-        self._t_prev = t_ns if self._t_prev is None or t_ns > self._t_prev else self._t_prev
+        if t_prev is None or t_ns > t_prev:
+            self._t_prev = t_ns
         return out.copy()
 
 
 def _vector(x, shape) -> np.ndarray:
-    """x as a float64 array of ``shape`` that the kernels take: no copy when it is one
-    already; a read-only one (e.g. a Dynamics result) is copied, numba refusing it
-    (and its refusal, an exception, costs ~0.3 ms)."""
-    a = np.asarray(x, dtype=float)
+    """x as a float64 array of ``shape`` (no copy when it is one already; the kernel
+    takes read-only arrays, e.g. a Dynamics result, as they are)."""
+    a = x if type(x) is np.ndarray and x.dtype == _F64 else np.asarray(x, dtype=float)
     if a.shape != shape:
         raise ValueError(f'a torque of shape {a.shape}, expected {shape}')
-    return a if a.flags.writeable else a.copy()
+    return a
 
 
 def _limit(tau, hold, a, prev, step, tau_max, out) -> int:
-    """kernels.sim.limit_command on writable arrays (tau, hold: _vector's; prev, out
-    and tau_max: the limiter's own)."""
+    """kernels.sim.limit_command (tau, hold: _vector's; prev, out and tau_max: the
+    limiter's own)."""
     return limit_command(tau, tau if hold is None else hold, a, tau if prev is None else prev, prev is not None,
                          step, tau_max, out)
 

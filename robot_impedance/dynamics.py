@@ -31,7 +31,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from robot_impedance.kernels.laws import all_finite as _all_finite
+from robot_impedance.kernels.dynamics import store_state as _store_state
 from robot_impedance.robots import RobotDescription, build_pinocchio
 
 __all__ = ["Dynamics", "inv3"]
@@ -103,18 +103,19 @@ class Dynamics:
         if q.shape != self._shape or dq.shape != self._shape:
             self._vec(q, "q")
             self._vec(dq, "dq")
-        # One compiled pass (kernels.laws.all_finite) instead of np.isfinite(...).all()
-        # twice; the per-array check only runs to name the culprit.
-        if not _all_finite(q, dq, dq, 0.0):
+        # One compiled pass (kernels.dynamics.store_state) checks both and, if finite,
+        # copies them into this object's own state buffers (rewritten in place: the
+        # `q` and `dq` properties hand out copies); the per-array check only runs to
+        # name the culprit.
+        if not _store_state(q, dq, self._q, self._dq):
             for name, a in (("q", q), ("dq", dq)):
                 if not np.all(np.isfinite(a)):
                     raise ValueError(f"{name} must be finite, got {a}")
         # Kinematics (pos, vel, acc at q̈ = 0), M, nle, g, joint Jacobians. Pinocchio 3+
         # fills both triangles of M (test_models checks M == Mᵀ exactly).
-        pin.computeAllTerms(self.model, self.data, q, dq)
-        pin.updateFramePlacements(self.model, self.data)
-        self._q = q.copy()
-        self._dq = dq.copy()
+        model, data = self.model, self.data
+        pin.computeAllTerms(model, data, q, dq)
+        pin.updateFramePlacements(model, data)
         # Results are copied out of Pinocchio's buffers on first read (then cached).
         self._M = self._nle = self._g = self._C = self._Minv = None
         self._C_done = False

@@ -34,6 +34,8 @@ from .scene import SceneConfig
 
 __all__ = ['SimState', 'Simulator', 'CommandError', 'sanitize_command']
 
+_F64 = np.dtype(np.float64)
+
 _CONTACT_TYPES = (
     int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
     int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
@@ -60,12 +62,11 @@ def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
     tau = np.asarray(tau, dtype=float)
     if tau.shape != tau_max.shape:
         raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
-    if tau.ndim == 1 and tau.dtype == np.float64 and tau_max.dtype == np.float64:
-        # the usual case in one compiled call: the same clip and count as below (numba
-        # takes no read-only array, and refusing one costs ~0.3 ms: copies then)
+    if tau.ndim == 1 and tau_max.dtype == _F64:
+        # the usual case in one compiled call: the same clip and count as below (tau is
+        # float64 here; the kernel takes read-only arrays as well)
         clamped = np.empty(tau.shape[0])
-        count = clamp_count(tau if tau.flags.writeable else tau.copy(),
-                            tau_max if tau_max.flags.writeable else tau_max.copy(), clamped)
+        count = clamp_count(tau, tau_max, clamped)
         if count < 0:
             raise CommandError(f'non-finite torque command {tau.tolist()}')
         return clamped, count
@@ -278,10 +279,11 @@ class Simulator:
         """The state `state` gives, written into the caller's (n,) arrays instead of a
         fresh SimState (for a loop that keeps its own rows: building the state costs
         ~5 µs a tick); returns t_ns. The F/T wrench is `wrench`."""
-        q[:] = self._q_view
-        dq[:] = self._dq_view
-        tau[:] = self._tau
-        tau_ext[:] = self._tau_ext
+        # (x[...] = y: the same copy as x[:] = y, without building a slice, ~0.3 µs less)
+        q[...] = self._q_view
+        dq[...] = self._dq_view
+        tau[...] = self._tau
+        tau_ext[...] = self._tau_ext
         return self.t_ns
 
     def wrench(self) -> np.ndarray:
@@ -302,22 +304,28 @@ class Simulator:
             self._queue.append(tau.copy())
             tau = self._queue.popleft()
         if self._ctrl is not None:
-            self._ctrl[:] = tau
+            self._ctrl[...] = tau
         else:
             d.ctrl[self._act] = tau
         a_ft = self._a_ft
         ball = self.scene.ball is not None
         for _ in range(self.substeps):
-            mujoco.mj_step1(m, d)
-            ext, ee = self._scene_forces() if self._scene_active or self._tool_wrench_on else (None, None)
-            # qfrc_applied is rewritten only when it changes (MuJoCo never writes it)
-            if ext is not None:
-                self._qfrc_applied[:] = ext
-                self._applied = True
-            elif self._applied:
-                self._qfrc_applied[:] = 0.0
-                self._applied = False
-            mujoco.mj_step2(m, d)
+            if not (self._scene_active or self._tool_wrench_on or self._applied):
+                # No force to write between the two halves (qfrc_applied already zero):
+                # mj_step is mj_step1 then mj_step2 (the same computation, in one call).
+                mujoco.mj_step(m, d)
+                ext = ee = None
+            else:
+                mujoco.mj_step1(m, d)
+                ext, ee = self._scene_forces() if self._scene_active or self._tool_wrench_on else (None, None)
+                # qfrc_applied is rewritten only when it changes (MuJoCo never writes it)
+                if ext is not None:
+                    self._qfrc_applied[:] = ext
+                    self._applied = True
+                elif self._applied:
+                    self._qfrc_applied[:] = 0.0
+                    self._applied = False
+                mujoco.mj_step2(m, d)
             # Contact forces exist only after mj_step2; kinematics are still those of
             # mj_step1, i.e. of the state the forces acted at. Without MuJoCo contacts
             # their parts are zero (and not computed).

@@ -13,8 +13,9 @@ max(x, lo) = x if x is NaN or x > lo else lo (and min alike), so that a NaN
 propagates and a tie keeps the bound as there; the few sums (of squares) are taken
 in numpy's order for 3-vectors, left to right.
 
-The eager signatures take writable arrays only: numba refuses a read-only one (e.g.
-a Dynamics result) with a TypeError that costs ~0.3 ms, so callers copy those first.
+Arrays a kernel only reads are typed read-only, so that a Dynamics result (read-only)
+is accepted as it is; the others (outputs, ball_near's inputs) take writable arrays
+only: numba refuses a read-only one with a TypeError that costs ~0.3 ms.
 """
 from __future__ import annotations
 
@@ -56,7 +57,11 @@ def ball_near(geom_xpos, ids, c, radius, rbound, out):
     return m
 
 
-@kernel('int64(float64[:], float64[:], float64[:])')
+# read-only inputs (a writable array converts to them, not the reverse)
+_RV = 'Array(float64, 1, "A", readonly=True)'
+
+
+@kernel(f'int64({_RV}, {_RV}, float64[:])')
 def clamp_count(tau, tau_max, out):
     """out = clip(tau, −tau_max, tau_max); returns the number of clamped joints, or
     −1 (out untouched) when tau has a non-finite value."""
@@ -75,7 +80,7 @@ def clamp_count(tau, tau_max, out):
     return count
 
 
-@kernel('int64(float64[:], float64[:], float64, float64[:], boolean, float64, float64[:], float64[:])')
+@kernel(f'int64({_RV}, {_RV}, float64, {_RV}, boolean, float64, {_RV}, float64[:])')
 def limit_command(tau, hold, a, prev, has_prev, step, tau_max, out):
     """The command limiter's element-wise part (robot_impedance.command_limits, steps
     2, 3 and 5) into ``out``:
