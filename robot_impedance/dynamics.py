@@ -135,24 +135,30 @@ class Dynamics:
 
     def mass(self) -> np.ndarray:
         """Joint-space inertia matrix M(q) [kg m²], (7, 7), symmetric positive definite."""
-        self._check()
-        if self._M is None:
-            self._M = _frozen(self._M_view.copy())
-        return self._M
+        a = self._M
+        if a is None:  # (also before the first update: `_check` raises then)
+            self._check()
+            a = self._M = self._M_view.copy()
+            a.setflags(write=False)
+        return a
 
     def nonlinear(self) -> np.ndarray:
         """Nonlinear effects h = C(q, q̇) q̇ + g(q) [Nm], (7,)."""
-        self._check()
-        if self._nle is None:
-            self._nle = _frozen(self._nle_view.copy())
-        return self._nle
+        a = self._nle
+        if a is None:  # (also before the first update: `_check` raises then)
+            self._check()
+            a = self._nle = self._nle_view.copy()
+            a.setflags(write=False)
+        return a
 
     def gravity(self) -> np.ndarray:
         """Generalized gravity g(q) [Nm], (7,): the torque that holds the arm still."""
-        self._check()
-        if self._g is None:
-            self._g = _frozen(self._g_view.copy())
-        return self._g
+        a = self._g
+        if a is None:  # (also before the first update: `_check` raises then)
+            self._check()
+            a = self._g = self._g_view.copy()
+            a.setflags(write=False)
+        return a
 
     def raw_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M, h, g) of the last `update` as read-only views on Pinocchio's own buffers,

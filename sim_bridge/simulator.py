@@ -163,6 +163,9 @@ class Simulator:
             self._near = np.zeros(len(self._robot_geoms), dtype=np.int64)
         self.physics_dt_ns = int(round(scene.physics_dt * 1e9))
         self.substeps = scene.substeps
+        # whether `advance` may take its short path (then only while no tool wrench is set)
+        self._plain = (not self._scene_active and self.substeps == 1 and not scene.actuation_delay
+                       and self._ctrl is not None)
         self.control_dt_ns = self.physics_dt_ns * self.substeps
         f_ft = scene.ft_filter_hz    # the F/T sensor's first-order filter per physics step (0: ideal)
         self._a_ft = float(np.exp(-2 * np.pi * f_ft * scene.physics_dt)) if f_ft > 0 else 0.0
@@ -294,8 +297,24 @@ class Simulator:
     def advance(self, tau) -> None:
         """`step` without building the state (read it with `state` or `read_state`)."""
         m, d = self.model, self.data
-        n = self.n
         tau = np.asarray(tau, dtype=float)
+        if self._plain and not (self._tool_wrench_on or self._applied):
+            # The common case in fewer steps: one physics step per period, no delay, no
+            # scene force (qfrc_applied zero): the loop below with mj_step, its one pass.
+            self._ctrl[...] = tau
+            mujoco.mj_step(m, d)
+            if d.ncon > 0:
+                self._tau_ext = self._zeros_n + self._contact_torque()
+                raw = self._zeros_6 + self._contact_wrench_on_tool(self._p_tool)
+            else:
+                self._tau_ext = self._zeros_n
+                raw = self._zeros_6
+            a_ft = self._a_ft
+            self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
+            self.t_ns += self.physics_dt_ns
+            self._tau = tau.copy()
+            return
+        n = self.n
         if self.scene.actuation_delay:
             # the command reaches the joints actuation_delay periods later; until the
             # first one does, the first command acts
