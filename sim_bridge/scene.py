@@ -93,13 +93,15 @@ class BallConfig:
         for name in ('damping', 't_start', 'travel', 'hold'):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f'ball.{name} must be >= 0')
+        # the phase ends, computed once (`offset` runs every physics step); not a field
+        t1 = self.t_start + self.travel / self.speed
+        t2 = t1 + self.hold
+        object.__setattr__(self, '_phase', (t1, t2, t2 + self.travel / self.speed))
 
     @property
     def t_contact_phase(self):
         """(approach end, hold end, retreat end) in scene seconds."""
-        t1 = self.t_start + self.travel / self.speed
-        t2 = t1 + self.hold
-        return t1, t2, t2 + self.travel / self.speed
+        return self._phase
 
     def offset(self, t: float) -> float:
         """The mover's distance s [m] from ``start`` along ``direction`` at scene time t [s]."""

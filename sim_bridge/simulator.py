@@ -266,7 +266,7 @@ class Simulator:
         """The mover at the scene time: BallConfig.position's start + s · direction,
         written only when the travel s changed (it is constant outside the ramps)."""
         if self.scene.ball is not None:
-            s = self.scene.ball.offset(self.scene_time)
+            s = self.scene.ball.offset((self.t_ns - self._t0_ns) * 1e-9)   # at scene_time
             if s != self._ball_s:
                 (x, y, z), (u, v, w) = self._ball_start, self._ball_dir
                 self._ball_c[:] = (x + s * u, y + s * v, z + s * w)
@@ -369,7 +369,7 @@ class Simulator:
         m, d = self.model, self.data
         qfrc = ee = None
         p_tool = self._p_tool
-        t = self.scene_time
+        t = (self.t_ns - self._t0_ns) * 1e-9   # scene_time
         tf = self.scene.tool_force
         tf_on = tf is not None and tf.t_start <= t < tf.t_end
         if self._tool_wrench_on or tf_on or self.operator is not None:
@@ -404,30 +404,37 @@ class Simulator:
         """The ball as a linear spring: F = (k δ + b δ̇) n on the robot, δ the
         penetration depth into a robot geom, n from the ball's centre to the
         robot's surface point, applied at that point."""
-        m, d, ball = self.model, self.data, self.scene.ball
-        g_ball = self._ball_geom
+        ball = self.scene.ball
         c = self._ball_c
-        out = []
-        seen = {}
+        near = self._near
         # Broad phase over all robot geoms in one compiled pass: only geoms whose
         # bounding sphere reaches the ball get the exact (costly) mj_geomDistance.
-        near = self._near
-        for i in range(ball_near(self._geom_xpos, self._geom_ids, c, ball.radius, self._geom_rbound, near)):
-            k = int(near[i])
+        count = ball_near(self._geom_xpos, self._geom_ids, c, ball.radius, self._geom_rbound, near)
+        if count == 0:
+            self._ball_pen = {}
+            return ()
+        m, d = self.model, self.data
+        g_ball, fromto, last = self._ball_geom, self._fromto, self._ball_pen
+        k_s, k_d, dt = ball.stiffness, ball.damping, self.scene.physics_dt
+        c0, c1, c2 = c.tolist()
+        out = []
+        seen = {}
+        for k in near[:count].tolist():
             g = self._robot_geoms[k]
-            dist = mujoco.mj_geomDistance(m, d, g_ball, g, 0.01, self._fromto)
+            dist = mujoco.mj_geomDistance(m, d, g_ball, g, 0.01, fromto)
             if dist >= 0.0:
                 continue
             pen = -dist
-            point = self._fromto[3:6].copy()
+            point = fromto[3:6].copy()
             # n = point − c, ‖n‖ and F = mag n / ‖n‖ on floats (the same operations as
             # numpy's on the 3-vectors, n·n summed in order)
-            n0, n1, n2 = (point - c).tolist()
+            p0, p1, p2 = point.tolist()
+            n0, n1, n2 = p0 - c0, p1 - c1, p2 - c2
             nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
             if nn < 1e-9:
                 continue
-            rate = (pen - self._ball_pen.get(g, pen)) / self.scene.physics_dt
-            mag = max(0.0, ball.stiffness * pen + ball.damping * rate)
+            rate = (pen - last.get(g, pen)) / dt
+            mag = max(0.0, k_s * pen + k_d * rate)
             seen[g] = pen
             out.append((np.array((mag * n0 / nn, mag * n1 / nn, mag * n2 / nn)), point, self._geom_body[k]))
         self._ball_pen = seen
