@@ -211,3 +211,132 @@ def test_reset_keeps_time_moving_forward():
     st = sim.reset(advance=True)
     assert st.t_ns == t + sim.control_dt_ns and np.array_equal(st.q, q0) and not st.dq.any()
     assert sim.step(np.zeros(7)).t_ns == t + 2 * sim.control_dt_ns
+
+
+# ------------------------------------------------- fast paths against the formulas before
+
+def _step_ref(sim, tau):
+    """Simulator.step as it was before its short path: mj_step1, the scene forces,
+    mj_step2 per physics step, on the simulator's own MjData (the same bookkeeping)."""
+    import mujoco
+    m, d, n = sim.model, sim.data, sim.n
+    tau = np.asarray(tau, dtype=float)
+    d.ctrl[:n] = tau
+    for _ in range(sim.substeps):
+        mujoco.mj_step1(m, d)
+        ext, ee = sim._scene_forces() if sim._scene_active or sim._tool_wrench_on else (None, None)
+        if ext is not None:
+            sim._qfrc_applied[:] = ext
+            sim._applied = True
+        elif sim._applied:
+            sim._qfrc_applied[:] = 0.0
+            sim._applied = False
+        mujoco.mj_step2(m, d)
+        tau_ext = sim._zeros_n if ext is None else ext[:n]
+        raw = sim._zeros_6 if ee is None else ee
+        if d.ncon > 0:
+            tau_ext = tau_ext + sim._contact_torque()
+            raw = raw + sim._contact_wrench_on_tool(sim._p_tool)
+        sim._tau_ext = tau_ext
+        sim._ee = raw if sim._a_ft == 0.0 else sim._a_ft * sim._ee + (1.0 - sim._a_ft) * raw
+        sim.t_ns += sim.physics_dt_ns
+        if sim.scene.ball is not None:
+            sim._place_ball()
+    sim._tau = tau.copy()
+    return sim.state()
+
+
+@pytest.mark.parametrize('ft_filter_hz', [0.0, 50.0])
+def test_short_step_path_is_the_two_halves(ft_filter_hz):
+    """One mj_step per period when no scene force is written (head contact, a tool
+    wrench set and cleared, the F/T filter on or off): the same states, bit for bit,
+    as mj_step1 + mj_step2; read_state and wrench give the state's numbers."""
+    probe = Simulator(load_scene('lwr4_gravity'))
+    cap, mid, _ = _link4_point(probe, Dynamics(probe.desc), Q_SEED)
+    centre = mid + np.array([0.0, 0.0, 1.0]) * (cap.radius + 0.1 - 0.005)
+    scene = _one_step_scene(head={'radius': 0.1, 'position': centre.tolist()}, ft_filter_hz=ft_filter_hz)
+    a, b = Simulator(scene), Simulator(scene)
+    assert a._plain
+    rng = np.random.default_rng(7)
+    contacts = 0
+    q, dq, tau, ext = (np.empty(7) for _ in range(4))
+    for k in range(400):
+        if k == 100:
+            for s in (a, b):
+                s.set_tool_wrench([0.0, 0.0, -4.0], [0.0, 0.2, 0.0])
+        if k == 150:
+            for s in (a, b):
+                s.set_tool_wrench([0.0, 0.0, 0.0])
+        cmd = a.gravity(a.data.qpos[:7]) + rng.normal(0, 1.0, 7)
+        got, want = a.step(cmd), _step_ref(b, cmd)
+        contacts += a.data.ncon > 0
+        for f in ('t_ns', 'q', 'dq', 'tau', 'tau_ext', 'ee_force', 'ee_torque'):
+            assert np.array_equal(getattr(got, f), getattr(want, f)), (k, f)
+        assert a.read_state(q, dq, tau, ext) == got.t_ns
+        assert np.array_equal(q, got.q) and np.array_equal(dq, got.dq)
+        assert np.array_equal(tau, got.tau) and np.array_equal(ext, got.tau_ext)
+        assert np.array_equal(a.wrench(), np.concatenate([got.ee_force, got.ee_torque]))
+    assert contacts > 50
+
+
+def test_ball_phase_ends_are_the_formula():
+    ball = BallConfig(speed=0.03, travel=0.07, t_start=0.4, hold=2.5)
+    t1 = ball.t_start + ball.travel / ball.speed
+    t2 = t1 + ball.hold
+    assert ball.t_contact_phase == (t1, t2, t2 + ball.travel / ball.speed)
+
+
+def _closed_loop_ref(scene, law, params, observer_gain, duration):
+    """robot_impedance.closed_loop.run_closed_loop as it was before its rows were
+    preallocated: a SimState per tick, rows appended, the observer on a Dynamics of
+    its own (as the node has it)."""
+    from robot_impedance.command_limits import CommandLimiter
+    from robot_impedance.laws import LawInput, make_law
+    from robot_impedance.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
+    from robot_impedance.observers import MomentumObserver
+    sim = Simulator(scene)
+    dyn = Dynamics(sim.desc)
+    d = {s.name: s.default for s in OBS_PARAMS}
+    obs = MomentumObserver(Dynamics(sim.desc), observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
+                           max_residual=d['max_residual'])
+    ctl = make_law(law, dyn, params)
+    limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
+    t_end = int(round(duration * 1e9))
+    rows = {k: [] for k in ('t', 'q', 'dq', 'tau_applied', 'tau_cmd', 'tau_ext', 'x', 'r')}
+    st = sim.state()
+    while True:
+        t = st.t_ns * 1e-9
+        r = obs.update(t, st.q, st.dq, st.tau)
+        dyn.update(st.q, st.dq)
+        tau = ctl.compute(LawInput(t, st.q, st.dq, r if ctl.needs_external_torque else None, None, None))
+        tau = limiter(st.t_ns, tau, dyn)
+        for k, v in (('t', t), ('q', st.q), ('dq', st.dq), ('tau_applied', st.tau), ('tau_cmd', tau),
+                     ('tau_ext', st.tau_ext), ('x', dyn.frame_pose(sim.desc.tool_frame)[0]), ('r', r)):
+            rows[k].append(v)
+        if st.t_ns >= t_end:
+            break
+        st = sim.step(sanitize_command(tau, sim.tau_max)[0])
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+@pytest.mark.parametrize('law', ['gravity_compensation', 'momentum_observer'])
+def test_closed_loop_rows_are_the_loop_before(law):
+    """The in-process loop (preallocated rows, the state read into them, one Dynamics
+    shared with the observer) gives the loop before's trace bit for bit, with the
+    ball in contact and the start-up ramp in the window."""
+    from dataclasses import replace
+
+    from robot_impedance.closed_loop import run_closed_loop
+    from robot_impedance.controller_node import PARAMS
+    scene = load_scene('lwr4_ball', control_period=0.001)
+    scene = replace(scene, ball=replace(scene.ball, t_start=0.0, speed=0.3))   # contact within 0.6 s
+    p = {s.name: s.default for s in PARAMS}
+    p.update(robot='lwr4', law=law, x_d=[-0.2419599, -0.1333099, 0.9678944], observer_timeout=10.0)
+    tr = run_closed_loop(scene, law, p, observer_gain=8.0, duration=0.6)
+    ref = _closed_loop_ref(scene, law, p, 8.0, 0.6)
+    assert len(tr.t) == 601
+    for k, v in ref.items():
+        assert np.array_equal(getattr(tr, k), v), k
+        assert getattr(tr, k).dtype == v.dtype and getattr(tr, k).shape == v.shape, k
+    assert tr.tau_hat is None
+    assert np.abs(tr.tau_ext).max() > 1.0, 'the ball should push the arm'
