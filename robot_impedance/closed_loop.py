@@ -112,11 +112,12 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         X[i] = dyn.frame_origin(fid)
         if r is not None:
             R[i] = r
-        est = getattr(ctl, 'estimate', None)
-        if est is not None:
-            if H is None:
-                H = np.full((cap, n), np.nan) if i == 0 else None
-            if H is not None:
+        if i == 0 or H is not None:
+            # the estimate's rows, if the law has one at the first tick (as before)
+            est = getattr(ctl, 'estimate', None)
+            if est is not None:
+                if H is None:
+                    H = np.full((cap, n), np.nan)
                 H[i] = est
         if probe is not None:
             for k, v in probe(st, ctl, sim).items():

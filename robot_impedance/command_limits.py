@@ -94,7 +94,9 @@ def hold_torque(dyn, damping: float, nominal_dt: float) -> np.ndarray:
     g = dyn.gravity()
     if d == 0.0:
         return np.array(g, dtype=float)
-    return g - d * (dyn.mass() @ dyn.dq)
+    # np.dot: the same BLAS gemv as ``@`` on a C-ordered matrix and a vector (bit for
+    # bit), without matmul's ufunc dispatch (~1 µs)
+    return g - d * np.dot(dyn.mass(), dyn.dq)
 
 
 class CommandLimiter:
