@@ -129,6 +129,7 @@ class CommandLimiter:
         self._prev = None
         self.ramp_alpha = 0.0
         self.last_dt = None
+        self._steady = None     # the params of a finished ramp with a last command (see apply)
 
     @property
     def ramping(self) -> bool:
@@ -142,6 +143,23 @@ class CommandLimiter:
         p = self.params
         t_ns = int(t_ns)
         t_prev = self._t_prev
+        if p is self._steady:
+            # The usual tick in fewer steps: the ramp ended under these params (a = 1,
+            # and it stays 1 for any later stamp) and there is a last command; a stamp
+            # step in (0, max_dt] is used as it is. The same computation as below.
+            dt = (t_ns - t_prev) * 1e-9
+            if 0.0 < dt <= p.max_dt:
+                self.last_dt = dt
+                tau = _vector(tau_law, p.tau_max.shape)
+                out = np.empty(tau.shape[0])
+                prev = self._prev
+                step = p.rate_max * dt
+                flags = limit_command(tau, tau, 1.0, prev, True, step, p.tau_max, out)
+                if flags:
+                    self._count(flags, tau, hold, None, 1.0, prev, step, out)
+                self._prev = out
+                self._t_prev = t_ns
+                return out.copy()
         dt = None
         if t_prev is not None:
             dt = (t_ns - t_prev) * 1e-9
@@ -176,21 +194,28 @@ class CommandLimiter:
         flags = limit_command(tau, tau if hold_v is None else hold_v, a, tau if prev is None else prev,
                               prev is not None, step, tau_max, out)
         if flags:
-            if flags & NONFINITE:
-                self.nonfinite += 1
-                if hold_v is None:
-                    hold_v = _vector(hold() if callable(hold) else hold, tau.shape)
-                flags = _limit(hold_v, hold_v, a, prev, step, tau_max, out)
-                if flags & NONFINITE:          # the hold is not finite either: numpy's way, NaN through
-                    out[:], flags = _limit_numpy(hold_v, hold_v, a, prev, step, tau_max)
-            if flags & RATE_LIMITED:
-                self.rate_limited += 1
-            if flags & SATURATED:
-                self.saturated += 1
+            self._count(flags, tau, hold, hold_v, a, prev, step, out)
         self._prev = out
         if t_prev is None or t_ns > t_prev:
             self._t_prev = t_ns
+        self._steady = p if a == 1.0 else None
         return out.copy()
+
+    def _count(self, flags, tau, hold, hold_v, a, prev, step, out) -> None:
+        """apply's flags: a refused (non-finite) law torque is replaced by the hold
+        torque's limited value in ``out``; the counters of the limits that acted."""
+        tau_max = self.params.tau_max
+        if flags & NONFINITE:
+            self.nonfinite += 1
+            if hold_v is None:
+                hold_v = _vector(hold() if callable(hold) else hold, tau.shape)
+            flags = _limit(hold_v, hold_v, a, prev, step, tau_max, out)
+            if flags & NONFINITE:          # the hold is not finite either: numpy's way, NaN through
+                out[:], flags = _limit_numpy(hold_v, hold_v, a, prev, step, tau_max)
+        if flags & RATE_LIMITED:
+            self.rate_limited += 1
+        if flags & SATURATED:
+            self.saturated += 1
 
 
 def _vector(x, shape) -> np.ndarray:

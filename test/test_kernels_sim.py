@@ -234,6 +234,35 @@ def test_command_limiter_matches_the_numpy_reference(ramp_time):
     assert np.array_equal(lim.apply(t + 1_000_000, tau, hold), ref.apply(t + 1_000_000, tau, hold))
 
 
+def test_command_limiter_steady_ticks_and_new_params_match_the_reference():
+    """Long runs of regular ticks after the ramp (the limiter's short path), then new
+    params mid-run (a longer ramp_time takes the blend back below 1, a lower rate
+    limit acts at once), stamps that stall or jump back, and NaN commands in the
+    steady state: the numpy reference throughout."""
+    from dataclasses import replace
+    rng = np.random.default_rng(RNG_SEED + 1)
+    p = LimitParams(tau_max=np.full(7, 10.0), rate_max=1000.0, ramp_time=0.02)
+    lim, ref = CommandLimiter(p), _LimiterRef(p)
+    t = 0
+    for k in range(400):
+        if k == 150:
+            p = replace(p, ramp_time=0.3)          # elapsed 0.15 s < 0.3 s: ramping again
+        elif k == 250:
+            p = replace(p, ramp_time=0.0, rate_max=200.0)
+        if k in (150, 250):
+            lim.configure(p)
+            ref.p = p
+        t += 0 if k % 37 == 5 else (-2_000_000 if k % 53 == 7 else 1_000_000)
+        tau = rng.normal(0, 6, 7)
+        if k % 41 == 3:
+            tau[k % 7] = np.nan
+        hold = rng.normal(0, 3, 7)
+        assert np.array_equal(lim.apply(t, tau, lambda h=hold: h), ref.apply(t, tau, hold)), k
+        assert (lim.saturated, lim.rate_limited, lim.nonfinite, lim.ramps, lim.bad_dt) == \
+            (ref.saturated, ref.rate_limited, ref.nonfinite, ref.ramps, ref.bad_dt), k
+    assert min(ref.rate_limited, ref.nonfinite, ref.bad_dt) > 0 and ref.ramps == 1
+
+
 def test_command_limiter_refuses_a_wrong_size():
     lim = CommandLimiter(LimitParams(tau_max=np.full(7, 10.0)))
     with pytest.raises(ValueError):
