@@ -269,7 +269,10 @@ class Simulator:
             s = self.scene.ball.offset((self.t_ns - self._t0_ns) * 1e-9)   # at scene_time
             if s != self._ball_s:
                 (x, y, z), (u, v, w) = self._ball_start, self._ball_dir
-                self._ball_c[:] = (x + s * u, y + s * v, z + s * w)
+                c = self._ball_c           # element by element: no array built from the tuple
+                c[0] = x + s * u
+                c[1] = y + s * v
+                c[2] = z + s * w
                 self._ball_s = s
 
     # ---------------------------------------------------------------- physics
@@ -394,7 +397,7 @@ class Simulator:
                     qfrc = np.zeros(m.nv)
                     ee = np.zeros(6)
                 mujoco.mj_jac(m, d, self._jacp, None, point, body)
-                qfrc += self._jacp.T @ f
+                qfrc += np.dot(self._jacp.T, f)   # (np.dot: the same gemv as @, less dispatch)
                 if body in self._sensor_bodies:
                     ee[:3] += f
                     ee[3:] += _cross3(point - p_tool, f)
