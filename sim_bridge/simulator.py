@@ -76,7 +76,7 @@ def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
     return clamped, int(np.count_nonzero(clamped != tau))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class SimState:
     """The state published after a control period.
 
@@ -93,6 +93,14 @@ class SimState:
     tau_ext: np.ndarray
     ee_force: np.ndarray
     ee_torque: np.ndarray
+
+    def __init__(self, t_ns: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_ext: np.ndarray,
+                 ee_force: np.ndarray, ee_torque: np.ndarray):
+        # The generated frozen __init__ sets each field through object.__setattr__
+        # (~2 µs a state); writing the instance dict directly is the same, in less.
+        d = self.__dict__
+        d['t_ns'], d['q'], d['dq'], d['tau'], d['tau_ext'], d['ee_force'], d['ee_torque'] = \
+            t_ns, q, dq, tau, tau_ext, ee_force, ee_torque
 
 
 class Simulator:

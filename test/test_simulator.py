@@ -340,3 +340,22 @@ def test_closed_loop_rows_are_the_loop_before(law):
         assert getattr(tr, k).dtype == v.dtype and getattr(tr, k).shape == v.shape, k
     assert tr.tau_hat is None
     assert np.abs(tr.tau_ext).max() > 1.0, 'the ball should push the arm'
+
+
+def test_sim_state_is_the_frozen_dataclass_it_was():
+    """SimState's own __init__ (the instance dict written directly) gives what the
+    generated one did: the fields in order, by position or keyword, frozen, replace."""
+    import dataclasses
+
+    from sim_bridge.simulator import SimState
+    names = [f.name for f in dataclasses.fields(SimState)]
+    assert names == ['t_ns', 'q', 'dq', 'tau', 'tau_ext', 'ee_force', 'ee_torque']
+    values = [7] + [np.full(7, float(k)) for k in range(4)] + [np.ones(3), np.zeros(3)]
+    for st in (SimState(*values), SimState(**dict(zip(names, values)))):
+        for name, v in zip(names, values):
+            assert getattr(st, name) is v
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            st.q = None
+        assert dataclasses.replace(st, t_ns=8).t_ns == 8 and dataclasses.replace(st, t_ns=8).q is values[1]
+    with pytest.raises(TypeError):
+        SimState(*values[:-1])
