@@ -31,7 +31,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from robot_impedance.kernels.laws import all_finite as _all_finite
+from robot_impedance.kernels.dynamics import store_state as _store_state
 from robot_impedance.robots import RobotDescription, build_pinocchio
 
 __all__ = ["Dynamics", "inv3"]
@@ -103,18 +103,19 @@ class Dynamics:
         if q.shape != self._shape or dq.shape != self._shape:
             self._vec(q, "q")
             self._vec(dq, "dq")
-        # One compiled pass (kernels.laws.all_finite) instead of np.isfinite(...).all()
-        # twice; the per-array check only runs to name the culprit.
-        if not _all_finite(q, dq, dq, 0.0):
+        # One compiled pass (kernels.dynamics.store_state) checks both and, if finite,
+        # copies them into this object's own state buffers (rewritten in place: the
+        # `q` and `dq` properties hand out copies); the per-array check only runs to
+        # name the culprit.
+        if not _store_state(q, dq, self._q, self._dq):
             for name, a in (("q", q), ("dq", dq)):
                 if not np.all(np.isfinite(a)):
                     raise ValueError(f"{name} must be finite, got {a}")
         # Kinematics (pos, vel, acc at q̈ = 0), M, nle, g, joint Jacobians. Pinocchio 3+
         # fills both triangles of M (test_models checks M == Mᵀ exactly).
-        pin.computeAllTerms(self.model, self.data, q, dq)
-        pin.updateFramePlacements(self.model, self.data)
-        self._q = q.copy()
-        self._dq = dq.copy()
+        model, data = self.model, self.data
+        pin.computeAllTerms(model, data, q, dq)
+        pin.updateFramePlacements(model, data)
         # Results are copied out of Pinocchio's buffers on first read (then cached).
         self._M = self._nle = self._g = self._C = self._Minv = None
         self._C_done = False
@@ -134,24 +135,30 @@ class Dynamics:
 
     def mass(self) -> np.ndarray:
         """Joint-space inertia matrix M(q) [kg m²], (7, 7), symmetric positive definite."""
-        self._check()
-        if self._M is None:
-            self._M = _frozen(self._M_view.copy())
-        return self._M
+        a = self._M
+        if a is None:  # (also before the first update: `_check` raises then)
+            self._check()
+            a = self._M = self._M_view.copy()
+            a.setflags(write=False)
+        return a
 
     def nonlinear(self) -> np.ndarray:
         """Nonlinear effects h = C(q, q̇) q̇ + g(q) [Nm], (7,)."""
-        self._check()
-        if self._nle is None:
-            self._nle = _frozen(self._nle_view.copy())
-        return self._nle
+        a = self._nle
+        if a is None:  # (also before the first update: `_check` raises then)
+            self._check()
+            a = self._nle = self._nle_view.copy()
+            a.setflags(write=False)
+        return a
 
     def gravity(self) -> np.ndarray:
         """Generalized gravity g(q) [Nm], (7,): the torque that holds the arm still."""
-        self._check()
-        if self._g is None:
-            self._g = _frozen(self._g_view.copy())
-        return self._g
+        a = self._g
+        if a is None:  # (also before the first update: `_check` raises then)
+            self._check()
+            a = self._g = self._g_view.copy()
+            a.setflags(write=False)
+        return a
 
     def raw_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M, h, g) of the last `update` as read-only views on Pinocchio's own buffers,
@@ -263,6 +270,15 @@ class Dynamics:
         ``frame_jdot_qdot(.., 'pose')``."""
         self._check()
         m, d = self.model, self.data
+        acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
+        return self.frame_origin(fid), pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
+
+    def frame_origin(self, fid: int) -> np.ndarray:
+        """Position [m] (3,) (world) of the origin of the frame id `fid` (`frame_id`):
+        the value of ``frame_pose(..)[0]``, but a read-only view on the model's own
+        buffer, not a copy: valid until the next `update` (it follows the buffer; copy
+        it to keep it)."""
+        self._check()
         p = self._origins.get(fid)
         if p is None:
             # data.oMf[fid].translation views the placement's memory in the model's
@@ -270,8 +286,7 @@ class Dynamics:
             # and forming the 4×4 pose costs ~2 µs a tick).
             p = self._origins[fid] = self._oMf[fid].translation
             p.setflags(write=False)
-        acc = pin.getFrameClassicalAcceleration(m, d, fid, _LWA)
-        return p, pin.getFrameJacobian(m, d, fid, _LWA), acc.vector.copy()
+        return p
 
     def frames_kinematics(self, frame_ids) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For k frame ids (`frame_id`) at once: homogeneous poses (k, 4, 4) (world),

@@ -34,6 +34,8 @@ from .scene import SceneConfig
 
 __all__ = ['SimState', 'Simulator', 'CommandError', 'sanitize_command']
 
+_F64 = np.dtype(np.float64)
+
 _CONTACT_TYPES = (
     int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
     int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
@@ -60,12 +62,11 @@ def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
     tau = np.asarray(tau, dtype=float)
     if tau.shape != tau_max.shape:
         raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
-    if tau.ndim == 1 and tau.dtype == np.float64 and tau_max.dtype == np.float64:
-        # the usual case in one compiled call: the same clip and count as below (numba
-        # takes no read-only array, and refusing one costs ~0.3 ms: copies then)
+    if tau.ndim == 1 and tau_max.dtype == _F64:
+        # the usual case in one compiled call: the same clip and count as below (tau is
+        # float64 here; the kernel takes read-only arrays as well)
         clamped = np.empty(tau.shape[0])
-        count = clamp_count(tau if tau.flags.writeable else tau.copy(),
-                            tau_max if tau_max.flags.writeable else tau_max.copy(), clamped)
+        count = clamp_count(tau, tau_max, clamped)
         if count < 0:
             raise CommandError(f'non-finite torque command {tau.tolist()}')
         return clamped, count
@@ -75,7 +76,7 @@ def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
     return clamped, int(np.count_nonzero(clamped != tau))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class SimState:
     """The state published after a control period.
 
@@ -92,6 +93,14 @@ class SimState:
     tau_ext: np.ndarray
     ee_force: np.ndarray
     ee_torque: np.ndarray
+
+    def __init__(self, t_ns: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_ext: np.ndarray,
+                 ee_force: np.ndarray, ee_torque: np.ndarray):
+        # The generated frozen __init__ sets each field through object.__setattr__
+        # (~2 µs a state); writing the instance dict directly is the same, in less.
+        d = self.__dict__
+        d['t_ns'], d['q'], d['dq'], d['tau'], d['tau_ext'], d['ee_force'], d['ee_torque'] = \
+            t_ns, q, dq, tau, tau_ext, ee_force, ee_torque
 
 
 class Simulator:
@@ -162,6 +171,9 @@ class Simulator:
             self._near = np.zeros(len(self._robot_geoms), dtype=np.int64)
         self.physics_dt_ns = int(round(scene.physics_dt * 1e9))
         self.substeps = scene.substeps
+        # whether `advance` may take its short path (then only while no tool wrench is set)
+        self._plain = (not self._scene_active and self.substeps == 1 and not scene.actuation_delay
+                       and self._ctrl is not None)
         self.control_dt_ns = self.physics_dt_ns * self.substeps
         f_ft = scene.ft_filter_hz    # the F/T sensor's first-order filter per physics step (0: ideal)
         self._a_ft = float(np.exp(-2 * np.pi * f_ft * scene.physics_dt)) if f_ft > 0 else 0.0
@@ -262,18 +274,58 @@ class Simulator:
         """The mover at the scene time: BallConfig.position's start + s · direction,
         written only when the travel s changed (it is constant outside the ramps)."""
         if self.scene.ball is not None:
-            s = self.scene.ball.offset(self.scene_time)
+            s = self.scene.ball.offset((self.t_ns - self._t0_ns) * 1e-9)   # at scene_time
             if s != self._ball_s:
                 (x, y, z), (u, v, w) = self._ball_start, self._ball_dir
-                self._ball_c[:] = (x + s * u, y + s * v, z + s * w)
+                c = self._ball_c           # element by element: no array built from the tuple
+                c[0] = x + s * u
+                c[1] = y + s * v
+                c[2] = z + s * w
                 self._ball_s = s
 
     # ---------------------------------------------------------------- physics
     def step(self, tau) -> SimState:
         """Apply ``tau`` (already sanitised) for one control period."""
+        self.advance(tau)
+        return self.state()
+
+    def read_state(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_ext: np.ndarray) -> int:
+        """The state `state` gives, written into the caller's (n,) arrays instead of a
+        fresh SimState (for a loop that keeps its own rows: building the state costs
+        ~5 µs a tick); returns t_ns. The F/T wrench is `wrench`."""
+        # (x[...] = y: the same copy as x[:] = y, without building a slice, ~0.3 µs less)
+        q[...] = self._q_view
+        dq[...] = self._dq_view
+        tau[...] = self._tau
+        tau_ext[...] = self._tau_ext
+        return self.t_ns
+
+    def wrench(self) -> np.ndarray:
+        """The state's F/T wrench [force; torque] (6,) (a fresh array; SimState's
+        ee_force and ee_torque concatenated)."""
+        return self._ee.copy()
+
+    def advance(self, tau) -> None:
+        """`step` without building the state (read it with `state` or `read_state`)."""
         m, d = self.model, self.data
-        n = self.n
         tau = np.asarray(tau, dtype=float)
+        if self._plain and not (self._tool_wrench_on or self._applied):
+            # The common case in fewer steps: one physics step per period, no delay, no
+            # scene force (qfrc_applied zero): the loop below with mj_step, its one pass.
+            self._ctrl[...] = tau
+            mujoco.mj_step(m, d)
+            if d.ncon > 0:
+                self._tau_ext = self._zeros_n + self._contact_torque()
+                raw = self._zeros_6 + self._contact_wrench_on_tool(self._p_tool)
+            else:
+                self._tau_ext = self._zeros_n
+                raw = self._zeros_6
+            a_ft = self._a_ft
+            self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
+            self.t_ns += self.physics_dt_ns
+            self._tau = tau.copy()
+            return
+        n = self.n
         if self.scene.actuation_delay:
             # the command reaches the joints actuation_delay periods later; until the
             # first one does, the first command acts
@@ -282,22 +334,28 @@ class Simulator:
             self._queue.append(tau.copy())
             tau = self._queue.popleft()
         if self._ctrl is not None:
-            self._ctrl[:] = tau
+            self._ctrl[...] = tau
         else:
             d.ctrl[self._act] = tau
         a_ft = self._a_ft
         ball = self.scene.ball is not None
         for _ in range(self.substeps):
-            mujoco.mj_step1(m, d)
-            ext, ee = self._scene_forces() if self._scene_active or self._tool_wrench_on else (None, None)
-            # qfrc_applied is rewritten only when it changes (MuJoCo never writes it)
-            if ext is not None:
-                self._qfrc_applied[:] = ext
-                self._applied = True
-            elif self._applied:
-                self._qfrc_applied[:] = 0.0
-                self._applied = False
-            mujoco.mj_step2(m, d)
+            if not (self._scene_active or self._tool_wrench_on or self._applied):
+                # No force to write between the two halves (qfrc_applied already zero):
+                # mj_step is mj_step1 then mj_step2 (the same computation, in one call).
+                mujoco.mj_step(m, d)
+                ext = ee = None
+            else:
+                mujoco.mj_step1(m, d)
+                ext, ee = self._scene_forces() if self._scene_active or self._tool_wrench_on else (None, None)
+                # qfrc_applied is rewritten only when it changes (MuJoCo never writes it)
+                if ext is not None:
+                    self._qfrc_applied[:] = ext
+                    self._applied = True
+                elif self._applied:
+                    self._qfrc_applied[:] = 0.0
+                    self._applied = False
+                mujoco.mj_step2(m, d)
             # Contact forces exist only after mj_step2; kinematics are still those of
             # mj_step1, i.e. of the state the forces acted at. Without MuJoCo contacts
             # their parts are zero (and not computed).
@@ -314,7 +372,6 @@ class Simulator:
             if ball:
                 self._place_ball()
         self._tau = tau.copy()
-        return self.state()
 
     def _scene_forces(self):
         """Generalised forces of the ball spring and the tool force at the current
@@ -323,7 +380,7 @@ class Simulator:
         m, d = self.model, self.data
         qfrc = ee = None
         p_tool = self._p_tool
-        t = self.scene_time
+        t = (self.t_ns - self._t0_ns) * 1e-9   # scene_time
         tf = self.scene.tool_force
         tf_on = tf is not None and tf.t_start <= t < tf.t_end
         if self._tool_wrench_on or tf_on or self.operator is not None:
@@ -348,7 +405,7 @@ class Simulator:
                     qfrc = np.zeros(m.nv)
                     ee = np.zeros(6)
                 mujoco.mj_jac(m, d, self._jacp, None, point, body)
-                qfrc += self._jacp.T @ f
+                qfrc += np.dot(self._jacp.T, f)   # (np.dot: the same gemv as @, less dispatch)
                 if body in self._sensor_bodies:
                     ee[:3] += f
                     ee[3:] += _cross3(point - p_tool, f)
@@ -358,30 +415,37 @@ class Simulator:
         """The ball as a linear spring: F = (k δ + b δ̇) n on the robot, δ the
         penetration depth into a robot geom, n from the ball's centre to the
         robot's surface point, applied at that point."""
-        m, d, ball = self.model, self.data, self.scene.ball
-        g_ball = self._ball_geom
+        ball = self.scene.ball
         c = self._ball_c
-        out = []
-        seen = {}
+        near = self._near
         # Broad phase over all robot geoms in one compiled pass: only geoms whose
         # bounding sphere reaches the ball get the exact (costly) mj_geomDistance.
-        near = self._near
-        for i in range(ball_near(self._geom_xpos, self._geom_ids, c, ball.radius, self._geom_rbound, near)):
-            k = int(near[i])
+        count = ball_near(self._geom_xpos, self._geom_ids, c, ball.radius, self._geom_rbound, near)
+        if count == 0:
+            self._ball_pen = {}
+            return ()
+        m, d = self.model, self.data
+        g_ball, fromto, last = self._ball_geom, self._fromto, self._ball_pen
+        k_s, k_d, dt = ball.stiffness, ball.damping, self.scene.physics_dt
+        c0, c1, c2 = c.tolist()
+        out = []
+        seen = {}
+        for k in near[:count].tolist():
             g = self._robot_geoms[k]
-            dist = mujoco.mj_geomDistance(m, d, g_ball, g, 0.01, self._fromto)
+            dist = mujoco.mj_geomDistance(m, d, g_ball, g, 0.01, fromto)
             if dist >= 0.0:
                 continue
             pen = -dist
-            point = self._fromto[3:6].copy()
+            point = fromto[3:6].copy()
             # n = point − c, ‖n‖ and F = mag n / ‖n‖ on floats (the same operations as
             # numpy's on the 3-vectors, n·n summed in order)
-            n0, n1, n2 = (point - c).tolist()
+            p0, p1, p2 = point.tolist()
+            n0, n1, n2 = p0 - c0, p1 - c1, p2 - c2
             nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
             if nn < 1e-9:
                 continue
-            rate = (pen - self._ball_pen.get(g, pen)) / self.scene.physics_dt
-            mag = max(0.0, ball.stiffness * pen + ball.damping * rate)
+            rate = (pen - last.get(g, pen)) / dt
+            mag = max(0.0, k_s * pen + k_d * rate)
             seen[g] = pen
             out.append((np.array((mag * n0 / nn, mag * n1 / nn, mag * n2 / nn)), point, self._geom_body[k]))
         self._ball_pen = seen
