@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from . import kernel
+from ._linalg import cholesky_lower, solve_rows
 
 __all__ = ['all_finite', 'inv3_into', 'seed1_impedance', 'seed1_task_observer', 'admittance_terms', 'admittance_torque',
            'momentum_update', 'wrench_from_torque']
@@ -84,30 +85,9 @@ def _solve_mass(J, M, Y):
     if M.shape[0] != n or M.shape[1] != n or Y.shape[0] != m or Y.shape[1] != n:
         return False
     L = np.zeros((n, n))
-    for j in range(n):
-        d = M[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:                     # NaN fails too
-            return False
-        L[j, j] = math.sqrt(d)
-        for i in range(j + 1, n):
-            acc = M[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            L[i, j] = acc / L[j, j]
-    z = np.empty(n)
-    for r in range(m):
-        for i in range(n):                  # L z = J_rᵀ
-            acc = J[r, i]
-            for k in range(i):
-                acc -= L[i, k] * z[k]
-            z[i] = acc / L[i, i]
-        for i in range(n - 1, -1, -1):      # Lᵀ y = z
-            acc = z[i]
-            for k in range(i + 1, n):
-                acc -= L[k, i] * Y[r, k]
-            Y[r, i] = acc / L[i, i]
+    if not cholesky_lower(M, L):
+        return False
+    solve_rows(L, J, Y)
     return True
 
 

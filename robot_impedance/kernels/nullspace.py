@@ -15,6 +15,7 @@ import numpy as np
 from numba import types as nt
 
 from . import kernel
+from ._linalg import cholesky_lower, solve_rows
 
 __all__ = ['cofactor_null', 'projector_r1', 'checked_projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
            'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD', 'LAW_RANK_CHECK',
@@ -383,31 +384,9 @@ def cartesian_law_tick(t, T, P, Rs, DP, Wb, RW, Q, J, jdq, p, R, M, nle, g, q, d
     if decouple:
         # M = L Lᵀ (Cholesky), then each row of J M⁻¹ by two triangular solves.
         Lc = np.zeros((n, n))
-        for j in range(n):
-            d = M[j, j]
-            for k in range(j):
-                d -= Lc[j, k] * Lc[j, k]
-            if not d > 0.0:
-                return 0.0, 0.0, 0.0, 0.0, LAW_NOT_PD
-            d = math.sqrt(d)
-            Lc[j, j] = d
-            for i in range(j + 1, n):
-                acc = M[i, j]
-                for k in range(j):
-                    acc -= Lc[i, k] * Lc[j, k]
-                Lc[i, j] = acc / d
-        y = np.empty(n)
-        for i in range(6):
-            for j in range(n):      # L y = J_i
-                acc = J[i, j]
-                for k in range(j):
-                    acc -= Lc[j, k] * y[k]
-                y[j] = acc / Lc[j, j]
-            for j in range(n - 1, -1, -1):  # Lᵀ x = y
-                acc = y[j]
-                for k in range(j + 1, n):
-                    acc -= Lc[k, j] * JMinv[i, k]
-                JMinv[i, j] = acc / Lc[j, j]
+        if not cholesky_lower(M, Lc):
+            return 0.0, 0.0, 0.0, 0.0, LAW_NOT_PD
+        solve_rows(Lc, J[:6], JMinv)
     tau = out[:n]
     ok = _task_torque(J, JMinv, cor, jdq, g, p, R, p_D, R_D, v_D, w_D, dq, KD[:6], KD[6:], decouple, tau,
                       out[n:n + 6])

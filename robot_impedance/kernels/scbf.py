@@ -16,6 +16,7 @@ import numpy as np
 from numba import types as nt
 
 from . import kernel
+from ._linalg import cholesky_lower
 
 # Input arrays are typed read-only (so that Dynamics' and NullSpaceTerms' frozen arrays
 # are accepted without a copy; writable arrays convert to them), outputs writable;
@@ -485,19 +486,8 @@ def spd_inverse(M, Minv):
     or NaN)."""
     n = M.shape[0]
     Lc = np.zeros((n, n))
-    for j in range(n):
-        d = M[j, j]
-        for k in range(j):
-            d -= Lc[j, k] * Lc[j, k]
-        if not d > 0.0:
-            return False
-        d = math.sqrt(d)
-        Lc[j, j] = d
-        for i in range(j + 1, n):
-            acc = M[i, j]
-            for k in range(j):
-                acc -= Lc[i, k] * Lc[j, k]
-            Lc[i, j] = acc / d
+    if not cholesky_lower(M, Lc):
+        return False
     y = np.empty(n)
     for c in range(n):
         # L y = e_c (y_j = 0 for j < c), then Lᵀ x = y; x is column c of M⁻¹ (rows ≥ c kept).

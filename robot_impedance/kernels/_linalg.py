@@ -1,0 +1,59 @@
+"""Small dense linear algebra shared by the kernels (compiled into each caller).
+
+Not kernels themselves: no signature, so numba compiles them with the caller's
+argument types as part of the caller's own (eager, cached) compilation; they are
+never called from Python on a control tick.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ['cholesky_lower', 'solve_rows']
+
+_helper = numba.njit(cache=True, nogil=True, fastmath=False, error_model='numpy', boundscheck=False)
+
+
+@_helper
+def cholesky_lower(M, L):
+    """M = L Lᵀ for a symmetric positive definite M (n, n): writes the lower triangle
+    of L (its upper triangle is left as it was). False when a pivot is not > 0 (not
+    positive definite, or NaN); L is then partly written."""
+    n = M.shape[0]
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:                     # NaN fails too
+            return False
+        d = math.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            acc = M[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / d
+    return True
+
+
+@_helper
+def solve_rows(L, J, Y):
+    """Y = J M⁻¹ (m, n) from the Cholesky factor L of M: for each row r, L z = J_rᵀ
+    then Lᵀ Y_rᵀ = z (M Y_rᵀ = J_rᵀ, M symmetric)."""
+    m, n = J.shape
+    z = np.empty(n)
+    for r in range(m):
+        for i in range(n):                  # L z = J_rᵀ
+            acc = J[r, i]
+            for k in range(i):
+                acc -= L[i, k] * z[k]
+            z[i] = acc / L[i, i]
+        for i in range(n - 1, -1, -1):      # Lᵀ Y_rᵀ = z
+            acc = z[i]
+            for k in range(i + 1, n):
+                acc -= L[k, i] * Y[r, k]
+            Y[r, i] = acc / L[i, i]
+
+
