@@ -2,6 +2,7 @@
 clean SIGINT/SIGTERM handling, throttled fault counting and the status message."""
 from __future__ import annotations
 
+import faulthandler
 import sys
 import threading
 import time
@@ -192,7 +193,10 @@ def _shutting_down(context, wait_s: float = 0.5) -> bool:
 
 def run_node(factory, args=None, spin=True) -> int:
     """Create the node with ``factory()`` and spin it (or call its ``run()`` when
-    ``spin`` is False). Returns a process exit code; SIGINT and SIGTERM end it cleanly."""
+    ``spin`` is False). Returns a process exit code; SIGINT and SIGTERM end it cleanly.
+    A crash in native code (rcl, the middleware, numba) prints every thread's Python
+    stack to stderr (faulthandler), so a -11 exit says where it happened."""
+    faulthandler.enable()
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     code = 0
