@@ -11,7 +11,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ['cholesky_lower', 'solve_rows']
+__all__ = ['axis_rotation', 'cholesky_lower', 'solve_rows']
 
 _helper = numba.njit(cache=True, nogil=True, fastmath=False, error_model='numpy', boundscheck=False)
 
@@ -57,3 +57,14 @@ def solve_rows(L, J, Y):
             Y[r, i] = acc / L[i, i]
 
 
+
+
+@_helper
+def axis_rotation(x, y, z, angle, R):
+    """R = Rot(a, angle) for the unit axis a = (x, y, z), by Rodrigues:
+    I + sin θ K + (1 − cos θ) K² with K = [a]×, written into R (3, 3)."""
+    sn, cs = math.sin(angle), math.cos(angle)
+    c1 = 1.0 - cs
+    R[0, 0], R[0, 1], R[0, 2] = cs + c1 * x * x, c1 * x * y - sn * z, c1 * x * z + sn * y
+    R[1, 0], R[1, 1], R[1, 2] = c1 * x * y + sn * z, cs + c1 * y * y, c1 * y * z - sn * x
+    R[2, 0], R[2, 1], R[2, 2] = c1 * x * z - sn * y, c1 * y * z + sn * x, cs + c1 * z * z

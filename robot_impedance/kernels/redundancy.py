@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from . import kernel
+from ._linalg import axis_rotation
 from .laws import _M, _V, admittance_terms, admittance_torque, inv3_into
 
 __all__ = ['contract_jacobian_derivatives', 'inertia_derivative_contraction', 'manipulability_gradient',
@@ -91,11 +92,7 @@ def inertia_derivative_contraction(q, parent, chain, Y, G):
     for i in range(n):
         # local rotation R0 · Rot(axis, q_i) (Rodrigues), then composed with the parent's
         ax, ay, az = chain[i, CHAIN_AXIS], chain[i, CHAIN_AXIS + 1], chain[i, CHAIN_AXIS + 2]
-        c, sn = math.cos(q[i]), math.sin(q[i])
-        u = 1.0 - c
-        Rj[0, 0], Rj[0, 1], Rj[0, 2] = c + u * ax * ax, u * ax * ay - sn * az, u * ax * az + sn * ay
-        Rj[1, 0], Rj[1, 1], Rj[1, 2] = u * ax * ay + sn * az, c + u * ay * ay, u * ay * az - sn * ax
-        Rj[2, 0], Rj[2, 1], Rj[2, 2] = u * ax * az - sn * ay, u * ay * az + sn * ax, c + u * az * az
+        axis_rotation(ax, ay, az, q[i], Rj)
         for r in range(3):
             for col in range(3):
                 Rl[r, col] = (chain[i, CHAIN_R0 + 3 * r] * Rj[0, col] + chain[i, CHAIN_R0 + 3 * r + 1] * Rj[1, col]

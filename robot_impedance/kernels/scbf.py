@@ -16,7 +16,7 @@ import numpy as np
 from numba import types as nt
 
 from . import kernel
-from ._linalg import cholesky_lower
+from ._linalg import axis_rotation, cholesky_lower
 
 # Input arrays are typed read-only (so that Dynamics' and NullSpaceTerms' frozen arrays
 # are accepted without a copy; writable arrays convert to them), outputs writable;
@@ -83,12 +83,7 @@ def chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
                                    + oR[p, a, 2] * jplace[i, 2, 3])
         # Rot(a, q) by Rodrigues: I + sin q K + (1 − cos q) K²
         x, y, z = axes[i, 0], axes[i, 1], axes[i, 2]
-        qi = q[qidx[i]]
-        sn, cs = math.sin(qi), math.cos(qi)
-        c1 = 1.0 - cs
-        Rj[0, 0], Rj[0, 1], Rj[0, 2] = cs + c1 * x * x, c1 * x * y - sn * z, c1 * x * z + sn * y
-        Rj[1, 0], Rj[1, 1], Rj[1, 2] = c1 * x * y + sn * z, cs + c1 * y * y, c1 * y * z - sn * x
-        Rj[2, 0], Rj[2, 1], Rj[2, 2] = c1 * x * z - sn * y, c1 * y * z + sn * x, cs + c1 * z * z
+        axis_rotation(x, y, z, q[qidx[i]], Rj)
         for a in range(3):
             for b in range(3):
                 oR[i, a, b] = Rp[a, 0] * Rj[0, b] + Rp[a, 1] * Rj[1, b] + Rp[a, 2] * Rj[2, b]
