@@ -42,6 +42,7 @@ setup(
             'benchmark = robot_impedance.benchmark:main',
             'comanip = robot_impedance.comanip:main',
             'compile_kernels = robot_impedance.kernels:main',
+            'compose = robot_impedance.compose:main',
         ],
     },
 )

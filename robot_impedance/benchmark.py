@@ -828,17 +828,17 @@ def _variant(name: str, rate_hz: int, folder: Path, mode: str) -> Path:
 
 
 def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path, domain_id: int | None,
-               warmup_s: float = 5.0) -> dict:
+               warmup_s: float = 5.0, compose: bool = False) -> dict:
     from .scenario import run
     path = _variant(name, rate_hz, folder / 'scenarios', mode)
-    out = folder / f'{name}_{mode}_{rate_hz}hz'
+    out = folder / (f'{name}_{mode}_{rate_hz}hz' + ('_composed' if compose else ''))
     if domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     load0 = os.getloadavg()[0]
     mon = GraphMonitor()
     try:
         summary = run(str(path), out=out, mode=mode, duration=seconds, domain_id=domain_id, report=False,
-                      quiet=True, timeout=max(600.0, 20 * seconds))
+                      quiet=True, timeout=max(600.0, 20 * seconds), compose=compose)
         err = None
     except Exception as e:  # noqa: BLE001 - one failed run must not end the benchmark
         summary, err = {}, f'{type(e).__name__}: {e}'
@@ -853,7 +853,8 @@ def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path,
             return math.nan
     periods, late = num('periods', int), num('late', int)
     res = {
-        'scenario': name, 'mode': mode, 'rate_hz': rate_hz, 'sim_seconds': seconds, 'out': str(out),
+        'scenario': name, 'mode': mode, 'rate_hz': rate_hz, 'composed': compose, 'sim_seconds': seconds,
+        'out': str(out),
         'ok': bool(summary.get('ok')) and err is None, 'error': err,
         'exit_codes': summary.get('exit_codes'), 'wall_time_s': summary.get('wall_time_s'),
         'periods': periods, 'late': late, 'safe_periods': num('safe_periods', int),
@@ -868,28 +869,32 @@ def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path,
 
 
 def lockstep_benchmark(names, seconds: float = 5.0, rates=RATES_HZ, folder: Path | None = None,
-                       domain_id: int | None = None, say=print) -> list[dict]:
-    """Lockstep real-time factor of each scenario at each control rate."""
+                       domain_id: int | None = None, say=print, compose: bool = False) -> list[dict]:
+    """Lockstep real-time factor of each scenario at each control rate (``compose``:
+    the nodes but the recorder in one process, robot_impedance.compose)."""
     folder = Path(folder) if folder is not None else _default_folder()
     rows = []
+    how = ', composed' if compose else ''
     for name in names:
         for rate in rates:
-            say(f'  lockstep {name} at {rate} Hz, {seconds:g} s simulated ...')
-            r = _graph_run(name, rate, 'lockstep', seconds, folder / 'lockstep', domain_id, warmup_s=0.0)
+            say(f'  lockstep {name} at {rate} Hz{how}, {seconds:g} s simulated ...')
+            r = _graph_run(name, rate, 'lockstep', seconds, folder / 'lockstep', domain_id, warmup_s=0.0,
+                           compose=compose)
             rows.append(r)
             say(f'    real-time factor {r.get("rtf", math.nan):.2f}' + ('' if r['ok'] else f'  FAILED: {r["error"]}'))
     return rows
 
 
 def realtime_benchmark(name: str, seconds: float = 60.0, rates=RATES_HZ, folder: Path | None = None,
-                       domain_id: int | None = None, say=print) -> list[dict]:
-    """Real-time mode of scenario ``name`` at each rate: latency, late periods, memory."""
+                       domain_id: int | None = None, say=print, compose: bool = False) -> list[dict]:
+    """Real-time mode of scenario ``name`` at each rate: latency, late periods, memory
+    (``compose``: as lockstep_benchmark)."""
     folder = Path(folder) if folder is not None else _default_folder()
     rows = []
     for rate in rates:
-        say(f'  realtime {name} at {rate} Hz, {seconds:g} s ...')
+        say(f'  realtime {name} at {rate} Hz{", composed" if compose else ""}, {seconds:g} s ...')
         r = _graph_run(name, rate, 'realtime', seconds, folder / 'realtime', domain_id,
-                       warmup_s=min(5.0, 0.2 * seconds))
+                       warmup_s=min(5.0, 0.2 * seconds), compose=compose)
         rows.append(r)
         say(f'    latency p99 {r["latency_p99_us"]:.0f} µs, late {r["late"]}/{r["periods"]}'
             + ('' if r['ok'] else f'  FAILED: {r["error"]}'))
@@ -1032,27 +1037,31 @@ def evaluate_goals(res: dict) -> list[dict]:
             p99 <= G['supervisor_p99_us'])
     else:
         add(f'supervisor step p99 <= {G["supervisor_p99_us"]:g} us', 'not available', None, sup.get('reason', ''))
-    ls = [r for r in res.get('lockstep') or [] if r['rate_hz'] == 1000]
-    if ls:
-        worst = min(ls, key=lambda r: r.get('rtf', math.nan) if math.isfinite(r.get('rtf', math.nan)) else -1)
-        ok = all(r['ok'] and math.isfinite(r.get('rtf', math.nan)) and r['rtf'] >= G['lockstep_rtf_1khz'] for r in ls)
-        add(f'lockstep >= {G["lockstep_rtf_1khz"]:g}x real time at 1 kHz (every scenario)',
-            f'worst {_fmt(worst.get("rtf"), 2)}x ({worst["scenario"]})', ok)
-    else:
-        add(f'lockstep >= {G["lockstep_rtf_1khz"]:g}x real time at 1 kHz', 'not measured', None)
-    rt = [r for r in res.get('realtime') or [] if r['rate_hz'] == 1000]
-    if rt:
-        r = rt[0]
-        short = r['sim_seconds'] < G['realtime_goal_seconds']
-        note = f' over {r["sim_seconds"]:g} s (the goal is over {G["realtime_goal_seconds"]:g} s)' if short else ''
-        lat_ok = r['ok'] and math.isfinite(r['latency_p99_us']) and r['latency_p99_us'] < G['realtime_latency_p99_us']
-        late_ok = r['ok'] and math.isfinite(r['late_fraction']) and r['late_fraction'] < G['realtime_late_fraction']
-        add(f'real time 1 kHz: latency p99 < {G["realtime_latency_p99_us"]:g} us',
-            f'{_fmt(r["latency_p99_us"])} us{note}', lat_ok)
-        add(f'real time 1 kHz: late periods < {100 * G["realtime_late_fraction"]:g} %',
-            f'{_fmt(100 * r["late_fraction"], 3)} % ({r["late"]}/{r["periods"]}){note}', late_ok)
-    else:
-        add('real time 1 kHz: latency and late periods', 'not measured', None)
+    for key, layout in (('lockstep', ''), ('lockstep_composed', ' (composed, beside the goal)')):
+        ls = [r for r in res.get(key) or [] if r['rate_hz'] == 1000]
+        if ls:
+            worst = min(ls, key=lambda r: r.get('rtf', math.nan) if math.isfinite(r.get('rtf', math.nan)) else -1)
+            ok = all(r['ok'] and math.isfinite(r.get('rtf', math.nan)) and r['rtf'] >= G['lockstep_rtf_1khz']
+                     for r in ls)
+            add(f'lockstep >= {G["lockstep_rtf_1khz"]:g}x real time at 1 kHz (every scenario){layout}',
+                f'worst {_fmt(worst.get("rtf"), 2)}x ({worst["scenario"]})', ok)
+        elif key == 'lockstep':
+            add(f'lockstep >= {G["lockstep_rtf_1khz"]:g}x real time at 1 kHz', 'not measured', None)
+    for key, layout in (('realtime', ''), ('realtime_composed', ' (composed)')):
+        rt = [r for r in res.get(key) or [] if r['rate_hz'] == 1000]
+        if rt:
+            r = rt[0]
+            short = r['sim_seconds'] < G['realtime_goal_seconds']
+            note = f' over {r["sim_seconds"]:g} s (the goal is over {G["realtime_goal_seconds"]:g} s)' if short else ''
+            lat_ok = r['ok'] and math.isfinite(r['latency_p99_us']) and \
+                r['latency_p99_us'] < G['realtime_latency_p99_us']
+            late_ok = r['ok'] and math.isfinite(r['late_fraction']) and r['late_fraction'] < G['realtime_late_fraction']
+            add(f'real time 1 kHz{layout}: latency p99 < {G["realtime_latency_p99_us"]:g} us',
+                f'{_fmt(r["latency_p99_us"])} us{note}', lat_ok)
+            add(f'real time 1 kHz{layout}: late periods < {100 * G["realtime_late_fraction"]:g} %',
+                f'{_fmt(100 * r["late_fraction"], 3)} % ({r["late"]}/{r["periods"]}){note}', late_ok)
+        elif key == 'realtime':
+            add('real time 1 kHz: latency and late periods', 'not measured', None)
     ip = {k: v for k, v in (res.get('inprocess') or {}).items() if math.isfinite(v.get('rtf', math.nan) or math.nan)}
     if ip:
         worst = min(ip, key=lambda k: ip[k]['rtf'])
@@ -1134,10 +1143,14 @@ def format_report(res: dict) -> str:
                 L.append(f'   {name:28s} not available ({r.get("reason")})')
             else:
                 L.append(f'   {name:28s} {_fmt(r["p50_us"]):>8s} {_fmt(r["p99_us"]):>8s} {_fmt(r["max_us"]):>8s}   {r["what"]}')
-    ls = res.get('lockstep')
-    if ls:
+    for key, title in (('lockstep', '2. Lockstep, every node a process'),
+                       ('lockstep_composed', '2b. Lockstep, composed: the nodes in one process, the recorder in its '
+                        'own (not the goal\'s layout)')):
+        ls = res.get(key)
+        if not ls:
+            continue
         L.append('')
-        L.append('2. Lockstep, every node a process (real-time factor = simulated s / wall s while stepping)')
+        L.append(f'{title} (real-time factor = simulated s / wall s while stepping)')
         L.append(f'   {"scenario":14s} {"rate":>6s} {"RTF":>6s} {"lat p50":>8s} {"lat p99":>8s}  goal (1 kHz)')
         for r in ls:
             goal = ''
@@ -1147,10 +1160,12 @@ def format_report(res: dict) -> str:
             err = '' if r['ok'] else f'  FAILED: {r["error"] or r.get("exit_codes")}'
             L.append(f'   {r["scenario"]:14s} {r["rate_hz"]:>4d}Hz {_fmt(r.get("rtf"), 2):>6s} '
                      f'{_fmt(r["latency_p50_us"], 0):>6s}us {_fmt(r["latency_p99_us"], 0):>6s}us  {goal}{err}')
-    rt = res.get('realtime')
-    if rt:
+    for key, how in (('realtime', 'every node a process'), ('realtime_composed', 'composed: the nodes in one process')):
+        rt = res.get(key)
+        if not rt:
+            continue
         L.append('')
-        L.append(f'3. Real time, {rt[0]["scenario"]} (every node a process)')
+        L.append(f'{"3." if key == "realtime" else "3b."} Real time, {rt[0]["scenario"]} ({how})')
         L.append(f'   {"rate":>6s} {"seconds":>7s} {"held":>5s} {"lat p50":>8s} {"lat p99":>8s} {"lat max":>8s} '
                  f'{"late":>14s} {"safe":>5s}   (held = simulated s per wall s: < 1 when the bridge fell behind)')
         for r in rt:
@@ -1368,6 +1383,8 @@ def _parse(argv):
     ap.add_argument('--scenarios', nargs='+', help='scenarios for the lockstep and in-process parts (default all; '
                     'quick: gravity_panda and the richest)')
     ap.add_argument('--rates', nargs='+', type=int, default=list(RATES_HZ), help='control rates [Hz]')
+    ap.add_argument('--no-compose', action='store_true', help='skip the composed runs (2b, 3b: the nodes in one '
+                    'process, robot_impedance.compose)')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one in 1..100)')
     ap.add_argument('--out', type=Path, help='JSON file (default out/benchmark/<time>.json); the runs go to the '
                     'folder of the same name')
@@ -1446,6 +1463,12 @@ def main(argv=None) -> int:
             res['memory'] = dict(r1['memory'], run=f'{r1["scenario"]} real time at {r1["rate_hz"]} Hz, '
                                  f'{r1["sim_seconds"]:g} s')
         res['lockstep_budget'] = _budget(res)
+        if not a.no_compose:
+            say('2b./3b. the same with the nodes composed in one process (the recorder in its own) ...')
+            res['lockstep_composed'] = lockstep_benchmark(names, lock_s, [a.rates[0]], folder / 'composed', domain,
+                                                          say=say, compose=True)
+            res['realtime_composed'] = realtime_benchmark(rich, rt_s, a.rates, folder / 'composed', domain, say=say,
+                                                          compose=True)
         say('messaging: the cost of one publish() ...')
         res['messaging'] = publish_benchmark(200 if q else 1000, domain_id=domain)
     res['meta']['loadavg_end'] = [round(x, 2) for x in os.getloadavg()]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['EXECUTABLES', 'NodeProcess', 'write_params_file', 'ros_isolation_env', 'experiment_cli']
+__all__ = ['EXECUTABLES', 'COMPOSABLE', 'NodeProcess', 'write_params_file', 'ros_isolation_env', 'experiment_cli']
 
 # Executable name -> module with main(); setup.py's console_scripts must match
 # (test_package checks it).
@@ -32,6 +32,16 @@ EXECUTABLES = {
     'benchmark': 'robot_impedance.benchmark',
     'comanip': 'robot_impedance.comanip',
     'compile_kernels': 'robot_impedance.kernels',
+    'compose': 'robot_impedance.compose',
+}
+# The nodes `compose` can run together in one process: executable -> (module, node
+# class). Not the recorder: its writes would hold the interpreter for milliseconds.
+COMPOSABLE = {
+    'sim_bridge': ('sim_bridge.node', 'SimBridge'),
+    'impedance_controller': ('robot_impedance.controller_node', 'ImpedanceController'),
+    'torque_observer': ('robot_impedance.observer_node', 'TorqueObserver'),
+    'scbf_supervisor': ('robot_impedance.supervisor_node', 'ScbfSupervisor'),
+    'head_pose_publisher': ('robot_impedance.head_pose_node', 'HeadPosePublisher'),
 }
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -82,14 +92,14 @@ def write_params_file(path: Path, node_name: str, params: dict) -> Path:
 class NodeProcess:
     """One node as a child process, its output to a log file."""
 
-    def __init__(self, executable: str, *, params_file: Path | None = None, params: dict | None = None,
+    def __init__(self, executable: str, *, params_file: Path | list | None = None, params: dict | None = None,
                  extra_args=(), log_path: Path | None = None, env: dict | None = None):
         if executable not in EXECUTABLES:
             raise ValueError(f'unknown executable {executable!r}; one of {sorted(EXECUTABLES)}')
         self.executable = executable
         self.cmd = [sys.executable, '-m', EXECUTABLES[executable], *extra_args, '--ros-args']
-        if params_file is not None:
-            self.cmd += ['--params-file', str(params_file)]
+        for pf in ([] if params_file is None else params_file if isinstance(params_file, list) else [params_file]):
+            self.cmd += ['--params-file', str(pf)]
         for k, v in (params or {}).items():
             self.cmd += ['-p', f'{k}:={_ros_value(v)}']
         self.log_path = Path(log_path) if log_path else None

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import yaml
 
-from .procs import REPO_ROOT, NodeProcess, ros_isolation_env, write_params_file
+from .procs import COMPOSABLE, REPO_ROOT, NodeProcess, ros_isolation_env, write_params_file
 from .resources import find_config
 
 __all__ = ['Scenario', 'load_scenario', 'run', 'main']
@@ -156,8 +156,11 @@ class _Watcher:
 
 
 def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, duration: float | None = None,
-        domain_id: int | None = None, timeout: float = 1800.0, report: bool = True, quiet: bool = False) -> dict:
-    """Run one scenario; returns a summary dict (also written to <out>/summary.json)."""
+        domain_id: int | None = None, timeout: float = 1800.0, report: bool = True, quiet: bool = False,
+        compose: bool = False) -> dict:
+    """Run one scenario; returns a summary dict (also written to <out>/summary.json).
+    With ``compose`` the simulator, controller, observer, supervisor and head publisher
+    of the scenario run in one process (robot_impedance.compose), the recorder in its own."""
     sc = load_scenario(name_or_path)
     mode = mode or sc['mode']
     stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
@@ -173,21 +176,30 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     watcher = _Watcher(env)
     summary = {'scenario': sc.name, 'mode': mode, 'out': str(out)}
     t_wall = time.monotonic()
+    composed = [exe for exe in START_ORDER if exe in params and exe in COMPOSABLE] if compose else []
     try:
         for exe in START_ORDER:
             if exe not in params:
                 continue
-            if exe == 'sim_bridge':
+            if exe == 'sim_bridge' or (composed and exe == composed[0]):
                 deadline = time.monotonic() + 60.0
-                while not watcher.connected(sc['record'], params):
+                while not watcher.connected(sc['record'], {} if composed else params):
                     _check_alive(procs)
                     if time.monotonic() > deadline:
                         raise TimeoutError('the nodes did not connect within 60 s; see the logs in ' + str(out / 'logs'))
                     watcher.spin(0.05)
                 watcher.spin(0.3)  # let the endpoints that appeared last finish matching
             pf = write_params_file(out / 'params' / f'{exe}.yaml', exe, params[exe])
+            if exe in composed:
+                if exe == composed[-1]:   # all in one process (the simulator, last, waits for its subscribers)
+                    files = [out / 'params' / f'{e}.yaml' for e in composed]
+                    procs['compose'] = NodeProcess('compose', params_file=files, extra_args=composed,
+                                                   log_path=out / 'logs' / 'compose.log', env=env).start()
+                continue
             procs[exe] = NodeProcess(exe, params_file=pf, log_path=out / 'logs' / f'{exe}.log', env=env).start()
-        sim = procs['sim_bridge']
+        sim = procs['compose' if composed else 'sim_bridge']
+        if composed:
+            summary['composed'] = composed
         total = float(params['sim_bridge'].get('duration', -1))
         if total < 0:
             from sim_bridge.scene import load_scene
@@ -195,7 +207,7 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
         last_print = 0.0
         t_start = time.monotonic()
         while sim.poll() is None:
-            _check_alive({k: p for k, p in procs.items() if k != 'sim_bridge'})
+            _check_alive({k: p for k, p in procs.items() if p is not sim})
             watcher.spin(0.1)
             if time.monotonic() - t_start > timeout:
                 raise TimeoutError(f'scenario did not finish within {timeout} s')
@@ -214,6 +226,8 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
         for exe in reversed(START_ORDER):
             if exe in procs:
                 codes[exe] = procs[exe].stop(timeout=5.0)
+            if composed and exe == composed[-1] and 'compose' in procs:
+                codes['compose'] = procs['compose'].stop(timeout=5.0)
         watcher.close()
         summary['exit_codes'] = codes
         summary['wall_time_s'] = round(time.monotonic() - t_wall, 3)
@@ -244,11 +258,15 @@ def main(argv=None) -> int:
     ap.add_argument('--duration', type=float, help='simulated seconds (overrides the scene)')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the run (default: the environment\'s)')
     ap.add_argument('--no-report', action='store_true')
+    ap.add_argument('--compose', action='store_true',
+                    help='run the simulator, controller, observer, supervisor and head publisher in one process '
+                    '(robot_impedance.compose); the recorder stays a process of its own')
     a = ap.parse_args(argv)
     ok = True
     for name in a.scenario:
         out = a.out if a.out is None or len(a.scenario) == 1 else a.out / Path(name).stem
-        s = run(name, out=out, mode=a.mode, duration=a.duration, domain_id=a.domain_id, report=not a.no_report)
+        s = run(name, out=out, mode=a.mode, duration=a.duration, domain_id=a.domain_id, report=not a.no_report,
+                compose=a.compose)
         ok = ok and s['ok']
     return 0 if ok else 1
 

@@ -94,7 +94,9 @@ def test_graph_runs_give_their_keys(tmp_path):
     publish measurement: every key of the report is there (values not judged)."""
     ls = B.lockstep_benchmark(['gravity_lwr4'], seconds=1.5, rates=(500,), folder=tmp_path, say=lambda *a: None)
     rt = B.realtime_benchmark('gravity_lwr4', seconds=1.5, rates=(500,), folder=tmp_path, say=lambda *a: None)
-    for r in ls + rt:
+    rtc = B.realtime_benchmark('gravity_lwr4', seconds=1.5, rates=(500,), folder=tmp_path / 'c', say=lambda *a: None,
+                               compose=True)
+    for r in ls + rt + rtc:
         assert r['ok'], r
         assert {'rtf', 'periods', 'late', 'late_fraction', 'latency_p50_us', 'latency_p99_us', 'latency_max_us',
                 'memory'} <= set(r)
@@ -103,13 +105,14 @@ def test_graph_runs_give_their_keys(tmp_path):
     assert {'sim_bridge', 'impedance_controller', 'recorder'} <= set(mem['nodes'])
     for n in mem['nodes'].values():
         assert {'vmhwm_bytes', 'rss_start_bytes', 'rss_end_bytes', 'rss_growth_bytes', 'grew'} <= set(n)
+    assert set(rtc[0]['memory']['nodes']) == {'compose', 'recorder'} and rtc[0]['composed']
     pub = B.publish_benchmark(n=5, subscribers=(0, 1))
     assert set(pub) == {'control_qos/0_subscribers', 'control_qos/1_subscribers', 'best_effort_1/0_subscribers',
                         'best_effort_1/1_subscribers'}
-    res = {'lockstep': ls, 'realtime': rt, 'memory': mem, 'messaging': pub}
+    res = {'lockstep': ls, 'realtime': rt, 'memory': mem, 'messaging': pub, 'realtime_composed': rtc}
     res['goals'] = B.evaluate_goals(res)
     assert {g['verdict'] for g in res['goals']} <= VERDICTS
-    B.format_report(res)
+    assert '3b. Real time' in B.format_report(res)
 
 
 def test_seed2_supervisor_and_loop():

@@ -24,22 +24,26 @@ def two_runs(tmp_path_factory):
     return [run('seed1_case3', out=base / f'run{i}', duration=DURATION, quiet=True) for i in range(2)]
 
 
+def _check_complete(s) -> None:
+    """The run ended cleanly and its bag holds every state the simulator published
+    (one per period plus the first) and one answer of each node per state."""
+    assert s['ok'], json.dumps(s, indent=1, default=str)
+    bag = f"{s['out']}/bag"
+    types = topic_types(bag)
+    counts = topic_counts(bag)
+    assert types['/joint_states'] == 'sensor_msgs/msg/JointState'
+    assert types['/ee_pose'] == 'geometry_msgs/msg/PoseStamped'
+    periods = int(s['sim_status']['periods'])
+    assert periods == round(DURATION / 0.002)
+    for topic in ('/joint_states', '/sim/external_torque', '/external_torque', '/joint_torque_command',
+                  '/ee_pose'):
+        assert counts[topic] >= periods + 1, (topic, counts)
+    assert counts['/joint_states'] == counts['/sim/external_torque']
+
+
 def test_runs_end_cleanly_and_record_every_message(two_runs):
     for s in two_runs:
-        assert s['ok'], json.dumps(s, indent=1, default=str)
-        bag = f"{s['out']}/bag"
-        types = topic_types(bag)
-        counts = topic_counts(bag)
-        assert types['/joint_states'] == 'sensor_msgs/msg/JointState'
-        assert types['/ee_pose'] == 'geometry_msgs/msg/PoseStamped'
-        periods = int(s['sim_status']['periods'])
-        assert periods == round(DURATION / 0.002)
-        # Every state the simulator published (one per period plus the first), and
-        # one answer of each node per state.
-        for topic in ('/joint_states', '/sim/external_torque', '/external_torque', '/joint_torque_command',
-                      '/ee_pose'):
-            assert counts[topic] >= periods + 1, (topic, counts)
-        assert counts['/joint_states'] == counts['/sim/external_torque']
+        _check_complete(s)
 
 
 def test_lockstep_is_deterministic_and_equals_the_inprocess_loop(two_runs):
@@ -56,3 +60,17 @@ def test_lockstep_is_deterministic_and_equals_the_inprocess_loop(two_runs):
     # The run did something: the ball pushed the arm.
     assert np.abs(tr.q[-1] - tr.q[0]).max() > 1e-4
     assert np.linalg.norm(tr.tau_ext, axis=1).max() > 0.1
+
+
+def test_composed_nodes_give_the_same_trajectory_as_separate_processes(two_runs, tmp_path_factory):
+    """run_scenario --compose: simulator, observer and controller in one process (the
+    recorder in its own): the same lockstep trajectory, bit for bit, and a full bag."""
+    s = run('seed1_case3', out=tmp_path_factory.mktemp('scen') / 'composed', duration=DURATION, quiet=True,
+            compose=True)
+    assert s['composed'] == ['torque_observer', 'impedance_controller', 'sim_bridge']
+    assert set(s['exit_codes']) == {'compose', 'recorder'}
+    _check_complete(s)
+    names = ('lwr4_a1', 'lwr4_a2', 'lwr4_a3', 'lwr4_a4', 'lwr4_a5', 'lwr4_a6', 'lwr4_a7')
+    a, c = (seed1.ros_trace(f"{x['out']}/bag", names) for x in (two_runs[0], s))
+    assert np.array_equal(a['stamp_ns'], c['stamp_ns'])
+    assert np.array_equal(a['q'], c['q']), 'the composed run differs from separate processes'

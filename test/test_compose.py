@@ -1,0 +1,96 @@
+"""`compose`: the simulator, controller, observer, supervisor and head publisher in
+one process. The nodes keep their names, topics and parameter services; the process
+stops cleanly within a second of a signal, ends with the simulator's run, and refuses
+what it cannot run. (That a composed lockstep run gives the same trajectory as
+separate processes: test_scenario.py.)"""
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from robot_impedance.procs import NodeProcess, write_params_file
+from rosutil import LATCHED_QOS, client, status_values
+
+pytestmark = pytest.mark.timeout(180)
+
+NODES = {
+    'sim_bridge': {'scene': 'lwr4_gravity', 'duration': 0.0, 'on_timeout': 'hold'},
+    'impedance_controller': {'robot': 'lwr4', 'K_d': 7.0},
+    'torque_observer': {'robot': 'lwr4'},
+    'scbf_supervisor': {'robot': 'panda'},
+    'head_pose_publisher': {},
+}
+
+
+def _composed(tmp_path, nodes: dict) -> NodeProcess:
+    files = [write_params_file(tmp_path / f'{n}.yaml', n, p) for n, p in nodes.items()]
+    return NodeProcess('compose', params_file=files, extra_args=list(nodes), log_path=tmp_path / 'compose.log')
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_five_nodes_in_one_process_run_and_stop_within_a_second(tmp_path, sig):
+    p = _composed(tmp_path, NODES)
+    with client() as c:
+        sim = {}
+        c.node.create_subscription(DiagnosticStatus, 'sim/status', lambda m: sim.update(status_values(m)),
+                                   LATCHED_QOS)
+        try:
+            p.start()
+            assert c.spin_until(lambda: int(sim.get('periods', 0)) > 300, 90), (sim, p.log_text())
+            names = set(c.node.get_node_names())
+            assert set(NODES) <= names, names
+            # Each node answers its own parameter service, with its own file's values.
+            assert c.get_params('impedance_controller', ['K_d', 'robot']) == {'K_d': 7.0, 'robot': 'lwr4'}
+            assert c.get_params('scbf_supervisor', ['robot']) == {'robot': 'panda'}
+            assert p.poll() is None, p.log_text()
+            t = time.monotonic()
+            p.signal(sig)
+            code = p.wait(timeout=10)
+            took = time.monotonic() - t
+        finally:
+            p.stop()
+    assert code == 0, p.log_text()
+    assert took < 1.0, f'{took:.2f} s after {sig.name}'
+
+
+def test_the_process_ends_with_the_simulators_run(tmp_path):
+    nodes = {'sim_bridge': {'scene': 'lwr4_gravity', 'duration': 0.3, 'mode': 'lockstep',
+                            'require_subscribers': ['joint_states:1'],
+                            'summary_file': str(tmp_path / 'sim.json')},
+             'impedance_controller': {'robot': 'lwr4'}}
+    p = _composed(tmp_path, nodes).start()
+    try:
+        code = p.wait(timeout=120)
+    finally:
+        p.stop()
+    assert code == 0, p.log_text()
+    done = json.loads((tmp_path / 'sim.json').read_text())
+    # Every period answered by the controller (lockstep, none on the safe torque).
+    assert done['sim_time'] == '0.300000' and done['fault'] == '', done
+    assert int(done['periods']) > 0 and done['safe_periods'] == '0' and done['stale_commands'] == '0', done
+
+
+def test_a_node_that_cannot_start_ends_the_process_with_an_error(tmp_path):
+    nodes = {'sim_bridge': {'scene': 'lwr4_gravity', 'duration': 0.0}, 'impedance_controller': {'robot': 'nosuchrobot'}}
+    p = _composed(tmp_path, nodes).start()
+    try:
+        code = p.wait(timeout=120)
+    finally:
+        p.stop()
+    assert code == 1, p.log_text()
+    assert 'nosuchrobot' in p.log_text()
+
+
+@pytest.mark.parametrize('nodes', [['recorder'], ['sim_bridge', 'sim_bridge'], ['no_such_node']])
+def test_what_cannot_be_composed_is_refused(tmp_path, nodes):
+    p = NodeProcess('compose', extra_args=nodes, log_path=tmp_path / 'compose.log').start()
+    try:
+        code = p.wait(timeout=60)
+    finally:
+        p.stop()
+    assert code == 2, p.log_text()
+    assert 'compose:' in p.log_text()
