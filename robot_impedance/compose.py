@@ -4,21 +4,26 @@
         --ros-args --params-file sim.yaml --params-file controller.yaml ...
 
 Each node is the same class its own executable runs, with the same parameters,
-topics and services; they still talk only through ROS topics. What changes is the
-cost of a hop: a message between two nodes of one process is delivered by Fast DDS
-inside the process (no shared-memory transport, no other process to wake), which
-measured here ~110 µs per round trip against ~160–190 µs (p99 ~140–230 against
-600–870 µs) between processes (docs/BENCHMARK.md). It is the rclpy counterpart of
-a C++ component container, for the control path (the recorder stays a process of
-its own: its writes would hold the interpreter for milliseconds).
+topics and services; they still talk only through ROS topics. The ROS arguments
+(``--params-file``, ``-p``, remappings) go to every node, and each takes its own
+section of a parameter file by node name.
 
-Each node's control loop (``run``) gets a thread of its own, as if it were its own
-process; the ROS arguments (``--params-file``, ``-p``, remappings) go to every node,
-and each takes its own section of a parameter file by node name. The process ends
-when any node's loop returns (the simulator at the end of its run, a node failing
-at start-up), as a launch file's ``on_exit=Shutdown`` would, or on SIGINT/SIGTERM;
-every node is then closed. Exit code: the first non-zero code in the order given,
-else 0.
+What changes is the cost of a hop. The control-rate subscriptions of every node
+join one wait set (node_util.WaitHub) dispatched in the main thread: the simulator
+publishes a state and, inside its wait for the command, the controller's (and
+observer's, supervisor's) callbacks run, publish, and the command is taken, with
+Fast DDS delivering inside the process and no thread or process to wake. Measured
+here: a publish-and-answer round trip ~55 µs in one thread, ~110 µs between two
+threads, ~160–190 µs (p99 600–870 µs) between two processes (docs/BENCHMARK.md).
+It is the rclpy counterpart of a C++ component container for the control path.
+The recorder is not composable: it stays a process of its own (its bag writes
+would hold the interpreter for milliseconds). The price: the nodes' per-tick work
+runs one after the other on one core.
+
+The process ends when the simulator's run ends, when a node fails (a callback
+that raises, a loop that ends), as with a launch file's ``on_exit=Shutdown``, or on
+SIGINT/SIGTERM; every node is then closed. Exit code: 1 for a failed node, else the
+simulator's (or another loop's) non-zero code, else 0.
 """
 from __future__ import annotations
 
@@ -32,7 +37,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
-from .node_util import _shutting_down
+from .node_util import HotInputs, HotLoop, WaitHub, _shutting_down
 from .procs import COMPOSABLE
 
 __all__ = ['COMPOSABLE', 'run_composed', 'main']
@@ -40,17 +45,18 @@ __all__ = ['COMPOSABLE', 'run_composed', 'main']
 
 
 class _Member:
-    """One node of the process and the thread that runs its loop."""
+    """One node of the process and the thread that runs its loop (the nodes whose
+    loop is not the hub's: the head publisher, spun by its own executor)."""
 
-    def __init__(self, exe: str, node, done: threading.Event):
-        self.exe, self.node, self._done = exe, node, done
+    def __init__(self, exe: str, node, loop=None):
+        self.exe, self.node, self._loop = exe, node, loop or node.run
         self.code: int | None = None
-        self.thread = threading.Thread(target=self._run, name=exe, daemon=True)
+        self.thread = threading.Thread(target=self.run, name=exe, daemon=True)
 
-    def _run(self) -> None:
+    def run(self) -> None:
         node = self.node
         try:
-            self.code = node.run() or 0
+            self.code = self._loop() or 0
         except (KeyboardInterrupt, ExternalShutdownException):
             self.code = 0
         except Exception as e:  # noqa: BLE001 - report, then end the process non-zero
@@ -60,13 +66,28 @@ class _Member:
                 node.get_logger().fatal(f'{type(e).__name__}: {e}')
                 self.code = 1
         finally:
-            self._done.set()
+            rclpy.try_shutdown()   # one node's loop ended: the process ends (launch's on_exit=Shutdown)
+
+
+def _hub_loop(hub: WaitHub):
+    def loop() -> int:
+        while rclpy.ok():
+            hub.wait(0.05)
+        return 0
+    return loop
 
 
 def run_composed(executables, args=None) -> int:
-    """Create the nodes ``executables`` (COMPOSABLE names) in this process, run each
-    node's loop in its own thread until one returns or a signal arrives, then close
-    them all. Returns the process exit code."""
+    """Create the nodes ``executables`` (COMPOSABLE names) in this process and run
+    them until the simulator's run ends, a node fails, or a signal arrives; then
+    close them all. Returns the process exit code.
+
+    The hot inputs of every node join one WaitHub (node_util), dispatched in this
+    thread: by the simulator's own loop when it is one of the nodes (it waits for
+    the command between its steps; the controller's, observer's and supervisor's
+    callbacks run inside that wait), else by a plain hub loop. Each node keeps its
+    background thread for parameters, services and timers; the head publisher,
+    which runs on timers, keeps a thread of its own."""
     unknown = [e for e in executables if e not in COMPOSABLE]
     if unknown or not executables:
         print(f'compose: unknown or no nodes {unknown}; composable: {sorted(COMPOSABLE)}', file=sys.stderr)
@@ -77,16 +98,30 @@ def run_composed(executables, args=None) -> int:
     faulthandler.enable()
     classes = [getattr(importlib.import_module(m), c) for m, c in (COMPOSABLE[e] for e in executables)]
     rclpy.init(args=args if args is not None else sys.argv)
-    done = threading.Event()
-    members: list[_Member] = []
+    hub = WaitHub()
+    nodes, threads = [], []
+    driver = None
     code = 0
     try:
-        for exe, cls in zip(executables, classes):
-            members.append(_Member(exe, cls(), done))
-        for m in members:
+        HotInputs.shared_hub = hub
+        try:
+            for cls in classes:
+                nodes.append(cls())
+        finally:
+            HotInputs.shared_hub = None
+        for exe, node in zip(executables, nodes):
+            if isinstance(node, HotLoop):
+                node.start()
+                hub.add_idle(node, node.idle_step, node._wait_timeout)
+            elif exe == 'sim_bridge':
+                driver = _Member(exe, node)
+            else:
+                threads.append(_Member(exe, node))
+        for m in threads:
             m.thread.start()
-        while not done.wait(0.1) and rclpy.ok():
-            pass
+        if driver is None:   # no simulator here: the hub gets a loop of its own
+            driver = _Member('hub', nodes[0], loop=_hub_loop(hub))
+        driver.run()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - a node failed to build: report, exit non-zero
@@ -95,16 +130,16 @@ def run_composed(executables, args=None) -> int:
             code = 1
     finally:
         rclpy.try_shutdown()          # ends every other loop (each checks rclpy.ok)
-        for m in members:
+        for m in threads:
             if m.thread.is_alive():
                 m.thread.join(timeout=2.0)
-        for m in members:
-            close = getattr(m.node, 'close', None)
+        for node in nodes:
+            close = getattr(node, 'close', None)
             if close is not None:
                 close()
-            m.node.destroy_node()
+            node.destroy_node()
     if code == 0:
-        code = next((m.code for m in members if m.code), 0)
+        code = 1 if hub.errors else next((m.code for m in [driver, *threads] if m is not None and m.code), 0)
     return code
 
 

@@ -15,8 +15,8 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'BackgroundSpin', 'HotLoop', 'make_status',
-           'run_node']
+__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'WaitHub', 'BackgroundSpin', 'HotLoop',
+           'make_status', 'run_node']
 
 # Control traffic: reliable so lockstep never loses a state or a command; a depth
 # that covers bursts without unbounded queues: a reliable reader (the recorder) may
@@ -61,11 +61,17 @@ class HotInputs:
     (parameters, services, timers, slow topics) is spun by :class:`BackgroundSpin`.
     """
 
+    # The WaitHub every new HotInputs joins (robot_impedance.compose sets it while it
+    # builds its nodes); None: each waits on its own.
+    shared_hub: 'WaitHub | None' = None
+
     def __init__(self, owner: Node):
         self.node = Node(owner.get_name() + '_io', namespace=owner.get_namespace(), context=owner.context,
                          start_parameter_services=False, enable_rosout=False)
+        self.owner = owner
         self._subs = []
         self._ws = None
+        self.hub = HotInputs.shared_hub
 
     def subscribe(self, msg_type, topic: str, callback, qos=None, *, newest_only: bool = False, raw: bool = False):
         """``newest_only``: of the messages queued at a wake-up only the newest is
@@ -76,41 +82,108 @@ class HotInputs:
                                             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._subs.append((sub, newest_only))
         self._ws = None
+        if self.hub is not None:
+            self.hub.add(self, sub, newest_only)
         return sub
 
     def wait(self, timeout_s: float) -> int:
         """Wait up to ``timeout_s`` for any hot message; dispatch every queued one
-        (oldest first) to its callback. Returns how many were dispatched."""
+        (oldest first) to its callback. Returns how many were dispatched. In a hub
+        (composition) the wait is the hub's: every node's hot messages are dispatched."""
+        if self.hub is not None:
+            return self.hub.wait(timeout_s)
         if self._ws is None:
             self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.node.context.handle)
-        ws = self._ws
-        ws.clear_entities()
-        for sub, _ in self._subs:
-            ws.add_subscription(sub.handle)
-        ws.wait(max(0, int(timeout_s * 1e9)))
-        ready = ws.get_ready_entities('subscription')   # an empty take costs ~2.5 µs: only these
-        n = 0
-        for sub, newest_only in self._subs:
-            if sub.handle.pointer not in ready:
-                continue
-            last = None
-            with sub.handle:
-                while True:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                    if taken is None:
-                        break
-                    if newest_only:
-                        last = taken
-                        continue
-                    sub.callback(taken[0])
-                    n += 1
-            if last is not None:
-                sub.callback(last[0])
-                n += 1
-        return n
+        return _wait_and_dispatch(self._ws, self._subs, timeout_s)
 
     def destroy(self) -> None:
         self.node.destroy_node()
+
+
+def _wait_and_dispatch(ws, subs, timeout_s: float, guard=None) -> int:
+    """Wait on the wait set ``ws`` for the subscriptions ``subs`` ((subscription,
+    newest_only[, owner]) rows); dispatch what is queued on the ready ones. ``guard``
+    (owner, callback, message) calls a callback on the hub's behalf."""
+    ws.clear_entities()
+    for row in subs:
+        ws.add_subscription(row[0].handle)
+    ws.wait(max(0, int(timeout_s * 1e9)))
+    ready = ws.get_ready_entities('subscription')   # an empty take costs ~2.5 µs: only these
+    n = 0
+    for row in subs:
+        sub, newest_only = row[0], row[1]
+        if sub.handle.pointer not in ready:
+            continue
+        last = None
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                if newest_only:
+                    last = taken
+                    continue
+                if guard is None:
+                    sub.callback(taken[0])
+                else:
+                    guard(row[2], sub.callback, taken[0])
+                n += 1
+        if last is not None:
+            if guard is None:
+                sub.callback(last[0])
+            else:
+                guard(row[2], sub.callback, last[0])
+            n += 1
+    return n
+
+
+class WaitHub:
+    """One wait set over the hot subscriptions of several nodes in one process
+    (robot_impedance.compose), waited on and dispatched in one thread.
+
+    Whichever node waits (the simulator between its steps, or the process's main
+    loop) runs every node's hot callbacks: a state published by the simulator is
+    answered by the controller in the same thread, with no thread or process to
+    wake. After each wait the registered ``idle`` steps run (a node's timeout
+    checks). A callback or idle step that raises is that node's failure: it is
+    logged on the node, kept in ``errors``, and the context is shut down, which
+    ends the process as a failed node process would (the other callbacks are not
+    affected)."""
+
+    def __init__(self):
+        self._subs = []        # (subscription, newest_only, owner node)
+        self._idle = []        # (owner node, step)
+        self._ws = None
+        self._context = None
+        self.max_wait = 0.05   # s: no idle step waits longer than its node asks
+        self.errors: list[tuple[str, BaseException]] = []
+
+    def add(self, hot: 'HotInputs', sub, newest_only: bool) -> None:
+        self._subs.append((sub, newest_only, hot.owner))
+        self._context = hot.node.context
+        self._ws = None
+
+    def add_idle(self, owner: Node, step, period: float) -> None:
+        self._idle.append((owner, step))
+        self.max_wait = min(self.max_wait, period)
+
+    def wait(self, timeout_s: float) -> int:
+        if self._ws is None:
+            self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
+        n = _wait_and_dispatch(self._ws, self._subs, min(timeout_s, self.max_wait), self._guard)
+        for owner, step in self._idle:
+            self._guard(owner, step)
+        return n
+
+    def _guard(self, owner: Node, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception as e:  # noqa: BLE001 - one node's failure, not the hub's
+            if not owner.context.ok() or _shutting_down(owner.context):
+                return   # an rcl error raised by the shutdown itself
+            owner.get_logger().fatal(f'{type(e).__name__}: {e}')
+            self.errors.append((owner.get_name(), e))
+            rclpy.try_shutdown(context=owner.context)
 
 
 class BackgroundSpin:
@@ -156,12 +229,20 @@ class HotLoop:
     def _idle(self) -> None:
         pass
 
-    def run(self) -> int:
+    def start(self) -> None:
+        """The slow side: parameters, services and timers spun in the background."""
         self._spinner = BackgroundSpin(self)
+
+    def idle_step(self) -> None:
+        """What follows each wait: a failed service thread re-raised, then `_idle`."""
+        self._spinner.check()
+        self._idle()
+
+    def run(self) -> int:
+        self.start()
         while rclpy.ok(context=self.context):
             self.hot.wait(self._wait_timeout)
-            self._spinner.check()
-            self._idle()
+            self.idle_step()
         return 0
 
     def close(self) -> None:

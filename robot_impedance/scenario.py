@@ -37,6 +37,13 @@ START_ORDER = ('recorder', 'torque_observer', 'scbf_supervisor', 'head_pose_publ
                'sim_bridge')
 
 
+# The composed process's nodes, in the order the hub dispatches a state to them: the
+# supervisor before the observer (the seed-2 law waits for the supervisor's delta,
+# not for the residual), the controller after both, the simulator last.
+COMPOSE_ORDER = ('scbf_supervisor', 'torque_observer', 'head_pose_publisher', 'impedance_controller', 'sim_bridge')
+assert set(COMPOSE_ORDER) == set(COMPOSABLE)
+
+
 class Scenario(dict):
     @property
     def name(self) -> str:
@@ -176,12 +183,12 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     watcher = _Watcher(env)
     summary = {'scenario': sc.name, 'mode': mode, 'out': str(out)}
     t_wall = time.monotonic()
-    composed = [exe for exe in START_ORDER if exe in params and exe in COMPOSABLE] if compose else []
+    composed = [exe for exe in COMPOSE_ORDER if exe in params] if compose else []
     try:
         for exe in START_ORDER:
             if exe not in params:
                 continue
-            if exe == 'sim_bridge' or (composed and exe == composed[0]):
+            if exe == 'sim_bridge':
                 deadline = time.monotonic() + 60.0
                 while not watcher.connected(sc['record'], {} if composed else params):
                     _check_alive(procs)
