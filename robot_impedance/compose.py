@@ -32,6 +32,7 @@ import faulthandler
 import importlib
 import sys
 import threading
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -66,7 +67,8 @@ class _Member:
                 node.get_logger().fatal(f'{type(e).__name__}: {e}')
                 self.code = 1
         finally:
-            rclpy.try_shutdown()   # one node's loop ended: the process ends (launch's on_exit=Shutdown)
+            if threading.current_thread() is self.thread:
+                rclpy.try_shutdown()   # one node's loop ended: the process ends (launch's on_exit=Shutdown)
 
 
 def _hub_loop(hub: WaitHub):
@@ -122,6 +124,12 @@ def run_composed(executables, args=None) -> int:
         if driver is None:   # no simulator here: the hub gets a loop of its own
             driver = _Member('hub', nodes[0], loop=_hub_loop(hub))
         driver.run()
+        if driver.exe == 'sim_bridge':
+            # The simulator's last state: answered by the others, as separate processes
+            # would answer it while the simulator exits (until a wait finds nothing).
+            deadline = time.monotonic() + 0.5
+            while rclpy.ok() and time.monotonic() < deadline and hub.wait(0.02) > 0:
+                pass
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - a node failed to build: report, exit non-zero

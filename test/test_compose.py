@@ -94,3 +94,26 @@ def test_what_cannot_be_composed_is_refused(tmp_path, nodes):
         p.stop()
     assert code == 2, p.log_text()
     assert 'compose:' in p.log_text()
+
+
+def test_composed_controller_and_observer_answer_a_separate_simulator(tmp_path):
+    """Without the simulator in the process, the hub runs a loop of its own: the
+    composed controller and observer answer every state of a simulator process."""
+    ctl = _composed(tmp_path, {'torque_observer': {'robot': 'lwr4'},
+                               'impedance_controller': {'robot': 'lwr4', 'law': 'momentum_observer'}}).start()
+    sim = NodeProcess('sim_bridge', params={'scene': 'lwr4_gravity', 'duration': 0.3, 'mode': 'lockstep',
+                                            'require_subscribers': ['joint_states:2'],
+                                            'require_publishers': ['joint_torque_command:1', 'external_torque:1'],
+                                            'summary_file': str(tmp_path / 'sim.json')},
+                      log_path=tmp_path / 'sim.log').start()
+    try:
+        code = sim.wait(timeout=120)
+        assert ctl.poll() is None, ctl.log_text()
+    finally:
+        sim.stop()
+        ctl_code = ctl.stop()
+    assert code == 0, sim.log_text()
+    assert ctl_code == 0, ctl.log_text()
+    done = json.loads((tmp_path / 'sim.json').read_text())
+    assert done['fault'] == '' and done['safe_periods'] == '0' and int(done['periods']) > 0, done
+    assert 'observer silent' not in ctl.log_text()
