@@ -252,7 +252,11 @@ class ImpedanceController(HotLoop, Node):
             'law_fault': getattr(self.law, 'fault', ''), 'saturated_commands': lim.saturated,
             'rate_limited_commands': lim.rate_limited, 'nonfinite_law_outputs': lim.nonfinite,
             'ramp_alpha': f'{lim.ramp_alpha:.6g}', 'ramps': lim.ramps, 'nominal_dt_used': lim.bad_dt,
-            **{f'published:{k}': n for k, n in self.published.items()}}))
+            **{f'published:{k}': n for k, n in self.published.items()},
+            # subscriptions each publisher has matched (the scenario runner waits for them)
+            'matched:joint_torque_command': self.pub_cmd.get_subscription_count(),
+            'matched:ee_pose': self.pub_pose.get_subscription_count(),
+            'matched:task_observer/external_torque': self.pub_est.get_subscription_count()}))
 
     # ------------------------------------------------------------ inputs
     def _on_state(self, data: bytes) -> None:

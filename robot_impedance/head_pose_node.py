@@ -323,7 +323,8 @@ class HeadPosePublisher(Node):
             message = 'running'
         values = {'source': self.source, 'frame_id': self.frame_id, 'published': self.published,
                   'last_stamp_ns': self._last_ns, 'clock_jumps_back': self.clock_jumps_back,
-                  'holding': self._holding}
+                  'holding': self._holding,
+                  'matched:head_pose': self.pub.get_subscription_count()}  # subscriptions matched
         if self.traj is not None:
             values.update(rate=self.p['rate'], t0_ns='' if self._t0_ns is None else self._t0_ns,
                           missed_ticks=self.missed_ticks,

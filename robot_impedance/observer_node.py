@@ -116,7 +116,11 @@ class TorqueObserver(HotLoop, Node):
             'resent_states': self.resent, 'refused_states': self.bad_state.count, 'stale_states': self.stale,
             'gaps': self.gap.count, 'faults': self.diverged.count, 'fault_latched': bool(self.fault),
             'published:external_torque': self.published, 'published:external_wrench': self.published,
-            'published:contact': self.published}))
+            'published:contact': self.published,
+            # subscriptions each publisher has matched (the scenario runner waits for them)
+            'matched:external_torque': self.pub_r.get_subscription_count(),
+            'matched:external_wrench': self.pub_w.get_subscription_count(),
+            'matched:contact': self.pub_c.get_subscription_count()}))
 
     def _configure(self, v) -> None:
         # Validated by ParamSet already; configure() is all-or-nothing regardless.

@@ -40,8 +40,10 @@ Parameters (all read-only: they fix the structure of the recording):
   SingleThreadedExecutor, which also gives the publishers' send time.
 - ``batch_period`` (double, 0.005 s): the pause between batches (``batch`` only);
   the subscriptions' depth (``qos_depth``) must cover a batch.
-- ``status_period`` (double, 1 s): period of the JSON counts on ``~/status``
-  (std_msgs/String); 0 disables it.
+- ``status_period`` (double, 1 s): period of the JSON status on ``~/status``
+  (std_msgs/String): ``output``, ``recording``, ``counts`` (messages written per
+  topic) and ``matched`` (per topic, the publishers the subscription has matched:
+  what a publisher sends before it is matched is not received); 0 disables it.
 
 Log time is the receive time on the node clock (sim time under use_sim_time).
 SIGINT or SIGTERM stops the recording: messages already received are taken and
@@ -481,9 +483,16 @@ class Recorder(Node):
     def bag_path(self) -> Path | None:
         return self._writer.path if self._writer else None
 
+    @property
+    def matched(self) -> dict[str, int]:
+        """Per topic, the publishers its subscription has matched (not the graph's
+        count: a publisher is in the graph before the middleware has matched it, and
+        what it sends before then is not received)."""
+        return {name: sub.get_publisher_count() for name, sub in getattr(self, '_subs', ())}
+
     def status(self) -> dict[str, Any]:
         return {'output': str(self.bag_path), 'recording': self.recording,
-                'counts': self.counts}
+                'counts': self.counts, 'matched': self.matched}
 
     def drain(self, executor: Any, budget_s: float = DRAIN_BUDGET_S,
               quiet_s: float = DRAIN_QUIET_S) -> None:

@@ -9,8 +9,9 @@ topics to record with their types, and the report to write. The runner
    with the command line ``ros2 run robot_impedance <exe> --ros-args --params-file
    <file>`` would use (recorder first, the simulator last);
 2. waits until the graph is connected: the recorder subscribed to every recorded
-   topic, the controller's publishers and subscriptions present; the simulator
-   itself waits for its required subscribers before the first step;
+   topic and matched with each of its publishers (and they with it), the
+   controller's publishers and subscriptions present; the simulator itself waits
+   until its publishers have matched the required subscribers before the first step;
 3. shows progress from ``sim/status`` until the simulator exits at the scenario's
    duration, stops the other nodes with SIGINT (the recorder flushes its bag), and
 4. writes the report (plots and a metrics table) next to the bag.
@@ -35,6 +36,17 @@ __all__ = ['Scenario', 'load_scenario', 'run', 'main']
 
 START_ORDER = ('recorder', 'torque_observer', 'scbf_supervisor', 'head_pose_publisher', 'impedance_controller',
                'sim_bridge')
+# The topics each node publishes, and its status topic (whose ``matched:<topic>``
+# values are the subscriptions each of its publishers has matched).
+PUBLISHES = {
+    'sim_bridge': ('joint_states', 'sim/external_torque', 'ee_wrench', 'sim/status', 'clock'),
+    'impedance_controller': ('joint_torque_command', 'ee_pose', 'task_observer/external_torque', 'controller/status'),
+    'torque_observer': ('external_torque', 'external_wrench', 'contact', 'torque_observer/status'),
+    'scbf_supervisor': ('scbf/nullspace_delta', 'scbf/state', 'scbf_supervisor/status'),
+    'head_pose_publisher': ('head_pose', 'head_pose_publisher/status'),
+}
+STATUS_TOPICS = {'impedance_controller': 'controller/status', 'torque_observer': 'torque_observer/status',
+                 'scbf_supervisor': 'scbf_supervisor/status', 'head_pose_publisher': 'head_pose_publisher/status'}
 
 
 class Scenario(dict):
@@ -84,17 +96,31 @@ def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None) -> 
             'output': str(out / 'bag'),
         }
     # The simulator starts stepping only when everyone who must hear its first state
-    # is subscribed: the controller (and observer / supervisor) on joint_states, the
-    # recorder on each simulator topic it records.
+    # is matched by its publishers: the controller (and observer / supervisor) on
+    # joint_states, the recorder on each simulator topic it records, the nodes on
+    # simulated time on /clock. (The recorder's match with the other nodes'
+    # publishers the runner awaits before it starts the simulator: _Watcher.connected.)
     listeners = sum(1 for k in ('impedance_controller', 'torque_observer', 'scbf_supervisor') if k in params)
     counts = {'joint_states': listeners}
     for topic in record:
-        if topic in ('joint_states', 'sim/external_torque', 'ee_wrench', 'sim/status'):
+        if topic.lstrip('/') in PUBLISHES['sim_bridge']:
+            topic = topic.lstrip('/')
             counts[topic] = counts.get(topic, 0) + 1
+    if 'sim/status' in counts:
+        counts['sim/status'] += 1   # the runner's own reader (_Watcher) is matched too
+    if sim.get('publish_clock'):
+        clocked = sum(1 for k, p in params.items() if k != 'sim_bridge' and p.get('use_sim_time'))
+        if clocked:
+            counts['/clock'] = clocked + counts.pop('clock', 0)
     sim.setdefault('require_subscribers', [f'{t}:{n}' for t, n in counts.items() if n > 0])
     sim.setdefault('require_publishers',
                    ['joint_torque_command:1'] if 'impedance_controller' in params else [''])
     return params
+
+
+def _compatible(publisher_qos, subscription_qos) -> bool:
+    from rclpy.qos import QoSCompatibility, qos_check_compatible
+    return qos_check_compatible(publisher_qos, subscription_qos)[0] != QoSCompatibility.ERROR
 
 
 class _Watcher:
@@ -117,6 +143,18 @@ class _Watcher:
         self.executor.add_node(self.node)
         self.status = {}
         self.node.create_subscription(DiagnosticStatus, 'sim/status', self._on_status, LATCHED_QOS)
+        # What the recorder's subscriptions and the nodes' publishers have matched.
+        from std_msgs.msg import String
+        self.recorder_status = {}
+        self.node.create_subscription(String, 'recorder/status', self._on_recorder_status, 10)
+        self.node_status = {}
+        for exe, topic in STATUS_TOPICS.items():
+            self.node.create_subscription(DiagnosticStatus, topic, lambda m, exe=exe: self.node_status.__setitem__(
+                exe, {kv.key: kv.value for kv in m.values}), LATCHED_QOS)
+        self.waiting = ''   # what connected() found missing last
+
+    def _on_recorder_status(self, msg) -> None:
+        self.recorder_status = json.loads(msg.data)
 
     def _on_status(self, msg) -> None:
         self.status = {kv.key: kv.value for kv in msg.values}
@@ -132,22 +170,62 @@ class _Watcher:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def connected(self, record: dict, params: dict) -> bool:
+        """Whether the simulator may start: the graph is there and, on every recorded
+        topic the other nodes publish, the recorder's subscription has matched each
+        publisher and each publisher has matched every subscription in the graph. A
+        publisher's messages reach only the readers it has matched when it sends them
+        (a volatile reader matched later gets a gap for them), and endpoint matching
+        follows graph discovery asynchronously, in each process on its own. The
+        simulator waits for the matches on its own topics itself (require_subscribers)."""
+        self.waiting = self._missing(record, params)
+        return not self.waiting
+
+    def _missing(self, record: dict, params: dict) -> str:
         n = self.node
         for topic in record:
-            topic = topic if topic.startswith('/') else '/' + topic
-            if not any(i.node_name == 'recorder' for i in n.get_subscriptions_info_by_topic(topic)):
-                return False
+            name = topic if topic.startswith('/') else '/' + topic
+            mine = [i for i in n.get_subscriptions_info_by_topic(name) if i.node_name == 'recorder']
+            if not mine:
+                return f'the recorder\'s subscription on {name}'
+            publishers = [exe for exe in params if exe != 'sim_bridge' and name[1:] in PUBLISHES.get(exe, ())]
+            # the scenario's nodes, and any other publisher the subscription can match
+            expected = max(len(publishers), sum(1 for i in n.get_publishers_info_by_topic(name)
+                                                if _compatible(i.qos_profile, mine[0].qos_profile)))
+            matched = self.recorder_status.get('matched', {}).get(name, 0)
+            if matched < expected:
+                return f'the recorder\'s subscription on {name} matched {matched} of {expected} publishers'
+            missing = self._writers_missing(name, publishers)
+            if missing:
+                return missing
         if 'impedance_controller' in params:
             if n.count_publishers('joint_torque_command') < 1 or n.count_subscribers('joint_states') < 1:
-                return False
+                return 'the controller\'s joint_torque_command and joint_states'
         if 'torque_observer' in params and 'impedance_controller' in params:
             # The controller's hot inputs live on its <name>_io node.
             subs = n.get_subscriptions_info_by_topic('/external_torque')
             if not any(i.node_name == 'impedance_controller_io' for i in subs):
-                return False
-            if n.count_publishers('external_torque') < 1:
-                return False
-        return True
+                return 'the controller\'s subscription on /external_torque'
+            return self._writers_missing('/external_torque', ['torque_observer'])
+        return ''
+
+    def _writers_missing(self, name: str, publishers: list) -> str:
+        """'' when the publisher of each node in ``publishers`` is in the graph and
+        reports, on the node's status, that it has matched every subscription of the
+        graph it can match."""
+        n = self.node
+        subs = n.get_subscriptions_info_by_topic(name)
+        for exe in publishers:
+            mine = [i for i in n.get_publishers_info_by_topic(name) if i.node_name == exe]
+            if not mine:
+                return f'{exe}\'s publisher on {name}'
+            status = self.node_status.get(exe)
+            if exe in STATUS_TOPICS and status is None:
+                return f'the status of {exe}'
+            matched = (status or {}).get(f'matched:{name[1:]}')
+            readers = sum(1 for i in subs if _compatible(mine[0].qos_profile, i.qos_profile))
+            if matched is not None and int(matched) < readers:
+                return f'{exe}\'s publisher on {name} matched {matched} of {readers} subscriptions'
+        return ''
 
     def close(self) -> None:
         self.executor.shutdown()

@@ -155,7 +155,10 @@ class ScbfSupervisor(HotLoop, Node):
         last = self.last
         values = {'answered': self.answered, 'refused_states': self.bad_state.count,
                   'refused_head_poses': self.bad_head.count, 'unknown_head_ticks': self.unknown_head_ticks,
-                  **{f'published:{k}': n for k, n in self.published.items()}}
+                  **{f'published:{k}': n for k, n in self.published.items()},
+                  # subscriptions each publisher has matched (the scenario runner waits for them)
+                  'matched:scbf/nullspace_delta': self.pub_delta.get_subscription_count(),
+                  'matched:scbf/state': self.pub_state.get_subscription_count()}
         ok = True
         if last is not None:
             values.update(status=last.status.value, shutdown=last.shutdown, reason=last.reason,

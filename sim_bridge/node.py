@@ -74,9 +74,11 @@ PARAMS = [
     P('clock_period', 0.0, '/clock every this many simulated seconds; 0 = every control period.', lo=0.0,
       hi=1.0, unit='s', read_only=True),
     P('require_subscribers', ['joint_states:1'],
-      "Before the first step wait until each 'topic:count' has that many subscribers.", read_only=True),
+      "Before the first step wait until each 'topic:count' has that many subscribers matched by the bridge's "
+      'publisher (an endpoint in the graph is not yet one that receives).', read_only=True),
     P('require_publishers', ['joint_torque_command:1'],
-      "Before the first step wait until each 'topic:count' has that many publishers.", read_only=True),
+      "Before the first step wait until each 'topic:count' has that many publishers matched by the bridge's "
+      'subscription.', read_only=True),
     P('start_timeout', 60.0, 'Longest wait for the required subscribers and publishers.', lo=0.0, hi=3600.0,
       unit='s'),
     P('status_period', 0.5, 'Wall seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
@@ -122,9 +124,14 @@ class SimBridge(Node):
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if v['publish_clock'] else None
         # Every input that touches the physics is taken in the stepping thread.
         self.hot = HotInputs(self)
-        self.hot.subscribe(JointState, 'joint_torque_command', self._on_command, raw=True)  # each checked, counted
-        self.hot.subscribe(PoseStamped, 'head_pose', self._on_head, newest_only=True)
-        self.hot.subscribe(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench)
+        subs = [self.hot.subscribe(JointState, 'joint_torque_command', self._on_command, raw=True),  # each checked
+                self.hot.subscribe(PoseStamped, 'head_pose', self._on_head, newest_only=True),
+                self.hot.subscribe(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench)]
+        # The start condition counts matched endpoints on the bridge's own topics (see _graph_ready).
+        pubs = [p for p in (self.pub_state, self.pub_ext, self.pub_wrench, self.pub_status, self.pub_clock)
+                if p is not None]
+        self._matched = {'require_subscribers': {p.topic_name: p.get_subscription_count for p in pubs},
+                         'require_publishers': {s.topic_name: s.get_publisher_count for s in subs}}
         self.create_service(Trigger, '~/reset', self._on_reset)
 
         # The control-rate messages in their wire form (robot_impedance.cdr).
@@ -229,16 +236,23 @@ class SimBridge(Node):
         return True
 
     def _graph_ready(self) -> bool:
+        """Whether every required endpoint is there. On the bridge's own topics the
+        count is of the endpoints its publisher (subscription) has matched: a reader
+        in the graph that the writer has not matched yet gets nothing of what is
+        published before the match (a volatile reader is sent a gap for the writer's
+        history), and discovery (graph) and matching are asynchronous. Other topics
+        fall back to the graph counts."""
         v = self.params.values
-        for key, counter in (('require_subscribers', self.count_subscribers),
-                             ('require_publishers', self.count_publishers)):
+        for key, graph_count in (('require_subscribers', self.count_subscribers),
+                                 ('require_publishers', self.count_publishers)):
             for item in v[key]:
                 if not item:
                     continue
                 topic, _, n = item.rpartition(':')
                 if not topic:
                     topic, n = n, '1'
-                if counter(topic) < int(n):
+                matched = self._matched[key].get(self.resolve_topic_name(topic))
+                if (matched() if matched is not None else graph_count(topic)) < int(n):
                     return False
         return True
 

@@ -266,6 +266,7 @@ def test_sigterm_closes_the_bag_and_keeps_publish_times(ros, start_recorder, tmp
         assert time.monotonic() < deadline, f'status: {status[-1:]}\n{log()}'
         executor.spin_once(timeout_sec=0.05)
     assert status[-1]['recording'] and status[-1]['output'] == str(out)
+    assert status[-1]['matched'] == {js: 1, wr: 1}   # the publishers its subscriptions matched
     took = stop(proc, signal.SIGTERM, log)
 
     assert took < 15.0, f'recorder took {took:.2f} s to exit'  # exits by itself; the 1 s goal is the benchmark's

@@ -4,6 +4,7 @@ numbers as the in-process loop."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -56,3 +57,55 @@ def test_lockstep_is_deterministic_and_equals_the_inprocess_loop(two_runs):
     # The run did something: the ball pushed the arm.
     assert np.abs(tr.q[-1] - tr.q[0]).max() > 1e-4
     assert np.linalg.norm(tr.tau_ext, axis=1).max() > 0.1
+
+
+def test_the_simulator_waits_until_the_recorder_and_the_publishers_have_matched(tmp_path):
+    """The runner starts the simulator only once, on each recorded topic, the
+    recorder's subscription has matched every publisher the scenario runs and each
+    publisher has matched every subscription it can: a subscription in the graph is
+    not yet one that receives (what is sent before the match is lost). Here the
+    recorder is subscribed on /external_torque before the observer, its only
+    publisher, exists: not connected until the observer runs and both sides match.
+    A subscription that can never match (incompatible QoS) is not waited for."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from robot_impedance.procs import NodeProcess, ros_isolation_env
+    from robot_impedance.scenario import _Watcher
+
+    record = {'external_torque': 'sensor_msgs/msg/JointState'}
+    params = {'recorder': {}, 'torque_observer': {'robot': 'lwr4'}, 'sim_bridge': {}}
+    env = ros_isolation_env()
+    watcher = _Watcher(env)
+    never = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    watcher.node.create_subscription(JointState, 'external_torque', lambda m: None, never)
+    recorder = NodeProcess('recorder', params={'topics': ['/external_torque:sensor_msgs/msg/JointState'],
+                                               'output': str(tmp_path / 'bag'), 'status_period': 0.1},
+                           log_path=tmp_path / 'recorder.log', env=env)
+    observer = NodeProcess('torque_observer', params={'robot': 'lwr4', 'status_period': 0.1},
+                           log_path=tmp_path / 'observer.log', env=env)
+
+    def spin_until(pred, what):
+        deadline = time.monotonic() + 60.0
+        while not pred():
+            assert time.monotonic() < deadline, f'{what}; waiting for {watcher.waiting}'
+            watcher.spin(0.05)
+
+    try:
+        recorder.start()
+        spin_until(lambda: watcher.recorder_status.get('matched') == {'/external_torque': 0}
+                   and any(i.node_name == 'recorder' for i in watcher.node.get_subscriptions_info_by_topic(
+                       '/external_torque')), 'the recorder did not subscribe')
+        # Subscribed (in the graph), reporting, but nothing matched: no start.
+        assert not watcher.connected(record, params)
+        assert 'matched 0 of 1 publishers' in watcher.waiting
+        observer.start()
+        spin_until(lambda: watcher.connected(record, params), 'never connected')
+        assert watcher.recorder_status['matched'] == {'/external_torque': 1}
+        # the recorder's subscription; the one asking transient-local never matches
+        assert int(watcher.node_status['torque_observer']['matched:external_torque']) == 1
+        assert watcher.node.count_subscribers('external_torque') == 2
+    finally:
+        observer.stop(timeout=5.0)
+        recorder.stop(timeout=5.0)
+        watcher.close()

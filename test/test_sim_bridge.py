@@ -1,6 +1,7 @@
 """Node-level tests of sim_bridge: a real process, driven through real topics and services."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -247,3 +248,38 @@ def test_realtime_mode_paces_to_the_wall_clock_and_counts_late_periods(tmp_path)
         assert 'late' in a.status and int(a.status['periods']) == 1000
         q = np.array([s[1] for s in a.states])
         assert np.abs(q - q[0]).max() < 1e-3
+
+
+def test_does_not_step_before_its_publishers_have_matched_the_required_subscribers(tmp_path):
+    """require_subscribers counts the subscriptions the bridge's publisher has matched,
+    not those in the graph: a subscription discovered but not (yet) matched gets
+    nothing of what is published before the match. Here one never matches (it asks
+    for transient-local, joint_states offers volatile): the bridge does not step and
+    ends with the start timeout. With a matching subscription it starts, and in real
+    time (no re-sends) that subscription gets the very first state."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    unmatched_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    params = dict(mode='realtime', duration=1.0, require_subscribers=['joint_states:1'], require_publishers=[''])
+    with client() as c:
+        states = []
+        c.node.create_subscription(JointState, 'joint_states', lambda m: states.append(m), unmatched_qos)
+        summary = tmp_path / 'unmatched.json'
+        sim = sim_proc(tmp_path, 'lwr4_gravity', start_timeout=3.0, summary_file=str(summary), **params)
+        with running(sim):
+            code = run_to_end(c, sim, 60)
+        assert code == 3, sim.log_text()[-2000:]
+        assert 'start timeout' in sim.log_text()
+        assert not summary.exists()      # it never ran: no summary
+        assert not states
+
+        matched = []
+        c.node.create_subscription(JointState, 'joint_states', lambda m: matched.append(stamp_to_ns(m.header.stamp)),
+                                   CONTROL_QOS)
+        summary = tmp_path / 'matched.json'
+        sim = sim_proc(tmp_path, 'lwr4_gravity', start_timeout=60.0, summary_file=str(summary), **params)
+        with running(sim):
+            code = run_to_end(c, sim, 60)
+        assert code == 0, sim.log_text()[-2000:]
+        assert int(json.loads(summary.read_text())['periods']) > 0
+        assert matched[:1] == [0], 'the matched subscription missed the first state'
