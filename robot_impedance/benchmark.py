@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .procs import EXECUTABLES, REPO_ROOT
+from .procs import EXECUTABLES, REPO_ROOT, claim_domain_id
 
 __all__ = ['GOALS', 'realistic_states', 'compute_benchmark', 'supervisor_benchmark', 'inprocess_benchmark',
            'lockstep_benchmark', 'realtime_benchmark', 'publish_benchmark', 'richest_scenario', 'scenario_names',
@@ -614,33 +614,6 @@ def inprocess_benchmark(names, seconds: float = 5.0, rate_hz: int = 1000) -> dic
 
 
 # ============================================================ ROS graph runs
-
-def _free_domain_id(start: int | None = None) -> int:
-    """A ROS_DOMAIN_ID in 1..100 that no running process of ours appears to use
-    (from the environment of running processes, and the pid rule of the tests'
-    conftest: 1 + pid % 100). Other engineers' test runs then keep their graphs."""
-    used = set()
-    for d in Path('/proc').iterdir():
-        if not d.name.isdigit():
-            continue
-        used.add(1 + int(d.name) % 100)
-        try:
-            env = (d / 'environ').read_bytes().split(b'\0')
-        except OSError:
-            continue
-        for kv in env:
-            if kv.startswith(b'ROS_DOMAIN_ID='):
-                try:
-                    used.add(int(kv.split(b'=', 1)[1]))
-                except ValueError:
-                    pass
-    start = (os.getpid() % 100) + 1 if start is None else start
-    for i in range(100):
-        cand = 1 + (start - 1 + i) % 100
-        if cand not in used:
-            return cand
-    return start  # everything looks used: fall back to the pid rule
-
 
 _MODULE_TO_EXE = {m: e for e, m in EXECUTABLES.items()}
 
@@ -1420,7 +1393,7 @@ def main(argv=None) -> int:
         names = all_names
     domain = None
     if not a.skip_ros or a.profile is not None:
-        domain = a.domain_id if a.domain_id is not None else _free_domain_id()
+        domain = a.domain_id if a.domain_id is not None else claim_domain_id()
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['EXECUTABLES', 'COMPOSABLE', 'NodeProcess', 'write_params_file', 'ros_isolation_env', 'experiment_cli']
+__all__ = ['EXECUTABLES', 'COMPOSABLE', 'claim_domain_id', 'NodeProcess', 'write_params_file', 'ros_isolation_env', 'experiment_cli']
 
 # Executable name -> module with main(); setup.py's console_scripts must match
 # (test_package checks it).
@@ -63,6 +63,56 @@ def experiment_cli(prog: str, doc: str, argv=None, add=None):
     out = a.out or REPO_ROOT / 'out' / prog / datetime.now().strftime('%Y%m%d-%H%M%S')
     out.mkdir(parents=True, exist_ok=True)
     return a, out
+
+
+_CLAIMED: dict[int, object] = {}   # domain id -> the open lock file that holds it
+
+
+def _domains_in_environments() -> set[int]:
+    """The ROS_DOMAIN_IDs in the environment of every running process we can read."""
+    used = set()
+    for d in Path('/proc').iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            env = (d / 'environ').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        for kv in env:
+            if kv.startswith(b'ROS_DOMAIN_ID='):
+                try:
+                    used.add(int(kv.split(b'=', 1)[1]))
+                except ValueError:
+                    pass
+    return used
+
+
+def claim_domain_id(start: int | None = None) -> int:
+    """A ROS_DOMAIN_ID in 1..100 for this process's graph, held until it exits: an
+    exclusive lock on ``<tmp>/robot_impedance-ros-domain-<id>.lock`` (the kernel drops
+    it when the process ends, even by kill -9), skipping every id in another running
+    process's environment. Two test runs or benchmarks on one machine then never share
+    a graph. Searched from ``start`` (default 1 + pid % 100); when every id is taken,
+    the start id is returned unclaimed."""
+    import fcntl
+    import tempfile
+    used = _domains_in_environments()
+    start = (os.getpid() % 100) + 1 if start is None else start
+    for i in range(100):
+        cand = 1 + (start - 1 + i) % 100
+        if cand in _CLAIMED:
+            return cand
+        if cand in used:
+            continue
+        f = open(Path(tempfile.gettempdir()) / f'robot_impedance-ros-domain-{cand}.lock', 'w')
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _CLAIMED[cand] = f
+        return cand
+    return start
 
 
 def ros_isolation_env(domain_id: int | None = None, env: dict | None = None) -> dict:

@@ -1,8 +1,10 @@
 """Test-wide set-up: every run gets its own ROS graph on this machine only.
 
-The domain id is drawn from the process id, so two test runs on one machine (or a
-test run beside a user's graph in domain 0) never discover each other; discovery is
-limited to localhost. It is set before any test imports rclpy.
+The domain id is claimed for the run (procs.claim_domain_id: a lock file per id,
+held until the run ends, and no id another process has in its environment), so two
+test runs on one machine (or a test run beside a user's graph in domain 0) never
+discover each other; discovery is limited to localhost. It is set before any test
+imports rclpy. ROBOT_IMPEDANCE_TEST_DOMAIN overrides it.
 """
 import os
 import sys
@@ -12,7 +14,9 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-os.environ['ROS_DOMAIN_ID'] = os.environ.get('ROBOT_IMPEDANCE_TEST_DOMAIN', str(1 + os.getpid() % 100))
+from robot_impedance.procs import claim_domain_id  # noqa: E402 - after the path, before rclpy
+
+os.environ['ROS_DOMAIN_ID'] = os.environ.get('ROBOT_IMPEDANCE_TEST_DOMAIN') or str(claim_domain_id())
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
 os.environ.setdefault('PYTHONUNBUFFERED', '1')

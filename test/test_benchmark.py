@@ -58,7 +58,23 @@ def test_scenarios_and_domain():
     names = B.scenario_names()
     assert 'seed1_case3' in names and 'gravity_panda' in names
     assert B.richest_scenario(names) in names
-    assert 1 <= B._free_domain_id() <= 100
+
+
+def test_a_claimed_domain_is_not_handed_to_another_process():
+    """claim_domain_id: the id this test run holds is its own; another process
+    searching from the same start gets another one while this one lives."""
+    import os
+    import subprocess
+    import sys
+
+    from robot_impedance.procs import claim_domain_id
+    mine = int(os.environ['ROS_DOMAIN_ID'])
+    assert claim_domain_id(mine) == mine   # held: the same again
+    code = 'import sys; from robot_impedance.procs import claim_domain_id; print(claim_domain_id(int(sys.argv[1])))'
+    env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
+    other = int(subprocess.run([sys.executable, '-c', code, str(mine)], env=env, capture_output=True, text=True,
+                               check=True).stdout)
+    assert 1 <= other <= 100 and other != mine
 
 
 def test_main_without_ros_writes_the_json_and_the_table(tmp_path):
