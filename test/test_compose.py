@@ -31,6 +31,15 @@ def _composed(tmp_path, nodes: dict) -> NodeProcess:
     return NodeProcess('compose', params_file=files, extra_args=list(nodes), log_path=tmp_path / 'compose.log')
 
 
+def _exit_code(p: NodeProcess, timeout: float = 120.0) -> int:
+    """Start ``p`` and wait for it to end by itself."""
+    p.start()
+    try:
+        return p.wait(timeout=timeout)
+    finally:
+        p.stop()
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_five_nodes_in_one_process_run_and_stop_within_a_second(tmp_path, sig):
     p = _composed(tmp_path, NODES)
@@ -62,11 +71,8 @@ def test_the_process_ends_with_the_simulators_run(tmp_path):
                             'require_subscribers': ['joint_states:1'],
                             'summary_file': str(tmp_path / 'sim.json')},
              'impedance_controller': {'robot': 'lwr4'}}
-    p = _composed(tmp_path, nodes).start()
-    try:
-        code = p.wait(timeout=120)
-    finally:
-        p.stop()
+    p = _composed(tmp_path, nodes)
+    code = _exit_code(p)
     assert code == 0, p.log_text()
     done = json.loads((tmp_path / 'sim.json').read_text())
     # Every period answered by the controller (lockstep, none on the safe torque).
@@ -76,22 +82,16 @@ def test_the_process_ends_with_the_simulators_run(tmp_path):
 
 def test_a_node_that_cannot_start_ends_the_process_with_an_error(tmp_path):
     nodes = {'sim_bridge': {'scene': 'lwr4_gravity', 'duration': 0.0}, 'impedance_controller': {'robot': 'nosuchrobot'}}
-    p = _composed(tmp_path, nodes).start()
-    try:
-        code = p.wait(timeout=120)
-    finally:
-        p.stop()
+    p = _composed(tmp_path, nodes)
+    code = _exit_code(p)
     assert code == 1, p.log_text()
     assert 'nosuchrobot' in p.log_text()
 
 
 @pytest.mark.parametrize('nodes', [['recorder'], ['sim_bridge', 'sim_bridge'], ['no_such_node']])
 def test_what_cannot_be_composed_is_refused(tmp_path, nodes):
-    p = NodeProcess('compose', extra_args=nodes, log_path=tmp_path / 'compose.log').start()
-    try:
-        code = p.wait(timeout=60)
-    finally:
-        p.stop()
+    p = NodeProcess('compose', extra_args=nodes, log_path=tmp_path / 'compose.log')
+    code = _exit_code(p)
     assert code == 2, p.log_text()
     assert 'compose:' in p.log_text()
 
