@@ -168,22 +168,29 @@ class HeadPosePublisher(Node):
         (one thread: a parameter change never lands mid-tick). A signal that shuts
         the context down while the executor is between checks makes rclpy raise
         RCLError instead of ExternalShutdownException; that is a clean end too."""
-        executor = SingleThreadedExecutor(context=self.context)
+        executor = self._executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self)
-        try:
-            while self.context.ok():
-                try:
-                    executor.spin_once(timeout_sec=0.1)
-                except ExternalShutdownException:
-                    break
-                except _rclpy.RCLError:
-                    if self.context.ok():
-                        raise
-                    break
-        finally:
-            executor.remove_node(self)
-            executor.shutdown(timeout_sec=0.5)
+        while self.context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                break
+            except _rclpy.RCLError:
+                if self.context.ok():
+                    raise
+                break
         return 0
+
+    _executor = None
+
+    def close(self) -> None:
+        """The executor goes here, called by run_node once rclpy's signal thread is
+        joined (node_util.quiet_signals), not when run() ends: that thread may still be
+        triggering the executor's SIGINT guard condition right after a signal."""
+        if self._executor is not None:
+            self._executor.remove_node(self)
+            self._executor.shutdown(timeout_sec=0.5)
+            self._executor = None
 
     # ------------------------------------------------------------ parameters
     def _after_set(self, _params) -> None:

@@ -3,6 +3,9 @@ clean SIGINT/SIGTERM handling, throttled fault counting and the status message."
 from __future__ import annotations
 
 import faulthandler
+import gc
+import os
+import signal
 import sys
 import threading
 import time
@@ -14,9 +17,10 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import uninstall_signal_handlers
 
 __all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'BackgroundSpin', 'HotLoop', 'make_status',
-           'run_node']
+           'quiet_signals', 'run_node']
 
 # Control traffic: reliable so lockstep never loses a state or a command; a depth
 # that covers bursts without unbounded queues: a reliable reader (the recorder) may
@@ -114,7 +118,13 @@ class HotInputs:
 
 
 class BackgroundSpin:
-    """Spins a node's slow side (parameters, services, timers) in a daemon thread."""
+    """Spins a node's slow side (parameters, services, timers) in a daemon thread.
+
+    :meth:`stop` returns only once the thread has left ``executor.spin`` (or says it
+    has not): nothing of the node may be destroyed while it is still waiting on or
+    calling into the node's entities."""
+
+    STOP_TIMEOUT_S = 0.7  # a callback of the slow side is far shorter; within the 1 s exit budget
 
     def __init__(self, node: Node):
         self.executor = SingleThreadedExecutor(context=node.context)
@@ -139,9 +149,13 @@ class BackgroundSpin:
             raise RuntimeError(f'the node\'s service thread failed: {type(self.error).__name__}: {self.error}') \
                 from self.error
 
-    def stop(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self._thread.join(timeout=1.0)
+    def stop(self) -> bool:
+        """Shut the executor down (wakes its wait) and join the thread. True if the
+        thread has ended; False if a callback still runs after STOP_TIMEOUT_S."""
+        deadline = time.monotonic() + self.STOP_TIMEOUT_S
+        self.executor.shutdown(timeout_sec=self.STOP_TIMEOUT_S)
+        self._thread.join(timeout=max(0.0, deadline - time.monotonic()))
+        return not self._thread.is_alive()
 
 
 class HotLoop:
@@ -164,10 +178,13 @@ class HotLoop:
             self._idle()
         return 0
 
-    def close(self) -> None:
-        if self._spinner is not None:
-            self._spinner.stop()
+    def close(self) -> bool:
+        """Stop the spin thread, then destroy the hot-input node. False (and nothing
+        destroyed) if the spin thread would not end: see run_node."""
+        if self._spinner is not None and not self._spinner.stop():
+            return False
         self.hot.destroy()
+        return True
 
 
 def make_status(name: str, level_ok: bool, message: str, values: dict) -> DiagnosticStatus:
@@ -191,13 +208,62 @@ def _shutting_down(context, wait_s: float = 0.5) -> bool:
     return True
 
 
+def quiet_signals() -> None:
+    """The process is going down: ignore further SIGINT/SIGTERM and join rclpy's
+    signal thread. run_node calls it before destroying any executor or node; it is
+    meant for the end of a node process (rclpy's handlers are not reinstalled by a
+    later rclpy.init in the same process).
+
+    On SIGINT/SIGTERM rclpy's handler wakes a native thread that triggers every
+    executor's SIGINT guard condition (walking a global array, without a lock or the
+    GIL) and then shuts the contexts down. The main thread meanwhile gets
+    KeyboardInterrupt (or, woken by that very trigger, sees the context down) and
+    starts shutting executors down, which unregisters (frees the array) and destroys
+    that guard condition: if the native thread is still walking it, it calls
+    rcl_trigger_guard_condition on freed memory, the rare SIGSEGV at a stop. Once this
+    returns no other thread touches rcl under the cleanup; the context may still be up
+    (the thread had not got to the signal yet), which the caller then shuts down
+    itself. Idempotent."""
+    for _ in range(3):
+        try:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                # SIG_IGN before the uninstall: it takes rclpy's handler off the
+                # signals (no new wake-up of the thread) and a second signal during
+                # the cleanup neither interrupts it nor kills the process.
+                signal.signal(sig, signal.SIG_IGN)
+            break
+        except KeyboardInterrupt:   # a second SIGINT was pending: it is this one
+            continue
+        except ValueError:          # not the main thread: leave the handlers
+            break
+    uninstall_signal_handlers()     # joins the signal thread (which never takes the GIL)
+
+
+def _flush() -> None:
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except Exception:  # noqa: BLE001 - a closed pipe must not change the exit code
+            pass
+
+
 def run_node(factory, args=None, spin=True) -> int:
     """Create the node with ``factory()`` and spin it (or call its ``run()`` when
-    ``spin`` is False). Returns a process exit code; SIGINT and SIGTERM end it cleanly.
+    ``spin`` is False). Returns a process exit code; SIGINT and SIGTERM end it cleanly,
+    also while the node is still being built.
+
+    The end is deterministic: further signals ignored and rclpy's signal thread joined
+    (:func:`quiet_signals`), the node's own threads stopped (``close()``), the nodes
+    destroyed, then the context shut down and destroyed, all before interpreter
+    finalization (so nothing of rcl or the middleware is left to the garbage collector
+    at exit). If a node thread would not stop, nothing is destroyed under it: the
+    process flushes its output and leaves with ``os._exit``.
+
     A crash in native code (rcl, the middleware, numba) prints every thread's Python
     stack to stderr (faulthandler), so a -11 exit says where it happened."""
     faulthandler.enable()
     rclpy.init(args=args if args is not None else sys.argv)
+    context = rclpy.get_default_context()
     node = None
     code = 0
     try:
@@ -209,24 +275,39 @@ def run_node(factory, args=None, spin=True) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - report, then exit non-zero
-        if node is not None and not node.context.ok():
+        if not context.ok() or _shutting_down(context):
             # A signal shut the context down under a running call (rcl raises "wait
-            # set"/"context is invalid" then): that is the clean exit it asked for.
+            # set"/"context is invalid" then, also from a node still being built, or
+            # a moment before the context says so): the clean exit it asked for.
             code = 0
-        elif node is not None and _shutting_down(node.context):
-            code = 0   # the same, caught a moment before the context said so
         elif node is not None:
             node.get_logger().fatal(f'{type(e).__name__}: {e}')
             code = 1
         else:
             print(f'fatal: {type(e).__name__}: {e}', file=sys.stderr)
             code = 1
+        del e
     finally:
+        quiet_signals()
+        stopped = True
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
-                close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+                stopped = close() is not False
+            if stopped:
+                node.destroy_node()
+        if not stopped:
+            msg = 'a node thread did not stop within its timeout; leaving without destroying the node'
+            try:
+                node.get_logger().error(msg)
+            except Exception:  # noqa: BLE001
+                print(msg, file=sys.stderr)
+            _flush()
+            os._exit(code)
+        if node is None:
+            gc.collect()   # a node half built when a signal came: freed now, not at interpreter exit
+        node = None
+        rclpy.try_shutdown(context=context)
+        context.destroy()
+        _flush()
     return code

@@ -242,10 +242,12 @@ class SimBridge(Node):
                     return False
         return True
 
-    def close(self) -> None:
-        if self._spinner is not None:
-            self._spinner.stop()
+    def close(self) -> bool:
+        """As HotLoop.close: False (nothing destroyed) if the spin thread would not end."""
+        if self._spinner is not None and not self._spinner.stop():
+            return False
         self.hot.destroy()
+        return True
 
     def run(self) -> int:
         self._spinner = BackgroundSpin(self)
