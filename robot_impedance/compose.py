@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import importlib
+import os
 import sys
 import threading
 import time
@@ -38,7 +39,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
-from .node_util import HotInputs, HotLoop, WaitHub, _shutting_down
+from .node_util import HotInputs, HotLoop, WaitHub, _flush, _shutting_down, close_nodes, quiet_signals
 from .procs import COMPOSABLE
 
 __all__ = ['COMPOSABLE', 'run_composed', 'main']
@@ -100,6 +101,7 @@ def run_composed(executables, args=None) -> int:
     faulthandler.enable()
     classes = [getattr(importlib.import_module(m), c) for m, c in (COMPOSABLE[e] for e in executables)]
     rclpy.init(args=args if args is not None else sys.argv)
+    context = rclpy.get_default_context()
     hub = WaitHub()
     nodes, threads = [], []
     driver = None
@@ -112,11 +114,11 @@ def run_composed(executables, args=None) -> int:
         finally:
             HotInputs.shared_hub = None
         for exe, node in zip(executables, nodes):
-            if isinstance(node, HotLoop):
+            if exe == 'sim_bridge':       # its own loop drives the hub
+                driver = _Member(exe, node)
+            elif isinstance(node, HotLoop):
                 node.start()
                 hub.add_idle(node, node.idle_step, node._wait_timeout)
-            elif exe == 'sim_bridge':
-                driver = _Member(exe, node)
             else:
                 threads.append(_Member(exe, node))
         for m in threads:
@@ -137,17 +139,18 @@ def run_composed(executables, args=None) -> int:
             print(f'compose: fatal: {type(e).__name__}: {e}', file=sys.stderr)
             code = 1
     finally:
+        quiet_signals()               # rclpy's signal thread joined before anything is torn down
         rclpy.try_shutdown()          # ends every other loop (each checks rclpy.ok)
         for m in threads:
-            if m.thread.is_alive():
-                m.thread.join(timeout=2.0)
-        for node in nodes:
-            close = getattr(node, 'close', None)
-            if close is not None:
-                close()
-            node.destroy_node()
-    if code == 0:
-        code = 1 if hub.errors else next((m.code for m in [driver, *threads] if m is not None and m.code), 0)
+            m.thread.join(timeout=0.5)
+        if code == 0:
+            code = 1 if hub.errors else next((m.code for m in [driver, *threads] if m is not None and m.code), 0)
+        stuck = [m.exe for m in threads if m.thread.is_alive()]
+        if stuck:   # nothing destroyed under a running loop (as run_node)
+            print(f'compose: {stuck} did not stop; leaving without destroying the nodes', file=sys.stderr)
+            _flush()
+            os._exit(code)
+        close_nodes(nodes, context, code, half_built=len(nodes) < len(classes))
     return code
 
 

@@ -42,7 +42,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from robot_impedance.cdr import JointStateWire, WrenchStampedWire
 from robot_impedance.msgconv import BadMessage, pose_to_arrays, wrench_to_arrays
-from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, BackgroundSpin, FaultCounter, HotInputs, make_status,
+from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status,
                                       run_node)
 from robot_impedance.params import P, ParamSet
 
@@ -87,7 +87,7 @@ PARAMS = [
 ]
 
 
-class SimBridge(Node):
+class SimBridge(HotLoop, Node):
     def __init__(self):
         super().__init__('sim_bridge')
         self.params = ParamSet(self, PARAMS)
@@ -256,13 +256,9 @@ class SimBridge(Node):
                     return False
         return True
 
-    def close(self) -> None:
-        if self._spinner is not None:
-            self._spinner.stop()
-        self.hot.destroy()
-
     def run(self) -> int:
-        self._spinner = BackgroundSpin(self)
+        """The simulator's own loop (not HotLoop's): lockstep or real-time periods."""
+        self.start()
         v = self.params.values
         if not self._spin_until(self._graph_ready, time.perf_counter() + v['start_timeout']):
             self.fault = (f'start timeout: needed subscribers {list(v["require_subscribers"])} and publishers '

@@ -50,8 +50,7 @@ def test_five_nodes_in_one_process_run_and_stop_within_a_second(tmp_path, sig):
         try:
             p.start()
             assert c.spin_until(lambda: int(sim.get('periods', 0)) > 300, 90), (sim, p.log_text())
-            names = set(c.node.get_node_names())
-            assert set(NODES) <= names, names
+            assert c.spin_until(lambda: set(NODES) <= set(c.node.get_node_names()), 30), c.node.get_node_names()
             # Each node answers its own parameter service, with its own file's values.
             assert c.get_params('impedance_controller', ['K_d', 'robot']) == {'K_d': 7.0, 'robot': 'lwr4'}
             assert c.get_params('scbf_supervisor', ['robot']) == {'robot': 'panda'}
