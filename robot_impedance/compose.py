@@ -45,7 +45,6 @@ from .procs import COMPOSABLE
 __all__ = ['COMPOSABLE', 'run_composed', 'main']
 
 
-
 class _Member:
     """One node of the process and the thread that runs its loop (the nodes whose
     loop is not the hub's: the head publisher, spun by its own executor)."""

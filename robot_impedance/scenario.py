@@ -1,6 +1,6 @@
 """The scenario runner: every node a separate process, a bag and a report at the end.
 
-    run_scenario <scenario> [--out DIR] [--mode lockstep|realtime] [--duration S]
+    run_scenario <scenario> [--out DIR] [--mode lockstep|realtime] [--duration S] [--compose] [--no-record]
 
 A scenario (config/scenarios/<name>.yaml) names the nodes with their parameters, the
 topics to record with their types, and the report to write. The runner
@@ -15,6 +15,12 @@ topics to record with their types, and the report to write. The runner
 3. shows progress from ``sim/status`` until the simulator exits at the scenario's
    duration, stops the other nodes with SIGINT (the recorder flushes its bag), and
 4. writes the report (plots and a metrics table) next to the bag.
+
+With ``--compose`` the simulator, controller, observer, supervisor and head
+publisher run as one ``compose`` process (robot_impedance.compose; one
+``--params-file`` per node), the recorder as its own; the composed simulator waits,
+besides its own matches, for the runner's START_GATE publisher, which appears once
+step 2's matches hold for the composed nodes too.
 
 Exit code 0 when every node exited cleanly and the simulator reported no fault.
 """
@@ -251,11 +257,14 @@ class _Watcher:
 
 def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, duration: float | None = None,
         domain_id: int | None = None, timeout: float = 1800.0, report: bool = True, quiet: bool = False,
-        compose: bool = False) -> dict:
+        compose: bool = False, record: bool = True) -> dict:
     """Run one scenario; returns a summary dict (also written to <out>/summary.json).
     With ``compose`` the simulator, controller, observer, supervisor and head publisher
-    of the scenario run in one process (robot_impedance.compose), the recorder in its own."""
+    of the scenario run in one process (robot_impedance.compose), the recorder in its own.
+    ``record`` False: no recorder and no bag (e.g. to time the graph without it)."""
     sc = load_scenario(name_or_path)
+    if not record:
+        sc['record'] = {}
     mode = mode or sc['mode']
     stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
     out = Path(out) if out is not None else REPO_ROOT / 'out' / sc.name / stamp
@@ -364,6 +373,7 @@ def main(argv=None) -> int:
     ap.add_argument('--duration', type=float, help='simulated seconds (overrides the scene)')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the run (default: the environment\'s)')
     ap.add_argument('--no-report', action='store_true')
+    ap.add_argument('--no-record', action='store_true', help='no recorder, no bag (the report is skipped)')
     ap.add_argument('--compose', action='store_true',
                     help='run the simulator, controller, observer, supervisor and head publisher in one process '
                     '(robot_impedance.compose); the recorder stays a process of its own')
@@ -372,7 +382,7 @@ def main(argv=None) -> int:
     for name in a.scenario:
         out = a.out if a.out is None or len(a.scenario) == 1 else a.out / Path(name).stem
         s = run(name, out=out, mode=a.mode, duration=a.duration, domain_id=a.domain_id, report=not a.no_report,
-                compose=a.compose)
+                compose=a.compose, record=not a.no_record)
         ok = ok and s['ok']
     return 0 if ok else 1
 

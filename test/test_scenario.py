@@ -127,3 +127,11 @@ def test_the_simulator_waits_until_the_recorder_and_the_publishers_have_matched(
         observer.stop(timeout=5.0)
         recorder.stop(timeout=5.0)
         watcher.close()
+
+
+def test_a_run_without_recording_has_no_recorder_and_no_bag(tmp_path):
+    s = run('gravity_lwr4', out=tmp_path / 'norec', duration=0.2, quiet=True, record=False, compose=True)
+    assert s['ok'], json.dumps(s, indent=1, default=str)
+    assert set(s['exit_codes']) == {'compose'}
+    assert not (tmp_path / 'norec' / 'bag').exists()
+    assert int(s['sim_status']['periods']) == 100 and s['sim_status']['safe_periods'] == '0'
