@@ -12,12 +12,10 @@ What changes is the cost of a hop. The control-rate subscriptions of every node
 join one wait set (node_util.WaitHub) dispatched in the main thread: the simulator
 publishes a state and, inside its wait for the command, the controller's (and
 observer's, supervisor's) callbacks run, publish, and the command is taken, with
-Fast DDS delivering inside the process and no thread or process to wake. Measured
-here: a publish-and-answer round trip ~55 µs in one thread, ~110 µs between two
-threads, ~160–190 µs (p99 600–870 µs) between two processes (docs/BENCHMARK.md).
+Fast DDS delivering inside the process and no thread or process to wake.
 It is the rclpy counterpart of a C++ component container for the control path.
-The recorder is not composable: it stays a process of its own (its bag writes
-would hold the interpreter for milliseconds). The price: the nodes' per-tick work
+The recorder is not composable: it stays a process of its own (it has signal
+handling of its own, to drain every queued message before it closes the bag). The price: the nodes' per-tick work
 runs one after the other on one core.
 
 The process ends when the simulator's run ends, when a node fails (a callback
@@ -36,6 +34,7 @@ import threading
 import time
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
@@ -71,6 +70,20 @@ class _Member:
                 rclpy.try_shutdown()   # one node's loop ended: the process ends (launch's on_exit=Shutdown)
 
 
+def _wait_all_acked(nodes, deadline: float) -> None:
+    """Until ``deadline`` (time.monotonic): every reliable publisher of ``nodes``
+    acknowledged by all its readers (Fast DDS does not resend once a writer is gone)."""
+    for node in nodes:
+        for pub in list(node.publishers):
+            left = deadline - time.monotonic()
+            if left <= 0 or not rclpy.ok():
+                return
+            try:
+                pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            except Exception:  # noqa: BLE001 - best effort publishers, a context going down
+                pass
+
+
 def _hub_loop(hub: WaitHub):
     def loop() -> int:
         while rclpy.ok():
@@ -101,7 +114,7 @@ def run_composed(executables, args=None) -> int:
     classes = [getattr(importlib.import_module(m), c) for m, c in (COMPOSABLE[e] for e in executables)]
     rclpy.init(args=args if args is not None else sys.argv)
     context = rclpy.get_default_context()
-    hub = WaitHub()
+    hub = WaitHub(context)
     nodes, threads = [], []
     driver = None
     code = 0
@@ -127,10 +140,13 @@ def run_composed(executables, args=None) -> int:
         driver.run()
         if driver.exe == 'sim_bridge':
             # The simulator's last state: answered by the others, as separate processes
-            # would answer it while the simulator exits (until a wait finds nothing).
+            # would answer it while the simulator exits (until a wait finds nothing);
+            # then what every node published acknowledged by its readers (the recorder),
+            # as a node process that goes on running would get it acknowledged.
             deadline = time.monotonic() + 0.5
             while rclpy.ok() and time.monotonic() < deadline and hub.wait(0.02) > 0:
                 pass
+            _wait_all_acked(nodes, deadline=time.monotonic() + 0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - a node failed to build: report, exit non-zero
@@ -149,6 +165,7 @@ def run_composed(executables, args=None) -> int:
             print(f'compose: {stuck} did not stop; leaving without destroying the nodes', file=sys.stderr)
             _flush()
             os._exit(code)
+        hub.clear()
         close_nodes(nodes, context, code, half_built=len(nodes) < len(classes))
     return code
 

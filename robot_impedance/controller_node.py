@@ -62,7 +62,8 @@ from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .cdr import JointStateWire, PoseStampedWire, WrenchStampedWire, header_stamp
 from .msgconv import BadMessage, pose_to_arrays, stamp_to_ns
-from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
+from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
+                        status_timer)
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
 
@@ -183,7 +184,7 @@ class ImpedanceController(HotLoop, Node):
         self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench, raw=True)
         self._spinner = None
         self.create_service(Trigger, '~/clear_faults', self._on_clear_faults)
-        self.create_timer(v['status_period'], self._publish_status)
+        status_timer(self, v['status_period'], self._publish_status)
         log.info(f'impedance_controller: {v["robot"]}, law {v["law"]}')
 
     # ------------------------------------------------------------ loop

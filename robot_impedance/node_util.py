@@ -12,6 +12,7 @@ import time
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -20,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import uninstall_signal_handlers
 
 __all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'WaitHub', 'BackgroundSpin', 'HotLoop',
-           'make_status', 'quiet_signals', 'close_nodes', 'run_node']
+           'make_status', 'status_timer', 'quiet_signals', 'close_nodes', 'run_node']
 
 # Control traffic: reliable so lockstep never loses a state or a command; a depth
 # that covers bursts without unbounded queues: a reliable reader (the recorder) may
@@ -154,27 +155,38 @@ class WaitHub:
     ends the process as a failed node process would (the other callbacks are not
     affected)."""
 
-    def __init__(self):
+    def __init__(self, context):
         self._subs = []        # (subscription, newest_only, owner node)
         self._idle = []        # (owner node, step)
         self._ws = None
-        self._context = None
+        self._context = context
         self.max_wait = 0.05   # s: no idle step waits longer than its node asks
         self.errors: list[tuple[str, BaseException]] = []
 
     def add(self, hot: 'HotInputs', sub, newest_only: bool) -> None:
         self._subs.append((sub, newest_only, hot.owner))
-        self._context = hot.node.context
         self._ws = None
 
     def add_idle(self, owner: Node, step, period: float) -> None:
         self._idle.append((owner, step))
         self.max_wait = min(self.max_wait, period)
 
+    def clear(self) -> None:
+        """Forget every node (before they are destroyed: a node half built when a signal
+        came must not be kept alive by its subscriptions here)."""
+        self._subs.clear()
+        self._idle.clear()
+        self._ws = None
+
     def wait(self, timeout_s: float) -> int:
-        if self._ws is None:
-            self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
-        n = _wait_and_dispatch(self._ws, self._subs, min(timeout_s, self.max_wait), self._guard)
+        timeout_s = min(timeout_s, self.max_wait)
+        if not self._subs:      # (rcl refuses an empty wait set)
+            time.sleep(max(0.0, timeout_s))
+            n = 0
+        else:
+            if self._ws is None:
+                self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
+            n = _wait_and_dispatch(self._ws, self._subs, timeout_s, self._guard)
         for owner, step in self._idle:
             self._guard(owner, step)
         return n
@@ -268,6 +280,13 @@ class HotLoop:
         return True
 
 
+def status_timer(node: Node, period: float, callback):
+    """A timer for a node's status on the steady clock: under use_sim_time the node
+    clock stands still until /clock comes, which the simulator publishes only once it
+    has started, and the scenario runner waits for the statuses before that."""
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def make_status(name: str, level_ok: bool, message: str, values: dict) -> DiagnosticStatus:
     st = DiagnosticStatus()
     st.name = name
@@ -282,10 +301,13 @@ def _shutting_down(context, wait_s: float = 0.5) -> bool:
     signal is shutting the context down (e.g. a take or a wait on an entity being
     invalidated) can be caught before ``context.ok()`` turns False."""
     deadline = time.monotonic() + wait_s
-    while context.ok():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(0.01)
+    try:
+        while context.ok():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+    except KeyboardInterrupt:   # a second signal meanwhile: shutting down all the more
+        pass
     return True
 
 

@@ -41,7 +41,8 @@ from std_msgs.msg import Bool
 from .dynamics import Dynamics
 from .cdr import JointStateWire, WrenchStampedWire
 from .msgconv import BadMessage
-from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
+from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
+                        status_timer)
 from .observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -105,7 +106,7 @@ class TorqueObserver(HotLoop, Node):
         self.hot = HotInputs(self)
         self.hot.subscribe(JointState, 'joint_states', self._on_state, raw=True)
         self._spinner = None
-        self.create_timer(v['status_period'], self._publish_status)
+        status_timer(self, v['status_period'], self._publish_status)
         self._publish_status()
         log.info(f'torque_observer: {v["robot"]}, K_I {list(v["K_I"])} 1/s, wrench at {self.frame!r}')
 

@@ -35,7 +35,7 @@ EXECUTABLES = {
     'compose': 'robot_impedance.compose',
 }
 # The nodes `compose` can run together in one process: executable -> (module, node
-# class). Not the recorder: its writes would hold the interpreter for milliseconds.
+# class). Not the recorder: it handles its signals itself, to drain before it closes the bag.
 COMPOSABLE = {
     'sim_bridge': ('sim_bridge.node', 'SimBridge'),
     'impedance_controller': ('robot_impedance.controller_node', 'ImpedanceController'),
@@ -65,7 +65,7 @@ def experiment_cli(prog: str, doc: str, argv=None, add=None):
     return a, out
 
 
-_CLAIMED: dict[int, object] = {}   # domain id -> the open lock file that holds it
+_CLAIMED: dict[int, int] = {}   # domain id -> the open lock file (descriptor) that holds it
 
 
 def _domains_in_environments() -> set[int]:
@@ -87,32 +87,49 @@ def _domains_in_environments() -> set[int]:
     return used
 
 
+def _lock_dir() -> Path | None:
+    """One directory for every run's domain locks (not TMPDIR, which differs between
+    runs): /tmp, else none (no locking)."""
+    d = Path('/tmp')
+    return d if d.is_dir() and os.access(d, os.W_OK | os.X_OK) else None
+
+
 def claim_domain_id(start: int | None = None) -> int:
     """A ROS_DOMAIN_ID in 1..100 for this process's graph, held until it exits: an
-    exclusive lock on ``<tmp>/robot_impedance-ros-domain-<id>.lock`` (the kernel drops
-    it when the process ends, even by kill -9), skipping every id in another running
+    exclusive lock on ``/tmp/robot_impedance-ros-domain-<id>.lock`` (the kernel drops
+    it when the process ends, even by kill -9; the file is made writable by all, and
+    one that cannot be opened counts as taken), skipping every id in another running
     process's environment. Two test runs or benchmarks on one machine then never share
     a graph. Searched from ``start`` (default 1 + pid % 100); when every id is taken,
-    the start id is returned unclaimed."""
+    or /tmp is not writable, the first id no environment uses (else ``start``) is
+    returned unclaimed."""
     import fcntl
-    import tempfile
     used = _domains_in_environments()
     start = (os.getpid() % 100) + 1 if start is None else start
-    for i in range(100):
-        cand = 1 + (start - 1 + i) % 100
+    order = [1 + (start - 1 + i) % 100 for i in range(100)]
+    for cand in order:
         if cand in _CLAIMED:
             return cand
-        if cand in used:
+    folder = _lock_dir()
+    for cand in order:
+        if cand in used or folder is None:
             continue
-        f = open(Path(tempfile.gettempdir()) / f'robot_impedance-ros-domain-{cand}.lock', 'w')
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
+            fd = os.open(folder / f'robot_impedance-ros-domain-{cand}.lock', os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError:           # another user's lock file: taken
             continue
-        _CLAIMED[cand] = f
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        try:
+            os.fchmod(fd, 0o666)  # (the umask narrowed it) so other users can lock it too
+        except OSError:
+            pass
+        _CLAIMED[cand] = fd
         return cand
-    return start
+    return next((c for c in order if c not in used), start)
 
 
 def ros_isolation_env(domain_id: int | None = None, env: dict | None = None) -> dict:

@@ -41,7 +41,8 @@ from .dynamics import Dynamics
 from .laws import CartesianNullspaceCompliance, LawInput
 from .cdr import JointStateWire
 from .msgconv import BadMessage, fill_joint_state, make_joint_state, pose_to_arrays, set_stamp
-from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node
+from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
+                        status_timer)
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
 from .scbf import QP_SOLVERS, BarrierParams, SafetySupervisor, SupervisorParams, TankParams
@@ -142,7 +143,7 @@ class ScbfSupervisor(HotLoop, Node):
         self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True, raw=True)
         self.hot.subscribe(PoseStamped, 'head_pose', self._on_head)
         self._spinner = None
-        self.create_timer(v['status_period'], self._publish_status)
+        status_timer(self, v['status_period'], self._publish_status)
         log.info(f'scbf_supervisor: {v["robot"]}, {len(self.sup.capsules)} capsules, '
                  f'monitor only {list(v["monitor_only"])}')
 

@@ -261,6 +261,8 @@ class SimBridge(HotLoop, Node):
         self.start()
         v = self.params.values
         if not self._spin_until(self._graph_ready, time.perf_counter() + v['start_timeout']):
+            if not rclpy.ok(context=self.context):
+                return 0     # stopped by a signal while it waited: not a start timeout
             self.fault = (f'start timeout: needed subscribers {list(v["require_subscribers"])} and publishers '
                           f'{list(v["require_publishers"])} within {v["start_timeout"]} s')
             self.get_logger().error(self.fault)
@@ -286,6 +288,8 @@ class SimBridge(HotLoop, Node):
             if lockstep:
                 tau = self._wait_lockstep(st, v)
                 if tau is None:
+                    if not rclpy.ok(context=self.context):
+                        break    # stopped by a signal while it waited: not a lockstep timeout
                     if v['on_timeout'] == 'exit':
                         code = 4
                         break

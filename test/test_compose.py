@@ -18,7 +18,8 @@ from rosutil import LATCHED_QOS, client, status_values
 pytestmark = pytest.mark.timeout(180)
 
 NODES = {
-    'sim_bridge': {'scene': 'lwr4_gravity', 'duration': 0.0, 'on_timeout': 'hold'},
+    'sim_bridge': {'scene': 'lwr4_gravity', 'duration': 0.0, 'on_timeout': 'exit',
+                   'require_subscribers': ['joint_states:2']},
     'impedance_controller': {'robot': 'lwr4', 'K_d': 7.0},
     'torque_observer': {'robot': 'lwr4'},
     'scbf_supervisor': {'robot': 'panda'},
@@ -50,6 +51,8 @@ def test_five_nodes_in_one_process_run_and_stop_within_a_second(tmp_path, sig):
         try:
             p.start()
             assert c.spin_until(lambda: int(sim.get('periods', 0)) > 300, 90), (sim, p.log_text())
+            # lockstep: every period answered by the composed controller, none on the safe torque
+            assert sim['safe_periods'] == '0' and sim['fault'] == '', sim
             assert c.spin_until(lambda: set(NODES) <= set(c.node.get_node_names()), 30), c.node.get_node_names()
             # Each node answers its own parameter service, with its own file's values.
             assert c.get_params('impedance_controller', ['K_d', 'robot']) == {'K_d': 7.0, 'robot': 'lwr4'}
@@ -116,3 +119,24 @@ def test_composed_controller_and_observer_answer_a_separate_simulator(tmp_path):
     done = json.loads((tmp_path / 'sim.json').read_text())
     assert done['fault'] == '' and done['safe_periods'] == '0' and int(done['periods']) > 0, done
     assert 'observer silent' not in ctl.log_text()
+
+
+def test_a_node_without_control_rate_inputs_runs_alone(tmp_path):
+    """Only the head publisher (no hot subscriptions: the hub's loop just idles): it
+    publishes head_pose and stops cleanly."""
+    from geometry_msgs.msg import PoseStamped
+
+    from rosutil import CONTROL_QOS
+    p = _composed(tmp_path, {'head_pose_publisher': {}})
+    got = []
+    with client() as c:
+        c.node.create_subscription(PoseStamped, 'head_pose', got.append, CONTROL_QOS)
+        try:
+            p.start()
+            assert c.spin_until(lambda: len(got) > 10, 90), p.log_text()
+            assert p.poll() is None, p.log_text()
+            p.signal(signal.SIGINT)
+            code = p.wait(timeout=10)
+        finally:
+            p.stop()
+    assert code == 0, p.log_text()

@@ -135,3 +135,16 @@ def test_a_run_without_recording_has_no_recorder_and_no_bag(tmp_path):
     assert set(s['exit_codes']) == {'compose'}
     assert not (tmp_path / 'norec' / 'bag').exists()
     assert int(s['sim_status']['periods']) == 100 and s['sim_status']['safe_periods'] == '0'
+
+
+def test_composed_seed2_graph_answers_every_state_with_the_supervisors_delta(tmp_path):
+    """The five nodes of seed 2 in one process (supervisor, observer, head publisher,
+    controller, simulator): the controller waits for the supervisor's delta of each
+    state; none is answered on a fallback or the safe torque."""
+    s = run('seed2_ns_qp', out=tmp_path / 's2', duration=0.3, quiet=True, compose=True, record=False)
+    assert s['ok'], json.dumps(s, indent=1, default=str)
+    assert 'scbf_supervisor' in s['composed'] and 'head_pose_publisher' in s['composed']
+    st = s['sim_status']
+    assert int(st['periods']) == 300 and st['safe_periods'] == '0' and st['stale_commands'] == '0', st
+    log = (tmp_path / 's2' / 'logs' / 'compose.log').read_text()
+    assert 'supervisor silent' not in log and 'observer silent' not in log, log[-2000:]
