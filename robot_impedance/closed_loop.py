@@ -78,7 +78,8 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     fid = dyn.frame_id(sim.desc.tool_frame)
     tau_max = sim.tau_max
     # The trace's rows, preallocated (one per tick: the states t_0, t_0 + T, ... up to
-    # the first at or after t_end) and written in place; each tick's q, q̇ and applied
+    # the first at or after t_end: the loop ends there, so ``cap`` rows are exactly
+    # enough) and written in place; each tick's q, q̇ and applied
     # torque are read by the observer and the law straight from their rows (a row is
     # written once, so anything that keeps one keeps that tick's values, as it kept
     # the SimState's arrays before).
@@ -92,10 +93,6 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     st = None
     i = 0
     while True:
-        if i == cap:             # never expected (the count above is exact); grow all the same
-            cap *= 2
-            T, Q, DQ, TA, TC, TE, X, R, H = (None if a is None else np.concatenate([a, np.empty_like(a)])
-                                            for a in (T, Q, DQ, TA, TC, TE, X, R, H))
         q, dq, tau_applied = Q[i], DQ[i], TA[i]
         t_ns = sim.read_state(q, dq, tau_applied, TE[i])
         if probe is not None:

@@ -314,18 +314,9 @@ class Simulator:
             # scene force (qfrc_applied zero): the loop below with mj_step, its one pass.
             self._ctrl[...] = tau
             mujoco.mj_step(m, d)
-            if d.ncon > 0:
-                self._tau_ext = self._zeros_n + self._contact_torque()
-                raw = self._zeros_6 + self._contact_wrench_on_tool(self._p_tool)
-            else:
-                self._tau_ext = self._zeros_n
-                raw = self._zeros_6
-            a_ft = self._a_ft
-            self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
-            self.t_ns += self.physics_dt_ns
+            self._after_physics_step(None, None)
             self._tau = tau.copy()
             return
-        n = self.n
         if self.scene.actuation_delay:
             # the command reaches the joints actuation_delay periods later; until the
             # first one does, the first command acts
@@ -337,7 +328,6 @@ class Simulator:
             self._ctrl[...] = tau
         else:
             d.ctrl[self._act] = tau
-        a_ft = self._a_ft
         ball = self.scene.ball is not None
         for _ in range(self.substeps):
             if not (self._scene_active or self._tool_wrench_on or self._applied):
@@ -356,22 +346,27 @@ class Simulator:
                     self._qfrc_applied[:] = 0.0
                     self._applied = False
                 mujoco.mj_step2(m, d)
-            # Contact forces exist only after mj_step2; kinematics are still those of
-            # mj_step1, i.e. of the state the forces acted at. Without MuJoCo contacts
-            # their parts are zero (and not computed).
-            contact = d.ncon > 0
-            tau_ext = self._zeros_n if ext is None else ext[:n]
-            raw = self._zeros_6 if ee is None else ee
-            if contact:
-                tau_ext = tau_ext + self._contact_torque()
-                raw = raw + self._contact_wrench_on_tool(self._p_tool)
-            self._tau_ext = tau_ext
-            # the F/T sensor's first-order filter (a_ft = 0: ideal)
-            self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
-            self.t_ns += self.physics_dt_ns
+            self._after_physics_step(ext, ee)
             if ball:
                 self._place_ball()
         self._tau = tau.copy()
+
+    def _after_physics_step(self, ext, ee) -> None:
+        """The bookkeeping of one physics step, given the scene's generalised forces
+        ``ext`` and their F/T wrench ``ee`` (None: none this step): the true external
+        torque, the F/T sensor's reading, the clock. Contact forces exist only after
+        mj_step2; kinematics are still those of mj_step1, i.e. of the state the forces
+        acted at. Without MuJoCo contacts their parts are zero (and not computed)."""
+        tau_ext = self._zeros_n if ext is None else ext[:self.n]
+        raw = self._zeros_6 if ee is None else ee
+        if self.data.ncon > 0:
+            tau_ext = tau_ext + self._contact_torque()
+            raw = raw + self._contact_wrench_on_tool(self._p_tool)
+        self._tau_ext = tau_ext
+        # the F/T sensor's first-order filter (a_ft = 0: ideal)
+        a_ft = self._a_ft
+        self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
+        self.t_ns += self.physics_dt_ns
 
     def _scene_forces(self):
         """Generalised forces of the ball spring and the tool force at the current

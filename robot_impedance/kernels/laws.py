@@ -121,6 +121,28 @@ def _seed1_sizes_ok(J6, a6, x, M, nle, G, q, dq):
             and M.shape[1] == n and nle.size == n and G.size == 3 + 3 * n and q.size == n and dq.size == n)
 
 
+@kernel(_sig('void', _V, _V, _V, 'float64[:]'))
+def _joint_impedance(G, q, dq, f):
+    """f = K_d (q_d − q) − B_d q̇ into f (n), G = [x_d (3) | q_d | K_d | B_d] (n each)."""
+    n = f.size
+    for k in range(n):
+        f[k] = G[3 + n + k] * (G[3 + k] - q[k]) - G[3 + 2 * n + k] * dq[k]
+
+
+@kernel(_sig('void', _V, _V, _M, _V, _M, _V, 'float64[:]', 'float64[:]', 'float64[:]'))
+def _task_rows(G, x, J, dq, Y, g, e, Jdq, Yg):
+    """Per task row i (3): x̃_i = x_d,i − x_i into e, (J q̇)_i into Jdq, (Y g)_i into Yg."""
+    n = dq.size
+    for i in range(3):
+        e[i] = G[i] - x[i]
+        a, b = 0.0, 0.0
+        for k in range(n):
+            a += J[i, k] * dq[k]
+            b += Y[i, k] * g[k]
+        Jdq[i] = a
+        Yg[i] = b
+
+
 @kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
 def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r):
     """Cases I and III (laws.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
@@ -139,17 +161,13 @@ def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r):
     J = J6[:3]
     out[n + 3] = _task_inertia(J, M, Y, Lam)
     f, g = np.empty(n), np.empty(n)
+    _joint_impedance(G, q, dq, f)
     for k in range(n):
-        f[k] = G[3 + n + k] * (G[3 + k] - q[k]) - G[3 + 2 * n + k] * dq[k]
         g[k] = f[k] + r[k] if use_r else f[k]
-    w = np.empty(3)
+    Jdq, Yg, w = np.empty(3), np.empty(3), np.empty(3)
+    _task_rows(G, x, J, dq, Y, g, e, Jdq, Yg)
     for i in range(3):
-        e[i] = G[i] - x[i]
-        Jdq, Yg = 0.0, 0.0
-        for k in range(n):
-            Jdq += J[i, k] * dq[k]
-            Yg += Y[i, k] * g[k]
-        w[i] = Kp * e[i] - Kv * Jdq - a6[i] - Yg
+        w[i] = Kp * e[i] - Kv * Jdq[i] - a6[i] - Yg[i]
     u0 = Lam[0, 0] * w[0] + Lam[0, 1] * w[1] + Lam[0, 2] * w[2]
     u1 = Lam[1, 0] * w[0] + Lam[1, 1] * w[1] + Lam[1, 2] * w[2]
     u2 = Lam[2, 0] * w[0] + Lam[2, 1] * w[1] + Lam[2, 2] * w[2]
@@ -182,20 +200,17 @@ def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, hav
     J = J6[:3]
     out[3 * n + 12] = _task_inertia(J, M, Y, Lam)
     f, g = np.empty(n), np.empty(n)
+    _joint_impedance(G, q, dq, f)
     for k in range(n):
         est_new[k] = est[k] - c * Js_prev[k] if have_prev else est[k]
-        f[k] = G[3 + n + k] * (G[3 + k] - q[k]) - G[3 + 2 * n + k] * dq[k]
         g[k] = est_new[k] + f[k]
+    Jdq, Yg = np.empty(3), np.empty(3)
+    _task_rows(G, x, J, dq, Y, g, e, Jdq, Yg)
     de, s, w = np.empty(3), np.empty(3), np.empty(3)
     for i in range(3):
-        e[i] = G[i] - x[i]
-        Jdq, Yg = 0.0, 0.0
-        for k in range(n):
-            Jdq += J[i, k] * dq[k]
-            Yg += Y[i, k] * g[k]
-        de[i] = -Jdq
+        de[i] = -Jdq[i]
         s[i] = de[i] + P * e[i]
-        w[i] = P * de[i] - a6[i] - Yg
+        w[i] = P * de[i] - a6[i] - Yg[i]
     inner, Ls = np.empty(3), np.empty(3)
     for i in range(3):
         inner[i] = (Lam[i, 0] * w[0] + Lam[i, 1] * w[1] + Lam[i, 2] * w[2]) + K * s[i]
