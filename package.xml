@@ -32,6 +32,10 @@
   <exec_depend>example-robot-data</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <!-- Studies that scale out (optional at run time: local processes otherwise). -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -12,7 +12,7 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  echo "[venv] installing requirements.txt (first use takes about 2 minutes)" >&2
+  echo "[venv] installing requirements.txt (first use: 2 min on an idle 2-core machine, 5-6 min on a loaded one)" >&2
   "$VENV/bin/python" -m pip install --disable-pip-version-check -q -r "$ROOT/requirements.txt"
   echo "$want" > "$stamp"
 fi
