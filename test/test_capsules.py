@@ -152,7 +152,8 @@ def test_closest_point_against_brute_force():
         k = int(np.argmin(d))
         rho, dist = closest_point((a, b), p)
         assert dist <= d[k] + 1e-12  # exact is never worse than a sample
-        assert dist >= d[k] - np.linalg.norm(b - a) / 1e5  # and within the sampling step
+        # and within the sampling step (and a few roundings: the brute force's norm is BLAS's)
+        assert dist >= d[k] - np.linalg.norm(b - a) / 1e5 - 8 * np.spacing(d[k])
         # d² is strictly convex in s, so the best sample is within one step of ρ.
         assert np.linalg.norm(rho - samples[k]) <= np.linalg.norm(b - a) * 1e-5 + 1e-12
 

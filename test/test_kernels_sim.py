@@ -17,6 +17,8 @@ from sim_bridge.operator import Operator, OperatorConfig, PlanarPath, load_path
 from sim_bridge.scene import load_scene
 from sim_bridge.simulator import CommandError, Simulator, sanitize_command
 
+from numeric import assert_close, assert_ulp
+
 RNG_SEED = 20261214
 
 
@@ -293,15 +295,18 @@ def test_operator_matches_the_numpy_reference(task):
     for k in range(1500):
         f = op.force(k * dt, p, v)
         f_ref = ref.force(k * dt, p.copy(), v.copy())
-        assert np.array_equal(f, f_ref), k
+        assert_close(f, f_ref, err_msg=k)     # np.linalg.norm's sum is the machine's BLAS's
         # the tool lags the hand, so the grip force (and the slow-down) is not zero
         v = 0.9 * (op.x_h - p) / dt * 0.05 + rng.normal(0, 1e-3, 3)
         p = p + dt * v
-    assert np.array_equal(op.x_h, ref.x_h) and np.array_equal(op.v_h, ref.v_h)
-    assert np.array_equal(op.x_i, ref.x_i) and op.phi == ref.phi
-    assert np.array_equal(op.f_grip, f_ref)
+    assert_close(op.x_h, ref.x_h) and assert_close(op.v_h, ref.v_h)
+    assert_close(op.x_i, ref.x_i)
+    assert_close(op.phi, ref.phi)
+    assert_close(op.f_grip, f_ref)
     if task == 'path':
-        assert op.s_seen == ref.s_seen and np.array_equal(op.noise, ref.noise) and op.s_seen > 0.01
+        assert_close(op.s_seen, ref.s_seen)
+        assert_close(op.noise, ref.noise)
+        assert op.s_seen > 0.01
 
 
 # ------------------------------------------------------------------ simulator paths
@@ -406,12 +411,13 @@ def test_pose_and_wrench_conversions_match_the_numpy_reference():
         R = Q * np.sign(np.linalg.det(Q))              # a rotation, every branch of the trace test
         if k % 5 == 0:
             R = R @ np.diag([1.0, -1.0, -1.0])
-        assert np.array_equal(quat_from_matrix(R), _quat_ref(R)), k
+        assert_ulp(quat_from_matrix(R), _quat_ref(R), err_msg=k)
     for R in (np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])):
-        assert np.array_equal(quat_from_matrix(R), _quat_ref(R))
+        assert_ulp(quat_from_matrix(R), _quat_ref(R))
     pos = rng.normal(size=3)
     t_ns, frame, p, q = pose_to_arrays(fill_pose(PoseStamped(), 3_000_000_001, 'world', pos, R))
-    assert (t_ns, frame) == (3_000_000_001, 'world') and np.array_equal(p, pos) and np.array_equal(q, _quat_ref(R))
+    assert (t_ns, frame) == (3_000_000_001, 'world') and np.array_equal(p, pos)
+    assert_ulp(q, _quat_ref(R))
     force, torque = rng.normal(size=(2, 3))
     _, frame, f, m = wrench_to_arrays(fill_wrench(WrenchStamped(), 5, 'tool', force, list(torque)))
     assert frame == 'tool' and np.array_equal(f, force) and np.array_equal(m, torque)

@@ -23,19 +23,54 @@ times; tools/venv.sh runs it so that test and experiment processes start warm.
 """
 from __future__ import annotations
 
+import functools
 import importlib
+import numbers
 import pkgutil
 import time
 
 import numba
+import numpy as np
 
 __all__ = ['kernel', 'main', 'warm']
 
 
 def kernel(signature: str):
-    """Decorator: an eagerly compiled, cached, GIL-free numba function of `signature`."""
+    """Decorator: an eagerly compiled, cached, GIL-free numba function of `signature`.
+
+    With ``NUMBA_DISABLE_JIT=1`` (the kernel-free debugging mode) the function runs as
+    plain Python, behind a check that refuses, with the TypeError numba's dispatcher
+    raises, the arguments the compiled kernel would refuse (a list, another dtype or
+    rank, a read-only array where the kernel writes): callers fall back to their numpy
+    path exactly as they do with the compiled kernels."""
+    if numba.config.DISABLE_JIT:
+        return functools.partial(_typed_python, signature)
     return numba.njit(signature, cache=True, nogil=True, fastmath=False, error_model='numpy',
                       boundscheck=False)
+
+
+def _typed_python(signature: str, fn):
+    from numba.core import sigutils, types
+    arg_types, _ = sigutils.normalize_signature(signature)
+
+    def accepts(t, v) -> bool:
+        if isinstance(t, types.Array):
+            return (isinstance(v, np.ndarray) and v.ndim == t.ndim and v.dtype == np.dtype(str(t.dtype))
+                    and (v.flags.writeable or not t.mutable))
+        if isinstance(t, types.Boolean):
+            return isinstance(v, (bool, np.bool_))
+        if isinstance(t, types.Integer):
+            return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+        if isinstance(t, types.Float):
+            return isinstance(v, numbers.Real) and not isinstance(v, np.ndarray)
+        return True
+
+    @functools.wraps(fn)
+    def run(*args):
+        if len(args) != len(arg_types) or not all(accepts(t, v) for t, v in zip(arg_types, args)):
+            raise TypeError(f'No matching definition for argument type(s) of {fn.__name__} (NUMBA_DISABLE_JIT)')
+        return fn(*args)
+    return run
 
 
 def warm(verbose: bool = False) -> dict[str, float]:
