@@ -50,7 +50,6 @@ import threading
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -62,7 +61,7 @@ from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .cdr import JointStateWire, PoseStampedWire, WrenchStampedWire, header_stamp
 from .msgconv import BadMessage, pose_to_arrays, stamp_to_ns
-from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
+from .node_util import (CONTROL_QOS, FaultCounter, HotInputs, HotLoop, StatusPublisher, make_status, run_node,
                         status_timer)
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -175,7 +174,7 @@ class ImpedanceController(HotLoop, Node):
         self.pub_cmd = self.create_publisher(JointState, 'joint_torque_command', CONTROL_QOS)
         self.pub_pose = self.create_publisher(PoseStamped, 'ee_pose', CONTROL_QOS)
         self.pub_est = self.create_publisher(JointState, 'task_observer/external_torque', CONTROL_QOS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, 'controller/status', LATCHED_QOS)
+        self.pub_status = StatusPublisher(self, 'controller/status')
         self.hot = HotInputs(self)
         self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True, raw=True)
         self.hot.subscribe(JointState, 'external_torque', self._on_residual, raw=True)

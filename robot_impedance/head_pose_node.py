@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import math
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -61,7 +60,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from .head_trajectory import load_csv, load_yaml, resolve_csv
 from .msgconv import BadMessage, fill_pose, pose_to_arrays, set_stamp
-from .node_util import CONTROL_QOS, LATCHED_QOS, FaultCounter, make_status, run_node, status_timer
+from .node_util import CONTROL_QOS, FaultCounter, StatusPublisher, make_status, run_node, status_timer
 from .params import P, ParamSet
 
 SOURCES = ('trajectory', 'csv', 'relay')
@@ -155,7 +154,7 @@ class HeadPosePublisher(Node):
                     f'at {v["rate"]:g} Hz'
             self._timer = self.create_timer(1.0 / v['rate'], self._tick)
         self.pub = self.create_publisher(PoseStamped, 'head_pose', CONTROL_QOS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, 'head_pose_publisher/status', LATCHED_QOS)
+        self.pub_status = StatusPublisher(self, 'head_pose_publisher/status')
         self._status_timer = status_timer(self, v['status_period'], self._publish_status)
         self._ready = True
         self._publish_status()

@@ -11,7 +11,8 @@ import threading
 import time
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -20,8 +21,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import uninstall_signal_handlers
 
-__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'FaultCounter', 'HotInputs', 'WaitHub', 'BackgroundSpin', 'HotLoop',
-           'make_status', 'status_timer', 'quiet_signals', 'close_nodes', 'run_node']
+__all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'DIAGNOSTICS_QOS', 'FaultCounter', 'HotInputs', 'WaitHub', 'BackgroundSpin',
+           'HotLoop', 'make_status', 'StatusPublisher', 'status_timer', 'quiet_signals', 'close_nodes', 'run_node']
 
 # Control traffic: reliable so lockstep never loses a state or a command; a depth
 # that covers bursts without unbounded queues: a reliable reader (the recorder) may
@@ -54,16 +55,33 @@ class FaultCounter:
             self._last, self._since = now, 0
 
 
+class _NotSpun(CallbackGroup):
+    """The callback group of a node's hot subscriptions: no executor may run them, so
+    an executor spinning the node (BackgroundSpin) leaves them out of its wait set
+    (``Executor.can_execute`` filters every entity through its group) and never takes
+    their messages; :class:`HotInputs` waits on them itself."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
 class HotInputs:
-    """The control-path subscriptions, waited on directly.
+    """The control-path subscriptions of a node, waited on directly.
 
     rclpy's executor rebuilds a wait set over every entity of a node on each spin
     (parameter services, timers, QoS event handlers): about 0.4 ms per wake-up here,
-    more than the whole control computation. The hot subscriptions therefore live on
-    a bare helper node ``<name>_io`` (no parameter services, no rosout) that no
-    executor spins; :meth:`wait` blocks on a wait set holding only them and runs
-    their callbacks in the calling thread. Everything else of the owner node
-    (parameters, services, timers, slow topics) is spun by :class:`BackgroundSpin`.
+    more than the whole control computation. The hot subscriptions are the node's
+    own (``ros2 node info`` lists them) but in a callback group that no executor runs
+    (:class:`_NotSpun`): the background executor of the node (:class:`BackgroundSpin`:
+    parameters, services, timers, slow topics) leaves them out of its wait set, and
+    :meth:`wait` blocks on a wait set holding only them and runs their callbacks in
+    the calling thread.
     """
 
     # The WaitHub every new HotInputs joins (robot_impedance.compose sets it while it
@@ -71,9 +89,9 @@ class HotInputs:
     shared_hub: 'WaitHub | None' = None
 
     def __init__(self, owner: Node):
-        self.node = Node(owner.get_name() + '_io', namespace=owner.get_namespace(), context=owner.context,
-                         start_parameter_services=False, enable_rosout=False)
+        self.node = owner
         self.owner = owner
+        self.group = _NotSpun()
         self._subs = []
         self._ws = None
         self.hub = HotInputs.shared_hub
@@ -84,6 +102,7 @@ class HotInputs:
         backlog; a burst costs one callback). ``raw``: the callback gets the
         serialized message (bytes; see robot_impedance.cdr), not a message object."""
         sub = self.node.create_subscription(msg_type, topic, callback, qos or CONTROL_QOS, raw=raw,
+                                            callback_group=self.group,
                                             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._subs.append((sub, newest_only))
         self._ws = None
@@ -102,7 +121,11 @@ class HotInputs:
         return _wait_and_dispatch(self._ws, self._subs, timeout_s)
 
     def destroy(self) -> None:
-        self.node.destroy_node()
+        """Destroy the hot subscriptions (the node itself is its owner's to destroy)."""
+        for sub, _ in self._subs:
+            self.node.destroy_subscription(sub)
+        self._subs.clear()
+        self._ws = None
 
 
 def _wait_and_dispatch(ws, subs, timeout_s: float, guard=None) -> int:
@@ -272,7 +295,7 @@ class HotLoop:
         return 0
 
     def close(self) -> bool:
-        """Stop the spin thread, then destroy the hot-input node. False (and nothing
+        """Stop the spin thread, then destroy the hot subscriptions. False (and nothing
         destroyed) if the spin thread would not end: see run_node."""
         if self._spinner is not None and not self._spinner.stop():
             return False
@@ -288,12 +311,46 @@ def status_timer(node: Node, period: float, callback):
 
 
 def make_status(name: str, level_ok: bool, message: str, values: dict) -> DiagnosticStatus:
+    """A node's status: ``name`` and ``hardware_id`` are the node's name."""
     st = DiagnosticStatus()
     st.name = name
+    st.hardware_id = name
     st.level = DiagnosticStatus.OK if level_ok else DiagnosticStatus.ERROR
     st.message = message
     st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
     return st
+
+
+# /diagnostics as diagnostic_updater publishes it (depth 10, reliable, volatile).
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+class StatusPublisher:
+    """A node's status publisher: each status goes to the node's own latched topic
+    (``topic``, diagnostic_msgs/DiagnosticStatus) and, as a one-status
+    diagnostic_msgs/DiagnosticArray stamped with the node clock, to ``/diagnostics``
+    (what rqt_robot_monitor and diagnostic_aggregator read). ``topic_name`` and
+    ``get_subscription_count`` are the node topic's."""
+
+    def __init__(self, node: Node, topic: str):
+        self._node = node
+        self.pub = node.create_publisher(DiagnosticStatus, topic, LATCHED_QOS)
+        self.pub_diagnostics = node.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self._array = DiagnosticArray()
+
+    @property
+    def topic_name(self) -> str:
+        return self.pub.topic_name
+
+    def get_subscription_count(self) -> int:
+        return self.pub.get_subscription_count()
+
+    def publish(self, status: DiagnosticStatus) -> None:
+        self.pub.publish(status)
+        self._array.header.stamp = self._node.get_clock().now().to_msg()
+        self._array.status = [status]
+        self.pub_diagnostics.publish(self._array)
 
 
 def _shutting_down(context, wait_s: float = 0.5) -> bool:

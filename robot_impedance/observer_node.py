@@ -32,7 +32,6 @@ the next state; a gain change keeps r (the filter state) and changes its bandwid
 """
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -41,7 +40,7 @@ from std_msgs.msg import Bool
 from .dynamics import Dynamics
 from .cdr import JointStateWire, WrenchStampedWire
 from .msgconv import BadMessage
-from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
+from .node_util import (CONTROL_QOS, FaultCounter, HotInputs, HotLoop, StatusPublisher, make_status, run_node,
                         status_timer)
 from .observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
 from .params import P, ParamSet
@@ -102,7 +101,7 @@ class TorqueObserver(HotLoop, Node):
         self.pub_r = self.create_publisher(JointState, 'external_torque', CONTROL_QOS)
         self.pub_w = self.create_publisher(WrenchStamped, 'external_wrench', CONTROL_QOS)
         self.pub_c = self.create_publisher(Bool, 'contact', CONTROL_QOS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, 'torque_observer/status', LATCHED_QOS)
+        self.pub_status = StatusPublisher(self, 'torque_observer/status')
         self.hot = HotInputs(self)
         self.hot.subscribe(JointState, 'joint_states', self._on_state, raw=True)
         self._spinner = None

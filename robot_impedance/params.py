@@ -8,7 +8,12 @@ value is kept. Accepted changes are staged and :meth:`ParamSet.take` hands the
 control loop a complete new snapshot (a frozen mapping) between ticks, never
 mid-tick. The hot loop reads the snapshot, never ``get_parameter``.
 
-This module imports rclpy types only to build descriptors; the validation itself is
+A double parameter (or double array) takes an integer as users type it
+(``ros2 param set /impedance_controller K_p 100``, ``K_p: 100`` in a params file): a
+pre-set callback (and, at declaration, the override) turns it into a double before
+the type check, so the parameter stays a double.
+
+This module imports rclpy types only to build descriptors and parameters; the validation itself is
 pure (:func:`validate`) and is unit-tested without a node.
 """
 from __future__ import annotations
@@ -20,8 +25,9 @@ from types import MappingProxyType
 from typing import Any, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.parameter import Parameter
 
-__all__ = ['P', 'ParamSet', 'validate']
+__all__ = ['P', 'ParamSet', 'as_double', 'validate']
 
 
 @dataclass(frozen=True)
@@ -55,6 +61,30 @@ class P:
         else:
             d.additional_constraints = f'each element in [{self.lo}, {self.hi}]'
         return d
+
+
+def _wants_double(spec: P) -> bool:
+    """Whether ``spec`` is a double or a double array."""
+    d = spec.default
+    if isinstance(d, bool):
+        return False
+    if isinstance(d, float):
+        return True
+    return isinstance(d, (list, tuple)) and len(d) > 0 and all(isinstance(x, float) for x in d)
+
+
+def as_double(spec: P, value):
+    """``value`` with an integer (or an array of integers) given for a double (double
+    array) ``spec`` turned into a float (floats); anything else unchanged."""
+    if not _wants_double(spec) or isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return float(value)
+    if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
+        items = list(value.tolist() if hasattr(value, 'tolist') else value)
+        if items and all(isinstance(x, int) and not isinstance(x, bool) for x in items):
+            return [float(x) for x in items]
+    return value
 
 
 def validate(spec: P, value) -> str | None:
@@ -99,6 +129,16 @@ class ParamSet:
         self._node = node
         self._specs = {s.name: s for s in specs}
         values = {}
+        # Overrides (--params-file, -p) are read at declaration, without the pre-set
+        # callback: an integer for a double becomes a double here. (rclpy keeps them
+        # in Node._parameter_overrides; there is no public setter.)
+        overrides = getattr(node, '_parameter_overrides', {})
+        for s in specs:
+            o = overrides.get(s.name)
+            if o is not None:
+                v = as_double(s, o.value)
+                if v is not o.value:
+                    overrides[s.name] = Parameter(s.name, value=v)
         for s in specs:
             # Array defaults are declared with their type so an override of the
             # same type is accepted; the descriptor carries the range as text.
@@ -113,6 +153,7 @@ class ParamSet:
         self._current = MappingProxyType(dict(values))
         self._staged: dict | None = None
         self.version = 0
+        node.add_pre_set_parameters_callback(self._pre_set)
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
 
@@ -120,6 +161,15 @@ class ParamSet:
     def values(self):
         """The snapshot in force (read-only mapping)."""
         return self._current
+
+    def _pre_set(self, params):
+        """Integers given for owned double parameters, as doubles (before the type check)."""
+        out = []
+        for p in params:
+            spec = self._specs.get(p.name)
+            v = as_double(spec, p.value) if spec is not None else p.value
+            out.append(p if v is p.value else Parameter(p.name, value=v))
+        return out
 
     def _on_set(self, params) -> SetParametersResult:
         for p in params:

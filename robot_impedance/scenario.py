@@ -110,6 +110,13 @@ def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None) -> 
             'topics': [f'{t}:{ty}' for t, ty in record.items()],
             'output': str(out / 'bag'),
         }
+    if mode == 'lockstep':
+        # Lockstep: simulated time is the graph's clock (/clock from the simulator; the
+        # nodes on it). The recorder keeps its receive times on the wall clock.
+        sim.setdefault('publish_clock', True)
+        for exe, p in params.items():
+            if exe not in ('sim_bridge', 'recorder'):
+                p.setdefault('use_sim_time', True)
     # The simulator starts stepping only when everyone who must hear its first state
     # is matched by its publishers: the controller (and observer / supervisor) on
     # joint_states, the recorder on each simulator topic it records, the nodes on
@@ -216,9 +223,8 @@ class _Watcher:
             if n.count_publishers('joint_torque_command') < 1 or n.count_subscribers('joint_states') < 1:
                 return 'the controller\'s joint_torque_command and joint_states'
         if 'torque_observer' in params and 'impedance_controller' in params:
-            # The controller's hot inputs live on its <name>_io node.
             subs = n.get_subscriptions_info_by_topic('/external_torque')
-            if not any(i.node_name == 'impedance_controller_io' for i in subs):
+            if not any(i.node_name == 'impedance_controller' for i in subs):
                 return 'the controller\'s subscription on /external_torque'
             return self._writers_missing('/external_torque', ['torque_observer'])
         return ''

@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -41,7 +40,7 @@ from .dynamics import Dynamics
 from .laws import CartesianNullspaceCompliance, LawInput
 from .cdr import JointStateWire
 from .msgconv import BadMessage, fill_joint_state, make_joint_state, pose_to_arrays, set_stamp
-from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
+from .node_util import (CONTROL_QOS, FaultCounter, HotInputs, HotLoop, StatusPublisher, make_status, run_node,
                         status_timer)
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -137,7 +136,7 @@ class ScbfSupervisor(HotLoop, Node):
         self._msg_state = make_joint_state(STATE_FIELDS)
         self.pub_delta = self.create_publisher(Vector3Stamped, 'scbf/nullspace_delta', CONTROL_QOS)
         self.pub_state = self.create_publisher(JointState, 'scbf/state', CONTROL_QOS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, 'scbf_supervisor/status', LATCHED_QOS)
+        self.pub_status = StatusPublisher(self, 'scbf_supervisor/status')
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.hot = HotInputs(self)
         self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True, raw=True)

@@ -5,8 +5,11 @@ Publishes (stamps are simulated time; frame ids the robot's base frame ``world``
   sim/external_torque   sensor_msgs/JointState   effort = true τ_ext [Nm] (project sign convention)
   ee_wrench             geometry_msgs/WrenchStamped  wrench of the environment on the tool, at
                                                  the tool point, world axes (ideal F/T sensor)
-  sim/status            diagnostic_msgs/DiagnosticStatus  counters and faults (latched)
-  /clock                rosgraph_msgs/Clock      when publish_clock is true
+  sim/status            diagnostic_msgs/DiagnosticStatus  counters and faults (latched; also on
+                                                 /diagnostics, diagnostic_msgs/DiagnosticArray)
+  /clock                rosgraph_msgs/Clock      simulated time, every clock_period (publish_clock,
+                                                 on by default)
+  /robot_description    std_msgs/String          the URDF it simulates (transient local)
 Subscribes:
   joint_torque_command  sensor_msgs/JointState   effort [Nm], joints by name, header stamp = stamp
                                                  of the state it answers
@@ -37,13 +40,13 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
-from diagnostic_msgs.msg import DiagnosticStatus
 
 from robot_impedance.cdr import JointStateWire, WrenchStampedWire
 from robot_impedance.msgconv import BadMessage, pose_to_arrays, wrench_to_arrays
-from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status,
-                                      run_node)
+from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, StatusPublisher,
+                                      make_status, run_node)
 from robot_impedance.params import P, ParamSet
 
 from .scene import load_scene
@@ -70,8 +73,8 @@ PARAMS = [
     P('max_late_periods', 20, 'Consecutive late periods before the safe torque applies.', lo=1, hi=100000),
     P('safe_damping', 20.0, 'Braking rate of the safe torque g(q) − rate·M(q)q̇ (capped at 0.5/control period).',
       lo=0.0, hi=1000.0, unit='1/s'),
-    P('publish_clock', False, 'Publish /clock (for nodes with use_sim_time).'),
-    P('clock_period', 0.0, '/clock every this many simulated seconds; 0 = every control period.', lo=0.0,
+    P('publish_clock', True, 'Publish /clock, the simulated time (for nodes with use_sim_time).'),
+    P('clock_period', 0.01, '/clock every this many simulated seconds; 0 = every control period.', lo=0.0,
       hi=1.0, unit='s', read_only=True),
     P('require_subscribers', ['joint_states:1'],
       "Before the first step wait until each 'topic:count' has that many subscribers matched by the bridge's "
@@ -79,8 +82,8 @@ PARAMS = [
     P('require_publishers', ['joint_torque_command:1'],
       "Before the first step wait until each 'topic:count' has that many publishers matched by the bridge's "
       'subscription.', read_only=True),
-    P('start_timeout', 60.0, 'Longest wait for the required subscribers and publishers.', lo=0.0, hi=3600.0,
-      unit='s'),
+    P('start_timeout', 60.0, 'Longest wait for the required subscribers and publishers (then exit with code 3); '
+      '0 waits until stopped.', lo=0.0, hi=3600.0, unit='s'),
     P('status_period', 0.5, 'Wall seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
     P('summary_file', '', "At exit, write the final counters as JSON to this file ('' = none): a record "
       'that does not depend on a subscriber having heard the last status.', read_only=True),
@@ -120,8 +123,11 @@ class SimBridge(HotLoop, Node):
         self.pub_state = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
         self.pub_ext = self.create_publisher(JointState, 'sim/external_torque', CONTROL_QOS)
         self.pub_wrench = self.create_publisher(WrenchStamped, 'ee_wrench', CONTROL_QOS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, 'sim/status', LATCHED_QOS)
+        self.pub_status = StatusPublisher(self, 'sim/status')
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if v['publish_clock'] else None
+        # What robot_state_publisher would latch: the URDF the simulated arm is built from.
+        self.pub_description = self.create_publisher(String, '/robot_description', LATCHED_QOS)
+        self.pub_description.publish(String(data=self.sim.desc.urdf))
         # Every input that touches the physics is taken in the stepping thread.
         self.hot = HotInputs(self)
         subs = [self.hot.subscribe(JointState, 'joint_torque_command', self._on_command, raw=True),  # each checked
@@ -145,6 +151,7 @@ class SimBridge(HotLoop, Node):
         self._cmd_wall_ns = 0
         self._state_wall_ns = 0
         self._reset_requested = False
+        self._hold_since = self._next_wait_log = 0.0
         self._spinner = None
         log.info(f'sim_bridge: {scene.robot}, {v["mode"]}, physics {scene.physics_dt * 1e3:g} ms, '
                  f'control {scene.control_period * 1e3:g} ms, joints {list(self.sim.joint_names)}')
@@ -236,15 +243,19 @@ class SimBridge(HotLoop, Node):
         return True
 
     def _graph_ready(self) -> bool:
-        """Whether every required endpoint is there. On the bridge's own topics the
+        return not self._missing()
+
+    def _missing(self) -> list[str]:
+        """What of the required endpoints is not there yet (empty: all is). On the bridge's own topics the
         count is of the endpoints its publisher (subscription) has matched: a reader
         in the graph that the writer has not matched yet gets nothing of what is
         published before the match (a volatile reader is sent a gap for the writer's
         history), and discovery (graph) and matching are asynchronous. Other topics
         fall back to the graph counts."""
         v = self.params.values
-        for key, graph_count in (('require_subscribers', self.count_subscribers),
-                                 ('require_publishers', self.count_publishers)):
+        missing = []
+        for key, graph_count in (('require_publishers', self.count_publishers),
+                                 ('require_subscribers', self.count_subscribers)):
             for item in v[key]:
                 if not item:
                     continue
@@ -252,15 +263,42 @@ class SimBridge(HotLoop, Node):
                 if not topic:
                     topic, n = n, '1'
                 matched = self._matched[key].get(self.resolve_topic_name(topic))
-                if (matched() if matched is not None else graph_count(topic)) < int(n):
-                    return False
-        return True
+                have = matched() if matched is not None else graph_count(topic)
+                if have >= int(n):
+                    continue
+                if key == 'require_publishers' and topic.lstrip('/') == 'joint_torque_command':
+                    missing.append(f'a controller on {topic}')
+                else:
+                    what = 'subscriber' if key == 'require_subscribers' else 'publisher'
+                    missing.append(f'{int(n) - have} more {what}(s) on {topic}')
+        return missing
+
+    WAITING_LOG_PERIOD = 5.0   # s (wall): how often a wait for the graph or for commands is logged
+
+    def _wait_for_graph(self, timeout: float) -> bool:
+        """Wait until every required endpoint is there, logging what is missing every
+        WAITING_LOG_PERIOD s; ``timeout`` 0 waits until stopped."""
+        start = time.perf_counter()
+        next_log = start + 1.0
+        while rclpy.ok(context=self.context):
+            now = time.perf_counter()
+            missing = self._missing()
+            if not missing:
+                return True
+            if timeout > 0 and now - start >= timeout:
+                return False
+            if now >= next_log:
+                self.get_logger().info(f'waiting for {" and ".join(missing)} ({now - start:.0f} s)')
+                next_log = now + self.WAITING_LOG_PERIOD
+            left = min(0.05, next_log - now) if timeout <= 0 else min(0.05, next_log - now, start + timeout - now)
+            self.hot.wait(max(left, 0.0))
+        return False
 
     def run(self) -> int:
         """The simulator's own loop (not HotLoop's): lockstep or real-time periods."""
         self.start()
         v = self.params.values
-        if not self._spin_until(self._graph_ready, time.perf_counter() + v['start_timeout']):
+        if not self._wait_for_graph(v['start_timeout']):
             if not rclpy.ok(context=self.context):
                 return 0     # stopped by a signal while it waited: not a start timeout
             self.fault = (f'start timeout: needed subscribers {list(v["require_subscribers"])} and publishers '
@@ -302,6 +340,8 @@ class SimBridge(HotLoop, Node):
                 if time.perf_counter() > next_tick:  # fell behind: do not try to catch up
                     next_tick = time.perf_counter() + period_s
                 if self._cmd_stamp == st.t_ns:
+                    if late_run >= v['max_late_periods']:
+                        self.get_logger().info('commands resumed')
                     late_run = 0
                     self.latencies_ns.append(self._cmd_wall_ns - self._state_wall_ns)
                 else:
@@ -310,6 +350,10 @@ class SimBridge(HotLoop, Node):
                 if self._cmd_tau is not None and late_run < v['max_late_periods']:
                     tau = self._cmd_tau
                 else:
+                    if late_run == v['max_late_periods'] or (self._cmd_tau is None and self.safe_periods == 0):
+                        self.get_logger().warning(
+                            f'{late_run} late periods in a row: falling back to the safe torque '
+                            'g(q) - safe_damping M(q) dq until a command answers the latest state')
                     tau = sim.safe_torque(v['safe_damping'])
                     self.safe_periods += 1
             if self._reset_requested:
@@ -335,9 +379,12 @@ class SimBridge(HotLoop, Node):
         return code
 
     def _wait_lockstep(self, st, v):
-        """The command answering state ``st``, or None after the timeout."""
+        """The command answering state ``st``, or None after the timeout. Once timed
+        out (holding with the safe torque), each state waits one control period, so
+        the hold goes on at wall pace, and the wait is logged every WAITING_LOG_PERIOD s."""
         t0 = time.perf_counter()
-        deadline = t0 + v['lockstep_timeout']
+        holding = self.fault.startswith('lockstep timeout')
+        deadline = t0 + (self.sim.control_dt_ns * 1e-9 if holding else v['lockstep_timeout'])
         resend = t0 + v['resend_period']
         answered = lambda: self._cmd_stamp == st.t_ns  # noqa: E731
         while not answered():
@@ -347,11 +394,21 @@ class SimBridge(HotLoop, Node):
                 return None
             now = time.perf_counter()
             if now >= deadline:
-                if not self.fault.startswith('lockstep timeout'):  # once per outage, not per period
+                if not holding:  # once per outage, not per period
                     self.fault = (f'lockstep timeout: no command answered the state at t={st.t_ns * 1e-9:.6f} s '
                                   f'within {v["lockstep_timeout"]} s (is the controller running?)')
-                    self.get_logger().error(self.fault)
+                    if v['on_timeout'] == 'exit':
+                        self.get_logger().error(self.fault)
+                    else:
+                        self.get_logger().warning(f'{self.fault}; falling back to the safe torque '
+                                                  'g(q) - safe_damping M(q) dq until commands resume')
+                    self._hold_since = now
+                    self._next_wait_log = now + self.WAITING_LOG_PERIOD
                     self._publish_status()
+                elif now >= self._next_wait_log:
+                    self.get_logger().info(f'waiting for a controller on joint_torque_command (holding with the '
+                                           f'safe torque for {now - self._hold_since:.0f} s)')
+                    self._next_wait_log = now + self.WAITING_LOG_PERIOD
                 return None
             self._publish(st)  # re-send: a late-matching subscriber may have missed it
             resend = now + v['resend_period']

@@ -91,11 +91,18 @@ def warm(verbose: bool = False) -> dict[str, float]:
 def main(argv=None) -> int:
     """``compile_kernels [-q]`` (``ros2 run robot_impedance compile_kernels``): compile or
     load every kernel once, e.g. right after ``colcon build``, so that the nodes'
-    first start does not spend a minute compiling."""
+    first start does not spend a minute compiling. ``--help`` prints the usage only."""
+    import argparse
     import sys
-    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(
+        prog='compile_kernels',
+        description='Compile (or load from the cache) every numba kernel of robot_impedance, so that the '
+                    "nodes' first start does not compile (1-3 min after an install; milliseconds once cached). "
+                    'The cache is next to the modules (__pycache__) or in NUMBA_CACHE_DIR.')
+    ap.add_argument('-q', '--quiet', action='store_true', help='print nothing (no per-module times)')
+    a = ap.parse_args(sys.argv[1:] if argv is None else argv)
     t0 = time.perf_counter()
-    warm(verbose='-q' not in argv)
-    if '-q' not in argv:
+    warm(verbose=not a.quiet)
+    if not a.quiet:
         print(f'[kernels] all in {time.perf_counter() - t0:.2f} s')
     return 0

@@ -1,4 +1,4 @@
-"""``python -m robot_impedance.kernels [-q]``: compile or load every kernel (warms the cache)."""
+"""``python -m robot_impedance.kernels [-q] [--help]``: compile or load every kernel (warms the cache)."""
 from robot_impedance.kernels import main
 
 if __name__ == '__main__':
