@@ -20,6 +20,7 @@ setup(
         ('share/' + PACKAGE + '/config/paths', glob('config/paths/*.yaml')),
         ('share/' + PACKAGE + '/config/operators', glob('config/operators/*.yaml')),
         ('share/' + PACKAGE + '/models', glob(PACKAGE + '/models/*.urdf')),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=False,  # numba caches compiled kernels next to their modules
