@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from robot_impedance.procs import EXECUTABLES, REPO_ROOT, NodeProcess
+from robot_impedance.procs import EXECUTABLES, REPO_ROOT, NodeProcess, wait_for
 
 COLCON = shutil.which('colcon') or str(Path(sys.executable).with_name('colcon'))
 
@@ -113,3 +113,102 @@ def test_parameter_files_load(stem, tmp_path):
                 assert (list(got[k]) if isinstance(want, list) else got[k]) == want, k
         finally:
             p.stop()
+
+
+@pytest.mark.long
+@pytest.mark.timeout(400)
+def test_the_readme_hand_session(colcon_ws, tmp_path):
+    """The README's session by hand, from the install space: ``sim_bridge`` with
+    config/nodes/sim_bridge.yaml and ``impedance_controller -p robot:=panda`` as two
+    processes, 30 s of simulated time with a switch of ``law`` and ``x_d`` through the
+    parameter services and both services called; SIGINT ends each with 0 within 1 s and
+    neither logged an ERROR."""
+    import numpy as np
+    from geometry_msgs.msg import PoseStamped
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from rosutil import CONTROL_QOS, client
+    install = colcon_ws / 'install'
+    env = dict(os.environ)
+    env['PYTHONPATH'] = str(next(install.glob('robot_impedance/lib/python3*/site-packages')))
+    env['AMENT_PREFIX_PATH'] = str(install / 'robot_impedance')
+    env['PYTHONUNBUFFERED'] = '1'
+    lib = install / 'robot_impedance' / 'lib' / 'robot_impedance'
+    share = install / 'robot_impedance' / 'share' / 'robot_impedance'
+    cmds = {'sim_bridge': [str(lib / 'sim_bridge'), '--ros-args', '--params-file',
+                           str(share / 'config' / 'nodes' / 'sim_bridge.yaml')],
+            'impedance_controller': [str(lib / 'impedance_controller'), '--ros-args', '-p', 'robot:=panda']}
+    logs = {exe: open(tmp_path / f'{exe}.log', 'w') for exe in cmds}
+    procs = {}
+    sim_t = [0.0]
+    last = {}
+
+    def text():
+        return {exe: (tmp_path / f'{exe}.log').read_text() for exe in cmds}
+
+    with client('hand_session') as c:
+        c.node.create_subscription(Clock, '/clock', lambda m: sim_t.__setitem__(
+            0, m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+        c.node.create_subscription(PoseStamped, 'ee_pose', lambda m: last.__setitem__('pose', m), 10)
+        c.node.create_subscription(JointState, 'joint_states', lambda m: last.__setitem__('state', m), CONTROL_QOS)
+        try:
+            for exe, cmd in cmds.items():
+                procs[exe] = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=logs[exe], stderr=subprocess.STDOUT)
+                if exe == 'sim_bridge':   # alone, it says what it waits for
+                    assert wait_for(lambda: 'waiting for a controller on joint_torque_command' in text()[exe]
+                                    or procs[exe].poll() is not None, 120), text()
+            assert c.spin_until(lambda: sim_t[0] > 3.0 or any(p.poll() is not None for p in procs.values()), 180), \
+                text()
+            assert all(p.poll() is None for p in procs.values()), text()
+            # Switch the law to Case I toward a point 3 cm below the tool, its rest
+            # configuration the present one.
+            p = last['pose'].pose.position
+            q = dict(zip(last['state'].name, last['state'].position))
+            q_d = [float(q[f'panda_joint{i}']) for i in range(1, 8)]
+            res = c.set_params('impedance_controller', {'law': 'nullspace_impedance', 'q_d': q_d,
+                                                        'x_d': [p.x, p.y, p.z - 0.03]})
+            assert all(r.successful for r in res), [r.reason for r in res]
+            assert c.spin_until(lambda: sim_t[0] > 10.0, 120), text()
+            pz = last['pose'].pose.position.z
+            np.testing.assert_allclose(pz, p.z - 0.03, atol=5e-3)
+            res = c.set_params('impedance_controller', {'x_d': [p.x, p.y, p.z]})
+            assert all(r.successful for r in res), [r.reason for r in res]
+            assert c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request()).success
+            assert c.call(Trigger, '/sim_bridge/reset', Trigger.Request()).success
+            assert c.spin_until(lambda: sim_t[0] >= 30.0 or any(p.poll() is not None for p in procs.values()), 240)
+            assert all(p.poll() is None for p in procs.values()), text()
+            for proc in procs.values():
+                proc.send_signal(signal.SIGINT)
+            t0 = time.monotonic()
+            codes = {exe: proc.wait(timeout=5) for exe, proc in procs.items()}
+            elapsed = time.monotonic() - t0
+        finally:
+            for proc in procs.values():
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+            for f in logs.values():
+                f.close()
+    assert codes == {'sim_bridge': 0, 'impedance_controller': 0}, text()
+    assert elapsed < 1.0, f'{elapsed:.2f} s to stop'
+    for exe, log in text().items():
+        assert '[ERROR]' not in log and '[FATAL]' not in log, f'{exe}:\n{log}'
+
+
+def test_env_sh_puts_the_venv_where_ros2_looks():
+    """``source tools/env.sh``: the venv's python first on PATH and the venv on
+    AMENT_PREFIX_PATH, where ros2cli (``ros2 interface show``) finds the interfaces of
+    the pip-installed ROS packages through the ament index."""
+    venv = Path(sys.executable).parent.parent
+    script = ('unset AMENT_PREFIX_PATH; source tools/env.sh; command -v python; '
+              'python -c "from ament_index_python.packages import get_package_share_directory as g, '
+              "get_resource as r; print(g('sensor_msgs')); print(r('rosidl_interfaces', 'sensor_msgs')[0])\"")
+    env = dict(os.environ, ROBOT_IMPEDANCE_VENV=str(venv))
+    res = subprocess.run(['bash', '-c', script], cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr
+    lines = res.stdout.splitlines()
+    assert Path(lines[0]).parent == venv / 'bin'
+    share = Path(lines[1])
+    assert 'msg/JointState.msg' in res.stdout and (share / 'msg' / 'JointState.msg').exists()
