@@ -54,6 +54,7 @@ __all__ = [
     'read_joint_states',
     'recover_bag',
     'topic_counts',
+    'topic_stamps',
     'topic_types',
     'type_hash',
 ]
@@ -794,6 +795,50 @@ def topic_counts(path: str | os.PathLike[str]) -> dict[str, int]:
         return {name: info.msgcount for name, info in reader.topics.items()}
 
 
+def _stamp_offset(store: Any, msgtype: str) -> bool:
+    """Whether a message of ``msgtype`` begins with a builtin_interfaces/Time (a
+    std_msgs/Header, or rosgraph_msgs/Clock's clock): its CDR then holds the stamp
+    at bytes 4..12 (after the 4-byte encapsulation header), sec int32, nanosec uint32."""
+    fields = store.fielddefs.get(msgtype)
+    if not fields or not fields[1]:
+        return False
+    first = fields[1][0][1]
+    name = first[1] if isinstance(first, tuple) and len(first) > 1 else None
+    name = name[0] if isinstance(name, tuple) else name
+    if name == 'std_msgs/msg/Header':
+        return True
+    return name == 'builtin_interfaces/msg/Time'
+
+
+def topic_stamps(path: str | os.PathLike[str]) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
+    """``{topic: (log times ns, header stamps ns or None)}`` of every topic, in log
+    order, read from the raw CDR without decoding the messages. The stamp is the
+    message's own time (the simulated time the publisher stamped), None for a type
+    without a header."""
+    from rosbags.highlevel import AnyReader
+
+    path = Path(path)
+    _check_readable(path)
+    log: dict[str, list[int]] = {}
+    stamps: dict[str, list[int] | None] = {}
+    with AnyReader([path]) as reader:
+        store = reader.typestore
+        for c in reader.connections:
+            log.setdefault(c.topic, [])
+            stamps.setdefault(c.topic, [] if _stamp_offset(store, c.msgtype) else None)
+        if reader.connections:
+            for conn, t_ns, raw in reader.messages():
+                log[conn.topic].append(t_ns)
+                st = stamps[conn.topic]
+                if st is not None:
+                    little = raw[1] == 1
+                    sec = int.from_bytes(raw[4:8], 'little' if little else 'big', signed=True)
+                    nsec = int.from_bytes(raw[8:12], 'little' if little else 'big')
+                    st.append(sec * 1_000_000_000 + nsec)
+    return {t: (np.asarray(log[t], dtype=np.int64),
+                None if stamps[t] is None else np.asarray(stamps[t], dtype=np.int64)) for t in log}
+
+
 def topic_types(path: str | os.PathLike[str]) -> dict[str, str]:
     """``{topic: 'pkg/msg/Type'}``."""
     from rosbags.rosbag2 import Reader
@@ -819,6 +864,8 @@ class JointStateSeries:
         position: (N, J) rad or m; NaN where a message lacks the joint or the field.
         velocity: (N, J) rad/s or m/s; NaN likewise.
         effort: (N, J) N m or N; NaN likewise.
+        refused: messages left out because their joint names were not ``names``
+            (another robot's graph on the topic): counted, never a row.
     """
 
     names: tuple[str, ...]
@@ -827,6 +874,7 @@ class JointStateSeries:
     position: np.ndarray
     velocity: np.ndarray
     effort: np.ndarray
+    refused: int = 0
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -836,6 +884,11 @@ class JointStateSeries:
         if t0_ns is None:
             t0_ns = int(self.t_ns[0]) if len(self) else 0
         return (self.t_ns - t0_ns).astype(np.float64) * 1e-9
+
+    def sim_seconds(self) -> np.ndarray:
+        """Header stamps in s: the simulated time of each sample (stamps count from
+        the simulation's start, 0)."""
+        return self.stamp_ns.astype(np.float64) * 1e-9
 
     def column(self, joint: str) -> int:
         """Index of ``joint`` in the arrays."""
@@ -848,6 +901,9 @@ class JointStateSeries:
 def joint_state_series(
     samples: Sequence[tuple[int, Any]],
     names: Sequence[str] | None = None,
+    *,
+    expect: Sequence[str] | None = None,
+    strict: bool = True,
 ) -> JointStateSeries:
     """Turn ``[(t_ns, JointState), ...]`` into arrays, matching joints by name.
 
@@ -855,7 +911,23 @@ def joint_state_series(
         samples: as :func:`read_bag` returns for one topic; messages need ``header``,
             ``name``, ``position``, ``velocity``, ``effort``.
         names: columns wanted; default every joint in order of first appearance.
+        expect: the joint names a message must carry, exactly (as a set): the
+            robot's. Default ``names`` when ``strict``. A message with other names
+            (another robot's joint_states: a foreign graph on the topic) is refused:
+            no row, counted in ``refused``; a foreign graph can then never turn
+            into a number.
+        strict: False and no ``expect``: every message gives a row, NaN in the
+            joints it lacks.
     """
+    refused = 0
+    if expect is None and strict and names is not None:
+        expect = names
+    if expect is not None:
+        want = frozenset(str(n) for n in expect)
+        kept = [(t, m) for t, m in samples
+                if len(m.name) == len(want) and frozenset(str(n) for n in m.name) == want]
+        refused = len(samples) - len(kept)
+        samples = kept
     if names is None:
         seen: dict[str, None] = {}
         for _, msg in samples:
@@ -881,13 +953,16 @@ def joint_state_series(
             ok = src < values.shape[0]  # an empty or short field stays NaN
             arr[row, dst[ok]] = values[src[ok]]
     return JointStateSeries(names, t_ns, stamp_ns, arrays['position'], arrays['velocity'],
-                            arrays['effort'])
+                            arrays['effort'], refused)
 
 
 def read_joint_states(
     path: str | os.PathLike[str],
     topic: str,
     names: Sequence[str] | None = None,
+    *,
+    expect: Sequence[str] | None = None,
 ) -> JointStateSeries:
-    """:func:`joint_state_series` of one JointState topic of a bag."""
-    return joint_state_series(read_bag(path, [topic])[topic], names)
+    """:func:`joint_state_series` of one JointState topic of a bag (messages whose
+    joint names are not ``expect``, default ``names``, refused and counted)."""
+    return joint_state_series(read_bag(path, [topic])[topic], names, expect=expect)

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .procs import EXECUTABLES, REPO_ROOT, claim_domain_id
+from .procs import EXECUTABLES, REPO_ROOT, run_domain
 
 __all__ = ['GOALS', 'realistic_states', 'compute_benchmark', 'supervisor_benchmark', 'inprocess_benchmark',
            'lockstep_benchmark', 'realtime_benchmark', 'publish_benchmark', 'richest_scenario', 'scenario_names',
@@ -1393,7 +1393,7 @@ def main(argv=None) -> int:
         names = all_names
     domain = None
     if not a.skip_ros or a.profile is not None:
-        domain = a.domain_id if a.domain_id is not None else claim_domain_id()
+        domain = run_domain(a.domain_id, say=say)
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 

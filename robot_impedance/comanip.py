@@ -374,7 +374,6 @@ def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace,
     """One writing run through the ROS graph (lockstep), its metrics from the bag,
     compared with the in-process run."""
     from . import scenario as runner
-    from .bag import joint_state_series, read_bag
     from .seed1 import compare, ros_trace
     out.mkdir(parents=True, exist_ok=True)
     scene = writing_scene(subject, **({'path': path} if path else {}))
@@ -398,9 +397,18 @@ def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace,
     s = runner.run(str(sc_file), out=out / 'run', domain_id=domain_id, report=False)
     bag = out / 'run' / 'bag'
     cmp = compare(ros_trace(bag, tr.joint_names), tr)
+    m = bag_writing_metrics(bag, scene, tr.joint_names)
+    diff = {k: abs((m[k] or 0) - (m_inproc[k] or 0)) for k in ('e_m', 'H_s', 'force_mean_N')}
+    return {'ok': s['ok'], **cmp, 'metrics': m, 'abs_difference_vs_inprocess': diff}
+
+
+def bag_writing_metrics(bag: Path, scene, joint_names) -> dict:
+    """:func:`writing_metrics` of a recorded run: the states (one per stamp; another
+    robot's joint_states refused) give the tool positions by the model, ee_wrench the
+    contact force at each state's stamp."""
+    from .bag import joint_state_series, read_bag
     data = read_bag(bag, topics=['/joint_states', '/ee_wrench'])
-    js = joint_state_series(data['/joint_states'], names=tr.joint_names)
-    # the state trajectory (deduplicated by stamp) → tool positions by the model
+    js = joint_state_series(data['/joint_states'], names=joint_names)
     _, first = np.unique(js.stamp_ns, return_index=True)
     desc = load_robot('lwr4')
     dyn = Dynamics(desc)
@@ -409,17 +417,17 @@ def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace,
     for q in js.position[first]:
         dyn.update(q, np.zeros(desc.nq))
         x.append(dyn.frame_pose(desc.tool_frame)[0])
-    x = np.array(x)
+    x = np.array(x).reshape(-1, 3)
     wr = {}
     for _, msg in data['/ee_wrench']:
         st = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
         f = msg.wrench.force
         wr[st] = (f.x, f.y, f.z)
-    F = np.array([wr.get(int(st), (np.nan,) * 3) for st in js.stamp_ns[first]])
+    F = np.array([wr.get(int(st), (np.nan,) * 3) for st in js.stamp_ns[first]]).reshape(-1, 3)
     path = PlanarPath(load_path(scene.operator.path), x[0])
     m = writing_metrics(t, x, F, path, scene.operator.t_start)
-    diff = {k: abs((m[k] or 0) - (m_inproc[k] or 0)) for k in ('e_m', 'H_s', 'force_mean_N')}
-    return {'ok': s['ok'], **cmp, 'metrics': m, 'abs_difference_vs_inprocess': diff}
+    m['joint_states_refused'] = int(js.refused)
+    return m
 
 
 # ---------------------------------------------------------------- figures

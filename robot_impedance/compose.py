@@ -6,7 +6,9 @@
 Each node is the same class its own executable runs, with the same parameters,
 topics and services; they still talk only through ROS topics. The ROS arguments
 (``--params-file``, ``-p``, remappings) go to every node, and each takes its own
-section of a parameter file by node name.
+section of a parameter file by node name. The ROS domain: ``--domain-id N``, else
+the environment's ROS_DOMAIN_ID when set (the runner passes its claimed one), else a
+free one claimed for the run (procs.run_domain); printed at start.
 
 What changes is the cost of a hop. The control-rate subscriptions of every node
 join one wait set (node_util.WaitHub) dispatched in the main thread: the simulator
@@ -174,7 +176,14 @@ def main(argv=None) -> int:
     argv = list(sys.argv if argv is None else argv)
     ap = argparse.ArgumentParser(prog='compose', description=__doc__.split('\n')[0])
     ap.add_argument('nodes', nargs='+', metavar='node', help=f'executables to run, of {sorted(COMPOSABLE)}')
+    ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID to join (default: the environment\'s '
+                    'ROS_DOMAIN_ID when set, else a free one, claimed for the run and printed)')
     a = ap.parse_args(remove_ros_args(argv)[1:])
+    from .procs import run_domain
+    if a.domain_id is None and os.environ.get('ROS_DOMAIN_ID'):
+        a.domain_id = int(os.environ['ROS_DOMAIN_ID'])
+    os.environ['ROS_DOMAIN_ID'] = str(run_domain(a.domain_id))
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return run_composed(a.nodes, args=argv)
 
 

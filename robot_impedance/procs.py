@@ -16,7 +16,8 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['EXECUTABLES', 'COMPOSABLE', 'claim_domain_id', 'NodeProcess', 'write_params_file', 'ros_isolation_env', 'experiment_cli']
+__all__ = ['EXECUTABLES', 'COMPOSABLE', 'claim_domain_id', 'run_domain', 'NodeProcess', 'write_params_file',
+           'ros_isolation_env', 'experiment_cli']
 
 # Executable name -> module with main(); setup.py's console_scripts must match
 # (test_package checks it).
@@ -58,8 +59,11 @@ def experiment_cli(prog: str, doc: str, argv=None, add=None):
         add(ap)
     ap.add_argument('--out', type=Path)
     ap.add_argument('--no-ros', action='store_true', help='in-process runs only')
-    ap.add_argument('--domain-id', type=int)
+    ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID to run on (default: a free one, claimed '
+                    'for the run)')
     a = ap.parse_args(argv)
+    if not a.no_ros:
+        a.domain_id = run_domain(a.domain_id)
     out = a.out or REPO_ROOT / 'out' / prog / datetime.now().strftime('%Y%m%d-%H%M%S')
     out.mkdir(parents=True, exist_ok=True)
     return a, out
@@ -130,6 +134,23 @@ def claim_domain_id(start: int | None = None) -> int:
         _CLAIMED[cand] = fd
         return cand
     return next((c for c in order if c not in used), start)
+
+
+def run_domain(domain_id: int | None = None, say=None) -> int:
+    """The ROS domain a command that starts nodes runs on: ``domain_id`` when given
+    (``--domain-id N``, to join a chosen graph), else a free one claimed for the
+    life of this process (:func:`claim_domain_id`), never the environment's
+    ROS_DOMAIN_ID: another graph on the machine (domain 0, or the one a previous
+    rule would have picked) can then not reach the run. Printed through ``say``."""
+    say = say or (lambda m: print(m, flush=True))
+    if domain_id is None:
+        domain_id = claim_domain_id()
+        say(f'ROS domain {domain_id} (a free one, claimed for this run; --domain-id N joins another)')
+    else:
+        if not 0 <= int(domain_id) <= 232:
+            raise ValueError(f'--domain-id must be in 0..232, got {domain_id}')
+        say(f'ROS domain {domain_id} (--domain-id)')
+    return int(domain_id)
 
 
 def ros_isolation_env(domain_id: int | None = None, env: dict | None = None) -> dict:

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import yaml
 
-from .procs import COMPOSABLE, REPO_ROOT, NodeProcess, ros_isolation_env, write_params_file
+from .procs import COMPOSABLE, REPO_ROOT, NodeProcess, ros_isolation_env, run_domain, write_params_file
 from .resources import find_config
 
 __all__ = ['Scenario', 'load_scenario', 'run', 'main']
@@ -92,7 +92,26 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ValueError(f'{path}: unknown nodes {sorted(unknown_nodes)}; known {list(START_ORDER)}')
     data['nodes'] = {k: dict(v or {}) for k, v in nodes.items()}
     data['record'] = dict(data.get('record') or {})
+    if data.get('report') is not None:
+        from .report import check_kind
+        try:
+            check_kind(data['report'])
+        except ValueError as exc:
+            raise ValueError(f'{path}: report: {exc}') from None
     return Scenario(data)
+
+
+def scenario_robot(sc: dict) -> str | None:
+    """The robot a scenario simulates: its nodes' ``robot`` parameter, else its scene's."""
+    for node in ('impedance_controller', 'torque_observer', 'scbf_supervisor'):
+        r = sc['nodes'].get(node, {}).get('robot')
+        if r:
+            return r
+    try:
+        from sim_bridge.scene import load_scene
+        return load_scene(sc['nodes']['sim_bridge'].get('scene')).robot
+    except Exception:   # noqa: BLE001  the report then infers it from the bag
+        return None
 
 
 def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None) -> dict:
@@ -271,13 +290,16 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     if (out / 'bag').exists():
         raise FileExistsError(f'{out / "bag"} exists; choose another --out')
     out.mkdir(parents=True, exist_ok=True)
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
+    # Isolated by default: a free domain claimed for this process (the same one for
+    # every run of the process), never the environment's; --domain-id joins another.
+    domain_id = run_domain(domain_id, say=lambda m: None)
     env = ros_isolation_env(domain_id)
     params = _node_params(sc, out, mode, duration)
-    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
-    say(f'scenario {sc.name} ({mode}) -> {out}')
+    say(f'scenario {sc.name} ({mode}, ROS domain {domain_id}) -> {out}')
     procs: dict[str, NodeProcess] = {}
     watcher = _Watcher(env)
-    summary = {'scenario': sc.name, 'mode': mode, 'out': str(out)}
+    summary = {'scenario': sc.name, 'mode': mode, 'out': str(out), 'domain_id': domain_id}
     t_wall = time.monotonic()
     composed = [exe for exe in COMPOSE_ORDER if exe in params] if compose else []
     if composed:
@@ -308,7 +330,8 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
             procs[exe] = NodeProcess(exe, params_file=pf, log_path=out / 'logs' / f'{exe}.log', env=env).start()
         if composed:   # all in one process, then the gate
             files = [out / 'params' / f'{e}.yaml' for e in composed]
-            procs['compose'] = NodeProcess('compose', params_file=files, extra_args=composed,
+            procs['compose'] = NodeProcess('compose', params_file=files,
+                                           extra_args=[*composed, '--domain-id', str(domain_id)],
                                            log_path=out / 'logs' / 'compose.log', env=env).start()
             wait_connected()
             watcher.open_gate()
@@ -350,8 +373,13 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     summary['ok'] = bool(ok)
     if report and 'recorder' in procs and (out / 'bag').exists():
         from . import report as report_mod
-        kind = sc.get('report') if sc.get('report') in report_mod.KINDS else None
-        summary['report'] = report_mod.write_report(out / 'bag', out / 'report', kind=kind).as_dict()
+        rep = report_mod.write_report(out / 'bag', out / 'report', kind=sc.get('report'), robot=scenario_robot(sc),
+                                      params=params)
+        summary['report'] = rep.as_dict()
+        if not rep.ok:
+            say(f'scenario {sc.name}: report check FAILED (see {rep.metrics_md})')
+        ok = ok and rep.ok
+        summary['ok'] = bool(ok)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=str))
     say(f'scenario {sc.name}: {"ok" if ok else "FAILED"}; exit codes {codes}; bag {out / "bag"}')
     return summary
@@ -371,7 +399,8 @@ def main(argv=None) -> int:
     ap.add_argument('--out', type=Path, help='output folder (one scenario) or parent folder (several)')
     ap.add_argument('--mode', choices=('lockstep', 'realtime'))
     ap.add_argument('--duration', type=float, help='simulated seconds (overrides the scene)')
-    ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the run (default: the environment\'s)')
+    ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID to join (default: a free one, claimed for the run '
+                    'and printed)')
     ap.add_argument('--no-report', action='store_true')
     ap.add_argument('--no-record', action='store_true', help='no recorder, no bag (the report is skipped)')
     ap.add_argument('--compose', action='store_true',
@@ -379,6 +408,13 @@ def main(argv=None) -> int:
                     '(robot_impedance.compose); the recorder stays a process of its own')
     a = ap.parse_args(argv)
     ok = True
+    try:
+        for name in a.scenario:
+            load_scenario(name)   # every name and report kind checked before the first run
+    except (ValueError, FileNotFoundError) as exc:
+        print(f'run_scenario: {exc}', file=sys.stderr)
+        return 2
+    a.domain_id = run_domain(a.domain_id)
     for name in a.scenario:
         out = a.out if a.out is None or len(a.scenario) == 1 else a.out / Path(name).stem
         s = run(name, out=out, mode=a.mode, duration=a.duration, domain_id=a.domain_id, report=not a.no_report,

@@ -134,7 +134,9 @@ def metrics(tr: dict) -> dict:
 def ros_trace(bag: Path, q_names) -> dict:
     """The same fields from a recorded run, one row per simulator state (by stamp;
     re-sent states counted once). scbf/state carries the supervisor's named values;
-    a state it did not answer (before the first head pose) has NaN there."""
+    a state it did not answer (before the first head pose) has NaN there. Messages
+    whose joint names are not ``q_names`` (another robot's) or not the supervisor's
+    fields are refused, counted in ``refused``."""
     from .bag import joint_state_series, read_bag
     from .supervisor_node import STATE_FIELDS
     data = read_bag(bag, topics=['/joint_states', '/scbf/state'])
@@ -151,7 +153,7 @@ def ros_trace(bag: Path, q_names) -> dict:
     return {'t': stamps * 1e-9, 'q': js.position[first], 'h_min': col['h_min'], 'distance': col['distance_min'],
             'k_n': col['k_n'], 'd_n': col['d_n'], 'tank': col['tank_energy'],
             'active': np.nan_to_num(col['constraint_active']) > 0.5, 'solve_us': col['solve_time_us'],
-            'shutdown': np.nan_to_num(col['shutdown']) > 0.5}
+            'shutdown': np.nan_to_num(col['shutdown']) > 0.5, 'refused': int(js.refused + ss.refused)}
 
 
 def _pose_errors_from_bag(bag: Path, cp: dict) -> dict:

@@ -206,7 +206,7 @@ def test_joint_state_series_matches_joints_by_name() -> None:
                          velocity=[10.0, 20.0, 30.0], effort=[])
     shuffled = JointState(name=['c', 'a'], position=[33.0, 11.0], velocity=[], effort=[5.0, 6.0])
     shuffled.header.stamp.sec, shuffled.header.stamp.nanosec = 2, 500
-    series = bag.joint_state_series([(100, ordered), (200, shuffled)], names=['a', 'b', 'c'])
+    series = bag.joint_state_series([(100, ordered), (200, shuffled)], names=['a', 'b', 'c'], strict=False)
     np.testing.assert_array_equal(series.position, [[1, 2, 3], [11, np.nan, 33]])
     np.testing.assert_array_equal(series.velocity, [[10, 20, 30], [np.nan] * 3])
     np.testing.assert_array_equal(series.effort, [[np.nan] * 3, [6, np.nan, 5]])
@@ -215,6 +215,22 @@ def test_joint_state_series_matches_joints_by_name() -> None:
     np.testing.assert_allclose(series.seconds(), [0, 1e-7])
     assert series.column('c') == 2
     assert bag.joint_state_series([(0, shuffled), (1, ordered)]).names == ('c', 'a', 'b')
+
+
+def test_joint_state_series_refuses_another_robots_messages() -> None:
+    """With the robot's names given, a message with other joint names (another
+    robot's graph on the topic, or a partial one) gives no row and is counted."""
+    ours = JointState(name=['a', 'b'], position=[1.0, 2.0], velocity=[], effort=[])
+    theirs = JointState(name=['x1', 'x2'], position=[9.0, 9.0], velocity=[], effort=[])
+    partial = JointState(name=['b'], position=[5.0], velocity=[], effort=[])
+    mixed = JointState(name=['a', 'b', 'x1'], position=[7.0, 7.0, 7.0], velocity=[], effort=[])
+    samples = [(0, ours), (1, theirs), (2, partial), (3, mixed), (4, ours)]
+    series = bag.joint_state_series(samples, names=['b', 'a'])
+    assert series.refused == 3 and len(series) == 2
+    np.testing.assert_array_equal(series.position, [[2, 1], [2, 1]])
+    np.testing.assert_array_equal(series.t_ns, [0, 4])
+    cols = bag.joint_state_series(samples, names=['a'], expect=['a', 'b'])
+    assert cols.refused == 3 and cols.position.tolist() == [[1.0], [1.0]]
 
 
 def test_read_joint_states_from_bag(tmp_path: Path) -> None:
@@ -336,10 +352,12 @@ def write_drifting_arm(path: Path, n: int = 500) -> dict:
             order = np.roll(np.arange(7), k % 7)
             msg = JointState(name=[JOINTS[i] for i in order], position=q[order].tolist(),
                              velocity=[0.0] * 7, effort=effort[order].tolist())
-            writer.write('/joint_states', serialize_message(msg), 5_000_000_000 + k * 1_000_000)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(2_000_000_000 + k * 1_000_000, 10**9)
+            # received at half the simulated rate's pace (a wall clock 2x faster)
+            writer.write('/joint_states', serialize_message(msg), 5_000_000_000 + k * 500_000)
             if k % 100 == 0:
                 writer.write('/engaged', serialize_message(Bool(data=True)),
-                             5_000_000_000 + k * 1_000_000)
+                             5_000_000_000 + k * 500_000)
     peak_effort = float(np.max(np.abs(6 * np.sin(np.arange(n) / 50))))
     return {'drift': 1e-4 * (n - 1), 'effort': peak_effort}
 
@@ -371,16 +389,23 @@ def test_report_metrics_and_figures(tmp_path: Path) -> None:
     assert js['joints']['panda_joint3']['final_drift'] == pytest.approx(expected['drift'])
     assert js['max_abs_effort_joint'] == 'panda_joint7'
     assert js['max_abs_effort'] == pytest.approx(expected['effort'])
+    # simulated time from the stamps (1 kHz, 0.499 s from t = 2 s); the receive
+    # rate in wall-clock time apart
     assert js['rate_hz'] == pytest.approx(1000.0)
-    assert m['topics']['/engaged'] == {'type': 'std_msgs/msg/Bool', 'count': 5,
-                                       'duration_s': pytest.approx(0.4),
-                                       'rate_hz': pytest.approx(10.0)}
+    assert js['duration_s'] == pytest.approx(0.499)
+    assert m['topics']['/joint_states']['receive_rate_hz_wall'] == pytest.approx(2000.0)
+    assert m['topics']['/engaged'] == {'type': 'std_msgs/msg/Bool', 'count': 5, 'refused': 0,
+                                       'duration_s': None, 'rate_hz': None,
+                                       'receive_rate_hz_wall': pytest.approx(20.0)}
     assert m['bag']['message_count'] == 505
     assert m['bag']['duration_s'] == pytest.approx(0.499)
+    assert m['bag']['start_s'] == pytest.approx(2.0)
+    assert m['bag']['wall_duration_s'] == pytest.approx(0.2495)
     assert json.loads((out / 'metrics.json').read_text()) == json.loads(json.dumps(m))
     md = (out / 'metrics.md').read_text()
     assert '| panda_joint3 | 0.0499 |' in md and '`/engaged`' in md
-    assert '## Headline (joint_hold)' in md and '| max_drift_joint | panda_joint3 |' in md
+    assert '## Headline (joint_hold): all checks pass' in md and '| max_drift_joint | panda_joint3 |' in md
+    assert 'receive rate [Hz, wall clock]' in md
     assert sorted(p.name for p in result.figures) == ['joint_states_drift.png',
                                                       'joint_states_joints.png']
     for png in result.figures:
