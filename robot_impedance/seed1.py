@@ -24,7 +24,7 @@ from .closed_loop import Trace, run_closed_loop
 from .procs import experiment_cli
 from .scenario import load_scenario
 
-__all__ = ['CASES', 'controller_params', 'metrics', 'run_inprocess', 'main']
+__all__ = ['CASES', 'claims', 'controller_params', 'metrics', 'run', 'run_inprocess', 'main']
 
 CASES = {'I': 'seed1_case1', 'II': 'seed1_case2', 'III': 'seed1_case3'}
 
@@ -194,79 +194,195 @@ def _table(results: dict) -> str:
     return '\n'.join(lines)
 
 
-def main(argv=None) -> int:
-    a, out = experiment_cli('seed1', __doc__, argv)
+LABELS = {'I': 'Case I: null-space impedance, no observer (eqs. 2–3)',
+          'II': 'Case II: task-error based observer (eqs. 5–6)',
+          'III': 'Case III: momentum-based observer (eqs. 8, 10)'}
+
+
+def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: float | None = None,
+        sweep: bool = True, say=print) -> dict:
+    """The experiment: per case the in-process run (friction on and off) and, with
+    ``ros``, the scenario through ROS compared with it; Case II's Γ_f sweep (with
+    ``sweep``). ``duration``: simulated seconds instead of the scene's (a shortened
+    run). Writes figures, report.md and results.json into ``out``; returns the
+    results (``cases``, ``checks``, ``gamma_f_sweep``, ``figures``), what
+    :func:`claims` reads."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    over = {} if duration is None else {'duration': float(duration)}
     results, checks = {}, {}
-    labels = {'I': 'Case I: null-space impedance, no observer (eqs. 2–3)',
-              'II': 'Case II: task-error based observer (eqs. 5–6)',
-              'III': 'Case III: momentum-based observer (eqs. 8, 10)'}
+    labels = LABELS
     for case in CASES:
         sc = _scenario(CASES[case])
-        scene = _scene(sc)
-        tr, p = run_inprocess(case)
+        scene = _scene(sc, **over)
+        say(f'seed1 case {case}: in process (friction on, off)')
+        tr, p = run_inprocess(case, **over)
         m = metrics(tr, p, scene)
         est, lab = (tr.tau_hat, 'τ̂ of eq. (6)') if case == 'II' else (tr.r, 'momentum residual r')
         figure(tr, p, labels[case] + ' — friction on', out / f'case{case}.png', est, lab)
-        tr_nf, _ = run_inprocess(case, friction={})
-        m_nf = metrics(tr_nf, p, _scene(sc, friction={}))
+        tr_nf, _ = run_inprocess(case, friction={}, **over)
+        m_nf = metrics(tr_nf, p, _scene(sc, friction={}, **over))
         figure(tr_nf, p, labels[case] + ' — friction off', out / f'case{case}_no_friction.png',
                tr_nf.tau_hat if case == 'II' else tr_nf.r, lab)
         m['friction_off'] = m_nf
-        if not a.no_ros:
+        if ros:
             from . import scenario as runner
-            s = runner.run(CASES[case], out=out / f'case{case}_ros', domain_id=a.domain_id, report=False)
+            say(f'seed1 case {case}: through ROS')
+            s = runner.run(CASES[case], out=out / f'case{case}_ros', domain_id=domain_id, report=False,
+                           duration=duration)
             m['ros'] = compare(ros_trace(out / f'case{case}_ros' / 'bag', tr.joint_names), tr)
             m['ros']['ok'] = s['ok']
         results[case] = m
-        print(f'case {case}: ' + json.dumps({k: m[k] for k in ('task_error_peak_mm', 'task_error_rms_mm',
-                                                                 'task_error_final_mm')}))
+        say(f'case {case}: ' + json.dumps({k: m.get(k) for k in ('task_error_peak_mm', 'task_error_rms_mm',
+                                                                   'task_error_final_mm')}))
     # Case II's observer gain: the seed's Γ_f = 0.125 adapts with time constants of
     # 15-130 s here (docs/SEED1.md); how the comparison with Case I moves with it.
-    sweep = {}
+    sweep_res = {}
     sc2 = _scenario(CASES['II'])
-    for gf in (0.125, 1.0, 8.0, 32.0, 128.0):
+    for gf in ((0.125, 1.0, 8.0, 32.0, 128.0) if sweep else ()):
         p2 = controller_params(sc2)
         p2['Gamma_f'] = gf
-        tr2 = run_closed_loop(_scene(sc2), p2['law'], p2, observer_gain=8.0)
-        m2 = metrics(tr2, p2, _scene(sc2))
-        sweep[gf] = {k: m2[k] for k in ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm',
-                                        'task_error_final_mm')}
-        sweep[gf]['peak_ratio_I_over_II'] = results['I']['task_error_peak_mm'] / m2['task_error_peak_mm']
-        sweep[gf]['rms_ratio_I_over_II'] = results['I']['task_error_rms_mm'] / m2['task_error_rms_mm']
+        tr2 = run_closed_loop(_scene(sc2, **over), p2['law'], p2, observer_gain=8.0)
+        m2 = metrics(tr2, p2, _scene(sc2, **over))
+        if m2.get('contact') is None or results['I'].get('contact') is None:
+            continue
+        sweep_res[gf] = {k: m2[k] for k in ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm',
+                                            'task_error_final_mm')}
+        sweep_res[gf]['peak_ratio_I_over_II'] = results['I']['task_error_peak_mm'] / m2['task_error_peak_mm']
+        sweep_res[gf]['rms_ratio_I_over_II'] = results['I']['task_error_rms_mm'] / m2['task_error_rms_mm']
     I, II, III = results['I'], results['II'], results['III']
-    checks['II_vs_I_peak_ratio'] = I['task_error_peak_mm'] / II['task_error_peak_mm']
-    checks['II_vs_I_rms_ratio'] = I['task_error_rms_mm'] / II['task_error_rms_mm']
-    checks['II_end_of_hold_below_1mm'] = II['task_error_end_of_hold_mm'] < 1.0
-    checks['II_after_release_below_0.5mm'] = II['task_error_final_mm'] < 0.5
-    checks['I_residual_error_after_release_mm'] = I['task_error_final_mm']
-    checks['III_residual_vs_filtered_friction_off'] = III['friction_off']['residual_vs_filtered_max_rel']
-    checks['III_residual_non_external_friction_on_rms_Nm'] = III['residual_non_external_rms_Nm']
-    checks['joint_offset_friction_off_max_deg'] = max(r['friction_off']['joint_offset_final_max_deg']
-                                                     for r in results.values())
-    checks['joint_offset_friction_on_max_deg'] = max(r['joint_offset_final_max_deg'] for r in results.values())
-    if not a.no_ros:
+    if all(r.get('contact') is not None for r in results.values()):
+        checks['II_vs_I_peak_ratio'] = I['task_error_peak_mm'] / II['task_error_peak_mm']
+        checks['II_vs_I_rms_ratio'] = I['task_error_rms_mm'] / II['task_error_rms_mm']
+        checks['II_end_of_hold_below_1mm'] = II['task_error_end_of_hold_mm'] < 1.0
+        checks['II_after_release_below_0.5mm'] = II['task_error_final_mm'] < 0.5
+        checks['I_residual_error_after_release_mm'] = I['task_error_final_mm']
+        checks['III_residual_vs_filtered_friction_off'] = III['friction_off'].get('residual_vs_filtered_max_rel')
+        checks['III_residual_non_external_friction_on_rms_Nm'] = III.get('residual_non_external_rms_Nm')
+        checks['joint_offset_friction_off_max_deg'] = max(r['friction_off']['joint_offset_final_max_deg']
+                                                         for r in results.values())
+        checks['joint_offset_friction_on_max_deg'] = max(r['joint_offset_final_max_deg'] for r in results.values())
+    if ros:
         checks['ros_vs_inprocess_max_joint_difference_rad'] = max(r['ros']['max_joint_difference_rad']
                                                                  for r in results.values())
+        checks['ros_runs_ok'] = all(r['ros']['ok'] for r in results.values())
+        checks['joint_states_refused'] = sum(r['ros']['joint_states_refused'] for r in results.values())
     table = _table({f'Case {k}': v for k, v in results.items()})
     table_nf = _table({f'Case {k}': v['friction_off'] for k, v in results.items()})
     md = ['# Seed 1, §2.4: elastic ball on the LWR4', '', '## Friction on (the scenario)', '', table, '',
           '## Friction off', '', table_nf, '', '## Checks', '']
     md += [f'- {k}: {v:.4g}' if isinstance(v, float) else f'- {k}: {v}' for k, v in checks.items()]
-    md += ['', '## Case II against its observer gain Γ_f (friction on, in process)', '',
-           '| Γ_f | peak [mm] | RMS [mm] | end of hold [mm] | final [mm] | Case I / II peak | Case I / II RMS |',
-           '|---|---|---|---|---|---|---|']
-    for gf, m2 in sweep.items():
-        md.append(f"| {gf:g} | {m2['task_error_peak_mm']:.4g} | {m2['task_error_rms_mm']:.4g} | "
-                  f"{m2['task_error_end_of_hold_mm']:.4g} | {m2['task_error_final_mm']:.4g} | "
-                  f"{m2['peak_ratio_I_over_II']:.3g} | {m2['rms_ratio_I_over_II']:.3g} |")
-    md += ['', 'Figures: ' + ', '.join(sorted(x.name for x in out.glob('*.png')))]
+    results_all = {'cases': results, 'checks': checks, 'gamma_f_sweep': {str(k): v for k, v in sweep_res.items()}}
+    md += ['', '## Paper claims', ''] + claims_markdown(claims(results_all))
+    if sweep_res:
+        md += ['', '## Case II against its observer gain Γ_f (friction on, in process)', '',
+               '| Γ_f | peak [mm] | RMS [mm] | end of hold [mm] | final [mm] | Case I / II peak | Case I / II RMS |',
+               '|---|---|---|---|---|---|---|']
+        for gf, m2 in sweep_res.items():
+            md.append(f"| {gf:g} | {m2['task_error_peak_mm']:.4g} | {m2['task_error_rms_mm']:.4g} | "
+                      f"{m2['task_error_end_of_hold_mm']:.4g} | {m2['task_error_final_mm']:.4g} | "
+                      f"{m2['peak_ratio_I_over_II']:.3g} | {m2['rms_ratio_I_over_II']:.3g} |")
+    figs = sorted(x.name for x in out.glob('*.png'))
+    md += ['', 'Figures: ' + ', '.join(figs)]
     (out / 'report.md').write_text('\n'.join(md) + '\n')
-    (out / 'results.json').write_text(json.dumps({'cases': results, 'checks': checks,
-                                                  'gamma_f_sweep': {str(k): v for k, v in sweep.items()}},
-                                                 indent=2))
-    print('\n'.join(md))
+    results_all['figures'] = [str(out / f) for f in figs]
+    (out / 'results.json').write_text(json.dumps(results_all, indent=2, default=_jsonable))
+    return results_all
+
+
+def _jsonable(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+# ---------------------------------------------------------------- the paper's claims
+def claim_row(paper: str, claim: str, paper_value: str, ours, ok: bool | None, unit: str = '',
+              note: str = '') -> dict:
+    """One row of a claims table: the paper's claim and number, ours, and the verdict
+    (``reproduced`` / ``not reproduced`` / ``not measured`` when ``ok`` is None)."""
+    if isinstance(ours, float):
+        ours = f'{ours:.3g}{" " + unit if unit else ""}'
+    elif ours is None:
+        ours = '—'
+    verdict = 'not measured' if ok is None else ('reproduced' if ok else 'not reproduced')
+    return {'paper': paper, 'claim': claim, 'paper_value': paper_value, 'ours': str(ours), 'verdict': verdict,
+            'note': note}
+
+
+def claims_markdown(rows: list) -> list:
+    """The claims table, one row per claim (the experiment reports and the main
+    job's summary page show the same rows)."""
+    lines = ['| paper | claim | paper | ours | verdict |', '|---|---|---|---|---|']
+    for r in rows:
+        v = r['verdict'] if r['verdict'] != 'not reproduced' else '**not reproduced**'
+        note = f" ({r['note']})" if r.get('note') else ''
+        lines.append(f"| {r['paper']} | {r['claim']}{note} | {r['paper_value']} | {r['ours']} | {v} |")
+    return lines
+
+
+PAPER = 'Ficuciello et al. §2.4'
+
+
+def claims(results: dict) -> list:
+    """Seed 1's claims (§2.4, Figs. 2–4) against the measured numbers of :func:`run`'s
+    results: one row each (:func:`claim_row`)."""
+    c = results.get('cases', {})
+    I, II, III = (c.get(k, {}) for k in ('I', 'II', 'III'))
+
+    def g(d, *keys):
+        for k in keys:
+            d = d.get(k) if isinstance(d, dict) else None
+        return d
+    rows = []
+    r = g(results, 'checks', 'II_vs_I_peak_ratio')
+    rows.append(claim_row(PAPER, 'Case II: task errors more than three times lower than Case I '
+                          '(peak over the contact, Case I / Case II)', '> 3', r, None if r is None else r > 3,
+                          note='with the seed\'s Γ_f = 0.125; see docs/SEED1.md'))
+    e_hold, e_peak = g(II, 'task_error_end_of_hold_mm'), g(II, 'task_error_peak_mm')
+    rows.append(claim_row(PAPER, 'Case II: in the hold (constant τ_ext) the task error converges to zero '
+                          '(last 1 s of the hold / peak)', '→ 0',
+                          None if e_hold is None or not e_peak else e_hold / e_peak,
+                          None if e_hold is None or not e_peak else e_hold / e_peak < 0.1))
+    f1, f2 = g(I, 'task_error_final_mm'), g(II, 'task_error_final_mm')
+    rows.append(claim_row(PAPER, 'Case II: the task error goes to zero when contact is lost '
+                          '(last 1 s, Case II / Case I)', '→ 0', None if f1 is None or f2 is None else f2 / f1,
+                          None if f1 is None or f2 is None else f2 / f1 < 0.1))
+    f1nf = g(I, 'friction_off', 'task_error_final_mm')
+    rows.append(claim_row(PAPER, 'Case I: a residual task error after release, due to joint friction '
+                          '(last 1 s, friction on) [mm]', '> 0 (Fig. 2)', f1,
+                          None if f1 is None or f1nf is None else f1 > 10 * max(f1nf, 1e-9), 'mm',
+                          note=f'friction off: {f1nf:.2g} mm' if f1nf is not None else ''))
+    h3, h1 = g(III, 'task_error_end_of_hold_mm'), g(I, 'task_error_end_of_hold_mm')
+    rows.append(claim_row(PAPER, 'Case III works very well in the constant phase (last 1 s of the hold, '
+                          'Case III / Case I)', '≪ 1', None if h3 is None or not h1 else h3 / h1,
+                          None if h3 is None or not h1 else h3 / h1 < 0.1))
+    rel = g(III, 'friction_off', 'residual_vs_filtered_max_rel')
+    rows.append(claim_row(PAPER, 'Eq. (9): the momentum residual is τ_ext through K_I/(s + K_I) '
+                          '(max deviation / peak ‖τ_ext‖, friction off)', '= (exact)', rel,
+                          None if rel is None else rel < 0.01))
+    off = g(results, 'checks', 'joint_offset_friction_off_max_deg')
+    rows.append(claim_row(PAPER, 'The arm comes back to its desired configuration once the contact is lost '
+                          '(largest final joint offset, friction off)', '→ q_d', off,
+                          None if off is None else off < 0.1, 'deg',
+                          note=('friction on: %.2g deg' % g(results, 'checks', 'joint_offset_friction_on_max_deg'))
+                          if g(results, 'checks', 'joint_offset_friction_on_max_deg') is not None else ''))
+    d = g(results, 'checks', 'ros_vs_inprocess_max_joint_difference_rad')
+    if d is not None:
+        rows.append(claim_row('(ours)', 'Through ROS = in process (largest joint difference, every case)', '—',
+                              d, d == 0.0 and bool(g(results, 'checks', 'ros_runs_ok')), 'rad'))
+    return rows
+
+
+def main(argv=None) -> int:
+    a, out = experiment_cli('seed1', __doc__, argv, lambda ap: ap.add_argument(
+        '--duration', type=float, help='simulated seconds per run (default the scene\'s)'))
+    res = run(out, ros=not a.no_ros, domain_id=a.domain_id, duration=a.duration)
+    print((out / 'report.md').read_text())
     print(f'\nwritten to {out}')
-    return 0
+    return 0 if res['checks'].get('ros_runs_ok', True) else 1
 
 
 if __name__ == '__main__':

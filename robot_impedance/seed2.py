@@ -31,7 +31,7 @@ from .procs import experiment_cli
 from .scenario import load_scenario
 from .scbf import SafetySupervisor
 
-__all__ = ['VARIANTS', 'run_inprocess', 'metrics', 'main']
+__all__ = ['VARIANTS', 'claims', 'run', 'run_inprocess', 'metrics', 'main']
 
 VARIANTS = {'no_ns': 'seed2_no_ns', 'ns': 'seed2_ns', 'ns_qp': 'seed2_ns_qp'}
 LABELS = {'no_ns': 'No NS', 'ns': 'NS, no QP', 'ns_qp': 'NS + QP'}
@@ -69,14 +69,16 @@ def build_graph(sc: dict, scene):
     return sim, head, dyn, law, sdyn, slaw, sup
 
 
-def run_inprocess(variant: str) -> dict:
+def run_inprocess(variant: str, duration: float | None = None) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's step on the state, the controller's law with
     the supervisor's delta (variant ns_qp only) through the controller's command
-    limits, the simulator's step."""
+    limits, the simulator's step. ``duration``: simulated seconds instead of the
+    scenario's."""
     sc = _scenario(VARIANTS[variant])
     sp = node_params(sc)[1]
-    scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=sc['nodes']['sim_bridge'].get('duration'))
+    scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=duration if duration is not None
+                       else sc['nodes']['sim_bridge'].get('duration'))
     sim, head, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     from .command_limits import CommandLimiter
     limiter = CommandLimiter.from_params(sim.desc.tau_max, node_params(sc)[0])   # as the controller
@@ -255,23 +257,31 @@ def _md(results: dict, chk: dict, where: str) -> list:
     return lines + ['']
 
 
-def main(argv=None) -> int:
-    a, out = experiment_cli('seed2', __doc__, argv)
+def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: float | None = None,
+        say=print) -> dict:
+    """The experiment: every variant in process and, with ``ros``, through ROS;
+    ``duration`` simulated seconds instead of the scenarios' (a shortened run).
+    Writes figures, report.md and results.json into ``out``; returns the results
+    (``inprocess``, ``ros``: variants and checks; ``figures``), what :func:`claims` reads."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     delta = node_params(_scenario(VARIANTS['ns_qp']))[1]['delta']
     md = ['# Seed 2: SCBF supervisor on the Panda', '']
     report = {}
-    traces = {v: run_inprocess(v) for v in VARIANTS}
+    say('seed2: every variant in process')
+    traces = {v: run_inprocess(v, duration) for v in VARIANTS}
     res = {v: metrics(tr) for v, tr in traces.items()}
     chk = checks(traces, delta)
     (out / 'inprocess').mkdir(exist_ok=True)
     figures(traces, out / 'inprocess', 'In process')
     md += _md(res, chk, 'In process')
     report['inprocess'] = {'variants': res, 'checks': chk}
-    if not a.no_ros:
+    if ros:
         from . import scenario as runner
         rtr, ok = {}, {}
         for v, name in VARIANTS.items():
-            s = runner.run(name, out=out / f'{v}_ros', domain_id=a.domain_id, report=False)
+            say(f'seed2 {v}: through ROS')
+            s = runner.run(name, out=out / f'{v}_ros', domain_id=domain_id, report=False, duration=duration)
             ok[v] = s['ok']
             cp, _ = node_params(_scenario(name))
             from .robots import load_robot
@@ -284,14 +294,78 @@ def main(argv=None) -> int:
         rres = {v: metrics(tr) for v, tr in rtr.items()}
         rchk = checks(rtr, delta)
         rchk['runs_ok'] = ok
+        rchk['joint_states_refused'] = int(sum(tr['refused'] for tr in rtr.values()))
         figures(rtr, out, 'Through ROS')
         md += _md(rres, rchk, 'Through ROS (every node a process, lockstep)')
         report['ros'] = {'variants': rres, 'checks': rchk}
-    (out / 'report.md').write_text('\n'.join(md))
+    md += ['## Paper claims', '']
+    from .seed1 import claims_markdown
+    md += claims_markdown(claims(report))
+    (out / 'report.md').write_text('\n'.join(md) + '\n')
+    report['figures'] = [str(p) for p in sorted(out.glob('*.png'))] or \
+        [str(p) for p in sorted((out / 'inprocess').glob('*.png'))]
     (out / 'results.json').write_text(json.dumps(report, indent=2, default=str))
-    print('\n'.join(md))
+    return report
+
+
+PAPER = 'Salt Ducaju et al.'
+
+
+def claims(results: dict) -> list:
+    """Seed 2's claims (Figs. 3–4, Table I) against the measured numbers of
+    :func:`run`'s results (through ROS when run so, else in process): one row each."""
+    from .seed1 import claim_row
+    part = results.get('ros') or results.get('inprocess') or {}
+    qp = (part.get('variants') or {}).get('ns_qp', {})
+    chk = part.get('checks') or {}
+    where = 'through ROS' if results.get('ros') else 'in process'
+    rows = []
+    h = chk.get('h_min_with_qp_min')
+    rows.append(claim_row(PAPER, f'h_min stays positive throughout: the safe set is kept (NS + QP, {where})',
+                          '> 0 (Fig. 3)', h, None if h is None else h >= 0, 'm/s'))
+    iv = qp.get('constraint_active_interval_s')
+    rows.append(claim_row(PAPER, 'The barrier constraint (34) is active while the head is near, varying k_n, d_n',
+                          't = 1.18–3.91 s', None if iv is None else f'{iv[0]:.2f}–{iv[1]:.2f} s',
+                          None if not qp else iv is not None))
+    for key, label, paper, unit in (('time_of_highest_risk_s', 'Table I: time of highest risk', '1.19 s', 's'),
+                                    ('D_min_m', 'Table I: minimum distance D_min at the highest risk', '0.25 m', 'm'),
+                                    ('TTC_s', 'Table I: time to collision TTC at the highest risk', '0.37 s', 's')):
+        v = qp.get(key)
+        rows.append(claim_row(PAPER, label, paper, v, None, unit,
+                              note='our scene\'s motion, not the paper\'s assembly: compared, not judged'))
+    sd = qp.get('shutdown')
+    rows.append(claim_row(PAPER, 'Minimally invasive: the supervisor never stops the robot (no safety shutdown, '
+                          'NS + QP)', 'no stop', None if sd is None else ('shutdown latched' if sd else 'none'),
+                          None if sd is None else not sd))
+    d = chk.get('pose_error_difference_max_mm')
+    rows.append(claim_row(PAPER, 'The main task is unperturbed by the QP (largest pose-error difference, '
+                          'NS + QP vs NS)', '≈ 0', d, None if d is None else d < 1.0, 'mm'))
+    b = chk.get('both_ns_variants_below_no_ns_at_end')
+    q = chk.get('q_minus_qmid_final') or {}
+    rows.append(claim_row(PAPER, 'Null-space compliance drives q towards q_mid (final ‖q − q_mid‖, '
+                          'No NS / NS / NS + QP)', 'NS below No NS (Fig. 4)',
+                          ' / '.join(f'{q[k]:.3g}' for k in ('no_ns', 'ns', 'ns_qp') if k in q) or None,
+                          b))
+    t = chk.get('tank_never_below_delta')
+    gp = chk.get('gains_positive_always')
+    rows.append(claim_row(PAPER, 'Energy tank ≥ δ (eq. 43) and positive null-space gains (eq. 44)',
+                          'always', None if t is None else f'tank min {chk.get("tank_min_J", float("nan")):.3g} J',
+                          None if t is None or gp is None else bool(t and gp)))
+    ok = chk.get('runs_ok')
+    if isinstance(ok, dict):
+        rows.append(claim_row('(ours)', 'Every ROS run exits cleanly', '—',
+                              ', '.join(f'{k}: {"ok" if v else "FAILED"}' for k, v in ok.items()), all(ok.values())))
+    return rows
+
+
+def main(argv=None) -> int:
+    a, out = experiment_cli('seed2', __doc__, argv, lambda ap: ap.add_argument(
+        '--duration', type=float, help='simulated seconds per run (default the scenarios\')'))
+    res = run(out, ros=not a.no_ros, domain_id=a.domain_id, duration=a.duration)
+    print((out / 'report.md').read_text())
     print(f'written to {out}')
-    return 0
+    ok = (res.get('ros') or {}).get('checks', {}).get('runs_ok', {})
+    return 0 if all(ok.values()) else 1
 
 
 if __name__ == '__main__':

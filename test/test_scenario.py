@@ -148,3 +148,62 @@ def test_composed_seed2_graph_answers_every_state_with_the_supervisors_delta(tmp
     assert int(st['periods']) == 300 and st['safe_periods'] == '0' and st['stale_commands'] == '0', st
     log = (tmp_path / 's2' / 'logs' / 'compose.log').read_text()
     assert 'supervisor silent' not in log and 'observer silent' not in log, log[-2000:]
+
+
+def test_report_in_simulated_time_contact_at_the_scenes_time(two_runs):
+    """The run's report (kind seed1): its plots' time axis is simulated time, so the
+    contact starts where the scene has it (the in-process loop's first τ_ext ≠ 0),
+    within one control period; no figure without data (no drift plot of an
+    effort-only topic); a headline with the seed-1 metrics and passing checks."""
+    from robot_impedance import report as R
+    s = two_runs[0]
+    rep = s['report']
+    assert rep['kind'] == 'seed1' and rep['ok'], rep
+    tr, _ = seed1.run_inprocess('III', duration=DURATION)
+    c0, _ = seed1.contact_interval(tr)
+    head = rep['headline']
+    assert abs(head['contact_interval_s'][0] - c0) <= 0.002
+    for key in ('task_error_peak_mm', 'task_error_rms_mm', 'residual_vs_true_tau_ext_max_Nm'):
+        assert head[key] is not None and head[key] > 0
+    assert head['messages_refused'] == 0
+    # the figure as the report draws it: the first non-zero true τ_ext on its x axis
+    series = R.load_joint_states(f"{s['out']}/bag", ['/sim/external_torque'], robot='lwr4')['/sim/external_torque']
+    fig = R.joint_grid_figure(series)
+    assert [a.get_title() for a in fig.axes[:len(fig.axes) // 7]] == ['effort']   # the only field with data
+    first = []
+    for ax in fig.axes:
+        (line,) = ax.get_lines()
+        x, y = line.get_xdata(), line.get_ydata()
+        nz = np.flatnonzero(np.abs(y) > 0)
+        if nz.size:
+            first.append(x[nz[0]])
+    assert abs(min(first) - c0) <= 0.002
+    names = {p.rsplit('/', 1)[-1] for p in rep['figures']}
+    assert 'sim_external_torque_joints.png' in names and 'sim_external_torque_drift.png' not in names
+    assert 'task_observer_external_torque_joints.png' not in names   # Case III: nothing published there
+    for p in rep['figures']:
+        from pathlib import Path
+        assert Path(p).stat().st_size > 10_000
+    md = open(rep['metrics_md']).read()
+    assert 'receive rate [Hz, wall clock]' in md and '| `/joint_states` | sensor_msgs/msg/JointState | ' in md
+    m = json.load(open(rep['metrics_json']))
+    assert m['topics']['/joint_states']['rate_hz'] == pytest.approx(500.0, rel=1e-6)
+    assert m['bag']['duration_s'] == pytest.approx(DURATION, abs=1e-9)
+
+
+def test_an_unknown_report_kind_is_an_error_naming_the_known_ones(tmp_path):
+    import subprocess
+    import sys
+
+    from robot_impedance.procs import ros_isolation_env
+    from robot_impedance.scenario import load_scenario
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('nodes:\n  sim_bridge: {scene: panda_gravity}\nreport: nonsense\n')
+    with pytest.raises(ValueError, match="unknown report kind 'nonsense'; known: comanip, joint_hold, seed1, seed2"):
+        load_scenario(str(bad))
+    done = subprocess.run([sys.executable, '-m', 'robot_impedance.scenario', str(bad), '--out', str(tmp_path / 'o')],
+                          capture_output=True, text=True, timeout=120, env=ros_isolation_env())
+    assert done.returncode == 2 and 'unknown report kind' in done.stderr and 'seed1' in done.stderr
+    assert not (tmp_path / 'o').exists()
+    for name in ('seed1_case1', 'seed2_ns_qp', 'gravity_panda', 'comanip_dci_variable'):
+        assert load_scenario(name).get('report')   # every scenario's kind is known

@@ -19,3 +19,4 @@ record:
   joint_torque_command: sensor_msgs/msg/JointState
   ee_wrench: geometry_msgs/msg/WrenchStamped
   ee_pose: geometry_msgs/msg/PoseStamped
+report: comanip
