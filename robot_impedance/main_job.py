@@ -44,6 +44,9 @@ EXPERIMENTS = {
     'seed2': 'Seed 2 (Salt Ducaju, Olofsson, Robertsson, Johansson): null-space compliance varied by the '
              'SCBF supervisor, operator\'s head beside the Panda while the tool moves',
 }
+# Options of an experiment's run() in the main job (its own command runs it whole):
+# seed 1's Γ_f sweep is an in-process study of our own, not a paper claim.
+OPTIONS = {'seed1': {'sweep': False}}
 
 
 def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: float | None = None,
@@ -61,7 +64,7 @@ def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: 
         say(f'[{i}/{len(experiments)}] {name}: {EXPERIMENTS.get(name, name)}')
         t = time.monotonic()
         try:
-            results = mod.run(out / name, ros=ros, domain_id=domain_id, duration=duration,
+            results = mod.run(out / name, ros=ros, domain_id=domain_id, duration=duration, **OPTIONS.get(name, {}),
                               say=lambda m, name=name: say(f'  [{name} {time.monotonic() - t0:6.1f} s] {m}'))
             rows, error = mod.claims(results), None
             figs = [Path(p) for p in results.get('figures', [])]
@@ -100,8 +103,8 @@ def summary_markdown(summary: dict) -> str:
              + (f'; every run shortened to {summary["duration_override_s"]:g} s of simulated time'
                 if summary.get('duration_override_s') else '') + '.', '',
              'Each row: a claim of the paper, the paper\'s number, ours, and the verdict '
-             '(reproduced / **not reproduced** / not measured: a number compared, not judged, '
-             'or a run too short to reach it).', '']
+             '(reproduced / **not reproduced** / compared: a number set beside the paper\'s without a verdict, '
+             'our scene not being the paper\'s / not measured: the run did not reach it).', '']
     for p in summary['experiments']:
         lines += [f'## {p["title"]}', '']
         if p['error']:

@@ -186,11 +186,15 @@ class _Watcher:
             self.node.create_subscription(DiagnosticStatus, topic, lambda m, exe=exe: self.node_status.__setitem__(
                 exe, {kv.key: kv.value for kv in m.values}), LATCHED_QOS)
         self.waiting = ''   # what connected() found missing last
+        self.refused = 0    # status messages that were not our simulator's
 
     def _on_recorder_status(self, msg) -> None:
         self.recorder_status = json.loads(msg.data)
 
     def _on_status(self, msg) -> None:
+        if msg.name != 'sim_bridge':   # not our simulator's status (a foreign graph): counted, never shown
+            self.refused += 1
+            return
         self.status = {kv.key: kv.value for kv in msg.values}
         self.status['_message'] = msg.message
         self.status['_level'] = int.from_bytes(msg.level, 'little') if isinstance(msg.level, bytes) else msg.level
@@ -366,6 +370,7 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
                 codes[exe] = procs[exe].stop(timeout=5.0)
             if composed and exe == composed[-1] and 'compose' in procs:
                 codes['compose'] = procs['compose'].stop(timeout=5.0)
+        summary['watcher_refused'] = watcher.refused
         watcher.close()
         summary['exit_codes'] = codes
         summary['wall_time_s'] = round(time.monotonic() - t_wall, 3)

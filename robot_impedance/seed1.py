@@ -300,14 +300,21 @@ def _jsonable(o):
 
 # ---------------------------------------------------------------- the paper's claims
 def claim_row(paper: str, claim: str, paper_value: str, ours, ok: bool | None, unit: str = '',
-              note: str = '') -> dict:
+              note: str = '', judged: bool = True) -> dict:
     """One row of a claims table: the paper's claim and number, ours, and the verdict
-    (``reproduced`` / ``not reproduced`` / ``not measured`` when ``ok`` is None)."""
+    (``reproduced`` / ``not reproduced``; ``not measured`` when ``ok`` is None: the
+    run did not reach it; ``compared`` for a number set beside the paper's without a
+    verdict, ``judged`` False: e.g. a different scene's motion)."""
+    if isinstance(ours, float) and not np.isfinite(ours):
+        ours, ok = None, None      # the run did not reach what it measures
     if isinstance(ours, float):
         ours = f'{ours:.3g}{" " + unit if unit else ""}'
     elif ours is None:
         ours = '—'
-    verdict = 'not measured' if ok is None else ('reproduced' if ok else 'not reproduced')
+    if not judged:
+        verdict = 'compared' if ours != '—' else 'not measured'
+    else:
+        verdict = 'not measured' if ok is None else ('reproduced' if ok else 'not reproduced')
     return {'paper': paper, 'claim': claim, 'paper_value': paper_value, 'ours': str(ours), 'verdict': verdict,
             'note': note}
 
@@ -337,38 +344,54 @@ def claims(results: dict) -> list:
             d = d.get(k) if isinstance(d, dict) else None
         return d
     rows = []
+
+    def reached(case: dict, what: str) -> bool:
+        """Whether the run reached the end of the hold / the release (a shortened
+        run may not): a claim about a later phase is then not measured."""
+        hold = case.get('hold')
+        if what == 'hold_end':
+            return bool(hold) and case.get('duration_s', 0.0) >= hold[1]
+        return case.get('task_error_after_release_max_mm') is not None
+
+    def gate(value, ok, *cases_what):
+        if not all(reached(c, w) for c, w in cases_what):
+            return value, None
+        return value, ok
     r = g(results, 'checks', 'II_vs_I_peak_ratio')
     rows.append(claim_row(PAPER, 'Case II: task errors more than three times lower than Case I '
-                          '(peak over the contact, Case I / Case II)', '> 3', r, None if r is None else r > 3,
+                          '(peak over the contact, Case I / Case II)', '> 3',
+                          *gate(r, None if r is None else r > 3, (I, 'release'), (II, 'release')),
                           note='with the seed\'s Γ_f = 0.125; see docs/SEED1.md'))
     e_hold, e_peak = g(II, 'task_error_end_of_hold_mm'), g(II, 'task_error_peak_mm')
+    v = None if e_hold is None or not e_peak else e_hold / e_peak
     rows.append(claim_row(PAPER, 'Case II: in the hold (constant τ_ext) the task error converges to zero '
                           '(last 1 s of the hold / peak)', '→ 0',
-                          None if e_hold is None or not e_peak else e_hold / e_peak,
-                          None if e_hold is None or not e_peak else e_hold / e_peak < 0.1))
+                          *gate(v, None if v is None else v < 0.1, (II, 'hold_end'))))
     f1, f2 = g(I, 'task_error_final_mm'), g(II, 'task_error_final_mm')
+    v = None if f1 is None or f2 is None else f2 / f1
     rows.append(claim_row(PAPER, 'Case II: the task error goes to zero when contact is lost '
-                          '(last 1 s, Case II / Case I)', '→ 0', None if f1 is None or f2 is None else f2 / f1,
-                          None if f1 is None or f2 is None else f2 / f1 < 0.1))
+                          '(last 1 s, Case II / Case I)', '→ 0',
+                          *gate(v, None if v is None else v < 0.1, (I, 'release'), (II, 'release'))))
     f1nf = g(I, 'friction_off', 'task_error_final_mm')
     rows.append(claim_row(PAPER, 'Case I: a residual task error after release, due to joint friction '
-                          '(last 1 s, friction on) [mm]', '> 0 (Fig. 2)', f1,
-                          None if f1 is None or f1nf is None else f1 > 10 * max(f1nf, 1e-9), 'mm',
-                          note=f'friction off: {f1nf:.2g} mm' if f1nf is not None else ''))
+                          '(last 1 s, friction on) [mm]', '> 0 (Fig. 2)',
+                          *gate(f1, None if f1 is None or f1nf is None else f1 > 10 * max(f1nf, 1e-9), (I, 'release')),
+                          'mm', note=f'friction off: {f1nf:.2g} mm' if f1nf is not None else ''))
     h3, h1 = g(III, 'task_error_end_of_hold_mm'), g(I, 'task_error_end_of_hold_mm')
+    v = None if h3 is None or not h1 else h3 / h1
     rows.append(claim_row(PAPER, 'Case III works very well in the constant phase (last 1 s of the hold, '
-                          'Case III / Case I)', '≪ 1', None if h3 is None or not h1 else h3 / h1,
-                          None if h3 is None or not h1 else h3 / h1 < 0.1))
+                          'Case III / Case I)', '≪ 1', *gate(v, None if v is None else v < 0.1,
+                                                            (I, 'hold_end'), (III, 'hold_end'))))
     rel = g(III, 'friction_off', 'residual_vs_filtered_max_rel')
     rows.append(claim_row(PAPER, 'Eq. (9): the momentum residual is τ_ext through K_I/(s + K_I) '
                           '(max deviation / peak ‖τ_ext‖, friction off)', '= (exact)', rel,
                           None if rel is None else rel < 0.01))
     off = g(results, 'checks', 'joint_offset_friction_off_max_deg')
+    on = g(results, 'checks', 'joint_offset_friction_on_max_deg')
     rows.append(claim_row(PAPER, 'The arm comes back to its desired configuration once the contact is lost '
-                          '(largest final joint offset, friction off)', '→ q_d', off,
-                          None if off is None else off < 0.1, 'deg',
-                          note=('friction on: %.2g deg' % g(results, 'checks', 'joint_offset_friction_on_max_deg'))
-                          if g(results, 'checks', 'joint_offset_friction_on_max_deg') is not None else ''))
+                          '(largest final joint offset, friction off)', '→ q_d',
+                          *gate(off, None if off is None else off < 0.1, *((c, 'release') for c in (I, II, III))),
+                          'deg', note=f'friction on: {on:.2g} deg' if on is not None else ''))
     d = g(results, 'checks', 'ros_vs_inprocess_max_joint_difference_rad')
     if d is not None:
         rows.append(claim_row('(ours)', 'Through ROS = in process (largest joint difference, every case)', '—',

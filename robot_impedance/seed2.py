@@ -126,7 +126,7 @@ def metrics(tr: dict) -> dict:
         'k_total_min': float(np.nanmin(tr['k_n'])), 'd_total_min': float(np.nanmin(tr['d_n'])),
         'k_total_max': float(np.nanmax(tr['k_n'])), 'd_total_max': float(np.nanmax(tr['d_n'])),
         'tank_min_J': float(np.nanmin(tr['tank'])), 'shutdown': bool(np.any(tr['shutdown'])),
-        'q_minus_qmid_final': float(qn[-1]), 'q_minus_qmid_at_3s': float(qn[np.searchsorted(t, 3.0)]),
+        'q_minus_qmid_final': float(qn[-1]), 'q_minus_qmid_at_3s': float(qn[min(np.searchsorted(t, 3.0), len(t) - 1)]),
         'pos_error_max_mm': 1e3 * float(np.linalg.norm(tr['e'][:, :3], axis=1).max()),
         'qp_solve_median_us': float(np.nanmedian(tr['solve_us'])),
         'qp_solve_p99_us': float(np.nanpercentile(tr['solve_us'], 99)),
@@ -331,8 +331,8 @@ def claims(results: dict) -> list:
                                     ('D_min_m', 'Table I: minimum distance D_min at the highest risk', '0.25 m', 'm'),
                                     ('TTC_s', 'Table I: time to collision TTC at the highest risk', '0.37 s', 's')):
         v = qp.get(key)
-        rows.append(claim_row(PAPER, label, paper, v, None, unit,
-                              note='our scene\'s motion, not the paper\'s assembly: compared, not judged'))
+        rows.append(claim_row(PAPER, label, paper, v, None, unit, judged=False,
+                              note='our scene\'s motion, not the paper\'s assembly'))
     sd = qp.get('shutdown')
     rows.append(claim_row(PAPER, 'Minimally invasive: the supervisor never stops the robot (no safety shutdown, '
                           'NS + QP)', 'no stop', None if sd is None else ('shutdown latched' if sd else 'none'),

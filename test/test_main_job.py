@@ -1,0 +1,42 @@
+"""The main job's pipeline (robot_impedance.main_job, `bash tools/run_main.sh`):
+each paper's headline experiment through ROS on one claimed domain, and a summary
+page with the claims table and the figures beside it. Shortened runs here."""
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from robot_impedance import main_job
+
+pytestmark = pytest.mark.timeout(2400)
+
+
+@pytest.mark.long
+def test_the_main_job_writes_the_claims_table(tmp_path):
+    out = tmp_path / 'main'
+    lines = []
+    s = main_job.run(out, duration=2.0, say=lines.append)
+    assert any(line.startswith('ROS domain ') for line in lines)
+    assert any(line.startswith('[1/2] seed1') for line in lines) and any(line.startswith('[2/2] seed2')
+                                                                          for line in lines)
+    assert [p['experiment'] for p in s['experiments']] == ['seed1', 'seed2']
+    assert not any(p['error'] for p in s['experiments']), [p['error'] for p in s['experiments']]
+    md = (out / 'summary.md').read_text()
+    assert md.count('| paper | claim | paper | ours | verdict |') == 2
+    # the paper's numbers beside ours
+    assert '> 3' in md and '1.19 s' in md and '0.25 m' in md and '0.37 s' in md
+    rows = [r for p in s['experiments'] for r in p['claims']]
+    assert len(rows) >= 12
+    assert {r['verdict'] for r in rows} <= {'reproduced', 'not reproduced', 'not measured', 'compared'}
+    # the ROS runs ran and matched the in-process loop
+    ros_rows = [r for r in rows if r['paper'] == '(ours)']
+    assert ros_rows and all(r['verdict'] == 'reproduced' for r in ros_rows), ros_rows
+    # every figure linked is beside the page, and is a PNG
+    figs = re.findall(r'!\[[^\]]*\]\(([^)]+\.png)\)', md)
+    assert figs and all((out / f).read_bytes()[:4] == b'\x89PNG' for f in figs)
+    assert any(f.startswith('seed1_') for f in figs) and any(f.startswith('seed2_') for f in figs)
+    assert json.loads((out / 'summary.json').read_text())['domain_id'] == s['domain_id']
+    for name in ('seed1', 'seed2'):
+        assert '## Paper claims' in (out / name / 'report.md').read_text()
