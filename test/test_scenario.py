@@ -181,8 +181,10 @@ def test_report_in_simulated_time_contact_at_the_scenes_time(two_runs):
     names = {p.rsplit('/', 1)[-1] for p in rep['figures']}
     assert 'sim_external_torque_joints.png' in names and 'sim_external_torque_drift.png' not in names
     assert 'task_observer_external_torque_joints.png' not in names   # Case III: nothing published there
+    from pathlib import Path
+    written = sorted(p.name for p in Path(rep['metrics_md']).parent.glob('*.png'))
+    assert written == sorted(names)   # no other PNG in the folder
     for p in rep['figures']:
-        from pathlib import Path
         assert Path(p).stat().st_size > 10_000
     md = open(rep['metrics_md']).read()
     assert 'receive rate [Hz, wall clock]' in md and '| `/joint_states` | sensor_msgs/msg/JointState | ' in md
