@@ -1,9 +1,9 @@
 """Seed 1, §3: human–robot co-manipulation on the LWR4, the seed's studies in
 commands (simulation, simulated operators of sim_bridge/operator.py).
 
-    python -m robot_impedance.comanip stability [--out DIR] [--quick]
-    python -m robot_impedance.comanip writing   [--out DIR] [--quick] [--no-ros]
-    python -m robot_impedance.comanip all       [--out DIR] [--quick] [--no-ros]
+    python -m robot_impedance.comanip stability [--out DIR] [--quick] [--workers N | --scheduler ADDR]
+    python -m robot_impedance.comanip writing   [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
+    python -m robot_impedance.comanip all       [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
 
 ``stability`` (Fig. 7): in the worst-case configuration (the most uneven tool
 inertia found by a seeded search, see ``worst_case_configuration``) an operator
@@ -22,13 +22,23 @@ DCI time histories at low and high virtual inertia (Fig. 8). All in process
 run per combination (subject s1) goes through the ROS graph in lockstep, and its
 metrics, computed from the bag, are compared with the in-process ones.
 
-Everything measured is written to ``results.json`` and ``report.md`` beside the
-figures; nothing is assumed.
+The runs are independent and seeded: they go through robot_impedance.sweep, on
+every core by default (``--workers 1``: one after the other in this process), or on
+a Dask cluster (``--scheduler tcp://host:port``; the ROS runs stay on this machine,
+two graphs at a time at most with ``--workers``), with the same results bit for bit.
+Each finished run is kept in ``<out>/runs/`` (one JSON, and an ``.npz`` of its time
+series, per run): the same command with the same ``--out`` resumes, running only
+what is missing.
+
+Everything measured is written to ``results.json`` (with ``meta``: wall time,
+workers, load) and ``report.md`` beside the figures; nothing is assumed.
 """
 from __future__ import annotations
 
 import json
+import os
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -43,9 +53,11 @@ from .dynamics import Dynamics
 from .procs import experiment_cli
 from .redundancy import dci, manipulability
 from .robots import load_robot
+from .sweep import cli_options as sweep_options
+from .sweep import run_sweep
 
 __all__ = ['COMBOS', 'SUBJECTS', 'writing_metrics', 'oscillation_verdict', 'worst_case_configuration',
-           'run_writing', 'run_shake', 'controller_params', 'main']
+           'run_writing', 'run_shake', 'shake_task', 'writing_task', 'ros_writing_task', 'controller_params', 'main']
 
 SCENE = 'lwr4_comanip'
 SUBJECTS = ('s1', 's2', 's3', 's4', 's5')
@@ -237,20 +249,32 @@ def run_shake(q, axis, mass: float, D: float):
 
 
 # ---------------------------------------------------------------- studies
-def stability_study(out: Path, quick: bool = False) -> dict:
+def shake_task(task: dict) -> dict:
+    """One run of the stability grid (a sweep task: D, alpha, the worst-case q, its
+    axis and Λ̄): the verdict, and the tool trajectory for the figures."""
+    tr, v = run_shake(task['q'], task['axis'], task['alpha'] * task['Lambda_bar_kg'], task['D'])
+    return {'verdict': v, 'arrays': {'t': tr.t, 'x': tr.x}}
+
+
+def stability_study(out: Path, quick: bool = False, sweep: dict | None = None) -> dict:
+    """``sweep``: the options of sweep.run_sweep for the grid (workers, scheduler);
+    its runs are kept in ``out/runs/stability`` (a later call resumes from them)."""
     wc = worst_case_configuration(samples=600 if quick else 3000)
     Lb = wc['Lambda_bar_kg']
     Ds = [5.0, 20.0, 60.0] if quick else [5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0]
     alphas = [1.0, 0.1, 0.01, 0.003] if quick else [1.0, 0.5, 0.25, 0.12, 0.06, 0.04, 0.03, 0.02, 0.015, 0.01,
                                                     0.007, 0.005, 0.003]
+    tasks = [{'key': f'shake_D{D:g}_alpha{a:g}', 'D': D, 'alpha': a, 'Lambda_bar_kg': Lb, 'q': wc['q'],
+              'axis': wc['axis']} for D in Ds for a in alphas]
+    results = run_sweep('robot_impedance.comanip:shake_task', tasks, folder=out / 'runs' / 'stability',
+                        label='stability grid', **(sweep or {}))
     grid, runs = {}, {}
-    for D in Ds:
-        for a in alphas:
-            tr, v = run_shake(wc['q'], wc['axis'], a * Lb, D)
-            grid[(D, a)] = v
-            runs[(D, a)] = (tr.t, tr.x)
-            print(f'stability D={D:5.1f} α={a:5.3f} Λ={a * Lb:6.3f} kg: {v["reason"]:22s} '
-                  f'rms last 1 s {v["rms_speed_last_1s_mm_s"]:8.2f} mm/s, ratio {v["decay_ratio"]:.2f}', flush=True)
+    for task, r in zip(tasks, results):
+        D, a, v = task['D'], task['alpha'], r['verdict']
+        grid[(D, a)] = v
+        runs[(D, a)] = (r['arrays']['t'], r['arrays']['x'])
+        print(f'stability D={D:5.1f} α={a:5.3f} Λ={a * Lb:6.3f} kg: {v["reason"]:22s} '
+              f'rms last 1 s {v["rms_speed_last_1s_mm_s"]:8.2f} mm/s, ratio {v["decay_ratio"]:.2f}', flush=True)
     smallest = {}
     for D in Ds:
         ok = None
@@ -276,17 +300,62 @@ def stability_study(out: Path, quick: bool = False) -> dict:
             'unstable_pairs': sum(not v['stable'] for v in grid.values()), 'pairs': len(grid)}
 
 
+def writing_task(task: dict) -> dict:
+    """One writing run (a sweep task: combo, subject, path, trace): its metrics, the
+    fraction of ticks with a torque at its limit, and (``trace``) the time series the
+    figures and the ROS comparison use."""
+    tr, m = run_writing(task['combo'], task['subject'], path=task['path'])
+    tau_max = np.asarray(load_robot('lwr4').tau_max)
+    sat = float(np.mean(np.any(np.abs(tr.tau_cmd) >= 0.999 * tau_max, axis=1)))
+    out = {'metrics': m, 'saturated_fraction': sat, 'joint_names': list(tr.joint_names)}
+    if task['trace']:
+        out['arrays'] = {'t': tr.t, 'q': tr.q, 'x': tr.x, 'f': tr.extra['f'], 'tau_cmd': tr.tau_cmd}
+    return out
+
+
+def _trace_of(r: dict) -> Trace:
+    """The parts of a writing run's Trace the study uses (writing_task's arrays)."""
+    a = r['arrays']
+    return Trace(t=a['t'], q=a['q'], dq=None, tau_applied=None, tau_cmd=a['tau_cmd'], tau_ext=None, x=a['x'],
+                 r=None, tau_hat=None, joint_names=tuple(r['joint_names']), extra={'f': a['f']})
+
+
+def _writing_key(combo: dict, subject: str, path) -> str:
+    c = combo
+    damping = 'variable' if c['damping_mode'] == 'variable' else f'D{c["damping"]:g}'
+    return f'writing_{c["redundancy"]}_{damping}_m{c["virtual_mass"]:g}_{subject}' + (f'_{path}' if path else '')
+
+
 def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=None,
-                  low_mass: float | None = None, path: str | None = None) -> dict:
+                  low_mass: float | None = None, path: str | None = None, sweep: dict | None = None) -> dict:
+    """``sweep``: as stability_study (runs kept in ``out/runs/writing``): the writing
+    runs of every combination and subject and every run of the Fig. 8 mass scan in
+    one sweep (the scan's stop at the first failure is applied to the results, so
+    the figures and numbers are those of the scan run one mass after the other)."""
     subjects = SUBJECTS[:2] if quick else SUBJECTS
+    masses = [1.1, 0.1] if quick else FIG8_MASSES
+    fig8_combos = {(mass, crit): dict(redundancy=crit, damping_mode='constant', damping=20.0, virtual_mass=mass)
+                   for crit in ('manipulability', 'dci') for mass in masses}
+    wanted = [(combo, s, s == 's1') for combo in COMBOS.values() for s in subjects] + \
+        [(combo, 's1', True) for combo in fig8_combos.values()]
+    tasks = [{'key': _writing_key(c, s, path), 'combo': c, 'subject': s, 'path': path, 'trace': keep}
+             for c, s, keep in wanted]
+    results = dict(zip((t['key'] for t in tasks),
+                       run_sweep('robot_impedance.comanip:writing_task', tasks, folder=out / 'runs' / 'writing',
+                                 label='writing study', **(sweep or {}))))
+
+    def result(combo, s):
+        return results[_writing_key(combo, s, path)]
     res = {}
     traces = {}
     for name, combo in COMBOS.items():
         res[name] = {}
         for s in subjects:
-            tr, m = run_writing(combo, s, path=path)
+            r = result(combo, s)
+            m = dict(r['metrics'])
             res[name][s] = m
-            traces[(name, s)] = tr
+            if 'arrays' in r:
+                traces[(name, s)] = _trace_of(r)
             print(f'writing {name:14s} {s}: e {1e3 * m["e_m"]:6.1f} mm, H {m["H_s"]} s, '
                   f'F mean {m["force_mean_N"]:.2f} N, completed {m["completed"]}', flush=True)
     summary = {}
@@ -304,17 +373,14 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
     # (subject s1, D = 20 Ns/m; masses from high to low, stop at the first failure),
     # then the DCI along the run at low (the smallest mass both complete, or the
     # worst-case boundary of the stability study) and high (1.1 kg) virtual inertia.
-    tau_max = np.asarray(load_robot('lwr4').tau_max)
-    masses = [1.1, 0.1] if quick else FIG8_MASSES
     smallest_ok, runs = {}, {}
     for crit in ('manipulability', 'dci'):
         smallest_ok[crit] = None
         for mass in masses:
-            combo = dict(redundancy=crit, damping_mode='constant', damping=20.0, virtual_mass=mass)
-            tr, m = run_writing(combo, 's1', path=path)
-            m['saturated_fraction'] = float(np.mean(np.any(np.abs(tr.tau_cmd) >= 0.999 * tau_max, axis=1)))
+            r = result(fig8_combos[(mass, crit)], 's1')
+            m = dict(r['metrics'], saturated_fraction=r['saturated_fraction'])
             ok = m['completed'] and m['saturated_fraction'] <= 0.01
-            runs[(mass, crit)] = (tr, m, mass)
+            runs[(mass, crit)] = (_trace_of(r), m, mass)
             print(f'Fig. 8 Λ={mass:.3f} kg {crit}: completed {m["completed"]}, H {m["H_s"]}, '
                   f'saturated {m["saturated_fraction"]:.3f}', flush=True)
             if not ok:
@@ -327,9 +393,19 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
     _plot_writing(out, res, summary, traces, fig8, path or writing_scene('s1').operator.path)
     ros_cmp = {}
     if ros:
-        for name, combo in COMBOS.items():
-            ros_cmp[name] = ros_writing(out / 'ros' / name.replace(', ', '_').replace('=', ''), combo, 's1',
-                                        res[name]['s1'], traces[(name, 's1')], domain_id, path)
+        # one graph per run; in parallel only when each can claim a domain of its own
+        # (on this machine: a Dask worker need not have ROS; two graphs at a time at most)
+        workers = (sweep or {}).get('workers') or os.cpu_count() or 1
+        ros_sweep = {'workers': 1 if domain_id is not None else min(2, workers)}
+        rtasks = [{'key': 'ros_' + _writing_key(combo, 's1', path),
+                   'out': str(out / 'ros' / name.replace(', ', '_').replace('=', '')), 'combo': combo,
+                   'subject': 's1', 'path': path, 'duration': float(traces[(name, 's1')].t[-1]),
+                   'joint_names': list(traces[(name, 's1')].joint_names), 'domain_id': domain_id}
+                  for name, combo in COMBOS.items()]
+        rres = run_sweep('robot_impedance.comanip:ros_writing_task', rtasks, folder=out / 'runs' / 'ros',
+                         label='writing through ROS', **ros_sweep)
+        for (name, combo), r in zip(COMBOS.items(), rres):
+            ros_cmp[name] = ros_comparison(r, res[name]['s1'], traces[(name, 's1')])
             print(f'ROS {name}: {json.dumps(ros_cmp[name])}', flush=True)
     checks = _writing_checks(summary)
     return {'per_subject': res, 'summary': summary, 'checks': checks, 'ros': ros_cmp,
@@ -369,22 +445,32 @@ def _dci_series(tr: Trace, every: int = 10):
 
 
 # ---------------------------------------------------------------- through ROS
-def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace, domain_id=None,
-                path: str | None = None) -> dict:
-    """One writing run through the ROS graph (lockstep), its metrics from the bag,
-    compared with the in-process run."""
+def ros_writing_task(task: dict) -> dict:
+    """One writing run through the ROS graph (lockstep; a sweep task: out, combo,
+    subject, path, duration, joint_names, domain_id): its metrics from the bag and
+    the recorded joint states (``ros_trace``), to compare with the in-process run.
+    Without a domain id the process claims one (procs.claim_domain_id), so runs in
+    parallel processes have graphs of their own."""
+    import shutil
+
     from . import scenario as runner
     from .bag import joint_state_series, read_bag
-    from .seed1 import compare, ros_trace
+    from .procs import claim_domain_id
+    from .seed1 import ros_trace
+    out = Path(task['out'])
+    subject, combo, path = task['subject'], task['combo'], task['path']
+    if (out / 'run').exists():
+        shutil.rmtree(out / 'run')    # an interrupted run's leftovers (its result was not stored)
     out.mkdir(parents=True, exist_ok=True)
+    domain_id = task['domain_id'] if task['domain_id'] is not None else claim_domain_id()
+    joint_names = tuple(task['joint_names'])
     scene = writing_scene(subject, **({'path': path} if path else {}))
-    dur = float(tr.t[-1])
     scene_file = out / 'scene.yaml'
     with open(scene_path(SCENE)) as f:
         sdata = yaml.safe_load(f)
     sdata['operator']['subject'] = subject
     sdata['operator']['path'] = scene.operator.path
-    sdata['duration'] = dur
+    sdata['duration'] = task['duration']
     scene_file.write_text(yaml.safe_dump(sdata))
     sc = {'description': f'co-manipulation {combo} subject {subject}', 'mode': 'lockstep',
           'nodes': {'sim_bridge': {'scene': str(scene_file)},
@@ -395,11 +481,11 @@ def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace,
                      'joint_torque_command': 'sensor_msgs/msg/JointState'}}
     sc_file = out / 'scenario.yaml'
     sc_file.write_text(yaml.safe_dump(sc))
-    s = runner.run(str(sc_file), out=out / 'run', domain_id=domain_id, report=False)
+    s = runner.run(str(sc_file), out=out / 'run', domain_id=domain_id, report=False, quiet=True)
     bag = out / 'run' / 'bag'
-    cmp = compare(ros_trace(bag, tr.joint_names), tr)
+    rt = ros_trace(bag, joint_names)
     data = read_bag(bag, topics=['/joint_states', '/ee_wrench'])
-    js = joint_state_series(data['/joint_states'], names=tr.joint_names)
+    js = joint_state_series(data['/joint_states'], names=joint_names)
     # the state trajectory (deduplicated by stamp) → tool positions by the model
     _, first = np.unique(js.stamp_ns, return_index=True)
     desc = load_robot('lwr4')
@@ -416,10 +502,27 @@ def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace,
         f = msg.wrench.force
         wr[st] = (f.x, f.y, f.z)
     F = np.array([wr.get(int(st), (np.nan,) * 3) for st in js.stamp_ns[first]])
-    path = PlanarPath(load_path(scene.operator.path), x[0])
-    m = writing_metrics(t, x, F, path, scene.operator.t_start)
+    ppath = PlanarPath(load_path(scene.operator.path), x[0])
+    m = writing_metrics(t, x, F, ppath, scene.operator.t_start)
+    return {'ok': s['ok'], 'metrics': m, 'arrays': {'stamp_ns': rt['stamp_ns'], 'q': rt['q']}}
+
+
+def ros_comparison(r: dict, m_inproc: dict, tr: Trace) -> dict:
+    """A ROS writing run (ros_writing_task's result) against the in-process run."""
+    from .seed1 import compare
+    cmp = compare(r['arrays'], tr)
+    m = r['metrics']
     diff = {k: abs((m[k] or 0) - (m_inproc[k] or 0)) for k in ('e_m', 'H_s', 'force_mean_N')}
-    return {'ok': s['ok'], **cmp, 'metrics': m, 'abs_difference_vs_inprocess': diff}
+    return {'ok': r['ok'], **cmp, 'metrics': m, 'abs_difference_vs_inprocess': diff}
+
+
+def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace, domain_id=None,
+                path: str | None = None) -> dict:
+    """One writing run through the ROS graph (lockstep), its metrics from the bag,
+    compared with the in-process run."""
+    task = {'out': str(out), 'combo': combo, 'subject': subject, 'path': path, 'duration': float(tr.t[-1]),
+            'joint_names': list(tr.joint_names), 'domain_id': domain_id}
+    return ros_comparison(ros_writing_task(task), m_inproc, tr)
 
 
 # ---------------------------------------------------------------- figures
@@ -589,18 +692,25 @@ def main(argv=None) -> int:
         ap.add_argument('study', choices=('stability', 'writing', 'all'))
         ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
         ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
+        sweep_options(ap)
     a, out = experiment_cli('comanip', __doc__, argv, add)
+    sweep = {'workers': a.workers, 'scheduler': a.scheduler}
+    t0, load0 = time.monotonic(), os.getloadavg()
     results = {}
     low = None
     if a.study in ('stability', 'all'):
-        results['stability'] = stability_study(out, a.quick)
+        results['stability'] = stability_study(out, a.quick, sweep=sweep)
         st = results['stability']
         a20 = st['smallest_stable_alpha'].get('20.0')
         if a20 is not None:
             low = a20 * st['worst_case']['Lambda_bar_kg']
     if a.study in ('writing', 'all'):
         results['writing'] = writing_study(out, a.quick, ros=not a.no_ros, domain_id=a.domain_id, low_mass=low,
-                                           path=a.path)
+                                           path=a.path, sweep=sweep)
+    results['meta'] = {'study': a.study, 'quick': a.quick, 'ros': not a.no_ros, 'workers': a.workers or os.cpu_count(),
+                       'scheduler': a.scheduler, 'cpus': os.cpu_count(), 'wall_s': round(time.monotonic() - t0, 1),
+                       'loadavg_start': [round(x, 2) for x in load0],
+                       'loadavg_end': [round(x, 2) for x in os.getloadavg()]}
     results = _jsonable(results)
     (out / 'results.json').write_text(json.dumps(results, indent=2))
     md = _md(results)
