@@ -55,19 +55,30 @@ from .procs import EXECUTABLES, REPO_ROOT, claim_domain_id
 __all__ = ['GOALS', 'realistic_states', 'compute_benchmark', 'supervisor_benchmark', 'inprocess_benchmark',
            'lockstep_benchmark', 'realtime_benchmark', 'publish_benchmark', 'richest_scenario', 'scenario_names',
            'seed2_loop', 'seed2_supervisor_benchmark', 'evaluate_goals', 'format_report', 'profile_lockstep',
-           'format_profile', 'main']
+           'format_profile', 'scenario_rate', 'floor_benchmark', 'qp_benchmark', 'PAPER_RATE_HZ', 'main']
 
-# The goals (issue 6). Units: µs, real-time factor, fraction, bytes.
+# The goals (issue 18). Units: µs, real-time factor, fraction, s, bytes. These keys,
+# and those of the JSON report, are documented in docs/BENCHMARK.md.
 GOALS = {
-    'law_p99_us': 50.0,
-    'supervisor_p99_us': 100.0,
-    'lockstep_rtf_1khz': 2.0,
-    'realtime_latency_p99_us': 500.0,
-    'realtime_late_fraction': 0.001,
+    'law_p99_us': 50.0,                          # every law, per tick
+    'supervisor_p99_us': 100.0,                  # SafetySupervisor.step
+    'lockstep_rtf': 2.0,                         # every scenario at its robot's rate, recording on
+    'lockstep_floor_ratio_two_hop': 2.0,         # lockstep tick / the measured round trip, two-hop graphs
+    'realtime_latency_p99_period_fraction': 0.5,  # p99 state->command latency < half a period
+    'realtime_late_fraction': 0.001,             # < 0.1 % late periods
     'realtime_goal_seconds': 60.0,
-    'inprocess_rtf_1khz': 20.0,
+    'inprocess_rtf': 20.0,                       # gravity, seed 1, co-manipulation, at the robot's rate
+    'inprocess_rtf_seed2': 10.0,                 # seed 2 (supervisor in the loop)
+    'comanip_all_seconds': 300.0,                # `python -m robot_impedance.comanip all` (not run here)
     'graph_memory_bytes': 1.5 * 2 ** 30,
 }
+# The papers' control rates: seed 1 runs the LWR4 at 2 ms (KUKA FRI's torque mode
+# allows <= 2 ms), seed 2 the Panda at 1 kHz (Franka's FCI). The scenes set them
+# (control_period); test_benchmark checks every scenario runs at its robot's.
+PAPER_RATE_HZ = {'lwr4': 500, 'panda': 1000}
+# The scenarios the real-time goal names (gravity, seed 1 Cases I-III, seed 2 NS+QP).
+REALTIME_GOAL_SCENARIOS = ('gravity_panda', 'gravity_lwr4', 'seed1_case1', 'seed1_case2', 'seed1_case3',
+                           'seed2_ns_qp')
 # A node "grew" when its RSS at the end of the real-time run exceeds its RSS early in
 # the run (after the warm-up) by more than this, and so does the peak RSS of the last
 # quarter of the run against the peak of the first quarter (a level sawtooth of a
@@ -79,7 +90,7 @@ LAW_NAMES = ('gravity_compensation', 'nullspace_impedance', 'task_observer', 'mo
 # the tool): a constant 5 N push, so the force path is the one timed.
 BENCH_WRENCH = np.array([3.0, -4.0, 0.0, 0.0, 0.0, 0.0])
 STATES_SCENARIO = 'seed1_case3'
-RATES_HZ = (1000, 500)
+RATES_HZ = tuple(sorted(set(PAPER_RATE_HZ.values()), reverse=True))   # (1000, 500)
 # A head position for the supervisor benchmark: beside the LWR4's elbow at the seed's
 # q_d, about 0.35 m from the nearest link surface, so every barrier row is built and
 # the QP is solved on every tick (never the latched shutdown, which skips the QP).
@@ -544,6 +555,24 @@ def scenario_names() -> list[str]:
     return names
 
 
+def scenario_rate(name: str) -> dict:
+    """A scenario's robot, its control rate (the sim_bridge's control_period, else its
+    scene's), the paper's rate for that robot, and its hops per tick (messages on the
+    lockstep critical path: simulator -> [observer ->] [supervisor ->] controller ->
+    simulator)."""
+    from sim_bridge.scene import load_scene
+
+    from .scenario import load_scenario
+    nodes = load_scenario(name)['nodes']
+    sim = nodes.get('sim_bridge') or {}
+    scene = load_scene(sim.get('scene'), **({'robot': sim['robot']} if sim.get('robot') else {}))
+    period = float(sim.get('control_period') or scene.control_period)
+    robot = scene.robot
+    hops = 2 + ('torque_observer' in nodes) + ('scbf_supervisor' in nodes)
+    return {'robot': robot, 'rate_hz': int(round(1.0 / period)), 'paper_rate_hz': PAPER_RATE_HZ.get(robot),
+            'hops': hops}
+
+
 _NULLSPACE_WEIGHT = {'scbf': 2, 'compliance': 1}
 _LAW_WEIGHT = {'momentum_observer': 4, 'task_observer': 3, 'nullspace_impedance': 2, 'gravity_compensation': 1}
 
@@ -564,18 +593,21 @@ def richest_scenario(names=None) -> str:
     return max(names, key=key)
 
 
-def inprocess_benchmark(names, seconds: float = 5.0, rate_hz: int = 1000) -> dict:
-    """robot_impedance.closed_loop for each scenario at ``rate_hz``: steps per second
-    (setup excluded: the wall time of a one-tick run is subtracted)."""
+def inprocess_benchmark(names, seconds: float = 5.0, rate_hz: int | None = None) -> dict:
+    """robot_impedance.closed_loop for each scenario at ``rate_hz`` (default: the
+    scenario's own rate, its robot's): steps per second (setup excluded: the wall
+    time of a one-tick run is subtracted)."""
     from sim_bridge.scene import load_scene
 
     from .closed_loop import run_closed_loop
     from .controller_node import PARAMS
     from .scenario import load_scenario
     out = {}
+    fixed_rate = rate_hz
     for name in names:
         sc = load_scenario(name)
         nodes = sc['nodes']
+        rate_hz = fixed_rate or scenario_rate(name)['rate_hz']
         if 'scbf_supervisor' in nodes:
             # Seed 2: the loop with the supervisor and the head (closed_loop has neither).
             try:
@@ -841,37 +873,99 @@ def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path,
     return res
 
 
-def lockstep_benchmark(names, seconds: float = 5.0, rates=RATES_HZ, folder: Path | None = None,
-                       domain_id: int | None = None, say=print, compose: bool = False) -> list[dict]:
-    """Lockstep real-time factor of each scenario at each control rate (``compose``:
-    the nodes but the recorder in one process, robot_impedance.compose)."""
+def _rates_for(name: str, rates, other: bool) -> list[int]:
+    if rates:
+        return list(rates)
+    own = scenario_rate(name)['rate_hz']
+    return [own] + ([r for r in sorted(set(PAPER_RATE_HZ.values()), reverse=True) if r != own] if other else [])
+
+
+def lockstep_benchmark(names, seconds: float = 5.0, rates=None, folder: Path | None = None,
+                       domain_id: int | None = None, say=print, compose: bool = False, other_rate: bool = True,
+                       floor: dict | None = None) -> list[dict]:
+    """Lockstep real-time factor of each scenario at its robot's rate (and, with
+    ``other_rate``, at the other paper rate, as information; ``rates`` overrides
+    both), every node a process (``compose``: the nodes but the recorder in one
+    process). With ``floor`` (floor_benchmark's result) each row has its tick as a
+    multiple of the floor for its hops."""
     folder = Path(folder) if folder is not None else _default_folder()
     rows = []
     how = ', composed' if compose else ''
     for name in names:
-        for rate in rates:
+        sr = scenario_rate(name)
+        for rate in _rates_for(name, rates, other_rate):
             say(f'  lockstep {name} at {rate} Hz{how}, {seconds:g} s simulated ...')
             r = _graph_run(name, rate, 'lockstep', seconds, folder / 'lockstep', domain_id, warmup_s=0.0,
                            compose=compose)
+            r.update(robot=sr['robot'], robot_rate_hz=sr['rate_hz'], at_robot_rate=rate == sr['rate_hz'],
+                     hops=sr['hops'])
+            _floor_ratio(r, floor)
             rows.append(r)
             say(f'    real-time factor {r.get("rtf", math.nan):.2f}' + ('' if r['ok'] else f'  FAILED: {r["error"]}'))
     return rows
 
 
-def realtime_benchmark(name: str, seconds: float = 60.0, rates=RATES_HZ, folder: Path | None = None,
+def _floor_ratio(r: dict, floor: dict | None) -> None:
+    """A lockstep row's wall time per tick and its multiple of the floor (hops/2 round trips)."""
+    rtf = r.get('rtf', math.nan)
+    r['tick_us'] = round(1e6 / (rtf * r['rate_hz']), 1) if math.isfinite(rtf) and rtf > 0 else math.nan
+    p50 = (floor or {}).get('p50_us', math.nan) if (floor or {}).get('ok') else math.nan
+    r['floor_tick_us'] = round(p50 * r['hops'] / 2, 1) if math.isfinite(p50) else math.nan
+    r['x_floor'] = round(r['tick_us'] / r['floor_tick_us'], 2) \
+        if math.isfinite(r['tick_us']) and math.isfinite(r['floor_tick_us']) and r['floor_tick_us'] > 0 else math.nan
+
+
+def realtime_benchmark(name: str, seconds: float = 60.0, rates=None, folder: Path | None = None,
                        domain_id: int | None = None, say=print, compose: bool = False) -> list[dict]:
-    """Real-time mode of scenario ``name`` at each rate: latency, late periods, memory
-    (``compose``: as lockstep_benchmark)."""
+    """Real-time mode of scenario ``name`` at each rate (default its robot's):
+    latency, late periods, memory (``compose``: as lockstep_benchmark)."""
     folder = Path(folder) if folder is not None else _default_folder()
     rows = []
-    for rate in rates:
+    sr = scenario_rate(name)
+    for rate in _rates_for(name, rates, False):
         say(f'  realtime {name} at {rate} Hz{", composed" if compose else ""}, {seconds:g} s ...')
         r = _graph_run(name, rate, 'realtime', seconds, folder / 'realtime', domain_id,
                        warmup_s=min(5.0, 0.2 * seconds), compose=compose)
+        r.update(robot=sr['robot'], robot_rate_hz=sr['rate_hz'], at_robot_rate=rate == sr['rate_hz'],
+                 period_us=1e6 / rate)
         rows.append(r)
         say(f'    latency p99 {r["latency_p99_us"]:.0f} µs, late {r["late"]}/{r["periods"]}'
             + ('' if r['ok'] else f'  FAILED: {r["error"]}'))
     return rows
+
+
+def floor_benchmark(ticks: int = 2000, domain_id: int | None = None, robot: str = 'lwr4') -> dict:
+    """The floor of a lockstep tick, measured now: robot_impedance.roundtrip (a bare
+    two-process rclpy round trip, raw CDR, CONTROL_QOS, the nodes' wait sets)."""
+    from .roundtrip import measure_roundtrip
+    return measure_roundtrip(ticks, robot, domain_id)
+
+
+def qp_benchmark(n: int = 2000, seed: int = 20240614 + 8) -> dict:
+    """SCBFQP.solve with ProxSuite on supervisor-sized problems (8 links + tank + 2
+    positivity rows, rows varying slowly), wall time per solve and ProxSuite's own
+    solve time: the figure test_scbf.py used to assert (median < 5 ms)."""
+    from .scbf import SCBFQP, QPStatus, positivity_rows
+    rng = np.random.default_rng(seed)
+    qp = SCBFQP(11, 1.0)
+    C = rng.normal(size=(9, 2))
+    u = C @ np.array((1.0, -0.5)) + rng.uniform(0.0, 0.5, 9)
+    A_kd, b_kd = positivity_rows(10.0, 2.0, 0.01, 0.01)
+    C, u = np.vstack((C, A_kd)), np.concatenate((u, b_kd))
+    wall, prox, solved = [], [], 0
+    pc = time.perf_counter_ns
+    for k in range(n):
+        Ck = C * (1 + 0.01 * math.sin(0.01 * k))
+        uk = u + 0.01 * math.cos(0.013 * k)
+        t0 = pc()
+        sol = qp.solve(Ck, uk)
+        wall.append(pc() - t0)
+        solved += sol.status is QPStatus.SOLVED
+        if sol.solve_time_us is not None:
+            prox.append(sol.solve_time_us * 1e3)
+    return {'solve': dict(_stats_us(wall), what='SCBFQP.solve (ProxSuite), 13 rows, 2 variables'),
+            'proxsuite_solve': dict(_stats_us(prox), what="ProxSuite's own solve time"),
+            'solved': solved, 'n': n, 'solver': sol.solver}
 
 
 def _default_folder() -> Path:
@@ -968,6 +1062,11 @@ def _fmt(x, nd=1) -> str:
     return f'{x:.{nd}f}'
 
 
+def _judged(ok: bool, short: bool):
+    """A goal stated over a duration: missed is missed, met over a shorter run is not judged."""
+    return False if not ok else (None if short else True)
+
+
 def evaluate_goals(res: dict) -> list[dict]:
     """One row per goal: the figure, the goal and MET / NOT MET (or NOT MEASURED)."""
     G = GOALS
@@ -1011,39 +1110,67 @@ def evaluate_goals(res: dict) -> list[dict]:
     else:
         add(f'supervisor step p99 <= {G["supervisor_p99_us"]:g} us', 'not available', None, sup.get('reason', ''))
     for key, layout in (('lockstep', ''), ('lockstep_composed', ' (composed, beside the goal)')):
-        ls = [r for r in res.get(key) or [] if r['rate_hz'] == 1000]
+        ls = [r for r in res.get(key) or [] if r.get('at_robot_rate', True)]
         if ls:
-            worst = min(ls, key=lambda r: r.get('rtf', math.nan) if math.isfinite(r.get('rtf', math.nan)) else -1)
-            ok = all(r['ok'] and math.isfinite(r.get('rtf', math.nan)) and r['rtf'] >= G['lockstep_rtf_1khz']
-                     for r in ls)
-            add(f'lockstep >= {G["lockstep_rtf_1khz"]:g}x real time at 1 kHz (every scenario){layout}',
-                f'worst {_fmt(worst.get("rtf"), 2)}x ({worst["scenario"]})', ok)
+            ok = [r['ok'] and math.isfinite(r.get('rtf', math.nan)) and r['rtf'] >= G['lockstep_rtf'] for r in ls]
+            worst = min(ls, key=lambda r: r['rtf'] if math.isfinite(r.get('rtf', math.nan)) else -1)
+            add(f'lockstep >= {G["lockstep_rtf"]:g}x real time at each robot\'s rate, recording on (every '
+                f'scenario){layout}', f'worst {_fmt(worst.get("rtf"), 2)}x ({worst["scenario"]} at '
+                f'{worst["rate_hz"]} Hz); {sum(ok)} of {len(ok)} scenarios at >= {G["lockstep_rtf"]:g}x', all(ok))
+            if key == 'lockstep':
+                two = [r for r in ls if r.get('hops') == 2]
+                fin = [r for r in two if math.isfinite(r.get('x_floor', math.nan))]
+                if two and len(fin) == len(two):
+                    w = max(fin, key=lambda r: r['x_floor'])
+                    add(f'lockstep tick <= {G["lockstep_floor_ratio_two_hop"]:g}x the measured floor (two-hop '
+                        f'graphs)', f'worst {_fmt(w["x_floor"], 2)}x ({w["scenario"]}: {_fmt(w["tick_us"], 0)} us '
+                        f'per tick, floor {_fmt(w["floor_tick_us"], 0)} us)',
+                        all(r['ok'] and r['x_floor'] <= G['lockstep_floor_ratio_two_hop'] for r in two))
+                else:
+                    add(f'lockstep tick <= {G["lockstep_floor_ratio_two_hop"]:g}x the measured floor (two-hop '
+                        f'graphs)', 'floor not measured' if two else 'no two-hop scenario run', None)
         elif key == 'lockstep':
-            add(f'lockstep >= {G["lockstep_rtf_1khz"]:g}x real time at 1 kHz', 'not measured', None)
+            add(f'lockstep >= {G["lockstep_rtf"]:g}x real time at each robot\'s rate', 'not measured', None)
     for key, layout in (('realtime', ''), ('realtime_composed', ' (composed)')):
-        rt = [r for r in res.get(key) or [] if r['rate_hz'] == 1000]
-        if rt:
-            r = rt[0]
+        rt = [r for r in res.get(key) or [] if r.get('at_robot_rate', True)]
+        for r in rt:
             short = r['sim_seconds'] < G['realtime_goal_seconds']
             note = f' over {r["sim_seconds"]:g} s (the goal is over {G["realtime_goal_seconds"]:g} s)' if short else ''
-            lat_ok = r['ok'] and math.isfinite(r['latency_p99_us']) and \
-                r['latency_p99_us'] < G['realtime_latency_p99_us']
+            bound = G['realtime_latency_p99_period_fraction'] * 1e6 / r['rate_hz']
+            lat_ok = r['ok'] and math.isfinite(r['latency_p99_us']) and r['latency_p99_us'] < bound
             late_ok = r['ok'] and math.isfinite(r['late_fraction']) and r['late_fraction'] < G['realtime_late_fraction']
-            add(f'real time 1 kHz{layout}: latency p99 < {G["realtime_latency_p99_us"]:g} us',
-                f'{_fmt(r["latency_p99_us"])} us{note}', lat_ok)
-            add(f'real time 1 kHz{layout}: late periods < {100 * G["realtime_late_fraction"]:g} %',
-                f'{_fmt(100 * r["late_fraction"], 3)} % ({r["late"]}/{r["periods"]}){note}', late_ok)
-        elif key == 'realtime':
-            add('real time 1 kHz: latency and late periods', 'not measured', None)
-    ip = {k: v for k, v in (res.get('inprocess') or {}).items() if math.isfinite(v.get('rtf', math.nan) or math.nan)}
+            add(f'real time {r["scenario"]} at {r["rate_hz"]} Hz{layout}: latency p99 < {bound:g} us (half a period)',
+                f'{_fmt(r["latency_p99_us"])} us{note}', _judged(lat_ok, short),
+                'too short to judge' if short and lat_ok else '')
+            add(f'real time {r["scenario"]} at {r["rate_hz"]} Hz{layout}: late periods < '
+                f'{100 * G["realtime_late_fraction"]:g} %',
+                f'{_fmt(100 * r["late_fraction"], 3)} % ({r["late"]}/{r["periods"]}){note}',
+                _judged(late_ok, short), 'too short to judge' if short and late_ok else '')
+        if not rt and key == 'realtime':
+            add('real time at each robot\'s rate: latency and late periods', 'not measured', None)
+    ip = res.get('inprocess') or {}
     if ip:
-        worst = min(ip, key=lambda k: ip[k]['rtf'])
-        missing = sorted(set(res.get('inprocess') or {}) - set(ip))
-        add(f'in-process >= {G["inprocess_rtf_1khz"]:g}x real time at 1 kHz (every scenario)',
-            f'worst {_fmt(ip[worst]["rtf"], 2)}x ({worst})' + (f'; not run: {missing}' if missing else ''),
-            all(v['rtf'] >= G['inprocess_rtf_1khz'] for v in ip.values()) and not missing)
+        for group, goal, pick in (('gravity, seed 1, co-manipulation', G['inprocess_rtf'],
+                                   lambda v: not v.get('supervisor')),
+                                  ('seed 2', G['inprocess_rtf_seed2'], lambda v: v.get('supervisor'))):
+            rows = {k: v for k, v in ip.items() if pick(v) or (v.get('available') is False and
+                                                             (('seed2' in k) == (group == 'seed 2')))}
+            if not rows:
+                continue
+            fin = {k: v for k, v in rows.items() if math.isfinite(v.get('rtf', math.nan) or math.nan)}
+            missing = sorted(set(rows) - set(fin))
+            if not fin:
+                add(f'in-process >= {goal:g}x real time ({group})', f'not run: {missing}', None)
+                continue
+            worst = min(fin, key=lambda k: fin[k]['rtf'])
+            add(f'in-process >= {goal:g}x real time at the robot\'s rate ({group})',
+                f'worst {_fmt(fin[worst]["rtf"], 2)}x ({worst} at {fin[worst]["rate_hz"]} Hz)'
+                + (f'; not run: {missing}' if missing else ''),
+                all(v['rtf'] >= goal for v in fin.values()) and not missing)
     else:
-        add('in-process >= 20x real time at 1 kHz', 'not measured', None)
+        add('in-process real time factor', 'not measured', None)
+    add(f'comanip all <= {G["comanip_all_seconds"]:g} s', 'not run by the benchmark (its wall time is in '
+        'out/comanip/<time>/results.json, meta.wall_s)', None)
     mem = res.get('memory') or {}
     if mem.get('nodes'):
         tot = mem['total_vmhwm_bytes']
@@ -1110,12 +1237,28 @@ def format_report(res: dict) -> str:
                          f'{goal}{verdict}')
         elif 'supervisor_seed2' in res:
             L.append(f'   seed-2 supervisor (as the node): not available ({s2.get("reason", "")})')
+        qpb = res.get('qp')
+        if qpb:
+            for name, r in (('scbf_qp_proxsuite', qpb['solve']), ('proxsuite_own_solve', qpb['proxsuite_solve'])):
+                L.append(f'   {name:28s} {_fmt(r["p50_us"]):>8s} {_fmt(r["p99_us"]):>8s} {_fmt(r["max_us"]):>8s}   '
+                         f'{r["what"]} ({qpb["solved"]}/{qpb["n"]} solved)')
         L.append('   other per-tick costs:')
         for name, r in c.get('extras', {}).items():
             if r.get('available', True) is False:
                 L.append(f'   {name:28s} not available ({r.get("reason")})')
             else:
                 L.append(f'   {name:28s} {_fmt(r["p50_us"]):>8s} {_fmt(r["p99_us"]):>8s} {_fmt(r["max_us"]):>8s}   {r["what"]}')
+    fl = res.get('floor')
+    if fl:
+        L.append('')
+        if fl.get('ok'):
+            L.append(f'0. The floor: a bare two-process rclpy round trip (raw CDR {fl["state_bytes"]} B state, '
+                     f'{fl["command_bytes"]} B command, {fl["qos"]}, wait sets), {fl["n"]} ticks: p50 '
+                     f'{_fmt(fl["p50_us"])} us, p99 {_fmt(fl["p99_us"])} us, max {_fmt(fl["max_us"])} us '
+                     f'(load {fl["loadavg_1min_before"]} -> {fl["loadavg_1min_after"]}); lockstep at the floor: '
+                     f'{fl["floor_rtf"]["500"]}x at 500 Hz, {fl["floor_rtf"]["1000"]}x at 1 kHz (two hops)')
+        else:
+            L.append(f'0. The floor: not measured ({fl.get("error")})')
     for key, title in (('lockstep', '2. Lockstep, every node a process'),
                        ('lockstep_composed', '2b. Lockstep, composed: the nodes in one process, the recorder in its '
                         'own (not the goal\'s layout)')):
@@ -1123,26 +1266,31 @@ def format_report(res: dict) -> str:
         if not ls:
             continue
         L.append('')
-        L.append(f'{title} (real-time factor = simulated s / wall s while stepping)')
-        L.append(f'   {"scenario":14s} {"rate":>6s} {"RTF":>6s} {"lat p50":>8s} {"lat p99":>8s}  goal (1 kHz)')
+        L.append(f'{title} (real-time factor = simulated s / wall s while stepping; * = the robot\'s rate, '
+                 f'the others for information)')
+        L.append(f'   {"scenario":20s} {"rate":>7s} {"RTF":>6s} {"tick":>7s} {"hops":>4s} {"x floor":>7s} '
+                 f'{"lat p50":>8s} {"lat p99":>8s}  goal (robot rate)')
         for r in ls:
             goal = ''
-            if r['rate_hz'] == 1000:
-                ok = r['ok'] and math.isfinite(r.get('rtf', math.nan)) and r['rtf'] >= GOALS['lockstep_rtf_1khz']
-                goal = f'>= {GOALS["lockstep_rtf_1khz"]:g}x  ' + ('MET' if ok else 'NOT MET')
+            star = r.get('at_robot_rate', True)
+            if star:
+                ok = r['ok'] and math.isfinite(r.get('rtf', math.nan)) and r['rtf'] >= GOALS['lockstep_rtf']
+                goal = f'>= {GOALS["lockstep_rtf"]:g}x  ' + ('MET' if ok else 'NOT MET')
             err = '' if r['ok'] else f'  FAILED: {r["error"] or r.get("exit_codes")}'
-            L.append(f'   {r["scenario"]:14s} {r["rate_hz"]:>4d}Hz {_fmt(r.get("rtf"), 2):>6s} '
+            L.append(f'   {r["scenario"]:20s} {r["rate_hz"]:>5d}Hz{"*" if star else " "} {_fmt(r.get("rtf"), 2):>6s} '
+                     f'{_fmt(r.get("tick_us"), 0):>5s}us {r.get("hops", ""):>4} {_fmt(r.get("x_floor"), 2):>7s} '
                      f'{_fmt(r["latency_p50_us"], 0):>6s}us {_fmt(r["latency_p99_us"], 0):>6s}us  {goal}{err}')
     for key, how in (('realtime', 'every node a process'), ('realtime_composed', 'composed: the nodes in one process')):
         rt = res.get(key)
         if not rt:
             continue
         L.append('')
-        L.append(f'{"3." if key == "realtime" else "3b."} Real time, {rt[0]["scenario"]} ({how})')
-        L.append(f'   {"rate":>6s} {"seconds":>7s} {"held":>5s} {"lat p50":>8s} {"lat p99":>8s} {"lat max":>8s} '
-                 f'{"late":>14s} {"safe":>5s}   (held = simulated s per wall s: < 1 when the bridge fell behind)')
+        L.append(f'{"3." if key == "realtime" else "3b."} Real time ({how}), each scenario at its robot\'s rate')
+        L.append(f'   {"scenario":20s} {"rate":>6s} {"seconds":>7s} {"held":>5s} {"lat p50":>8s} {"lat p99":>8s} '
+                 f'{"lat max":>8s} {"late":>14s} {"safe":>5s}   (held = simulated s per wall s: < 1 when the bridge '
+                 f'fell behind)')
         for r in rt:
-            L.append(f'   {r["rate_hz"]:>4d}Hz {r["sim_seconds"]:>7g} {_fmt(r.get("rtf"), 2):>5s} '
+            L.append(f'   {r["scenario"]:20s} {r["rate_hz"]:>4d}Hz {r["sim_seconds"]:>7g} {_fmt(r.get("rtf"), 2):>5s} '
                      f'{_fmt(r["latency_p50_us"], 0):>6s}us '
                      f'{_fmt(r["latency_p99_us"], 0):>6s}us {_fmt(r["latency_max_us"], 0):>6s}us '
                      f'{_fmt(100 * r["late_fraction"], 3):>7s}% {str(r["late"]) + "/" + str(r["periods"]):>6s} '
@@ -1156,7 +1304,7 @@ def format_report(res: dict) -> str:
     bud = res.get('lockstep_budget')
     if bud:
         L.append('')
-        L.append('   lockstep tick at 1 kHz [us]: wall per tick = state->command latency (p50) + simulator side')
+        L.append('   lockstep tick at the robot\'s rate [us]: wall per tick = state->command latency (p50) + sim side')
         for k, r in bud.items():
             extra = ', '.join(f'{kk} {vv}' for kk, vv in r.items() if 'compute' in kk)
             L.append(f'   {k:14s} {_fmt(r["wall_per_tick_us"], 0):>6s} = {_fmt(r["latency_p50_us"], 0):>6s} + '
@@ -1164,14 +1312,15 @@ def format_report(res: dict) -> str:
     ip = res.get('inprocess')
     if ip:
         L.append('')
-        L.append('4. In-process closed loop (no ROS), 1 kHz control')
+        L.append('4. In-process closed loop (no ROS), each scenario at its robot\'s rate')
         for name, r in ip.items():
             if r.get('available') is False:
                 L.append(f'   {name:14s} not run ({r.get("reason")})')
                 continue
-            ok = r['rtf'] >= GOALS['inprocess_rtf_1khz']
-            L.append(f'   {name:14s} {r["steps_per_s"]:>9.0f} steps/s  {r["rtf"]:>6.2f}x real time   '
-                     f'goal >= {GOALS["inprocess_rtf_1khz"]:g}x  {"MET" if ok else "NOT MET"}')
+            goal = GOALS['inprocess_rtf_seed2'] if r.get('supervisor') else GOALS['inprocess_rtf']
+            ok = r['rtf'] >= goal
+            L.append(f'   {name:20s} {r["rate_hz"]:>5d}Hz {r["steps_per_s"]:>9.0f} steps/s  {r["rtf"]:>6.2f}x real time'
+                     f'   goal >= {goal:g}x  {"MET" if ok else "NOT MET"}')
     mem = res.get('memory')
     if mem and mem.get('nodes'):
         L.append('')
@@ -1344,7 +1493,8 @@ def format_profile(prof: dict) -> str:
 
 def _parse(argv):
     ap = argparse.ArgumentParser(prog='benchmark', description=__doc__.split('\n')[0])
-    ap.add_argument('--quick', action='store_true', help='short durations and few ticks (a smoke run)')
+    ap.add_argument('--quick', action='store_true', help='short durations and few ticks, the robot\'s rate only, '
+                    'no composed runs (a smoke run, < 3 min)')
     ap.add_argument('--skip-ros', action='store_true', help='only the in-process parts (1 and 4)')
     ap.add_argument('--rt-seconds', type=float, help='real-time run length [s] (default 60; quick 5)')
     ap.add_argument('--lockstep-seconds', type=float, help='simulated seconds per lockstep run (default 5; quick 1)')
@@ -1355,7 +1505,12 @@ def _parse(argv):
                     '(default the scene\'s 18 s; quick 2.5)')
     ap.add_argument('--scenarios', nargs='+', help='scenarios for the lockstep and in-process parts (default all; '
                     'quick: gravity_panda and the richest)')
-    ap.add_argument('--rates', nargs='+', type=int, default=list(RATES_HZ), help='control rates [Hz]')
+    ap.add_argument('--rates', nargs='+', type=int, help='control rates [Hz] for every scenario (default: each '
+                    'scenario at its robot\'s rate, and in lockstep the other paper rate for information)')
+    ap.add_argument('--no-other-rate', action='store_true', help='lockstep at the robot\'s rate only')
+    ap.add_argument('--realtime-scenarios', nargs='+', help='scenarios of the real-time part (default: those the '
+                    'goal names; quick: gravity_panda and the richest)')
+    ap.add_argument('--floor-ticks', type=int, help='round trips of the floor (default 5000; quick 1000)')
     ap.add_argument('--no-compose', action='store_true', help='skip the composed runs (2b, 3b: the nodes in one '
                     'process, robot_impedance.compose)')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one in 1..100)')
@@ -1391,6 +1546,16 @@ def main(argv=None) -> int:
         names = list(dict.fromkeys(n for n in ('gravity_panda', richest_scenario(all_names)) if n in all_names))
     else:
         names = all_names
+    rich = richest_scenario(all_names)
+    if a.realtime_scenarios:
+        rt_names = a.realtime_scenarios
+    elif q:
+        rt_names = list(dict.fromkeys(n for n in ('gravity_panda', rich) if n in all_names))
+    else:
+        rt_names = [n for n in REALTIME_GOAL_SCENARIOS if n in all_names]
+    other = not (q or a.no_other_rate)
+    compose = not (q or a.no_compose)
+    floor_n = a.floor_ticks or (1000 if q else 5000)
     domain = None
     if not a.skip_ros or a.profile is not None:
         domain = a.domain_id if a.domain_id is not None else claim_domain_id()
@@ -1399,7 +1564,8 @@ def main(argv=None) -> int:
 
     if a.profile is not None:
         name = a.profile or richest_scenario(all_names)
-        prof = profile_lockstep(name, lock_s, a.rates[0], folder, domain, say=say)
+        prof = profile_lockstep(name, lock_s, (a.rates or [scenario_rate(name)['rate_hz']])[0], folder, domain,
+                                say=say)
         text = format_profile(prof)
         say(text)
         json_path.write_text(json.dumps(_clean({'profile': prof}), indent=1, default=_json_default))
@@ -1412,7 +1578,8 @@ def main(argv=None) -> int:
         'command': ' '.join(['python -m robot_impedance.benchmark', *(argv if argv is not None else sys.argv[1:])]),
         'options': {'ticks': ticks, 'states_seconds': states_s, 'lockstep_seconds': lock_s, 'rt_seconds': rt_s,
                     'inprocess_seconds': ip_s, 'scenarios': names, 'rates_hz': a.rates, 'skip_ros': a.skip_ros,
-                    'quick': q, 'domain_id': domain},
+                    'realtime_scenarios': rt_names, 'other_rate': other, 'floor_ticks': floor_n,
+                    'compose': compose, 'quick': q, 'domain_id': domain},
         'loadavg_start': [round(x, 2) for x in os.getloadavg()], 'versions': _versions(), 'goals': GOALS,
     }}
     say(f'benchmark -> {json_path}')
@@ -1423,27 +1590,32 @@ def main(argv=None) -> int:
     if any('scbf_supervisor' in _nodes_of(n) for n in all_names):
         say('   the seed-2 supervisor as its node runs it ...')
         res['supervisor_seed2'] = seed2_supervisor_benchmark(ticks)
+    res['qp'] = qp_benchmark(500 if q else 2000)
     say('4. in-process closed loop ...')
     res['inprocess'] = inprocess_benchmark(names, ip_s)
     if not a.skip_ros:
+        say('0. the floor: a bare two-process round trip ...')
+        res['floor'] = floor_benchmark(floor_n, domain)
+        say(f'   p50 {res["floor"].get("p50_us")} us, p99 {res["floor"].get("p99_us")} us')
         say('2. lockstep, every node a process ...')
-        res['lockstep'] = lockstep_benchmark(names, lock_s, a.rates, folder, domain, say=say)
-        rich = richest_scenario(all_names)
-        say(f'3./5. real time, {rich} ...')
-        res['realtime'] = realtime_benchmark(rich, rt_s, a.rates, folder, domain, say=say)
-        r1 = next((r for r in res['realtime'] if r['rate_hz'] == 1000), res['realtime'][0] if res['realtime'] else None)
+        res['lockstep'] = lockstep_benchmark(names, lock_s, a.rates, folder, domain, say=say, other_rate=other,
+                                             floor=res['floor'])
+        say(f'3./5. real time, {", ".join(rt_names)} ...')
+        res['realtime'] = [r for n in rt_names for r in realtime_benchmark(n, rt_s, a.rates, folder, domain, say=say)]
+        r1 = next((r for r in res['realtime'] if r['scenario'] == rich), res['realtime'][0] if res['realtime'] else None)
         if r1 is not None:
             res['memory'] = dict(r1['memory'], run=f'{r1["scenario"]} real time at {r1["rate_hz"]} Hz, '
                                  f'{r1["sim_seconds"]:g} s')
         res['lockstep_budget'] = _budget(res)
-        if not a.no_compose:
+        if compose:
             say('2b./3b. the same with the nodes composed in one process (the recorder in its own) ...')
-            res['lockstep_composed'] = lockstep_benchmark(names, lock_s, [a.rates[0]], folder / 'composed', domain,
-                                                          say=say, compose=True)
+            res['lockstep_composed'] = lockstep_benchmark(names, lock_s, a.rates, folder / 'composed', domain,
+                                                          say=say, compose=True, other_rate=False)
             res['realtime_composed'] = realtime_benchmark(rich, rt_s, a.rates, folder / 'composed', domain, say=say,
                                                           compose=True)
         say('messaging: the cost of one publish() ...')
-        res['messaging'] = publish_benchmark(200 if q else 1000, domain_id=domain)
+        res['messaging'] = publish_benchmark(200 if q else 1000, subscribers=(0, 1) if q else (0, 1, 2),
+                                             domain_id=domain)
     res['meta']['loadavg_end'] = [round(x, 2) for x in os.getloadavg()]
     res['goals'] = evaluate_goals(res)
     json_path.parent.mkdir(parents=True, exist_ok=True)
@@ -1471,7 +1643,7 @@ def _budget(res: dict) -> dict:
     out = {}
     comp = (res.get('compute') or {}).get('rows', {})
     for r in res.get('lockstep') or []:
-        if r['rate_hz'] != 1000 or not math.isfinite(r.get('rtf', math.nan)) or not r['rtf'] > 0:
+        if not r.get('at_robot_rate', True) or not math.isfinite(r.get('rtf', math.nan)) or not r['rtf'] > 0:
             continue
         from .scenario import load_scenario
         sc = load_scenario(r['scenario'])
@@ -1488,7 +1660,7 @@ def _budget(res: dict) -> dict:
         if 'scbf_supervisor' in sc['nodes'] and s2.get('available'):
             row['supervisor_compute_p50_us'] = s2['rows']['supervisor_tick']['p50_us']
             row['controller_compute_p50_us'] = s2['rows']['controller_tick']['p50_us']
-        out[r['scenario']] = row
+        out[f'{r["scenario"]} {r["rate_hz"]} Hz'] = row
     return out
 
 

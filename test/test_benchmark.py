@@ -46,7 +46,7 @@ def test_inprocess_and_goals():
     ip = B.inprocess_benchmark(['gravity_lwr4'], seconds=0.01)
     r = ip['gravity_lwr4']
     assert {'steps', 'steps_per_s', 'rtf', 'wall_s', 'setup_s', 'rate_hz'} <= set(r)
-    assert r['steps'] == 10 and r['rate_hz'] == 1000
+    assert r['steps'] == 5 and r['rate_hz'] == 500      # the LWR4 at its paper's rate
     goals = B.evaluate_goals({'inprocess': ip})
     assert {g['verdict'] for g in goals} <= VERDICTS
     # Nothing of the ROS part was measured: those goals say so, not MET.
@@ -58,6 +58,31 @@ def test_scenarios_and_domain():
     names = B.scenario_names()
     assert 'seed1_case3' in names and 'gravity_panda' in names
     assert B.richest_scenario(names) in names
+    assert set(B.REALTIME_GOAL_SCENARIOS) <= set(names)
+
+
+def test_every_scenario_runs_at_its_robots_paper_rate():
+    """Decision 1 of issue 18: the LWR4 at 500 Hz (seed 1), the Panda at 1 kHz (seed 2)."""
+    from robot_impedance.scenario import load_scenario
+    rates = {n: B.scenario_rate(n) for n in B.scenario_names()}
+    assert {r['robot'] for r in rates.values()} == {'lwr4', 'panda'}
+    for name, r in rates.items():
+        assert r['rate_hz'] == B.PAPER_RATE_HZ[r['robot']] == r['paper_rate_hz'], (name, r)
+        # and the scenario says so in its description
+        assert f'{r["rate_hz"]} Hz' in load_scenario(name)['description'], name
+        sup = load_scenario(name)['nodes'].get('scbf_supervisor')
+        if sup is not None and 'control_period' in sup:
+            assert sup['control_period'] == 1.0 / r['rate_hz']
+    assert rates['seed1_case3']['hops'] == 3 and rates['gravity_lwr4']['hops'] == 2
+    assert rates['seed2_ns_qp']['hops'] == 3
+
+
+def test_qp_figures():
+    """The ProxSuite solve time on supervisor-sized problems (the figure test_scbf
+    once asserted): every problem solved, the keys there."""
+    r = B.qp_benchmark(20)
+    assert r['solved'] == r['n'] == 20 and r['solver'] == 'proxsuite'
+    assert STAT_KEYS <= set(r['solve']) and STAT_KEYS <= set(r['proxsuite_solve'])
 
 
 def test_a_claimed_domain_is_not_handed_to_another_process():
@@ -108,8 +133,16 @@ def test_profile_categories(tmp_path, states):
 def test_graph_runs_give_their_keys(tmp_path):
     """One short lockstep and one short real-time run of the smallest graph, and the
     publish measurement: every key of the report is there (values not judged)."""
-    ls = B.lockstep_benchmark(['gravity_lwr4'], seconds=1.5, rates=(500,), folder=tmp_path, say=lambda *a: None)
-    rt = B.realtime_benchmark('gravity_lwr4', seconds=1.5, rates=(500,), folder=tmp_path, say=lambda *a: None)
+    floor = B.floor_benchmark(ticks=50)
+    assert floor['ok'], floor
+    assert STAT_KEYS <= set(floor) and floor['state_bytes'] > floor['command_bytes'] > 0
+    assert set(floor['floor_rtf']) == {'500', '1000'}
+    ls = B.lockstep_benchmark(['gravity_lwr4'], seconds=1.5, folder=tmp_path, say=lambda *a: None, other_rate=False,
+                              floor=floor)
+    assert [r['rate_hz'] for r in ls] == [500] and ls[0]['at_robot_rate'] and ls[0]['hops'] == 2
+    assert ls[0]['x_floor'] > 0 and ls[0]['tick_us'] > 0 and ls[0]['floor_tick_us'] == pytest.approx(floor['p50_us'], abs=0.1)
+    rt = B.realtime_benchmark('gravity_lwr4', seconds=1.5, folder=tmp_path, say=lambda *a: None)
+    assert [r['rate_hz'] for r in rt] == [500] and rt[0]['period_us'] == 2000
     rtc = B.realtime_benchmark('gravity_lwr4', seconds=1.5, rates=(500,), folder=tmp_path / 'c', say=lambda *a: None,
                                compose=True)
     for r in ls + rt + rtc:
@@ -125,10 +158,18 @@ def test_graph_runs_give_their_keys(tmp_path):
     pub = B.publish_benchmark(n=5, subscribers=(0, 1))
     assert set(pub) == {'control_qos/0_subscribers', 'control_qos/1_subscribers', 'best_effort_1/0_subscribers',
                         'best_effort_1/1_subscribers'}
-    res = {'lockstep': ls, 'realtime': rt, 'memory': mem, 'messaging': pub, 'realtime_composed': rtc}
+    res = {'lockstep': ls, 'realtime': rt, 'memory': mem, 'messaging': pub, 'realtime_composed': rtc,
+           'floor': floor}
     res['goals'] = B.evaluate_goals(res)
     assert {g['verdict'] for g in res['goals']} <= VERDICTS
-    assert '3b. Real time' in B.format_report(res)
+    text = B.format_report(res)
+    assert '3b. Real time' in text and '0. The floor' in text
+    goals = {g['goal']: g for g in res['goals']}
+    assert any('the measured floor (two-hop graphs)' in k and g['verdict'] != 'NOT MEASURED' for k, g in goals.items())
+    # 1.5 s of real time is not the goal's 60 s: a met goal is not judged, a missed one is missed
+    for k, g in goals.items():
+        if k.startswith('real time gravity_lwr4 at 500 Hz'):
+            assert g['verdict'] in ('NOT MET', 'NOT MEASURED')
 
 
 def test_seed2_supervisor_and_loop():
@@ -144,3 +185,5 @@ def test_seed2_supervisor_and_loop():
     assert ip[res['scenario']]['supervisor'] and ip[res['scenario']]['steps'] == 10
     goals = B.evaluate_goals({'supervisor_seed2': res})
     assert any('as the node' in g['goal'] for g in goals)
+    goals = B.evaluate_goals({'inprocess': ip})
+    assert any('in-process >= 10x' in g['goal'] and '(seed 2)' in g['goal'] for g in goals)

@@ -11,7 +11,6 @@ Run: .venv/bin/python -m pytest -q -s test/test_scbf.py   (-s prints the timings
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -400,28 +399,25 @@ def test_qp_detects_infeasible_and_recovers():
             assert ref[0] - 1e-9 <= f <= ref[0] + 1e-6 * (1 + ref[0])
 
 
-def test_qp_timing():
-    """2000 solves of supervisor-sized problems (8 links + tank + 2), rows varying slowly."""
+def test_qp_solves_supervisor_sized_problems_with_proxsuite():
+    """2000 solves of supervisor-sized problems (8 links + tank + 2), rows varying
+    slowly: each solved by ProxSuite with a row active. (Its speed is a benchmark
+    figure, `benchmark.qp_benchmark`, not asserted here.)"""
     rng = np.random.default_rng(SEED + 8)
     qp = SCBFQP(11, 1.0)
     C = rng.normal(size=(9, 2))
     u = C @ np.array((1.0, -0.5)) + rng.uniform(0.0, 0.5, 9)  # feasible, several rows active
     A_kd, b_kd = positivity_rows(10.0, 2.0, 0.01, 0.01)
     C, u = np.vstack((C, A_kd)), np.concatenate((u, b_kd))
-    wall, prox, n_active = [], [], []
+    n_active = []
     for k in range(2000):
         Ck = C * (1 + 0.01 * math.sin(0.01 * k))
         uk = u + 0.01 * math.cos(0.013 * k)
-        t0 = time.perf_counter_ns()
         sol = qp.solve(Ck, uk)
-        wall.append((time.perf_counter_ns() - t0) / 1e3)
         assert sol.status is QPStatus.SOLVED and sol.solver == 'proxsuite'
-        prox.append(sol.solve_time_us)
+        assert np.all(Ck @ sol.z <= uk + 1e-6 * (1 + np.abs(uk)))
         n_active.append(int(sol.active.sum()))
     assert max(n_active) >= 1
-    print(f'\nSCBFQP.solve: wall median {np.median(wall):.1f} µs, p99 {np.percentile(wall, 99):.1f} µs; '
-          f'ProxSuite solve_time median {np.median(prox):.1f} µs, p99 {np.percentile(prox, 99):.1f} µs')
-    assert np.median(wall) < 5000.0
 
 
 # -------------------------------------------------------------------- tank

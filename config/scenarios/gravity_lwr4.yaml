@@ -1,6 +1,7 @@
 description: >
   The simulated lwr4 under gravity compensation through ROS (every node a process,
   lockstep), recorded to a bag; the report shows how still the arm stays.
+  Control rate: 500 Hz, the LWR4 at seed 1's 2 ms loop (the scene's control_period).
 mode: lockstep
 nodes:
   sim_bridge: {scene: lwr4_gravity}

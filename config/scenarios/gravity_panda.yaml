@@ -1,6 +1,7 @@
 description: >
   The simulated panda under gravity compensation through ROS (every node a process,
   lockstep), recorded to a bag; the report shows how still the arm stays.
+  Control rate: 1000 Hz, the Panda at seed 2's 1 kHz (Franka's FCI; the scene's control_period).
 mode: lockstep
 nodes:
   sim_bridge: {scene: panda_gravity}

@@ -3,6 +3,7 @@ description: >
   while an elastic ball pushes the arm near the fourth joint (scene lwr4_ball).
   x_d is the tool position at q_d (the seed's x_d to 0.4 mm). The torque observer
   runs in every case (its residual drives the law only in Case III).
+  Control rate: 500 Hz, the LWR4 at seed 1's 2 ms loop (the scene's control_period).
 mode: lockstep
 nodes:
   sim_bridge: {scene: lwr4_ball}

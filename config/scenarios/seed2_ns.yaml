@@ -5,6 +5,7 @@ description: >
   (config/heads/seed2_elbow.yaml, leaving at t = 3-4 s); t = 4.5-6 s the tool moves
   to B (0.1 m forward, 0.1 m down); t = 7-8.5 s back to A. The supervisor runs in
   every variant (it reports h_min); only in ns_qp are its gains applied.
+  Control rate: 1000 Hz, the Panda at seed 2's 1 kHz (Franka's FCI; the scene's control_period).
 mode: lockstep
 nodes:
   sim_bridge: {scene: panda_seed2, duration: 9.0, publish_clock: true, clock_period: 0.005}
