@@ -8,7 +8,7 @@ PACKAGE = 'robot_impedance'
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=[PACKAGE, PACKAGE + '.kernels', 'sim_bridge'],
+    packages=[PACKAGE, PACKAGE + '.kernels', PACKAGE + '.bench', 'sim_bridge'],
     package_data={PACKAGE: ['models/*.urdf']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),

@@ -140,7 +140,8 @@ def test_graph_runs_give_their_keys(tmp_path):
     ls = B.lockstep_benchmark(['gravity_lwr4'], seconds=1.5, folder=tmp_path, say=lambda *a: None, other_rate=False,
                               floor=floor)
     assert [r['rate_hz'] for r in ls] == [500] and ls[0]['at_robot_rate'] and ls[0]['hops'] == 2
-    assert ls[0]['x_floor'] > 0 and ls[0]['tick_us'] > 0 and ls[0]['floor_tick_us'] == pytest.approx(floor['p50_us'], abs=0.1)
+    assert ls[0]['x_floor'] > 0 and ls[0]['tick_us'] > 0
+    assert ls[0]['floor_tick_us'] == pytest.approx(floor['p50_us'], abs=0.1)   # two hops: one round trip
     rt = B.realtime_benchmark('gravity_lwr4', seconds=1.5, folder=tmp_path, say=lambda *a: None)
     assert [r['rate_hz'] for r in rt] == [500] and rt[0]['period_us'] == 2000
     rtc = B.realtime_benchmark('gravity_lwr4', seconds=1.5, rates=(500,), folder=tmp_path / 'c', say=lambda *a: None,
