@@ -85,6 +85,9 @@ PARAMS = [
     P('P', 25.0, 'Case II: s = dx~ + P x~.', lo=0.0, hi=1e4, unit='1/s'),
     P('K', 80.0, 'Case II: gain on s.', lo=0.0, hi=1e5, unit='N s/m'),
     P('Gamma_f', 0.125, 'Case II: observer gain of eq. (6).', lo=0.0, hi=1e4),
+    P('observer_discretization', 'per_sample', "Case II: eq. (6) per control sample, "
+      "tau^_k+1 = tau^_k - Gamma_f J# s_k ('per_sample'), or explicit Euler with the sample interval, "
+      "tau^_k+1 = tau^_k - dt Gamma_f J# s_k ('continuous').", choices=('per_sample', 'continuous')),
     P('K_t', 1000.0, 'cartesian_nullspace_compliance: translational stiffness K (eq. 14).', lo=0.0, hi=1e5,
       unit='N/m'),
     P('K_r', 50.0, 'cartesian_nullspace_compliance: rotational stiffness.', lo=0.0, hi=1e4, unit='Nm/rad'),

@@ -256,9 +256,13 @@ class TaskObserver(_Seed1Law):
     the derivation: with it, Λ ṡ + (½ Λ̇ + K) s = − J#ᵀ (τ_ext − τ̂), and
     V = ½ sᵀ Λ s + ½ τ̃ᵀ Γ_f⁻¹ τ̃ gives V̇ = − sᵀ K s for constant τ_ext (docs/SEED1.md).
     Discrete time: Λ̇ is the backward difference of Λ over the sample interval
-    (0 at the first tick); τ̂ integrates by explicit Euler with the previous tick's
-    J# s, so τ̂ used at tick k depends only on ticks < k. Seed: P = 25, K = 80,
-    Γ_f = 0.125 (scalars times the identity), B_d, K_d as in Case I.
+    (0 at the first tick); τ̂ is updated from the previous tick's J# s, so τ̂ used at
+    tick k depends only on ticks < k. ``observer_discretization`` reads eq. (6):
+    'per_sample' (default) τ̂ₖ₊₁ = τ̂ₖ − Γ_f J# sₖ once per control sample (Γ_f a
+    per-sample gain, continuous equivalent Γ_f/Δt), 'continuous' explicit Euler
+    τ̂ₖ₊₁ = τ̂ₖ − Δt Γ_f J# sₖ (Γ_f in 1/s). docs/SEED1.md derives both and their
+    adaptation rates. Seed: P = 25, K = 80, Γ_f = 0.125 (scalars times the identity),
+    B_d, K_d as in Case I.
     """
 
     needs_external_torque = False
@@ -277,6 +281,11 @@ class TaskObserver(_Seed1Law):
     def configure(self, p) -> None:
         self._configure_common(p)
         self.P, self.K, self.Gf = float(p['P']), float(p['K']), float(p['Gamma_f'])
+        self.per_sample = p.get('observer_discretization', 'per_sample') == 'per_sample'
+
+    def _observer_step(self, dt: float) -> float:
+        """c of τ̂ₖ₊₁ = τ̂ₖ − c J# sₖ: Γ_f per sample, or Δt Γ_f (explicit Euler)."""
+        return self.Gf if self.per_sample else dt * self.Gf
 
     def compute(self, x: LawInput) -> np.ndarray:
         # The tick below in one compiled call (kernels.laws.seed1_task_observer), the τ̂
@@ -299,7 +308,7 @@ class TaskObserver(_Seed1Law):
             have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0]))
         try:
             out = _k.seed1_task_observer(J6, a6, p, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
-                                         self.estimate, prev_out, float(dt), dt * self.Gf, have)
+                                         self.estimate, prev_out, float(dt), self._observer_step(dt), have)
         except TypeError:
             return self._compute_numpy(x)
         det = out[3 * n + 12]                 # out = [τ | x̃ | J# s | τ̂ | Λ | det]
@@ -330,7 +339,7 @@ class TaskObserver(_Seed1Law):
             dt = x.t - t_prev
             if dt > 0:
                 Lam_dot = (Lam - Lam_prev) / dt
-                self.estimate = self.estimate - dt * self.Gf * Js_prev
+                self.estimate = self.estimate - self._observer_step(dt) * Js_prev
         # τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + (½ Λ̇ + K) s] + f + h, with the
         # null-space term N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and − Jᵀ J#ᵀ τ̂ = − Jᵀ Λ J M⁻¹ τ̂ merged.
         f = self._joint_impedance(x)

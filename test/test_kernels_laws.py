@@ -93,11 +93,12 @@ def test_nullspace_impedance_kernel_equals_the_numpy_path(robot):
                 _close(a._prev_terms()[2], b._prev_terms()[2])
 
 
+@pytest.mark.parametrize('disc', ['per_sample', 'continuous'])
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_task_observer_matches_eqs_5_6(robot):
+def test_task_observer_matches_eqs_5_6(robot, disc):
     desc = load_robot(robot)
     dyn = Dynamics(desc)
-    p = _seed1_params(desc)
+    p = dict(_seed1_params(desc), observer_discretization=disc)
     law = make_law('task_observer', dyn, p)
     P, Kg, Gf, Bd, Kd = p['P'], p['K'], p['Gamma_f'], p['B_d'], np.asarray(p['K_d'])
     x_d, q_d = np.asarray(p['x_d']), np.asarray(p['q_d'])
@@ -112,7 +113,10 @@ def test_task_observer_matches_eqs_5_6(robot):
         if prev is not None and t - prev[0] > 0:
             dt = t - prev[0]
             Lam_dot = (Lam - prev[1]) / dt
-            est = est - dt * Gf * prev[2]                    # dτ̂/dt = −Γ_f J# s, explicit Euler
+            if disc == 'continuous':
+                est = est - dt * Gf * prev[2]                # dτ̂/dt = −Γ_f J# s, explicit Euler
+            else:
+                est = est - Gf * prev[2]                     # τ̂ₖ₊₁ = τ̂ₖ − Γ_f J# sₖ, per sample
         e = x_d - x
         de = -(J @ dq)
         s = de + P * e
@@ -130,6 +134,7 @@ def test_task_observer_alternates_between_kernel_and_numpy_ticks():
     desc = load_robot('panda')
     dyn = Dynamics(desc)
     a, b = make_law('task_observer', dyn, _seed1_params(desc)), make_law('task_observer', dyn, _seed1_params(desc))
+    assert a.per_sample                   # the default reading of eq. (6)
     for k, (q, dq, _) in enumerate(_states(desc, 12, 9)):
         dyn.update(q, dq)
         xa = LawInput(0.002 * k, list(q) if k % 3 == 1 else q, dq)

@@ -181,7 +181,8 @@ def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r):
 def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, have_prev):
     """Case II (laws.TaskObserver), one tick: one array
     [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det] with
-        τ̂ = τ̂_prev − c J# s_prev (c = Δt Γ_f) if have_prev else τ̂_prev,
+        τ̂ = τ̂_prev − c J# s_prev if have_prev else τ̂_prev (c = Γ_f per sample, or
+        Δt Γ_f for the explicit Euler reading: the caller's choice),
         x̃̇ = −J q̇,  s = x̃̇ + P x̃,  f = K_d (q_d − q) − B_d q̇,
         τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + K s + ½ Λ̇ s] + f + h,
     Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out); J# s_prev and Λ_prev
