@@ -7,8 +7,12 @@ ROS (every node a separate process, lockstep; a bag per case) and the same loop 
 process (robot_impedance.closed_loop), checks that both give the same joint
 trajectories, and writes per case a figure like the seed's Figs. 2–4 (task error;
 estimated against true external torque; joint positions; contact interval marked),
-plus a table comparing the cases (markdown and JSON). Friction-off variants run in
-process only: the observer check of eq. (9) and the joints' return to q_d.
+plus a table comparing the cases (markdown and JSON). In process only: the
+friction-off variants (the observer check of eq. 9 and the joints' return to q_d),
+Case II under the other reading of eq. (6) (``observer_discretization``) and the
+three cases on the variant scene ``lwr4_ball_lateral``. The claims table
+(`claims`: claim | paper's figure | ours | verdict | reading) goes into the report
+and, with ``--write-docs``, between the markers of docs/SEED1.md.
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ from .closed_loop import Trace, run_closed_loop
 from .procs import experiment_cli
 from .scenario import load_scenario
 
-__all__ = ['CASES', 'controller_params', 'metrics', 'run_inprocess', 'main']
+__all__ = ['CASES', 'claims', 'claims_markdown', 'controller_params', 'metrics', 'run_inprocess', 'main']
 
 CASES = {'I': 'seed1_case1', 'II': 'seed1_case2', 'III': 'seed1_case3'}
 
@@ -46,11 +50,16 @@ def _scene(scenario: dict, **overrides):
     return load_scene(scenario['nodes']['sim_bridge']['scene'], **overrides)
 
 
-def run_inprocess(case: str, **scene_overrides) -> tuple[Trace, dict]:
+def run_inprocess(case: str, params: dict | None = None, scene: str | None = None,
+                  **scene_overrides) -> tuple[Trace, dict]:
+    """Case ``case`` in process: the scenario's controller parameters updated with
+    ``params``, on its scene (or the scene named ``scene``) with ``scene_overrides``."""
     sc = _scenario(CASES[case])
     p = controller_params(sc)
+    p.update(params or {})
     k_i = np.asarray(sc['nodes'].get('torque_observer', {}).get('K_I', 8.0), dtype=float)
-    return run_closed_loop(_scene(sc, **scene_overrides), p['law'], p, observer_gain=k_i), p
+    sc_obj = load_scene(scene, **scene_overrides) if scene else _scene(sc, **scene_overrides)
+    return run_closed_loop(sc_obj, p['law'], p, observer_gain=k_i), p
 
 
 def first_order(u: np.ndarray, t: np.ndarray, k: float) -> np.ndarray:
@@ -71,6 +80,17 @@ def contact_interval(tr: Trace):
     return float(tr.t[idx[0]]), float(tr.t[idx[-1]])
 
 
+def high_frequency(err: np.ndarray, width: int = 25) -> np.ndarray:
+    """‖x̃ − its centred moving average over ``width`` samples‖ per sample (50 ms at the
+    2 ms period): the oscillating part of the task error, for "the task space error
+    shows high frequency oscillations" (Case III)."""
+    k = np.ones(width) / width
+    pad = width // 2
+    ext = np.pad(err, ((pad, width - 1 - pad), (0, 0)), mode='edge')
+    avg = np.stack([np.convolve(ext[:, i], k, mode='valid') for i in range(err.shape[1])], axis=1)
+    return np.linalg.norm(err - avg, axis=1)
+
+
 def metrics(tr: Trace, p: dict, scene, k_i: float = 8.0) -> dict:
     """The seed's comparison figures for one run (all measured, none assumed)."""
     x_d = np.asarray(p['x_d'])
@@ -85,6 +105,11 @@ def metrics(tr: Trace, p: dict, scene, k_i: float = 8.0) -> dict:
     c0, c1 = ci
     inc = (tr.t >= c0) & (tr.t <= c1)
     hold_end = (tr.t > t2 - 1.0) & (tr.t <= t2)
+    # the push constant (the hold, its first 0.5 s left out) and changing (approach and
+    # retreat while in contact)
+    hold = (tr.t > t1 + 0.5) & (tr.t <= t2)
+    ramp = inc & ((tr.t <= t1) | (tr.t > t2))
+    hf = high_frequency(x_d - tr.x)
     after = tr.t > c1
     tail = tr.t > tr.t[-1] - 1.0
     ext_peak = float(np.linalg.norm(tr.tau_ext, axis=1).max())
@@ -96,10 +121,17 @@ def metrics(tr: Trace, p: dict, scene, k_i: float = 8.0) -> dict:
         'task_error_end_of_hold_mm': 1e3 * float(err[hold_end].mean()),
         'task_error_after_release_max_mm': 1e3 * float(err[after].max()) if after.any() else None,
         'task_error_final_mm': 1e3 * float(err[tail].mean()),
+        'task_error_hold_rms_mm': 1e3 * float(np.sqrt(np.mean(err[hold] ** 2))),
+        'task_error_changing_rms_mm': 1e3 * float(np.sqrt(np.mean(err[ramp] ** 2))),
+        'task_error_hf_hold_rms_mm': 1e3 * float(np.sqrt(np.mean(hf[hold] ** 2))),
+        'task_error_hf_changing_rms_mm': 1e3 * float(np.sqrt(np.mean(hf[ramp] ** 2))),
+        'tau_ext_hold_Nm': np.round(tr.tau_ext[hold_end].mean(axis=0), 3).tolist(),
         'tau_ext_peak_norm_Nm': ext_peak,
         'joint_deflection_max_deg': np.degrees(np.abs(tr.q[inc] - q_d).max(axis=0)).round(3).tolist(),
         'joint_offset_final_deg': np.degrees(np.abs(tr.q[tail] - q_d).mean(axis=0)).round(3).tolist(),
         'joint_offset_final_max_deg': float(np.degrees(np.abs(tr.q[tail] - q_d).mean(axis=0)).max()),
+        'friction_dead_band_deg': dead_band_deg(scene, p),
+        'dead_band_margin_final': dead_band_margin(scene, p, tr.q[tail].mean(axis=0)),
     })
     if tr.r is not None:
         filt = first_order(tr.tau_ext, tr.t, k_i)
@@ -112,6 +144,43 @@ def metrics(tr: Trace, p: dict, scene, k_i: float = 8.0) -> dict:
     if tr.tau_hat is not None:
         out['tau_hat_final_Nm'] = np.round(tr.tau_hat[-1], 4).tolist()
     return out
+
+
+def dead_band_deg(scene, p: dict) -> list:
+    """Per joint, the Coulomb friction c_i over the null-space stiffness K_d,i [deg]:
+    where friction can hold a joint against the pull back to q_d (0 without friction)."""
+    n = len(p['q_d'])
+    c = scene.friction_arrays(n)[1]
+    kd = np.asarray(p['K_d'], dtype=float) * np.ones(n)
+    return np.degrees(c / kd).round(3).tolist()
+
+
+def dead_band_margin(scene, p: dict, q: np.ndarray) -> float:
+    """How much of the Coulomb friction holding the arm at rest in q the null-space
+    pull back to q_d needs: the least t such that K_d (q_d − q) = τ_f + Jᵀ λ with
+    |τ_f,i| ≤ t c_i (Jᵀ λ any task-space torque: the task loop, and in Cases II–III
+    the estimate, supply it). t ≤ 1: q is inside the friction dead band around q_d
+    (the joints are coupled by the held tool, so c_i/K_d per joint is not the band).
+    A small linear programme (scipy)."""
+    from scipy.optimize import linprog
+
+    from .dynamics import Dynamics
+    from .robots import load_robot
+    desc = load_robot(scene.robot)
+    dyn = Dynamics(desc)
+    q = np.asarray(q, dtype=float)
+    n = len(q)
+    dyn.update(q, np.zeros(n))
+    _, J, _ = dyn.position_task_terms(p.get('tool_frame', desc.tool_frame))
+    f = np.asarray(p['K_d'], dtype=float) * (np.asarray(p['q_d']) - q)
+    c = scene.friction_arrays(n)[1]
+    if not np.all(c > 0):
+        return float('inf') if np.abs(f).max() > 1e-12 else 0.0
+    # variables (λ (3), t): minimise t, −t c ≤ f − Jᵀ λ ≤ t c
+    A = np.block([[-J.T, -c[:, None]], [J.T, -c[:, None]]])
+    b = np.concatenate((-f, f))
+    res = linprog(np.r_[np.zeros(3), 1.0], A_ub=A, b_ub=b, bounds=[(None, None)] * 3 + [(0, None)])
+    return float(res.x[-1]) if res.success else float('inf')
 
 
 # ---------------------------------------------------------------- figures
@@ -177,6 +246,10 @@ def _table(results: dict) -> str:
         ('task error RMS over contact [mm]', 'task_error_rms_mm'),
         ('task error, last 1 s of the hold [mm]', 'task_error_end_of_hold_mm'),
         ('task error, last 1 s of the run [mm]', 'task_error_final_mm'),
+        ('task error RMS, push constant (hold) [mm]', 'task_error_hold_rms_mm'),
+        ('task error RMS, push changing (approach, retreat) [mm]', 'task_error_changing_rms_mm'),
+        ('oscillating part RMS, push constant [mm]', 'task_error_hf_hold_rms_mm'),
+        ('oscillating part RMS, push changing [mm]', 'task_error_hf_changing_rms_mm'),
         ('peak ‖τ_ext‖ [Nm]', 'tau_ext_peak_norm_Nm'),
         ('largest final joint offset from q_d [deg]', 'joint_offset_final_max_deg'),
         ('max ‖r − filtered τ_ext‖ / peak ‖τ_ext‖', 'residual_vs_filtered_max_rel'),
@@ -192,8 +265,103 @@ def _table(results: dict) -> str:
     return '\n'.join(lines)
 
 
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float('inf')
+
+
+def claims(results: dict) -> list[tuple]:
+    """The seed's §2.4 claims against a run's results (``results.json`` of
+    `main`, as a dict): rows (claim, paper's figure, ours, verdict, reading). The
+    verdict is 'holds' or 'does not hold'; the reading names the choice it rests on."""
+    cs, ck = results['cases'], results['checks']
+    I, II, III = cs['I'], cs['II'], cs['III']
+    cont = results.get('case_II_continuous')
+    ok = lambda b: 'holds' if b else 'does not hold'   # noqa: E731
+    rows = []
+    pk, rms = ck['II_vs_I_peak_ratio'], ck['II_vs_I_rms_ratio']
+    ours = f'I/II = {pk:.2f} (peak), {rms:.2f} (RMS)'
+    if cont:
+        ours += (f"; continuous reading: {_ratio(I['task_error_peak_mm'], cont['task_error_peak_mm']):.2f}, "
+                 f"{_ratio(I['task_error_rms_mm'], cont['task_error_rms_mm']):.2f}")
+    rows.append(('Case II task errors more than three times lower than Case I', 'Figs. 2, 3', ours,
+                 ok(pk >= 3 and rms >= 3), 'eq. (6) per control sample (Γ_f = 0.125 per 2 ms sample)'))
+    rows.append(('Case II: constant push (hold), the task error converges to zero', 'Fig. 3',
+                 f"{II['task_error_end_of_hold_mm']:.4f} mm in the last 1 s of the hold "
+                 f"(Case I {I['task_error_end_of_hold_mm']:.3f} mm)",
+                 ok(II['task_error_end_of_hold_mm'] < 0.01 * I['task_error_end_of_hold_mm']),
+                 'eq. (6) per sample; "zero" read as < 1 % of Case I'))
+    rows.append(('Case II: task error goes to zero after contact (friction compensated)', 'Fig. 3',
+                 f"{II['task_error_final_mm']:.4f} mm in the last 1 s (Case I {I['task_error_final_mm']:.3f} mm)",
+                 ok(II['task_error_final_mm'] < 0.1 * I['task_error_final_mm']),
+                 'joint friction in the simulated arm only; "zero" read as < 10 % of Case I'))
+    rows.append(('Case I: task error small but non-null after contact, due to joint friction', 'Fig. 2',
+                 f"{I['task_error_final_mm']:.3f} mm with friction, "
+                 f"{I['friction_off']['task_error_final_mm']:.2g} mm without",
+                 ok(I['task_error_final_mm'] > 10 * I['friction_off']['task_error_final_mm']),
+                 'friction model of the scene (viscous + Coulomb)'))
+    best = min(cs, key=lambda c: cs[c]['task_error_hold_rms_mm'])
+    rows.append(('Case III: works very well while the push is constant', 'Fig. 4',
+                 f"hold RMS: III {III['task_error_hold_rms_mm']:.4f}, II {II['task_error_hold_rms_mm']:.4f}, "
+                 f"I {I['task_error_hold_rms_mm']:.3f} mm", ok(best == 'III'),
+                 'hold from 0.5 s after the mover stops; "very well" read as lowest of the three'))
+    h_ch, h_hold = III['task_error_hf_changing_rms_mm'], III['task_error_hf_hold_rms_mm']
+    rows.append(('Case III: high-frequency oscillations of the task error while the push changes', 'Fig. 4',
+                 f"oscillating part (x̃ − its 50 ms mean) RMS: {h_ch:.4f} mm changing vs {h_hold:.4f} mm "
+                 f"constant; Case I {I['task_error_hf_changing_rms_mm']:.4f} mm changing",
+                 ok(h_ch > 3 * h_hold and h_ch > 1.5 * I['task_error_hf_changing_rms_mm']),
+                 'approach and retreat in contact vs the hold; read as > 3× the hold and > 1.5× Case I\'s'))
+    rows.append(('Momentum residual r = τ_ext through K_I/(s + K_I) (eq. 9)', 'Fig. 4 (r against sensors)',
+                 f"max ‖r − filtered τ_ext‖ = {100 * ck['III_residual_vs_filtered_friction_off']:.2f} % of the peak "
+                 f"(friction off); {ck['III_residual_non_external_friction_on_rms_Nm']:.2f} Nm RMS with friction "
+                 f"(the arm's own friction)", ok(ck['III_residual_vs_filtered_friction_off'] < 0.01),
+                 'K_I = 8, the observer\'s own discretisation; friction off for the check'))
+    worst = max(r['dead_band_margin_final'] for r in cs.values())
+    rows.append(('As soon as the contact is lost, the robot comes back to its desired configuration', 'Fig. 2',
+                 f"largest final offset {ck['joint_offset_friction_on_max_deg']:.2f}° with friction, where the "
+                 f"null-space pull back needs at most {worst:.2f} of the Coulomb friction; "
+                 f"{ck['joint_offset_friction_off_max_deg']:.3f}° without friction",
+                 ok(worst <= 1.0 and ck['joint_offset_friction_off_max_deg'] < 0.1),
+                 'back within the friction dead band: K_d q̃ = τ_f + Jᵀ λ with |τ_f,i| ≤ c_i'))
+    loaded = [j + 1 for j, v in enumerate(I['tau_ext_hold_Nm']) if abs(v) > 0.1 * max(map(abs, I['tau_ext_hold_Nm']))]
+    rows.append(('The push loads the arm (external torques on several joints, Case I errors of mm)', 'Fig. 2',
+                 f"τ_ext in the hold {I['tau_ext_hold_Nm'][:4]} Nm (joints {loaded}); Case I peak "
+                 f"{I['task_error_peak_mm']:.2f} mm", ok(len(loaded) >= 3 and I['task_error_peak_mm'] >= 1.0),
+                 'ball on link 4 0.15 m past A4, half across and half in the arm\'s plane (lwr4_ball)'))
+    if 'ros_vs_inprocess_max_joint_difference_rad' in ck:
+        d = ck['ros_vs_inprocess_max_joint_difference_rad']
+        rows.append(('(ours) through ROS and in process give the same numbers', '—', f'largest joint difference {d:g} rad',
+                     ok(d == 0.0), 'lockstep, every node a process'))
+    return rows
+
+
+def claims_markdown(rows: list[tuple]) -> str:
+    lines = ["| claim | paper's figure | ours | verdict | reading |", '|---|---|---|---|---|']
+    lines += ['| ' + ' | '.join(str(c).replace('|', '\\|') for c in r) + ' |' for r in rows]
+    return '\n'.join(lines)
+
+
+DOC = Path(__file__).resolve().parents[1] / 'docs' / 'SEED1.md'
+MARK = ('<!-- seed1 claims: begin (written by python -m robot_impedance.seed1 --write-docs) -->',
+        '<!-- seed1 claims: end -->')
+
+
+def write_docs(block: str, path: Path = DOC) -> None:
+    """Replace what stands between the markers of docs/SEED1.md with ``block``
+    (markdown: the claims table and the measured tables)."""
+    text = path.read_text()
+    a, b = text.index(MARK[0]) + len(MARK[0]), text.index(MARK[1])
+    path.write_text(text[:a] + '\n\n' + block.strip() + '\n\n' + text[b:])
+
+
+def _add_args(ap) -> None:
+    ap.add_argument('--write-docs', action='store_true', help="write the claims table into docs/SEED1.md")
+
+
+_SHORT = ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm', 'task_error_final_mm')
+
+
 def main(argv=None) -> int:
-    a, out = experiment_cli('seed1', __doc__, argv)
+    a, out = experiment_cli('seed1', __doc__, argv, _add_args)
     results, checks = {}, {}
     labels = {'I': 'Case I: null-space impedance, no observer (eqs. 2–3)',
               'II': 'Case II: task-error based observer (eqs. 5–6)',
@@ -216,26 +384,20 @@ def main(argv=None) -> int:
             m['ros'] = compare(ros_trace(out / f'case{case}_ros' / 'bag', tr.joint_names), tr)
             m['ros']['ok'] = s['ok']
         results[case] = m
-        print(f'case {case}: ' + json.dumps({k: m[k] for k in ('task_error_peak_mm', 'task_error_rms_mm',
-                                                                 'task_error_final_mm')}))
-    # Case II's observer gain: the seed's Γ_f = 0.125 adapts with time constants of
-    # 15-130 s here (docs/SEED1.md); how the comparison with Case I moves with it.
-    sweep = {}
-    sc2 = _scenario(CASES['II'])
-    for gf in (0.125, 1.0, 8.0, 32.0, 128.0):
-        p2 = controller_params(sc2)
-        p2['Gamma_f'] = gf
-        tr2 = run_closed_loop(_scene(sc2), p2['law'], p2, observer_gain=8.0)
-        m2 = metrics(tr2, p2, _scene(sc2))
-        sweep[gf] = {k: m2[k] for k in ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm',
-                                        'task_error_final_mm')}
-        sweep[gf]['peak_ratio_I_over_II'] = results['I']['task_error_peak_mm'] / m2['task_error_peak_mm']
-        sweep[gf]['rms_ratio_I_over_II'] = results['I']['task_error_rms_mm'] / m2['task_error_rms_mm']
+        print(f'case {case}: ' + json.dumps({k: m[k] for k in _SHORT}))
+    # Case II under the other reading of eq. (6): Γ_f a continuous-time gain (explicit Euler).
+    tr_c, p_c = run_inprocess('II', {'observer_discretization': 'continuous'})
+    m_c = metrics(tr_c, p_c, _scene(_scenario(CASES['II'])))
+    figure(tr_c, p_c, labels['II'] + ' — continuous reading of eq. (6)', out / 'caseII_continuous.png',
+           tr_c.tau_hat, 'τ̂ of eq. (6)')
+    # The variant scene (today's lateral push on link 3), in process.
+    lateral = {}
+    for case in CASES:
+        tr_v, p_v = run_inprocess(case, scene='lwr4_ball_lateral')
+        lateral[case] = metrics(tr_v, p_v, load_scene('lwr4_ball_lateral'))
     I, II, III = results['I'], results['II'], results['III']
     checks['II_vs_I_peak_ratio'] = I['task_error_peak_mm'] / II['task_error_peak_mm']
     checks['II_vs_I_rms_ratio'] = I['task_error_rms_mm'] / II['task_error_rms_mm']
-    checks['II_end_of_hold_below_1mm'] = II['task_error_end_of_hold_mm'] < 1.0
-    checks['II_after_release_below_0.5mm'] = II['task_error_final_mm'] < 0.5
     checks['I_residual_error_after_release_mm'] = I['task_error_final_mm']
     checks['III_residual_vs_filtered_friction_off'] = III['friction_off']['residual_vs_filtered_max_rel']
     checks['III_residual_non_external_friction_on_rms_Nm'] = III['residual_non_external_rms_Nm']
@@ -245,23 +407,22 @@ def main(argv=None) -> int:
     if not a.no_ros:
         checks['ros_vs_inprocess_max_joint_difference_rad'] = max(r['ros']['max_joint_difference_rad']
                                                                  for r in results.values())
-    table = _table({f'Case {k}': v for k, v in results.items()})
+    doc = {'cases': results, 'checks': checks, 'case_II_continuous': m_c, 'lateral': lateral}
+    rows = claims(doc)
+    table = _table({f'Case {k}': v for k, v in results.items()} | {'Case II (continuous)': m_c})
     table_nf = _table({f'Case {k}': v['friction_off'] for k, v in results.items()})
-    md = ['# Seed 1, §2.4: elastic ball on the LWR4', '', '## Friction on (the scenario)', '', table, '',
-          '## Friction off', '', table_nf, '', '## Checks', '']
+    table_lat = _table({f'Case {k}': v for k, v in lateral.items()})
+    block = ['### Claims', '', claims_markdown(rows), '',
+             '### Friction on (the scenario; Case II under both readings of eq. 6)', '', table, '',
+             '### Friction off (in process)', '', table_nf, '',
+             '### Variant scene lwr4_ball_lateral (friction on, in process)', '', table_lat]
+    md = ['# Seed 1, §2.4: elastic ball on the LWR4', ''] + block + ['', '### Checks', '']
     md += [f'- {k}: {v:.4g}' if isinstance(v, float) else f'- {k}: {v}' for k, v in checks.items()]
-    md += ['', '## Case II against its observer gain Γ_f (friction on, in process)', '',
-           '| Γ_f | peak [mm] | RMS [mm] | end of hold [mm] | final [mm] | Case I / II peak | Case I / II RMS |',
-           '|---|---|---|---|---|---|---|']
-    for gf, m2 in sweep.items():
-        md.append(f"| {gf:g} | {m2['task_error_peak_mm']:.4g} | {m2['task_error_rms_mm']:.4g} | "
-                  f"{m2['task_error_end_of_hold_mm']:.4g} | {m2['task_error_final_mm']:.4g} | "
-                  f"{m2['peak_ratio_I_over_II']:.3g} | {m2['rms_ratio_I_over_II']:.3g} |")
     md += ['', 'Figures: ' + ', '.join(sorted(x.name for x in out.glob('*.png')))]
     (out / 'report.md').write_text('\n'.join(md) + '\n')
-    (out / 'results.json').write_text(json.dumps({'cases': results, 'checks': checks,
-                                                  'gamma_f_sweep': {str(k): v for k, v in sweep.items()}},
-                                                 indent=2))
+    (out / 'results.json').write_text(json.dumps(doc, indent=2))
+    if a.write_docs:
+        write_docs('\n'.join(block))
     print('\n'.join(md))
     print(f'\nwritten to {out}')
     return 0

@@ -1,0 +1,111 @@
+"""Seed 1, §2.4, in process (the same cores the nodes run), on a shortened hold: the
+per-sample reading of eq. (6) with the printed gains gives Case II's claims and the
+continuous reading does not; the ball of lwr4_ball loads joints 1–4 with Case I
+errors of millimetres, the lateral variant essentially joint 1; the claims table
+follows the results it is given and lands between the docs' markers."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from robot_impedance import seed1
+from robot_impedance.closed_loop import run_closed_loop
+from sim_bridge.scene import load_scene
+
+pytestmark = pytest.mark.timeout(600)
+
+HOLD = 3.0   # s (the scene's 10 s hold shortened: the same approach and retreat)
+
+
+def _run(case: str, scene_name: str = 'lwr4_ball', **params):
+    sc = seed1._scenario(seed1.CASES[case])
+    p = seed1.controller_params(sc)
+    p.update(params)
+    scene = load_scene(scene_name)
+    b = scene.ball
+    ball = replace(b, hold=HOLD)
+    dur = b.t_start + 2 * b.travel / b.speed + HOLD + 2.0
+    scene = replace(scene, ball=ball, duration=dur)
+    tr = run_closed_loop(scene, p['law'], p, observer_gain=8.0)
+    return seed1.metrics(tr, p, scene)
+
+
+@pytest.fixture(scope='module')
+def runs():
+    return {'I': _run('I'), 'II': _run('II'), 'II_cont': _run('II', observer_discretization='continuous'),
+            'I_lateral': _run('I', 'lwr4_ball_lateral')}
+
+
+def _ratios(a, b):
+    return a['task_error_peak_mm'] / b['task_error_peak_mm'], a['task_error_rms_mm'] / b['task_error_rms_mm']
+
+
+def test_per_sample_reading_gives_case_II_claims(runs):
+    I, II = runs['I'], runs['II']
+    pk, rms = _ratios(I, II)
+    assert pk >= 3.0 and rms >= 3.0, (pk, rms)                                   # "more than three times lower"
+    assert II['task_error_end_of_hold_mm'] < 0.01 * I['task_error_end_of_hold_mm']   # → 0 while the push is constant
+    assert II['task_error_final_mm'] < 0.1 * I['task_error_final_mm']            # → 0 after release, friction on
+
+
+def test_continuous_reading_does_not(runs):
+    pk, rms = _ratios(runs['I'], runs['II_cont'])
+    assert pk < 2.0 and rms < 2.0, (pk, rms)
+    # τ̂ barely adapts (time constants 15-133 s): the hold error stays of Case I's order
+    assert runs['II_cont']['task_error_end_of_hold_mm'] > 0.3 * runs['I']['task_error_end_of_hold_mm']
+
+
+def test_ball_loads_joints_1_to_4_with_millimetre_errors(runs):
+    I = runs['I']
+    tau = np.abs(I['tau_ext_hold_Nm'])
+    assert (tau[:4] > 0.3).all() and (tau[4:] == 0).all(), tau                 # distal joints carry nothing
+    assert I['task_error_peak_mm'] > 1.0 and I['task_error_end_of_hold_mm'] > 1.0, I
+    lat = np.abs(runs['I_lateral']['tau_ext_hold_Nm'])
+    assert lat[0] > 2 * lat[1:].max(), lat                                      # the variant: essentially joint 1
+    assert runs['I_lateral']['task_error_peak_mm'] < 1.0
+
+
+def test_claims_follow_the_results(runs, tmp_path):
+    I, II = dict(runs['I']), dict(runs['II'])
+    for m in (I, II):
+        m['friction_off'] = dict(m, task_error_final_mm=1e-6, joint_offset_final_max_deg=0.01,
+                                 residual_vs_filtered_max_rel=0.001)
+    III = dict(II)
+    doc = {'cases': {'I': I, 'II': II, 'III': III}, 'case_II_continuous': runs['II_cont'],
+           'checks': {'II_vs_I_peak_ratio': _ratios(I, II)[0], 'II_vs_I_rms_ratio': _ratios(I, II)[1],
+                      'III_residual_vs_filtered_friction_off': 0.001,
+                      'III_residual_non_external_friction_on_rms_Nm': 0.3,
+                      'joint_offset_friction_on_max_deg': I['joint_offset_final_max_deg'],
+                      'joint_offset_friction_off_max_deg': 0.01}}
+    rows = seed1.claims(doc)
+    assert all(len(r) == 5 for r in rows)
+    first = rows[0]
+    assert first[3] == 'holds' and 'per control sample' in first[4]
+    # the same claim against the continuous reading's numbers
+    bad = dict(doc, cases=dict(doc['cases'], II=dict(runs['II_cont'], friction_off=II['friction_off'])))
+    bad['checks'] = dict(doc['checks'], II_vs_I_peak_ratio=_ratios(I, runs['II_cont'])[0],
+                         II_vs_I_rms_ratio=_ratios(I, runs['II_cont'])[1])
+    assert seed1.claims(bad)[0][3] == 'does not hold'
+    # the docs' block is replaced between the markers, the rest kept; twice gives the same
+    path = tmp_path / 'SEED1.md'
+    path.write_text(f'head\n{seed1.MARK[0]}\nSTALE-BLOCK\n{seed1.MARK[1]}\ntail\n')
+    md = seed1.claims_markdown(rows)
+    seed1.write_docs(md, path)
+    once = path.read_text()
+    seed1.write_docs(md, path)
+    assert path.read_text() == once and 'STALE-BLOCK' not in once
+    assert once.startswith('head\n') and once.endswith('tail\n') and md in once
+
+
+def test_dead_band_margin():
+    sc = seed1._scenario(seed1.CASES['I'])
+    p = seed1.controller_params(sc)
+    scene = load_scene('lwr4_ball')
+    q_d = np.asarray(p['q_d'])
+    assert seed1.dead_band_margin(scene, p, q_d) == pytest.approx(0.0, abs=1e-12)
+    small = seed1.dead_band_margin(scene, p, q_d + np.radians([0.5, 0, 0.3, 0, 0.2, 0, 0]))
+    big = seed1.dead_band_margin(scene, p, q_d + np.radians([10.0, 0, 6.0, 0, 4.0, 0, 0]))
+    assert 0 < small < 1 < big
+    assert seed1.dead_band_margin(replace(scene, friction={}), p, q_d + 0.01) == float('inf')
