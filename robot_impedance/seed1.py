@@ -306,8 +306,8 @@ def claims(results: dict) -> list[tuple]:
                  'hold from 0.5 s after the mover stops; "very well" read as lowest of the three'))
     h_ch, h_hold = III['task_error_hf_changing_rms_mm'], III['task_error_hf_hold_rms_mm']
     rows.append(('Case III: high-frequency oscillations of the task error while the push changes', 'Fig. 4',
-                 f"oscillating part (x̃ − its 50 ms mean) RMS: {h_ch:.4f} mm changing vs {h_hold:.4f} mm "
-                 f"constant; Case I {I['task_error_hf_changing_rms_mm']:.4f} mm changing",
+                 f"oscillating part (x̃ − its 50 ms mean) RMS: {h_ch:.2g} mm changing vs {h_hold:.2g} mm "
+                 f"constant; Case I {I['task_error_hf_changing_rms_mm']:.2g} mm changing",
                  ok(h_ch > 3 * h_hold and h_ch > 1.5 * I['task_error_hf_changing_rms_mm']),
                  'approach and retreat in contact vs the hold; read as > 3× the hold and > 1.5× Case I\'s'))
     rows.append(('Momentum residual r = τ_ext through K_I/(s + K_I) (eq. 9)', 'Fig. 4 (r against sensors)',
@@ -362,6 +362,11 @@ _SHORT = ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm'
 
 def main(argv=None) -> int:
     a, out = experiment_cli('seed1', __doc__, argv, _add_args)
+    if not a.no_ros and a.domain_id is None:
+        # A graph of its own: on the environment's domain another graph on the machine
+        # could answer (or flood) this one's states.
+        from .procs import claim_domain_id
+        a.domain_id = claim_domain_id()
     results, checks = {}, {}
     labels = {'I': 'Case I: null-space impedance, no observer (eqs. 2–3)',
               'II': 'Case II: task-error based observer (eqs. 5–6)',
