@@ -28,6 +28,9 @@ principal (world) direction i by eq. (14), read as a lower saturation:
 
     D_i(ẋ_i) = max{a e^{−b |ẋ_i|}, D_min},   a = 60 Ns/m, b = 4 s/m, D_min = 5 Ns/m.
 
+With ``damping_argument: speed`` the argument is the tool speed ‖ẋ‖ (the text's
+"absolute value of the end-effector Cartesian velocity"), D_d = max{a e^{−b‖ẋ‖}, D_min} I.
+
 The extracted eq. (14) prints ``min{a e^{−b|x'|}, 5}``, which would never exceed
 5 Ns/m; the text says the damping varies within [5, 60] Ns/m and that "a
 saturation to the minimum value of 5 Ns/m is introduced in case of high
@@ -36,7 +39,10 @@ velocity": that is the max above (docs/SEED1.md, §3).
 Null space (secondary task, ``redundancy``): τ_0 = ± k ∇ρ(q) − B_n q̇, where ρ is
 the manipulability w (ascended, gain ``k_manipulability``) or the DCI ψ of the
 tool's inertia (descended, gain ``k_dci``), gradients in
-robot_impedance.redundancy; 'none' keeps only the null-space damping B_n.
+robot_impedance.redundancy; 'none' keeps only the null-space damping B_n. The DCI
+(``dci_objective``) is the distance of Λ(q) to an isotropic inertia ('isotropy',
+½ Σ_{i≤j} (Λ − tr Λ/3 I)_ij²) or its off-diagonal terms ('decoupling',
+½ Σ_{i<j} Λ_ij², the seed's stated aim of decoupling the tool's directions).
 
 Bad force input: a wrench that is missing (None), non-finite or has a force above
 ``force_limit`` is not integrated. The tool is then held where it was at the first
@@ -70,12 +76,17 @@ PARAMS = [
     P('damping_a', 60.0, 'admittance: a of eq. (14).', lo=0.0, hi=1e4, unit='N s/m'),
     P('damping_b', 4.0, 'admittance: b of eq. (14).', lo=0.0, hi=1e3, unit='s/m'),
     P('damping_min', 5.0, 'admittance: lower saturation of eq. (14).', lo=0.0, hi=1e4, unit='N s/m'),
+    P('damping_argument', 'axis', "admittance: the velocity of eq. (14): 'axis' (|v_i| per world axis, a "
+      "damping per axis) or 'speed' (the tool speed |v|, one damping on every axis).", choices=('axis', 'speed')),
     P('redundancy', 'dci', "admittance: secondary task in the null space: 'manipulability' (maximised), 'dci' "
       "(dynamic conditioning index of the tool inertia, minimised) or 'none'.",
       choices=('none', 'manipulability', 'dci')),
     P('k_manipulability', 50.0, 'admittance: gain on the manipulability gradient.', lo=0.0, hi=1e5,
       unit='Nm/m^3'),
     P('k_dci', 0.5, 'admittance: gain on the DCI gradient.', lo=0.0, hi=1e4, unit='Nm/kg^2'),
+    P('dci_objective', 'isotropy', "admittance: what the DCI of the tool inertia measures: 'isotropy' (distance "
+      "to an isotropic inertia, diagonal and off-diagonal terms) or 'decoupling' (the off-diagonal terms only).",
+      choices=('isotropy', 'decoupling')),
     P('null_damping', 1.0, 'admittance: null-space joint damping B_n.', lo=0.0, hi=1e3, unit='Nm s/rad'),
     P('force_limit', 100.0, 'admittance: a measured force above this is a fault (not integrated; tool held).',
       lo=0.1, hi=1e4, unit='N'),
@@ -96,8 +107,11 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 _ZERO3 = _frozen(np.zeros(3))     # the task error while admitting (read-only: shared by every tick)
 
 
-def variable_damping(v: np.ndarray, a: float, b: float, d_min: float) -> np.ndarray:
-    """Eq. (14) per direction: max{a e^{−b|v_i|}, d_min}."""
+def variable_damping(v: np.ndarray, a: float, b: float, d_min: float, speed: bool = False) -> np.ndarray:
+    """Eq. (14) per direction, max{a e^{−b|v_i|}, d_min}, or with ``speed`` on the tool
+    speed, max{a e^{−b‖v‖}, d_min} on every direction."""
+    if speed:
+        return np.full(3, max(a * math.exp(-b * math.sqrt(float(v @ v))), d_min))
     return np.maximum(a * np.exp(-b * np.abs(v)), d_min)
 
 
@@ -131,6 +145,8 @@ class Admittance:
         self.D = float(p['damping'])
         self._damping_constant = _frozen(np.full(3, self.D))   # D_d = D I, the same array each tick
         self.a, self.b, self.d_min = float(p['damping_a']), float(p['damping_b']), float(p['damping_min'])
+        self.speed = p.get('damping_argument', 'axis') == 'speed'
+        self.offdiag = p.get('dci_objective', 'isotropy') == 'decoupling'
         self.redundancy = p['redundancy']
         self.k_man, self.k_dci = float(p['k_manipulability']), float(p['k_dci'])
         self.Bn = float(p['null_damping'])
@@ -141,6 +157,7 @@ class Admittance:
         g[_kr.GAIN_MASS], g[_kr.GAIN_BN], g[_kr.GAIN_K_DCI] = self.mass, self.Bn, self.k_dci
         g[_kr.GAIN_VARIABLE], g[_kr.GAIN_D] = float(self.variable), self.D
         g[_kr.GAIN_A], g[_kr.GAIN_B], g[_kr.GAIN_D_MIN] = self.a, self.b, self.d_min
+        g[_kr.GAIN_DCI_OFFDIAG], g[_kr.GAIN_SPEED] = float(self.offdiag), float(self.speed)
         self._gains = g
 
     def _check_force(self, t: float, w, x) -> np.ndarray | None:
@@ -229,13 +246,13 @@ class Admittance:
             self.task_error = self._hold - p
         k, grad = 0.0, v                    # no gradient term (grad not read when k = 0)
         if F is not None:
-            self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
+            self.damping_now = variable_damping(v, self.a, self.b, self.d_min, self.speed) if self.variable \
                 else self._damping_constant
             if self.redundancy == 'manipulability':
                 self.index_value, grad = self.indices.manipulability(J6)
                 k = self.k_man
             elif self.redundancy == 'dci':
-                self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam))
+                self.index_value, grad, _ = self.indices.dci((J6, JMinv, Lam), self.offdiag)
                 k = -self.k_dci
         hold = p if self._hold is None else self._hold
         return _k.admittance_torque(J, JMinv, Lam, a6[:3], nle, x.dq, v, p if F is None else F,
@@ -254,7 +271,7 @@ class Admittance:
         if F is None:
             tau = J.T @ (self.Kh * (self._hold - p) - self.Dh * v)          # the hold
         else:
-            self.damping_now = variable_damping(v, self.a, self.b, self.d_min) if self.variable \
+            self.damping_now = variable_damping(v, self.a, self.b, self.d_min, self.speed) if self.variable \
                 else np.full(3, self.D)
             acc = (F - self.damping_now * v) / self.mass                     # (A1)
             tau = J.T @ (Lam @ (acc - Jdqd) - F)                              # (A2)
@@ -263,7 +280,7 @@ class Admittance:
             self.index_value, g = self.indices.manipulability(J6)
             tau0 += self.k_man * g
         elif F is not None and self.redundancy == 'dci':
-            self.index_value, g, _ = self.indices.dci((J6, JMinv, Lam))
+            self.index_value, g, _ = self.indices.dci((J6, JMinv, Lam), self.offdiag)
             tau0 -= self.k_dci * g
         # N#ᵀ τ_0 = τ_0 − Jᵀ J#ᵀ τ_0 = τ_0 − Jᵀ Λ J M⁻¹ τ_0
         tau += tau0 - J.T @ (Lam @ (JMinv @ tau0))

@@ -63,7 +63,12 @@ def manipulability(J: np.ndarray) -> float:
     return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
 
 
-def dci(Lam: np.ndarray) -> float:
+def dci(Lam: np.ndarray, offdiag: bool = False) -> float:
+    """The DCI of the tool inertia Λ: ½ Σ_{i≤j} (Λ − tr Λ/m I)_ij² (isotropy: the
+    distance to an isotropic inertia) or, ``offdiag``, ½ Σ_{i<j} Λ_ij² (decoupling:
+    the off-diagonal terms only)."""
+    if offdiag:
+        return float(0.5 * np.sum(np.triu(Lam, 1) ** 2))
     E = Lam - np.trace(Lam) / Lam.shape[0] * np.eye(Lam.shape[0])
     return float(0.5 * np.sum(np.triu(E) ** 2))
 
@@ -174,8 +179,9 @@ class RedundancyIndices:
         # ∂w/∂q_k = w tr(A⁻¹ ∂J_k Jᵀ) = w ⟨∂J_k, A⁻¹ J⟩
         return w, w * contract_jacobian_derivatives(J6, inv3(A) @ J)
 
-    def dci(self, terms=None):
-        """(ψ, ∂ψ/∂q, Λ); ``terms``: (J6, Y, Λ) as ``terms()`` gives them."""
+    def dci(self, terms=None, offdiag: bool = False):
+        """(ψ, ∂ψ/∂q, Λ); ``terms``: (J6, Y, Λ) as ``terms()`` gives them; ``offdiag``:
+        the decoupling DCI (module function `dci`)."""
         J6, Y, Lam = self.terms() if terms is None else terms
         n = self.dyn.nq
         if J6.shape == (6, n) and Y.shape == (3, n) and Lam.shape == (3, 3):
@@ -183,15 +189,15 @@ class RedundancyIndices:
             # from the model's constants at q) in one compiled call
             # (kernels.redundancy.dci_gradient); numpy takes what is not float64.
             try:
-                psi, grad = _k.dci_gradient(J6, Y, Lam, self.dyn.q, self.parent, self.chain)
+                psi, grad = _k.dci_gradient(J6, Y, Lam, self.dyn.q, self.parent, self.chain, bool(offdiag))
                 return psi, grad, Lam
             except TypeError:
                 pass
-        return self._dci_numpy(J6, Y, Lam)
+        return self._dci_numpy(J6, Y, Lam, offdiag)
 
-    def _dci_numpy(self, J6, Y, Lam):
+    def _dci_numpy(self, J6, Y, Lam, offdiag: bool = False):
         E = Lam - np.trace(Lam) / 3.0 * np.eye(3)
-        Eu = np.triu(E)
+        Eu = np.triu(Lam, 1) if offdiag else np.triu(E)
         psi = float(0.5 * np.sum(Eu * Eu))
         # ∂ψ/∂q_k = ⟨Eu, −Λ ∂A_k Λ⟩ = −⟨G, ∂A_k⟩ with G = Λ Eu Λ, and
         # ∂A_k = ∂J_k Yᵀ + Y ∂J_kᵀ − Y ∂M_k Yᵀ:

@@ -65,6 +65,14 @@ def test_variable_damping_reads_eq14_as_a_lower_saturation():
     assert np.all((d >= 5.0) & (d <= 60.0))
 
 
+def test_variable_damping_on_the_tool_speed():
+    v = np.array([0.06, -0.08, 0.0])                 # speed 0.1 m/s, no axis above 0.08
+    d = variable_damping(v, 60.0, 4.0, 5.0, speed=True)
+    np.testing.assert_array_equal(d, np.full(3, 60.0 * np.exp(-0.4)))
+    assert np.all(variable_damping(v, 60.0, 4.0, 5.0) > d)          # per axis: each |v_i| < ‖v‖
+    assert np.all(variable_damping(np.array([0.5, 0.5, 0.5]), 60.0, 4.0, 5.0, speed=True) == 5.0)
+
+
 def _law(**over):
     desc = load_robot('lwr4')
     dyn = Dynamics(desc)

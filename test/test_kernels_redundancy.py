@@ -124,8 +124,9 @@ def test_inertia_contraction_reads_only_the_symmetric_part_of_g():
         <= 1e-13 * np.abs(KR.inertia_derivative_contraction(q, parent, chain, Y, G)).max()
 
 
+@pytest.mark.parametrize('offdiag', [False, True])
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_dci_kernels_agree_with_each_other_and_the_numpy_path(robot):
+def test_dci_kernels_agree_with_each_other_and_the_numpy_path(robot, offdiag):
     desc = load_robot(robot)
     dyn = Dynamics(desc)
     ind = RedundancyIndices(dyn, desc.tool_frame)
@@ -136,28 +137,30 @@ def test_dci_kernels_agree_with_each_other_and_the_numpy_path(robot):
         dq = rng.normal(size=desc.nq)
         dyn.update(q, dq)
         J6, Y, Lam = ind.terms()
-        psi, g, L = ind.dci((J6, Y, Lam))
-        psi_np, g_np, _ = ind._dci_numpy(J6, Y, Lam)         # the RNEA-derivative form
+        psi, g, L = ind.dci((J6, Y, Lam), offdiag)
+        psi_np, g_np, _ = ind._dci_numpy(J6, Y, Lam, offdiag)   # the RNEA-derivative form
         assert psi == pytest.approx(psi_np, rel=1e-12) and L is Lam
         _close(g, g_np, 1e-10)
         buf = np.full(desc.nq, np.nan)
-        assert KR.dci_gradient_into(J6, Y, Lam, q, ind.parent, ind.chain, buf) == psi
+        assert KR.dci_gradient_into(J6, Y, Lam, q, ind.parent, ind.chain, buf, offdiag) == psi
         np.testing.assert_array_equal(buf, g)
         # the admittance's one call: terms, damping (constant, eq. 14), ψ, ∇ψ and τ
         p, _, a6 = dyn.frame_terms(dyn.frame_id(desc.tool_frame))
         M, nle, _ = dyn.raw_terms()
         F = rng.normal(size=3)
-        for variable in (0.0, 1.0):
+        for variable, speed in ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0)):
             gains = np.empty(KR.N_GAINS)
             gains[[KR.GAIN_MASS, KR.GAIN_BN, KR.GAIN_K_DCI, KR.GAIN_VARIABLE, KR.GAIN_D, KR.GAIN_A, KR.GAIN_B,
-                   KR.GAIN_D_MIN]] = 1.1, 0.7, 0.5, variable, 60.0, 60.0, 4.0, 5.0
+                   KR.GAIN_D_MIN, KR.GAIN_DCI_OFFDIAG, KR.GAIN_SPEED]] = \
+                1.1, 0.7, 0.5, variable, 60.0, 60.0, 4.0, 5.0, float(offdiag), speed
             out = KR.admittance_dci_step(J6, a6, M, nle, dq, F, gains, q, ind.parent, ind.chain)
             n = desc.nq
             v, Yk, Lk = np.empty(3), np.empty((3, n)), np.empty((3, 3))
             assert out[n + 1] == K.admittance_terms(J6[:3], M, dq, v, Yk, Lk)
-            D = np.maximum(60.0 * np.exp(-4.0 * np.abs(v)), 5.0) if variable else np.full(3, 60.0)
+            arg = np.full(3, np.linalg.norm(v)) if speed else np.abs(v)
+            D = np.maximum(60.0 * np.exp(-4.0 * arg), 5.0) if variable else np.full(3, 60.0)
             _close(out[n + 2:], D, 1e-15)
-            psi_k, g_k = KR.dci_gradient(J6, Yk, Lk, q, ind.parent, ind.chain)
+            psi_k, g_k = KR.dci_gradient(J6, Yk, Lk, q, ind.parent, ind.chain, offdiag)
             assert out[n] == psi_k
             tau = K.admittance_torque(J6[:3], Yk, Lk, a6[:3], nle, dq, v, F, out[n + 2:], 1.1, False, F, F,
                                       0.0, 0.0, 0.7, g_k, -0.5)
@@ -181,13 +184,16 @@ def test_admittance_dci_step_reports_a_singular_task_inertia():
     assert np.isnan(out[7])                                   # sizes do not fit
 
 
-@pytest.mark.parametrize('mode', ['constant', 'variable'])
-def test_admittance_with_the_dci_equals_its_numpy_path(mode):
+@pytest.mark.parametrize('mode, objective, argument', [('constant', 'isotropy', 'axis'),
+                                                      ('variable', 'isotropy', 'axis'),
+                                                      ('variable', 'decoupling', 'speed')])
+def test_admittance_with_the_dci_equals_its_numpy_path(mode, objective, argument):
     """Tick by tick against a twin that only takes the numpy form, through a fault:
     good samples, bad ones (held), good ones within fault_hold_time (still held), then
     admitting again."""
     desc = load_robot('lwr4')
-    p = dict(comanip.controller_params(redundancy='dci', damping_mode=mode), tool_frame=desc.tool_frame)
+    p = dict(comanip.controller_params(redundancy='dci', damping_mode=mode), tool_frame=desc.tool_frame,
+             dci_objective=objective, damping_argument=argument)
     dk, dn = Dynamics(desc), Dynamics(desc)
     fast, slow = make_law('admittance', dk, p), make_law('admittance', dn, p)
     rng = np.random.default_rng(4)
@@ -209,4 +215,5 @@ def test_admittance_with_the_dci_equals_its_numpy_path(mode):
         assert bool(fast.fault) == (3 <= i < 9)
         if not fast.fault:
             J = dn.frame_jacobian(desc.tool_frame, 'position')
-            assert fast.index_value == pytest.approx(dci(inv3(J @ dn.mass_inverse() @ J.T)), rel=1e-10)
+            assert fast.index_value == pytest.approx(dci(inv3(J @ dn.mass_inverse() @ J.T), objective == 'decoupling'),
+                                                     rel=1e-10)

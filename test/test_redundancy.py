@@ -8,14 +8,15 @@ from robot_impedance.redundancy import RedundancyIndices, dci, jacobian_derivati
 from robot_impedance.robots import load_robot
 
 
-def _index_values(dyn, frame, q):
+def _index_values(dyn, frame, q, offdiag=False):
     dyn.update(q, np.zeros(dyn.nq))
     J = dyn.frame_jacobian(frame, 'position')
-    return manipulability(J), dci(np.linalg.inv(J @ dyn.mass_inverse() @ J.T))
+    return manipulability(J), dci(np.linalg.inv(J @ dyn.mass_inverse() @ J.T), offdiag)
 
 
+@pytest.mark.parametrize('offdiag', [False, True])
 @pytest.mark.parametrize('robot', ['lwr4', 'panda'])
-def test_gradients_match_finite_differences(robot):
+def test_gradients_match_finite_differences(robot, offdiag):
     desc = load_robot(robot)
     dyn, fd = Dynamics(desc), Dynamics(desc)
     ind = RedundancyIndices(dyn, desc.tool_frame)
@@ -25,16 +26,16 @@ def test_gradients_match_finite_differences(robot):
         q = lo + (hi - lo) * rng.uniform(0.15, 0.85, desc.nq)
         dyn.update(q, rng.normal(size=desc.nq))      # velocity must not matter
         w, gw = ind.manipulability()
-        psi, gp, Lam = ind.dci()
-        w0, psi0 = _index_values(fd, desc.tool_frame, q)
+        psi, gp, Lam = ind.dci(offdiag=offdiag)
+        w0, psi0 = _index_values(fd, desc.tool_frame, q, offdiag)
         assert w == pytest.approx(w0, rel=1e-12) and psi == pytest.approx(psi0, rel=1e-10)
         h = 1e-6
         num_w, num_p = np.zeros(desc.nq), np.zeros(desc.nq)
         for k in range(desc.nq):
             e = np.zeros(desc.nq)
             e[k] = h
-            wp, pp = _index_values(fd, desc.tool_frame, q + e)
-            wm, pm = _index_values(fd, desc.tool_frame, q - e)
+            wp, pp = _index_values(fd, desc.tool_frame, q + e, offdiag)
+            wm, pm = _index_values(fd, desc.tool_frame, q - e, offdiag)
             num_w[k], num_p[k] = (wp - wm) / (2 * h), (pp - pm) / (2 * h)
         assert np.abs(gw - num_w).max() <= 1e-6 * max(np.abs(num_w).max(), 1e-3)
         assert np.abs(gp - num_p).max() <= 1e-6 * max(np.abs(num_p).max(), 1e-3)
@@ -64,3 +65,12 @@ def test_dci_is_zero_only_for_isotropic_inertia():
     assert dci(L) == pytest.approx(1.0)
     L[0, 1] = L[1, 0] = 0.5
     assert dci(L) == pytest.approx(1.0 + 0.5 * 0.25)   # the off-diagonal counted once
+
+
+def test_decoupling_dci_counts_only_the_off_diagonal_terms():
+    assert dci(np.diag([1.0, 2.0, 3.0]), offdiag=True) == 0.0      # anisotropic but decoupled
+    L = np.diag([1.0, 2.0, 3.0])
+    L[0, 2] = L[2, 0] = 0.5
+    L[1, 2] = L[2, 1] = -0.2
+    assert dci(L, offdiag=True) == pytest.approx(0.5 * (0.25 + 0.04))
+    assert dci(L + 4.0 * np.eye(3), offdiag=True) == dci(L, offdiag=True)

@@ -191,19 +191,25 @@ def manipulability_gradient(J6):
     return w, g, det
 
 
-@kernel(f'float64({_M}, {_M}, {_M}, float64[:], int64[:], {_M}, float64[:])')
-def dci_gradient_into(J6, Y, Lam, q, parent, chain, grad):
+@kernel(f'float64({_M}, {_M}, {_M}, float64[:], int64[:], {_M}, float64[:], boolean)')
+def dci_gradient_into(J6, Y, Lam, q, parent, chain, grad, offdiag):
     """ψ of the DCI, and ∂ψ/∂q into the caller's ``grad`` (n), given J6, Y = J M⁻¹ and
     Λ at q, and the chain's constants (``inertia_derivative_contraction``):
-    E = Λ − tr(Λ)/3 I, Eu = triu(E), ψ = ½ ‖Eu‖², G = Λ Eu Λ,
-        ∂ψ/∂q_k = −⟨∂J_k, (G + Gᵀ) Y⟩ + ⟨G, Y ∂M_k Yᵀ⟩."""
+    E = Λ − tr(Λ)/3 I, Eu = triu(E) (isotropy) or Eu = triu(Λ, 1) (``offdiag``:
+    decoupling), ψ = ½ ‖Eu‖², G = Λ Eu Λ,
+        ∂ψ/∂q_k = −⟨∂J_k, (G + Gᵀ) Y⟩ + ⟨G, Y ∂M_k Yᵀ⟩
+    (both: ∂ψ = ⟨Eu, ∂Λ⟩, as tr Eu = 0 for the isotropy and diag Eu = 0 for the
+    decoupling, and ∂Λ = −Λ ∂(J M⁻¹ Jᵀ) Λ)."""
     n = J6.shape[1]
     sigma = (Lam[0, 0] + Lam[1, 1] + Lam[2, 2]) / 3.0
     Eu = np.zeros((3, 3))
     psi2 = 0.0
     for i in range(3):
         for j in range(i, 3):
-            Eu[i, j] = Lam[i, j] - sigma if i == j else Lam[i, j]
+            if i == j:
+                Eu[i, j] = 0.0 if offdiag else Lam[i, j] - sigma
+            else:
+                Eu[i, j] = Lam[i, j]
             psi2 += Eu[i, j] * Eu[i, j]
     LE = np.zeros((3, 3))
     for i in range(3):
@@ -227,17 +233,20 @@ def dci_gradient_into(J6, Y, Lam, q, parent, chain, grad):
     return 0.5 * psi2
 
 
-@kernel(f'Tuple((float64, float64[::1]))({_M}, {_M}, {_M}, float64[:], int64[:], {_M})')
-def dci_gradient(J6, Y, Lam, q, parent, chain):
+@kernel(f'Tuple((float64, float64[::1]))({_M}, {_M}, {_M}, float64[:], int64[:], {_M}, boolean)')
+def dci_gradient(J6, Y, Lam, q, parent, chain, offdiag):
     """(ψ, ∂ψ/∂q) of ``dci_gradient_into``, the gradient in a fresh array."""
     grad = np.empty(J6.shape[1])
-    psi = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad)
+    psi = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad, offdiag)
     return psi, grad
 
 
 # Entries of the `gains` array of `admittance_dci_step` (robot_impedance.admittance PARAMS).
-GAIN_MASS, GAIN_BN, GAIN_K_DCI, GAIN_VARIABLE, GAIN_D, GAIN_A, GAIN_B, GAIN_D_MIN = range(8)
-N_GAINS = 8
+# GAIN_DCI_OFFDIAG ≠ 0: the DCI of the off-diagonal terms (decoupling); GAIN_SPEED ≠ 0:
+# eq. (14) on the tool speed ‖v‖ (one damping for every axis) instead of per axis.
+GAIN_MASS, GAIN_BN, GAIN_K_DCI, GAIN_VARIABLE, GAIN_D, GAIN_A, GAIN_B, GAIN_D_MIN, GAIN_DCI_OFFDIAG, GAIN_SPEED = \
+    range(10)
+N_GAINS = 10
 
 
 @kernel(f'float64[::1]({_M}, {_V}, {_M}, {_V}, {_V}, {_V}, {_V}, float64[:], int64[:], {_M})')
@@ -245,7 +254,8 @@ def admittance_dci_step(J6, a6, M, nle, dq, F, gains, q, parent, chain):
     """[τ | ψ | det | D_d] (n + 5) of an admittance tick that admits F with the DCI in
     the null space (robot_impedance.admittance, A1–A2), in one call: v = J q̇, Y = J M⁻¹,
     Λ and det(Y Jᵀ) of kernels.laws.admittance_terms (J = J6[:3]); the damping D_d,
-    constant (D I) or eq. (14) per direction, max{a e^{−b|v_i|}, D_min}; ψ and ∇ψ of
+    constant (D I) or eq. (14) per direction, max{a e^{−b|v_i|}, D_min} (or on the
+    speed, max{a e^{−b‖v‖}, D_min} on every axis: GAIN_SPEED); ψ and ∇ψ of
     ``dci_gradient_into``; τ of kernels.laws.admittance_torque with
     τ_0 = −B_n q̇ − k_dci ∇ψ. a6 is the tool's classical acceleration at q̈ = 0
     (rows 0:3: J̇ q̇), ``gains`` the GAIN_* entries. When det is 0 or not finite
@@ -259,15 +269,16 @@ def admittance_dci_step(J6, a6, M, nle, dq, F, gains, q, parent, chain):
     if not (det != 0.0 and math.isfinite(det)):
         return out
     damping = np.empty(3)
+    speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     for i in range(3):
         if gains[GAIN_VARIABLE] != 0.0:
-            d = gains[GAIN_A] * math.exp(-gains[GAIN_B] * abs(v[i]))
+            d = gains[GAIN_A] * math.exp(-gains[GAIN_B] * (speed if gains[GAIN_SPEED] != 0.0 else abs(v[i])))
             damping[i] = d if (d >= gains[GAIN_D_MIN] or d != d) else gains[GAIN_D_MIN]   # np.maximum
         else:
             damping[i] = gains[GAIN_D]
         out[n + 2 + i] = damping[i]
     grad = np.empty(n)
-    out[n] = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad)
+    out[n] = dci_gradient_into(J6, Y, Lam, q, parent, chain, grad, gains[GAIN_DCI_OFFDIAG] != 0.0)
     tau = admittance_torque(J, Y, Lam, a6[:3], nle, dq, v, F, damping, gains[GAIN_MASS], False, F, F, 0.0, 0.0,
                             gains[GAIN_BN], grad, -gains[GAIN_K_DCI])
     out[:n] = tau
