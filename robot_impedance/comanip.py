@@ -4,6 +4,12 @@ commands (simulation, simulated operators of sim_bridge/operator.py).
     python -m robot_impedance.comanip stability [--out DIR] [--quick]
     python -m robot_impedance.comanip writing   [--out DIR] [--quick] [--no-ros]
     python -m robot_impedance.comanip all       [--out DIR] [--quick] [--no-ros]
+    ... [--reading present|paper]
+
+``--reading`` chooses two readings of the seed's §3 (docs/COMANIP.md): 'present'
+(the default: the DCI as distance to an isotropic inertia, eq. 14 per world axis)
+or 'paper' (the DCI of the off-diagonal terms, i.e. decoupling, and eq. 14 on the
+tool speed), for every run, in process and through ROS.
 
 ``stability`` (Fig. 7): in the worst-case configuration (the most uneven tool
 inertia found by a seeded search, see ``worst_case_configuration``) an operator
@@ -63,11 +69,26 @@ T_MAX_FACTOR = 2.0     # a run lasts at most this times the subject's planned ti
 FIG8_MASSES = [1.1, 0.2, 0.1, 0.085, 0.07, 0.06, 0.05, 0.04]   # [kg], Fig. 8's sweep
 
 
+# The readings of --reading: admittance parameters every run of a study gets.
+READINGS = {'present': {},
+            'paper': {'dci_objective': 'decoupling', 'damping_argument': 'speed'}}
+_reading: dict = {}
+
+
+def set_reading(name: str) -> None:
+    """Every later run (controller_params, the ROS runs, the DCI series) uses the
+    reading ``name`` of READINGS."""
+    _reading.clear()
+    _reading.update(READINGS[name])
+
+
 def controller_params(**overrides) -> dict:
-    """The controller's snapshot (declared defaults) for law admittance."""
+    """The controller's snapshot (declared defaults) for law admittance, with the
+    chosen reading (`set_reading`)."""
     from .controller_node import PARAMS
     p = {s.name: s.default for s in PARAMS}
-    p.update(law='admittance', **overrides)
+    p.update(law='admittance', **_reading)
+    p.update(overrides)
     return p
 
 
@@ -364,7 +385,7 @@ def _dci_series(tr: Trace, every: int = 10):
     idx = np.arange(0, len(tr.t), every)
     vals = []
     for i in idx:
-        vals.append(dci(tool_inertia(dyn, tr.q[i], desc.tool_frame)))
+        vals.append(dci(tool_inertia(dyn, tr.q[i], desc.tool_frame), _reading.get('dci_objective') == 'decoupling'))
     return tr.t[idx], np.array(vals)
 
 
@@ -389,7 +410,7 @@ def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace,
     sc = {'description': f'co-manipulation {combo} subject {subject}', 'mode': 'lockstep',
           'nodes': {'sim_bridge': {'scene': str(scene_file)},
                     'impedance_controller': {'robot': 'lwr4', 'law': 'admittance', 'observer_timeout': 10.0,
-                                             **combo}},
+                                             **_reading, **combo}},
           'record': {'joint_states': 'sensor_msgs/msg/JointState', 'ee_wrench': 'geometry_msgs/msg/WrenchStamped',
                      'ee_pose': 'geometry_msgs/msg/PoseStamped',
                      'joint_torque_command': 'sensor_msgs/msg/JointState'}}
@@ -527,6 +548,10 @@ def _plot_writing(out: Path, res, summary, traces, fig8, path_name: str) -> None
 # ---------------------------------------------------------------- command
 def _md(results: dict) -> str:
     md = ['# Seed 1, §3: co-manipulation on the LWR4 (simulation)', '']
+    rd = results.get('reading')
+    if rd:
+        md += [f"Reading: {rd['name']} ({', '.join(f'{k} = {v}' for k, v in rd.items() if k != 'name') or 'defaults'}).",
+               '']
     st = results.get('stability')
     if st:
         wc = st['worst_case']
@@ -589,8 +614,11 @@ def main(argv=None) -> int:
         ap.add_argument('study', choices=('stability', 'writing', 'all'))
         ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
         ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
+        ap.add_argument('--reading', choices=tuple(READINGS), default='present',
+                        help='DCI and eq. (14) readings (docs/COMANIP.md)')
     a, out = experiment_cli('comanip', __doc__, argv, add)
-    results = {}
+    set_reading(a.reading)
+    results = {'reading': {'name': a.reading, **READINGS[a.reading]}}
     low = None
     if a.study in ('stability', 'all'):
         results['stability'] = stability_study(out, a.quick)

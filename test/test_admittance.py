@@ -203,3 +203,15 @@ def test_stability_boundary_exists_in_the_worst_case_configuration():
     _, v2 = comanip.run_shake(wc['q'], wc['axis'], 0.003 * wc['Lambda_bar_kg'], 60.0)
     assert v1['stable'], v1
     assert not v2['stable'], v2
+
+
+def test_comanip_readings_reach_every_run():
+    try:
+        comanip.set_reading('paper')
+        p = comanip.controller_params(damping=20.0)
+        assert (p['dci_objective'], p['damping_argument'], p['damping']) == ('decoupling', 'speed', 20.0)
+        assert comanip.controller_params(dci_objective='isotropy')['dci_objective'] == 'isotropy'  # a combo wins
+    finally:
+        comanip.set_reading('present')
+    p = comanip.controller_params()
+    assert (p['dci_objective'], p['damping_argument']) == ('isotropy', 'axis')
