@@ -550,8 +550,8 @@ def _md(results: dict) -> str:
     md = ['# Seed 1, §3: co-manipulation on the LWR4 (simulation)', '']
     rd = results.get('reading')
     if rd:
-        md += [f"Reading: {rd['name']} ({', '.join(f'{k} = {v}' for k, v in rd.items() if k != 'name') or 'defaults'}).",
-               '']
+        opts = ', '.join(f'{k} = {v}' for k, v in rd.items() if k != 'name') or 'defaults'
+        md += [f"Reading: {rd['name']} ({opts}).", '']
     st = results.get('stability')
     if st:
         wc = st['worst_case']

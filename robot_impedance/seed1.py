@@ -311,7 +311,8 @@ def claims(results: dict) -> list[tuple]:
                  ok(h_ch > 3 * h_hold and h_ch > 1.5 * I['task_error_hf_changing_rms_mm']),
                  'approach and retreat in contact vs the hold; read as > 3× the hold and > 1.5× Case I\'s'))
     rows.append(('Momentum residual r = τ_ext through K_I/(s + K_I) (eq. 9)', 'Fig. 4 (r against sensors)',
-                 f"max ‖r − filtered τ_ext‖ = {100 * ck['III_residual_vs_filtered_friction_off']:.2f} % of the peak "
+                 f"max ‖r − filtered τ_ext‖ = "
+                 f"{100 * ck['III_residual_vs_filtered_friction_off']:.2f} % of the peak "
                  f"(friction off); {ck['III_residual_non_external_friction_on_rms_Nm']:.2f} Nm RMS with friction "
                  f"(the arm's own friction)", ok(ck['III_residual_vs_filtered_friction_off'] < 0.01),
                  'K_I = 8, the observer\'s own discretisation; friction off for the check'))
@@ -329,8 +330,8 @@ def claims(results: dict) -> list[tuple]:
                  'ball on link 4 0.15 m past A4, half across and half in the arm\'s plane (lwr4_ball)'))
     if 'ros_vs_inprocess_max_joint_difference_rad' in ck:
         d = ck['ros_vs_inprocess_max_joint_difference_rad']
-        rows.append(('(ours) through ROS and in process give the same numbers', '—', f'largest joint difference {d:g} rad',
-                     ok(d == 0.0), 'lockstep, every node a process'))
+        rows.append(('(ours) through ROS and in process give the same numbers', '—',
+                     f'largest joint difference {d:g} rad', ok(d == 0.0), 'lockstep, every node a process'))
     return rows
 
 

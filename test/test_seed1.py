@@ -109,3 +109,40 @@ def test_dead_band_margin():
     big = seed1.dead_band_margin(scene, p, q_d + np.radians([10.0, 0, 6.0, 0, 4.0, 0, 0]))
     assert 0 < small < 1 < big
     assert seed1.dead_band_margin(replace(scene, friction={}), p, q_d + 0.01) == float('inf')
+
+
+def test_observer_adapts_at_the_rates_of_the_analysis():
+    """A constant force at the tool (friction off, no ball): the task-space part of
+    τ̃ = τ_ext − τ̂, ‖J#ᵀ τ̃‖, decays at the rates (Γ/K)·eig(J#ᵀJ#) of docs/SEED1.md,
+    Γ = Γ_f/T per sample (late: the slowest mode, 3.76 1/s at q_d) and Γ = Γ_f for
+    the continuous reading (between its slowest and fastest, 0.0075-0.069 1/s)."""
+    from robot_impedance.dynamics import Dynamics
+    from robot_impedance.robots import load_robot
+    from sim_bridge.scene import ToolForceConfig
+    scene = replace(load_scene('lwr4_ball'), ball=None, friction={}, duration=1.6,
+                    tool_force=ToolForceConfig(force=(2.0, -1.5, 3.0), t_start=0.1))
+    p = seed1.controller_params(seed1._scenario(seed1.CASES['II']))
+    dyn = Dynamics(load_robot('lwr4'))
+
+    def task_terms(q):
+        dyn.update(q, np.zeros(7))
+        _, J, _ = dyn.position_task_terms('tool')
+        Minv = dyn.mass_inverse()
+        return Minv @ J.T @ np.linalg.inv(J @ Minv @ J.T)          # J#
+
+    Js = task_terms(np.asarray(p['q_d']))
+    eig = np.linalg.eigvalsh(Js.T @ Js)
+    T = scene.control_period
+    rates = {}
+    for disc in ('per_sample', 'continuous'):
+        tr = run_closed_loop(scene, p['law'], dict(p, observer_discretization=disc), observer_gain=None)
+        rel = {}
+        for t in (1.0, 1.5):
+            i = int(np.searchsorted(tr.t, t))
+            Js = task_terms(tr.q[i])
+            rel[t] = np.linalg.norm(Js.T @ (tr.tau_ext[i] - tr.tau_hat[i])) / np.linalg.norm(Js.T @ tr.tau_ext[i])
+        rates[disc] = np.log(rel[1.0] / rel[1.5]) / 0.5
+    slow = p['Gamma_f'] / T / p['K'] * eig[0]
+    assert 0.8 * slow < rates['per_sample'] < 1.3 * slow, (rates, slow)
+    lo, hi = p['Gamma_f'] / p['K'] * eig[0], p['Gamma_f'] / p['K'] * eig[-1]
+    assert lo < rates['continuous'] < hi, (rates, lo, hi)
