@@ -4,6 +4,12 @@ commands (simulation, simulated operators of sim_bridge/operator.py).
     python -m robot_impedance.comanip stability [--out DIR] [--quick] [--workers N | --scheduler ADDR]
     python -m robot_impedance.comanip writing   [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
     python -m robot_impedance.comanip all       [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
+    ... [--reading present|paper]
+
+``--reading`` chooses two readings of the seed's §3 (docs/COMANIP.md): 'present'
+(the default: the DCI as distance to an isotropic inertia, eq. 14 per world axis)
+or 'paper' (the DCI of the off-diagonal terms, i.e. decoupling, and eq. 14 on the
+tool speed), for every run, in process and through ROS.
 
 ``stability`` (Fig. 7): in the worst-case configuration (the most uneven tool
 inertia found by a seeded search, see ``worst_case_configuration``) an operator
@@ -75,11 +81,30 @@ T_MAX_FACTOR = 2.0     # a run lasts at most this times the subject's planned ti
 FIG8_MASSES = [1.1, 0.2, 0.1, 0.085, 0.07, 0.06, 0.05, 0.04]   # [kg], Fig. 8's sweep
 
 
+# The readings of --reading: admittance parameters every run of a study gets.
+READINGS = {'present': {},
+            'paper': {'dci_objective': 'decoupling', 'damping_argument': 'speed'}}
+_reading: dict = {}
+_reading_name = ['present']
+
+
+def set_reading(name: str) -> None:
+    """Every later run of this process (controller_params, the ROS runs, the DCI
+    series) uses the reading ``name`` of READINGS. A study's tasks carry the name
+    (``reading``) and each task sets it first, so runs in other processes (the sweep's
+    workers, a Dask cluster) use it too."""
+    _reading.clear()
+    _reading.update(READINGS[name])
+    _reading_name[0] = name
+
+
 def controller_params(**overrides) -> dict:
-    """The controller's snapshot (declared defaults) for law admittance."""
+    """The controller's snapshot (declared defaults) for law admittance, with the
+    chosen reading (`set_reading`)."""
     from .controller_node import PARAMS
     p = {s.name: s.default for s in PARAMS}
-    p.update(law='admittance', **overrides)
+    p.update(law='admittance', **_reading)
+    p.update(overrides)
     return p
 
 
@@ -251,7 +276,8 @@ def run_shake(q, axis, mass: float, D: float):
 # ---------------------------------------------------------------- studies
 def shake_task(task: dict) -> dict:
     """One run of the stability grid (a sweep task: D, alpha, the worst-case q, its
-    axis and Λ̄): the verdict, and the tool trajectory for the figures."""
+    axis and Λ̄; reading): the verdict, and the tool trajectory for the figures."""
+    set_reading(task.get('reading', 'present'))
     tr, v = run_shake(task['q'], task['axis'], task['alpha'] * task['Lambda_bar_kg'], task['D'])
     return {'verdict': v, 'arrays': {'t': tr.t, 'x': tr.x}}
 
@@ -265,7 +291,7 @@ def stability_study(out: Path, quick: bool = False, sweep: dict | None = None) -
     alphas = [1.0, 0.1, 0.01, 0.003] if quick else [1.0, 0.5, 0.25, 0.12, 0.06, 0.04, 0.03, 0.02, 0.015, 0.01,
                                                     0.007, 0.005, 0.003]
     tasks = [{'key': f'shake_D{D:g}_alpha{a:g}', 'D': D, 'alpha': a, 'Lambda_bar_kg': Lb, 'q': wc['q'],
-              'axis': wc['axis']} for D in Ds for a in alphas]
+              'axis': wc['axis'], 'reading': _reading_name[0]} for D in Ds for a in alphas]
     results = run_sweep('robot_impedance.comanip:shake_task', tasks, folder=out / 'runs' / 'stability',
                         label='stability grid', **(sweep or {}))
     grid, runs = {}, {}
@@ -304,6 +330,7 @@ def writing_task(task: dict) -> dict:
     """One writing run (a sweep task: combo, subject, path, trace): its metrics, the
     fraction of ticks with a torque at its limit, and (``trace``) the time series the
     figures and the ROS comparison use."""
+    set_reading(task.get('reading', 'present'))
     tr, m = run_writing(task['combo'], task['subject'], path=task['path'])
     tau_max = np.asarray(load_robot('lwr4').tau_max)
     sat = float(np.mean(np.any(np.abs(tr.tau_cmd) >= 0.999 * tau_max, axis=1)))
@@ -338,8 +365,8 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
                    for crit in ('manipulability', 'dci') for mass in masses}
     wanted = [(combo, s, s == 's1') for combo in COMBOS.values() for s in subjects] + \
         [(combo, 's1', True) for combo in fig8_combos.values()]
-    tasks = [{'key': _writing_key(c, s, path), 'combo': c, 'subject': s, 'path': path, 'trace': keep}
-             for c, s, keep in wanted]
+    tasks = [{'key': _writing_key(c, s, path), 'combo': c, 'subject': s, 'path': path, 'trace': keep,
+              'reading': _reading_name[0]} for c, s, keep in wanted]
     results = dict(zip((t['key'] for t in tasks),
                        run_sweep('robot_impedance.comanip:writing_task', tasks, folder=out / 'runs' / 'writing',
                                  label='writing study', **(sweep or {}))))
@@ -400,7 +427,8 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
         rtasks = [{'key': 'ros_' + _writing_key(combo, 's1', path),
                    'out': str(out / 'ros' / name.replace(', ', '_').replace('=', '')), 'combo': combo,
                    'subject': 's1', 'path': path, 'duration': float(traces[(name, 's1')].t[-1]),
-                   'joint_names': list(traces[(name, 's1')].joint_names), 'domain_id': domain_id}
+                   'joint_names': list(traces[(name, 's1')].joint_names), 'domain_id': domain_id,
+                   'reading': _reading_name[0]}
                   for name, combo in COMBOS.items()]
         rres = run_sweep('robot_impedance.comanip:ros_writing_task', rtasks, folder=out / 'runs' / 'ros',
                          label='writing through ROS', **ros_sweep)
@@ -440,7 +468,7 @@ def _dci_series(tr: Trace, every: int = 10):
     idx = np.arange(0, len(tr.t), every)
     vals = []
     for i in idx:
-        vals.append(dci(tool_inertia(dyn, tr.q[i], desc.tool_frame)))
+        vals.append(dci(tool_inertia(dyn, tr.q[i], desc.tool_frame), _reading.get('dci_objective') == 'decoupling'))
     return tr.t[idx], np.array(vals)
 
 
@@ -451,6 +479,7 @@ def ros_writing_task(task: dict) -> dict:
     the recorded joint states (``ros_trace``), to compare with the in-process run.
     Without a domain id the process claims one (procs.claim_domain_id), so runs in
     parallel processes have graphs of their own."""
+    set_reading(task.get('reading', 'present'))
     import shutil
 
     from . import scenario as runner
@@ -474,7 +503,7 @@ def ros_writing_task(task: dict) -> dict:
     sc = {'description': f'co-manipulation {combo} subject {subject}', 'mode': 'lockstep',
           'nodes': {'sim_bridge': {'scene': str(scene_file)},
                     'impedance_controller': {'robot': 'lwr4', 'law': 'admittance', 'observer_timeout': 10.0,
-                                             **combo}},
+                                             **_reading, **combo}},
           'record': {'joint_states': 'sensor_msgs/msg/JointState', 'ee_wrench': 'geometry_msgs/msg/WrenchStamped',
                      'ee_pose': 'geometry_msgs/msg/PoseStamped',
                      'joint_torque_command': 'sensor_msgs/msg/JointState'}}
@@ -638,6 +667,10 @@ def _plot_writing(out: Path, res, summary, traces, fig8, path_name: str) -> None
 # ---------------------------------------------------------------- command
 def _md(results: dict) -> str:
     md = ['# Seed 1, §3: co-manipulation on the LWR4 (simulation)', '']
+    rd = results.get('reading')
+    if rd:
+        opts = ', '.join(f'{k} = {v}' for k, v in rd.items() if k != 'name') or 'defaults'
+        md += [f"Reading: {rd['name']} ({opts}).", '']
     st = results.get('stability')
     if st:
         wc = st['worst_case']
@@ -700,11 +733,14 @@ def main(argv=None) -> int:
         ap.add_argument('study', choices=('stability', 'writing', 'all'))
         ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
         ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
+        ap.add_argument('--reading', choices=tuple(READINGS), default='present',
+                        help='DCI and eq. (14) readings (docs/COMANIP.md)')
         sweep_options(ap)
     a, out = experiment_cli('comanip', __doc__, argv, add)
     sweep = {'workers': a.workers, 'scheduler': a.scheduler}
     t0, load0 = time.monotonic(), os.getloadavg()
-    results = {}
+    set_reading(a.reading)
+    results = {'reading': {'name': a.reading, **READINGS[a.reading]}}
     low = None
     if a.study in ('stability', 'all'):
         results['stability'] = stability_study(out, a.quick, sweep=sweep)

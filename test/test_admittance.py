@@ -65,6 +65,14 @@ def test_variable_damping_reads_eq14_as_a_lower_saturation():
     assert np.all((d >= 5.0) & (d <= 60.0))
 
 
+def test_variable_damping_on_the_tool_speed():
+    v = np.array([0.06, -0.08, 0.0])                 # speed 0.1 m/s, no axis above 0.08
+    d = variable_damping(v, 60.0, 4.0, 5.0, speed=True)
+    np.testing.assert_array_equal(d, np.full(3, 60.0 * np.exp(-0.4)))
+    assert np.all(variable_damping(v, 60.0, 4.0, 5.0) > d)          # per axis: each |v_i| < ‖v‖
+    assert np.all(variable_damping(np.array([0.5, 0.5, 0.5]), 60.0, 4.0, 5.0, speed=True) == 5.0)
+
+
 def _law(**over):
     desc = load_robot('lwr4')
     dyn = Dynamics(desc)
@@ -195,3 +203,15 @@ def test_stability_boundary_exists_in_the_worst_case_configuration():
     _, v2 = comanip.run_shake(wc['q'], wc['axis'], 0.003 * wc['Lambda_bar_kg'], 60.0)
     assert v1['stable'], v1
     assert not v2['stable'], v2
+
+
+def test_comanip_readings_reach_every_run():
+    try:
+        comanip.set_reading('paper')
+        p = comanip.controller_params(damping=20.0)
+        assert (p['dci_objective'], p['damping_argument'], p['damping']) == ('decoupling', 'speed', 20.0)
+        assert comanip.controller_params(dci_objective='isotropy')['dci_objective'] == 'isotropy'  # a combo wins
+    finally:
+        comanip.set_reading('present')
+    p = comanip.controller_params()
+    assert (p['dci_objective'], p['damping_argument']) == ('isotropy', 'axis')
