@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import cProfile
 import json
+import math
 
 import pytest
 
@@ -140,8 +141,11 @@ def test_graph_runs_give_their_keys(tmp_path):
     ls = B.lockstep_benchmark(['gravity_lwr4'], seconds=1.5, folder=tmp_path, say=lambda *a: None, other_rate=False,
                               floor=floor)
     assert [r['rate_hz'] for r in ls] == [500] and ls[0]['at_robot_rate'] and ls[0]['hops'] == 2
-    assert ls[0]['x_floor'] > 0 and ls[0]['tick_us'] > 0
-    assert ls[0]['floor_tick_us'] == pytest.approx(floor['p50_us'], abs=0.1)   # two hops: one round trip
+    r = ls[0]
+    assert r['floor_tick_us'] == pytest.approx(floor['p50_us'], abs=0.1)   # two hops: one round trip
+    if math.isfinite(r['rtf']):   # (NaN when the monitor saw fewer than two statuses: values are not judged)
+        assert r['tick_us'] == pytest.approx(1e6 / (r['rtf'] * 500), rel=1e-3)
+        assert r['x_floor'] == pytest.approx(r['tick_us'] / r['floor_tick_us'], rel=1e-2)
     rt = B.realtime_benchmark('gravity_lwr4', seconds=1.5, folder=tmp_path, say=lambda *a: None)
     assert [r['rate_hz'] for r in rt] == [500] and rt[0]['period_us'] == 2000
     rtc = B.realtime_benchmark('gravity_lwr4', seconds=1.5, rates=(500,), folder=tmp_path / 'c', say=lambda *a: None,

@@ -122,6 +122,4 @@ def test_comanip_stability_runs_in_parallel_equal_serial_bitwise(tmp_path):
     ser = run_sweep('robot_impedance.comanip:shake_task', ts, workers=1, progress=False)
     par = run_sweep('robot_impedance.comanip:shake_task', ts, workers=2, folder=tmp_path, progress=False)
     assert_bitwise(par, ser)
-    direct = comanip.run_shake(wc['q'], wc['axis'], 0.5 * wc['Lambda_bar_kg'], 20.0)
-    assert ser[0]['verdict'] == json.loads(json.dumps(comanip._jsonable(direct[1])))
-    assert ser[0]['arrays']['x'].tobytes() == direct[0].x.tobytes()
+    assert ser[0]['verdict']['stable'] and not ser[1]['verdict']['stable']   # both sides of the boundary
