@@ -44,10 +44,18 @@ def colcon_ws(tmp_path_factory):
     res = subprocess.run([COLCON, 'build', '--event-handlers', 'console_direct-'], cwd=ws,
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
+    # As the README says, once per build: the installed copy's kernels compiled (1-3 min),
+    # so that no node's start below waits for it.
+    install = ws / 'install'
+    env = dict(os.environ, PYTHONPATH=str(next(install.glob('robot_impedance/lib/python3*/site-packages'))),
+               AMENT_PREFIX_PATH=str(install / 'robot_impedance'))
+    res = subprocess.run([str(install / 'robot_impedance' / 'lib' / 'robot_impedance' / 'compile_kernels'), '-q'],
+                         cwd=ws, env=env, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stdout + res.stderr
     return ws
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(1200)   # with the fixture: colcon build and the kernels' compilation
 def test_colcon_lists_and_builds_the_package(colcon_ws):
     out = subprocess.run([COLCON, 'list'], cwd=colcon_ws, capture_output=True, text=True, check=True).stdout
     assert re.search(r'^robot_impedance\s+\S+\s+\(ros\.ament_python\)$', out, re.M), out
@@ -116,12 +124,12 @@ def test_parameter_files_load(stem, tmp_path):
 
 
 @pytest.mark.long
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(1200)   # alone, with the fixture (see above)
 def test_the_readme_hand_session(colcon_ws, tmp_path):
     """The README's session by hand, from the install space: ``sim_bridge`` with
     config/nodes/sim_bridge.yaml and ``impedance_controller -p robot:=panda`` as two
-    processes, 30 s of simulated time with a switch of ``law`` and ``x_d`` through the
-    parameter services and both services called; SIGINT ends each with 0 within 1 s and
+    processes, 30 s of simulated time with a change of ``x_d`` and a switch of ``law``
+    through the parameter services and both services called; SIGINT ends each with 0 within 1 s and
     neither logged an ERROR."""
     import numpy as np
     from geometry_msgs.msg import PoseStamped
@@ -129,7 +137,9 @@ def test_the_readme_hand_session(colcon_ws, tmp_path):
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from rosutil import CONTROL_QOS, client
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from rosutil import client
     install = colcon_ws / 'install'
     env = dict(os.environ)
     env['PYTHONPATH'] = str(next(install.glob('robot_impedance/lib/python3*/site-packages')))
@@ -151,8 +161,10 @@ def test_the_readme_hand_session(colcon_ws, tmp_path):
     with client('hand_session') as c:
         c.node.create_subscription(Clock, '/clock', lambda m: sim_t.__setitem__(
             0, m.clock.sec + 1e-9 * m.clock.nanosec), 10)
-        c.node.create_subscription(PoseStamped, 'ee_pose', lambda m: last.__setitem__('pose', m), 10)
-        c.node.create_subscription(JointState, 'joint_states', lambda m: last.__setitem__('state', m), CONTROL_QOS)
+        # Depth 1: the newest pose and state, never a backlog of the 1 kHz topics.
+        newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        c.node.create_subscription(PoseStamped, 'ee_pose', lambda m: last.__setitem__('pose', m), newest)
+        c.node.create_subscription(JointState, 'joint_states', lambda m: last.__setitem__('state', m), newest)
         try:
             for exe, cmd in cmds.items():
                 procs[exe] = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=logs[exe], stderr=subprocess.STDOUT)
@@ -162,19 +174,20 @@ def test_the_readme_hand_session(colcon_ws, tmp_path):
             assert c.spin_until(lambda: sim_t[0] > 3.0 or any(p.poll() is not None for p in procs.values()), 180), \
                 text()
             assert all(p.poll() is None for p in procs.values()), text()
-            # Switch the law to Case I toward a point 3 cm below the tool, its rest
-            # configuration the present one.
+            # x_d changed (through the parameter service, read back), then the law switched
+            # to the Panda's seed-2 law, which holds the tool pose of its first state.
+            c.spin_for(0.2)
             p = last['pose'].pose.position
-            q = dict(zip(last['state'].name, last['state'].position))
-            q_d = [float(q[f'panda_joint{i}']) for i in range(1, 8)]
-            res = c.set_params('impedance_controller', {'law': 'nullspace_impedance', 'q_d': q_d,
-                                                        'x_d': [p.x, p.y, p.z - 0.03]})
+            x_d = [p.x, p.y, p.z - 0.03]
+            res = c.set_params('impedance_controller', {'x_d': x_d})
+            assert all(r.successful for r in res), [r.reason for r in res]
+            assert list(c.get_params('impedance_controller', ['x_d'])['x_d']) == x_d
+            res = c.set_params('impedance_controller', {'law': 'cartesian_nullspace_compliance'})
             assert all(r.successful for r in res), [r.reason for r in res]
             assert c.spin_until(lambda: sim_t[0] > 10.0, 120), text()
-            pz = last['pose'].pose.position.z
-            np.testing.assert_allclose(pz, p.z - 0.03, atol=5e-3)
-            res = c.set_params('impedance_controller', {'x_d': [p.x, p.y, p.z]})
-            assert all(r.successful for r in res), [r.reason for r in res]
+            c.spin_for(0.2)
+            held = last['pose'].pose.position
+            np.testing.assert_allclose([held.x, held.y, held.z], [p.x, p.y, p.z], atol=5e-3)
             assert c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request()).success
             assert c.call(Trigger, '/sim_bridge/reset', Trigger.Request()).success
             assert c.spin_until(lambda: sim_t[0] >= 30.0 or any(p.poll() is not None for p in procs.values()), 240)

@@ -196,6 +196,10 @@ def test_lockstep_hold_applies_the_safe_torque(tmp_path):
         np.testing.assert_allclose(a.states[-1][3], a.dyn.gravity(), atol=1e-3)
         assert int(a.status.get('safe_periods', '0')) > 0 or c.spin_until(
             lambda: int(a.status.get('safe_periods', '0')) > 0, 5)
+    # The fallback is a warning, not an error (a session by hand holds until commands resume).
+    log = sim.log_text()
+    assert '[WARN]' in log and 'falling back to the safe torque' in log, log[-2000:]
+    assert '[ERROR]' not in log, log[-2000:]
 
 
 def test_reset_service_restores_the_initial_state_and_time_goes_on(tmp_path):
