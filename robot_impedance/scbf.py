@@ -61,6 +61,10 @@ __all__ = [
 _TINY_DIST = 1e-9  # [m] below this the head centre is on the segment: direction undefined
 
 QP_SOLVERS = ('exact', 'proxsuite')  # SCBFQP(solver=...), SupervisorParams.qp_solver
+TANK_PRICING = ('nullspace', 'joint')  # TankParams.pricing
+# SupervisorResult.row_state codes (kernels.scbf.ROW_*), and their names.
+ROW_ACTIVE, ROW_MONITOR, ROW_FAR, ROW_NO_AUTHORITY = _kq.ROW_ACTIVE, _kq.ROW_MONITOR, _kq.ROW_FAR, _kq.ROW_NO_AUTHORITY
+ROW_STATES = {ROW_ACTIVE: 'active', ROW_MONITOR: 'monitor_only', ROW_FAR: 'far', ROW_NO_AUTHORITY: 'no_authority'}
 
 
 def _check_positive(obj, names: Sequence[str], *, allow_zero: Sequence[str] = ()) -> None:
@@ -135,6 +139,10 @@ class TankParams:
             the stored energy bounds how much stiffness increase it can ever fund.
         margin: the QP keeps T ≥ delta + margin [J], so that solver tolerance can
             never let T fall below δ.
+        pricing: what a stiffness change costs (eq. 40's ‖·‖², docs/SEED2.md §tank):
+            'nullspace' (default) ½ k̇_n ‖Z Δq‖², the power of the null-space spring
+            the QP actually varies; 'joint' ½ k̇_n ‖Δq‖², eq. (40) literally (it also
+            prices the task-space part of Δq, which the null-space spring never sees).
     """
 
     T0: float = 1.0
@@ -142,9 +150,12 @@ class TankParams:
     alpha: float = 0.1  # below eq. (19)'s bound for the Panda at k_n = 10, d_n = 2 (docs/SEED2.md)
     T_max: float = math.inf
     margin: float = 1e-9
+    pricing: str = 'nullspace'
 
     def __post_init__(self) -> None:
         _check_positive(self, ('T0', 'delta', 'alpha', 'margin'), allow_zero=('margin',))
+        if self.pricing not in TANK_PRICING:
+            raise ValueError(f'TankParams.pricing must be one of {TANK_PRICING}, got {self.pricing!r}')
         if not (isinstance(self.T_max, (int, float)) and self.T_max >= self.T0 > self.delta + self.margin):
             raise ValueError(f'TankParams needs T_max >= T0 > delta + margin, got {self.T_max}, {self.T0}, '
                              f'{self.delta}, {self.margin}')
@@ -175,6 +186,29 @@ class SupervisorParams:
         qp_eps_abs: ProxSuite absolute tolerance (qp_solver 'proxsuite').
         qp_max_iter: ProxSuite iteration cap (qp_solver 'proxsuite').
         qp_solver: 'exact' (default: the exact 2-D solve, `SCBFQP`) or 'proxsuite'.
+        activation_distance: a link's barrier row is in the QP only while
+            ‖Δρ_i‖ − D_s,i ≤ activation_distance [m] (inf: always, as the seed). A far
+            link's row is always satisfiable by itself but can conflict with a near
+            one's; its h is still reported. (docs/SEED2.md §rows)
+        authority_min: a row with ‖A'_BF,i‖ ≤ authority_min ‖A_BF,i‖ ‖B‖ (Δk_n, Δd_n
+            move its link by less than that fraction of what a torque could) is not
+            put in the QP and is reported (row_state 'no_authority'); 0: only the QP's
+            exact-zero test (the seed).
+        relaxed: when the QP is infeasible, apply the least-violating z of the
+            slack-relaxed QP (barrier rows soft with penalty relax_penalty, tank and
+            positivity hard; kernels.scbf.qp2_relaxed), status RELAXED, unless a
+            violated row is violated at least as much as at z = 0 (Δk_n, Δd_n cannot
+            improve it): then the shutdown of §VI. False: every infeasible QP shuts
+            down (the seed).
+        relax_penalty: ρ of the relaxed QP [1] (rows normalised: z units).
+        latch: a shutdown stays until `reset()` (the seed's reading). False: it clears
+            by itself once every h_i ≥ recover_margin for recover_hold seconds of ticks
+            (hysteresis) with the head known and the inputs accepted.
+        recover_margin: [m/s], recover_hold: [s] of the recovery (latch False).
+        alpha_adapt: use α_t = min(tank.alpha, alpha_margin · bound of eq. (19) at the
+            gains applied at the previous tick) in w = v_N − α Z Δq (eq. 39), so that
+            (19) holds while the QP varies k_n, d_n; False: tank.alpha always.
+        alpha_margin: the fraction of eq. (19)'s bound (< 1: (19) is strict).
     """
 
     barrier: BarrierParams = field(default_factory=BarrierParams)
@@ -191,6 +225,24 @@ class SupervisorParams:
     qp_eps_abs: float = 1e-9
     qp_max_iter: int = 100
     qp_solver: str = 'exact'
+    activation_distance: float = 0.3
+    authority_min: float = 1e-3
+    relaxed: bool = True
+    relax_penalty: float = 1e6
+    latch: bool = False
+    recover_margin: float = 0.05
+    recover_hold: float = 0.5
+    alpha_adapt: bool = True
+    alpha_margin: float = 0.9
+
+    @classmethod
+    def seed_literal(cls, **kw) -> 'SupervisorParams':
+        """The seed's supervisor read literally: every row always in the QP, any
+        infeasibility a latched shutdown, constant α, eq. (40) priced with ‖Δq‖²."""
+        tank = kw.pop('tank', TankParams())
+        tank = TankParams(**{**{f.name: getattr(tank, f.name) for f in fields(tank)}, 'pricing': 'joint'})
+        return cls(**{**dict(activation_distance=math.inf, authority_min=0.0, relaxed=False, latch=True,
+                             alpha_adapt=False), **kw, 'tank': tank})
 
     def __post_init__(self) -> None:
         _check_positive(self, ('k_n', 'd_n', 'dt', 'beta', 'eps_k', 'eps_d', 'k_C', 'qp_eps_abs'), allow_zero=('k_C',))
@@ -204,6 +256,18 @@ class SupervisorParams:
             raise ValueError('SupervisorParams.qp_max_iter must be a positive int')
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(f'SupervisorParams.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}')
+        for name in ('relaxed', 'latch', 'alpha_adapt'):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f'SupervisorParams.{name} must be a bool')
+        _check_positive(self, ('relax_penalty', 'recover_margin', 'recover_hold', 'alpha_margin'),
+                        allow_zero=('recover_margin', 'recover_hold'))
+        a = self.activation_distance
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or math.isnan(a) or a < 0:
+            raise ValueError(f'SupervisorParams.activation_distance must be >= 0 (inf: always), got {a!r}')
+        if not (isinstance(self.authority_min, (int, float)) and 0.0 <= self.authority_min < 1.0):
+            raise ValueError(f'SupervisorParams.authority_min must be in [0, 1), got {self.authority_min!r}')
+        if self.alpha_margin >= 1.0:
+            raise ValueError('SupervisorParams.alpha_margin must be < 1 (eq. 19 is strict)')
         if not isinstance(self.barrier, BarrierParams) or not isinstance(self.tank, TankParams):
             raise ValueError('SupervisorParams.barrier / .tank must be BarrierParams / TankParams')
 
@@ -600,6 +664,7 @@ class QPStatus(str, enum.Enum):
     FAILED = 'failed'
     HEAD_UNKNOWN = 'head_unknown'
     SHUTDOWN = 'shutdown'
+    RELAXED = 'relaxed'
 
 
 @dataclass(frozen=True, eq=False)
@@ -962,6 +1027,14 @@ class SupervisorResult:
             exact solver on a revolute chain) the rows and the solve are one call: its time.
         qp_time_us: QP update + solve + checks [µs]; step_time_us: the whole step [µs].
         iterations: ProxSuite iterations (0 with the exact solver).
+        row_state: (L,) int, per link ROW_ACTIVE / ROW_MONITOR / ROW_FAR /
+            ROW_NO_AUTHORITY (ROW_STATES names them), or None when the head is unknown.
+        unmovable: links whose h_i < recover_margin and whose row is not in the QP for
+            want of authority or being monitored only: what the null space cannot move
+            away (for a Cartesian-level reaction).
+        violated: with status RELAXED, {row name: normalised violation} of the rows the
+            applied z still violates.
+        alpha: the α used in the tank row this tick [1/s].
     """
 
     z: np.ndarray
@@ -983,6 +1056,10 @@ class SupervisorResult:
     qp_time_us: float
     step_time_us: float
     iterations: int
+    row_state: np.ndarray | None = None
+    unmovable: tuple = ()
+    violated: dict = field(default_factory=dict)
+    alpha: float = math.nan
 
 
 class SafetySupervisor:
@@ -1049,6 +1126,10 @@ class SafetySupervisor:
         self._shutdown = False
         self._reason = ''
         self._z_prev = np.zeros(2)
+        self._hold = 0.0        # seconds of ticks with every h ≥ recover_margin while shut down
+        self._zdq_prev = 0.0    # ‖Z Δq‖ of the previous tick (α adaptation)
+        self.shutdowns = 0      # shutdowns entered
+        self.recoveries = 0     # shutdowns cleared by the hysteresis
 
     def configure(self, params: SupervisorParams) -> None:
         """New parameters, whole, between two ticks (a parameter change of the node).
@@ -1086,12 +1167,14 @@ class SafetySupervisor:
         self._zdq = np.empty(1)
         self._dist = np.empty(L)
         self._clearance = np.empty(L)
+        self._rowstate = np.empty(L, dtype=np.int64)
+        self._viol = np.empty((2, L + 3))
         self._Hf = np.empty((L, 4, 4))  # chain_frames' outputs, read at once by barrier_rows
         self._J6 = np.empty((L, 6, self.dyn.nq))
         self._a6 = np.empty((L, 6))
         self._zeros_n = np.zeros(self.dyn.nq)
         self._zeros3 = np.zeros(3)
-        self._tank_buf = np.empty(6)  # the fused kernel's tank state and constants, written per tick
+        self._tank_buf = np.empty(7)  # the fused kernel's tank state and constants, written per tick
         self._kpar_src = None         # (BarrierParams, SCBFQP) the kernel constants below were made for
         self._bpar = self._qpar = None
 
@@ -1112,10 +1195,25 @@ class SafetySupervisor:
         """Clear the latched shutdown (operator action). Tank state is kept."""
         self._shutdown = False
         self._reason = ''
+        self._hold = 0.0
 
     def shutdown_z(self) -> np.ndarray:
         p = self.params
         return np.array((-p.k_n + p.eps_k, 0.0))
+
+    def _alpha(self, ns) -> float:
+        """α of this tick's tank row: tank.alpha, or with alpha_adapt the smaller of it and
+        alpha_margin × eq. (19)'s bound at the previous tick's applied gains."""
+        p = self.params
+        a = p.tank.alpha
+        if p.alpha_adapt:
+            z0, z1 = self._z_prev.tolist()
+            try:
+                a = min(a, p.alpha_margin * alpha_bound(p.k_n + z0, p.d_n + z1, float(ns.lambda_max), p.k_C,
+                                                        self._zdq_prev))
+            except (ValueError, TypeError):
+                pass  # no usable λ: the constant α
+        return a
 
     def step(self, ns: NullSpaceTerms, dq_err, u_nominal, head_pos, *, head_vel=None) -> SupervisorResult:
         """One tick. `self.dyn` must already be updated at the measured (q, q̇).
@@ -1132,7 +1230,9 @@ class SafetySupervisor:
         For a chain of revolute joints and the exact QP solver (the supervisor's
         default) the algebra below is one kernel call (kernels.scbf.supervisor_step:
         input terms, link kinematics, barrier rows, tank row, QP, Δτ_ns); otherwise, or
-        when that kernel refuses M, the same kernels one by one (`_step_parts`).
+        when that kernel refuses M, the same kernels one by one (`_step_parts`). Then
+        (both paths, `_decide`): the relaxed QP if it was infeasible, the shutdown and
+        its recovery.
         """
         t0 = time.perf_counter_ns()
         n = self.dyn.nq
@@ -1159,13 +1259,48 @@ class SafetySupervisor:
         geo = self._geo
         if geo is None:  # this supervisor's capsules and model never change: looked up once
             geo = self._geo = _capsule_geometry(self.dyn, self.capsules)
+        alpha = self._alpha(ns)
         if shapes_ok and geo[4] is not None and self.qp.solver == 'exact':
-            res = self._step_fused(t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo)
+            res = self._step_fused(t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo, alpha)
             if res is not None:
                 return res
-        return self._step_parts(t0, ns, Z, N, v_N, dq_err, u_nominal, shapes_ok, head, hv, geo)
+        return self._step_parts(t0, ns, Z, N, v_N, dq_err, u_nominal, shapes_ok, head, hv, geo, alpha)
 
-    def _step_fused(self, t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo):
+    def _kernel_params(self):
+        p = self.params
+        qp = self.qp
+        bp = p.barrier
+        src = self._kpar_src
+        if src is None or src[0] is not p or src[1] is not qp:
+            # Constant per parameter set / QP: BarrierParams, row selection and qp2_solve's tolerances.
+            self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
+                                   1.0 if bp.sliding_term else 0.0, p.activation_distance,
+                                   p.authority_min if p.authority_min > 0.0 else -1.0))
+            self._qpar = np.array((qp.feas_margin, qp.zero_row_tol, qp.active_tol, _EXACT_TOL))
+            self._kpar_src = (p, qp)
+        return self._bpar, self._qpar
+
+    def _priced(self, dq_sq: float, zdq_sq: float) -> float:
+        """The squared norm the tank prices a stiffness change with (TankParams.pricing)."""
+        return zdq_sq if self.params.tank.pricing == 'nullspace' else dq_sq
+
+    def _may_recover(self, have_head: bool, inputs_ok: bool, h) -> bool:
+        """Hysteresis of a shutdown (latch False): True once every h_i ≥ recover_margin
+        has held for recover_hold seconds of ticks (counted here, one dt per call)."""
+        p = self.params
+        if p.latch or not (have_head and inputs_ok) or float(h.min()) < p.recover_margin:
+            self._hold = 0.0
+            return False
+        self._hold += p.dt
+        if self._hold + 1e-12 < p.recover_hold:
+            return False
+        self._shutdown = False
+        self._reason = ''
+        self._hold = 0.0
+        self.recoveries += 1
+        return True
+
+    def _step_fused(self, t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo, alpha):
         """`step` through kernels.scbf.supervisor_step (one call); None when it refuses M
         (not positive definite: `_step_parts` decides)."""
         p = self.params
@@ -1174,42 +1309,43 @@ class SafetySupervisor:
         fids, P, radius, links, chain = geo
         L = len(fids)
         qp = self.qp
-        bp = p.barrier
-        src = self._kpar_src
-        if src is None or src[0] is not bp or src[1] is not qp:
-            # Constant per parameter set / QP: BarrierParams and qp2_solve's tolerances.
-            self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
-                                   1.0 if bp.sliding_term else 0.0))
-            self._qpar = np.array((qp.feas_margin, qp.zero_row_tol, qp.active_tol, _EXACT_TOL))
-            self._kpar_src = (bp, qp)
+        bpar, qpar = self._kernel_params()
         tank, tp = self.tank, p.tank
         tb = self._tank_buf
         tb[0], tb[1], tb[2], tb[3], tb[4], tb[5] = tank._dk_prev, tank._T, tp.delta, tp.margin, p.d_n, p.dt
+        tb[6] = 1.0 if tp.pricing == 'nullspace' else 0.0
         have_head = head is not None
         h = np.empty(L)  # fresh: the result holds them
         z = np.empty(2)
         active = np.empty(qp.n_in + 2, dtype=bool)
         dtau = np.empty(n)
+        rowstate = np.empty(L, dtype=np.int64)
         B, C, u, scale, norms = self._B, self._C_buf, self._u_buf, self._scale_buf, self._norms
         M, nle, g = dyn.raw_terms()
         t1 = time.perf_counter_ns()
         inputs_ok, i, c_min, code = _kq.supervisor_step(
             dyn.q, dyn.dq, *chain, P, radius, head if have_head else self._zeros3, self._zeros3 if hv is None else hv,
-            self._bpar, M, nle, g, Z, N, v_N, dq_err, u_nominal, tp.alpha, self._constrained, tb, have_head,
-            not self._shutdown, qp._H_diag, qp.z_upper, self._qpar, B, self._zdq, norms, C, u, scale, h, self._dist,
-            self._clearance, z, active, qp._info, dtau)
+            bpar, M, nle, g, Z, N, v_N, dq_err, u_nominal, alpha, self._constrained, tb, have_head,
+            not self._shutdown, qp._H_diag, qp.z_upper, qpar, B, self._zdq, norms, C, u, scale, h, self._dist,
+            self._clearance, z, active, qp._info, dtau, rowstate)
         st = (time.perf_counter_ns() - t1) / 1e3
         if code == _kq.STEP_NOT_PD:
             return None
         nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min) if have_head else None
         sol = None
         dq_sq, w_sq, zdq_sq = norms.tolist()  # all 0 for refused inputs
+        pq = self._priced(dq_sq, zdq_sq)
+        if self._shutdown and self._may_recover(have_head, inputs_ok, h):
+            self._tank_rows(C, u, pq, w_sq)
+            sol = qp._solve_exact(C, u, scale, time.perf_counter_ns())
+            code = None
+            dtau = None
         if self._shutdown:
             status, reason = QPStatus.SHUTDOWN, self._reason
         elif not inputs_ok:
-            status, reason = QPStatus.FAILED, 'non-finite or mis-shaped dq_err / u_nominal / null-space terms'
+            status, reason = QPStatus.FAILED, 'link (none), row (none): non-finite or mis-shaped dq_err / u_nominal / null-space terms'
         elif not have_head:
-            status, reason = QPStatus.HEAD_UNKNOWN, 'head position unknown: worst case (head anywhere) is infeasible'
+            status, reason = QPStatus.HEAD_UNKNOWN, 'link (all), row (all): head position unknown: worst case (head anywhere) is infeasible'
         else:
             # The QP's time: the kernel call (rows and solve) and the QPSolution.
             if code == _kq.QP_SOLVED:  # SCBFQP._out's SOLVED solution, built here
@@ -1218,15 +1354,71 @@ class SafetySupervisor:
                 sol = _frozen_new(QPSolution, dict(
                     z=z, status=QPStatus.SOLVED, reason='', active=active, max_violation=float(qp._info[0]),
                     iterations=0, solve_time_us=st, wall_time_us=(time.perf_counter_ns() - t1) / 1e3, solver='exact'))
-            else:
+            elif code is not None:
                 sol = qp._exact_solution(code, C, u, scale, z, active, st, t1)
-            status, reason = sol.status, sol.reason
-            if status is QPStatus.SOLVED and tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < tp.delta:
-                status, reason = QPStatus.FAILED, 'solution would deplete the tank'
-        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, ns, B,
-                            dtau if status is QPStatus.SOLVED else None, nanres)
+            return self._decide(t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, dtau, nanres, rowstate, links, C, u,
+                                scale, h, alpha)
+        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres,
+                            rowstate if have_head else None, links, h, alpha)
 
-    def _step_parts(self, t0, ns, Z, N, v_N, dq_err, u_nominal, inputs_ok, head, hv, geo):
+    def _tank_rows(self, C, u, pq, w_sq) -> None:
+        L = len(self.capsules)
+        A_T, b_T = self.tank.row(pq, w_sq, self.params.d_n, self.params.dt)  # (42), (43)
+        C[L] = A_T
+        u[L] = b_T
+
+    def _decide(self, t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, dtau, nanres, rowstate, links, C, u, scale, h,
+                alpha):
+        """After the QP (head known, inputs accepted, not shut down): accept its solution,
+        or, when infeasible, the relaxed QP's (status RELAXED) unless a violated row cannot
+        be improved by z (then the shutdown, naming the link, the row and why)."""
+        p = self.params
+        status, reason = sol.status, sol.reason
+        violated = {}
+        L = len(links)
+        if status is QPStatus.SOLVED and self.tank.predict(sol.z, pq, w_sq, p.d_n, p.dt) < p.tank.delta:
+            status, reason = QPStatus.FAILED, 'link (none), row tank: solution would deplete the tank'
+        elif status is QPStatus.INFEASIBLE:
+            viol = self._viol
+            zr = np.empty(2)
+            qp = self.qp
+            rc = _kq.qp2_relaxed(C, u, scale, L, qp._H_diag, qp.z_upper, qp.feas_margin, qp.zero_row_tol,
+                                 p.relax_penalty, zr, viol) if p.relaxed else -1
+            v_at, v_0 = viol[0], viol[1]
+            if rc == 0:
+                bad = [k for k in range(L) if v_at[k] > 1e-9 and v_at[k] >= v_0[k] - 1e-12 and v_0[k] > 0.0]
+                if self.tank.predict(zr, pq, w_sq, p.d_n, p.dt) < p.tank.delta:
+                    reason = 'link (none), row tank: the relaxed solution would deplete the tank'
+                    status = QPStatus.FAILED
+                elif not bad:
+                    violated = {f'bf:{links[k]}': float(v_at[k]) for k in range(L) if v_at[k] > 1e-9}
+                    status = QPStatus.RELAXED
+                    worst = max(violated, key=violated.get) if violated else 'none'
+                    reason = f'infeasible QP relaxed: {len(violated)} rows violated, worst {worst}'
+                    zr.setflags(write=False)
+                    sol = _frozen_new(QPSolution, dict(
+                        z=zr, status=QPStatus.RELAXED, reason=reason, active=np.zeros(qp.n_in + 2, bool),
+                        max_violation=max(violated.values(), default=0.0), iterations=0, solve_time_us=sol.solve_time_us,
+                        wall_time_us=sol.wall_time_us, solver='exact-relaxed'))
+                else:
+                    k = max(bad, key=lambda j: v_at[j])
+                    reason = (f'link {links[k]}, row bf:{links[k]}: infeasible and violated by {v_at[k]:.3g} '
+                              f'(normalised) whichever Δk_n, Δd_n (h = {h[k]:.3g} m/s, '
+                              f'row {ROW_STATES[int(rowstate[k])]})')
+            else:
+                # No relaxation (relaxed False) or the hard rows admit nothing: name the
+                # row most violated at z = 0.
+                act = [k for k in range(L) if rowstate[k] == ROW_ACTIVE]
+                k = min(act, key=lambda j: h[j]) if act else int(np.argmin(h))
+                why = 'tank and positivity rows admit no z' if rc == 1 else sol.reason
+                reason = f'link {links[k]}, row bf:{links[k]}: {why} (h = {h[k]:.3g} m/s)'
+        elif status is not QPStatus.SOLVED:
+            reason = f'link (none), row (see reason): {reason}'
+        apply_dtau = dtau if (status is QPStatus.SOLVED and sol.status is QPStatus.SOLVED) else None
+        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, apply_dtau, nanres, rowstate,
+                            links, h, alpha, violated)
+
+    def _step_parts(self, t0, ns, Z, N, v_N, dq_err, u_nominal, inputs_ok, head, hv, geo, alpha):
         """`step` kernel by kernel (any model, either QP solver)."""
         p = self.params
         dyn = self.dyn
@@ -1239,7 +1431,7 @@ class SafetySupervisor:
         zdq = self._zdq
         norms = self._norms
         if inputs_ok:
-            inputs_ok = _kq.input_terms(Z, N, v_N, dq_err, u_nominal, p.tank.alpha, B, zdq, norms)
+            inputs_ok = _kq.input_terms(Z, N, v_N, dq_err, u_nominal, alpha, B, zdq, norms)
         if inputs_ok:
             dq_sq, w_sq, zdq_sq = float(norms[0]), float(norms[1]), float(norms[2])
             u_rows = u_nominal
@@ -1247,19 +1439,22 @@ class SafetySupervisor:
             B[:] = 0.0
             zdq_sq = dq_sq = w_sq = 0.0  # shutdown z only lowers stiffness: the tank cannot lose energy
             u_rows = self._zeros_n
-
+        pq = self._priced(dq_sq, zdq_sq)
+        fids, P, radius, links, chain = geo
+        L = len(self.capsules)
+        C, u, scale = self._C_buf, self._u_buf, self._scale_buf
+        h = None
+        rowstate = None
         if head is not None:
             # Barrier h_i (31) and rows (32)-(34) of every capsule in one kernel
             # (scbf.barrier, barrier_constraint and nullspace_barrier_rows, fused).
-            L = len(self.capsules)
-            fids, P, radius, links, chain = geo
             dq_state = dyn.dq
-            C = self._C_buf
-            u = self._u_buf
-            scale = self._scale_buf
             h = np.empty(L)  # fresh: the result holds it
+            rowstate = np.empty(L, dtype=np.int64)
             dist, clearance = self._dist, self._clearance
             bp = p.barrier
+            bpar, _ = self._kernel_params()
+            d_act, auth = float(bpar[6]), float(bpar[7])
             v_o = self._zeros3 if hv is None else hv
             if chain is not None:
                 # The link frames' poses, Jacobians, J̇ q̇ (Dynamics.frames_kinematics' values,
@@ -1267,47 +1462,52 @@ class SafetySupervisor:
                 i, c_min = _kq.chain_barrier_rows(
                     dyn.q, dq_state, *chain, self._Hf, self._J6, self._a6, P, radius, head, v_o, bp.a_br,
                     bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term, dyn.mass_inverse(),
-                    dyn.coriolis(), B, u_rows, self._constrained, C, u, scale, h, dist, clearance)
+                    dyn.coriolis(), B, u_rows, self._constrained, C, u, scale, h, dist, clearance, d_act, auth,
+                    rowstate)
             else:
                 Hf, J6, a6 = dyn.frames_kinematics(fids)
                 i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dq_state, head, v_o, bp.a_br,
                                             bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
                                             dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u,
-                                            scale, h, dist, clearance)
+                                            scale, h, dist, clearance, d_act, auth, rowstate)
             nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min)
 
         if self._shutdown:
+            self._may_recover(head is not None, inputs_ok, h if h is not None else np.full(1, -math.inf))
+        if self._shutdown:
             status, reason = QPStatus.SHUTDOWN, self._reason
         elif not inputs_ok:
-            status, reason = QPStatus.FAILED, 'non-finite or mis-shaped dq_err / u_nominal / null-space terms'
+            status, reason = QPStatus.FAILED, 'link (none), row (none): non-finite or mis-shaped dq_err / u_nominal / null-space terms'
         elif head is None:
-            status, reason = QPStatus.HEAD_UNKNOWN, 'head position unknown: worst case (head anywhere) is infeasible'
+            status, reason = QPStatus.HEAD_UNKNOWN, 'link (all), row (all): head position unknown: worst case (head anywhere) is infeasible'
         else:
-            A_T, b_T = self.tank.row(dq_sq, w_sq, p.d_n, p.dt)  # (42), (43)
-            C[L] = A_T
-            u[L] = b_T
+            self._tank_rows(C, u, pq, w_sq)
             qp = self.qp
             sol = qp.solve(C, u, row_scale=scale) if qp.solver != 'exact' else qp._solve_exact(C, u, scale,
                                                                                                 time.perf_counter_ns())
-            status, reason = sol.status, sol.reason
-            if status is QPStatus.SOLVED and self.tank.predict(sol.z, dq_sq, w_sq, p.d_n, p.dt) < p.tank.delta:
-                status, reason = QPStatus.FAILED, 'solution would deplete the tank'
-        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, ns, B, None, nanres)
+            return self._decide(t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres, rowstate, links, C, u, scale,
+                                h, alpha)
+        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres, rowstate, links, h,
+                            alpha)
 
-    def _finish(self, t0, sol, status, reason, dq_sq, w_sq, zdq_sq, ns, B, delta_tau, nanres) -> SupervisorResult:
-        """The tick's end, whichever path computed it: the applied z (the QP's, or the
-        latched shutdown's), the tank update, the result. delta_tau: B z of the QP's z if
-        the caller has it."""
+    def _finish(self, t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, delta_tau, nanres, rowstate, links, h,
+                alpha, violated=None) -> SupervisorResult:
+        """The tick's end, whichever path computed it: the applied z (the QP's, the relaxed
+        QP's, or the shutdown's), the tank update, the result. delta_tau: B z of the QP's z
+        if the caller has it."""
         p = self.params
-        if status is QPStatus.SOLVED:
+        if status is QPStatus.SOLVED or status is QPStatus.RELAXED:
             z = sol.z
         else:
             if not self._shutdown:
                 self._shutdown = True
                 self._reason = f'{status.value}: {reason}'
+                self._hold = 0.0
+                self.shutdowns += 1
             z = self.shutdown_z()
             delta_tau = None
-        self.tank.update(z, dq_sq, w_sq, p.d_n, p.dt)  # cannot raise: see class docstring
+        self.tank.update(z, pq, w_sq, p.d_n, p.dt)  # cannot raise: see class docstring
+        self._zdq_prev = math.sqrt(zdq_sq)
         z0, z1 = z.tolist()
         k_tot, d_tot = p.k_n + z0, p.d_n + z1
         try:
@@ -1323,11 +1523,17 @@ class SafetySupervisor:
         active = sol.active if (sol is not None and status is QPStatus.SOLVED) else np.zeros(len(self.row_names), bool)
         if nanres is None:
             nanres = dict(h=None, h_min=-math.inf, h_min_link=None, distance_min=math.nan)
+        unmovable = ()
+        if rowstate is not None and h is not None:
+            unmovable = tuple(links[k] for k in range(len(links))
+                              if (rowstate[k] == ROW_NO_AUTHORITY or rowstate[k] == ROW_MONITOR)
+                              and h[k] < p.recover_margin)
         return _frozen_new(SupervisorResult, dict(
             z=zc, delta_tau=delta_tau, k_n=k_tot, d_n=d_tot, status=status, shutdown=self._shutdown,
-            reason=self._reason if self._shutdown else '', active=active, row_names=self.row_names,
-            tank_energy=self.tank.energy, alpha_bound=a_b,
+            reason=self._reason if self._shutdown else (reason if status is QPStatus.RELAXED else ''), active=active,
+            row_names=self.row_names, tank_energy=self.tank.energy, alpha_bound=a_b,
             solve_time_us=sol.solve_time_us if sol is not None else math.nan,
             qp_time_us=sol.wall_time_us if sol is not None else math.nan,
             step_time_us=(time.perf_counter_ns() - t0) / 1e3,
-            iterations=sol.iterations if sol is not None else 0, **nanres))
+            iterations=sol.iterations if sol is not None else 0, row_state=rowstate if h is not None else None,
+            unmovable=unmovable, violated=violated or {}, alpha=alpha, **nanres))

@@ -267,9 +267,13 @@ def test_barrier_rows_equal_numpy(robot):
         H, J6, a6 = dyn.frames_kinematics(fids)
         C, u, scale = np.full((L + 3, 2), 7.0), np.full(L + 3, 7.0), np.full(L + 3, 7.0)
         h, dist, clear = np.empty(L), np.empty(L), np.empty(L)
+        rowstate = np.empty(L, dtype=np.int64)
+        # activation inf, authority test off (-1): the rows of every constrained link.
         i_min, c_min = kq.barrier_rows(H, J6, a6, P, radius, dyn.dq, head, hv, bp.a_br, bp.link_margin + bp.r_o,
                                        bp.h_eps, bp.gamma, bp.omega, bp.sliding_term, dyn.mass_inverse(),
-                                       dyn.coriolis(), B, u_nom, constrained, C, u, scale, h, dist, clear)
+                                       dyn.coriolis(), B, u_nom, constrained, C, u, scale, h, dist, clear, np.inf,
+                                       -1.0, rowstate)
+        assert np.array_equal(rowstate, np.where(constrained, kq.ROW_ACTIVE, kq.ROW_MONITOR))
         # Head centre on a segment: n̂ = Δρ / 1e-9 with |Δρ| ~ 1e-17 is round-off of the
         # end points (H @ P summed in another order), amplified 1e8 in h and the rows.
         on_segment = k % 10 == 0

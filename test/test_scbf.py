@@ -531,7 +531,7 @@ def test_supervisor_keeps_the_barrier_and_the_tank(robot):
     h_min stays ≥ 0 (to discretisation), the tank ≥ δ, k_n, d_n > ε; the nominal
     (unsupervised) run would have violated the barrier."""
     # d_max keeps the explicit 1 ms integration of the null-space stable (d dt / M_N < 2).
-    params = SupervisorParams(barrier=BarrierParams(a_br=2.0, r_o=0.1, link_margin=0.0, gamma=20.0),
+    params = SupervisorParams.seed_literal(barrier=BarrierParams(a_br=2.0, r_o=0.1, link_margin=0.0, gamma=20.0),
                               tank=TankParams(T0=0.5, delta=0.05, alpha=0.5), k_n=20.0, d_n=4.0, dt=1e-3,
                               k_max=200.0, d_max=60.0)
     rng = np.random.default_rng(SEED + 10)
@@ -593,7 +593,7 @@ def test_supervisor_closed_loop_constraint_holds_at_the_solution(robot):
     """For solved ticks with an active barrier row: under u = k^d + B z the finite-difference
     ḣ_i + γ κ(h_i) ≥ 0 holds for every constrained link, and under k^d alone it fails."""
     rng = np.random.default_rng(SEED + 11)
-    params = SupervisorParams()
+    params = SupervisorParams.seed_literal()
     found = 0
     for _ in range(400):
         sup = SafetySupervisor(robot.dyn, robot.caps, params, monitor_only=robot.monitor_only)
@@ -625,7 +625,7 @@ def test_supervisor_closed_loop_constraint_holds_at_the_solution(robot):
 
 def test_supervisor_latches_on_infeasible_and_unknown_head(robot):
     rng = np.random.default_rng(SEED + 12)
-    params = SupervisorParams()
+    params = SupervisorParams.seed_literal()
     sup = SafetySupervisor(robot.dyn, robot.caps, params)
     q, dq = robot.random_state(rng, vel=0.05)  # a calm state: the nominal is safe far from the head
     J, ns = robot.terms(q, dq)
@@ -676,7 +676,7 @@ def test_supervisor_tank_and_positivity_over_random_sequence(robot):
     """Random states, heads and nominal inputs for 2000 ticks: T ≥ δ and k, d ≥ ε always;
     every non-solved tick is latched; the tank evolves exactly by (38)-(40)."""
     rng = np.random.default_rng(SEED + 13)
-    params = SupervisorParams(tank=TankParams(T0=0.2, delta=0.1, alpha=0.5), beta=2.0)
+    params = SupervisorParams.seed_literal(tank=TankParams(T0=0.2, delta=0.1, alpha=0.5), beta=2.0)
     sup = SafetySupervisor(robot.dyn, robot.caps, params, monitor_only=robot.monitor_only)
     counts: dict[str, int] = {}
     step_us, solved_us = [], []

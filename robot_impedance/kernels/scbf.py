@@ -26,10 +26,11 @@ B1 = nt.Array(nt.boolean, 1, 'A', readonly=True)
 W1, W2 = nt.float64[:], nt.float64[:, :]
 WB1 = nt.boolean[:]
 I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
+I64W = nt.int64[:]
 f8, b1 = nt.float64, nt.boolean
 
 __all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'chain_barrier_rows', 'qp2_solve', 'spd_inverse',
-           'supervisor_step', 'STEP_NO_QP', 'STEP_NOT_PD', 'QP_SOLVED',
+           'supervisor_step', 'qp2_relaxed', 'STEP_NO_QP', 'ROW_ACTIVE', 'ROW_MONITOR', 'ROW_FAR', 'ROW_NO_AUTHORITY', 'STEP_NOT_PD', 'QP_SOLVED',
            'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE', 'QP_NONFINITE', 'QP_RESIDUAL']
 
 _TINY_DIST = 1e-9  # [m] as scbf._TINY_DIST: below it the head centre is on the segment
@@ -40,6 +41,12 @@ QP_INFEASIBLE = 1            # no candidate satisfies every row: infeasible (exa
 QP_ZERO_ROW_INFEASIBLE = 2   # a row z cannot influence (C_i = 0) has u_i < 0
 QP_NONFINITE = 3             # a non-finite entry in C, u or the row scales (or their sum overflows)
 QP_RESIDUAL = 4              # the solution violates an original row (cannot happen barring round-off)
+
+# barrier_rows' rowstate per link: why its row is (not) in the QP.
+ROW_ACTIVE = 0        # in the QP
+ROW_MONITOR = 1       # monitored only (parameter): 0 ≤ 1
+ROW_FAR = 2           # beyond the activation distance: 0 ≤ 1 (cannot make the QP infeasible)
+ROW_NO_AUTHORITY = 3  # Δk_n, Δd_n cannot move it (‖A'_BF‖ ≤ auth_min ‖A_BF‖ ‖B‖): 0 ≤ 1, reported
 
 
 @kernel(nt.void(R1, R1, I1, R3, R2, I1, I1, R3, nt.float64[:, :, :], nt.float64[:, :, :], W2))
@@ -185,9 +192,9 @@ def input_terms(Z, N, v_N, dq_err, u_nom, alpha, B, zdq, norms):
 
 
 @kernel(nt.Tuple((nt.int64, f8))(R3, R3, R2, R3, R1, R1, R1, R1, f8, f8, f8, f8, f8, b1, R2, R1, R2, R1, B1,
-                                  W2, W1, W1, W1, W1, W1))
+                                  W2, W1, W1, W1, W1, W1, f8, f8, I64W))
 def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, omega, sliding,
-                 Minv, cor, B, u_nom, constrained, C, u, scale, h, dist, clearance):
+                 Minv, cor, B, u_nom, constrained, C, u, scale, h, dist, clearance, d_act, auth_min, rowstate):
     """Barrier rows in z of every capsule (seed 2, eqs. 31-34), one pass per link.
 
     Inputs per link l (L links, n joints): the link frame's pose Hf[l] (4, 4), pose
@@ -196,10 +203,15 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
     P[l] (4, 2) and radius[l]; the joint velocity dq, head position p_o and velocity
     v_o (zeros for a static head); BarrierParams a_br, d_extra = link_margin + r_o,
     h_eps, gamma, omega, sliding; M⁻¹, C q̇ (n,), B = Nᵀ [Z Δq, -v_N] (n, 2), the
-    nominal input k^d (n,), and which links are constrained.
+    nominal input k^d (n,), and which links are constrained; the activation distance
+    d_act [m] and the authority threshold auth_min (docs/SEED2.md §rows).
 
     Writes, for l < L: C[l] = A'_BF,l = A_BF,l B and u[l] = b'_BF,l = b_BF,l - A_BF,l k^d
-    (eq. 34; 0 ≤ 1 for a monitored-only link), scale[l] = ‖A_BF,l‖ ‖B‖ (the QP's
+    (eq. 34), or the always-satisfied row 0 ≤ 1 when the link is monitored only
+    (rowstate ROW_MONITOR), farther than d_act beyond its safety distance
+    (‖Δρ‖ − D_s > d_act: ROW_FAR) or without null-space authority
+    (‖A'_BF,l‖ ≤ auth_min ‖A_BF,l‖ ‖B‖: ROW_NO_AUTHORITY); else rowstate ROW_ACTIVE.
+    scale[l] = ‖A_BF,l‖ ‖B‖ (the QP's
     zero-row test), h[l] (eq. 31), dist[l] = ‖Δρ_l‖ and clearance[l] = ‖Δρ_l‖ - radius_l.
     Returns (index of the smallest h (the first on ties, as np.argmin), smallest clearance).
 
@@ -313,7 +325,15 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
         Lf = dphi * ddot + curv / d + (n0 * jd0 + n1 * jd1 + n2 * jd2) - Lgc
         b = d * (Lf + kap)
         scale[l] = math.sqrt(aa) * norm_B
-        if constrained[l]:
+        if not constrained[l]:
+            rowstate[l] = ROW_MONITOR
+        elif x > d_act:
+            rowstate[l] = ROW_FAR
+        elif auth_min >= 0.0 and math.sqrt(c0 * c0 + c1 * c1) <= auth_min * scale[l]:
+            rowstate[l] = ROW_NO_AUTHORITY
+        else:
+            rowstate[l] = ROW_ACTIVE
+        if rowstate[l] == ROW_ACTIVE:
             C[l, 0] = c0
             C[l, 1] = c1
             u[l] = b - ak
@@ -326,16 +346,16 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
 
 @kernel(nt.Tuple((nt.int64, f8))(R1, R1, I1, R3, R2, I1, I1, R3, nt.float64[:, :, :], nt.float64[:, :, :], W2,
                                   R3, R1, R1, R1, f8, f8, f8, f8, f8, b1, R2, R1, R2, R1, B1,
-                                  W2, W1, W1, W1, W1, W1))
+                                  W2, W1, W1, W1, W1, W1, f8, f8, I64W))
 def chain_barrier_rows(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6, P, radius, p_o, v_o, a_br,
                        d_extra, h_eps, gamma, omega, sliding, Minv, cor, B, u_nom, constrained, C, u, scale, h, dist,
-                       clearance):
+                       clearance, d_act, auth_min, rowstate):
     """`chain_frames` then `barrier_rows` in one call (the supervisor's per-tick path):
     the link frames' kinematics into the scratch arrays Hf, J6, a6, then the barrier
     rows from them. Returns barrier_rows' (index of the smallest h, smallest clearance)."""
     chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
     return barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, omega, sliding, Minv, cor,
-                        B, u_nom, constrained, C, u, scale, h, dist, clearance)
+                        B, u_nom, constrained, C, u, scale, h, dist, clearance, d_act, auth_min, rowstate)
 
 
 @kernel(b1(R2, R1, I1, nt.int64, f8, f8, f8))
@@ -513,10 +533,10 @@ STEP_NOT_PD = -2
 
 @kernel(nt.Tuple((b1, nt.int64, f8, nt.int64))(
     R1, R1, I1, R3, R2, I1, I1, R3, R3, R1, R1, R1, R1, R2, R1, R1, R2, R2, R1, R1, R1, f8, B1, R1, b1, b1,
-    R1, R1, R1, W2, W1, W1, W2, W1, W1, W1, W1, W1, W1, WB1, W1, W1))
+    R1, R1, R1, W2, W1, W1, W2, W1, W1, W1, W1, W1, W1, WB1, W1, W1, I64W))
 def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radius, p_o, v_o, bpar, M, nle, g, Z, N,
                     v_N, dq_err, u_nom, alpha, constrained, tank, have_head, solve, Hd, z_upper, qpar, B, zdq, norms,
-                    C, u, scale, h, dist, clearance, z, active, info, dtau):
+                    C, u, scale, h, dist, clearance, z, active, info, dtau, rowstate):
     """SafetySupervisor.step's algebra in one call (seed 2, eqs. 25, 31-34, 39-45), for a
     chain of revolute joints and the exact QP solver: `input_terms`; with have_head,
     the link kinematics (`chain_frames`) and the barrier rows (`barrier_rows`) with
@@ -524,8 +544,10 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
     (and the inputs accepted), the tank row (42), (43) into C[L], u[L] and `qp2_solve`,
     and Δτ_ns = B z (eq. 25) of its solution into dtau.
 
-    bpar = (a_br, link_margin + r_o, h_eps, γ, ω, sliding ≠ 0); tank = (Δk_n(t_s), T(t_s),
-    δ, margin, d_n, dt); qpar = (feas_margin, zero_row_tol, active_tol, tol) of
+    bpar = (a_br, link_margin + r_o, h_eps, γ, ω, sliding ≠ 0, activation distance,
+    authority threshold); tank = (Δk_n(t_s), T(t_s), δ, margin, d_n, dt, pricing) with
+    pricing ≠ 0: the stiffness change is priced with ‖Z Δq‖² (norms[2]), else ‖Δq‖²
+    (norms[0], eq. 40 literally); qpar = (feas_margin, zero_row_tol, active_tol, tol) of
     `qp2_solve`; Hd, z_upper as there. The other arguments and outputs are those of the
     three kernels (C, u hold the positivity rows in C[L + 1:], u[L + 1:] on entry). With
     inputs refused, B and norms are zero and the rows use k^d = 0 (as the supervisor).
@@ -557,11 +579,12 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
         a6 = np.empty((L, 6))
         chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
         i_min, c_min = barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, bpar[0], bpar[1], bpar[2], bpar[3], bpar[4],
-                                    bpar[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, dist, clearance)
+                                    bpar[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, dist, clearance,
+                                    bpar[6], bpar[7], rowstate)
     if not (solve and ok and have_head):
         return ok, i_min, c_min, STEP_NO_QP
     # Tank row (42), (43), as EnergyTank.row (same order of operations).
-    dq_sq, w_sq = norms[0], norms[1]
+    dq_sq, w_sq = (norms[2] if tank[6] != 0.0 else norms[0]), norms[1]
     d_n, dt = tank[4], tank[5]
     C[L, 0] = 0.5 * dq_sq
     C[L, 1] = -0.5 * dt * w_sq
@@ -571,3 +594,149 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
         for j in range(n):
             dtau[j] = B[j, 0] * z[0] + B[j, 1] * z[1]
     return ok, i_min, c_min, code
+
+
+@kernel(f8(R2, R1, f8, f8, f8, f8))
+def _quad(Q, c, x0, x1, r0, r1):
+    """½ xᵀ Q x + cᵀ x, plus ½ (r0 x0² + r1 x1²) (unused: 0)."""
+    return (0.5 * (Q[0, 0] * x0 * x0 + 2.0 * Q[0, 1] * x0 * x1 + Q[1, 1] * x1 * x1) + c[0] * x0 + c[1] * x1
+            + 0.5 * (r0 * x0 * x0 + r1 * x1 * x1))
+
+
+@kernel(b1(R2, R1, R2, R1, nt.int64, f8, W1))
+def _qp2_general(Q, c, A, b, k, tol, x):
+    """min ½ xᵀ Q x + cᵀ x s.t. A[:k] x ≤ b[:k] (unit rows), Q (2, 2) symmetric positive
+    definite, exactly, by the candidates of qp2_solve: the unconstrained minimiser, the
+    minimiser on each row's line, the intersection of each pair of non-parallel lines;
+    the feasible candidate of least objective. False: no candidate feasible."""
+    best = math.inf
+    found = False
+    det = Q[0, 0] * Q[1, 1] - Q[0, 1] * Q[1, 0]
+    cand = np.empty((1 + k + k * (k - 1) // 2, 2))
+    nc = 0
+    cand[nc, 0] = -(Q[1, 1] * c[0] - Q[0, 1] * c[1]) / det
+    cand[nc, 1] = -(-Q[1, 0] * c[0] + Q[0, 0] * c[1]) / det
+    nc += 1
+    for i in range(k):
+        a0, a1 = A[i, 0], A[i, 1]
+        z0, z1 = a0 * b[i], a1 * b[i]
+        d0, d1 = -a1, a0
+        dQd = d0 * (Q[0, 0] * d0 + Q[0, 1] * d1) + d1 * (Q[1, 0] * d0 + Q[1, 1] * d1)
+        g = d0 * (Q[0, 0] * z0 + Q[0, 1] * z1 + c[0]) + d1 * (Q[1, 0] * z0 + Q[1, 1] * z1 + c[1])
+        t = -g / dQd
+        cand[nc, 0], cand[nc, 1] = z0 + t * d0, z1 + t * d1
+        nc += 1
+    for i in range(k):
+        for j in range(i + 1, k):
+            dt = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
+            if not abs(dt) > 1e-12:
+                continue
+            cand[nc, 0] = (b[i] * A[j, 1] - b[j] * A[i, 1]) / dt
+            cand[nc, 1] = (A[i, 0] * b[j] - A[j, 0] * b[i]) / dt
+            nc += 1
+    for t in range(nc):
+        x0, x1 = cand[t, 0], cand[t, 1]
+        if not (math.isfinite(x0) and math.isfinite(x1)):
+            continue
+        zmag = max(abs(x0), abs(x1))
+        ok = True
+        for i in range(k):
+            if A[i, 0] * x0 + A[i, 1] * x1 > b[i] + tol * (1.0 + abs(b[i]) + zmag):
+                ok = False
+                break
+        if not ok:
+            continue
+        f = _quad(Q, c, x0, x1, 0.0, 0.0)
+        if f < best:
+            best, found = f, True
+            x[0], x[1] = x0, x1
+    return found
+
+
+@kernel(nt.int64(R2, R1, R1, nt.int64, R1, R1, f8, f8, f8, W1, W2))
+def qp2_relaxed(C, u, row_scale, n_soft, Hd, z_upper, feas_margin, zero_row_tol, rho, z, viol):
+    """The least-violating z of the QP (45) when it is infeasible: the slack-relaxed QP
+
+        min ½ zᵀ H z + ½ ρ Σ_{i < n_soft} s_i²  s.t.  Ĉ_i z ≤ û_i + s_i (i < n_soft),
+                                                      Ĉ_i z ≤ û_i (i ≥ n_soft), z ≤ z_upper
+
+    over rows normalised as in qp2_solve (Ĉ_i = C_i/‖C_i‖, zero rows ‖C_i‖ ≤ zero_row_tol ·
+    row_scale_i dropped) and the hard rows tightened by feas_margin. The first n_soft
+    rows (the barrier rows) are soft, the others (tank, positivity) and the bounds hard.
+    Eliminating s_i = max(0, Ĉ_i z − û_i) leaves a convex piecewise-quadratic objective in
+    z ∈ R²; it is minimised by active-set iteration on the set S of violated soft rows:
+    with S fixed the objective is ½ zᵀ (H + ρ Σ_S Ĉ_iᵀĈ_i) z − ρ Σ_S û_i Ĉ_iᵀ z, minimised
+    exactly under the hard rows (`_qp2_general`); S is then recomputed at the new z, until
+    it repeats (at most 32 passes; the z of least true objective is kept).
+
+    Writes z (2,), viol[0, i] = (Ĉ_i z − û_i)⁺ and viol[1, i] = (−û_i)⁺ (the violation at
+    z = 0) for every row (0 for dropped rows). Returns 0, or 1 when the hard rows
+    admit no z (then z is meaningless).
+    """
+    m = C.shape[0]
+    Cn = np.zeros((m, 2))
+    un = np.ones(m)
+    use = np.zeros(m, dtype=np.bool_)
+    A = np.zeros((m - n_soft + 2, 2))
+    bh = np.zeros(m - n_soft + 2)
+    kh = 0
+    for i in range(m):
+        nrm = math.sqrt(C[i, 0] * C[i, 0] + C[i, 1] * C[i, 1])
+        if nrm <= zero_row_tol * row_scale[i]:
+            continue
+        use[i] = True
+        Cn[i, 0], Cn[i, 1], un[i] = C[i, 0] / nrm, C[i, 1] / nrm, u[i] / nrm
+        if i >= n_soft:
+            A[kh, 0], A[kh, 1], bh[kh] = Cn[i, 0], Cn[i, 1], un[i] - feas_margin
+            kh += 1
+    for j in range(2):
+        if math.isfinite(z_upper[j]):
+            A[kh, 0] = 1.0 if j == 0 else 0.0
+            A[kh, 1] = 1.0 if j == 1 else 0.0
+            bh[kh] = z_upper[j] - feas_margin
+            kh += 1
+    S = np.zeros(m, dtype=np.bool_)
+    for i in range(n_soft):
+        S[i] = use[i] and un[i] < 0.0
+    Q = np.empty((2, 2))
+    c = np.empty(2)
+    x = np.empty(2)
+    best = math.inf
+    found = False
+    for _ in range(32):
+        Q[0, 0], Q[0, 1], Q[1, 0], Q[1, 1] = Hd[0], 0.0, 0.0, Hd[1]
+        c[0] = c[1] = 0.0
+        for i in range(n_soft):
+            if S[i]:
+                a0, a1 = Cn[i, 0], Cn[i, 1]
+                Q[0, 0] += rho * a0 * a0
+                Q[0, 1] += rho * a0 * a1
+                Q[1, 0] += rho * a0 * a1
+                Q[1, 1] += rho * a1 * a1
+                c[0] -= rho * un[i] * a0
+                c[1] -= rho * un[i] * a1
+        if not _qp2_general(Q, c, A, bh, kh, 1e-10, x):
+            break
+        f = 0.5 * (Hd[0] * x[0] * x[0] + Hd[1] * x[1] * x[1])
+        same = True
+        for i in range(n_soft):
+            s = Cn[i, 0] * x[0] + Cn[i, 1] * x[1] - un[i] if use[i] else 0.0
+            if s > 0.0:
+                f += 0.5 * rho * s * s
+            if (s > 0.0) != S[i]:
+                same = False
+                S[i] = s > 0.0
+        if f < best:
+            best, found = f, True
+            z[0], z[1] = x[0], x[1]
+        if same:
+            break
+    if not found:
+        return 1
+    for i in range(m):
+        if use[i]:
+            viol[0, i] = max(Cn[i, 0] * z[0] + Cn[i, 1] * z[1] - un[i], 0.0)
+            viol[1, i] = max(-un[i], 0.0)
+        else:
+            viol[0, i] = viol[1, i] = 0.0
+    return 0
