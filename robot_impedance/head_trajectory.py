@@ -50,7 +50,7 @@ import yaml
 from .resources import config_dir, find_config
 
 __all__ = ['INTERPOLATIONS', 'TrajectoryError', 'HeadTrajectory', 'load_yaml', 'load_csv', 'resolve_csv',
-           'from_dict']
+           'from_dict', 'HEAD_PATH_KINDS', 'random_head_path', 'random_head_paths']
 
 INTERPOLATIONS = ('linear', 'smooth')
 LOOP_TOL = 1e-9
@@ -397,3 +397,71 @@ def load_csv(path, *, interpolation: str = 'linear', loop: bool = False, frame: 
                               frame=frame)
     except TrajectoryError as e:
         raise TrajectoryError(f'{path}: {e}') from None
+
+
+# ------------------------------------------------------------ random head paths
+
+HEAD_PATH_KINDS = ('approach', 'stop_stay', 'cross_hand', 'descend')
+
+
+def random_head_path(seed: int, index: int, targets, hand_a, hand_b, *, t_window=(0.5, 5.0),
+                     speed=(0.1, 1.6), duration: float = 9.0) -> tuple[HeadTrajectory, dict]:
+    """Path `index` of the seeded random head set (independent of every other index:
+    its own generator, np.random.default_rng((seed, index))), for an arm whose link
+    points are `targets` {name: (3,)} [m] and whose hand moves between hand_a and
+    hand_b (3,) [m] (world = robot base, z up).
+
+    Kinds (index % 4, HEAD_PATH_KINDS): 'approach' from a direction all around and
+    above (azimuth uniform, elevation 0-70°) toward a random link point, stopping a
+    random 0.05-0.4 m short of it, then going back; 'stop_stay' the same approach
+    stopping 0.0-0.25 m short and staying to the end; 'cross_hand' a straight pass
+    through a random point of the hand's path (±0.1 m) at a random height offset;
+    'descend' from 0.6-1.0 m above a link point straight down to 0.05-0.3 m above it,
+    staying. Speed uniform in `speed` [m/s] (constant along each move, linear
+    interpolation); the move starts at a random time in t_window [s].
+
+    Returns (trajectory, description dict: kind, speed, target, start, t_move).
+    """
+    rng = np.random.default_rng((int(seed), int(index)))
+    kind = HEAD_PATH_KINDS[index % len(HEAD_PATH_KINDS)]
+    names = sorted(targets)
+    tname = names[int(rng.integers(len(names)))]
+    target = np.asarray(targets[tname], dtype=float)
+    v = float(rng.uniform(*speed))
+    t0 = float(rng.uniform(*t_window))
+    hand_a, hand_b = np.asarray(hand_a, dtype=float), np.asarray(hand_b, dtype=float)
+    if kind in ('approach', 'stop_stay'):
+        az, el = rng.uniform(0.0, 2 * np.pi), np.deg2rad(rng.uniform(0.0, 70.0))
+        u = np.array((np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)))
+        start = target + float(rng.uniform(0.8, 1.3)) * u
+        short = float(rng.uniform(0.05, 0.4) if kind == 'approach' else rng.uniform(0.0, 0.25))
+        end = target + short * u
+    elif kind == 'cross_hand':
+        tname = 'hand_path'
+        target = hand_a + float(rng.uniform(0.0, 1.0)) * (hand_b - hand_a) + rng.uniform(-0.1, 0.1, size=3)
+        az = rng.uniform(0.0, 2 * np.pi)
+        u = np.array((np.cos(az), np.sin(az), float(rng.uniform(-0.3, 0.3))))
+        u /= np.linalg.norm(u)
+        half = float(rng.uniform(0.7, 1.0))
+        start, end = target + half * u, target - half * u
+    else:  # descend
+        up = np.array((0.0, 0.0, 1.0))
+        start = target + float(rng.uniform(0.6, 1.0)) * up
+        end = target + float(rng.uniform(0.05, 0.3)) * up
+    t1 = t0 + float(np.linalg.norm(end - start)) / v
+    times, pos = [0.0, t0, t1], [start, start, end]
+    if kind == 'approach':
+        t2 = t1 + float(rng.uniform(0.3, 1.5))
+        times += [t2, t2 + float(np.linalg.norm(end - start)) / v]
+        pos += [end, start]
+    if times[-1] < duration:
+        times.append(duration + 1.0)
+        pos.append(pos[-1])
+    traj = HeadTrajectory(times, np.array(pos), interpolation='linear')
+    return traj, dict(index=int(index), kind=kind, speed=v, target=tname, start=start.tolist(), end=end.tolist(),
+                      t_move=t0)
+
+
+def random_head_paths(seed: int, n: int, targets, hand_a, hand_b, **kw):
+    """The first n paths of the seeded set (`random_head_path` for index 0..n-1)."""
+    return [random_head_path(seed, i, targets, hand_a, hand_b, **kw) for i in range(n)]

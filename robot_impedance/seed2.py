@@ -1,6 +1,16 @@
 """Seed 2: the SCBF supervisor keeps the Panda's links away from the operator's head.
 
     python -m robot_impedance.seed2 [--out DIR] [--no-ros]
+    python -m robot_impedance.seed2 heads [--n 200] [--seed 0] [--workers 1]
+
+Two experiments (EXPERIMENTS): ``paper``, the seed's (the tool moves A → B → A while
+the null space optimises toward q_mid and the operator's head walks toward the elbow at
+0.5 m/s during the first motion: config/scenarios/seed2_paper_<variant>.yaml), and
+``static_head`` (the head stands beside the elbow from t = 0 while the null space
+reconfigures, then leaves; the tool moves only after: config/scenarios/seed2_<variant>.yaml).
+``heads`` runs the seeded random head set (head_trajectory.random_head_path) on the
+paper's task with the supervisor, one independent run per path (`run_one`), and prints
+its table.
 
 Three variants, as in the seed's Fig. 4: no null-space motion (``no_ns``), null-space
 compliance without the QP (``ns``), null-space compliance with the QP (``ns_qp``).
@@ -31,9 +41,12 @@ from .procs import experiment_cli
 from .scenario import load_scenario
 from .scbf import SafetySupervisor
 
-__all__ = ['VARIANTS', 'run_inprocess', 'metrics', 'main']
+__all__ = ['VARIANTS', 'EXPERIMENTS', 'run_inprocess', 'metrics', 'run_one', 'heads_table', 'claims', 'main']
 
 VARIANTS = {'no_ns': 'seed2_no_ns', 'ns': 'seed2_ns', 'ns_qp': 'seed2_ns_qp'}
+EXPERIMENTS = {'paper': {v: f'seed2_paper_{v}' for v in VARIANTS}, 'static_head': VARIANTS}
+# The seed's Table I and Fig. 3 (the paper's experiment, NS + QP).
+PAPER = {'D_min_m': 0.25, 'TTC_s': 0.37, 'constraint_active_from_s': 1.18, 'feasible_while_active_s': 2.7}
 LABELS = {'no_ns': 'No NS', 'ns': 'NS, no QP', 'ns_qp': 'NS + QP'}
 
 
@@ -69,15 +82,16 @@ def build_graph(sc: dict, scene):
     return sim, head, dyn, law, sdyn, slaw, sup
 
 
-def run_inprocess(variant: str) -> dict:
+def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's step on the state, the controller's law with
     the supervisor's delta (variant ns_qp only) through the controller's command
-    limits, the simulator's step."""
-    sc = _scenario(VARIANTS[variant])
+    limits, the simulator's step. `head`: a HeadTrajectory in place of the scenario's."""
+    sc = _scenario(EXPERIMENTS[experiment][variant])
     sp = node_params(sc)[1]
     scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=sc['nodes']['sim_bridge'].get('duration'))
-    sim, head, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
+    sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
+    head = head0 if head is None else head
     from .command_limits import CommandLimiter
     limiter = CommandLimiter.from_params(sim.desc.tau_max, node_params(sc)[0])   # as the controller
     rows = []
@@ -95,6 +109,7 @@ def run_inprocess(variant: str) -> dict:
         tau = limiter(st.t_ns, law.compute(LawInput(t, st.q, st.dq, None, delta)), dyn)
         n_bf = len(sup.capsules)
         rows.append(dict(t=t, q=st.q, e=np.array(law.task_error), h_min=res.h_min, distance=res.distance_min,
+                         head=h, relaxed=res.status.value == 'relaxed', unmovable=bool(res.unmovable),
                          k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy, active=bool(np.any(res.active[:n_bf])),
                          status=res.status.value, solve_us=res.solve_time_us, shutdown=res.shutdown))
         if st.t_ns >= t_end:
@@ -103,6 +118,7 @@ def run_inprocess(variant: str) -> dict:
     out = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     out['q_mid'] = 0.5 * (np.asarray(sim.desc.q_lower) + np.asarray(sim.desc.q_upper))
     out['delta'] = sp['delta']
+    out['shutdowns'] = sup.shutdowns
     return out
 
 
@@ -117,10 +133,20 @@ def metrics(tr: dict) -> dict:
     ttc = float(d[i] / closing) if closing > 1e-9 else float('inf')
     act = tr['active']
     interval = [float(t[act][0]), float(t[act][-1])] if act.any() else None
+    st = tr.get('status')
+    ok = (st == 'solved') if st is not None else ~tr['shutdown']
+    # The longest stretch of ticks with the constraint active and the QP solved (feasible).
+    best = run = 0
+    for a_, o_ in zip(act, ok):
+        run = run + 1 if (a_ and o_) else 0
+        best = max(best, run)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     qn = np.linalg.norm(tr['q'] - tr['q_mid'], axis=1)
     return {
         'h_min_min': float(np.nanmin(h)), 'time_of_highest_risk_s': float(t[i]), 'D_min_m': float(d[i]),
-        'TTC_s': ttc, 'constraint_active_interval_s': interval, 'active_ticks': int(act.sum()),
+        'TTC_s': ttc, 'closing_speed_mps': float(closing), 'constraint_active_interval_s': interval,
+        'active_ticks': int(act.sum()), 'feasible_while_active_s': best * dt,
+        'relaxed_ticks': int(np.sum(st == 'relaxed')) if st is not None else 0,
         'k_total_min': float(np.nanmin(tr['k_n'])), 'd_total_min': float(np.nanmin(tr['d_n'])),
         'k_total_max': float(np.nanmax(tr['k_n'])), 'd_total_max': float(np.nanmax(tr['d_n'])),
         'tank_min_J': float(np.nanmin(tr['tank'])), 'shutdown': bool(np.any(tr['shutdown'])),
@@ -253,26 +279,165 @@ def _md(results: dict, chk: dict, where: str) -> list:
     return lines + ['']
 
 
-def main(argv=None) -> int:
-    a, out = experiment_cli('seed2', __doc__, argv)
-    delta = node_params(_scenario(VARIANTS['ns_qp']))[1]['delta']
-    md = ['# Seed 2: SCBF supervisor on the Panda', '']
+HEADS_SEED = 0
+HEADS_N = 200
+TOWARD_SPEED = 0.05  # [m/s] a contact counts against the robot when its closest point moved toward the head faster
+
+
+def _task_geometry():
+    """Link points at the paper task's initial configuration and the hand's A, B (the
+    targets of head_trajectory.random_head_path)."""
+    sc = _scenario(EXPERIMENTS['paper']['ns_qp'])
+    scene = load_scene(sc['nodes']['sim_bridge']['scene'])
+    sim = Simulator(scene)
+    dyn = Dynamics(sim.desc)
+    dyn.update(np.asarray(scene.initial_q, dtype=float), np.zeros(len(scene.initial_q)))
+    targets = {}
+    for c in default_capsules(sim.desc):
+        targets[c.link] = dyn.point_position(c.link, 0.5 * (np.asarray(c.p0) + np.asarray(c.p1)))
+    w = np.asarray(sc['nodes']['impedance_controller']['pose_waypoints'], dtype=float).reshape(-1, 8)
+    return targets, w[0, 1:4], w[2, 1:4], float(scene.duration)
+
+
+def run_one(params) -> dict:
+    """One head path of the random set on the paper's task, supervised (variant ns_qp),
+    in process; independent of every other run (no shared state), so runs may go in
+    parallel. `params`: an int (the path index, seed HEADS_SEED) or a dict with
+    'index' and optionally 'seed', 'variant' ('ns_qp' or 'ns', the unsupervised
+    compare). Returns a flat dict: the path's description, h_min, min capsule
+    clearance [m], shutdowns, relaxed ticks, contact ticks (clearance < 0), contact
+    ticks while the robot's closest point moved toward the head faster than
+    TOWARD_SPEED, and whether the head stays out of the hand's reach and approaches
+    no faster than 0.5 m/s (the issue's h ≥ 0 class)."""
+    from .head_trajectory import random_head_path
+    p = {'index': int(params)} if not isinstance(params, dict) else dict(params)
+    seed, idx, variant = int(p.get('seed', HEADS_SEED)), int(p['index']), p.get('variant', 'ns_qp')
+    targets, a, b, duration = _task_geometry()
+    traj, info = random_head_path(seed, idx, targets, a, b, duration=duration)
+    tr = run_inprocess(variant, 'paper', head=traj)
+    d = tr['distance']
+    t = tr['t']
+    # The robot's closest point toward the head: the distance rate plus the head's own
+    # approach speed along the line (head velocity · unit from the head to the arm, the
+    # head's closing part), i.e. −ḋ minus the head's part.
+    dd = np.gradient(d, t)
+    hv = np.gradient(tr['head'], t, axis=0)
+    contact = d < 0.0
+    toward = 0
+    if contact.any():
+        # Unit vector head → closest link point is unknown per tick here; bound the
+        # head's part by its speed (conservative for the robot: counts more contacts).
+        robot_toward = -dd - np.linalg.norm(hv, axis=1)
+        toward = int(np.sum(contact & (robot_toward > TOWARD_SPEED)))
+    hand_reach = min(np.linalg.norm(np.asarray(info['end']) - a), np.linalg.norm(np.asarray(info['end']) - b))
+    h = tr['h_min'][np.isfinite(tr['h_min'])]
+    return dict(seed=seed, **{k: v for k, v in info.items() if k not in ('start', 'end')}, variant=variant,
+                h_min=float(h.min()), h_nonneg=bool(h.min() >= 0.0), clearance_min_m=float(np.nanmin(d)),
+                shutdowns=int(tr['shutdowns']), shutdown_ticks=int(np.sum(tr['shutdown'])),
+                relaxed_ticks=int(np.sum(tr['relaxed'])), unmovable_ticks=int(np.sum(tr['unmovable'])),
+                contact_ticks=int(contact.sum()), contact_toward_ticks=toward,
+                slow_and_out_of_reach=bool(info['speed'] <= 0.5 and hand_reach > 0.3),
+                pos_error_max_mm=1e3 * float(np.linalg.norm(tr['e'][:, :3], axis=1).max()))
+
+
+def heads_table(results) -> list[str]:
+    """Markdown table of run_one results, overall and per kind."""
+    rows = [('all', results)] + [(k, [r for r in results if r['kind'] == k])
+                                 for k in sorted({r['kind'] for r in results})]
+    rows.append(('slow, out of reach', [r for r in results if r['slow_and_out_of_reach']]))
+    out = ['| paths | n | h ≥ 0 throughout | min clearance [m] | shutdowns | paths with contact | '
+           'contacts while the robot moved toward the head | relaxed ticks |', '|---|---|---|---|---|---|---|---|']
+    for name, rs in rows:
+        if not rs:
+            continue
+        out.append(f"| {name} | {len(rs)} | {np.mean([r['h_nonneg'] for r in rs]):.2f} | "
+                   f"{min(r['clearance_min_m'] for r in rs):.3f} | {sum(r['shutdowns'] for r in rs)} | "
+                   f"{sum(r['contact_ticks'] > 0 for r in rs)} | {sum(r['contact_toward_ticks'] > 0 for r in rs)} | "
+                   f"{sum(r['relaxed_ticks'] for r in rs)} |")
+    return out
+
+
+def claims(report: dict) -> list[dict]:
+    """The seed's claims beside ours, from main()'s report (results.json: {'paper':
+    {'inprocess': {'variants': ..., 'checks': ...}, 'ros': ...}, ...}) or a bare
+    {'variants', 'checks'} entry. Rows: claim, paper (the seed's figure), ours, verdict
+    ('holds', 'differs', 'n/a')."""
+    r = report
+    if 'paper' in r:
+        r = r['paper']
+    if 'inprocess' in r:
+        r = r.get('ros') or r['inprocess']
+    qp = r['variants']['ns_qp']
+    chk = r['checks']
+    rows = []
+
+    def row(claim, paper, ours, ok):
+        rows.append(dict(claim=claim, paper=paper, ours=ours, verdict='n/a' if ok is None else
+                         ('holds' if ok else 'differs')))
+
+    row('h ≥ 0 throughout with the QP (Fig. 3)', 'h_min ≥ 0', f"h_min = {qp['h_min_min']:.3g} m/s",
+        qp['h_min_min'] >= 0)
+    row('h < 0 without the QP (Fig. 3)', 'h_min < 0', f"h_min = {chk['h_min_without_qp_min']:.3g} m/s",
+        chk['h_min_without_qp_goes_negative'])
+    row('D_min at the highest-risk instant (Table I)', f"{PAPER['D_min_m']} m", f"{qp['D_min_m']:.3f} m",
+        qp['D_min_m'] > 0)
+    row('TTC at the highest-risk instant (Table I)', f"{PAPER['TTC_s']} s", f"{qp['TTC_s']:.3g} s",
+        bool(np.isfinite(qp['TTC_s'])) and qp['TTC_s'] < 10)
+    iv = qp['constraint_active_interval_s']
+    row('constraint becomes active while the head approaches (Fig. 3)', f"{PAPER['constraint_active_from_s']} s",
+        f'{iv[0]:.2f} s' if iv else 'never', iv is not None)
+    row('QP feasible while active, k and d varying (Fig. 3)', f"{PAPER['feasible_while_active_s']} s",
+        f"{qp.get('feasible_while_active_s', float('nan')):.2f} s", qp.get('feasible_while_active_s', 0) > 0.5)
+    row('no safety shutdown', 'none', 'shutdown' if qp['shutdown'] else 'none', not qp['shutdown'])
+    row('main task unperturbed (< 1 mm)', '—', f"{chk.get('pose_error_difference_max_mm', float('nan')):.3g} mm",
+        chk.get('pose_error_difference_max_mm', np.inf) < 1.0 if 'pose_error_difference_max_mm' in chk else None)
+    row('tank ≥ δ', 'T ≥ δ', f"{chk['tank_min_J']:.3g} J", chk['tank_never_below_delta'])
+    return rows
+
+
+def heads_main(argv) -> int:
+    import argparse
+    ap = argparse.ArgumentParser(prog='seed2 heads', description='the random head set on the paper task')
+    ap.add_argument('--n', type=int, default=HEADS_N)
+    ap.add_argument('--seed', type=int, default=HEADS_SEED)
+    ap.add_argument('--workers', type=int, default=1)
+    ap.add_argument('--out', type=Path)
+    a = ap.parse_args(argv)
+    params = [dict(seed=a.seed, index=i) for i in range(a.n)]
+    if a.workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(a.workers) as ex:
+            results = list(ex.map(run_one, params))
+    else:
+        results = [run_one(x) for x in params]
+    lines = heads_table(results)
+    print('\n'.join(lines))
+    if a.out:
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / 'heads.json').write_text(json.dumps(results, indent=2))
+        (a.out / 'heads.md').write_text('\n'.join(lines) + '\n')
+    return 0
+
+
+def _experiment(exp: str, names: dict, out: Path, a, md: list) -> dict:
+    """One experiment's three variants in process and (unless --no-ros) through ROS."""
+    delta = node_params(_scenario(names['ns_qp']))[1]['delta']
     report = {}
-    traces = {v: run_inprocess(v) for v in VARIANTS}
+    traces = {v: run_inprocess(v, exp) for v in names}
     res = {v: metrics(tr) for v, tr in traces.items()}
     chk = checks(traces, delta)
     (out / 'inprocess').mkdir(exist_ok=True)
-    figures(traces, out / 'inprocess', 'In process')
-    md += _md(res, chk, 'In process')
+    figures(traces, out / 'inprocess', f'{exp}, in process')
+    md += _md(res, chk, f'{exp}: in process')
     report['inprocess'] = {'variants': res, 'checks': chk}
     if not a.no_ros:
         from . import scenario as runner
+        from .robots import load_robot
         rtr, ok = {}, {}
-        for v, name in VARIANTS.items():
+        for v, name in names.items():
             s = runner.run(name, out=out / f'{v}_ros', domain_id=a.domain_id, report=False)
             ok[v] = s['ok']
             cp, _ = node_params(_scenario(name))
-            from .robots import load_robot
             tr = ros_trace(out / f'{v}_ros' / 'bag', load_robot('panda').joint_names)
             errs = _pose_errors_from_bag(out / f'{v}_ros' / 'bag', cp)
             stamps = np.round(tr['t'] * 1e9).astype(np.int64)
@@ -282,9 +447,25 @@ def main(argv=None) -> int:
         rres = {v: metrics(tr) for v, tr in rtr.items()}
         rchk = checks(rtr, delta)
         rchk['runs_ok'] = ok
-        figures(rtr, out, 'Through ROS')
-        md += _md(rres, rchk, 'Through ROS (every node a process, lockstep)')
+        figures(rtr, out, f'{exp}, through ROS')
+        md += _md(rres, rchk, f'{exp}: through ROS (every node a process, lockstep)')
         report['ros'] = {'variants': rres, 'checks': rchk}
+    return report
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ['heads']:
+        return heads_main(argv[1:])
+    a, out = experiment_cli('seed2', __doc__, argv)
+    md = ['# Seed 2: SCBF supervisor on the Panda', '']
+    report = {}
+    for exp, names in EXPERIMENTS.items():
+        eout = out / exp
+        eout.mkdir(exist_ok=True)
+        report[exp] = _experiment(exp, names, eout, a, md)
+    md += ['## Claims (paper experiment)', '', '| claim | paper | ours | verdict |', '|---|---|---|---|']
+    md += [f"| {r['claim']} | {r['paper']} | {r['ours']} | {r['verdict']} |" for r in claims(report)]
     (out / 'report.md').write_text('\n'.join(md))
     (out / 'results.json').write_text(json.dumps(report, indent=2, default=str))
     print('\n'.join(md))

@@ -47,9 +47,14 @@ from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
 from .scbf import QP_SOLVERS, BarrierParams, SafetySupervisor, SupervisorParams, TankParams
 
+_BP, _TP, _SP = BarrierParams(), TankParams(), SupervisorParams()
+# The node's finite bounds (the pure core's default is the seed's: none).
+_SP_NODE = {'k_max': 200.0, 'd_max': 13.0}
+
 STATE_FIELDS = ('h_min', 'h_min_link', 'distance_min', 'tank_energy', 'constraint_active', 'qp_status',
                 'k_n', 'd_n', 'solve_time_us', 'step_time_us', 'shutdown')
-QP_STATUS_CODES = {'solved': 0, 'infeasible': 1, 'max_iter': 2, 'failed': 3, 'head_unknown': 4, 'shutdown': 5}
+QP_STATUS_CODES = {'solved': 0, 'infeasible': 1, 'max_iter': 2, 'failed': 3, 'head_unknown': 4, 'shutdown': 5,
+                   'relaxed': 6}
 
 _SHARED = ('tool_frame', 'K_t', 'K_r', 'D_t', 'D_r', 'k_n', 'd_n', 'pose_waypoints', 'decouple_task')
 
@@ -58,22 +63,34 @@ PARAMS = [
     *[s for s in CONTROLLER_PARAMS if s.name in _SHARED],
     P('control_period', 0.001, 'Control period t_f − t_s of eqs. (42)–(43).', lo=1e-5, hi=0.1, unit='s',
       read_only=True),
-    P('a_br', 1.0, 'Braking acceleration a_br of eq. (31).', lo=1e-3, hi=100.0, unit='m/s^2'),
-    P('r_o', 0.12, 'Protective radius of the head r_o (D_s,i = r_r,i + r_o).', lo=0.0, hi=2.0, unit='m'),
-    P('link_margin', 0.02, 'r_r,i = capsule radius + link_margin.', lo=0.0, hi=1.0, unit='m'),
-    P('gamma', 1.0, 'γ of the condition ḣ + γ h^ω ≥ 0 (eq. 32).', lo=1e-3, hi=1e4),
-    P('omega', 1.0, 'ω of the condition ḣ + γ h^ω ≥ 0 (eq. 32).', lo=0.1, hi=10.0),
-    P('beta', 1.0, 'β of W_z = diag(1, β) (eq. 28).', lo=1e-6, hi=1e6),
-    P('T0', 1.0, 'Initial tank energy T(0) (eq. 38).', lo=1e-6, hi=1e6, unit='J', read_only=True),
-    P('delta', 0.05, 'Minimum tank energy δ (eq. 38).', lo=1e-9, hi=1e6, unit='J', read_only=True),
-    P('alpha', 0.1, 'α of the Lyapunov cross term (eqs. 18, 39); below the eq. (19) bound (docs/SEED2.md).', lo=1e-6,
+    # Defaults: BarrierParams / TankParams / SupervisorParams (robot_impedance.scbf), the one source.
+    P('a_br', _BP.a_br, 'Braking acceleration a_br of eq. (31).', lo=1e-3, hi=100.0, unit='m/s^2'),
+    P('r_o', _BP.r_o, 'Protective radius of the head r_o (D_s,i = r_r,i + r_o).', lo=0.0, hi=2.0, unit='m'),
+    P('link_margin', _BP.link_margin, 'r_r,i = capsule radius + link_margin.', lo=0.0, hi=1.0, unit='m'),
+    P('gamma', _BP.gamma, 'γ of the condition ḣ + γ h^ω ≥ 0 (eq. 32).', lo=1e-3, hi=1e4),
+    P('omega', _BP.omega, 'ω of the condition ḣ + γ h^ω ≥ 0 (eq. 32).', lo=0.1, hi=10.0),
+    P('beta', _SP.beta, 'β of W_z = diag(1, β) (eq. 28).', lo=1e-6, hi=1e6),
+    P('T0', _TP.T0, 'Initial tank energy T(0) (eq. 38).', lo=1e-6, hi=1e6, unit='J', read_only=True),
+    P('delta', _TP.delta, 'Minimum tank energy δ (eq. 38).', lo=1e-9, hi=1e6, unit='J', read_only=True),
+    P('alpha', _TP.alpha, 'α of the Lyapunov cross term (eqs. 18, 39); with alpha_adapt its ceiling.', lo=1e-6,
       hi=1e3, unit='1/s'),
-    P('eps_k', 0.01, 'k_n + Δk_n ≥ eps_k (eq. 44).', lo=1e-9, hi=1e3, unit='Nm/rad'),
-    P('eps_d', 0.01, 'd_n + Δd_n ≥ eps_d (eq. 44).', lo=1e-9, hi=1e3, unit='Nm s/rad'),
-    P('k_max', 200.0, 'Upper bound of k_n + Δk_n (not in the seed; keeps the loop bounded).', lo=1e-3, hi=1e6,
-      unit='Nm/rad'),
-    P('d_max', 80.0, 'Upper bound of d_n + Δd_n (discrete-time stability of the damping).', lo=1e-3, hi=1e6,
-      unit='Nm s/rad'),
+    P('alpha_adapt', _SP.alpha_adapt, 'α = min(alpha, alpha_margin × the bound of eq. (19) at the applied gains).'),
+    P('tank_pricing', _TP.pricing, 'Stiffness change priced with ‖ZΔq‖² (nullspace) or ‖Δq‖² (joint, eq. 40 '
+      'literally).', choices=('nullspace', 'joint')),
+    P('eps_k', _SP.eps_k, 'k_n + Δk_n ≥ eps_k (eq. 44).', lo=1e-9, hi=1e3, unit='Nm/rad'),
+    P('eps_d', _SP.eps_d, 'd_n + Δd_n ≥ eps_d (eq. 44).', lo=1e-9, hi=1e3, unit='Nm s/rad'),
+    P('k_max', _SP_NODE['k_max'], 'Upper bound of k_n + Δk_n (not in the seed; keeps the loop bounded).', lo=1e-3,
+      hi=1e6, unit='Nm/rad'),
+    P('d_max', _SP_NODE['d_max'], 'Upper bound of d_n + Δd_n: the discrete-time damping limit, λ_min(M_N)/dt ≈ '
+      '13 Nm s/rad for the Panda at 1 kHz (docs/SEED2.md).', lo=1e-3, hi=1e6, unit='Nm s/rad'),
+    P('activation_distance', _SP.activation_distance, 'A link row is in the QP only within this distance beyond '
+      'its safety distance.', lo=0.0, hi=100.0, unit='m'),
+    P('authority_min', _SP.authority_min, "Rows with less null-space authority (‖A'_BF‖ / ‖A_BF‖ ‖B‖) are "
+      'reported, not put in the QP.', lo=0.0, hi=0.999),
+    P('relaxed', _SP.relaxed, 'Infeasible QP: apply the least-violating solution of the slack-relaxed QP.'),
+    P('latch', _SP.latch, 'A shutdown stays until ~/reset (else it recovers by hysteresis).'),
+    P('recover_margin', _SP.recover_margin, 'Recovery: every h_i at least this ...', lo=0.0, hi=10.0, unit='m/s'),
+    P('recover_hold', _SP.recover_hold, '... for this long.', lo=0.0, hi=60.0, unit='s'),
     P('monitor_only', ['panda_link7', 'panda_hand'],
       'Links whose barrier is reported but not constrained (rigid with the task frame: the null space '
       'cannot move them).', read_only=True),
@@ -94,9 +111,11 @@ def _supervisor_params(v) -> SupervisorParams:
     return SupervisorParams(
         barrier=BarrierParams(a_br=v['a_br'], r_o=v['r_o'], link_margin=v['link_margin'], gamma=v['gamma'],
                               omega=v['omega']),
-        tank=TankParams(T0=v['T0'], delta=v['delta'], alpha=v['alpha']),
+        tank=TankParams(T0=v['T0'], delta=v['delta'], alpha=v['alpha'], pricing=v['tank_pricing']),
         k_n=v['k_n'], d_n=v['d_n'], dt=v['control_period'], beta=v['beta'], eps_k=v['eps_k'], eps_d=v['eps_d'],
-        k_max=v['k_max'], d_max=v['d_max'], qp_solver=v['qp_solver'])
+        k_max=v['k_max'], d_max=v['d_max'], qp_solver=v['qp_solver'], activation_distance=v['activation_distance'],
+        authority_min=v['authority_min'], relaxed=v['relaxed'], latch=v['latch'], recover_margin=v['recover_margin'],
+        recover_hold=v['recover_hold'], alpha_adapt=v['alpha_adapt'])
 
 
 def load_capsules(desc, path: str):
