@@ -34,3 +34,32 @@ def test_main_task_unperturbed_and_passivity_kept(traces):
     # The QP varied the gains: stiffness lowered and/or damping raised while active.
     qp = traces['ns_qp']
     assert qp['k_n'].min() < 10.0 - 1.0 or qp['d_n'].max() > 4.0 + 1.0
+
+
+@pytest.mark.long
+def test_random_head_set_subset():
+    """A subset of the seeded random head set (seed2.run_one, independent runs): every run
+    completes with finite numbers, reports its table row, and no contact happens while
+    the robot's closest point moves toward the head."""
+    from robot_impedance.head_trajectory import HEAD_PATH_KINDS
+    results = [seed2.run_one(i) for i in range(len(HEAD_PATH_KINDS))]
+    assert {r['kind'] for r in results} == set(HEAD_PATH_KINDS)
+    for r in results:
+        assert np.isfinite(r['h_min']) and np.isfinite(r['clearance_min_m'])
+        assert r['contact_toward_ticks'] == 0
+    assert len(seed2.heads_table(results)) >= 3
+
+
+def test_random_head_paths_are_seeded_and_independent():
+    from robot_impedance.head_trajectory import random_head_path
+    targets = {'a': np.array((0.0, 0.0, 0.5)), 'b': np.array((0.3, 0.0, 0.4))}
+    A, B = np.array((0.3, 0.0, 0.5)), np.array((0.4, 0.0, 0.4))
+    speeds = []
+    for i in range(200):
+        t1, d1 = random_head_path(7, i, targets, A, B)
+        t2, d2 = random_head_path(7, i, targets, A, B)
+        assert d1 == d2 and np.array_equal(t1.positions, t2.positions)
+        assert 0.1 <= d1['speed'] <= 1.6
+        assert t1.max_speed() <= d1['speed'] * (1 + 1e-9)
+        speeds.append(d1['speed'])
+    assert max(speeds) > 1.4 and min(speeds) < 0.2
