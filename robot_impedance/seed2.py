@@ -71,7 +71,10 @@ def build_graph(sc: dict, scene):
     its nominal law and the SafetySupervisor)."""
     from .supervisor_node import _supervisor_params
     cp, sp = node_params(sc)
-    head = load_head(sc['nodes']['head_pose_publisher']['trajectory'])
+    # The supervisor's own head source when it samples the trajectory (head_source
+    # trajectory), else the publisher's: what the supervisor node would see.
+    head = load_head(sp['head_trajectory'] if sp.get('head_source') == 'trajectory'
+                     else sc['nodes']['head_pose_publisher']['trajectory'])
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     law = make_law(cp['law'], dyn, cp)
@@ -82,12 +85,15 @@ def build_graph(sc: dict, scene):
     return sim, head, dyn, law, sdyn, slaw, sup
 
 
-def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None) -> dict:
+def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's step on the state, the controller's law with
     the supervisor's delta (variant ns_qp only) through the controller's command
-    limits, the simulator's step. `head`: a HeadTrajectory in place of the scenario's."""
+    limits, the simulator's step. `head`: a HeadTrajectory in place of the scenario's;
+    `supervisor`: scbf_supervisor parameters over the scenario's."""
     sc = _scenario(EXPERIMENTS[experiment][variant])
+    if supervisor:
+        sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
     sp = node_params(sc)[1]
     scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=sc['nodes']['sim_bridge'].get('duration'))
     sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)

@@ -97,6 +97,11 @@ PARAMS = [
     P('capsules_file', '', "YAML {link: {p0, p1, radius}} of the capsule model; '' = the fitted defaults.",
       read_only=True),
     P('head_frame', 'world', 'The frame head_pose must be in.', read_only=True),
+    P('head_source', 'topic', "Where the head comes from: the head_pose topic, or (trajectory) the scripted "
+      "head_trajectory sampled at each state's stamp (lockstep: by sim time, so load cannot create gaps).",
+      choices=('topic', 'trajectory'), read_only=True),
+    P('head_trajectory', '', 'head_source trajectory: a YAML waypoint file, a path or a name in config/heads '
+      '(trajectory time = state stamp).', read_only=True),
     P('head_max_age', 0.1, 'A head pose older than this (state stamp − head stamp) is unknown.', lo=1e-4,
       hi=60.0, unit='s'),
     P('head_max_speed', 2.0, 'A head jump faster than this is implausible: unknown.', lo=0.01, hi=100.0,
@@ -151,6 +156,10 @@ class ScbfSupervisor(HotLoop, Node):
         self._head_jump = False
         self._head_seen = False
         self._reset_requested = False
+        self._head_traj = None
+        if v['head_source'] == 'trajectory':
+            from .head_trajectory import load_yaml
+            self._head_traj = load_yaml(v['head_trajectory'])
         self.last = None
         self._msg_delta = Vector3Stamped()
         self._msg_state = make_joint_state(STATE_FIELDS)
@@ -211,6 +220,10 @@ class ScbfSupervisor(HotLoop, Node):
         """(position, velocity) of the head for the state at ``stamp``, or (None, None)
         when unknown (the worst case)."""
         v = self.params.values
+        if self._head_traj is not None:   # scripted, sampled by the state's (sim) time
+            t = stamp * 1e-9
+            return (np.asarray(self._head_traj.position(t), dtype=float),
+                    np.asarray(self._head_traj.velocity(t), dtype=float))
         if self._head is None or self._head_jump:
             return None, None
         age = (stamp - self._head[0]) * 1e-9

@@ -159,3 +159,53 @@ def test_a_gain_change_reaches_the_qp_at_the_next_state(supervisor):
         assert _step(c, pr, 1_000_000, 0).vector.x == pytest.approx(-10.0 + 0.01)
         assert c.set_params('scbf_supervisor', {'k_n': 20.0})[0].successful
         assert _step(c, pr, 2_000_000, len(pr.deltas)).vector.x == pytest.approx(-20.0 + 0.01)
+
+
+def test_stale_head_shuts_down_while_stale_then_recovers(tmp_path):
+    """Real time: a stale head gives the shutdown action for as long as it is stale;
+    with fresh poses again (every h above its margin) it clears by itself after
+    recover_hold of ticks (latch false, the default)."""
+    p = NodeProcess('scbf_supervisor', params={'robot': 'panda', 'head_max_age': 0.05, 'recover_hold': 0.005},
+                    log_path=tmp_path / 'sup.log')
+    p.start()
+    try:
+        with client() as c:
+            pr = Probe(c)
+            assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
+                                pr.pub_head.get_subscription_count() > 0, 30)
+            c.spin_for(0.3)
+            pr.head(1_000_000, FAR)
+            c.spin_for(0.2)
+            _until(c, pr, 1_000_000, shutdown=False)
+            d = _step(c, pr, 300_000_000, len(pr.deltas))       # 0.3 s after the head: stale
+            assert d.vector.z == 1.0
+            assert _step(c, pr, 301_000_000, len(pr.deltas)).vector.z == 1.0   # still stale
+            t = 400_000_000
+            pr.head(t, FAR)
+            c.spin_for(0.2)
+            d = _until(c, pr, t, shutdown=False)                  # after recover_hold / dt ticks
+            assert stamp_to_ns(d.header.stamp) >= t + 4 * 1000
+    finally:
+        assert p.stop() == 0, p.log_text()
+
+
+def test_head_sampled_from_the_trajectory_by_the_state_stamp(tmp_path):
+    """head_source trajectory: no head_pose at all, the head is the trajectory at each
+    state's stamp (lockstep: sim time, so a loaded head publisher cannot leave gaps)."""
+    p = NodeProcess('scbf_supervisor', params={'robot': 'panda', 'head_source': 'trajectory',
+                                               'head_trajectory': 'seed2_paper'}, log_path=tmp_path / 'sup.log')
+    p.start()
+    try:
+        with client() as c:
+            pr = Probe(c)
+            assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0, 30)
+            c.spin_for(0.3)
+            h = []
+            for k, t in enumerate((100_000_000, 2_000_000_000)):
+                d = _step(c, pr, t, len(pr.deltas))
+                assert d.vector.z == 0.0    # answered with a head from the first state on
+                assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
+                h.append(pr.field(pr.states[-1], 'distance_min'))
+            assert math.isfinite(h[0]) and math.isfinite(h[1]) and h[1] < h[0] - 0.2   # the head came closer
+    finally:
+        assert p.stop() == 0, p.log_text()

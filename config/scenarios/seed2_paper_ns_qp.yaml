@@ -9,6 +9,8 @@ nodes:
   head_pose_publisher: {source: trajectory, trajectory: seed2_paper, rate: 200.0, t0: 0.0, use_sim_time: true}
   scbf_supervisor:
     robot: panda
+    head_source: trajectory    # sampled at each state's stamp: no gaps under load (the publisher draws the sphere)
+    head_trajectory: seed2_paper
     control_period: 0.001
     head_max_age: 0.2
     pose_waypoints: [0.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 1.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 3.5, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 5.0, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 7.5, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042]
