@@ -1070,30 +1070,39 @@ class SafetySupervisor:
     it satisfies every original row, and the tank stays ≥ δ. The tank is then
     updated with the applied z.
 
+    Infeasible QP (SupervisorParams.relaxed, default): the least-violating z of the
+    slack-relaxed QP is applied (status RELAXED, `violated` names the rows); rows of links
+    beyond `activation_distance` and rows without null-space authority are not in the
+    QP (`row_state`), so neither can make it infeasible (the latter reported in
+    `unmovable` when close).
+
     Safety shutdown (seed 2 §VI: "a hypothetical infeasibility of the QP problem
     would indicate the conditions for which a safety shutdown of the null-space motion
-    was required"): on an infeasible / failed / max-iter QP, a non-finite input, or an
-    unknown head, the supervisor LATCHES the shutdown action until `reset()`:
+    was required"): on an infeasible QP with a violated row that no z improves (or any
+    infeasible QP with relaxed False), a failed / max-iter QP, a non-finite input, or
+    an unknown head, the supervisor enters the shutdown action:
         Δk_n = -k_n + ε_k   (null-space stiffness ~ 0: no spring drives the null-space
                              motion any more),
         Δd_n = 0            (damping at its nominal value: the designed, discretely
                              stable value, rather than a possibly large QP value).
     It only lowers stiffness and keeps the nominal damping, so the tank only gains
-    energy (P_K ≤ 0, P_D ≥ 0): the shutdown itself is passive.
+    energy (P_K ≤ 0, P_D ≥ 0): the shutdown itself is passive. Its reason names the
+    link, the row and why. With `latch` (the seed's reading) it stays until `reset()`;
+    otherwise it clears by itself once every h_i ≥ recover_margin for recover_hold.
 
     Unknown head (`head_pos=None`, or non-finite / wrong shape): the worst case is
     that the head could be anywhere, including on a link: every h_i must be taken
     as -∞, no z can satisfy the barrier rows, which is exactly an infeasible QP; so
-    the shutdown is latched (status HEAD_UNKNOWN). The head is never assumed far away.
-    Staleness, frame and jump checks of the head measurement are the caller's.
+    the shutdown is entered (status HEAD_UNKNOWN) for as long as it is unknown. The
+    head is never assumed far away. Staleness, frame and jump checks of the head
+    measurement are the caller's.
 
     Links rigidly attached to the task frame (for a 6-D pose task: panda_link7 and
     panda_hand) cannot be moved by dynamically consistent null-space torques
-    (J M⁻¹ Nᵀ = 0), so their rows A'_BF,i are identically zero: whenever such a link
-    violates its barrier the QP is infeasible by construction and the shutdown
-    latches. That is the seed's rule applied literally (and the default); list those
-    links in `monitor_only` to report their h without constraining them, leaving
-    them to a Cartesian-level barrier (the seed's ref. [5]).
+    (J M⁻¹ Nᵀ = 0), so their rows A'_BF,i are identically zero: with authority_min > 0
+    they are reported (ROW_NO_AUTHORITY, `unmovable`), with the seed's rule
+    (authority_min 0) such a violated row makes the QP infeasible. `monitor_only`
+    lists links whose h is reported without constraining them.
 
     `reset()` clears the latch; the tank keeps its energy and Δk_n(t_s), so raising
     the stiffness back from ε_k is paid from the tank (the QP may restore it

@@ -9,7 +9,7 @@ Publishes (each stamped with the stamp of the state it answers):
              scbf/state (sensor_msgs/JointState used as a stamped record of named values,
                  in ``position``: see STATE_FIELDS)
              scbf_supervisor/status (diagnostic_msgs/DiagnosticStatus, latched)
-Services:    ~/reset (std_srvs/Trigger): clears a latched shutdown (the tank keeps its energy)
+Services:    ~/reset (std_srvs/Trigger): clears a shutdown (the tank keeps its energy)
 
 Per state: the controller's nominal law (the same CartesianNullspaceCompliance with
 the same parameters, Δ = 0) gives k^d = τ^d − g(q) (τ_ext taken as 0) and the
@@ -18,8 +18,10 @@ null-space terms; the SafetySupervisor (robot_impedance.scbf) builds the barrier
 (45) (parameter ``qp_solver``: the compiled exact 2-D solve by default, or ProxSuite
 certified by it) and the answer is published.
 
-The head is taken as UNKNOWN (which the supervisor treats as the worst case: a
-latched safety shutdown of the null-space motion, never "far away") when its pose
+With ``head_source`` trajectory the head is ``head_trajectory`` sampled at each
+state's stamp (head_pose is then unused). Otherwise the head is taken as UNKNOWN
+(which the supervisor treats as the worst case: the safety shutdown of the null-space
+motion while unknown, never "far away"; it recovers as SafetySupervisor says) when its pose
 is non-finite, in another frame than ``head_frame``, older than ``head_max_age``
 (state stamp − head stamp), missing, or when it jumped faster than
 ``head_max_speed`` since the previous pose.
