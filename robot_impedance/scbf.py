@@ -56,6 +56,8 @@ __all__ = [
     'SafetySupervisor',
     'solve_qp2_exact',
     'QP_SOLVERS',
+    'SSMParams',
+    'SeparationMonitor',
 ]
 
 _TINY_DIST = 1e-9  # [m] below this the head centre is on the segment: direction undefined
@@ -1546,3 +1548,90 @@ class SafetySupervisor:
             step_time_us=(time.perf_counter_ns() - t0) / 1e3,
             iterations=sol.iterations if sol is not None else 0, row_state=rowstate if h is not None else None,
             unmovable=unmovable, violated=violated or {}, alpha=alpha, **nanres))
+
+
+# ------------------------------------------------ layer 3: speed and separation monitoring
+
+
+@dataclass(frozen=True)
+class SSMParams:
+    """Speed and separation monitoring (ISO/TS 15066 §5.5.4) for what the null space
+    cannot move (SupervisorResult.unmovable; beyond the seed).
+
+    Protective separation distance (ISO/TS 15066 eq. 1, constant speeds):
+        S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z_d + Z_r
+    with v_h the head's approach speed (measured toward the link, at least
+    v_h_min), v_r the robot's closest point's speed toward the head, T_r the reaction
+    time, T_s and S_s the robot's stopping time and distance (measured in simulation),
+    C the intrusion distance, Z_d + Z_r the sensing and robot position uncertainties.
+
+    Attributes (all ≥ 0): T_r [s], T_s [s], S_s [m], C [m], Z [m] (= Z_d + Z_r),
+        v_h_min [m/s], scale_band [m]: the reference speed scales linearly from 1 at
+        S_p + scale_band to 0 at S_p; below S_p (or the distance falling while scaled
+        to 0) a protective stop (Category 2: hold the pose), which clears once the
+        distance exceeds S_p + release for release_hold seconds of ticks.
+    """
+
+    T_r: float = 0.01
+    T_s: float = 0.1
+    S_s: float = 0.02
+    C: float = 0.0
+    Z: float = 0.03
+    v_h_min: float = 0.0
+    scale_band: float = 0.15
+    release: float = 0.05
+    release_hold: float = 0.5
+    dt: float = 1e-3
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ('T_r', 'T_s', 'S_s', 'C', 'Z', 'v_h_min', 'scale_band', 'release', 'release_hold',
+                               'dt'), allow_zero=('T_r', 'T_s', 'S_s', 'C', 'Z', 'v_h_min', 'release',
+                                                  'release_hold'))
+
+
+class SeparationMonitor:
+    """Layer 3: the main task's reference-speed scale and the protective stop from the
+    separation of the head to the links the null space cannot move (pure; one `step`
+    per tick). A pose-trajectory time scaling follows `scale` (d s/dt = scale); `stop`
+    means hold the present pose (Category 2)."""
+
+    def __init__(self, params: SSMParams) -> None:
+        self.params = params
+        self._stop = False
+        self._hold = 0.0
+        self.stops = 0
+
+    def separation_distance(self, v_h: float, v_r: float) -> float:
+        p = self.params
+        v_h = max(float(v_h), p.v_h_min)
+        return v_h * (p.T_r + p.T_s) + max(float(v_r), 0.0) * p.T_r + p.S_s + p.C + p.Z
+
+    def step(self, distance: float, v_h: float, v_r: float) -> tuple[float, bool, str]:
+        """(scale in [0, 1], protective stop, reason) for the smallest head-to-link
+        surface distance [m] among the monitored links (nan: head unknown → stop; inf: none
+        monitored → 1), v_h the head's approach speed and v_r the link's speed toward
+        the head [m/s]."""
+        p = self.params
+        if not math.isfinite(distance) and not (distance == math.inf):
+            self._hold = 0.0
+            if not self._stop:
+                self.stops += 1
+            self._stop = True
+            return 0.0, True, 'head unknown: protective stop'
+        S_p = self.separation_distance(v_h, v_r)
+        if distance <= S_p:
+            if not self._stop:
+                self.stops += 1
+            self._stop, self._hold = True, 0.0
+            return 0.0, True, f'separation {distance:.3f} m <= S_p {S_p:.3f} m: protective stop'
+        if self._stop:
+            if distance > S_p + p.release:
+                self._hold += p.dt
+                if self._hold + 1e-12 >= p.release_hold:
+                    self._stop, self._hold = False, 0.0
+            else:
+                self._hold = 0.0
+            if self._stop:
+                return 0.0, True, f'separation {distance:.3f} m: protective stop until > {S_p + p.release:.3f} m held'
+        scale = min(1.0, (distance - S_p) / p.scale_band)
+        return scale, False, '' if scale >= 1.0 else f'separation {distance:.3f} m: speed scaled to {scale:.2f}'

@@ -255,3 +255,29 @@ def test_one_source_of_defaults_and_d_max_within_the_discrete_limit():
         assert d[name] == getattr(sp, name)
     assert d['alpha'] == sp.tank.alpha and d['tank_pricing'] == sp.tank.pricing
     assert d['d_max'] <= 13.0 + 1e-9
+
+
+def test_separation_monitor_scales_stops_and_releases():
+    """Layer 3 (ISO/TS 15066 SSM): S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z; the
+    speed scale falls linearly to 0 over scale_band above S_p (monotone in the distance),
+    a protective stop at S_p or an unknown head, released only after the distance stays
+    above S_p + release for release_hold."""
+    from robot_impedance.scbf import SeparationMonitor, SSMParams
+    p = SSMParams(T_r=0.01, T_s=0.1, S_s=0.02, C=0.01, Z=0.03, scale_band=0.1, release=0.05, release_hold=0.01)
+    m = SeparationMonitor(p)
+    S = m.separation_distance(0.5, 0.2)
+    assert S == pytest.approx(0.5 * 0.11 + 0.2 * 0.01 + 0.02 + 0.01 + 0.03, rel=1e-15)
+    rng = np.random.default_rng(SEED + 4)
+    d = np.sort(rng.uniform(S + 1e-6, S + 0.3, size=200))
+    scales = [SeparationMonitor(p).step(x, 0.5, 0.2)[0] for x in d]
+    assert np.all(np.diff(scales) >= 0) and scales[-1] == 1.0 and 0 < scales[0] < 0.1
+    assert m.step(S + 0.2, 0.5, 0.2) == (1.0, False, '')
+    sc, stop, why = m.step(S - 1e-3, 0.5, 0.2)
+    assert stop and sc == 0.0 and 'protective stop' in why and m.stops == 1
+    for _ in range(20):   # retreated, but not beyond the release margin: still stopped
+        assert m.step(S + 0.04, 0.5, 0.2)[1]
+    for _ in range(9):
+        assert m.step(S + 0.06, 0.5, 0.2)[1]
+    assert not m.step(S + 0.06, 0.5, 0.2)[1]
+    assert m.step(math.nan, 0.0, 0.0)[1] and m.stops == 2
+    assert m.step(math.inf, 0.0, 0.0)[:2] == (0.0, True)   # still in the stop it entered
