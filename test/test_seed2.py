@@ -63,3 +63,25 @@ def test_random_head_paths_are_seeded_and_independent():
         assert t1.max_speed() <= d1['speed'] * (1 + 1e-9)
         speeds.append(d1['speed'])
     assert max(speeds) > 1.4 and min(speeds) < 0.2
+
+
+@pytest.fixture(scope='module')
+def paper():
+    return {v: seed2.run_inprocess(v, 'paper') for v in ('ns', 'ns_qp')}
+
+
+def test_paper_experiment_like_table_1(paper):
+    """The seed's experiment: the head walks toward the elbow at 0.5 m/s while the tool
+    moves. With the QP h ≥ 0 (without it h < 0), the constraint activates during the
+    approach and the gains vary, no shutdown, D_min beyond the safety distance and a
+    finite TTC at the highest-risk instant (Table I measured as the paper does), the
+    main task unperturbed."""
+    qp = seed2.metrics(paper['ns_qp'])
+    assert qp['h_min_min'] >= 0.0 and seed2.metrics(paper['ns'])['h_min_min'] < 0.0
+    iv = qp['constraint_active_interval_s']
+    assert iv is not None and 1.0 < iv[0] < 2.1       # while the head approaches (0.8-2.06 s)
+    assert qp['k_total_max'] > 10.5 or qp['k_total_min'] < 9.5
+    assert not qp['shutdown']
+    assert qp['D_min_m'] > 0.14 and 0.05 < qp['TTC_s'] < 2.0
+    de = paper['ns_qp']['e'] - paper['ns']['e']
+    assert 1e3 * np.linalg.norm(de[:, :3], axis=1).max() < 1.0 and np.linalg.norm(de[:, 3:], axis=1).max() < 0.01

@@ -13,6 +13,7 @@ nodes:
     robot: panda
     head_source: trajectory    # sampled at each state's stamp: no gaps under load (the publisher draws the sphere)
     head_trajectory: seed2_elbow
+    gamma: 1.0    # this static-head case needs the earlier activation of γ = 1 (default 5: h_min -0.016; docs/SEED2.md)
     control_period: 0.001
     head_max_age: 0.2
     pose_waypoints: [0.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 4.5, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 6.0, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 7.0, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 8.5, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042]
