@@ -85,7 +85,8 @@ def build_graph(sc: dict, scene):
     return sim, head, dyn, law, sdyn, slaw, sup
 
 
-def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None) -> dict:
+def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None,
+                  duration: float | None = None) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's step on the state, the controller's law with
     the supervisor's delta (variant ns_qp only) through the controller's command
@@ -95,7 +96,8 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     if supervisor:
         sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
     sp = node_params(sc)[1]
-    scene = load_scene(sc['nodes']['sim_bridge']['scene'], duration=sc['nodes']['sim_bridge'].get('duration'))
+    scene = load_scene(sc['nodes']['sim_bridge']['scene'],
+                       duration=duration if duration is not None else sc['nodes']['sim_bridge'].get('duration'))
     sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     head = head0 if head is None else head
     from .command_limits import CommandLimiter

@@ -85,3 +85,32 @@ def test_paper_experiment_like_table_1(paper):
     assert qp['D_min_m'] > 0.14 and 0.05 < qp['TTC_s'] < 2.0
     de = paper['ns_qp']['e'] - paper['ns']['e']
     assert 1e3 * np.linalg.norm(de[:, :3], axis=1).max() < 1.0 and np.linalg.norm(de[:, 3:], axis=1).max() < 0.01
+
+
+@pytest.mark.long
+def test_paper_experiment_through_ros_equals_in_process_under_cpu_load(tmp_path):
+    """The paper's experiment, NS + QP, through ROS (every node a process, lockstep)
+    beside two CPU-hog processes: the same joint trajectory and supervisor record as in
+    process (the head sampled by sim time: load cannot create gaps), no shutdown."""
+    import subprocess
+    import sys
+    from robot_impedance.robots import load_robot
+    from robot_impedance.scenario import run
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
+    try:
+        s = run('seed2_paper_ns_qp', out=tmp_path / 'ros', duration=2.5, quiet=True, report=False)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    assert s['ok'], s
+    ros = seed2.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
+    ip = seed2.run_inprocess('ns_qp', 'paper', duration=2.5)
+    n = min(len(ros['t']), len(ip['t']))
+    assert n >= 2400
+    assert np.array_equal(np.round(ros['t'][:n] * 1e9), np.round(ip['t'][:n] * 1e9))
+    assert np.abs(ros['q'][:n] - ip['q'][:n]).max() < 1e-9
+    h_ros, h_ip = ros['h_min'][:n], ip['h_min'][:n]
+    ok = np.isfinite(h_ros)
+    assert ok.mean() > 0.99 and np.abs(h_ros[ok] - h_ip[ok]).max() < 1e-9
+    assert not ros['shutdown'][:n].any()
