@@ -114,3 +114,23 @@ def test_paper_experiment_through_ros_equals_in_process_under_cpu_load(tmp_path)
     ok = np.isfinite(h_ros)
     assert ok.mean() > 0.99 and np.abs(h_ros[ok] - h_ip[ok]).max() < 1e-9
     assert not ros['shutdown'][:n].any()
+
+
+def test_claims_rows_from_a_report():
+    """seed2.claims: one row per claim (claim, paper, ours, verdict) from main()'s report
+    shape, ROS preferred over in process; the verdict follows the numbers."""
+    qp = {'h_min_min': 0.01, 'D_min_m': 0.24, 'TTC_s': 0.5, 'constraint_active_interval_s': [1.8, 2.0],
+          'feasible_while_active_s': 0.13, 'shutdown': False}
+    chk = {'h_min_without_qp_min': -0.04, 'h_min_without_qp_goes_negative': True, 'pose_error_difference_max_mm': 0.01,
+           'tank_min_J': 1.0, 'tank_never_below_delta': True}
+    bad = dict(qp, h_min_min=-0.1, shutdown=True)
+    rep = {'paper': {'inprocess': {'variants': {'ns_qp': qp}, 'checks': chk},
+                     'ros': {'variants': {'ns_qp': bad}, 'checks': chk}}}
+    rows = seed2.claims(rep)
+    assert all(set(r) == {'claim', 'paper', 'ours', 'verdict'} for r in rows) and len(rows) >= 8
+    v = {r['claim']: r['verdict'] for r in rows}
+    assert v['h ≥ 0 throughout with the QP (Fig. 3)'] == 'differs' and v['no safety shutdown'] == 'differs'
+    del rep['paper']['ros']
+    v = {r['claim']: r['verdict'] for r in seed2.claims(rep)}
+    assert v['h ≥ 0 throughout with the QP (Fig. 3)'] == 'holds'
+    assert v['QP feasible while active, k and d varying (Fig. 3)'] == 'differs'
