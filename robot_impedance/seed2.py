@@ -116,7 +116,7 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         delta = tuple(res.z) if law.needs_supervisor else None
         tau = limiter(st.t_ns, law.compute(LawInput(t, st.q, st.dq, None, delta)), dyn)
         n_bf = len(sup.capsules)
-        rows.append(dict(t=t, q=st.q, e=np.array(law.task_error), h_min=res.h_min, distance=res.distance_min,
+        rows.append(dict(t=t, q=st.q, dq=st.dq, e=np.array(law.task_error), h_min=res.h_min, distance=res.distance_min,
                          head=h, relaxed=res.status.value == 'relaxed', unmovable=bool(res.unmovable),
                          k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy, active=bool(np.any(res.active[:n_bf])),
                          status=res.status.value, solve_us=res.solve_time_us, shutdown=res.shutdown))
@@ -324,19 +324,23 @@ def run_one(params) -> dict:
     traj, info = random_head_path(seed, idx, targets, a, b, duration=duration)
     tr = run_inprocess(variant, 'paper', head=traj)
     d = tr['distance']
-    t = tr['t']
-    # The robot's closest point toward the head: the distance rate plus the head's own
-    # approach speed along the line (head velocity · unit from the head to the arm, the
-    # head's closing part), i.e. −ḋ minus the head's part.
-    dd = np.gradient(d, t)
-    hv = np.gradient(tr['head'], t, axis=0)
     contact = d < 0.0
     toward = 0
     if contact.any():
-        # Unit vector head → closest link point is unknown per tick here; bound the
-        # head's part by its speed (conservative for the robot: counts more contacts).
-        robot_toward = -dd - np.linalg.norm(hv, axis=1)
-        toward = int(np.sum(contact & (robot_toward > TOWARD_SPEED)))
+        # The robot's closest point's own speed toward the head (the head's motion left
+        # out): −n̂ᵀ J q̇ of the link with the smallest clearance, n̂ from the head to it.
+        from .scbf import barrier
+        sc = _scenario(EXPERIMENTS['paper'][variant])
+        sim = Simulator(load_scene(sc['nodes']['sim_bridge']['scene']))
+        dyn = Dynamics(sim.desc)
+        caps = default_capsules(sim.desc)
+        from .supervisor_node import _supervisor_params
+        bp = _supervisor_params(node_params(sc)[1]).barrier
+        for k in np.flatnonzero(contact):
+            dyn.update(tr['q'][k], tr['dq'][k])
+            bt = barrier(tr['q'][k], tr['dq'][k], dyn, caps, tr['head'][k], bp)
+            i = int(np.argmin(bt.clearance))
+            toward += int(-bt.ddot[i] > TOWARD_SPEED)
     hand_reach = min(np.linalg.norm(np.asarray(info['end']) - a), np.linalg.norm(np.asarray(info['end']) - b))
     h = tr['h_min'][np.isfinite(tr['h_min'])]
     return dict(seed=seed, **{k: v for k, v in info.items() if k not in ('start', 'end')}, variant=variant,
