@@ -45,8 +45,10 @@ EXPERIMENTS = {
              'SCBF supervisor, operator\'s head beside the Panda while the tool moves',
 }
 # Options of an experiment's run() in the main job (its own command runs it whole):
-# seed 1's Γ_f sweep is an in-process study of our own, not a paper claim.
-OPTIONS = {'seed1': {'sweep': False}}
+# seed 1's variant scene (the lateral push) is a study of our own, not a paper claim;
+# seed 2 runs the paper's experiment (the head approaching during the task motion),
+# not the static-head case.
+OPTIONS = {'seed1': {'variants': False}, 'seed2': {'experiments': ['paper']}}
 
 
 def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: float | None = None,
