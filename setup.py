@@ -16,6 +16,7 @@ setup(
         ('share/' + PACKAGE + '/config/scenes', glob('config/scenes/*.yaml')),
         ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
         ('share/' + PACKAGE + '/config/nodes', glob('config/nodes/*.yaml')),
+        ('share/' + PACKAGE + '/config/robots', glob('config/robots/*.yaml')),
         ('share/' + PACKAGE + '/config/heads', glob('config/heads/*')),
         ('share/' + PACKAGE + '/config/paths', glob('config/paths/*.yaml')),
         ('share/' + PACKAGE + '/config/operators', glob('config/operators/*.yaml')),

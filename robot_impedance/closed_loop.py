@@ -6,9 +6,11 @@ Per control tick k (the ROS graph does the same, message by message):
   1. the simulator's state k: t_k, q_k, q̇_k, the torque applied over [t_{k−1}, t_k]
      (joint_states) and the true external torque (sim/external_torque);
   2. the momentum observer (torque_observer) updates with state k: r_k;
-  3. the controller updates its own model with (q_k, q̇_k) and its law gives τ_k,
-     with r_k when the law uses it, and the F/T wrench of state k (ee_wrench) when
-     the law uses it;
+  3. the controller updates its own model with (q_k, q̇_k), its watchdog checks q̇_k
+     and the power of τ_{k−1} (command_limits.Watchdog: a trip holds the arm for the
+     rest of the run), and its law gives τ_k, with r_k when the law uses it, and the
+     F/T wrench of state k (ee_wrench) when the law uses it, blended with the old law's
+     torque after a switch (command_limits.LawHost), then the command limits;
   4. the simulator refuses/clamps τ_k as sim_bridge does and steps one period.
 """
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 from sim_bridge.scene import SceneConfig
 from sim_bridge.simulator import Simulator, sanitize_command
 
-from .command_limits import CommandLimiter
+from .command_limits import CommandLimiter, LawHost, Watchdog, hold_torque
 from .dynamics import Dynamics
 from .laws import LawInput, make_law
 from .observers import MomentumObserver, Sample
@@ -51,10 +53,13 @@ class Trace:
 
 
 def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain: float | None = 8.0,
-                    duration: float | None = None, probe=None) -> Trace:
+                    duration: float | None = None, probe=None, on_tick=None) -> Trace:
     """Run ``law`` on ``scene`` for ``duration`` s (default: the scene's).
     ``probe(state, law, sim)``, if given, is called after each tick's answer and
-    returns a dict of numbers or arrays; they come back stacked in ``Trace.extra``."""
+    returns a dict of numbers or arrays; they come back stacked in ``Trace.extra``.
+    ``on_tick(t, host)``, if given, is called before each tick's law with the
+    LawHost (what a user does between states: ``host.law.set_target``, ``host.switch``).
+    ``Trace.extra['watchdog']`` holds the watchdog's reason when it tripped."""
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     obs = None
@@ -67,8 +72,12 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         # function of that state only, so the observer's update is the controller's too.
         obs = MomentumObserver(dyn, observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
                                max_residual=d['max_residual'])
-    ctl = make_law(law, dyn, params)
+    host = LawHost(make_law, dyn, sim.desc.tool_frame, law, params)
+    ctl = host.law
     limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
+    watchdog = Watchdog.from_params(sim.desc.dq_max, params)
+    tripped = ''
+    tau_last = None
     if ctl.needs_external_torque and obs is None:
         raise ValueError(f'law {law} needs the momentum observer')
     t_end = int(round((duration if duration is not None else scene.duration) * 1e9))
@@ -102,9 +111,21 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         r = obs.update(t, q, dq, tau_applied) if obs is not None else None
         if obs is None or obs.last is Sample.NOT_AFTER_LAST:
             dyn.update(q, dq)    # (every other outcome of the observer's update updated dyn with q, q̇)
-        w = sim.wrench() if needs_w else None
-        tau = ctl.compute(LawInput(t, q, dq, r if needs_r else None, None, w))
+        if on_tick is not None:
+            on_tick(t, host)
+            if host.law is not ctl:
+                ctl = host.law
+                needs_r = ctl.needs_external_torque
+                needs_w = getattr(ctl, 'needs_wrench', False)
+        if not tripped:
+            tripped = watchdog.check(dq, tau_last)
+        if tripped:
+            tau = hold_torque(dyn, limiter.params.hold_damping, limiter.params.nominal_dt)
+        else:
+            x_in = LawInput(t, q, dq, r if needs_r else None, None, sim.wrench() if needs_w else None)
+            tau = host.blend(x_in, ctl.compute(x_in))
         tau = limiter(t_ns, tau, dyn)   # the controller's command limits (robot_impedance.command_limits)
+        tau_last = tau
         TC[i] = tau
         X[i] = dyn.frame_origin(fid)
         if r is not None:
@@ -126,4 +147,5 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         sim.advance(tau_c)
     return Trace(t=T[:i], q=Q[:i], dq=DQ[:i], tau_applied=TA[:i], tau_cmd=TC[:i], tau_ext=TE[:i], x=X[:i],
                  r=None if R is None else R[:i], tau_hat=None if H is None else H[:i], joint_names=sim.joint_names,
-                 extra={k: np.array(v) for k, v in extra.items()} or None)
+                 extra=({k: np.array(v) for k, v in extra.items()} | ({'watchdog': tripped} if tripped else {}))
+                 or None)

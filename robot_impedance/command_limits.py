@@ -249,3 +249,255 @@ def _limit_numpy(tau, hold, a, prev, step, tau_max) -> tuple[np.ndarray, int]:
         flags |= SATURATED
         tau = np.clip(tau, -tau_max, tau_max)
     return tau, flags
+
+
+# ---------------------------------------------------------------- the laws' own bounds
+# What the laws limit before the command limiter above has to (issue 14): the tool
+# reference they follow (ReferenceFilter, Workspace), the task error they act on
+# (kernels.bounds.clip_task_error), the torque they ask for (priority_saturate), and
+# what the controller does around them (LawHost: bumpless law switch; Watchdog).
+
+# Defaults of the controller's parameters of the same names (controller_node.PARAMS).
+BOUND_DEFAULTS = {
+    'max_tool_speed': 0.25,          # m/s
+    'max_tool_accel': 1.0,           # m/s^2
+    'max_task_error': 0.05,          # m
+    'workspace_center': (0.0, 0.0, 0.31),   # m, world (the robot file gives each robot's)
+    'workspace_radius': 0.85,        # m
+    'workspace_z_min': 0.05,         # m
+    'law_blend_time': 0.5,           # s
+    'max_joint_speed_factor': 1.0,   # × the robot description's velocity limits
+    'max_power': 1000.0,             # W, Σ |τ_i q̇_i|
+}
+
+
+def _get(p, key):
+    return p.get(key, BOUND_DEFAULTS[key]) if hasattr(p, 'get') else BOUND_DEFAULTS[key]
+
+
+def torque_limits(robot_tau_max, p) -> np.ndarray:
+    """The per-joint limits the command is saturated at (LimitParams.from_params' rule:
+    a ``torque_limits`` entry of 0, or above the robot's limit, is the robot's limit)."""
+    robot = np.asarray(robot_tau_max, dtype=float).reshape(-1)
+    get = p.get if hasattr(p, 'get') else (lambda k, d: d)
+    lim = np.asarray(get('torque_limits', DEFAULTS['torque_limits']), dtype=float).reshape(-1)
+    if lim.size != robot.size:
+        return robot.copy()
+    return np.where((lim > 0) & (lim < robot), lim, robot)
+
+
+class Workspace:
+    """The tool targets a law accepts: a ball of ``workspace_radius`` around
+    ``workspace_center`` (the shoulder), above the plane z = ``workspace_z_min``
+    (world). A target outside is replaced by its projection on the boundary (the
+    nearest point of the ball, then lifted to z_min) and the law reports it
+    (``note``): the arm stops at the boundary, never stretches into a singularity."""
+
+    def __init__(self, center, radius: float, z_min: float):
+        self.center = np.asarray(center, dtype=float).reshape(3)
+        self.radius = float(radius)
+        self.z_min = float(z_min)
+
+    @classmethod
+    def from_params(cls, p) -> 'Workspace':
+        return cls(_get(p, 'workspace_center'), _get(p, 'workspace_radius'), _get(p, 'workspace_z_min'))
+
+    def project(self, x) -> tuple[np.ndarray, str]:
+        """(the target inside, '' or the warning when it had to be moved)."""
+        x = np.asarray(x, dtype=float).reshape(3)
+        y = x.copy()
+        d = y - self.center
+        r = float(np.sqrt(d @ d))
+        if r > self.radius:
+            y = self.center + d * (self.radius / r)
+        if y[2] < self.z_min:
+            y[2] = self.z_min
+            d = y - self.center
+            r2 = float(d @ d)
+            if r2 > self.radius ** 2:           # lifted out of the ball: back onto its rim at z_min
+                h = self.z_min - self.center[2]
+                rho = math.sqrt(max(self.radius ** 2 - h * h, 0.0))
+                dxy = math.hypot(d[0], d[1])
+                if dxy > 0.0:
+                    y[:2] = self.center[:2] + d[:2] * (rho / dxy)
+        if np.array_equal(x, y):
+            return y, ''
+        return y, (f'tool target {np.round(x, 4).tolist()} m is outside the workspace (ball of '
+                   f'{self.radius:g} m around {np.round(self.center, 4).tolist()}, z >= {self.z_min:g}); '
+                   f'stopping at its boundary {np.round(y, 4).tolist()}')
+
+
+class ReferenceFilter:
+    """A rate limiter of the tool reference r (world, m) toward the goal x_g, per
+    tick of stamp time Δt (a step that is not in (0, 0.1] s moves nothing):
+
+        d = x_g − r,  v* = d/‖d‖ · min(v_max, √(2 a_max ‖d‖), ‖d‖/Δt),
+        v ← v + sat_{a_max Δt}(v* − v),   r ← r + v Δt,
+
+    the speed ≤ v_max, the acceleration ≤ a_max (norms), braking on the curve
+    √(2 a_max ‖d‖) so r arrives at x_g without overshoot (at ‖d‖ < a_max Δt² with
+    ‖v‖ ≤ a_max Δt it is set to x_g). A typed step of the goal becomes a smooth
+    trapezoidal (or triangular) motion of r, as franka_ros2 filters its targets."""
+
+    def __init__(self, v_max: float, a_max: float):
+        self.v_max, self.a_max = float(v_max), float(a_max)
+        self.r = None
+        self.v = np.zeros(3)
+        self.goal = None
+        self.active = False
+        self._t = None
+
+    def reset(self, r) -> None:
+        """r = the given point (the present tool position), at rest."""
+        self.r = np.array(r, dtype=float).reshape(3)
+        self.v = np.zeros(3)
+        self.active = self.goal is not None and not np.array_equal(self.goal, self.r)
+
+    def set_goal(self, goal) -> None:
+        self.goal = np.array(goal, dtype=float).reshape(3)
+        self.active = self.r is not None and not (np.array_equal(self.goal, self.r) and not self.v.any())
+
+    def step(self, t: float) -> np.ndarray:
+        """r at stamp t [s] (the same array object, updated in place)."""
+        t_prev, self._t = self._t, t
+        if not self.active:
+            return self.r
+        dt = 0.0 if t_prev is None else t - t_prev
+        if not (0.0 < dt <= 0.1):
+            return self.r
+        d = self.goal - self.r
+        dist = math.sqrt(float(d @ d))
+        a_dt = self.a_max * dt
+        vn = math.sqrt(float(self.v @ self.v))
+        if dist <= a_dt * dt and vn <= a_dt:
+            self.r[:] = self.goal
+            self.v[:] = 0.0
+            self.active = False
+            return self.r
+        speed = min(self.v_max, math.sqrt(2.0 * self.a_max * dist), dist / dt)
+        dv = (d * (speed / dist) if dist > 0.0 else np.zeros(3)) - self.v
+        dvn = math.sqrt(float(dv @ dv))
+        if dvn > a_dt:
+            dv *= a_dt / dvn
+        self.v += dv
+        self.r += self.v * dt
+        return self.r
+
+
+def priority_saturate(h, tau_task, tau_null, tau_max) -> tuple[np.ndarray, float]:
+    """(τ, level) of kernels.bounds.priority_scale: h + α (τ_task + β τ_null), the
+    null-space part scaled first (β), then the task as a whole (α), so every joint is
+    within ±τ_max and the task's direction is kept (never clipped joint by joint)."""
+    from .kernels.bounds import priority_scale  # noqa: PLC0415
+    out = np.empty(len(h))
+    level = priority_scale(np.asarray(h, dtype=float), np.asarray(tau_task, dtype=float),
+                           np.asarray(tau_null, dtype=float), np.asarray(tau_max, dtype=float), out)
+    return out, level
+
+
+class Watchdog:
+    """Joint-speed and power watchdog of the controller: a state with some
+    |q̇_i| > ``max_joint_speed_factor`` · q̇_max,i (the robot description's velocity
+    limits) or a mechanical power Σ |τ_i q̇_i| > ``max_power`` (τ the last command)
+    trips it. ``check`` returns the reason ('' when the state is within both)."""
+
+    def __init__(self, dq_max, factor: float, max_power: float):
+        self.dq_lim = np.asarray(dq_max, dtype=float).reshape(-1) * float(factor)
+        self.max_power = float(max_power)
+        self.trips = 0
+
+    @classmethod
+    def from_params(cls, dq_max, p) -> 'Watchdog':
+        return cls(dq_max, _get(p, 'max_joint_speed_factor'), _get(p, 'max_power'))
+
+    def check(self, dq, tau_prev) -> str:
+        dq = np.asarray(dq, dtype=float)
+        over = np.abs(dq) > self.dq_lim
+        if over.any() or not np.all(np.isfinite(dq)):
+            i = int(np.argmax(np.abs(dq) / self.dq_lim))
+            return (f'watchdog: joint {i + 1} at {dq[i]:.3g} rad/s, beyond its limit {self.dq_lim[i]:.3g} rad/s; '
+                    'holding (gravity compensation, damped)')
+        if tau_prev is not None:
+            power = float(np.abs(np.asarray(tau_prev, dtype=float) * dq).sum())
+            if power > self.max_power:
+                return f'watchdog: power {power:.4g} W beyond max_power {self.max_power:g} W; holding'
+        return ''
+
+
+class LawHost:
+    """The law in force and its switches (the node and closed_loop share it).
+
+    ``switch(name, params, present)`` builds the new law (and the fallback of a law that
+    needs the observer) with its targets from the present state where the switch does
+    not set them: ``explicit`` names those that it does (e.g. x_d changed in the same
+    parameter update, an ee_target); the others become the present tool position (x_d)
+    and configuration (q_d). For ``law_blend_time`` s of stamp time after the switch the
+    command blends bumplessly from the old law's torque to the new one's,
+    τ = (1 − a) τ_old + a τ_new, a = (t − t_switch)/law_blend_time, both laws computed
+    on the same state (the old law only while it blends, and only if it does not fail)."""
+
+    def __init__(self, make, dyn, tool_frame: str, name: str, params):
+        self._make, self.dyn, self.frame = make, dyn, tool_frame
+        self.name = name
+        self.law = make(name, dyn, params)
+        self.fallback = make('nullspace_impedance', dyn, params) if self.law.needs_external_torque else None
+        self.blend_time = float(_get(params, 'law_blend_time'))
+        self._old = None
+        self._t_switch = None
+        self.blend_alpha = 1.0
+        self.switches = 0
+
+    def present_params(self, params, explicit=()) -> dict:
+        """``params`` with x_d and q_d taken from the present state (dyn's) unless named
+        in ``explicit``."""
+        p = dict(params)
+        if 'x_d' not in explicit:
+            p['x_d'] = tuple(self.dyn.frame_origin(self.dyn.frame_id(self.frame)).tolist())
+        if 'q_d' not in explicit:
+            p['q_d'] = tuple(np.asarray(self.dyn.q, dtype=float).tolist())
+        return p
+
+    def switch(self, name: str, params, explicit=(), target=None) -> None:
+        old = self.law
+        p = self.present_params(params, explicit) if self.dyn.q is not None else dict(params)
+        self.law = self._make(name, self.dyn, p)
+        self.fallback = self._make('nullspace_impedance', self.dyn, p) if self.law.needs_external_torque else None
+        if target is not None:
+            for law in (self.law, self.fallback):
+                if law is not None and hasattr(law, 'set_target'):
+                    law.set_target(target)
+        self.name = name
+        self.blend_time = float(_get(params, 'law_blend_time'))
+        self._old = old if self.blend_time > 0.0 else None
+        self._t_switch = None
+        self.switches += 1
+
+    @property
+    def blending(self) -> bool:
+        return self._old is not None
+
+    def blend(self, x, tau_new):
+        """The command of this tick: τ_new, or during a switch's blend the mix with the
+        old law's torque on the same state x (a LawInput)."""
+        old = self._old
+        if old is None:
+            return tau_new
+        if self._t_switch is None:
+            self._t_switch = x.t
+        a = (x.t - self._t_switch) / self.blend_time
+        if not (a < 1.0):
+            self._old, self.blend_alpha = None, 1.0
+            return tau_new
+        a = max(a, 0.0)
+        self.blend_alpha = a
+        try:
+            if old.needs_external_torque and x.tau_ext is None:
+                raise ValueError('no residual for the old law')
+            tau_old = np.asarray(old.compute(x), dtype=float)
+        except Exception:  # noqa: BLE001 (the old law cannot answer this state: no blend)
+            self._old, self.blend_alpha = None, 1.0
+            return tau_new
+        if not np.all(np.isfinite(tau_old)):
+            self._old, self.blend_alpha = None, 1.0
+            return tau_new
+        return (1.0 - a) * tau_old + a * np.asarray(tau_new, dtype=float)

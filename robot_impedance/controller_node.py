@@ -57,7 +57,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from .admittance import PARAMS as ADMITTANCE_PARAMS
-from .command_limits import CommandLimiter, LimitParams
+from .command_limits import CommandLimiter, LawHost, LimitParams, Watchdog, hold_torque
 from .dynamics import Dynamics
 from .laws import LAWS, LawInput, make_law
 from .cdr import JointStateWire, PoseStampedWire, WrenchStampedWire, header_stamp
@@ -124,7 +124,36 @@ PARAMS = [
     P('state_timeout', 0.5, 'Watchdog: no joint_states for this long (steady clock, after the first) latches the '
       'fault "joint_states silent".', lo=0.01, hi=600.0, unit='s'),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
+    # The laws' own bounds (robot_impedance.laws._Seed1Law, command_limits; docs/SEED1.md)
+    P('law_bounds', True, 'Cases I-III: the bounds below (reference rate limit, workspace, saturated task error, '
+      'task-priority torque saturation, observer anti-windup); false = the seed equations as printed.'),
+    P('max_tool_speed', 0.25, 'Cases I-III: the reference moves to a new x_d / ee_target at most this fast; 0 = at '
+      'once.', lo=0.0, hi=5.0, unit='m/s'),
+    P('max_tool_accel', 1.0, 'Cases I-III: ... and with at most this acceleration.', lo=0.01, hi=100.0,
+      unit='m/s^2'),
+    P('max_task_error', 0.05, 'Cases I-III: the task error the law acts on is saturated to this norm (along its '
+      'direction); 0 = not saturated.', lo=0.0, hi=10.0, unit='m'),
+    P('workspace_center', (0.0, 0.0, 0.31), 'Tool targets are kept inside a ball around this point (world; the '
+      'robot file gives the shoulder).', lo=-5.0, hi=5.0, length=3, unit='m'),
+    P('workspace_radius', 0.85, 'Radius of that ball; a target outside stops at its boundary (warning).', lo=0.05,
+      hi=5.0, unit='m'),
+    P('workspace_z_min', 0.05, 'Tool targets below this height (world z) are lifted to it.', lo=-5.0, hi=5.0,
+      unit='m'),
+    P('law_blend_time', 0.5, 'A law switch blends the command from the old law\'s torque to the new one\'s over '
+      'this long (stamp time); the new law starts from the present pose.', lo=0.0, hi=10.0, unit='s'),
+    P('allow_zero_law', False, 'Allow law zero (no torque at all: the arm falls); refused otherwise.'),
+    P('max_joint_speed_factor', 1.0, 'Watchdog: a joint faster than this times its velocity limit (robot '
+      'description) holds the arm and latches a fault.', lo=0.1, hi=10.0),
+    P('max_power', 1000.0, 'Watchdog: a mechanical power sum |tau_i dq_i| above this holds the arm and latches a '
+      'fault.', lo=1.0, hi=1e5, unit='W'),
 ]
+
+
+def check_params(v) -> str | None:
+    """The controller's cross-parameter rule: law zero only with allow_zero_law."""
+    if v.get('law') == 'zero' and not v.get('allow_zero_law', False):
+        return 'law zero (no torque: the arm falls) needs allow_zero_law: true'
+    return None
 
 LIMIT_KEYS = ('torque_limits', 'torque_rate_limit', 'ramp_time', 'hold_damping', 'nominal_period', 'max_stamp_gap')
 
@@ -135,12 +164,20 @@ PARAMS += ADMITTANCE_PARAMS
 class ImpedanceController(HotLoop, Node):
     def __init__(self):
         super().__init__('impedance_controller')
-        self.params = ParamSet(self, PARAMS)
+        # Defaults per robot (config/robots/<robot>.yaml), law zero only when allowed
+        self.params = ParamSet(self, PARAMS, robot_defaults='impedance_controller', check=check_params)
         v = self.params.values
         self.desc = load_robot(v['robot'])
         self.dyn = Dynamics(self.desc)
-        self.law = make_law(v['law'], self.dyn, v)
-        self.fallback = make_law('nullspace_impedance', self.dyn, v) if self.law.needs_external_torque else None
+        # The law in force and its bumpless switches (command_limits.LawHost, shared with closed_loop)
+        self.host = LawHost(make_law, self.dyn, self.desc.tool_frame, v['law'], v)
+        self.law, self.fallback = self.host.law, self.host.fallback
+        self.watchdog = Watchdog.from_params(self.desc.dq_max, v)
+        self._watchdog_hold = False   # holding since the watchdog tripped (until ~/clear_faults)
+        self._tau_last = None
+        self._target_warnings = 0
+        self._warn_key = None
+        self.target_warning = ''
         self.p = v
         log = self.get_logger()
         self.bad_state = FaultCounter(log, 'refused joint state')
@@ -253,6 +290,9 @@ class ImpedanceController(HotLoop, Node):
             'law_fault': getattr(self.law, 'fault', ''), 'saturated_commands': lim.saturated,
             'rate_limited_commands': lim.rate_limited, 'nonfinite_law_outputs': lim.nonfinite,
             'ramp_alpha': f'{lim.ramp_alpha:.6g}', 'ramps': lim.ramps, 'nominal_dt_used': lim.bad_dt,
+            'law_saturations': getattr(self.law, 'saturations', 0), 'target_warning': self.target_warning,
+            'target_warnings': self._target_warnings, 'law_blend_alpha': f'{self.host.blend_alpha:.6g}',
+            'law_switches': self.host.switches, 'watchdog_trips': self.watchdog.trips,
             **{f'published:{k}': n for k, n in self.published.items()},
             # subscriptions each publisher has matched (the scenario runner waits for them)
             'matched:joint_torque_command': self.pub_cmd.get_subscription_count(),
@@ -386,9 +426,11 @@ class ImpedanceController(HotLoop, Node):
         if new is None:
             return
         if new['law'] != self.p['law']:
-            self.law = make_law(new['law'], self.dyn, new)   # a new law starts from rest
-            self.fallback = make_law('nullspace_impedance', self.dyn, new) if self.law.needs_external_torque \
-                else None
+            # Bumpless: the new law starts from the present pose (x_d, q_d not set in this
+            # update are the present ones) and the command blends over law_blend_time.
+            explicit = [k for k in ('x_d', 'q_d') if new[k] != self.p[k]]
+            self.host.switch(new['law'], new, explicit)
+            self.law, self.fallback = self.host.law, self.host.fallback
             self._residuals.clear()
             self._wrenches.clear()
             self._pending.clear()
@@ -400,6 +442,9 @@ class ImpedanceController(HotLoop, Node):
                 self.fallback.configure(new)
         if any(new[k] != self.p[k] for k in LIMIT_KEYS):
             self.limiter.configure(LimitParams.from_params(self.desc.tau_max, new))
+        if any(new[k] != self.p[k] for k in ('max_joint_speed_factor', 'max_power')):
+            self.watchdog = Watchdog.from_params(self.desc.dq_max, new)
+        self.host.blend_time = float(new['law_blend_time'])
         self.p = new
 
     def _answer(self, stamp: int, q, dq, residual, delta=None, wrench=None) -> None:
@@ -429,9 +474,31 @@ class ImpedanceController(HotLoop, Node):
         elif residual is not None:
             self._resolve('observer_silent', 'observer residuals resumed')
         self.dyn.update(q, dq)
-        tau = law.compute(LawInput(stamp * 1e-9, q, dq, residual, delta, wrench))
+        why = self.watchdog.check(dq, self._tau_last)
+        if why:
+            self.watchdog.trips += 1
+            self._watchdog_hold = True
+            self._raise('watchdog', why)
+        elif 'watchdog' in self._active:
+            self._resolve('watchdog', 'watchdog: speed and power within limits again (holding until ~/clear_faults)')
+        if self._watchdog_hold and 'watchdog' not in self._latched:
+            self._watchdog_hold = False
+            self.limiter.reset()        # cleared: the law comes back through the start-up ramp
+        if self._watchdog_hold:
+            tau = hold_torque(self.dyn, self.p['hold_damping'], self.p['nominal_period'])
+        else:
+            x = LawInput(stamp * 1e-9, q, dq, residual, delta, wrench)
+            tau = self.host.blend(x, law.compute(x))
+        key = (id(law), getattr(law, 'target_warnings', 0))
+        if key != self._warn_key:         # a target the law had to move into the workspace
+            self._warn_key = key
+            if key[1] and law.warning:
+                self._target_warnings += 1
+                self.target_warning = law.warning
+                self.get_logger().warning(law.warning)
         n_bad = self.limiter.nonfinite
         tau = self.limiter(stamp, tau, self.dyn)
+        self._tau_last = tau
         if self.limiter.nonfinite != n_bad:
             self._raise('law_nonfinite', f'law {self.p["law"]} gave a non-finite torque at {stamp * 1e-9:.6f} s; '
                         'the hold torque was commanded')

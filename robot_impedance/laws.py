@@ -32,8 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .admittance import Admittance
+from .command_limits import BOUND_DEFAULTS, ReferenceFilter, Workspace, priority_saturate, torque_limits
 from .dynamics import Dynamics, inv3
 from .kernels import laws as _k
+from .kernels import bounds as _kb
 from .kernels import nullspace as _kn
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
@@ -149,16 +151,114 @@ class _TaskTerms:
 
 class _Seed1Law:
     """What Cases I–III share: the tool-position target x_d, the rest configuration
-    q_d and the null-space impedance N#ᵀ (B_d q̃̇ + K_d q̃) of eqs. (3), (5), (10)."""
+    q_d and the null-space impedance N#ᵀ (B_d q̃̇ + K_d q̃) of eqs. (3), (5), (10).
+
+    Bounds (``law_bounds``, on by default; off, the seed's equations hold exactly as
+    printed). They modify what the equations are fed, never their form:
+      * the goal x_d (parameter or ee_target) is projected into the workspace
+        (command_limits.Workspace; a warning in ``warning``, counted in
+        ``target_warnings``);
+      * the law follows a reference r(t) that moves from the present tool position
+        (at the first tick) to the goal at most ``max_tool_speed`` fast and
+        ``max_tool_accel`` hard (command_limits.ReferenceFilter): x_d → r(t);
+      * the task error is saturated in norm, x̃ = sat_{e_max}(r − x) along r − x
+        (``max_task_error``; kernels.bounds.clip_task_error): in eq. (2) the command
+        acceleration K_p x̃ stays ≤ K_p e_max, in (5)/(6) s = x̃̇ + P x̃ alike;
+      * a torque beyond a joint's limit is saturated with the task's priority
+        (command_limits.priority_saturate): τ = h + α (τ_task + β N#ᵀ f), the
+        null-space part scaled first (β), then the task as a whole (α), never clipped
+        joint by joint into another direction (``saturated``, ``saturations``).
+    """
+
+    _bounded = False
+    saturated = False
+    saturations = 0
+    target_warnings = 0
+    warning = ''
 
     def _configure_common(self, p) -> None:
         n = self.dyn.nq
         self._fid = None  # the tool's frame id, looked up at the first tick (an unknown frame raises there)
         self._set_gains(np.asarray(p['x_d'], dtype=float), np.asarray(p['q_d'], dtype=float),
                         _vec(p, 'B_d', n), _vec(p, 'K_d', n))
+        self._configure_bounds(p)
+
+    def _configure_bounds(self, p) -> None:
+        get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
+        self._bounded = bool(get('law_bounds', True))
+        self._tau_max = torque_limits(self.dyn.desc.tau_max, p)
+        self.e_max = float(get('max_task_error', BOUND_DEFAULTS['max_task_error']))
+        v = float(get('max_tool_speed', BOUND_DEFAULTS['max_tool_speed']))
+        a = float(get('max_tool_accel', BOUND_DEFAULTS['max_tool_accel']))
+        self.workspace = Workspace.from_params(p)
+        ref = getattr(self, 'ref', None)
+        if ref is None:
+            ref = self.ref = ReferenceFilter(v, a)
+        ref.v_max, ref.a_max = v, a
+        x_d = tuple(np.asarray(p['x_d'], dtype=float).reshape(-1).tolist())
+        goal = getattr(self, '_goal_param', None)
+        self._goal_param = x_d
+        if goal is None or x_d != goal:
+            self.set_target(x_d)          # a new x_d: the goal (an ee_target before it is replaced)
+        else:
+            self._set_reference(self.x_d)  # the gains changed: the goal is kept
 
     def set_target(self, x_d) -> None:
-        self._set_gains(np.asarray(x_d, dtype=float), self.q_d, self.Bd, self.Kd)
+        """A new goal x_d (ee_target, parameter x_d): projected into the workspace; the
+        reference moves to it (bounded), or at once with the bounds off."""
+        x_d = np.asarray(x_d, dtype=float)
+        if self._bounded and x_d.shape == (3,):
+            x_d, self.warning = self.workspace.project(x_d)
+            if self.warning:
+                self.target_warnings += 1
+            self.ref.set_goal(x_d)
+        self._set_reference(x_d)
+
+    def _set_reference(self, x_d) -> None:
+        """x_d the goal; the reference the kernel reads (G[:3]) is x_d itself with the
+        bounds off, else the filter's r (set each tick by `_bound_reference`)."""
+        if not self._bounded or self.ref.r is None:
+            self._set_gains(np.asarray(x_d, dtype=float), self.q_d, self.Bd, self.Kd)
+        self.x_d = np.array(x_d, dtype=float)
+
+    def _bound_reference(self, t: float, p) -> None:
+        """Before the tick's equations: the reference r(t) and the saturated task
+        error, written into the reference the equations read (G[:3] = x + sat(r − x))."""
+        ref = self.ref
+        if ref.r is None:
+            ref.reset(p)                      # the first tick: from the present tool position
+            if ref.v_max <= 0.0:
+                ref.reset(self.x_d)           # no rate limit: the goal at once
+        if ref.active:
+            if ref.v_max <= 0.0:
+                ref.reset(self.x_d)
+            else:
+                ref.step(t)
+        else:
+            ref._t = t
+        G = self._gains
+        if G is None:
+            self._xr = ref.r.copy()
+            return
+        if self.e_max > 0.0:
+            _kb.clip_task_error(G, ref.r, p, self.e_max)
+        else:
+            G[:3] = ref.r
+
+    def _bound_torque(self, x: LawInput, tau: np.ndarray) -> np.ndarray:
+        """τ within the joint limits with the task's priority (see the class)."""
+        if not _kb.exceeds(tau, self._tau_max):
+            self.saturated = False
+            return tau
+        if not np.all(np.isfinite(tau)):
+            return tau                        # the command limiter refuses it (hold torque)
+        T = _TaskTerms(self.dyn, self.frame)
+        tau_null = T.nullspace_torque(self._joint_impedance(x))
+        tau_task = tau - T.nle - tau_null
+        out, self.priority_level = priority_saturate(T.nle, tau_task, tau_null, self._tau_max)
+        self.saturated = True
+        self.saturations += 1
+        return out
 
     def _set_gains(self, x_d, q_d, Bd, Kd) -> None:
         """x_d, q_d, B_d, K_d become views on one new array G = [x_d | q_d | K_d | B_d],
@@ -167,10 +267,11 @@ class _Seed1Law:
         n = self.dyn.nq
         if x_d.shape == (3,) and q_d.shape == Bd.shape == Kd.shape == (n,):
             G = np.concatenate((x_d, q_d, Kd, Bd))
-            self.x_d, self.q_d, self.Kd, self.Bd = G[:3], G[3:3 + n], G[3 + n:3 + 2 * n], G[3 + 2 * n:]
+            self._xr, self.q_d, self.Kd, self.Bd = G[:3], G[3:3 + n], G[3 + n:3 + 2 * n], G[3 + 2 * n:]
             self._gains = G
         else:
-            self.x_d, self.q_d, self.Bd, self.Kd, self._gains = x_d, q_d, Bd, Kd, None
+            self._xr, self.q_d, self.Bd, self.Kd, self._gains = x_d, q_d, Bd, Kd, None
+        self.x_d = self._xr   # the goal (`_set_reference` makes it its own array); _xr: what the equations read
 
     def _joint_impedance(self, x: LawInput) -> np.ndarray:
         """f = B_d q̃̇ + K_d q̃ (q̇_d = 0), before the projection N#ᵀ."""
@@ -216,24 +317,27 @@ class NullSpaceImpedance(_Seed1Law):
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)
         p, J6, a6 = dyn.frame_terms(self._fid)
+        if self._bounded:
+            self._bound_reference(x.t, p)
         M, nle, _ = dyn.raw_terms()
         use_r = self.needs_external_torque
         try:
             out = _k.seed1_impedance(J6, a6, p, M, nle, self._gains, x.q, x.dq, self.Kp, self.Kv,
                                      x.tau_ext if use_r else nle, use_r)
         except TypeError:
-            return self._compute_numpy(x)
+            out = None
         n = dyn.nq
-        det = out[n + 3]                      # out = [τ | x̃ | det]
-        if not (det != 0.0 and math.isfinite(det)):
-            return self._compute_numpy(x)
-        self.task_error = out[n:n + 3]
-        return out[:n]
+        if out is None or not (out[n + 3] != 0.0 and math.isfinite(out[n + 3])):   # out = [τ | x̃ | det]
+            tau = self._compute_numpy(x)
+        else:
+            self.task_error = out[n:n + 3]
+            tau = out[:n]
+        return self._bound_torque(x, tau) if self._bounded else tau
 
     def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J = T.J
-        e = self.x_d - T.x
+        e = self._xr - T.x
         # τ = Jᵀ Λ (K_p x̃ + K_v x̃̇ − J̇ q̇) + N#ᵀ f + h  with N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and,
         # for Case III, − Jᵀ J#ᵀ r = − Jᵀ Λ J M⁻¹ r: one Jᵀ Λ (...) for all task-space terms.
         f = self._joint_impedance(x)
@@ -297,19 +401,25 @@ class TaskObserver(_Seed1Law):
         else:                                 # (t, Λ, J# s) of a tick the numpy path did
             dt = x.t - prev[0]
             have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0]))
+        if self._bounded:
+            self._bound_reference(x.t, p)
+        # Anti-windup: while the last command was saturated (the task could not get the
+        # torque it asked for), τ̂ is not integrated (c = 0: eq. (6) frozen).
+        c = 0.0 if self.saturated else dt * self.Gf
         try:
             out = _k.seed1_task_observer(J6, a6, p, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
-                                         self.estimate, prev_out, float(dt), dt * self.Gf, have)
+                                         self.estimate, prev_out, float(dt), c, have)
         except TypeError:
-            return self._compute_numpy(x)
-        det = out[3 * n + 12]                 # out = [τ | x̃ | J# s | τ̂ | Λ | det]
-        if not (det != 0.0 and math.isfinite(det)):
-            return self._compute_numpy(x)
-        if have:
-            self.estimate = out[2 * n + 3:3 * n + 3]
-        self._prev = (x.t, out)
-        self.task_error = out[n:n + 3]
-        return out[:n]
+            out = None
+        if out is None or not (out[3 * n + 12] != 0.0 and math.isfinite(out[3 * n + 12])):
+            tau = self._compute_numpy(x)     # out = [τ | x̃ | J# s | τ̂ | Λ | det]
+        else:
+            if have:
+                self.estimate = out[2 * n + 3:3 * n + 3]
+            self._prev = (x.t, out)
+            self.task_error = out[n:n + 3]
+            tau = out[:n]
+        return self._bound_torque(x, tau) if self._bounded else tau
 
     def _prev_terms(self):
         """(t, Λ, J# s) of the last tick, from either form of `_prev`."""
@@ -321,7 +431,7 @@ class TaskObserver(_Seed1Law):
     def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J, Lam = T.J, T.Lam
-        e = self.x_d - T.x
+        e = self._xr - T.x
         de = -(J @ x.dq)
         s = de + self.P * e
         Lam_dot = None  # 0 at the first tick
@@ -330,7 +440,8 @@ class TaskObserver(_Seed1Law):
             dt = x.t - t_prev
             if dt > 0:
                 Lam_dot = (Lam - Lam_prev) / dt
-                self.estimate = self.estimate - dt * self.Gf * Js_prev
+                if not self.saturated:        # anti-windup (see compute)
+                    self.estimate = self.estimate - dt * self.Gf * Js_prev
         # τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + (½ Λ̇ + K) s] + f + h, with the
         # null-space term N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and − Jᵀ J#ᵀ τ̂ = − Jᵀ Λ J M⁻¹ τ̂ merged.
         f = self._joint_impedance(x)

@@ -95,20 +95,35 @@ def validate(spec: P, value) -> str | None:
 class ParamSet:
     """The node's owned parameters, validated, with an atomic snapshot."""
 
-    def __init__(self, node, specs: Sequence[P]):
+    def __init__(self, node, specs: Sequence[P], *, robot_defaults: str | None = None, check=None):
+        """``robot_defaults``: the node's section name in config/robots/<robot>.yaml;
+        the specs after ``robot`` (declared first) take their defaults from it (a value
+        given explicitly still wins). ``check(values) -> reason | None``: a test of the
+        whole snapshot a change would make (e.g. one parameter allowed only with
+        another), refused like a range."""
         self._node = node
         self._specs = {s.name: s for s in specs}
+        self._check = check
         values = {}
+        overrides = {}
         for s in specs:
             # Array defaults are declared with their type so an override of the
             # same type is accepted; the descriptor carries the range as text.
-            default = list(s.default) if isinstance(s.default, (list, tuple)) else s.default
+            default = overrides.get(s.name, s.default)
+            default = list(default) if isinstance(default, (list, tuple)) else default
             p = node.declare_parameter(s.name, default, s.descriptor())
             v = p.value
             reason = validate(s, v)
             if reason is not None:
                 raise ValueError(f'parameter {reason}')
             values[s.name] = tuple(v) if isinstance(v, (list, tuple)) or hasattr(v, 'tolist') else v
+            if s.name == 'robot' and robot_defaults is not None:
+                from .resources import robot_defaults as _rd  # noqa: PLC0415
+                overrides = _rd(v, robot_defaults)
+        if check is not None:
+            reason = check(values)
+            if reason is not None:
+                raise ValueError(f'parameters: {reason}')
         self._lock = threading.Lock()
         self._current = MappingProxyType(dict(values))
         self._staged: dict | None = None
@@ -129,6 +144,14 @@ class ParamSet:
             reason = validate(spec, p.value)
             if reason is not None:
                 self._node.get_logger().warning(f'refused: {reason}; keeping {p.name}={self._current[p.name]!r}')
+                return SetParametersResult(successful=False, reason=reason)
+        if self._check is not None:
+            with self._lock:
+                after = dict(self._staged if self._staged is not None else self._current)
+            after.update({p.name: p.value for p in params if p.name in self._specs})
+            reason = self._check(after)
+            if reason is not None:
+                self._node.get_logger().warning(f'refused: {reason}')
                 return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-__all__ = ['config_dir', 'find_config']
+__all__ = ['config_dir', 'find_config', 'robot_defaults']
 
 _SOURCE_CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
@@ -33,3 +33,19 @@ def find_config(kind: str, name_or_path: str) -> Path:
         return cand
     raise FileNotFoundError(f'no {kind[:-1] if kind.endswith("s") else kind} {name_or_path!r}: not a YAML path, '
                             f'nor one of {sorted(x.stem for x in folder.glob("*.yaml"))} in {folder}')
+
+
+@lru_cache(maxsize=None)
+def _robot_file(robot: str) -> dict:
+    import yaml  # noqa: PLC0415
+    path = config_dir() / 'robots' / f'{robot}.yaml'
+    if not path.exists():
+        return {}
+    return yaml.safe_load(path.read_text()) or {}
+
+
+def robot_defaults(robot: str, node: str) -> dict:
+    """The per-robot defaults of ``node`` (config/robots/<robot>.yaml, its section):
+    they replace the node's declared defaults, under anything given explicitly."""
+    sec = _robot_file(str(robot)).get(node) or {}
+    return {k: (tuple(v) if isinstance(v, list) else v) for k, v in sec.items()}

@@ -37,8 +37,11 @@ def controller_params(scenario: dict) -> dict:
     """The controller's full parameter snapshot for a scenario: the node's declared
     defaults overlaid with the scenario's values (what the node would hold)."""
     from .controller_node import PARAMS
+    from .resources import robot_defaults
     p = {s.name: s.default for s in PARAMS}
-    p.update(scenario['nodes']['impedance_controller'])
+    node = scenario['nodes']['impedance_controller']
+    p.update(robot_defaults(node.get('robot', p['robot']), 'impedance_controller'))
+    p.update(node)
     return p
 
 

@@ -45,7 +45,9 @@ def node_params(sc: dict):
     """(controller, supervisor) parameter snapshots as the nodes would hold them."""
     from .controller_node import PARAMS as CP
     from .supervisor_node import PARAMS as SP
+    from .resources import robot_defaults
     c = {s.name: s.default for s in CP}
+    c.update(robot_defaults(sc['nodes']['impedance_controller'].get('robot', c['robot']), 'impedance_controller'))
     c.update(sc['nodes']['impedance_controller'])
     s = {x.name: x.default for x in SP}
     s.update(sc['nodes']['scbf_supervisor'])

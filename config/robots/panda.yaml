@@ -1,0 +1,23 @@
+# Per-robot defaults of the Franka Panda (robot:=panda): each node that declares the
+# `robot` parameter takes its defaults from its section here, under its own declared
+# defaults (robot_impedance.resources.robot_defaults); a value given on the command
+# line, in a params file or a scenario still wins. No LWR4 value reaches the Panda.
+impedance_controller:
+  # The Panda's home configuration (robots.py q_home) and its tool position there.
+  q_d: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
+  x_d: [0.30704, -0.00012, 0.48687]
+  # Cases I and III (eqs. 2-3, 10): critically damped task, K_v = 2 sqrt(K_p).
+  K_p: 1000.0
+  K_v: 63.0
+  B_d: 1.0
+  K_d: 10.0
+  # Case II (eqs. 5-6).
+  P: 20.0
+  K: 60.0
+  Gamma_f: 0.125
+  # Workspace of the tool targets: a ball around the shoulder (joint 2, z = 0.333 m),
+  # inside the Panda's 0.855 m reach with joint 4's limit kept, above the table.
+  workspace_center: [0.0, 0.0, 0.333]
+  workspace_radius: 0.7
+  workspace_z_min: 0.05
+  max_power: 600.0
