@@ -331,12 +331,13 @@ class ReferenceFilter:
     """A rate limiter of the tool reference r (world, m) toward the goal x_g, per
     tick of stamp time Δt (a step that is not in (0, 0.1] s moves nothing):
 
-        d = x_g − r,  v* = d/‖d‖ · min(v_max, √(2 a_max ‖d‖), ‖d‖/Δt),
+        d = x_g − r,  v* = d/‖d‖ · min(v_max, v_b(‖d‖), ‖d‖/Δt),
         v ← v + sat_{a_max Δt}(v* − v),   r ← r + v Δt,
+        v_b(d) = a_max Δt (√(1/4 + 2 d/(a_max Δt²)) − 1/2),
 
-    the speed ≤ v_max, the acceleration ≤ a_max (norms), braking on the curve
-    √(2 a_max ‖d‖) so r arrives at x_g without overshoot (at ‖d‖ < a_max Δt² with
-    ‖v‖ ≤ a_max Δt it is set to x_g). A typed step of the goal becomes a smooth
+    the speed ≤ v_max, the acceleration ≤ a_max (norms); v_b is the discrete braking
+    curve (from v_b, slowing by a_max Δt a step covers exactly d), so r arrives at x_g
+    without overshoot (at ‖d‖ < a_max Δt² with ‖v‖ ≤ a_max Δt it is set to x_g). A typed step of the goal becomes a smooth
     trapezoidal (or triangular) motion of r, as franka_ros2 filters its targets."""
 
     def __init__(self, v_max: float, a_max: float):
@@ -374,7 +375,7 @@ class ReferenceFilter:
             self.v[:] = 0.0
             self.active = False
             return self.r
-        speed = min(self.v_max, math.sqrt(2.0 * self.a_max * dist), dist / dt)
+        speed = min(self.v_max, a_dt * (math.sqrt(0.25 + 2.0 * dist / (a_dt * dt)) - 0.5), dist / dt)
         dv = (d * (speed / dist) if dist > 0.0 else np.zeros(3)) - self.v
         dvn = math.sqrt(float(dv @ dv))
         if dvn > a_dt:

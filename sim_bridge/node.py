@@ -42,6 +42,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from robot_impedance.cdr import JointStateWire, WrenchStampedWire
 from robot_impedance.msgconv import BadMessage, pose_to_arrays, wrench_to_arrays
+from robot_impedance.kernels.bounds import exceeds as _exceeds
 from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status,
                                       run_node)
 from robot_impedance.params import P, ParamSet
@@ -103,6 +104,8 @@ class SimBridge(HotLoop, Node):
             overrides['duration'] = v['duration']
         scene = load_scene(v['scene'], **overrides)
         self.sim = Simulator(scene)
+        self._dq_max = np.array(self.sim.desc.dq_max, dtype=float)   # the robot's velocity limits
+        self.overspeed_states, self.max_speed_ratio, self.overspeed = 0, 0.0, ''
         log = self.get_logger()
         self.bad_command = FaultCounter(log, 'refused torque command')
         self.clamped = FaultCounter(log, 'torque command clamped at the joint limit')
@@ -199,11 +202,25 @@ class SimBridge(HotLoop, Node):
         self.pub_wrench.publish(self._wire_wrench.encode(st.t_ns, st.ee_force, st.ee_torque))
         self.pub_ext.publish(self._wire_effort.encode(st.t_ns, effort=st.tau_ext))
         self.published_states += 1     # one each on joint_states, sim/external_torque, ee_wrench
+        if _exceeds(st.dq, self._dq_max):  # a joint beyond the robot's velocity limit: reported (status)
+            self._overspeed(st)
         if self.pub_clock is not None and st.t_ns >= self._next_clock_ns:
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(st.t_ns, 1_000_000_000)
             self.pub_clock.publish(self._clock_msg)
             self.published_clock += 1
             self._next_clock_ns = st.t_ns + int(round(self.params.values['clock_period'] * 1e9))
+
+    def _overspeed(self, st) -> None:
+        ratio = np.abs(st.dq) / self._dq_max
+        i = int(np.argmax(ratio))
+        self.overspeed_states += 1
+        if ratio[i] > self.max_speed_ratio:
+            self.max_speed_ratio = float(ratio[i])
+        if not self.overspeed:
+            self.overspeed = (f'joint {i + 1} at {st.dq[i]:.3g} rad/s at t = {st.t_ns * 1e-9:.6f} s, beyond its '
+                              f'limit {self._dq_max[i]:.3g} rad/s')
+            self.get_logger().warning(f'overspeed: {self.overspeed}')
+            self._publish_status()
 
     def counters(self) -> dict:
         lat = np.array(self.latencies_ns, dtype=float) * 1e-3
@@ -215,6 +232,8 @@ class SimBridge(HotLoop, Node):
             'refused_tool_wrenches': self.bad_wrench.count, 'fault': self.fault,
             'published:joint_states': self.published_states, 'published:sim/external_torque': self.published_states,
             'published:ee_wrench': self.published_states, 'published:clock': self.published_clock,
+            'overspeed_states': self.overspeed_states, 'max_speed_ratio': f'{self.max_speed_ratio:.4g}',
+            'overspeed': self.overspeed,
         }
         if lat.size:
             out.update(latency_p50_us=f'{np.percentile(lat, 50):.1f}', latency_p99_us=f'{np.percentile(lat, 99):.1f}',

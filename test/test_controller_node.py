@@ -19,7 +19,8 @@ pytestmark = pytest.mark.timeout(120)
 
 # These tests check the law path, command for command: the command limits (start-up
 # ramp, torque-rate limit) are off here; test_faults_limits.py tests them.
-UNLIMITED = {'ramp_time': 0.0, 'torque_rate_limit': 1e6}
+# The laws' own bounds are off too (the equations as printed; test_bounded_laws.py tests them).
+UNLIMITED = {'ramp_time': 0.0, 'torque_rate_limit': 1e6, 'law_bounds': False}
 
 
 class Probe:
@@ -129,6 +130,7 @@ def test_gain_change_takes_effect_at_the_next_tick_and_bad_values_are_refused(co
 def _law_params(**kw):
     from robot_impedance.controller_node import PARAMS
     p = {s.name: s.default for s in PARAMS}
+    p.update(law_bounds=False)
     p.update(kw)
     return p
 

@@ -23,7 +23,8 @@ MS = 1_000_000
 
 
 def _ctl(tmp_path, **params):
-    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', **params}, log_path=tmp_path / 'ctl.log')
+    p = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law_bounds': False, **params},
+                    log_path=tmp_path / 'ctl.log')
     p.start()
     return p
 

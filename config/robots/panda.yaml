@@ -5,7 +5,7 @@
 impedance_controller:
   # The Panda's home configuration (robots.py q_home) and its tool position there.
   q_d: [0.0, -0.7853981633974483, 0.0, -2.356194490192345, 0.0, 1.5707963267948966, 0.7853981633974483]
-  x_d: [0.30704, -0.00012, 0.48687]
+  x_d: [0.306891, 0.0, 0.486882]
   # Cases I and III (eqs. 2-3, 10): critically damped task, K_v = 2 sqrt(K_p).
   K_p: 1000.0
   K_v: 63.0
