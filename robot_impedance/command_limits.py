@@ -349,8 +349,12 @@ class ReferenceFilter:
         self._t = None
 
     def reset(self, r) -> None:
-        """r = the given point (the present tool position), at rest."""
-        self.r = np.array(r, dtype=float).reshape(3)
+        """r = the given point (the present tool position), at rest (r's array is kept:
+        a law may read it where it lives)."""
+        if self.r is None:
+            self.r = np.array(r, dtype=float).reshape(3)
+        else:
+            self.r[:] = np.asarray(r, dtype=float).reshape(3)
         self.v = np.zeros(3)
         self.active = self.goal is not None and not np.array_equal(self.goal, self.r)
 

@@ -35,7 +35,6 @@ from .admittance import Admittance
 from .command_limits import BOUND_DEFAULTS, ReferenceFilter, Workspace, priority_saturate, torque_limits
 from .dynamics import Dynamics, inv3
 from .kernels import laws as _k
-from .kernels import bounds as _kb
 from .kernels import nullspace as _kn
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
@@ -193,15 +192,24 @@ class _Seed1Law:
         self.workspace = Workspace.from_params(p)
         ref = getattr(self, 'ref', None)
         if ref is None:
+            # B = [r (3) | e_max | on | τ_max (n)]: what the kernels read of the bounds
+            # (kernels.laws.seed1_impedance); r is the filter's own array (a view on B).
+            self._B = np.zeros(5 + self.dyn.nq)
             ref = self.ref = ReferenceFilter(v, a)
+            ref.r = self._B[:3]
+            self._started = False
         ref.v_max, ref.a_max = v, a
+        B = self._B
+        B[3], B[4] = self.e_max, 1.0 if self._bounded else 0.0
+        if self._tau_max.size == B.size - 5:
+            B[5:] = self._tau_max
         x_d = tuple(np.asarray(p['x_d'], dtype=float).reshape(-1).tolist())
         goal = getattr(self, '_goal_param', None)
         self._goal_param = x_d
         if goal is None or x_d != goal:
             self.set_target(x_d)          # a new x_d: the goal (an ee_target before it is replaced)
         else:
-            self._set_reference(self.x_d)  # the gains changed: the goal is kept
+            self.x_d = self._goal         # the gains changed: the goal is kept
 
     def set_target(self, x_d) -> None:
         """A new goal x_d (ee_target, parameter x_d): projected into the workspace; the
@@ -212,42 +220,41 @@ class _Seed1Law:
             if self.warning:
                 self.target_warnings += 1
             self.ref.set_goal(x_d)
-        self._set_reference(x_d)
-
-    def _set_reference(self, x_d) -> None:
-        """x_d the goal; the reference the kernel reads (G[:3]) is x_d itself with the
-        bounds off, else the filter's r (set each tick by `_bound_reference`)."""
-        if not self._bounded or self.ref.r is None:
+            self.ref._t = None
+        if not (self._bounded and self._started):
             self._set_gains(np.asarray(x_d, dtype=float), self.q_d, self.Bd, self.Kd)
-        self.x_d = np.array(x_d, dtype=float)
+        self._goal = self.x_d = np.array(x_d, dtype=float)
 
     def _bound_reference(self, t: float, p) -> None:
-        """Before the tick's equations: the reference r(t) and the saturated task
-        error, written into the reference the equations read (G[:3] = x + sat(r − x))."""
+        """Before the tick's equations: the reference r(t) (B[:3], read by the kernels,
+        which saturate the task error x̃ = sat(r − x) themselves)."""
         ref = self.ref
-        if ref.r is None:
-            ref.reset(p)                      # the first tick: from the present tool position
-            if ref.v_max <= 0.0:
-                ref.reset(self.x_d)           # no rate limit: the goal at once
+        if not self._started:
+            self._started = True
+            ref.reset(p if ref.v_max > 0.0 else self.x_d)   # the first tick: from the present tool position
         if ref.active:
             if ref.v_max <= 0.0:
-                ref.reset(self.x_d)
+                ref.reset(self.x_d)           # no rate limit: the goal at once
             else:
                 ref.step(t)
-        else:
-            ref._t = t
-        G = self._gains
-        if G is None:
-            self._xr = ref.r.copy()
-            return
-        if self.e_max > 0.0:
-            _kb.clip_task_error(G, ref.r, p, self.e_max)
-        else:
-            G[:3] = ref.r
 
-    def _bound_torque(self, x: LawInput, tau: np.ndarray) -> np.ndarray:
-        """τ within the joint limits with the task's priority (see the class)."""
-        if not _kb.exceeds(tau, self._tau_max):
+    def _reference_point(self, x: np.ndarray) -> np.ndarray:
+        """What the numpy path takes the task error from: x_d with the bounds off, else
+        x + sat_{e_max}(r − x) (the kernels' `_bounded_reference`)."""
+        if not self._bounded or not self._started:
+            return self._xr
+        d = self.ref.r - x
+        nrm = float(np.sqrt(d @ d))
+        if self.e_max > 0.0 and nrm > self.e_max:
+            d = d * (self.e_max / nrm)
+        return x + d
+
+    def _bound_torque(self, x: LawInput, tau: np.ndarray, exceeded=None) -> np.ndarray:
+        """τ within the joint limits with the task's priority (see the class);
+        ``exceeded``: the kernel's verdict, else it is checked here."""
+        if exceeded is None:
+            exceeded = not np.all(np.abs(tau) <= self._tau_max)
+        if not exceeded:
             self.saturated = False
             return tau
         if not np.all(np.isfinite(tau)):
@@ -271,7 +278,7 @@ class _Seed1Law:
             self._gains = G
         else:
             self._xr, self.q_d, self.Bd, self.Kd, self._gains = x_d, q_d, Bd, Kd, None
-        self.x_d = self._xr   # the goal (`_set_reference` makes it its own array); _xr: what the equations read
+        self.x_d = self._xr   # the goal (`set_target` makes it its own array); _xr: x_d as the kernels read it
 
     def _joint_impedance(self, x: LawInput) -> np.ndarray:
         """f = B_d q̃̇ + K_d q̃ (q̇_d = 0), before the projection N#ᵀ."""
@@ -292,6 +299,9 @@ class NullSpaceImpedance(_Seed1Law):
     (``use_residual``): with r → τ_ext the main task no longer sees the push.
     Gains are scalars times the identity (seed: K_p = 2000, K_v = 90, B_d = 0.4,
     K_d = 8).
+    Bounds (`_Seed1Law`, docs/SEED1.md): in eq. (2) x_d → r(t) (rate-limited
+    reference, goal in the workspace) and x̃ → sat_{e_max}(r − x), so
+    ‖K_p x̃‖ ≤ K_p·max_task_error; τ saturated with the task's priority over N#ᵀ f.
     """
 
     def __init__(self, dyn: Dynamics, frame: str, p, *, use_residual: bool):
@@ -317,27 +327,30 @@ class NullSpaceImpedance(_Seed1Law):
         if self._fid is None:
             self._fid = dyn.frame_id(self.frame)
         p, J6, a6 = dyn.frame_terms(self._fid)
-        if self._bounded:
-            self._bound_reference(x.t, p)
+        if self._bounded and (self.ref.active or not self._started):
+            self._bound_reference(x.t, p)     # (at rest on the goal: nothing to move)
         M, nle, _ = dyn.raw_terms()
         use_r = self.needs_external_torque
         try:
             out = _k.seed1_impedance(J6, a6, p, M, nle, self._gains, x.q, x.dq, self.Kp, self.Kv,
-                                     x.tau_ext if use_r else nle, use_r)
+                                     x.tau_ext if use_r else nle, use_r, self._B)
         except TypeError:
             out = None
         n = dyn.nq
-        if out is None or not (out[n + 3] != 0.0 and math.isfinite(out[n + 3])):   # out = [τ | x̃ | det]
+        if out is None or not (out[n + 3] != 0.0 and math.isfinite(out[n + 3])):   # out = [τ | x̃ | det | exceeded]
             tau = self._compute_numpy(x)
-        else:
-            self.task_error = out[n:n + 3]
-            tau = out[:n]
-        return self._bound_torque(x, tau) if self._bounded else tau
+            return self._bound_torque(x, tau) if self._bounded else tau
+        self.task_error = out[n:n + 3]
+        if out[n + 4] != 0.0:
+            return self._bound_torque(x, out[:n], True)
+        if self.saturated:
+            self.saturated = False
+        return out[:n]
 
     def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J = T.J
-        e = self._xr - T.x
+        e = self._reference_point(T.x) - T.x
         # τ = Jᵀ Λ (K_p x̃ + K_v x̃̇ − J̇ q̇) + N#ᵀ f + h  with N#ᵀ f = f − Jᵀ Λ J M⁻¹ f and,
         # for Case III, − Jᵀ J#ᵀ r = − Jᵀ Λ J M⁻¹ r: one Jᵀ Λ (...) for all task-space terms.
         f = self._joint_impedance(x)
@@ -363,6 +376,10 @@ class TaskObserver(_Seed1Law):
     (0 at the first tick); τ̂ integrates by explicit Euler with the previous tick's
     J# s, so τ̂ used at tick k depends only on ticks < k. Seed: P = 25, K = 80,
     Γ_f = 0.125 (scalars times the identity), B_d, K_d as in Case I.
+    Bounds (`_Seed1Law`, docs/SEED1.md): in eq. (5) x_d → r(t) and
+    x̃ → sat_{e_max}(r − x) (s = x̃̇ + P x̃ with it), τ saturated with the task's
+    priority; anti-windup of eq. (6): τ̂ is not integrated while the last command
+    was saturated (dτ̂/dt = 0).
     """
 
     needs_external_torque = False
@@ -371,7 +388,7 @@ class TaskObserver(_Seed1Law):
         self.dyn, self.frame = dyn, frame
         self.estimate = np.zeros(dyn.nq)
         self._prev = None  # (t, Λ, J# s) of the last tick, or (t, the kernel's array holding them)
-        self._no_prev = np.zeros(3 * dyn.nq + 13)  # the kernel's `prev` at the first tick (not read)
+        self._no_prev = np.zeros(3 * dyn.nq + 14)  # the kernel's `prev` at the first tick (not read)
         self.configure(p)
 
     @classmethod
@@ -400,26 +417,29 @@ class TaskObserver(_Seed1Law):
             have, prev_out = dt > 0, prev[1]
         else:                                 # (t, Λ, J# s) of a tick the numpy path did
             dt = x.t - prev[0]
-            have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0]))
-        if self._bounded:
-            self._bound_reference(x.t, p)
+            have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0, 0.0]))
+        if self._bounded and (self.ref.active or not self._started):
+            self._bound_reference(x.t, p)     # (at rest on the goal: nothing to move)
         # Anti-windup: while the last command was saturated (the task could not get the
         # torque it asked for), τ̂ is not integrated (c = 0: eq. (6) frozen).
         c = 0.0 if self.saturated else dt * self.Gf
         try:
             out = _k.seed1_task_observer(J6, a6, p, *dyn.raw_terms()[:2], self._gains, x.q, x.dq, self.P, self.K,
-                                         self.estimate, prev_out, float(dt), c, have)
+                                         self.estimate, prev_out, float(dt), c, have, self._B)
         except TypeError:
             out = None
         if out is None or not (out[3 * n + 12] != 0.0 and math.isfinite(out[3 * n + 12])):
-            tau = self._compute_numpy(x)     # out = [τ | x̃ | J# s | τ̂ | Λ | det]
-        else:
-            if have:
-                self.estimate = out[2 * n + 3:3 * n + 3]
-            self._prev = (x.t, out)
-            self.task_error = out[n:n + 3]
-            tau = out[:n]
-        return self._bound_torque(x, tau) if self._bounded else tau
+            tau = self._compute_numpy(x)     # out = [τ | x̃ | J# s | τ̂ | Λ | det | exceeded]
+            return self._bound_torque(x, tau) if self._bounded else tau
+        if have:
+            self.estimate = out[2 * n + 3:3 * n + 3]
+        self._prev = (x.t, out)
+        self.task_error = out[n:n + 3]
+        if out[3 * n + 13] != 0.0:
+            return self._bound_torque(x, out[:n], True)
+        if self.saturated:
+            self.saturated = False
+        return out[:n]
 
     def _prev_terms(self):
         """(t, Λ, J# s) of the last tick, from either form of `_prev`."""
@@ -431,7 +451,7 @@ class TaskObserver(_Seed1Law):
     def _compute_numpy(self, x: LawInput) -> np.ndarray:
         T = _TaskTerms(self.dyn, self.frame)
         J, Lam = T.J, T.Lam
-        e = self._xr - T.x
+        e = self._reference_point(T.x) - T.x
         de = -(J @ x.dq)
         s = de + self.P * e
         Lam_dot = None  # 0 at the first tick

@@ -25,3 +25,16 @@ impedance_controller:
     max_stamp_gap: 0.1            # s: a longer stamp step restarts the ramp
     state_timeout: 0.5            # s: joint_states watchdog (fault latched, ~/clear_faults)
     status_period: 0.5            # s
+    # The laws' bounds (Cases I-III, docs/SEED1.md) and the watchdog; per-robot values
+    # (x_d, q_d, gains, workspace, max_power) come from config/robots/<robot>.yaml
+    law_bounds: true
+    max_tool_speed: 0.25          # m/s: the reference's speed toward a new target
+    max_tool_accel: 1.0           # m/s^2
+    max_task_error: 0.05          # m: the task error the law acts on is saturated at this norm
+    workspace_center: [0.0, 0.0, 0.31]   # m, world (the LWR4's shoulder)
+    workspace_radius: 0.85        # m
+    workspace_z_min: 0.05         # m
+    law_blend_time: 0.5           # s: a law switch blends the command from the old law to the new
+    allow_zero_law: false         # law zero (the arm falls) only when true
+    max_joint_speed_factor: 1.0   # watchdog: x the robot's joint velocity limits
+    max_power: 1500.0             # W: watchdog on sum |tau_i dq_i|

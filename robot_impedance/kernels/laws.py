@@ -143,17 +143,52 @@ def _task_rows(G, x, J, dq, Y, g, e, Jdq, Yg):
         Yg[i] = b
 
 
-@kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean'))
-def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r):
+@kernel(_sig('void', _V, _V, _V, 'float64[:]'))
+def _bounded_reference(G, B, x, Xr):
+    """The reference the task error is taken from, into Xr (3): G[:3] (x_d) when the
+    bounds are off (B.size < 5 or B[4] = 0); else x + sat(r − x), r = B[:3],
+    sat(e) = e · min(1, e_max/‖e‖), e_max = B[3] (0: no saturation)."""
+    if B.size < 5 or B[4] == 0.0:
+        for i in range(3):
+            Xr[i] = G[i]
+        return
+    d0, d1, d2 = B[0] - x[0], B[1] - x[1], B[2] - x[2]
+    nrm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    em = B[3]
+    if em > 0.0 and nrm > em:
+        sc = em / nrm
+        d0, d1, d2 = d0 * sc, d1 * sc, d2 * sc
+    Xr[0], Xr[1], Xr[2] = x[0] + d0, x[1] + d1, x[2] + d2
+
+
+@kernel(_sig('float64', _V, 'float64[:]'))
+def _exceeds_limits(B, tau):
+    """1.0 if the bounds are on (B[4] ≠ 0) and some |τ_k| > τ_max,k = B[5 + k] or τ_k is
+    not finite, else 0.0."""
+    n = tau.size
+    if B.size < 5 + n or B[4] == 0.0:
+        return 0.0
+    for k in range(n):
+        if not (abs(tau[k]) <= B[5 + k]):
+            return 1.0
+    return 0.0
+
+
+@kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean', _V))
+def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r, B):
     """Cases I and III (laws.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
         f = K_d (q_d − q) − B_d q̇,   g = f + r (use_r) or f,
         τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x,
     J = J6[:3], J̇ q̇ = a6[:3] (the tool frame's pose Jacobian and acceleration), x its
     position, G = [x_d (3) | q_d | K_d | B_d] (n each). One result array:
-    each array handed back to Python costs ~1 µs."""
+    each array handed back to Python costs ~1 µs.
+    Bounds (laws._Seed1Law), B = [r (3) | e_max | on | τ_max (n)]: with on ≠ 0 the
+    task error is x̃ = sat_{e_max}(r − x) (`_bounded_reference`) and out[n + 4] is 1.0
+    if τ exceeds a limit (`_exceeds_limits`), else 0.0: [τ | x̃ | det | exceeded]."""
     n = J6.shape[1]
-    out = np.empty(n + 4)
+    out = np.empty(n + 5)
     tau, e = out[:n], out[n:n + 3]
+    out[n + 4] = 0.0
     Y, Lam = np.empty((3, n)), np.empty((3, 3))
     if not (_seed1_sizes_ok(J6, a6, x, M, nle, G, q, dq) and (r.size == n or not use_r)):
         out[n + 3] = math.nan
@@ -164,8 +199,9 @@ def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r):
     _joint_impedance(G, q, dq, f)
     for k in range(n):
         g[k] = f[k] + r[k] if use_r else f[k]
-    Jdq, Yg, w = np.empty(3), np.empty(3), np.empty(3)
-    _task_rows(G, x, J, dq, Y, g, e, Jdq, Yg)
+    Jdq, Yg, w, Xr = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    _bounded_reference(G, B, x, Xr)
+    _task_rows(Xr, x, J, dq, Y, g, e, Jdq, Yg)
     for i in range(3):
         w[i] = Kp * e[i] - Kv * Jdq[i] - a6[i] - Yg[i]
     u0 = Lam[0, 0] * w[0] + Lam[0, 1] * w[1] + Lam[0, 2] * w[2]
@@ -173,26 +209,28 @@ def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r):
     u2 = Lam[2, 0] * w[0] + Lam[2, 1] * w[1] + Lam[2, 2] * w[2]
     for k in range(n):
         tau[k] = J[0, k] * u0 + J[1, k] * u1 + J[2, k] * u2 + f[k] + nle[k]
+    out[n + 4] = _exceeds_limits(B, tau)
     return out
 
 
 @kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, _V, 'float64', 'float64',
-             'boolean'))
-def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, have_prev):
+             'boolean', _V))
+def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, have_prev, B):
     """Case II (laws.TaskObserver), one tick: one array
-    [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det] with
+    [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det | exceeded] with
         τ̂ = τ̂_prev − c J# s_prev (c = Δt Γ_f) if have_prev else τ̂_prev,
         x̃̇ = −J q̇,  s = x̃̇ + P x̃,  f = K_d (q_d − q) − B_d q̇,
         τ = Jᵀ [Λ (P x̃̇ − J̇ q̇ − J M⁻¹ (τ̂ + f)) + K s + ½ Λ̇ s] + f + h,
     Λ̇ = (Λ − Λ_prev)/Δt if have_prev else 0 (the term left out); J# s_prev and Λ_prev
     are read from ``prev``, the previous tick's array (not read unless have_prev);
-    J6, a6, x, G as in `seed1_impedance`."""
+    J6, a6, x, G, B (the bounds, and `exceeded`) as in `seed1_impedance`."""
     n = J6.shape[1]
-    out = np.empty(3 * n + 13)
+    out = np.empty(3 * n + 14)
+    out[3 * n + 13] = 0.0
     tau, e, Js, est_new = out[:n], out[n:n + 3], out[n + 3:2 * n + 3], out[2 * n + 3:3 * n + 3]
     Lam = out[3 * n + 3:3 * n + 12].reshape((3, 3))
     Y = np.empty((3, n))
-    if not (_seed1_sizes_ok(J6, a6, x, M, nle, G, q, dq) and est.size == n and prev.size == 3 * n + 13):
+    if not (_seed1_sizes_ok(J6, a6, x, M, nle, G, q, dq) and est.size == n and prev.size == 3 * n + 14):
         out[3 * n + 12] = math.nan
         return out
     Js_prev = prev[n + 3:2 * n + 3]
@@ -204,8 +242,9 @@ def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, hav
     for k in range(n):
         est_new[k] = est[k] - c * Js_prev[k] if have_prev else est[k]
         g[k] = est_new[k] + f[k]
-    Jdq, Yg = np.empty(3), np.empty(3)
-    _task_rows(G, x, J, dq, Y, g, e, Jdq, Yg)
+    Jdq, Yg, Xr = np.empty(3), np.empty(3), np.empty(3)
+    _bounded_reference(G, B, x, Xr)
+    _task_rows(Xr, x, J, dq, Y, g, e, Jdq, Yg)
     de, s, w = np.empty(3), np.empty(3), np.empty(3)
     for i in range(3):
         de[i] = -Jdq[i]
@@ -224,6 +263,7 @@ def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, hav
     for k in range(n):
         tau[k] = J[0, k] * inner[0] + J[1, k] * inner[1] + J[2, k] * inner[2] + f[k] + nle[k]
         Js[k] = Y[0, k] * Ls[0] + Y[1, k] * Ls[1] + Y[2, k] * Ls[2]
+    out[3 * n + 13] = _exceeds_limits(B, tau)
     return out
 
 
