@@ -71,7 +71,9 @@ def test_first_commands_after_start_are_ramped_from_the_damped_hold(tmp_path):
 
 
 def test_step_to_beyond_the_limit_is_slew_limited_then_saturated(tmp_path):
-    proc = _ctl(tmp_path, law='gravity_compensation', ramp_time=0.0)
+    # dq = 5 rad/s is beyond the LWR4's velocity limits: the watchdog's limits raised so
+    # the command path itself is what is tested here
+    proc = _ctl(tmp_path, law='gravity_compensation', ramp_time=0.0, max_joint_speed_factor=10.0, max_power=1e5)
     try:
         with client() as c:
             st = _status(c)
@@ -133,7 +135,7 @@ def test_random_drops_keep_the_torque_rate_bounded(tmp_path):
 
 
 def test_clock_jump_and_use_sim_time_switch_never_give_dt_le_0(tmp_path):
-    proc = _ctl(tmp_path, law='gravity_compensation', ramp_time=0.0)
+    proc = _ctl(tmp_path, law='gravity_compensation', ramp_time=0.0, max_joint_speed_factor=10.0, max_power=1e5)
     try:
         with client() as c:
             st = _status(c)
