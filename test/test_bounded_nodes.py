@@ -18,9 +18,10 @@ from rosutil import CONTROL_QOS, LATCHED_QOS, client, status_values
 pytestmark = pytest.mark.timeout(240)
 
 
-@pytest.fixture(scope='module')
-def panda_graph(tmp_path_factory):
-    d = tmp_path_factory.mktemp('bounded_nodes')
+@pytest.fixture
+def panda_graph(tmp_path):
+    """(Function scope: the other tests publish joint_states and read sim/status themselves.)"""
+    d = tmp_path
     sim = NodeProcess('sim_bridge', params={'scene': 'panda_gravity', 'duration': 0.0, 'mode': 'lockstep',
                                             'on_timeout': 'hold'}, log_path=d / 'sim.log')
     ctl = NodeProcess('impedance_controller', params={'robot': 'panda', 'law': 'nullspace_impedance'},
