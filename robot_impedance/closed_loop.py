@@ -7,8 +7,8 @@ Per control tick k (the ROS graph does the same, message by message):
      (joint_states) and the true external torque (sim/external_torque);
   2. the momentum observer (torque_observer) updates with state k: r_k;
   3. the controller updates its own model with (q_k, q̇_k), its watchdog checks q̇_k
-     and the power of τ_{k−1} (command_limits.Watchdog: a trip holds the arm for the
-     rest of the run), and its law gives τ_k, with r_k when the law uses it, and the
+     and the power of τ_{k−1} if asked (command_limits.Watchdog: a trip holds the arm
+     for the rest of the run), and its law gives τ_k, with r_k when the law uses it, and the
      F/T wrench of state k (ee_wrench) when the law uses it, blended with the old law's
      torque after a switch (command_limits.LawHost), then the command limits;
   4. the simulator refuses/clamps τ_k as sim_bridge does and steps one period.
@@ -53,13 +53,15 @@ class Trace:
 
 
 def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain: float | None = 8.0,
-                    duration: float | None = None, probe=None, on_tick=None) -> Trace:
+                    duration: float | None = None, probe=None, on_tick=None, watchdog: bool = False) -> Trace:
     """Run ``law`` on ``scene`` for ``duration`` s (default: the scene's).
     ``probe(state, law, sim)``, if given, is called after each tick's answer and
     returns a dict of numbers or arrays; they come back stacked in ``Trace.extra``.
     ``on_tick(t, host)``, if given, is called before each tick's law with the
     LawHost (what a user does between states: ``host.law.set_target``, ``host.switch``).
-    ``Trace.extra['watchdog']`` holds the watchdog's reason when it tripped."""
+    ``watchdog``: run the controller's joint-speed and power watchdog too (off by
+    default: the seed and co-manipulation studies drive the arm into instability on
+    purpose); ``Trace.extra['watchdog']`` holds its reason when it tripped."""
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     obs = None
@@ -75,7 +77,7 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     host = LawHost(make_law, dyn, sim.desc.tool_frame, law, params)
     ctl = host.law
     limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
-    watchdog = Watchdog.from_params(sim.desc.dq_max, params)
+    wd = Watchdog.from_params(sim.desc.dq_max, params) if watchdog else None
     tripped = ''
     tau_last = None
     if ctl.needs_external_torque and obs is None:
@@ -117,8 +119,8 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
                 ctl = host.law
                 needs_r = ctl.needs_external_torque
                 needs_w = getattr(ctl, 'needs_wrench', False)
-        if not tripped:
-            tripped = watchdog.check(dq, tau_last)
+        if wd is not None and not tripped:
+            tripped = wd.check(dq, tau_last)
         if tripped:
             tau = hold_torque(dyn, limiter.params.hold_damping, limiter.params.nominal_dt)
         else:

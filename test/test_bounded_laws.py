@@ -57,7 +57,8 @@ def _step_run(robot, law, target, **over):
     def probe(state, ctl, sim):
         return {'warnings': ctl.target_warnings, 'saturations': ctl.saturations}
 
-    tr = run_closed_loop(scene, law, p, observer_gain=8.0, on_tick=on_tick, probe=probe)
+    tr = run_closed_loop(scene, law, p, observer_gain=8.0, on_tick=on_tick, probe=probe,
+                         watchdog=over.get('max_power', 0) < 1e5)
     return tr, x0
 
 
