@@ -20,3 +20,12 @@ os.environ['ROS_DOMAIN_ID'] = os.environ.get('ROBOT_IMPEDANCE_TEST_DOMAIN') or s
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
+
+# Property-based tests are seeded (derandomize: the same examples on every run and
+# machine) and keep no example database in the work tree; a test may ask for more
+# examples, never for randomness.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile('robot_impedance', derandomize=True, database=None, deadline=None,
+                          print_blob=True)
+settings.load_profile('robot_impedance')

@@ -149,13 +149,15 @@ def test_case_ii_estimate_is_frozen_while_saturated():
 # ---------------------------------------------------------------- the pieces
 
 def _priority_ref(h, tt, tn, L):
-    """The definition by bisection: the largest β, then α, that fit."""
+    """The definition by search: the largest β ∈ [0, 1] that fits (the β that fit form
+    an interval: found by sampling, then bisection up to its end), else α by bisection."""
     def fits(v):
-        return np.all(np.abs(v) <= L * (1 + 1e-12))
+        return np.all(np.abs(v) <= L)
     if fits(h + tt + tn):
         return h + tt + tn
-    if fits(h + tt):
-        lo, hi = 0.0, 1.0
+    ok = [b for b in np.linspace(0.0, 1.0, 20001) if fits(h + tt + b * tn)]
+    if ok:
+        lo, hi = max(ok), 1.0
         for _ in range(200):
             m = 0.5 * (lo + hi)
             lo, hi = (m, hi) if fits(h + tt + m * tn) else (lo, m)
@@ -169,7 +171,9 @@ def _priority_ref(h, tt, tn, L):
     return h + lo * tt
 
 
-vec = st.lists(st.floats(-100, 100), min_size=7, max_size=7).map(np.array)
+# torques [Nm]; below 1e-9 Nm a value is 0 (where a + β b rounds to a for every β, the
+# exact interval and a floating-point search disagree about a torque of nothing)
+vec = st.lists(st.floats(-100, 100).map(lambda v: 0.0 if abs(v) < 1e-9 else v), min_size=7, max_size=7).map(np.array)
 
 
 @settings(derandomize=True, max_examples=300, deadline=None)

@@ -47,28 +47,39 @@ def exceeds(tau, tau_max):
 @kernel('float64(' + _V + ', ' + _V + ', ' + _V + ', ' + _V + ', float64[:])')
 def priority_scale(h, t_task, t_null, tau_max, out):
     """Task-priority saturation: out = h + α (τ_task + β τ_null) with the largest
-    β ∈ [0, 1] at α = 1 that keeps every |out_i| ≤ τ_max,i; if even β = 0 does not fit,
+    β ∈ [0, 1] at α = 1 that keeps every |out_i| ≤ τ_max,i; if no β ∈ [0, 1] fits,
     β = 0 and the largest α ∈ [0, 1] that fits; if h alone does not fit (gravity and
     Coriolis beyond the limits), α = 0 and out = h (the command limiter clips it).
     Returns β + α (2: nothing scaled, in [1, 2): the null space scaled, < 1: the task
     scaled too)."""
     n = h.size
-    beta = 1.0
-    feasible0 = True
-    for i in range(n):                 # β for a = h + τ_task, b = τ_null
+    full = True                        # the usual tick: nothing to scale
+    for i in range(n):
+        if not (abs(h[i] + t_task[i] + t_null[i]) <= tau_max[i]):
+            full = False
+            break
+    if full:
+        for i in range(n):
+            out[i] = h[i] + t_task[i] + t_null[i]
+        return 2.0
+    # β: each joint keeps |a_i + β b_i| ≤ L_i (a = h + τ_task, b = τ_null) on an interval
+    # of β; the largest β of their intersection with [0, 1] (which need not hold 0: the
+    # null-space torque may pull a joint back inside its limit).
+    lo, hi = 0.0, 1.0
+    for i in range(n):
         a = h[i] + t_task[i]
         b = t_null[i]
         L = tau_max[i]
-        if abs(a) > L:
-            feasible0 = False
-            break
-        v = a + b
-        if v > L:
-            beta = min(beta, (L - a) / b)
-        elif v < -L:
-            beta = min(beta, (-L - a) / b)
-    if feasible0:
-        beta = max(beta, 0.0)
+        if b > 0.0:
+            lo = max(lo, (-L - a) / b)
+            hi = min(hi, (L - a) / b)
+        elif b < 0.0:
+            lo = max(lo, (L - a) / b)
+            hi = min(hi, (-L - a) / b)
+        elif not (abs(a) <= L):
+            lo, hi = 1.0, 0.0          # this joint cannot fit at any β
+    if lo <= hi:
+        beta = hi
         for i in range(n):
             out[i] = h[i] + t_task[i] + beta * t_null[i]
         return 1.0 + beta
