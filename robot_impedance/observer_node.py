@@ -14,9 +14,14 @@ external_torque and external_wrench carry the stamp of the state they answer
 
 Each state is answered once. A state whose stamp equals the last one answered (the
 simulator re-sending while it waits) gets the same three messages again without
-touching the observer; an older stamp is ignored and counted. A state that cannot
-be used (NaN, unknown or missing joints, wrong count, no effort) is counted, logged
-once per burst and not answered.
+touching the observer; an older stamp is ignored and counted. A state stamped more
+than ``max_stamp_lead`` ahead of the node clock or of the last accepted state is
+refused and counted (it never becomes the reference later states are compared
+with); after ``resync_after`` consecutive out-of-order stamps, each newer than the
+one before, the observer re-synchronises to the new time line (integrator restarted
+there, counted; robot_impedance.guards.StampGuard). A state that cannot be used
+(NaN, unknown or missing joints, wrong count, no effort) is counted, logged once per
+burst and not answered.
 
 The first state starts the integrator (r = 0: no contact is assumed then). A gap
 between stamps longer than ``max_dt`` (or one the filter cannot take, K_I Δt ≥ 1)
@@ -40,6 +45,7 @@ from std_msgs.msg import Bool
 
 from .dynamics import Dynamics
 from .cdr import JointStateWire, WrenchStampedWire
+from .guards import DUPLICATE, FUTURE, RESYNC, STALE, Refusals, StampGuard
 from .msgconv import BadMessage
 from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
                         status_timer)
@@ -66,6 +72,10 @@ PARAMS = [
       'integrator (counted as a gap).', lo=0.001, hi=10.0, unit='s'),
     P('max_residual', 1000.0, 'A residual norm above this (or a non-finite one) is a divergence: fault '
       'latched, contact=True, integrator restarted.', lo=1.0, hi=1e6, unit='Nm'),
+    P('max_stamp_lead', 0.5, 'A state stamped more than this ahead of the node clock or of the last accepted '
+      'state is refused and counted.', lo=1e-4, hi=3600.0, unit='s'),
+    P('resync_after', 10, 'This many consecutive refused (older or future) state stamps, each newer than the one '
+      'before, are a new time line: the integrator restarts there (counted).', lo=1, hi=100000),
     P('status_period', 0.5, 'Seconds (node clock) between status messages.', lo=0.01, hi=60.0, unit='s'),
 ]
 
@@ -83,12 +93,13 @@ class TorqueObserver(HotLoop, Node):
                                     max_residual=v['max_residual'])
         self._threshold = v['contact_threshold']
         log = self.get_logger()
-        self.bad_state = FaultCounter(log, 'refused joint state')
+        self.bad_state = Refusals(log.error, 'refused joint state')
         self.gap = FaultCounter(log, 'integrator restarted on a gap in the state stream')
         self.diverged = FaultCounter(log, 'residual diverged: fault latched, integrator restarted')
         self.answered = 0
-        self.resent = 0
-        self.stale = 0
+        self.stamps = StampGuard(int(round(v['max_stamp_lead'] * 1e9)), v['resync_after'])
+        clock = self.get_clock()
+        self._now_ns = lambda: clock.now().nanoseconds or None
         self.fault: str = ''  # latched: the first divergence, until the node restarts
         self.published = 0            # messages on each of external_torque, external_wrench, contact
         self._last_stamp = -1
@@ -114,7 +125,8 @@ class TorqueObserver(HotLoop, Node):
         v = self.params.values
         self.pub_status.publish(make_status('torque_observer', not self.fault, self.fault or 'running', {
             'K_I': list(v['K_I']), 'contact_threshold': self._threshold, 'answered': self.answered,
-            'resent_states': self.resent, 'refused_states': self.bad_state.count, 'stale_states': self.stale,
+            'last_refusal': self.bad_state.last_reason, 'resent_states': self.stamps.duplicates, 'refused_states': self.bad_state.count,
+            'stale_states': self.stamps.stale, 'future_states': self.stamps.future, 'resyncs': self.stamps.resyncs,
             'gaps': self.gap.count, 'faults': self.diverged.count, 'fault_latched': bool(self.fault),
             'published:external_torque': self.published, 'published:external_wrench': self.published,
             'published:contact': self.published,
@@ -127,6 +139,7 @@ class TorqueObserver(HotLoop, Node):
         # Validated by ParamSet already; configure() is all-or-nothing regardless.
         self.obs.configure(K_I=v['K_I'], max_dt=v['max_dt'], max_residual=v['max_residual'])
         self._threshold = v['contact_threshold']
+        self.stamps.configure(int(round(v['max_stamp_lead'] * 1e9)), v['resync_after'])
 
     def _publish_answer(self, residual: bool = True) -> None:
         if self._r_bytes is None:
@@ -143,12 +156,16 @@ class TorqueObserver(HotLoop, Node):
         except BadMessage as e:
             self.bad_state(str(e))
             return
-        if stamp == self._last_stamp:
-            self.resent += 1
-            self._publish_answer()  # the same answer to a re-sent state
+        kind = self.stamps.check(stamp, self._now_ns())
+        if kind == DUPLICATE:
+            if stamp == self._last_stamp:
+                self._publish_answer()  # the same answer to a re-sent state
             return
-        if stamp < self._last_stamp:
-            self.stale += 1
+        if kind == STALE:
+            return
+        if kind == FUTURE:
+            self.bad_state(f'stamp {stamp * 1e-9:.6f} s is more than max_stamp_lead '
+                           f'{self.params.values["max_stamp_lead"]} s ahead of the newest trusted time')
             return
         try:
             _, q, dq, tau = self._wire_state.read(data, position=True, velocity=True, effort=True)
@@ -159,6 +176,11 @@ class TorqueObserver(HotLoop, Node):
         if new is not None:
             self._configure(new)
         obs = self.obs
+        if kind == RESYNC:
+            self.get_logger().error(f'joint_states re-synchronised to a new time line at {stamp * 1e-9:.6f} s; '
+                                    'integrator restarted there')
+            obs.reset(q, dq, stamp * 1e-9)
+            self._hold_until_ns = stamp + int(5.0 / float(obs.K_I.min()) * 1e9)
         r = obs.update(stamp * 1e-9, q, dq, tau)  # inputs are finite: BadMessage checked them
         event = obs.last
         if event is Sample.GAP_RESET:

@@ -8,8 +8,12 @@ value is kept. Accepted changes are staged and :meth:`ParamSet.take` hands the
 control loop a complete new snapshot (a frozen mapping) between ticks, never
 mid-tick. The hot loop reads the snapshot, never ``get_parameter``.
 
-This module imports rclpy types only to build descriptors; the validation itself is
-pure (:func:`validate`) and is unit-tested without a node.
+The validation is pure (:func:`validate`): the specs and their checks import no ROS
+package (rcl_interfaces is imported only to build descriptors and the node's
+:class:`ParamSet`), so the node cores hold their specs as data. An array's content
+check beyond the element range (a multiple of 8, unit quaternions, increasing
+times) is the spec's ``check``, called in the same path as the range checks: a
+refused SetParameters with a reason, never an exception at a later tick.
 """
 from __future__ import annotations
 
@@ -17,17 +21,17 @@ import math
 import threading
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-
-__all__ = ['P', 'ParamSet', 'validate']
+__all__ = ['P', 'ParamSet', 'validate', 'check_pose_waypoints']
 
 
 @dataclass(frozen=True)
 class P:
     """One parameter. ``lo``/``hi`` bound a number or every element of an array;
-    ``length`` fixes an array's length; ``choices`` lists allowed strings."""
+    ``length`` fixes an array's length; ``choices`` lists allowed strings;
+    ``check(value)`` (arrays) returns the reason a value whose elements are in range
+    is still refused, or None."""
 
     name: str
     default: Any
@@ -38,8 +42,10 @@ class P:
     choices: Sequence[str] | None = None
     read_only: bool = False
     unit: str = ''
+    check: Callable[[Sequence], str | None] | None = None
 
-    def descriptor(self) -> ParameterDescriptor:
+    def descriptor(self):
+        from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
         text = self.description + (f' [{self.unit}]' if self.unit else '')
         if self.choices:
             text += f' One of {list(self.choices)}.'
@@ -89,6 +95,33 @@ def validate(spec: P, value) -> str | None:
             return f'{what} {v} is below the minimum {spec.lo}'
         if spec.hi is not None and v > spec.hi:
             return f'{what} {v} is above the maximum {spec.hi}'
+    if spec.check is not None:
+        reason = spec.check(values)
+        if reason is not None:
+            return f'{spec.name}: {reason}'
+    return None
+
+
+QUAT_NORM_TOL = 1e-3
+
+
+def check_pose_waypoints(values) -> str | None:
+    """[0.0] (hold the first pose), or 8 numbers per waypoint (t, x, y, z, qx, qy,
+    qz, qw) with unit quaternions (|‖q‖ − 1| ≤ 1e-3), |x|, |y|, |z| ≤ 5 m and strictly
+    increasing times."""
+    if len(values) == 1 and values[0] == 0.0:
+        return None
+    if len(values) == 0 or len(values) % 8:
+        return f'needs 8 numbers per waypoint (t, x, y, z, qx, qy, qz, qw) or [0.0], got {len(values)}'
+    rows = [values[i:i + 8] for i in range(0, len(values), 8)]
+    for i, (t, x, y, z, qx, qy, qz, qw) in enumerate(rows):
+        if max(abs(x), abs(y), abs(z)) > 5.0:
+            return f'waypoint {i}: position {[x, y, z]} beyond ±5 m'
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if abs(n - 1.0) > QUAT_NORM_TOL:
+            return f'waypoint {i}: quaternion norm {n:.6g} is not 1'
+        if i and not t > rows[i - 1][0]:
+            return f'waypoint {i}: time {t} is not after {rows[i - 1][0]}'
     return None
 
 
@@ -121,7 +154,8 @@ class ParamSet:
         """The snapshot in force (read-only mapping)."""
         return self._current
 
-    def _on_set(self, params) -> SetParametersResult:
+    def _on_set(self, params):
+        from rcl_interfaces.msg import SetParametersResult
         for p in params:
             spec = self._specs.get(p.name)
             if spec is None:

@@ -18,6 +18,15 @@ null-space terms; the SafetySupervisor (robot_impedance.scbf) builds the barrier
 (45) (parameter ``qp_solver``: the compiled exact 2-D solve by default, or ProxSuite
 certified by it) and the answer is published.
 
+Stamps (robot_impedance.guards.StampGuard): a state stamped more than
+``max_stamp_lead`` ahead of the node clock or of the last accepted state is refused
+(counted); after ``resync_after`` consecutive out-of-order states, each newer than the
+one before, the supervisor re-synchronises to the new time line. A head pose stamped
+more than ``max_stamp_lead`` after the newest state (before the first state: the node
+clock) is refused and counted, never taken as the newest pose; an older head pose
+than the newest is dropped (counted), and ``resync_after`` consecutive older ones
+are a new time line; a second head pose with the same stamp is counted and dropped.
+
 The head is taken as UNKNOWN (which the supervisor treats as the worst case: a
 latched safety shutdown of the null-space motion, never "far away") when its pose
 is non-finite, in another frame than ``head_frame``, older than ``head_max_age``
@@ -40,8 +49,9 @@ from .controller_node import PARAMS as CONTROLLER_PARAMS
 from .dynamics import Dynamics
 from .laws import CartesianNullspaceCompliance, LawInput
 from .cdr import JointStateWire
+from .guards import DUPLICATE, FUTURE, RESYNC, STALE, Refusals, StampGuard
 from .msgconv import BadMessage, fill_joint_state, make_joint_state, pose_to_arrays, set_stamp
-from .node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status, run_node,
+from .node_util import (CONTROL_QOS, LATCHED_QOS, HotInputs, HotLoop, make_status, run_node,
                         status_timer)
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
@@ -84,6 +94,10 @@ PARAMS = [
       hi=60.0, unit='s'),
     P('head_max_speed', 2.0, 'A head jump faster than this is implausible: unknown.', lo=0.01, hi=100.0,
       unit='m/s'),
+    P('max_stamp_lead', 0.5, 'A state or head pose stamped more than this ahead of the newest trusted time (the '
+      'last state, or the node clock) is refused and counted.', lo=1e-4, hi=3600.0, unit='s'),
+    P('resync_after', 10, 'This many consecutive refused (older or future) stamps of a stream, each newer than '
+      'the one before, are a new time line: the supervisor re-synchronises to it (counted).', lo=1, hi=100000),
     P('qp_solver', 'exact', 'QP (45) solver: exact (the compiled exact 2-D vertex solve) or proxsuite '
       '(ProxSuite, its answer certified by the exact solve).', choices=QP_SOLVERS),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
@@ -121,11 +135,16 @@ class ScbfSupervisor(HotLoop, Node):
         self.sup = SafetySupervisor(self.dyn, load_capsules(self.desc, v['capsules_file']), _supervisor_params(v),
                                     monitor_only=tuple(x for x in v['monitor_only'] if x))
         log = self.get_logger()
-        self.bad_state = FaultCounter(log, 'refused joint state')
-        self.bad_head = FaultCounter(log, 'refused head pose')
+        self.bad_state = Refusals(log.error, 'refused joint state')
+        self.bad_head = Refusals(log.error, 'refused head pose')
         self.answered = 0
         self.published = {'scbf/nullspace_delta': 0, 'scbf/state': 0}
         self.unknown_head_ticks = 0
+        lead = int(round(v['max_stamp_lead'] * 1e9))
+        self.stamps = StampGuard(lead, v['resync_after'])        # joint_states
+        self.head_stamps = StampGuard(lead, v['resync_after'])   # head_pose
+        clock = self.get_clock()
+        self._now_ns = lambda: clock.now().nanoseconds or None
         self._last_stamp = -1
         self._head = None       # (stamp_ns, position)
         self._head_prev = None
@@ -156,6 +175,11 @@ class ScbfSupervisor(HotLoop, Node):
         last = self.last
         values = {'answered': self.answered, 'refused_states': self.bad_state.count,
                   'refused_head_poses': self.bad_head.count, 'unknown_head_ticks': self.unknown_head_ticks,
+                  'stale_states': self.stamps.stale, 'future_states': self.stamps.future,
+                  'resyncs': self.stamps.resyncs, 'stale_head_poses': self.head_stamps.stale,
+                  'future_head_poses': self.head_stamps.future, 'duplicate_head_poses': self.head_stamps.duplicates,
+                  'head_resyncs': self.head_stamps.resyncs, 'last_refusal': self.bad_head.last_reason or
+                  self.bad_state.last_reason,
                   **{f'published:{k}': n for k, n in self.published.items()},
                   # subscriptions each publisher has matched (the scenario runner waits for them)
                   'matched:scbf/nullspace_delta': self.pub_delta.get_subscription_count(),
@@ -179,6 +203,18 @@ class ScbfSupervisor(HotLoop, Node):
             self.bad_head(str(e))
             self._head = None   # a broken measurement leaves the head unknown, not where it was
             return
+        trusted = self.stamps.last if self.stamps.last is not None else self._now_ns()
+        kind = self.head_stamps.check(stamp, trusted, own=False)
+        if kind in (DUPLICATE, STALE):
+            return  # out of order or a second one of a stamp: only the newest valid sample is used
+        if kind == FUTURE:
+            self.bad_head(f'stamp {stamp * 1e-9:.6f} s is more than max_stamp_lead {v["max_stamp_lead"]} s ahead of '
+                          'the newest state')
+            return
+        if kind == RESYNC:
+            self.get_logger().error(f'head_pose re-synchronised to a new time line at {stamp * 1e-9:.6f} s')
+            self._head = self._head_prev = None
+            self._head_jump = False
         if self._head is not None and stamp > self._head[0]:
             speed = float(np.linalg.norm(pos - self._head[1])) / ((stamp - self._head[0]) * 1e-9)
             self._head_jump = speed > v['head_max_speed']
@@ -219,12 +255,20 @@ class ScbfSupervisor(HotLoop, Node):
         except BadMessage as e:
             self.bad_state(str(e))
             return
-        if stamp == self._last_stamp:
-            self.pub_delta.publish(self._msg_delta)
-            self.published['scbf/nullspace_delta'] += 1
+        kind = self.stamps.check(stamp, self._now_ns())
+        if kind == DUPLICATE:
+            if stamp == self._last_stamp:
+                self.pub_delta.publish(self._msg_delta)
+                self.published['scbf/nullspace_delta'] += 1
             return
-        if stamp < self._last_stamp:
+        if kind == STALE:
             return
+        if kind == FUTURE:
+            self.bad_state(f'stamp {stamp * 1e-9:.6f} s is more than max_stamp_lead '
+                           f'{self.params.values["max_stamp_lead"]} s ahead of the newest trusted time')
+            return
+        if kind == RESYNC:
+            self.get_logger().error(f'joint_states re-synchronised to a new time line at {stamp * 1e-9:.6f} s')
         try:
             _, q, dq, _ = self._wire_state.read(data, position=True, velocity=True)
         except BadMessage as e:
@@ -236,6 +280,9 @@ class ScbfSupervisor(HotLoop, Node):
             law_p['nullspace'] = 'compliance'
             self.law.configure(law_p)
             self.sup.configure(_supervisor_params(new))   # whole, at this tick; tank and latch kept
+            lead = int(round(new['max_stamp_lead'] * 1e9))
+            self.stamps.configure(lead, new['resync_after'])
+            self.head_stamps.configure(lead, new['resync_after'])
         if self._reset_requested:
             self._reset_requested = False
             self.sup.reset()

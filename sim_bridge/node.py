@@ -10,8 +10,11 @@ Publishes (stamps are simulated time; frame ids the robot's base frame ``world``
 Subscribes:
   joint_torque_command  sensor_msgs/JointState   effort [Nm], joints by name, header stamp = stamp
                                                  of the state it answers
-  head_pose             geometry_msgs/PoseStamped  moves the head sphere (frame must be world)
-  sim/tool_wrench       geometry_msgs/WrenchStamped  a wrench applied at the tool (world axes)
+  head_pose             geometry_msgs/PoseStamped  moves the head sphere (frame must be world,
+                                                 position within ±5 m, unit quaternion)
+  sim/tool_wrench       geometry_msgs/WrenchStamped  a wrench applied at the tool (world axes) until
+                                                 the next one, or for ``tool_wrench_lifetime``
+                                                 s; refused beyond max_tool_force / max_tool_torque
 Services:
   ~/reset               std_srvs/Trigger         initial state, schedule restarts, time goes on
 
@@ -25,6 +28,15 @@ answer the latest state counts as late, and after ``max_late_periods`` consecuti
 late periods the safe torque applies until a fresh command arrives: gravity
 compensation from the simulator's own model with a damped stop,
 τ = g(q) − safe_damping · M(q) q̇ (see Simulator.safe_torque).
+
+Input guards (each refusal counted in the status, logged throttled, the last reason
+in ``last_refusal``): a command that is not finite, of the wrong joints, or beyond
+``command_plausibility`` × the joint's limit is refused as corrupt (one within it
+is clamped at the limit); a command with the stamp of one already taken is counted
+and dropped (the first is kept). A head pose or tool wrench stamped more than
+``max_stamp_lead`` after the simulated time is refused. A state MuJoCo flags as
+unstable is refused (the last good configuration restored at rest) and latched as
+a fault in the status (Simulator.unstable).
 """
 from __future__ import annotations
 
@@ -41,9 +53,9 @@ from std_srvs.srv import Trigger
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from robot_impedance.cdr import JointStateWire, WrenchStampedWire
+from robot_impedance.guards import Refusals, quat_norm_error
 from robot_impedance.msgconv import BadMessage, pose_to_arrays, wrench_to_arrays
-from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, FaultCounter, HotInputs, HotLoop, make_status,
-                                      run_node)
+from robot_impedance.node_util import CONTROL_QOS, LATCHED_QOS, HotInputs, HotLoop, make_status, run_node
 from robot_impedance.params import P, ParamSet
 
 from .scene import load_scene
@@ -81,6 +93,15 @@ PARAMS = [
       'subscription.', read_only=True),
     P('start_timeout', 60.0, 'Longest wait for the required subscribers and publishers.', lo=0.0, hi=3600.0,
       unit='s'),
+    P('command_plausibility', 2.0, 'A torque command beyond this times the joint\'s limit is refused as corrupt '
+      '(not clamped); one within it is clamped at the limit.', lo=1.0, hi=1e3),
+    P('max_tool_force', 200.0, 'sim/tool_wrench: a force larger than this is refused.', lo=0.0, hi=1e4, unit='N'),
+    P('max_tool_torque', 20.0, 'sim/tool_wrench: a torque larger than this is refused.', lo=0.0, hi=1e3,
+      unit='Nm'),
+    P('tool_wrench_lifetime', 0.0, 'sim/tool_wrench: the wrench falls to zero this long (simulated time) after '
+      'its message; 0 = it stays until the next message.', lo=0.0, hi=1e6, unit='s'),
+    P('max_stamp_lead', 0.5, 'A head pose or tool wrench stamped more than this after the simulated time is '
+      'refused.', lo=1e-4, hi=3600.0, unit='s'),
     P('status_period', 0.5, 'Wall seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
     P('summary_file', '', "At exit, write the final counters as JSON to this file ('' = none): a record "
       'that does not depend on a subscriber having heard the last status.', read_only=True),
@@ -104,11 +125,14 @@ class SimBridge(HotLoop, Node):
         scene = load_scene(v['scene'], **overrides)
         self.sim = Simulator(scene)
         log = self.get_logger()
-        self.bad_command = FaultCounter(log, 'refused torque command')
-        self.clamped = FaultCounter(log, 'torque command clamped at the joint limit')
-        self.bad_head = FaultCounter(log, 'refused head pose')
-        self.bad_wrench = FaultCounter(log, 'refused tool wrench')
+        self.bad_command = Refusals(log.error, 'refused torque command')
+        self.clamped = Refusals(log.error, 'torque command clamped at the joint limit')
+        self.bad_head = Refusals(log.error, 'refused head pose')
+        self.bad_wrench = Refusals(log.error, 'refused tool wrench')
+        self._plausible = v['command_plausibility'] * self.sim.tau_max
         self.stale_command = 0
+        self.duplicate_commands = 0
+        self._unstable_seen = 0
         self.late = 0
         self.safe_periods = 0
         self.fault = ''
@@ -153,9 +177,12 @@ class SimBridge(HotLoop, Node):
     def _on_command(self, data: bytes) -> None:
         try:
             stamp, _, _, effort = self._wire_effort.read(data, effort=True)
-            tau, n_clamped = sanitize_command(effort, self.sim.tau_max)
+            tau, n_clamped = sanitize_command(effort, self.sim.tau_max, self._plausible)
         except (BadMessage, CommandError) as e:
             self.bad_command(str(e))
+            return
+        if stamp == self._cmd_stamp:
+            self.duplicate_commands += 1   # the first command for a state is kept
             return
         if stamp < self._cmd_stamp or stamp > self.sim.t_ns:
             # Out of order, or answering a state that was never published.
@@ -166,21 +193,35 @@ class SimBridge(HotLoop, Node):
         self._cmd_tau, self._cmd_stamp = tau, stamp
         self._cmd_wall_ns = time.perf_counter_ns()
 
+    def _check_stamp(self, stamp: int) -> None:
+        lead = self.params.values['max_stamp_lead']
+        if stamp > self.sim.t_ns + int(round(lead * 1e9)):
+            raise ValueError(f'stamp {stamp * 1e-9:.6f} s is more than max_stamp_lead {lead} s after the simulated '
+                             f'time {self.sim.t_ns * 1e-9:.6f} s')
+
     def _on_head(self, msg: PoseStamped) -> None:
         try:
-            _, frame, pos, _ = pose_to_arrays(msg)
+            stamp, frame, pos, quat = pose_to_arrays(msg)
             if frame not in ('', WORLD):
                 raise BadMessage(f'frame {frame!r} is not {WORLD!r}')
+            if np.abs(pos).max() > 5.0:
+                raise ValueError(f'head position {pos.tolist()} beyond ±5 m')
+            if quat.any() and quat_norm_error(quat) > 1e-3:
+                raise ValueError(f'head quaternion {quat.tolist()} is not a unit one')
+            self._check_stamp(stamp)
             self.sim.set_head(pos)
         except (BadMessage, ValueError) as e:
             self.bad_head(str(e))
 
     def _on_tool_wrench(self, msg: WrenchStamped) -> None:
+        v = self.params.values
         try:
-            _, frame, force, torque = wrench_to_arrays(msg)
+            stamp, frame, force, torque = wrench_to_arrays(msg)
             if frame not in ('', WORLD):
                 raise BadMessage(f'frame {frame!r} is not {WORLD!r}')
-            self.sim.set_tool_wrench(force, torque)
+            self._check_stamp(stamp)
+            self.sim.set_tool_wrench(force, torque, lifetime=v['tool_wrench_lifetime'], max_force=v['max_tool_force'],
+                                     max_torque=v['max_tool_torque'])
         except (BadMessage, ValueError) as e:
             self.bad_wrench(str(e))
 
@@ -212,7 +253,10 @@ class SimBridge(HotLoop, Node):
             'periods': self.periods, 'late': self.late, 'safe_periods': self.safe_periods,
             'refused_commands': self.bad_command.count, 'clamped_commands': self.clamped.count,
             'stale_commands': self.stale_command, 'refused_head_poses': self.bad_head.count,
-            'refused_tool_wrenches': self.bad_wrench.count, 'fault': self.fault,
+            'refused_tool_wrenches': self.bad_wrench.count, 'duplicate_commands': self.duplicate_commands,
+            'unstable_states': self.sim.unstable, 'last_refusal': '; '.join(
+                f'{r.what}: {r.last_reason}' for r in (self.bad_command, self.bad_head, self.bad_wrench) if r.count),
+            'fault': self.fault,
             'published:joint_states': self.published_states, 'published:sim/external_torque': self.published_states,
             'published:ee_wrench': self.published_states, 'published:clock': self.published_clock,
         }
@@ -268,6 +312,15 @@ class SimBridge(HotLoop, Node):
             self.get_logger().error(self.fault)
             self._publish_status()
             return 3
+        self._code = None
+        try:
+            self._code = self._loop(v)
+        finally:
+            # also when a signal ends the loop (KeyboardInterrupt): the summary is written
+            self._finish(self._code if self._code is not None else 0, stopped=self._code is None)
+        return self._code
+
+    def _loop(self, v) -> int:
         lockstep = v['mode'] == 'lockstep'
         sim = self.sim
         duration_ns = int(round(sim.scene.duration * 1e9))
@@ -285,6 +338,7 @@ class SimBridge(HotLoop, Node):
             new = self.params.take()
             if new is not None:
                 v = new
+                self._plausible = v['command_plausibility'] * sim.tau_max
             if lockstep:
                 tau = self._wait_lockstep(st, v)
                 if tau is None:
@@ -319,20 +373,35 @@ class SimBridge(HotLoop, Node):
             else:
                 st = sim.step(tau)
             self.periods += 1
+            if sim.unstable != self._unstable_seen:
+                self._unstable_seen = sim.unstable
+                self.fault = sim.unstable_reason     # latched: the physics was not to be trusted
+                self.get_logger().error(self.fault)
+                self._publish_status()
             self._publish(st)
             if time.perf_counter() >= next_status:
                 self._publish_status()
                 next_status = time.perf_counter() + v['status_period']
             if t_end_ns is not None and st.t_ns >= t_end_ns:
                 break
-        self._publish_status('done' if code == 0 else self.fault)
+        return code
+
+    def _finish(self, code: int, stopped: bool = False) -> None:
+        message = 'stopped by a signal' if stopped else ('done' if code == 0 else self.fault)
+        try:
+            self._publish_status(message)
+        except Exception:  # noqa: BLE001 - the context may be down (a signal): the file still gets written
+            pass
         final = self.counters()
-        self.get_logger().info(f'sim_bridge finished: {final}')
+        try:
+            self.get_logger().info(f'sim_bridge finished: {final}')
+        except Exception:  # noqa: BLE001
+            pass
+        v = self.params.values
         if v['summary_file']:
             import json
             with open(v['summary_file'], 'w') as f:
-                json.dump({k: str(x) for k, x in final.items()} | {'_message': 'done' if code == 0 else self.fault}, f)
-        return code
+                json.dump({k: str(x) for k, x in final.items()} | {'_message': message}, f)
 
     def _wait_lockstep(self, st, v):
         """The command answering state ``st``, or None after the timeout."""

@@ -28,6 +28,8 @@ Example (see config/scenes/ for the shipped ones)::
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -140,6 +142,12 @@ class HeadConfig:
             raise ValueError('head.radius must be > 0')
 
 
+# A scene's scripted tool force may not exceed these (the tool wrench topic has its own
+# limits, sim_bridge parameters max_tool_force / max_tool_torque).
+MAX_SCENE_FORCE = 1000.0   # N
+MAX_SCENE_TORQUE = 100.0   # Nm
+
+
 @dataclass(frozen=True)
 class ToolForceConfig:
     """A force/torque the scene applies at the tool point (world axes) during
@@ -153,6 +161,9 @@ class ToolForceConfig:
     def __post_init__(self):
         object.__setattr__(self, 'force', tuple(_vec(self.force, 3, 'tool_force.force')))
         object.__setattr__(self, 'torque', tuple(_vec(self.torque, 3, 'tool_force.torque')))
+        if math.hypot(*self.force) > MAX_SCENE_FORCE or math.hypot(*self.torque) > MAX_SCENE_TORQUE:
+            raise ValueError(f'tool_force beyond {MAX_SCENE_FORCE} N / {MAX_SCENE_TORQUE} Nm: {self.force} '
+                             f'{self.torque}')
 
 
 @dataclass(frozen=True)

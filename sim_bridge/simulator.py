@@ -54,14 +54,20 @@ class CommandError(ValueError):
     """A torque command that must not reach the physics."""
 
 
-def sanitize_command(tau, tau_max: np.ndarray) -> tuple[np.ndarray, int]:
-    """Refuse a non-finite or mis-sized command; clamp each joint at ±tau_max.
+def sanitize_command(tau, tau_max: np.ndarray, plausible: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """Refuse a non-finite or mis-sized command, and one beyond ``plausible`` (per
+    joint: corrupt, not a torque a controller meant); clamp each joint at ±tau_max.
 
     Returns (clamped torque, number of joints that were clamped).
     """
     tau = np.asarray(tau, dtype=float)
     if tau.shape != tau_max.shape:
         raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
+    if plausible is not None and tau.ndim == 1:
+        for k, (x, b) in enumerate(zip(tau.tolist(), plausible.tolist())):
+            if not -b <= x <= b:     # (NaN fails too)
+                raise CommandError(f'implausible torque command: joint {k} {x:.6g} Nm beyond ±{b:.6g} Nm '
+                                   '(refused as corrupt, not clamped)')
     if tau.ndim == 1 and tau_max.dtype == _F64:
         # the usual case in one compiled call: the same clip and count as below (tau is
         # float64 here; the kernel takes read-only arrays as well)
@@ -177,6 +183,12 @@ class Simulator:
         self.control_dt_ns = self.physics_dt_ns * self.substeps
         f_ft = scene.ft_filter_hz    # the F/T sensor's first-order filter per physics step (0: ideal)
         self._a_ft = float(np.exp(-2 * np.pi * f_ft * scene.physics_dt)) if f_ft > 0 else 0.0
+        self.unstable = 0                  # states MuJoCo flagged (bad qpos/qvel/qacc), refused
+        self.unstable_reason = ''
+        self._warn_num = self.data.warning.number
+        self._warn_ids = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                           mujoco.mjtWarning.mjWARN_BADQACC)]
+        self._mocap_view = self.data.mocap_pos
         self.reset()
 
     # ---------------------------------------------------------------- building
@@ -229,6 +241,9 @@ class Simulator:
         self._queue = deque()
         self._tool_wrench = np.zeros(6)
         self._tool_wrench_on = False       # whether _tool_wrench has a non-zero entry
+        self._tool_wrench_until = None     # t_ns at which a tool wrench with a lifetime falls to zero
+        self._q_ok = q0.copy()             # the last state MuJoCo did not flag (restored on a flag)
+        self._warn_seen = 0                # (mj_resetData cleared the warning counts)
         self._applied = False              # whether qfrc_applied holds a non-zero force
         self._head_pos = None
         self._ball_pen = {}
@@ -237,6 +252,7 @@ class Simulator:
             self.set_head(self.scene.head.position)
         self._place_ball()
         mujoco.mj_forward(m, d)
+        self._mocap_ok = d.mocap_pos.copy()
         self.operator = None
         if self.scene.operator is not None:
             self.operator = Operator(self.scene.operator, self.scene.physics_dt, d.site_xpos[self._tool_site].copy())
@@ -261,14 +277,23 @@ class Simulator:
             raise ValueError(f'head position must be 3 finite values, got {position!r}')
         self.data.mocap_pos[self._head_mocap] = p
 
-    def set_tool_wrench(self, force, torque=(0.0, 0.0, 0.0)) -> None:
+    def set_tool_wrench(self, force, torque=(0.0, 0.0, 0.0), *, lifetime: float = 0.0,
+                        max_force: float = math.inf, max_torque: float = math.inf) -> None:
         """A wrench the scene (e.g. a simulated operator) applies at the tool point,
-        world axes, until changed. Added to any scripted tool_force."""
+        world axes, until changed or, with ``lifetime`` > 0 [s], for that long
+        (simulated time; then zero). Added to any scripted tool_force. Refused
+        (ValueError, the old wrench kept) when not finite or when ‖force‖ >
+        ``max_force`` [N] or ‖torque‖ > ``max_torque`` [Nm]."""
         w = np.concatenate([np.asarray(force, dtype=float), np.asarray(torque, dtype=float)])
         if w.shape != (6,) or not np.all(np.isfinite(w)):
             raise ValueError(f'tool wrench must be 6 finite values, got {w!r}')
+        f, t = float(np.linalg.norm(w[:3])), float(np.linalg.norm(w[3:]))
+        if f > max_force or t > max_torque:
+            raise ValueError(f'tool wrench |F| = {f:.6g} N, |T| = {t:.6g} Nm beyond the limits {max_force} N, '
+                             f'{max_torque} Nm')
         self._tool_wrench = w
         self._tool_wrench_on = bool(w.any())
+        self._tool_wrench_until = self.t_ns + int(round(lifetime * 1e9)) if lifetime > 0 and w.any() else None
 
     def _place_ball(self):
         """The mover at the scene time: BallConfig.position's start + s · direction,
@@ -305,10 +330,46 @@ class Simulator:
         ee_force and ee_torque concatenated)."""
         return self._ee.copy()
 
+    def _warnings(self) -> int:
+        n, (a, b, c) = self._warn_num, self._warn_ids    # (a live view of MjData's warning counts)
+        return int(n[a] + n[b] + n[c])
+
+    def _check_stable(self) -> None:
+        """After a control period: a state MuJoCo flagged as unstable (bad qpos,
+        qvel or qacc; MuJoCo then resets the data to the model's reference, q = 0)
+        is refused: the last unflagged configuration is restored at rest (a stop;
+        the head and the ball where they were), counted in ``unstable`` with the
+        reason in ``unstable_reason``. Else this state becomes the last good one."""
+        if self._warnings() == self._warn_seen:
+            self._q_ok[...] = self._q_view
+            self._mocap_ok[...] = self._mocap_view
+            return
+        m, d = self.model, self.data
+        names = [mujoco.mjtWarning(i).name for i in self._warn_ids if self._warn_num[i]]
+        self.unstable += 1
+        self.unstable_reason = (f'MuJoCo flagged the state at t={self.t_ns * 1e-9:.6f} s as unstable ({", ".join(names)}'
+                                '); refused: the last good configuration restored at rest')
+        t = d.time
+        mujoco.mj_resetData(m, d)
+        d.time = t
+        d.qpos[:self.n] = self._q_ok
+        d.mocap_pos[...] = self._mocap_ok
+        self._tool_wrench[...] = 0.0
+        self._tool_wrench_on = False
+        self._applied = False
+        mujoco.mj_forward(m, d)
+        self._warn_seen = self._warnings()     # (mj_resetData cleared the counts)
+        self._tau_ext = np.zeros(self.n)
+        self._ee = np.zeros(6)
+
     def advance(self, tau) -> None:
         """`step` without building the state (read it with `state` or `read_state`)."""
         m, d = self.model, self.data
         tau = np.asarray(tau, dtype=float)
+        if self._tool_wrench_until is not None and self.t_ns >= self._tool_wrench_until:
+            self._tool_wrench[...] = 0.0             # its lifetime is over
+            self._tool_wrench_on = False
+            self._tool_wrench_until = None
         if self._plain and not (self._tool_wrench_on or self._applied):
             # The common case in fewer steps: one physics step per period, no delay, no
             # scene force (qfrc_applied zero): the loop below with mj_step, its one pass.
@@ -316,6 +377,7 @@ class Simulator:
             mujoco.mj_step(m, d)
             self._after_physics_step(None, None)
             self._tau = tau.copy()
+            self._check_stable()
             return
         if self.scene.actuation_delay:
             # the command reaches the joints actuation_delay periods later; until the
@@ -350,6 +412,7 @@ class Simulator:
             if ball:
                 self._place_ball()
         self._tau = tau.copy()
+        self._check_stable()
 
     def _after_physics_step(self, ext, ee) -> None:
         """The bookkeeping of one physics step, given the scene's generalised forces

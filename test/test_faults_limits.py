@@ -153,11 +153,18 @@ def test_clock_jump_and_use_sim_time_switch_never_give_dt_le_0(tmp_path):
             t += MS
             tau = _send(c, pr, t, q, np.full(7, 5.0), 2)
             np.testing.assert_allclose(tau, _tau(pr, 0) - 1.0, atol=1e-9)   # 1 ms of 1000 Nm/s
-            # A jump forward by 1000 s: not a dt of 1000 s for the rate limit; the
-            # ramp restarts (ramp_time 0 here: the law at once, nothing non-finite).
+            # A jump forward by 1000 s: beyond max_stamp_lead, refused until it is a
+            # new time line (resync_after states in order); then not a dt of 1000 s for
+            # the rate limit: the ramp restarts from the hold torque.
             assert c.set_params('impedance_controller', {'ramp_time': 0.002})[0].successful
             t += 1_000_000 * MS
+            for k in range(9):     # one at a time (joint_states is taken newest-only)
+                pr.state(t + k * MS, q, np.full(7, 5.0))
+                assert c.spin_until(lambda: int(st.get('future_states', 0)) == k + 1, 5), st
+            assert len(pr.cmds) == 2
+            t += 9 * MS
             tau = _send(c, pr, t, q, np.full(7, 5.0), 3)
+            assert c.spin_until(lambda: int(st.get('resyncs', 0)) == 1, 5), st
             pr.dyn.update(q, np.full(7, 5.0))
             np.testing.assert_allclose(tau, np.clip(hold_torque(pr.dyn, 20.0, 0.001), -pr.desc.tau_max,
                                                     pr.desc.tau_max), atol=1e-9)
