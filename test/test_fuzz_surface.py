@@ -1,0 +1,252 @@
+"""The fuzz suite of the graph's surface (test/fuzz_surface.py says what is sent
+and what is checked): seeded hypothesis state machines, in process (ControllerCore
+and the Simulator, >= 1000 episodes, `long`) and through the real nodes."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, initialize, precondition, rule, run_state_machine_as_test
+
+import fuzz_surface as fz
+
+STATS = fz.Stats()
+
+
+class Surface(RuleBasedStateMachine):
+    """One episode: the arm under nullspace_impedance, whatever a user sends."""
+
+    @initialize(robot=st.sampled_from(['lwr4', 'panda']))
+    def start(self, robot):
+        self.ep = fz.Episode(robot=robot)
+        self.ep.tick(5)
+
+    @rule(data=st.data())
+    def target(self, data):
+        self.ep.target(*data.draw(fz.targets(self.ep.x0)))
+
+    @rule(name=st.sampled_from(fz.GAINS), data=st.data())
+    def gain(self, name, data):
+        self.ep.set_param(name, data.draw(fz.gain_values(name)))
+
+    @rule(name=st.sampled_from(fz.ARRAYS), data=st.data())
+    def array(self, name, data):
+        self.ep.set_param(name, data.draw(fz.array_values(name, self.ep.base[name])))
+
+    @rule(w=fz.wrenches)
+    def wrench(self, w):
+        self.ep.wrench(*w)
+
+    @rule(kind=fz.stamps)
+    def stamp(self, kind):
+        self.ep.odd_stamp(kind)
+
+    @rule(kinds=st.lists(fz.stamps, min_size=2, max_size=12))
+    def burst(self, kinds):
+        for k in kinds:
+            self.ep.odd_stamp(k)
+
+    @rule(n=st.integers(1, 25))
+    def run(self, n):
+        self.ep.tick(n)
+
+    def teardown(self):
+        ep = getattr(self, 'ep', None)
+        if ep is None:
+            return
+        ep.tick(1)
+        ep.settle()
+        STATS.episodes += 1
+        STATS.inputs += ep.inputs
+        STATS.refusals += ep.refused
+        # every refusal this harness saw is counted by a guard
+        assert ep.counted() >= ep.refused, (ep.counted(), ep.refused)
+
+
+def _run(episodes, steps):
+    s = settings(max_examples=episodes, stateful_step_count=steps, derandomize=True, deadline=None,
+                 suppress_health_check=list(HealthCheck), database=None)
+    run_state_machine_as_test(Surface, settings=s)
+
+
+def test_fuzz_in_process_short():
+    _run(60, 12)
+
+
+@pytest.mark.long
+@pytest.mark.timeout(900)
+def test_fuzz_in_process_1000_episodes():
+    before = STATS.episodes
+    _run(int(os.environ.get('FUZZ_EPISODES', 1000)), 15)
+    n = STATS.episodes - before
+    print(f'fuzz in process: {n} episodes, {STATS.inputs} inputs, {STATS.refusals} refusals, 0 violations')
+    assert n >= 1000
+
+
+# ---------------------------------------------------------------- through the real nodes
+@pytest.fixture(scope='module')
+def graph(tmp_path_factory):
+    from robot_impedance.procs import NodeProcess
+    base = tmp_path_factory.mktemp('fuzz_nodes')
+    sim = NodeProcess('sim_bridge', params={'scene': 'lwr4_gravity', 'duration': 0.0, 'on_timeout': 'hold',
+                                            'lockstep_timeout': 2.0, 'status_period': 0.1},
+                      log_path=base / 'sim.log')
+    ctl = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'nullspace_impedance',
+                                                      'status_period': 0.1}, log_path=base / 'ctl.log')
+    ctl.start()
+    sim.start()
+    yield sim, ctl
+    codes = ctl.stop(), sim.stop()
+    assert codes == (0, 0), (codes, ctl.log_text()[-2000:], sim.log_text()[-2000:])
+
+
+class Wire:
+    """The test's side of the graph: publishers of everything a user can send, the
+    states, commands and statuses it hears."""
+
+    def __init__(self, c):
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from geometry_msgs.msg import PoseStamped, WrenchStamped
+        from sensor_msgs.msg import JointState
+
+        from robot_impedance.msgconv import JointIndex
+        from robot_impedance.robots import load_robot
+        from rosutil import CONTROL_QOS, LATCHED_QOS, status_values
+        self.c = c
+        self.desc = load_robot('lwr4')
+        self.index = JointIndex(self.desc.joint_names)
+        self.dq, self.cmd_bad, self.poses = [], 0, []
+        self.status = {'sim': {}, 'ctl': {}}
+        self.pub_target = c.node.create_publisher(PoseStamped, 'ee_target', CONTROL_QOS)
+        self.pub_wrench = c.node.create_publisher(WrenchStamped, 'sim/tool_wrench', CONTROL_QOS)
+        self.pub_head = c.node.create_publisher(PoseStamped, 'head_pose', CONTROL_QOS)
+        self.pub_js = c.node.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        c.node.create_subscription(JointState, 'joint_states', self._on_state, CONTROL_QOS)
+        c.node.create_subscription(JointState, 'joint_torque_command', self._on_cmd, CONTROL_QOS)
+        c.node.create_subscription(PoseStamped, 'ee_pose', lambda m: self.poses.append(m), CONTROL_QOS)
+        c.node.create_subscription(DiagnosticStatus, 'sim/status',
+                                   lambda m: self.status['sim'].update(status_values(m)), LATCHED_QOS)
+        c.node.create_subscription(DiagnosticStatus, 'controller/status',
+                                   lambda m: self.status['ctl'].update(status_values(m)), LATCHED_QOS)
+        self.last_stamp = 0
+
+    def _on_state(self, msg):
+        from robot_impedance.msgconv import stamp_to_ns
+        try:
+            _, dq = self.index.read(msg, position=True, velocity=True)
+        except ValueError:
+            return     # one of ours (a bad one)
+        self.dq.append(dq)
+        self.last_stamp = max(self.last_stamp, stamp_to_ns(msg.header.stamp))
+
+    def _on_cmd(self, msg):
+        if not all(np.isfinite(msg.effort)):
+            self.cmd_bad += 1
+
+
+inputs = st.lists(st.one_of(
+    st.tuples(st.just('target'), st.data()),
+    st.tuples(st.just('gain'), st.sampled_from(fz.GAINS), st.data()),
+    st.tuples(st.just('array'), st.sampled_from(fz.ARRAYS), st.data()),
+    st.tuples(st.just('wrench'), fz.wrenches),
+    st.tuples(st.just('stamp'), fz.stamps),
+    st.tuples(st.just('head'), st.sampled_from([[0.5, 0.0, 0.5], [1e30, 0.0, 0.0], [9.0, 0.0, 0.0]]),
+              st.sampled_from([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 3.0]])),
+    st.tuples(st.just('burst'), st.integers(2, 30)),
+), min_size=1, max_size=8)
+
+NODE_STATS = fz.Stats()
+
+
+@pytest.mark.long
+@pytest.mark.timeout(600)
+def test_fuzz_through_the_real_nodes(graph):
+    from hypothesis import given
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+
+    from robot_impedance.msgconv import fill_joint_state, fill_pose, fill_wrench, make_joint_state
+    from rosutil import client
+    sim, ctl = graph
+    with client('fuzz_client') as c:
+        w = Wire(c)
+        assert c.spin_until(lambda: w.poses and w.status['sim'] and w.status['ctl'], 60), ctl.log_text()[-2000:]
+        c.spin_for(1.0)
+        p = w.poses[-1].pose.position
+        x0 = [p.x, p.y, p.z]
+        dq_max = np.asarray(w.desc.dq_max)
+        base = {'x_d': x0, 'q_d': list(fz.DEFAULTS['q_d']), 'torque_limits': list(w.desc.tau_max),
+                'pose_waypoints': None}
+
+        @given(seq=inputs)
+        @settings(max_examples=int(os.environ.get('FUZZ_NODE_EPISODES', 20)), derandomize=True, deadline=None,
+                  suppress_health_check=list(HealthCheck), database=None)
+        def episode(seq):
+            refused_before = sum(int(w.status[k].get(n, 0)) for k, n in (
+                ('ctl', 'refused_targets'), ('ctl', 'refused_states'), ('ctl', 'stale_states'),
+                ('ctl', 'future_states'), ('ctl', 'duplicate_states'), ('sim', 'refused_tool_wrenches'),
+                ('sim', 'refused_head_poses')))
+            expect = 0
+            for item in seq:
+                NODE_STATS.inputs += 1
+                kind = item[0]
+                if kind == 'target':
+                    frame, pos, quat = item[1].draw(fz.targets(x0))
+                    w.pub_target.publish(fill_pose(PoseStamped(), 0, frame, pos, quat))
+                    expect += frame != 'world' or abs(pos[0]) > 5 or quat[3] != 1.0
+                elif kind in ('gain', 'array'):
+                    name = item[1]
+                    value = item[2].draw(fz.gain_values(name) if kind == 'gain' else fz.array_values(name, base[name]))
+                    if value == []:
+                        value = [1e30]    # (an empty array has no parameter type)
+                    res = c.set_params('impedance_controller', {name: value})[0]
+                    bad = fz.validate(fz.SPECS[name], value) is not None
+                    assert res.successful != bad, (name, value, res.reason)
+                    NODE_STATS.refusals += bad
+                elif kind == 'wrench':
+                    mag, axis, sign = item[1]
+                    f = [0.0, 0.0, 0.0]
+                    f[axis] = sign * mag
+                    w.pub_wrench.publish(fill_wrench(WrenchStamped(), 0, 'world', f, [0.0, 0.0, 0.0]))
+                    expect += mag > fz.MAX_TOOL_FORCE
+                elif kind == 'head':
+                    w.pub_head.publish(fill_pose(PoseStamped(), 0, 'world', item[1], item[2]))
+                    expect += abs(item[1][0]) > 5 or item[2][3] != 1.0
+                else:
+                    n = 1 if kind == 'stamp' else item[1]
+                    for _ in range(n):
+                        k = item[1] if kind == 'stamp' else 'far_future'
+                        t = w.last_stamp
+                        stamp = {'past': max(0, t - 5 * 10 ** 9), 'future': t + 2 * 10 ** 9,
+                                 'far_future': t + 10 ** 15, 'duplicate': t}[k]
+                        m = make_joint_state(w.desc.joint_names)
+                        fill_joint_state(m, stamp, np.full(7, 3.0), np.zeros(7), np.zeros(7))
+                        w.pub_js.publish(m)
+                c.spin_for(0.05)
+            # the last input benign: the target back at the start, no wrench
+            w.pub_target.publish(fill_pose(PoseStamped(), 0, 'world', x0, [0.0, 0.0, 0.0, 1.0]))
+            w.pub_wrench.publish(fill_wrench(WrenchStamped(), 0, 'world', [0.0] * 3, [0.0] * 3))
+            n0 = len(w.dq)
+            settled = c.spin_until(lambda: len(w.dq) > n0 + 200 and np.abs(np.array(w.dq[-100:])).max()
+                                   < fz.SETTLE_SPEED, fz.SETTLE_TIME * 10)
+            assert sim.poll() is None and ctl.poll() is None, (sim.log_text()[-2000:], ctl.log_text()[-2000:])
+            dq = np.abs(np.array(w.dq[n0 - 1 if n0 else 0:]))
+            assert np.all(np.isfinite(dq)) and w.cmd_bad == 0
+            assert (dq <= dq_max).all(), dq.max(axis=0)
+            assert settled, np.abs(np.array(w.dq[-100:])).max(axis=0)
+            c.spin_for(0.25)      # (statuses every 0.1 s)
+            refused_after = sum(int(w.status[k].get(n, 0)) for k, n in (
+                ('ctl', 'refused_targets'), ('ctl', 'refused_states'), ('ctl', 'stale_states'),
+                ('ctl', 'future_states'), ('ctl', 'duplicate_states'), ('sim', 'refused_tool_wrenches'),
+                ('sim', 'refused_head_poses')))
+            assert refused_after - refused_before >= expect, (refused_after - refused_before, expect)
+            NODE_STATS.refusals += expect
+            assert w.status['sim'].get('unstable_states') == '0', w.status['sim']
+            NODE_STATS.episodes += 1
+
+        episode()
+    print(f'fuzz through the nodes: {NODE_STATS.episodes} episodes, {NODE_STATS.inputs} inputs, '
+          f'{NODE_STATS.refusals} refusals, 0 violations')
+    assert NODE_STATS.episodes >= 20
