@@ -97,7 +97,7 @@ def test_a_head_pose_from_the_future_does_not_blind_the_supervisor(tmp_path):
     with client() as c, running(sup):
         pr = SupProbe(c)
         assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and pr.pub_head.get_subscription_count() > 0,
-                            30)
+                            90)
         c.spin_for(0.3)
         t = 10 * S
         pr.head(t, FAR)

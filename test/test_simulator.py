@@ -359,3 +359,24 @@ def test_sim_state_is_the_frozen_dataclass_it_was():
         assert dataclasses.replace(st, t_ns=8).t_ns == 8 and dataclasses.replace(st, t_ns=8).q is values[1]
     with pytest.raises(TypeError):
         SimState(*values[:-1])
+
+
+def test_a_state_mujoco_flags_as_unstable_is_refused_and_reported():
+    """A tool wrench of 1e30 N (no limit given) makes MuJoCo flag the state and reset
+    to q = 0; the simulator refuses that state: the last good configuration at rest,
+    counted with the reason. A limited wrench of that size is refused outright."""
+    sim = Simulator(load_scene('lwr4_gravity'))
+    g = sim.gravity(sim.state().q)
+    for _ in range(3):
+        sim.step(g)
+    q_good = sim.state().q
+    with pytest.raises(ValueError, match='beyond the limits'):
+        sim.set_tool_wrench([1e30, 0.0, 0.0], max_force=200.0)
+    sim.set_tool_wrench([1e30, 0.0, 0.0])
+    st = sim.step(g)
+    assert sim.unstable == 1 and 'unstable' in sim.unstable_reason
+    np.testing.assert_array_equal(st.q, q_good)
+    assert not st.dq.any() and not np.array_equal(st.q, np.zeros(7))
+    # the physics goes on from there
+    st = sim.step(sim.gravity(st.q))
+    assert sim.unstable == 1 and np.all(np.isfinite(st.q)) and np.abs(st.q - q_good).max() < 1e-3
