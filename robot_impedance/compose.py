@@ -25,6 +25,8 @@ simulator's (or another loop's) non-zero code, else 0.
 """
 from __future__ import annotations
 
+from . import quiet_start  # noqa: F401,I001 - first: a signal during the imports ends quietly
+
 import argparse
 import faulthandler
 import importlib

@@ -46,6 +46,8 @@ until ``~/clear_faults`` (std_srvs/Trigger), which refuses while the cause lasts
 """
 from __future__ import annotations
 
+from . import quiet_start  # noqa: F401,I001 - first: a signal during the imports ends quietly
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped

@@ -50,6 +50,8 @@ between ticks.
 """
 from __future__ import annotations
 
+from . import quiet_start  # noqa: F401,I001 - first: a signal during the imports ends quietly
+
 import math
 
 from diagnostic_msgs.msg import DiagnosticStatus

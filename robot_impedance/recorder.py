@@ -53,6 +53,8 @@ the per-topic counts are logged; the process exits within 1 s.
 
 from __future__ import annotations
 
+from . import quiet_start  # noqa: F401,I001 - first: a signal during the imports ends quietly
+
 import importlib
 import json
 import signal

@@ -35,6 +35,8 @@ is non-finite, in another frame than ``head_frame``, older than ``head_max_age``
 """
 from __future__ import annotations
 
+from . import quiet_start  # noqa: F401,I001 - first: a signal during the imports ends quietly
+
 import math
 
 import numpy as np

@@ -40,6 +40,8 @@ a fault in the status (Simulator.unstable).
 """
 from __future__ import annotations
 
+from robot_impedance import quiet_start  # noqa: F401,I001 - first: a signal during the imports ends quietly
+
 import time
 from collections import deque
 
