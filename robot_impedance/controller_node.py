@@ -1,4 +1,5 @@
-"""The `impedance_controller` node: a thin shell around robot_impedance.laws.
+"""The `impedance_controller` node: messages in, robot_impedance.controller_core
+(ControllerCore: every per-tick rule below, as a pure class), messages out.
 
 Subscribes:  joint_states (sensor_msgs/JointState; joints matched by name)
              external_torque (sensor_msgs/JointState effort [Nm]; the torque observer's
@@ -15,7 +16,9 @@ Publishes:   joint_torque_command (sensor_msgs/JointState effort [Nm], stamped w
 
 Each state is answered once: a state whose stamp equals the last one answered (the
 simulator re-sending while it waits) gets the same command again without touching
-the law's internal state; an older stamp is ignored. For the law momentum_observer
+the law's internal state; an older stamp is ignored; stamps from the future,
+time lines that restart, duplicates and ee_target values are guarded as
+robot_impedance.controller_core says (``max_stamp_lead``, ``resync_after``). For the law momentum_observer
 the state is answered when the residual with the same stamp has arrived too (for the
 law admittance: the ee_wrench with the same stamp; for nullspace scbf: the
 supervisor's delta), so a lockstep run is deterministic. Several states may wait
