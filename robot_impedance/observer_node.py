@@ -158,6 +158,7 @@ class TorqueObserver(HotLoop, Node):
         except BadMessage as e:
             self.bad_state(str(e))
             return
+        prev = self.stamps.last
         kind = self.stamps.check(stamp, self._now_ns())
         if kind == DUPLICATE:
             if stamp == self._last_stamp:
@@ -173,6 +174,7 @@ class TorqueObserver(HotLoop, Node):
             _, q, dq, tau = self._wire_state.read(data, position=True, velocity=True, effort=True)
         except BadMessage as e:
             self.bad_state(str(e))
+            self.stamps.last = prev     # a state that cannot be used takes no stamp
             return
         new = self.params.take()
         if new is not None:

@@ -257,6 +257,7 @@ class ScbfSupervisor(HotLoop, Node):
         except BadMessage as e:
             self.bad_state(str(e))
             return
+        prev = self.stamps.last
         kind = self.stamps.check(stamp, self._now_ns())
         if kind == DUPLICATE:
             if stamp == self._last_stamp:
@@ -275,6 +276,7 @@ class ScbfSupervisor(HotLoop, Node):
             _, q, dq, _ = self._wire_state.read(data, position=True, velocity=True)
         except BadMessage as e:
             self.bad_state(str(e))
+            self.stamps.last = prev     # a state that cannot be used takes no stamp
             return
         new = self.params.take()
         if new is not None:

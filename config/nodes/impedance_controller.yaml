@@ -24,4 +24,6 @@ impedance_controller:
     nominal_period: 0.001         # s: used by the rate limit when a stamp step is <= 0 or > max_stamp_gap
     max_stamp_gap: 0.1            # s: a longer stamp step restarts the ramp
     state_timeout: 0.5            # s: joint_states watchdog (fault latched, ~/clear_faults)
+    max_stamp_lead: 0.5           # s
+    resync_after: 10
     status_period: 0.5            # s

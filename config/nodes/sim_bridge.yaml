@@ -17,4 +17,9 @@ sim_bridge:
     require_subscribers: ['joint_states:1']
     require_publishers: ['joint_torque_command:1']
     start_timeout: 60.0           # s
+    command_plausibility: 2.0
+    max_tool_force: 200.0         # N
+    max_tool_torque: 20.0         # Nm
+    tool_wrench_lifetime: 0.0     # s, 0 = until the next message
+    max_stamp_lead: 0.5           # s
     status_period: 0.5            # s

@@ -8,4 +8,6 @@ torque_observer:
     contact_threshold: 2.0        # Nm, on the residual norm
     max_dt: 0.05                  # s, longer gaps restart the integrator
     max_residual: 1000.0          # Nm, above it: fault latched, contact, restart
+    max_stamp_lead: 0.5           # s
+    resync_after: 10
     status_period: 0.5            # s
