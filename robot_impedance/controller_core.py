@@ -322,6 +322,7 @@ class ControllerCore:
     def on_state(self, stamp: int, read) -> None:
         """A joint state stamped ``stamp``; ``read()`` gives (q, dq) or raises
         ValueError with the reason it cannot be used (called only when needed)."""
+        before = self.stamps.last
         kind = self.stamps.check(stamp, self._now_ns())
         if kind == DUPLICATE:
             if stamp == self._last_stamp:
@@ -340,6 +341,8 @@ class ControllerCore:
         except ValueError as e:
             self.bad_state(str(e))
             self._raise('bad_state', f'refused joint state: {e}; answered with the hold g(q) of the last valid state')
+            if self._q_valid is None and kind != RESYNC:
+                self.stamps.last = before    # nothing answered: the stamp is not taken (a good state may use it)
             self._answer_safe(stamp)
             return
         self._resolve('bad_state')

@@ -243,7 +243,8 @@ def test_sim_bridge_writes_its_summary_when_stopped_by_a_signal(tmp_path):
         assert c.spin_until(lambda: len(a.states) > 50, 30)
         assert sim.stop() == 0, sim.log_text()
     data = json.loads(summary.read_text())
-    assert data['_message'] == 'stopped by a signal' and int(data['periods']) > 50, data
+    # 51 states seen: the first and 50 answered periods
+    assert data['_message'] == 'stopped by a signal' and int(data['periods']) >= 50, data
 
 
 def test_a_fault_that_comes_and_goes_is_logged_throttled(tmp_path):

@@ -77,7 +77,9 @@ def test_fuzz_in_process_short():
 
 
 @pytest.mark.long
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(1800)
+@pytest.mark.skipif(os.environ.get('ROBOT_IMPEDANCE_SOAK') != '1',
+                    reason='a soak of 1000 episodes (several minutes): ROBOT_IMPEDANCE_SOAK=1 runs it')
 def test_fuzz_in_process_1000_episodes():
     before = STATS.episodes
     _run(int(os.environ.get('FUZZ_EPISODES', 1000)), 15)

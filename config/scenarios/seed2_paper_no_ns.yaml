@@ -3,6 +3,7 @@ description: >
   (0.1 m forward, 0.1 m down) at t = 1-3.5 s and back at 5-7.5 s while the null space
   optimises toward q_mid; the operator's head walks toward the elbow at 0.5 m/s
   during the first motion (config/heads/seed2_paper.yaml), stays, and leaves.
+  Control rate: 1000 Hz, the Panda at seed 2's 1 kHz (Franka's FCI; the scene's control_period).
 mode: lockstep
 nodes:
   sim_bridge: {scene: panda_seed2, duration: 9.0, publish_clock: true, clock_period: 0.005}
