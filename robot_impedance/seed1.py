@@ -309,10 +309,35 @@ def claims_markdown(rows: list) -> list:
 PAPER = 'Ficuciello et al. §2.4'
 
 
+CLAIMS = [
+    ('Case II task errors more than three times lower than Case I', 'Figs. 2, 3'),
+    ('Case II: constant push (hold), the task error converges to zero', 'Fig. 3'),
+    ('Case II: task error goes to zero after contact (friction compensated)', 'Fig. 3'),
+    ('Case I: task error small but non-null after contact, due to joint friction', 'Fig. 2'),
+    ('Case III: works very well while the push is constant', 'Fig. 4'),
+    ('Case III: high-frequency oscillations of the task error while the push changes', 'Fig. 4'),
+    ('Momentum residual r = τ_ext through K_I/(s + K_I) (eq. 9)', 'Fig. 4 (r against sensors)'),
+    ('As soon as the contact is lost, the robot comes back to its desired configuration', 'Fig. 2'),
+    ('The push loads the arm (external torques on several joints, Case I errors of mm)', 'Fig. 2'),
+]
+
+
 def claims(results: dict) -> list[dict]:
     """The seed's §2.4 claims against a run's results (``results.json`` of
     :func:`run`, as a dict): one :func:`claim_row` each (the claim, the paper's figure,
-    ours, the verdict; the note names the reading the verdict rests on)."""
+    ours, the verdict; the note names the reading the verdict rests on). A run that did
+    not reach the release of every case (a shortened run) gives its claims as not
+    measured."""
+    cs = results.get('cases', {})
+    if not cs or any(c.get('task_error_after_release_max_mm') is None for c in cs.values()) \
+            or 'II_vs_I_peak_ratio' not in results.get('checks', {}):
+        rows = [claim_row(PAPER, c, f, None, None, note='the run ended before the contact was released')
+                for c, f in CLAIMS]
+        d = results.get('checks', {}).get('ros_vs_inprocess_max_joint_difference_rad')
+        if d is not None:
+            rows.append(claim_row('(ours)', 'through ROS and in process give the same numbers', '—',
+                                  f'largest joint difference {d:g} rad', d == 0.0, note='lockstep, every node a process'))
+        return rows
     cs, ck = results['cases'], results['checks']
     I, II, III = cs['I'], cs['II'], cs['III']
     cont = results.get('case_II_continuous')

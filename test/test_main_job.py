@@ -24,9 +24,9 @@ def test_the_main_job_writes_the_claims_table(tmp_path):
     assert [p['experiment'] for p in s['experiments']] == ['seed1', 'seed2']
     assert not any(p['error'] for p in s['experiments']), [p['error'] for p in s['experiments']]
     md = (out / 'summary.md').read_text()
-    assert md.count('| paper | claim | paper | ours | verdict |') == 2
-    # the paper's numbers beside ours
-    assert '> 3' in md and '1.19 s' in md and '0.25 m' in md and '0.37 s' in md
+    assert md.count('| paper | claim | in the paper | ours | verdict | reading |') == 2
+    # the paper's figures and numbers beside ours
+    assert 'Figs. 2, 3' in md and '0.25 m' in md and '0.37 s' in md
     rows = [r for p in s['experiments'] for r in p['claims']]
     assert len(rows) >= 12
     assert {r['verdict'] for r in rows} <= {'reproduced', 'not reproduced', 'not measured', 'compared'}
@@ -39,4 +39,4 @@ def test_the_main_job_writes_the_claims_table(tmp_path):
     assert any(f.startswith('seed1_') for f in figs) and any(f.startswith('seed2_') for f in figs)
     assert json.loads((out / 'summary.json').read_text())['domain_id'] == s['domain_id']
     for name in ('seed1', 'seed2'):
-        assert '## Paper claims' in (out / name / 'report.md').read_text()
+        assert 'Claims' in (out / name / 'report.md').read_text()

@@ -149,9 +149,9 @@ def test_bad_commands_never_reach_the_physics(tmp_path):
         c.spin_for(0.5)
         # None of them answered the state: the simulator has not stepped.
         assert len(a.states) == 1
-        # A command beyond the torque limit is clamped at it.
+        # A command beyond the torque limit (within command_plausibility of it) is clamped at it.
         over = g.copy()
-        over[0] = 1e6
+        over[0] = 1.5 * a.desc.tau_max[0]
         a.send(t0, over)
         assert c.spin_until(lambda: len(a.states) >= 2, 10)
         applied = a.states[1][3]

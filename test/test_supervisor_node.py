@@ -201,11 +201,13 @@ def test_head_sampled_from_the_trajectory_by_the_state_stamp(tmp_path):
             assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0, 30)
             c.spin_for(0.3)
             h = []
-            for k, t in enumerate((100_000_000, 2_000_000_000)):
+            # states 0.4 s apart (within max_stamp_lead of the one before: a larger jump is refused)
+            for k, t in enumerate((100_000_000, 500_000_000, 900_000_000, 1_300_000_000, 1_700_000_000,
+                                   2_000_000_000)):
                 d = _step(c, pr, t, len(pr.deltas))
                 assert d.vector.z == 0.0    # answered with a head from the first state on
                 assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
                 h.append(pr.field(pr.states[-1], 'distance_min'))
-            assert math.isfinite(h[0]) and math.isfinite(h[1]) and h[1] < h[0] - 0.2   # the head came closer
+            assert math.isfinite(h[0]) and math.isfinite(h[-1]) and h[-1] < h[0] - 0.2   # the head came closer
     finally:
         assert p.stop() == 0, p.log_text()
