@@ -224,7 +224,8 @@ def figure(tr: Trace, p: dict, title: str, path: Path, estimate=None, est_label=
 # ---------------------------------------------------------------- ROS runs
 def ros_trace(bag: Path, joint_names) -> dict:
     """Joint states (deduplicated by stamp: lockstep re-sends keep the last) of a
-    recorded run, as arrays keyed by stamp."""
+    recorded run, as arrays keyed by stamp; messages with other joint names than
+    ``joint_names`` (another robot's) are refused and counted (``refused``)."""
     from .bag import joint_state_series, read_bag
     data = read_bag(bag, topics=['/joint_states'])
     js = joint_state_series(data['/joint_states'], names=joint_names)
@@ -232,7 +233,7 @@ def ros_trace(bag: Path, joint_names) -> dict:
     keep = len(js.stamp_ns) - 1 - last
     order = np.argsort(js.stamp_ns[keep])
     keep = keep[order]
-    return {'stamp_ns': js.stamp_ns[keep], 'q': js.position[keep]}
+    return {'stamp_ns': js.stamp_ns[keep], 'q': js.position[keep], 'refused': int(js.refused)}
 
 
 def compare(ros: dict, tr: Trace) -> dict:
@@ -240,6 +241,7 @@ def compare(ros: dict, tr: Trace) -> dict:
     common, i_ros, i_tr = np.intersect1d(ros['stamp_ns'], t_ns, return_indices=True)
     diff = np.abs(ros['q'][i_ros] - tr.q[i_tr]) if common.size else np.array([np.inf])
     return {'states_ros': int(len(ros['stamp_ns'])), 'states_inprocess': int(len(t_ns)),
+            'joint_states_refused': int(ros.get('refused', 0)),
             'states_compared': int(common.size), 'max_joint_difference_rad': float(diff.max())}
 
 
