@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import sys
 import time
 
 import numpy as np
+
+from .bench.common import _stats_us
 
 __all__ = ['measure_roundtrip', 'main']
 
@@ -60,15 +61,6 @@ def _echo(robot: str) -> int:
     except (KeyboardInterrupt, Exception):  # noqa: BLE001 - the parent ended it
         pass
     return 0
-
-
-def _stats(ns) -> dict:
-    a = np.asarray(ns, dtype=np.float64) * 1e-3
-    if a.size == 0:
-        return {'n': 0, 'p50_us': math.nan, 'p99_us': math.nan, 'max_us': math.nan, 'mean_us': math.nan}
-    return {'n': int(a.size), 'p50_us': round(float(np.percentile(a, 50)), 2),
-            'p99_us': round(float(np.percentile(a, 99)), 2), 'max_us': round(float(a.max()), 2),
-            'mean_us': round(float(a.mean()), 2)}
 
 
 def measure_roundtrip(ticks: int = 2000, robot: str = 'lwr4', domain_id: int | None = None,
@@ -129,7 +121,7 @@ def measure_roundtrip(ticks: int = 2000, robot: str = 'lwr4', domain_id: int | N
                     raise TimeoutError(f'no answer to tick {k} within 5 s')
             if k > warmup:
                 rt.append(pc() - t0)
-        out.update(_stats(rt), ok=True)
+        out.update(_stats_us(rt), ok=True)
         p50 = out['p50_us']
         out['floor_rtf'] = {str(r): round(1e6 / (p50 * r), 3) for r in (500, 1000)}
     except Exception as e:  # noqa: BLE001 - reported, the benchmark goes on
