@@ -120,7 +120,8 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         delta = tuple(res.z) if law.needs_supervisor else None
         tau = limiter(st.t_ns, law.compute(LawInput(t, st.q, st.dq, None, delta)), dyn)
         n_bf = len(sup.capsules)
-        rows.append(dict(t=t, q=st.q, dq=st.dq, e=np.array(law.task_error), h_min=res.h_min, distance=res.distance_min,
+        rows.append(dict(t=t, q=st.q, dq=st.dq, tau_cmd=tau, e=np.array(law.task_error), h_min=res.h_min,
+                         distance=res.distance_min,
                          head=h, relaxed=res.status.value == 'relaxed', unmovable=bool(res.unmovable),
                          k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy, active=bool(np.any(res.active[:n_bf])),
                          status=res.status.value, solve_us=res.solve_time_us, shutdown=res.shutdown))
