@@ -4,11 +4,13 @@ from glob import glob
 from setuptools import setup
 
 PACKAGE = 'robot_impedance'
+# The layers, lowest first (README, Architecture; test/test_architecture.py checks the direction).
+SUBPACKAGES = ['kernels', 'model', 'io', 'sim', 'control', 'safety', 'nodes', 'experiments', 'bench']
 
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=[PACKAGE, PACKAGE + '.kernels', PACKAGE + '.bench', 'sim_bridge'],
+    packages=[PACKAGE] + [PACKAGE + '.' + sub for sub in SUBPACKAGES],
     package_data={PACKAGE: ['models/*.urdf']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
@@ -33,18 +35,18 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'sim_bridge = sim_bridge.node:main',
-            'impedance_controller = robot_impedance.controller_node:main',
-            'torque_observer = robot_impedance.observer_node:main',
-            'scbf_supervisor = robot_impedance.supervisor_node:main',
-            'head_pose_publisher = robot_impedance.head_pose_node:main',
-            'recorder = robot_impedance.recorder:main',
-            'report = robot_impedance.report:main',
-            'run_scenario = robot_impedance.scenario:main',
+            'sim_bridge = robot_impedance.nodes.sim_bridge_node:main',
+            'impedance_controller = robot_impedance.nodes.controller_node:main',
+            'torque_observer = robot_impedance.nodes.observer_node:main',
+            'scbf_supervisor = robot_impedance.nodes.supervisor_node:main',
+            'head_pose_publisher = robot_impedance.nodes.head_pose_node:main',
+            'recorder = robot_impedance.nodes.recorder:main',
+            'report = robot_impedance.experiments.report:main',
+            'run_scenario = robot_impedance.experiments.scenario:main',
             'benchmark = robot_impedance.benchmark:main',
-            'comanip = robot_impedance.comanip:main',
+            'comanip = robot_impedance.experiments.comanip:main',
             'compile_kernels = robot_impedance.kernels:main',
-            'compose = robot_impedance.compose:main',
+            'compose = robot_impedance.nodes.compose:main',
         ],
     },
 )

@@ -9,7 +9,7 @@ from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from robot_impedance.launch_util import node_params_files
+from robot_impedance.nodes.launch_util import node_params_files
 
 
 def generate_launch_description():

@@ -8,7 +8,7 @@ It measures, in one run, and prints a table with the goals beside the figures:
 1. per-tick compute of each control law on the LWR4 (``dyn.update`` + ``law.compute``
    exactly as ``impedance_controller`` calls them), of the momentum observer update
    (and of the observer node's whole tick), and of the SCBF supervisor's step when
-   ``robot_impedance.scbf`` provides one, over states of an in-process run of the
+   ``robot_impedance.safety.scbf`` provides one, over states of an in-process run of the
    seed-1 ball scenario (Case III, so contact states are included); beside each, the
    raw Pinocchio floor for the same dynamics terms (``computeAllTerms`` + frame
    placements + the Jacobian calls, called directly), interleaved tick by tick;
@@ -47,17 +47,17 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from .bench.common import (BENCH_WRENCH, GOALS, GROWTH_TOLERANCE_BYTES, LAW_NAMES, PAPER_RATE_HZ,  # noqa: F401
+from robot_impedance.bench.common import (BENCH_WRENCH, GOALS, GROWTH_TOLERANCE_BYTES, LAW_NAMES, PAPER_RATE_HZ,  # noqa: F401
                            RATES_HZ, REALTIME_GOAL_SCENARIOS, STATES_SCENARIO, SUPERVISOR_HEAD, _clean, _fmt,
                            _indices, _json_default, _stats_us)
-from .bench.compute import (States, compute_benchmark, qp_benchmark, realistic_states,  # noqa: F401
+from robot_impedance.bench.compute import (States, compute_benchmark, qp_benchmark, realistic_states,  # noqa: F401
                             seed2_loop, seed2_supervisor_benchmark, supervisor_benchmark)
-from .bench.graphs import (GraphMonitor, floor_benchmark, lockstep_benchmark, publish_benchmark,  # noqa: F401
+from robot_impedance.bench.graphs import (GraphMonitor, floor_benchmark, lockstep_benchmark, publish_benchmark,  # noqa: F401
                            realtime_benchmark)
-from .bench.profile import _categorise, format_profile, profile_lockstep  # noqa: F401
-from .bench.report import _budget, evaluate_goals, format_report  # noqa: F401
-from .bench.scenarios import inprocess_benchmark, richest_scenario, scenario_names, scenario_rate  # noqa: F401
-from .procs import REPO_ROOT, run_domain
+from robot_impedance.bench.profile import _categorise, format_profile, profile_lockstep  # noqa: F401
+from robot_impedance.bench.report import _budget, evaluate_goals, format_report  # noqa: F401
+from robot_impedance.bench.scenarios import inprocess_benchmark, richest_scenario, scenario_names, scenario_rate  # noqa: F401
+from robot_impedance.nodes.procs import REPO_ROOT, run_domain
 
 __all__ = ['GOALS', 'realistic_states', 'compute_benchmark', 'supervisor_benchmark', 'inprocess_benchmark',
            'lockstep_benchmark', 'realtime_benchmark', 'publish_benchmark', 'richest_scenario', 'scenario_names',
@@ -89,7 +89,7 @@ def _parse(argv):
                     'goal names; quick: gravity_panda and the richest)')
     ap.add_argument('--floor-ticks', type=int, help='round trips of the floor (default 5000; quick 1000)')
     ap.add_argument('--no-compose', action='store_true', help='skip the composed runs (2b, 3b: the nodes in one '
-                    'process, robot_impedance.compose)')
+                    'process, robot_impedance.nodes.compose)')
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one in 1..100)')
     ap.add_argument('--out', type=Path, help='JSON file (default out/benchmark/<time>.json); the runs go to the '
                     'folder of the same name')
@@ -207,7 +207,7 @@ def main(argv=None) -> int:
 
 
 def _nodes_of(name: str) -> dict:
-    from .scenario import load_scenario
+    from robot_impedance.experiments.scenario import load_scenario
     try:
         return load_scenario(name)['nodes']
     except Exception:  # noqa: BLE001

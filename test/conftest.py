@@ -14,7 +14,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from robot_impedance.procs import claim_domain_id  # noqa: E402 - after the path, before rclpy
+from robot_impedance.nodes.procs import claim_domain_id  # noqa: E402 - after the path, before rclpy
 
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('ROBOT_IMPEDANCE_TEST_DOMAIN') or str(claim_domain_id())
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

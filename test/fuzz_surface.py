@@ -1,8 +1,8 @@
 """What a user can send the graph, as hypothesis strategies, and an in-process episode
-runner: the controller's core (robot_impedance.controller_core.ControllerCore) and
-the simulator (sim_bridge.simulator.Simulator) in lockstep, fed the same kinds of
+runner: the controller's core (robot_impedance.control.controller_core.ControllerCore) and
+the simulator (robot_impedance.sim.simulator.Simulator) in lockstep, fed the same kinds of
 input the nodes take from their topics and parameter services, checked with the same
-guards (robot_impedance.params.validate, ControllerCore.on_target, the simulator's
+guards (robot_impedance.control.params.validate, ControllerCore.on_target, the simulator's
 tool wrench limits and sanitize_command).
 
 Inputs (one per tick at most, between states):
@@ -32,11 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from hypothesis import strategies as st
 
-from robot_impedance.controller_core import PARAMS, ControllerCore, NullSink
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.params import validate
-from sim_bridge.scene import load_scene
-from sim_bridge.simulator import CommandError, Simulator, sanitize_command
+from robot_impedance.control.controller_core import PARAMS, ControllerCore, NullSink
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.control.params import validate
+from robot_impedance.sim.scene import load_scene
+from robot_impedance.sim.simulator import CommandError, Simulator, sanitize_command
 
 SPECS = {s.name: s for s in PARAMS}
 DEFAULTS = {s.name: (tuple(s.default) if isinstance(s.default, list) else s.default) for s in PARAMS}

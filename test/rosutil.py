@@ -12,7 +12,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from robot_impedance.node_util import CONTROL_QOS, LATCHED_QOS  # noqa: F401 - re-exported for tests
+from robot_impedance.nodes.node_util import CONTROL_QOS, LATCHED_QOS  # noqa: F401 - re-exported for tests
 
 
 class Client:

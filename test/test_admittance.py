@@ -8,13 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from robot_impedance import comanip, seed1
-from robot_impedance.admittance import variable_damping
-from robot_impedance.closed_loop import run_closed_loop
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.laws import LawInput, make_law
-from robot_impedance.robots import load_robot
-from sim_bridge.scene import ToolForceConfig, load_scene
+from robot_impedance.experiments import comanip
+from robot_impedance.experiments import seed1
+from robot_impedance.control.admittance import variable_damping
+from robot_impedance.experiments.closed_loop import run_closed_loop
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.model.robots import load_robot
+from robot_impedance.sim.scene import ToolForceConfig, load_scene
 
 F = np.array([4.0, -2.0, 3.0])
 # The controller's command limits (start-up ramp, 1000 Nm/s) are a layer of their
@@ -124,7 +125,7 @@ def test_a_push_beyond_the_force_limit_is_held_in_mujoco():
 
 @pytest.mark.timeout(600)
 def test_ros_graph_gives_the_inprocess_numbers(tmp_path):
-    from robot_impedance.scenario import run
+    from robot_impedance.experiments.scenario import run
     dur = 1.5
     s = run('comanip_dci_variable', out=tmp_path / 'run', duration=dur, quiet=True, report=False)
     assert s['ok'], s
@@ -149,9 +150,9 @@ def test_controller_node_admittance_waits_for_the_wrench_and_holds_on_nan(tmp_pa
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
-    from robot_impedance.msgconv import JointIndex, fill_joint_state, fill_wrench, make_joint_state
-    from robot_impedance.node_util import LATCHED_QOS
-    from robot_impedance.procs import NodeProcess
+    from robot_impedance.io.msgconv import JointIndex, fill_joint_state, fill_wrench, make_joint_state
+    from robot_impedance.nodes.node_util import LATCHED_QOS
+    from robot_impedance.nodes.procs import NodeProcess
     from rosutil import CONTROL_QOS, client, status_values
 
     over = dict(virtual_mass=1.1, damping=20.0, damping_mode='constant', redundancy='dci')

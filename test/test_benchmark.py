@@ -64,7 +64,7 @@ def test_scenarios_and_domain():
 
 def test_every_scenario_runs_at_its_robots_paper_rate():
     """Decision 1 of issue 18: the LWR4 at 500 Hz (seed 1), the Panda at 1 kHz (seed 2)."""
-    from robot_impedance.scenario import load_scenario
+    from robot_impedance.experiments.scenario import load_scenario
     rates = {n: B.scenario_rate(n) for n in B.scenario_names()}
     assert {r['robot'] for r in rates.values()} == {'lwr4', 'panda'}
     for name, r in rates.items():
@@ -93,10 +93,10 @@ def test_a_claimed_domain_is_not_handed_to_another_process():
     import subprocess
     import sys
 
-    from robot_impedance.procs import claim_domain_id
+    from robot_impedance.nodes.procs import claim_domain_id
     mine = int(os.environ['ROS_DOMAIN_ID'])
     assert claim_domain_id(mine) == mine   # held: the same again
-    code = 'import sys; from robot_impedance.procs import claim_domain_id; print(claim_domain_id(int(sys.argv[1])))'
+    code = 'import sys; from robot_impedance.nodes.procs import claim_domain_id; print(claim_domain_id(int(sys.argv[1])))'
     env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
     other = int(subprocess.run([sys.executable, '-c', code, str(mine)], env=env, capture_output=True, text=True,
                                check=True).stdout)

@@ -1,6 +1,6 @@
 """The laws' bounds (issue 14): a typed target step never makes the arm run away.
 
-In process (robot_impedance.closed_loop, the nodes' cores with the MuJoCo simulator):
+In process (robot_impedance.experiments.closed_loop, the nodes' cores with the MuJoCo simulator):
 Panda and LWR4, each seed-1 law with a task target, steps of 1, 5, 10 and 30 cm and
 one outside the workspace from a running controller (no start-up ramp). The pure
 pieces (command_limits.ReferenceFilter, Workspace, priority_saturate, Watchdog,
@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from robot_impedance.closed_loop import run_closed_loop
-from robot_impedance.command_limits import (LawHost, ReferenceFilter, Watchdog, Workspace, priority_saturate,
+from robot_impedance.experiments.closed_loop import run_closed_loop
+from robot_impedance.control.command_limits import (LawHost, ReferenceFilter, Watchdog, Workspace, priority_saturate,
                                             torque_limits)
-from robot_impedance.dynamics import Dynamics
+from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import bounds as kb
-from robot_impedance.laws import LawInput, make_law
-from robot_impedance.resources import robot_defaults
-from robot_impedance.robots import load_robot
-from robot_impedance.seed1 import controller_params
-from sim_bridge.scene import load_scene
-from sim_bridge.simulator import Simulator
+from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.model.resources import robot_defaults
+from robot_impedance.model.robots import load_robot
+from robot_impedance.experiments.seed1 import controller_params
+from robot_impedance.sim.scene import load_scene
+from robot_impedance.sim.simulator import Simulator
 
 LAWS = ('nullspace_impedance', 'task_observer', 'momentum_observer')
 # A step direction per robot that keeps the 30 cm target in its workspace; the Panda's

@@ -9,10 +9,10 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
-from robot_impedance.command_limits import Workspace
-from robot_impedance.msgconv import stamp_to_ns
-from robot_impedance.procs import NodeProcess
-from robot_impedance.resources import robot_defaults
+from robot_impedance.control.command_limits import Workspace
+from robot_impedance.io.msgconv import stamp_to_ns
+from robot_impedance.nodes.procs import NodeProcess
+from robot_impedance.model.resources import robot_defaults
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, status_values
 
 pytestmark = pytest.mark.timeout(240)
@@ -113,7 +113,7 @@ def test_controller_watchdog_holds_latches_and_clears_once_the_cause_is_gone(tmp
     after, and the law comes back through the start-up ramp."""
     from std_srvs.srv import Trigger
 
-    from robot_impedance.command_limits import hold_torque
+    from robot_impedance.control.command_limits import hold_torque
     from test_controller_node import Probe, _connect
     ctl = NodeProcess('impedance_controller', params={'robot': 'panda', 'law': 'nullspace_impedance',
                                                       'ramp_time': 0.0}, log_path=tmp_path / 'ctl.log')

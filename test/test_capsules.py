@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot_impedance.capsules import (
+from robot_impedance.safety.capsules import (
     PANDA_CAPSULES,
     capsule_distance,
     capsules_from_dict,
@@ -28,8 +28,8 @@ from robot_impedance.capsules import (
     panda_mesh_points,
     world_segments,
 )
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.robots import Capsule, build_mjspec, collision_capsules, load_robot
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.model.robots import Capsule, build_mjspec, collision_capsules, load_robot
 
 SEED = 20240613
 

@@ -1,4 +1,4 @@
-"""robot_impedance.cdr: the wire form of JointState and WrenchStamped against
+"""robot_impedance.nodes.cdr: the wire form of JointState and WrenchStamped against
 rclpy's own serializer and deserializer, and msgconv's reading contract."""
 import math
 
@@ -8,9 +8,9 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from robot_impedance.cdr import JointStateWire, WrenchStampedWire, encode_joint_state, header_stamp
-from robot_impedance.msgconv import BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state
-from robot_impedance.robots import load_robot
+from robot_impedance.nodes.cdr import JointStateWire, WrenchStampedWire, encode_joint_state, header_stamp
+from robot_impedance.io.msgconv import BadMessage, JointIndex, fill_joint_state, fill_wrench, make_joint_state
+from robot_impedance.model.robots import load_robot
 
 ROBOTS = ('panda', 'lwr4')
 STAMPS = (0, 1, 999_999_999, 1_000_000_000, 123_456_789_012, 2**31 * 1_000_000_000 - 1)
@@ -188,8 +188,8 @@ def test_pose(frame):
     """PoseStampedWire: what rclpy deserializes is msgconv.fill_pose's message."""
     from geometry_msgs.msg import PoseStamped
 
-    from robot_impedance.cdr import PoseStampedWire
-    from robot_impedance.msgconv import fill_pose, matrix_from_quat
+    from robot_impedance.nodes.cdr import PoseStampedWire
+    from robot_impedance.io.msgconv import fill_pose, matrix_from_quat
     wire = PoseStampedWire(frame)
     rng = np.random.default_rng(4)
     for t in STAMPS:

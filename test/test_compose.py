@@ -12,7 +12,7 @@ import time
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from robot_impedance.procs import NodeProcess, write_params_file
+from robot_impedance.nodes.procs import NodeProcess, write_params_file
 from rosutil import LATCHED_QOS, client, status_values
 
 pytestmark = pytest.mark.timeout(180)

@@ -9,10 +9,10 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.msgconv import JointIndex, fill_joint_state, make_joint_state, matrix_from_quat, stamp_to_ns
-from robot_impedance.procs import NodeProcess
-from robot_impedance.robots import load_robot
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.io.msgconv import JointIndex, fill_joint_state, make_joint_state, matrix_from_quat, stamp_to_ns
+from robot_impedance.nodes.procs import NodeProcess
+from robot_impedance.model.robots import load_robot
 from rosutil import CONTROL_QOS, client
 
 pytestmark = pytest.mark.timeout(120)
@@ -128,7 +128,7 @@ def test_gain_change_takes_effect_at_the_next_tick_and_bad_values_are_refused(co
 
 
 def _law_params(**kw):
-    from robot_impedance.controller_node import PARAMS
+    from robot_impedance.nodes.controller_node import PARAMS
     p = {s.name: s.default for s in PARAMS}
     p.update(law_bounds=False)
     p.update(kw)
@@ -136,7 +136,7 @@ def _law_params(**kw):
 
 
 def _expected(law, q, dq, r=None, **kw):
-    from robot_impedance.laws import LawInput, make_law
+    from robot_impedance.control.laws import LawInput, make_law
     desc = load_robot('lwr4')
     dyn = Dynamics(desc)
     ctl = make_law(law, dyn, _law_params(law=law, **kw))

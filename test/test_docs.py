@@ -15,7 +15,7 @@ def test_readme_parameter_tables_are_current():
 
 
 def test_readme_names_every_executable():
-    from robot_impedance.procs import EXECUTABLES
+    from robot_impedance.nodes.procs import EXECUTABLES
     readme = (ROOT / 'README.md').read_text()
     for exe in EXECUTABLES:
         assert f'`{exe}`' in readme, exe

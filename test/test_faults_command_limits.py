@@ -1,4 +1,4 @@
-"""robot_impedance.command_limits: saturation, torque-rate limit, start-up ramp from
+"""robot_impedance.control.command_limits: saturation, torque-rate limit, start-up ramp from
 the hold torque, never dt <= 0 (pure, no ROS)."""
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from robot_impedance.command_limits import CommandLimiter, LimitParams, hold_torque
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.robots import load_robot
+from robot_impedance.control.command_limits import CommandLimiter, LimitParams, hold_torque
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.model.robots import load_robot
 
 TAU_MAX = np.array([87, 87, 87, 87, 12, 12, 12.0])
 MS = 1_000_000

@@ -11,7 +11,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from std_srvs.srv import Trigger
 
-from robot_impedance.procs import NodeProcess
+from robot_impedance.nodes.procs import NodeProcess
 from rosutil import LATCHED_QOS, client, running, status_values
 
 pytestmark = pytest.mark.timeout(240)

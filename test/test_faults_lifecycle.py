@@ -14,8 +14,8 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from std_msgs.msg import String
 
-from robot_impedance.bag import topic_counts
-from robot_impedance.procs import NodeProcess
+from robot_impedance.io.bag import topic_counts
+from robot_impedance.nodes.procs import NodeProcess
 from rosutil import LATCHED_QOS, client, status_values
 
 pytestmark = pytest.mark.timeout(240)

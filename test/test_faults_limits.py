@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from robot_impedance.command_limits import hold_torque
-from robot_impedance.msgconv import stamp_to_ns
-from robot_impedance.procs import NodeProcess
+from robot_impedance.control.command_limits import hold_torque
+from robot_impedance.io.msgconv import stamp_to_ns
+from robot_impedance.nodes.procs import NodeProcess
 from rosutil import LATCHED_QOS, client, status_values
 from test_controller_node import Probe, _connect, _expected
 

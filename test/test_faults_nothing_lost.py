@@ -14,10 +14,10 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from robot_impedance.bag import topic_counts
-from robot_impedance.procs import NodeProcess, ros_isolation_env, write_params_file
-from robot_impedance.resources import find_config
-from robot_impedance.scenario import START_ORDER, _node_params, _Watcher, load_scenario
+from robot_impedance.io.bag import topic_counts
+from robot_impedance.nodes.procs import NodeProcess, ros_isolation_env, write_params_file
+from robot_impedance.model.resources import find_config
+from robot_impedance.experiments.scenario import START_ORDER, _node_params, _Watcher, load_scenario
 from rosutil import LATCHED_QOS, status_values
 
 pytestmark = [pytest.mark.timeout(900), pytest.mark.long]

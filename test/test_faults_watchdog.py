@@ -14,8 +14,8 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from robot_impedance.msgconv import fill_joint_state, fill_pose, make_joint_state, set_stamp, stamp_to_ns
-from robot_impedance.procs import NodeProcess
+from robot_impedance.io.msgconv import fill_joint_state, fill_pose, make_joint_state, set_stamp, stamp_to_ns
+from robot_impedance.nodes.procs import NodeProcess
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, status_values
 from test_controller_node import UNLIMITED, Probe, _connect, _expected
 

@@ -94,7 +94,7 @@ def test_fuzz_in_process_1000_episodes():
 # ---------------------------------------------------------------- through the real nodes
 @pytest.fixture(scope='module')
 def graph(tmp_path_factory):
-    from robot_impedance.procs import NodeProcess
+    from robot_impedance.nodes.procs import NodeProcess
     base = tmp_path_factory.mktemp('fuzz_nodes')
     sim = NodeProcess('sim_bridge', params={'scene': 'lwr4_gravity', 'duration': 0.0, 'on_timeout': 'hold',
                                             'lockstep_timeout': 2.0, 'status_period': 0.1},
@@ -117,8 +117,8 @@ class Wire:
         from geometry_msgs.msg import PoseStamped, WrenchStamped
         from sensor_msgs.msg import JointState
 
-        from robot_impedance.msgconv import JointIndex
-        from robot_impedance.robots import load_robot
+        from robot_impedance.io.msgconv import JointIndex
+        from robot_impedance.model.robots import load_robot
         from rosutil import CONTROL_QOS, LATCHED_QOS, status_values
         self.c = c
         self.desc = load_robot('lwr4')
@@ -139,7 +139,7 @@ class Wire:
         self.last_stamp = 0
 
     def _on_state(self, msg):
-        from robot_impedance.msgconv import stamp_to_ns
+        from robot_impedance.io.msgconv import stamp_to_ns
         try:
             _, dq = self.index.read(msg, position=True, velocity=True)
         except ValueError:
@@ -174,7 +174,7 @@ def test_fuzz_through_the_real_nodes(graph):
     from hypothesis import given
     from geometry_msgs.msg import PoseStamped, WrenchStamped
 
-    from robot_impedance.msgconv import fill_joint_state, fill_pose, fill_wrench, make_joint_state
+    from robot_impedance.io.msgconv import fill_joint_state, fill_pose, fill_wrench, make_joint_state
     from rosutil import client
     sim, ctl = graph
     with client('fuzz_client') as c:

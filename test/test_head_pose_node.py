@@ -16,10 +16,10 @@ from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.srv import DescribeParameters
 from rosgraph_msgs.msg import Clock
 
-from robot_impedance.head_pose_node import PARAMS
-from robot_impedance.head_trajectory import HeadTrajectory, load_csv, load_yaml
-from robot_impedance.msgconv import fill_pose, ns_to_stamp, pose_to_arrays, stamp_to_ns
-from robot_impedance.procs import REPO_ROOT, NodeProcess
+from robot_impedance.nodes.head_pose_node import PARAMS
+from robot_impedance.sim.head_trajectory import HeadTrajectory, load_csv, load_yaml
+from robot_impedance.io.msgconv import fill_pose, ns_to_stamp, pose_to_arrays, stamp_to_ns
+from robot_impedance.nodes.procs import REPO_ROOT, NodeProcess
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, running, status_values
 
 pytestmark = pytest.mark.timeout(120)

@@ -1,4 +1,4 @@
-"""robot_impedance.head_trajectory: interpolation, hold, loop, validation, files.
+"""robot_impedance.sim.head_trajectory: interpolation, hold, loop, validation, files.
 Pure: no ROS."""
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from robot_impedance.head_trajectory import (HeadTrajectory, TrajectoryError, from_dict, load_csv, load_yaml,
+from robot_impedance.sim.head_trajectory import (HeadTrajectory, TrajectoryError, from_dict, load_csv, load_yaml,
                                              resolve_csv)
-from robot_impedance.resources import config_dir
+from robot_impedance.model.resources import config_dir
 
 pytestmark = pytest.mark.timeout(60)
 

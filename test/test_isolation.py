@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_impedance import bag, report
-from robot_impedance.procs import ros_isolation_env
+from robot_impedance.io import bag
+from robot_impedance.experiments import report
+from robot_impedance.nodes.procs import ros_isolation_env
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -63,7 +64,7 @@ def _run_cli(out: Path, env_domain: int) -> dict:
     """run_scenario gravity_panda as a user runs it, with ROS_DOMAIN_ID set to the
     domain the old rule (the environment's) would have used."""
     env = ros_isolation_env(env_domain)
-    done = subprocess.run([sys.executable, '-m', 'robot_impedance.scenario', 'gravity_panda', '--duration', '0.4',
+    done = subprocess.run([sys.executable, '-m', 'robot_impedance.experiments.scenario', 'gravity_panda', '--duration', '0.4',
                            '--out', str(out)], env=env, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert 'ROS domain' in done.stdout

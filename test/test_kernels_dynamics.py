@@ -7,9 +7,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_impedance.dynamics import Dynamics
+from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels.dynamics import store_state
-from robot_impedance.robots import load_robot
+from robot_impedance.model.robots import load_robot
 
 RNG_SEED = 20261214
 

@@ -8,14 +8,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_impedance import comanip, seed1
-from robot_impedance.dynamics import Dynamics, inv3
+from robot_impedance.experiments import comanip
+from robot_impedance.experiments import seed1
+from robot_impedance.model.dynamics import Dynamics, inv3
 from robot_impedance.kernels import laws as K
 from robot_impedance.kernels import redundancy as KR
-from robot_impedance.laws import LawInput, make_law
-from robot_impedance.observers import MomentumObserver, wrench_from_torque
-from robot_impedance.redundancy import RedundancyIndices, jacobian_derivatives
-from robot_impedance.robots import load_robot
+from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.control.observers import MomentumObserver, wrench_from_torque
+from robot_impedance.control.redundancy import RedundancyIndices, jacobian_derivatives
+from robot_impedance.model.robots import load_robot
 
 ROBOTS = ['lwr4', 'panda']
 REL = 1e-12     # the kernels sum in another order than BLAS: differences of a few ε

@@ -23,10 +23,11 @@ ROOT = Path(__file__).resolve().parents[1]
 _RUNS = r'''
 import sys
 import numpy as np
-from robot_impedance import comanip, seed1
-from robot_impedance.closed_loop import run_closed_loop
-from sim_bridge.scene import load_scene
-from sim_bridge.simulator import Simulator
+from robot_impedance.experiments import comanip
+from robot_impedance.experiments import seed1
+from robot_impedance.experiments.closed_loop import run_closed_loop
+from robot_impedance.sim.scene import load_scene
+from robot_impedance.sim.simulator import Simulator
 
 out = {}
 for case in ('I', 'II', 'III'):
@@ -37,7 +38,7 @@ for case in ('I', 'II', 'III'):
 tr, _ = comanip.run_writing(comanip.COMBOS['DCI, variable'], 's1', duration=1.0)
 out['comanip_q'], out['comanip_tau'] = tr.q, tr.tau_cmd
 scene = load_scene('panda_seed2', duration=0.5)
-from robot_impedance.controller_node import PARAMS
+from robot_impedance.nodes.controller_node import PARAMS
 p = {s.name: s.default for s in PARAMS}
 p.update(robot='panda', law='cartesian_nullspace_compliance', nullspace='compliance', ramp_time=0.0,
          q_d=list(Simulator(scene).state().q + 0.2))

@@ -10,13 +10,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_impedance import comanip
-from robot_impedance.dynamics import Dynamics, inv3
+from robot_impedance.experiments import comanip
+from robot_impedance.model.dynamics import Dynamics, inv3
 from robot_impedance.kernels import laws as K
 from robot_impedance.kernels import redundancy as KR
-from robot_impedance.laws import LawInput, make_law
-from robot_impedance.redundancy import RedundancyIndices, chain_constants, dci
-from robot_impedance.robots import load_robot
+from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.control.redundancy import RedundancyIndices, chain_constants, dci
+from robot_impedance.model.robots import load_robot
 
 ROBOTS = ['lwr4', 'panda']
 

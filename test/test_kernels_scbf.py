@@ -16,18 +16,18 @@ import math
 import numpy as np
 import pytest
 
-from robot_impedance.capsules import default_capsules
-from robot_impedance.dynamics import Dynamics
+from robot_impedance.safety.capsules import default_capsules
+from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import nullspace as kn
 from robot_impedance.kernels import scbf as kq
-from robot_impedance.nullspace import (
+from robot_impedance.control.nullspace import (
     SingularJacobianError,
     cartesian_compliance_tick,
     null_basis,
     null_projector_terms,
 )
-from robot_impedance.robots import load_robot
-from robot_impedance.scbf import (
+from robot_impedance.model.robots import load_robot
+from robot_impedance.safety.scbf import (
     BarrierParams,
     QPStatus,
     SafetySupervisor,
@@ -290,7 +290,7 @@ def test_barrier_rows_equal_numpy(robot):
 
 def test_chain_frames_equal_pinocchio(robot):
     """The kernel's link-frame kinematics equal Dynamics.frames_kinematics (Pinocchio)."""
-    from robot_impedance.scbf import _chain_constants
+    from robot_impedance.safety.scbf import _chain_constants
 
     rng = np.random.default_rng(SEED + 10)
     dyn = robot.dyn
@@ -652,7 +652,7 @@ def test_cartesian_tick_refuses_singular_and_nonfinite():
 def test_law_equals_numpy(variant):
     """CartesianNullspaceCompliance.compute / nominal (the kernel path) against the
     numpy law on a trajectory of random states (Panda, waypoints, delta)."""
-    from robot_impedance.laws import CartesianNullspaceCompliance, LawInput
+    from robot_impedance.control.laws import CartesianNullspaceCompliance, LawInput
 
     rob = Robot('panda')
     rng = np.random.default_rng(SEED + 9)
@@ -687,8 +687,8 @@ def test_law_equals_numpy(variant):
 def test_pose_reference_equals_numpy():
     """PoseTrajectory.sample / reference (kernel) against the numpy sampler and the
     law's q_D interpolation, at random times, the waypoint times and outside."""
-    from robot_impedance.laws import PoseTrajectory, _exp3
-    from robot_impedance.msgconv import quat_from_matrix
+    from robot_impedance.control.laws import PoseTrajectory, _exp3
+    from robot_impedance.io.msgconv import quat_from_matrix
 
     rng = np.random.default_rng(SEED + 11)
     for n_wp in (1, 2, 5):
@@ -728,7 +728,7 @@ def test_pose_reference_equals_numpy():
 def test_supervisor_chain_kernel_equals_frames_kinematics_path(name, monkeypatch):
     """The supervisor's kernel kinematics (chain_barrier_rows) and its fallback through
     Dynamics.frames_kinematics (models with other joints) give the same step."""
-    import robot_impedance.scbf as scbf_mod
+    import robot_impedance.safety.scbf as scbf_mod
 
     rob = Robot(name)
     rng = np.random.default_rng(SEED + 12)
@@ -805,8 +805,8 @@ def test_checked_projector_kernel_equals_numpy(robot):
 def test_cartesian_law_tick_equals_numpy(robot, decouple):
     """The law's fused tick (reference sampling, Cholesky solve with M, raw h and g)
     against the numpy law of the sampled reference; its refusal codes."""
-    from robot_impedance.laws import PoseTrajectory
-    from robot_impedance.msgconv import quat_from_matrix
+    from robot_impedance.control.laws import PoseTrajectory
+    from robot_impedance.io.msgconv import quat_from_matrix
 
     rng = np.random.default_rng(SEED + 15)
     dyn = robot.dyn
@@ -863,11 +863,11 @@ def test_cartesian_law_tick_equals_numpy(robot, decouple):
 def test_law_falls_back_and_raises_as_before():
     """CartesianNullspaceCompliance: a NaN time raises ValueError (the sampler's), as
     before the fused kernel; a list state takes the accessor path, same torque."""
-    from robot_impedance.laws import CartesianNullspaceCompliance, LawInput
+    from robot_impedance.control.laws import CartesianNullspaceCompliance, LawInput
 
     rob = Robot('panda')
     q0 = np.array((0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8))
-    from robot_impedance.msgconv import quat_from_matrix
+    from robot_impedance.io.msgconv import quat_from_matrix
 
     rob.dyn.update(q0, np.zeros(7))
     p0, R0 = rob.dyn.frame_pose(rob.frame)

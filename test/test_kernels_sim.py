@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from robot_impedance.command_limits import CommandLimiter, LimitParams
+from robot_impedance.control.command_limits import CommandLimiter, LimitParams
 from robot_impedance.kernels.sim import ball_near, clamp_count, limit_command, path_project, NONFINITE
-from robot_impedance.msgconv import BadMessage, JointIndex, fill_joint_state, make_joint_state
-from sim_bridge.operator import Operator, OperatorConfig, PlanarPath, load_path
-from sim_bridge.scene import load_scene
-from sim_bridge.simulator import CommandError, Simulator, sanitize_command
+from robot_impedance.io.msgconv import BadMessage, JointIndex, fill_joint_state, make_joint_state
+from robot_impedance.sim.operator import Operator, OperatorConfig, PlanarPath, load_path
+from robot_impedance.sim.scene import load_scene
+from robot_impedance.sim.simulator import CommandError, Simulator, sanitize_command
 
 from numeric import assert_close, assert_ulp
 
@@ -403,7 +403,7 @@ def _quat_ref(R):
 def test_pose_and_wrench_conversions_match_the_numpy_reference():
     from geometry_msgs.msg import PoseStamped, WrenchStamped
 
-    from robot_impedance.msgconv import fill_pose, fill_wrench, pose_to_arrays, quat_from_matrix, wrench_to_arrays
+    from robot_impedance.io.msgconv import fill_pose, fill_wrench, pose_to_arrays, quat_from_matrix, wrench_to_arrays
     rng = np.random.default_rng(RNG_SEED)
     for k in range(2000):
         A = rng.normal(size=(3, 3))

@@ -2,7 +2,7 @@
 starts the nodes it names with the package's parameter files. Where ``launch_ros``
 does not import (it is not on the package registries; a ROS 2 install has it) the
 LaunchDescription tests are skipped with the reason; what the files read from the
-package (robot_impedance.launch_util) is tested everywhere."""
+package (robot_impedance.nodes.launch_util) is tested everywhere."""
 from __future__ import annotations
 
 import importlib.util
@@ -10,8 +10,8 @@ import importlib.util
 import pytest
 import yaml
 
-from robot_impedance.launch_util import node_params_files, scenario_node_params
-from robot_impedance.procs import REPO_ROOT
+from robot_impedance.nodes.launch_util import node_params_files, scenario_node_params
+from robot_impedance.nodes.procs import REPO_ROOT
 
 LAUNCH = {
     'sim.launch.py': ['sim_bridge', 'impedance_controller'],

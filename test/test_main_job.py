@@ -1,4 +1,4 @@
-"""The main job's pipeline (robot_impedance.main_job, `bash tools/run_main.sh`):
+"""The main job's pipeline (robot_impedance.experiments.main_job, `bash tools/run_main.sh`):
 each paper's headline experiment through ROS on one claimed domain, and a summary
 page with the claims table and the figures beside it. Shortened runs here."""
 from __future__ import annotations
@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from robot_impedance import main_job
+from robot_impedance.experiments import main_job
 
 pytestmark = pytest.mark.timeout(2400)
 

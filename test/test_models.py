@@ -1,6 +1,6 @@
 """Robot models: Pinocchio (the controller's model) against MuJoCo (the simulated arm).
 
-Both are built from the same processed URDF (robot_impedance.robots), so with zero
+Both are built from the same processed URDF (robot_impedance.model.robots), so with zero
 damping, friction and armature in MuJoCo they must agree to round-off. MuJoCo is the
 ground truth here: mass matrix (mj_fullM), bias forces (qfrc_bias), site pose,
 Jacobians (mj_jacSite, mj_jac) and Jacobian derivatives (mj_jacDot).
@@ -23,8 +23,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.robots import (
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.model.robots import (
     ROBOT_NAMES,
     build_mjspec,
     build_pinocchio,

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.nullspace import (
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.control.nullspace import (
     NullBasisTracker,
     QDSolveError,
     SingularJacobianError,
@@ -25,7 +25,7 @@ from robot_impedance.nullspace import (
     pose_error,
     solve_qD,
 )
-from robot_impedance.robots import load_robot
+from robot_impedance.model.robots import load_robot
 
 SEED = 20240612
 CASES = {'panda': 'pose', 'lwr4': 'position'}  # robot -> task kind
@@ -355,7 +355,7 @@ def test_solve_qD_unreachable_raises_and_restores_state(robot):
 
 
 def test_estimate_kC_smoke():
-    from robot_impedance.nullspace import estimate_kC
+    from robot_impedance.control.nullspace import estimate_kC
 
     for name, kind in CASES.items():
         kc = estimate_kC(load_robot(name), 'tool', kind, n_samples=3, seed=1)

@@ -15,12 +15,12 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.msgconv import JointIndex, fill_joint_state, make_joint_state, stamp_to_ns, wrench_to_arrays
-from robot_impedance.observer_node import NOMINAL_DT, PARAMS
-from robot_impedance.observers import MomentumObserver, contact_detected, wrench_from_torque
-from robot_impedance.procs import REPO_ROOT, NodeProcess
-from robot_impedance.robots import load_robot
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.io.msgconv import JointIndex, fill_joint_state, make_joint_state, stamp_to_ns, wrench_to_arrays
+from robot_impedance.nodes.observer_node import NOMINAL_DT, PARAMS
+from robot_impedance.control.observers import MomentumObserver, contact_detected, wrench_from_torque
+from robot_impedance.nodes.procs import REPO_ROOT, NodeProcess
+from robot_impedance.model.robots import load_robot
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, running, status_values
 from test_observers import ball_push, contact_span
 

@@ -5,7 +5,7 @@ compensation (2 ms control on 1 ms physics), an elastic ball (1200 N/m) that com
 at 4.5 cm/s, pushes link 4 next to the fourth joint, stays, and retreats (seed 1,
 §2.4, shortened). The observer sees only what joint_states carries (t, q, q̇ and the
 torque applied over the period that led to the state); its residual must be the
-true τ_ext through the discrete filter K_I/(s + K_I) of robot_impedance.observers
+true τ_ext through the discrete filter K_I/(s + K_I) of robot_impedance.control.observers
 (★), with K_I = 8 1/s as in the seed's Case III.
 """
 from __future__ import annotations
@@ -19,11 +19,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
-from robot_impedance.robots import build_pinocchio, collision_capsules, load_robot
-from sim_bridge.scene import load_scene
-from sim_bridge.simulator import Simulator
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.control.observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
+from robot_impedance.model.robots import build_pinocchio, collision_capsules, load_robot
+from robot_impedance.sim.scene import load_scene
+from robot_impedance.sim.simulator import Simulator
 
 Q_D = np.array([np.pi / 4, -np.pi / 6, 0.0, -np.pi / 1.8, np.pi / 6, -np.pi / 4, 0.0])
 K_I = 8.0

@@ -1,12 +1,12 @@
-"""The simulated operator (sim_bridge/operator.py) and the co-manipulation metrics."""
+"""The simulated operator (robot_impedance/sim/operator.py) and the co-manipulation metrics."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from robot_impedance.comanip import oscillation_verdict, writing_metrics
-from sim_bridge.operator import Operator, OperatorConfig, PlanarPath, load_path, load_subjects
-from sim_bridge.scene import SceneConfig
+from robot_impedance.experiments.comanip import oscillation_verdict, writing_metrics
+from robot_impedance.sim.operator import Operator, OperatorConfig, PlanarPath, load_path, load_subjects
+from robot_impedance.sim.scene import SceneConfig
 
 P0 = np.array([-0.5, 0.0, 0.2])
 

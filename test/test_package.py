@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from robot_impedance.procs import EXECUTABLES, REPO_ROOT, NodeProcess, wait_for
+from robot_impedance.nodes.procs import EXECUTABLES, REPO_ROOT, NodeProcess, wait_for
 
 COLCON = shutil.which('colcon') or str(Path(sys.executable).with_name('colcon'))
 

@@ -25,8 +25,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Bool, String  # noqa: E402
 
-from robot_impedance import bag  # noqa: E402
-from robot_impedance.recorder import (  # noqa: E402
+from robot_impedance.io import bag  # noqa: E402
+from robot_impedance.nodes.recorder import (  # noqa: E402
     Recorder,
     RecorderError,
     TopicSpec,
@@ -61,11 +61,11 @@ def ros() -> Iterator[tuple[Node, SingleThreadedExecutor]]:
 
 @pytest.fixture
 def start_recorder(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen]]:
-    """Start ``python -m robot_impedance.recorder`` with ROS parameters; killed at teardown."""
+    """Start ``python -m robot_impedance.nodes.recorder`` with ROS parameters; killed at teardown."""
     procs: list[subprocess.Popen] = []
 
     def start(**params: str) -> subprocess.Popen:
-        args = [sys.executable, '-m', 'robot_impedance.recorder', '--ros-args']
+        args = [sys.executable, '-m', 'robot_impedance.nodes.recorder', '--ros-args']
         for key, value in params.items():
             args += ['-p', f'{key}:={value}']
         env = {**os.environ,
@@ -404,7 +404,7 @@ def test_log_time_is_the_node_clock_under_use_sim_time(ros, start_recorder, tmp_
 
 
 def test_topics_argument_is_quoted_for_rcl() -> None:
-    from robot_impedance.recorder import quote_topics_argument
+    from robot_impedance.nodes.recorder import quote_topics_argument
 
     argv = ['recorder', '--ros-args', '-p', 'topics:=[/a, /b:std_msgs/msg/Bool]', '-p', 'x:=1']
     assert quote_topics_argument(argv) == [

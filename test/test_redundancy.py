@@ -3,9 +3,9 @@ central finite differences of the indices computed from scratch."""
 import numpy as np
 import pytest
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.redundancy import RedundancyIndices, dci, jacobian_derivatives, manipulability
-from robot_impedance.robots import load_robot
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.control.redundancy import RedundancyIndices, dci, jacobian_derivatives, manipulability
+from robot_impedance.model.robots import load_robot
 
 
 def _index_values(dyn, frame, q, offdiag=False):

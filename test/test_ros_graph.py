@@ -7,9 +7,9 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import String
 
-from robot_impedance.node_util import DIAGNOSTICS_QOS, LATCHED_QOS
-from robot_impedance.procs import NodeProcess, write_params_file
-from robot_impedance.robots import load_robot
+from robot_impedance.nodes.node_util import DIAGNOSTICS_QOS, LATCHED_QOS
+from robot_impedance.nodes.procs import NodeProcess, write_params_file
+from robot_impedance.model.robots import load_robot
 from rosutil import client
 
 # Each node's control-rate inputs (node_util.HotInputs), as the README's topic table has them.

@@ -15,9 +15,9 @@ import math
 import numpy as np
 import pytest
 
-from robot_impedance.capsules import default_capsules
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.nullspace import (
+from robot_impedance.safety.capsules import default_capsules
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.control.nullspace import (
     null_basis,
     null_projector_terms,
     nullspace_input_matrix,
@@ -25,8 +25,8 @@ from robot_impedance.nullspace import (
     pose_error,
     solve_qD,
 )
-from robot_impedance.robots import load_robot
-from robot_impedance.scbf import (
+from robot_impedance.model.robots import load_robot
+from robot_impedance.safety.scbf import (
     BarrierParams,
     EnergyTank,
     QPStatus,

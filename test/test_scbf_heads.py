@@ -13,12 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from robot_impedance.capsules import default_capsules
-from robot_impedance.dynamics import Dynamics
+from robot_impedance.safety.capsules import default_capsules
+from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import scbf as kq
-from robot_impedance.nullspace import alpha_bound, null_basis, null_projector_terms, nullspace_torque
-from robot_impedance.robots import load_robot
-from robot_impedance.scbf import (ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY, BarrierParams, QPStatus, SafetySupervisor,
+from robot_impedance.control.nullspace import alpha_bound, null_basis, null_projector_terms, nullspace_torque
+from robot_impedance.model.robots import load_robot
+from robot_impedance.safety.scbf import (ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY, BarrierParams, QPStatus, SafetySupervisor,
                                   SupervisorParams, TankParams)
 
 SEED = 15
@@ -245,7 +245,7 @@ def test_alpha_follows_eq19_and_the_tank_prices_the_nullspace_spring(panda):
 def test_one_source_of_defaults_and_d_max_within_the_discrete_limit():
     """The node's γ, α, margins … are the core's dataclass defaults; its d_max is within
     the 1 kHz discrete damping limit of docs/SEED2.md (λ_min(M_N)/dt ≈ 13 Nm s/rad)."""
-    from robot_impedance.supervisor_node import PARAMS
+    from robot_impedance.nodes.supervisor_node import PARAMS
     d = {s.name: s.default for s in PARAMS}
     bp, sp = BarrierParams(), SupervisorParams()
     for name in ('a_br', 'r_o', 'link_margin', 'gamma', 'omega'):
@@ -262,7 +262,7 @@ def test_separation_monitor_scales_stops_and_releases():
     speed scale falls linearly to 0 over scale_band above S_p (monotone in the distance),
     a protective stop at S_p or an unknown head, released only after the distance stays
     above S_p + release for release_hold."""
-    from robot_impedance.scbf import SeparationMonitor, SSMParams
+    from robot_impedance.safety.scbf import SeparationMonitor, SSMParams
     p = SSMParams(T_r=0.01, T_s=0.1, S_s=0.02, C=0.01, Z=0.03, scale_band=0.1, release=0.05, release_hold=0.01)
     m = SeparationMonitor(p)
     S = m.separation_distance(0.5, 0.2)

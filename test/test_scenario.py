@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from robot_impedance import seed1
-from robot_impedance.bag import topic_counts, topic_types
-from robot_impedance.closed_loop import run_closed_loop
-from robot_impedance.scenario import run
+from robot_impedance.experiments import seed1
+from robot_impedance.io.bag import topic_counts, topic_types
+from robot_impedance.experiments.closed_loop import run_closed_loop
+from robot_impedance.experiments.scenario import run
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -88,8 +88,8 @@ def test_the_simulator_waits_until_the_recorder_and_the_publishers_have_matched(
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from robot_impedance.procs import NodeProcess, ros_isolation_env
-    from robot_impedance.scenario import _Watcher
+    from robot_impedance.nodes.procs import NodeProcess, ros_isolation_env
+    from robot_impedance.experiments.scenario import _Watcher
 
     record = {'external_torque': 'sensor_msgs/msg/JointState'}
     params = {'recorder': {}, 'torque_observer': {'robot': 'lwr4'}, 'sim_bridge': {}}
@@ -155,7 +155,7 @@ def test_report_in_simulated_time_contact_at_the_scenes_time(two_runs):
     contact starts where the scene has it (the in-process loop's first τ_ext ≠ 0),
     within one control period; no figure without data (no drift plot of an
     effort-only topic); a headline with the seed-1 metrics and passing checks."""
-    from robot_impedance import report as R
+    from robot_impedance.experiments import report as R
     s = two_runs[0]
     rep = s['report']
     assert rep['kind'] == 'seed1' and rep['ok'], rep
@@ -197,13 +197,13 @@ def test_an_unknown_report_kind_is_an_error_naming_the_known_ones(tmp_path):
     import subprocess
     import sys
 
-    from robot_impedance.procs import ros_isolation_env
-    from robot_impedance.scenario import load_scenario
+    from robot_impedance.nodes.procs import ros_isolation_env
+    from robot_impedance.experiments.scenario import load_scenario
     bad = tmp_path / 'bad.yaml'
     bad.write_text('nodes:\n  sim_bridge: {scene: panda_gravity}\nreport: nonsense\n')
     with pytest.raises(ValueError, match="unknown report kind 'nonsense'; known: comanip, joint_hold, seed1, seed2"):
         load_scenario(str(bad))
-    done = subprocess.run([sys.executable, '-m', 'robot_impedance.scenario', str(bad), '--out', str(tmp_path / 'o')],
+    done = subprocess.run([sys.executable, '-m', 'robot_impedance.experiments.scenario', str(bad), '--out', str(tmp_path / 'o')],
                           capture_output=True, text=True, timeout=120, env=ros_isolation_env())
     assert done.returncode == 2 and 'unknown report kind' in done.stderr and 'seed1' in done.stderr
     assert not (tmp_path / 'o').exists()

@@ -10,9 +10,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from robot_impedance import seed1
-from robot_impedance.closed_loop import run_closed_loop
-from sim_bridge.scene import load_scene
+from robot_impedance.experiments import seed1
+from robot_impedance.experiments.closed_loop import run_closed_loop
+from robot_impedance.sim.scene import load_scene
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -116,9 +116,9 @@ def test_observer_adapts_at_the_rates_of_the_analysis():
     τ̃ = τ_ext − τ̂, ‖J#ᵀ τ̃‖, decays at the rates (Γ/K)·eig(J#ᵀJ#) of docs/SEED1.md,
     Γ = Γ_f/T per sample (late: the slowest mode, 3.76 1/s at q_d) and Γ = Γ_f for
     the continuous reading (between its slowest and fastest, 0.0075-0.069 1/s)."""
-    from robot_impedance.dynamics import Dynamics
-    from robot_impedance.robots import load_robot
-    from sim_bridge.scene import ToolForceConfig
+    from robot_impedance.model.dynamics import Dynamics
+    from robot_impedance.model.robots import load_robot
+    from robot_impedance.sim.scene import ToolForceConfig
     scene = replace(load_scene('lwr4_ball'), ball=None, friction={}, duration=1.6,
                     tool_force=ToolForceConfig(force=(2.0, -1.5, 3.0), t_start=0.1))
     p = seed1.controller_params(seed1._scenario(seed1.CASES['II']))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot_impedance import seed2
+from robot_impedance.experiments import seed2
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -41,7 +41,7 @@ def test_random_head_set_subset():
     """A subset of the seeded random head set (seed2.run_one, independent runs): every run
     completes with finite numbers, reports its table row, and no contact happens while
     the robot's closest point moves toward the head."""
-    from robot_impedance.head_trajectory import HEAD_PATH_KINDS
+    from robot_impedance.sim.head_trajectory import HEAD_PATH_KINDS
     results = [seed2.run_one(i) for i in range(len(HEAD_PATH_KINDS))]
     assert {r['kind'] for r in results} == set(HEAD_PATH_KINDS)
     for r in results:
@@ -51,7 +51,7 @@ def test_random_head_set_subset():
 
 
 def test_random_head_paths_are_seeded_and_independent():
-    from robot_impedance.head_trajectory import random_head_path
+    from robot_impedance.sim.head_trajectory import random_head_path
     targets = {'a': np.array((0.0, 0.0, 0.5)), 'b': np.array((0.3, 0.0, 0.4))}
     A, B = np.array((0.3, 0.0, 0.5)), np.array((0.4, 0.0, 0.4))
     speeds = []
@@ -94,8 +94,8 @@ def test_paper_experiment_through_ros_equals_in_process_under_cpu_load(tmp_path)
     process (the head sampled by sim time: load cannot create gaps), no shutdown."""
     import subprocess
     import sys
-    from robot_impedance.robots import load_robot
-    from robot_impedance.scenario import run
+    from robot_impedance.model.robots import load_robot
+    from robot_impedance.experiments.scenario import run
     hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
     try:
         s = run('seed2_paper_ns_qp', out=tmp_path / 'ros', duration=2.5, quiet=True, report=False)

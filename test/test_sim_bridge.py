@@ -10,10 +10,10 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.msgconv import JointIndex, fill_joint_state, make_joint_state, stamp_to_ns
-from robot_impedance.procs import NodeProcess
-from robot_impedance.robots import load_robot
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.io.msgconv import JointIndex, fill_joint_state, make_joint_state, stamp_to_ns
+from robot_impedance.nodes.procs import NodeProcess
+from robot_impedance.model.robots import load_robot
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, running, status_values
 
 pytestmark = pytest.mark.timeout(180)

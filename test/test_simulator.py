@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot_impedance.dynamics import Dynamics
-from robot_impedance.robots import collision_capsules
-from sim_bridge.scene import BallConfig, SceneConfig, load_scene
-from sim_bridge.simulator import CommandError, Simulator, sanitize_command
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.model.robots import collision_capsules
+from robot_impedance.sim.scene import BallConfig, SceneConfig, load_scene
+from robot_impedance.sim.simulator import CommandError, Simulator, sanitize_command
 
 Q_SEED = np.array([np.pi / 4, -np.pi / 6, 0.0, -np.pi / 1.8, np.pi / 6, -np.pi / 4, 0.0])
 
@@ -287,13 +287,13 @@ def test_ball_phase_ends_are_the_formula():
 
 
 def _closed_loop_ref(scene, law, params, observer_gain, duration):
-    """robot_impedance.closed_loop.run_closed_loop as it was before its rows were
+    """robot_impedance.experiments.closed_loop.run_closed_loop as it was before its rows were
     preallocated: a SimState per tick, rows appended, the observer on a Dynamics of
     its own (as the node has it)."""
-    from robot_impedance.command_limits import CommandLimiter
-    from robot_impedance.laws import LawInput, make_law
-    from robot_impedance.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
-    from robot_impedance.observers import MomentumObserver
+    from robot_impedance.control.command_limits import CommandLimiter
+    from robot_impedance.control.laws import LawInput, make_law
+    from robot_impedance.nodes.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
+    from robot_impedance.control.observers import MomentumObserver
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     d = {s.name: s.default for s in OBS_PARAMS}
@@ -326,8 +326,8 @@ def test_closed_loop_rows_are_the_loop_before(law):
     ball in contact and the start-up ramp in the window."""
     from dataclasses import replace
 
-    from robot_impedance.closed_loop import run_closed_loop
-    from robot_impedance.controller_node import PARAMS
+    from robot_impedance.experiments.closed_loop import run_closed_loop
+    from robot_impedance.nodes.controller_node import PARAMS
     scene = load_scene('lwr4_ball', control_period=0.001)
     scene = replace(scene, ball=replace(scene.ball, t_start=0.0, speed=0.3))   # contact within 0.6 s
     p = {s.name: s.default for s in PARAMS}
@@ -347,7 +347,7 @@ def test_sim_state_is_the_frozen_dataclass_it_was():
     generated one did: the fields in order, by position or keyword, frozen, replace."""
     import dataclasses
 
-    from sim_bridge.simulator import SimState
+    from robot_impedance.sim.simulator import SimState
     names = [f.name for f in dataclasses.fields(SimState)]
     assert names == ['t_ns', 'q', 'dq', 'tau', 'tau_ext', 'ee_force', 'ee_torque']
     values = [7] + [np.full(7, float(k)) for k in range(4)] + [np.ones(3), np.zeros(3)]

@@ -12,10 +12,10 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from robot_impedance.msgconv import fill_joint_state, fill_pose, make_joint_state, stamp_to_ns
-from robot_impedance.procs import NodeProcess
-from robot_impedance.robots import load_robot
-from robot_impedance.supervisor_node import STATE_FIELDS
+from robot_impedance.io.msgconv import fill_joint_state, fill_pose, make_joint_state, stamp_to_ns
+from robot_impedance.nodes.procs import NodeProcess
+from robot_impedance.model.robots import load_robot
+from robot_impedance.nodes.supervisor_node import STATE_FIELDS
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, status_values
 
 pytestmark = pytest.mark.timeout(120)

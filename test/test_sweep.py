@@ -1,4 +1,4 @@
-"""robot_impedance.sweep: a sweep gives the serial run's results bit for bit, in
+"""robot_impedance.experiments.sweep: a sweep gives the serial run's results bit for bit, in
 local processes, on a Dask cluster (a local one of 2 worker processes) and when
 resumed from its results folder; and the co-manipulation study's runs through it."""
 from __future__ import annotations
@@ -9,7 +9,7 @@ import logging
 import numpy as np
 import pytest
 
-from robot_impedance.sweep import run_sweep, task_key
+from robot_impedance.experiments.sweep import run_sweep, task_key
 
 WALK = 'sweep_tasks:seeded_walk'
 
@@ -115,11 +115,11 @@ def test_keys_and_refusals(tmp_path):
 def test_comanip_stability_runs_in_parallel_equal_serial_bitwise(tmp_path):
     """Two runs of the stability grid (the real co-manipulation runs, short: the
     worst-case configuration of a small search) serial and in two processes."""
-    from robot_impedance import comanip
+    from robot_impedance.experiments import comanip
     wc = comanip.worst_case_configuration(samples=200)
     ts = [{'key': f'shake_D{D:g}_alpha{a:g}', 'D': D, 'alpha': a, 'Lambda_bar_kg': wc['Lambda_bar_kg'],
            'q': wc['q'], 'axis': wc['axis']} for D, a in ((20.0, 0.5), (5.0, 0.003))]
-    ser = run_sweep('robot_impedance.comanip:shake_task', ts, workers=1, progress=False)
-    par = run_sweep('robot_impedance.comanip:shake_task', ts, workers=2, folder=tmp_path, progress=False)
+    ser = run_sweep('robot_impedance.experiments.comanip:shake_task', ts, workers=1, progress=False)
+    par = run_sweep('robot_impedance.experiments.comanip:shake_task', ts, workers=2, folder=tmp_path, progress=False)
     assert_bitwise(par, ser)
     assert ser[0]['verdict']['stable'] and not ser[1]['verdict']['stable']   # both sides of the boundary

@@ -15,9 +15,10 @@ from pathlib import Path
 import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
-from robot_impedance import compose, recorder
-from robot_impedance.scenario import load_scenario, _node_params
-from robot_impedance.procs import write_params_file
+from robot_impedance.nodes import compose
+from robot_impedance.nodes import recorder
+from robot_impedance.experiments.scenario import load_scenario, _node_params
+from robot_impedance.nodes.procs import write_params_file
 name = sys.argv[1]; out = Path(sys.argv[2]); out.mkdir(parents=True, exist_ok=True)
 sc = load_scenario(name)
 params = _node_params(sc, out, 'lockstep', float(sys.argv[3]))

@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from robot_impedance.procs import claim_domain_id  # noqa: E402
+from robot_impedance.nodes.procs import claim_domain_id  # noqa: E402
 
 os.environ['ROS_DOMAIN_ID'] = str(claim_domain_id())
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -30,8 +30,8 @@ import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from robot_impedance.cdr import JointStateWire  # noqa: E402
-from robot_impedance.node_util import CONTROL_QOS, BackgroundSpin, HotInputs, status_timer  # noqa: E402
+from robot_impedance.nodes.cdr import JointStateWire  # noqa: E402
+from robot_impedance.nodes.node_util import CONTROL_QOS, BackgroundSpin, HotInputs, status_timer  # noqa: E402
 
 NAMES = tuple(f'j{i}' for i in range(7))
 

@@ -32,11 +32,11 @@ def _digest(*arrays) -> str:
 
 def _closed_loop(name: str) -> str:
     """A scenario without a supervisor: the in-process closed loop the benchmark
-    and the experiments drive (robot_impedance.closed_loop)."""
-    from robot_impedance.closed_loop import run_closed_loop
-    from robot_impedance.controller_node import PARAMS
-    from robot_impedance.scenario import load_scenario
-    from sim_bridge.scene import load_scene
+    and the experiments drive (robot_impedance.experiments.closed_loop)."""
+    from robot_impedance.experiments.closed_loop import run_closed_loop
+    from robot_impedance.nodes.controller_node import PARAMS
+    from robot_impedance.experiments.scenario import load_scenario
+    from robot_impedance.sim.scene import load_scene
     nodes = load_scenario(name)['nodes']
     p = {s.name: s.default for s in PARAMS}
     p.update(nodes.get('impedance_controller') or {})
@@ -53,14 +53,14 @@ def _closed_loop(name: str) -> str:
 
 
 def _seed1(name: str) -> str:
-    from robot_impedance import seed1
+    from robot_impedance.experiments import seed1
     case = {v: k for k, v in seed1.CASES.items()}[name]
     tr, _ = seed1.run_inprocess(case)
     return _digest(tr.t, tr.q, tr.dq, tr.tau_cmd, tr.tau_ext)
 
 
 def _seed2(name: str) -> str:
-    from robot_impedance import seed2
+    from robot_impedance.experiments import seed2
     for experiment, variants in seed2.EXPERIMENTS.items():
         for variant, scenario in variants.items():
             if scenario == name:
@@ -70,8 +70,8 @@ def _seed2(name: str) -> str:
 
 
 def inprocess(name: str) -> str:
-    from robot_impedance import seed1
-    from robot_impedance.scenario import load_scenario
+    from robot_impedance.experiments import seed1
+    from robot_impedance.experiments.scenario import load_scenario
     if name in seed1.CASES.values():
         return _seed1(name)
     if 'scbf_supervisor' in load_scenario(name)['nodes']:
@@ -82,8 +82,8 @@ def inprocess(name: str) -> str:
 def through_ros(name: str) -> str:
     """One lockstep run through the ROS graph: joint states and torque commands from
     its bag (sim time stamps)."""
-    from robot_impedance.bag import joint_state_series, read_bag
-    from robot_impedance.scenario import run
+    from robot_impedance.io.bag import joint_state_series, read_bag
+    from robot_impedance.experiments.scenario import run
     with tempfile.TemporaryDirectory() as tmp:
         run(name, out=Path(tmp), mode='lockstep', report=False, quiet=True)
         data = read_bag(Path(tmp) / 'bag', topics=['/joint_states', '/joint_torque_command'])
@@ -102,7 +102,7 @@ def _last_per_stamp(series):
 
 
 def main(argv=None) -> int:
-    from robot_impedance.resources import config_dir
+    from robot_impedance.model.resources import config_dir
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--only', nargs='*', help='these scenarios only')
     ap.add_argument('--ros', metavar='SCENARIO', help='also one lockstep run through ROS')

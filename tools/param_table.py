@@ -6,11 +6,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 NODES = {
-    'sim_bridge': 'sim_bridge.node',
-    'impedance_controller': 'robot_impedance.controller_node',
-    'torque_observer': 'robot_impedance.observer_node',
-    'scbf_supervisor': 'robot_impedance.supervisor_node',
-    'head_pose_publisher': 'robot_impedance.head_pose_node',
+    'sim_bridge': 'robot_impedance.nodes.sim_bridge_node',
+    'impedance_controller': 'robot_impedance.nodes.controller_node',
+    'torque_observer': 'robot_impedance.nodes.observer_node',
+    'scbf_supervisor': 'robot_impedance.nodes.supervisor_node',
+    'head_pose_publisher': 'robot_impedance.nodes.head_pose_node',
 }
 START, END = '<!-- params:start -->', '<!-- params:end -->'
 

@@ -4,7 +4,7 @@
 # in lockstep on a free ROS domain claimed for the job (printed; --domain-id N joins
 # another), and one summary page: out/main/<time>/summary.md, each paper claim beside
 # the paper's number and ours, with the figures.
-#   bash tools/run_main.sh [--duration S] [--domain-id N]   the main job (robot_impedance.main_job)
+#   bash tools/run_main.sh [--duration S] [--domain-id N]   the main job (robot_impedance.experiments.main_job)
 #   bash tools/run_main.sh seed1 [...]     seed 1's elastic-ball experiment (Cases I-III)
 #   bash tools/run_main.sh seed2 [...]     seed 2's SCBF supervisor experiment (three variants)
 #   bash tools/run_main.sh comanip [STUDY] [...]  seed 1 §3 co-manipulation: stability | writing | all (default)
@@ -15,12 +15,12 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "$ROOT/tools/venv.sh"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 cd "$ROOT"
-if [ "$#" -eq 0 ] || [ "${1#--}" != "$1" ]; then exec python -m robot_impedance.main_job "$@"; fi
-if [ "$1" = "seed1" ]; then shift; exec python -m robot_impedance.seed1 "$@"; fi
-if [ "$1" = "seed2" ]; then shift; exec python -m robot_impedance.seed2 "$@"; fi
+if [ "$#" -eq 0 ] || [ "${1#--}" != "$1" ]; then exec python -m robot_impedance.experiments.main_job "$@"; fi
+if [ "$1" = "seed1" ]; then shift; exec python -m robot_impedance.experiments.seed1 "$@"; fi
+if [ "$1" = "seed2" ]; then shift; exec python -m robot_impedance.experiments.seed2 "$@"; fi
 if [ "$1" = "comanip" ]; then
   shift
   case "${1:-}" in stability|writing|all) ;; *) set -- all "$@";; esac
-  exec python -m robot_impedance.comanip "$@"
+  exec python -m robot_impedance.experiments.comanip "$@"
 fi
-exec python -m robot_impedance.scenario "$@"
+exec python -m robot_impedance.experiments.scenario "$@"

@@ -14,13 +14,13 @@ thread triggers that executor's SIGINT guard condition, which wakes the main thr
 (on one core it preempts the signal thread mid-walk); the main thread gets
 KeyboardInterrupt and destroys the executors (unregister = free the guard-condition
 array, destroy the guard conditions) while the signal thread is still walking them.
-mode 'quiet': robot_impedance.node_util.quiet_signals() first (the fix)."""
+mode 'quiet': robot_impedance.nodes.node_util.quiet_signals() first (the fix)."""
 import os, signal, sys, threading, time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 N, K, MODE = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 if MODE == 'quiet':
-    from robot_impedance.node_util import quiet_signals
+    from robot_impedance.nodes.node_util import quiet_signals
 for it in range(N):
     t0 = time.monotonic()
     if MODE == 'quiet':   # quiet_signals left SIG_IGN

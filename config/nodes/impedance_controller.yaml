@@ -16,7 +16,7 @@ impedance_controller:
     Gamma_f: 0.125                # (Case II, eq. 6)
     joint_damping: 0.0            # Nm s/rad (gravity_compensation)
     observer_timeout: 0.1         # s
-    # Command limits (robot_impedance/command_limits.py)
+    # Command limits (robot_impedance/control/command_limits.py)
     torque_limits: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # Nm; 0 = the robot description's effort limit
     torque_rate_limit: 1000.0     # Nm/s (libfranka's)
     ramp_time: 0.5                # s: start-up blend from g(q) - hold_damping M(q) dq to the law

@@ -1,5 +1,5 @@
 # Five simulated operators for the co-manipulation studies (seed 1, §3; model in
-# sim_bridge/operator.py). Values are plausible for a human arm guiding a handle
+# robot_impedance/sim/operator.py). Values are plausible for a human arm guiding a handle
 # (arm stiffness of a relaxed to moderately co-contracted arm 200-600 N/m, hand
 # mass about 1-1.5 kg, visuomotor reaction 0.12-0.2 s), spread so that the five
 # differ in pace, firmness and steadiness. SI units.

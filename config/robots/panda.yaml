@@ -1,6 +1,6 @@
 # Per-robot defaults of the Franka Panda (robot:=panda): each node that declares the
 # `robot` parameter takes its defaults from its section here, under its own declared
-# defaults (robot_impedance.resources.robot_defaults); a value given on the command
+# defaults (robot_impedance.model.resources.robot_defaults); a value given on the command
 # line, in a params file or a scenario still wins. No LWR4 value reaches the Panda.
 impedance_controller:
   # The Panda's home configuration (robots.py q_home) and its tool position there.

@@ -3,7 +3,7 @@ description: >
   tool along the lemniscate on a horizontal sheet (scene lwr4_comanip); the
   controller's law admittance makes the tool a mass-damper (eq. 12) with the
   variable damping of eq. (14) and minimises the DCI of the tool's inertia in the
-  null space. `python -m robot_impedance.comanip writing` runs every combination.
+  null space. `python -m robot_impedance.experiments.comanip writing` runs every combination.
   Control rate: 500 Hz, the LWR4 at seed 1's 2 ms loop (the scene's control_period).
 mode: lockstep
 nodes:

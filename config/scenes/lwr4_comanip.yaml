@@ -1,6 +1,6 @@
 # Seed 1, §3: an operator guides the LWR4's tool (a marker) along a path on a
 # horizontal sheet (the sheet's height is the tool's at initial_q; the operator
-# keeps the marker on it). The simulated operator (sim_bridge/operator.py) holds
+# keeps the marker on it). The simulated operator (robot_impedance/sim/operator.py) holds
 # the tool through its hand and is measured by the F/T sensor (ee_wrench).
 # Control period 2 ms (FRI) on a 1 ms physics step; the arm's joint friction as in
 # the ball scene (unknown to the controller).

@@ -18,7 +18,7 @@ GOALS = {
     'realtime_goal_seconds': 60.0,
     'inprocess_rtf': 20.0,                       # gravity, seed 1, co-manipulation, at the robot's rate
     'inprocess_rtf_seed2': 10.0,                 # seed 2 (supervisor in the loop)
-    'comanip_all_seconds': 300.0,                # `python -m robot_impedance.comanip all` (not run here)
+    'comanip_all_seconds': 300.0,                # `python -m robot_impedance.experiments.comanip all` (not run here)
     'graph_memory_bytes': 1.5 * 2 ** 30,
 }
 # The papers' control rates: seed 1 runs the LWR4 at 2 ms (KUKA FRI's torque mode

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from .common import BENCH_WRENCH, LAW_NAMES, STATES_SCENARIO, SUPERVISOR_HEAD, _indices, _stats_us
+from robot_impedance.bench.common import BENCH_WRENCH, LAW_NAMES, STATES_SCENARIO, SUPERVISOR_HEAD, _indices, _stats_us
 
 
 class States:
@@ -34,8 +34,8 @@ class States:
 def realistic_states(seconds: float | None = None) -> States:
     """States of an in-process run of seed1_case3 (the scene's own 2 ms rate) for
     ``seconds`` (default: the scene's 18 s; the ball touches the arm at 1.67 s)."""
-    from .. import seed1
-    from ..closed_loop import run_closed_loop
+    from robot_impedance.experiments import seed1
+    from robot_impedance.experiments.closed_loop import run_closed_loop
     sc = seed1._scenario(STATES_SCENARIO)
     p = seed1.controller_params(sc)
     k_i = np.asarray(sc['nodes'].get('torque_observer', {}).get('K_I', 8.0), dtype=float)
@@ -123,11 +123,11 @@ def _time_pair(item, floor, states: States, idx: np.ndarray, warmup: int = 50) -
 
 def compute_benchmark(states: States, ticks: int = 9000) -> dict:
     """Per-tick compute of each law, of the observer, and their Pinocchio floors."""
-    from ..dynamics import Dynamics
-    from ..laws import LawInput, make_law
-    from ..observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
-    from ..observers import MomentumObserver, contact_detected, wrench_from_torque
-    from ..robots import load_robot
+    from robot_impedance.model.dynamics import Dynamics
+    from robot_impedance.control.laws import LawInput, make_law
+    from robot_impedance.nodes.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
+    from robot_impedance.control.observers import MomentumObserver, contact_detected, wrench_from_torque
+    from robot_impedance.model.robots import load_robot
 
     desc = load_robot(states.scene.robot)
     idx = _indices(len(states), ticks)
@@ -197,10 +197,10 @@ def compute_benchmark(states: States, ticks: int = 9000) -> dict:
 def _extras(states: States, idx: np.ndarray) -> dict:
     """Other per-tick costs of the graph, for the tick budget: one physics step, the
     message conversion each node does, rclpy's serialisation of one JointState."""
-    from sim_bridge.simulator import Simulator, sanitize_command
+    from robot_impedance.sim.simulator import Simulator, sanitize_command
 
-    from ..msgconv import JointIndex, fill_joint_state, make_joint_state
-    from sim_bridge.scene import load_scene
+    from robot_impedance.io.msgconv import JointIndex, fill_joint_state, make_joint_state
+    from robot_impedance.sim.scene import load_scene
     out = {}
     n = min(len(idx), 2000)
     scene = states.scene
@@ -248,22 +248,22 @@ def _extras(states: States, idx: np.ndarray) -> dict:
 
 def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD) -> dict:
     """Per-tick cost of the SCBF supervisor (seed 2) on the same LWR4 states, when
-    robot_impedance.scbf provides SafetySupervisor; else {'available': False}.
+    robot_impedance.safety.scbf provides SafetySupervisor; else {'available': False}.
 
     Per tick, as a supervisor node would: the null-space terms (basis tracker and
     Park's projector for the tool's 6-D pose task), then SafetySupervisor.step
     (barrier rows of every capsule, tank row, the ProxSuite QP and its checks). The
     floor of the QP is ProxSuite's own solve time."""
     try:
-        from .. import scbf
-        from ..capsules import default_capsules
-        from ..nullspace import NullBasisTracker, null_projector_terms
+        from robot_impedance.safety import scbf
+        from robot_impedance.safety.capsules import default_capsules
+        from robot_impedance.control.nullspace import NullBasisTracker, null_projector_terms
         if not hasattr(scbf, 'SafetySupervisor'):
-            return {'available': False, 'reason': 'robot_impedance.scbf has no SafetySupervisor'}
+            return {'available': False, 'reason': 'robot_impedance.safety.scbf has no SafetySupervisor'}
     except Exception as e:  # noqa: BLE001 - module missing or broken mid-edit: say so
-        return {'available': False, 'reason': f'robot_impedance.scbf not importable: {type(e).__name__}: {e}'}
-    from ..dynamics import Dynamics
-    from ..robots import load_robot
+        return {'available': False, 'reason': f'robot_impedance.safety.scbf not importable: {type(e).__name__}: {e}'}
+    from robot_impedance.model.dynamics import Dynamics
+    from robot_impedance.model.robots import load_robot
     try:
         desc = load_robot(states.scene.robot)
         dyn = Dynamics(desc)
@@ -326,16 +326,16 @@ def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD
 
 def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed: bool = True,
                control_period: float | None = None) -> dict:
-    """The seed-2 closed loop in one process, as robot_impedance.seed2.run_inprocess
+    """The seed-2 closed loop in one process, as robot_impedance.experiments.seed2.run_inprocess
     runs it (the ROS graph's order: head at the state's time, the scbf_supervisor's
     tick, the controller's law with the supervisor's delta, the simulator's step),
     for ``seconds`` of scenario ``name``. With ``timed`` each stage is timed per
     tick; the loop's wall time (setup excluded) gives the in-process real-time factor."""
-    from sim_bridge.scene import load_scene
-    from sim_bridge.simulator import sanitize_command
+    from robot_impedance.sim.scene import load_scene
+    from robot_impedance.sim.simulator import sanitize_command
 
-    from .. import seed2
-    from ..laws import LawInput
+    from robot_impedance.experiments import seed2
+    from robot_impedance.control.laws import LawInput
     sc = seed2._scenario(name)
     simp = sc['nodes']['sim_bridge']
     over = {'duration': seconds if seconds is not None else simp.get('duration')}
@@ -398,7 +398,7 @@ def seed2_supervisor_benchmark(ticks: int = 9000, name: str = 'seed2_ns_qp') -> 
     scene and head trajectory, SafetySupervisor on every state), and the controller's
     tick with the supervisor's delta; {'available': False} when seed 2 is missing."""
     try:
-        from ..scenario import load_scenario
+        from robot_impedance.experiments.scenario import load_scenario
         load_scenario(name)
         first = seed2_loop(name, 0.05)  # warm-up (imports, first solves)
         period = first['control_period_s']
@@ -436,7 +436,7 @@ def qp_benchmark(n: int = 2000, seed: int = 20240614 + 8) -> dict:
     """SCBFQP.solve with ProxSuite on supervisor-sized problems (8 links + tank + 2
     positivity rows, rows varying slowly), wall time per solve and ProxSuite's own
     solve time: the figure test_scbf.py used to assert (median < 5 ms)."""
-    from ..scbf import SCBFQP, QPStatus, positivity_rows
+    from robot_impedance.safety.scbf import SCBFQP, QPStatus, positivity_rows
     rng = np.random.default_rng(seed)
     qp = SCBFQP(11, 1.0)
     C = rng.normal(size=(9, 2))

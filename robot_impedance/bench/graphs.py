@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..procs import EXECUTABLES, REPO_ROOT
-from .common import GROWTH_TOLERANCE_BYTES, PAPER_RATE_HZ, _stats_us
-from .scenarios import scenario_rate
+from robot_impedance.nodes.procs import EXECUTABLES, REPO_ROOT
+from robot_impedance.bench.common import GROWTH_TOLERANCE_BYTES, PAPER_RATE_HZ, _stats_us
+from robot_impedance.bench.scenarios import scenario_rate
 
 _MODULE_TO_EXE = {m: e for e, m in EXECUTABLES.items()}
 
@@ -78,7 +78,7 @@ class GraphMonitor:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
-        from ..node_util import LATCHED_QOS
+        from robot_impedance.nodes.node_util import LATCHED_QOS
         self.context = Context()
         rclpy.init(context=self.context, args=[])
         self.node = rclpy.create_node('benchmark_monitor', context=self.context, start_parameter_services=False)
@@ -191,7 +191,7 @@ class GraphMonitor:
 def _variant(name: str, rate_hz: int, folder: Path, mode: str) -> Path:
     """A copy of scenario ``name`` with sim_bridge's control_period 1/rate_hz (and a
     finer status period, for the real-time factor), written into ``folder``."""
-    from ..scenario import scenario_path
+    from robot_impedance.experiments.scenario import scenario_path
     data = yaml.safe_load(scenario_path(name).read_text()) or {}
     data = copy.deepcopy(data)
     data['name'] = name
@@ -206,7 +206,7 @@ def _variant(name: str, rate_hz: int, folder: Path, mode: str) -> Path:
 
 def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path, domain_id: int | None,
                warmup_s: float = 5.0, compose: bool = False) -> dict:
-    from ..scenario import run
+    from robot_impedance.experiments.scenario import run
     path = _variant(name, rate_hz, folder / 'scenarios', mode)
     out = folder / (f'{name}_{mode}_{rate_hz}hz' + ('_composed' if compose else ''))
     if domain_id is not None:
@@ -307,9 +307,9 @@ def realtime_benchmark(name: str, seconds: float = 60.0, rates=None, folder: Pat
 
 
 def floor_benchmark(ticks: int = 2000, domain_id: int | None = None, robot: str = 'lwr4') -> dict:
-    """The floor of a lockstep tick, measured now: robot_impedance.roundtrip (a bare
+    """The floor of a lockstep tick, measured now: robot_impedance.bench.roundtrip (a bare
     two-process rclpy round trip, raw CDR, CONTROL_QOS, the nodes' wait sets)."""
-    from ..roundtrip import measure_roundtrip
+    from robot_impedance.bench.roundtrip import measure_roundtrip
     return measure_roundtrip(ticks, robot, domain_id)
 
 
@@ -321,7 +321,7 @@ _SUBSCRIBER = """
 import sys, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy
 from sensor_msgs.msg import JointState
-from robot_impedance.node_util import CONTROL_QOS
+from robot_impedance.nodes.node_util import CONTROL_QOS
 kind, topic = sys.argv[1], sys.argv[2]
 qos = CONTROL_QOS if kind == 'control_qos' else QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
@@ -345,9 +345,9 @@ def publish_benchmark(n: int = 1000, subscribers=(0, 1, 2), domain_id: int | Non
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from ..msgconv import fill_joint_state, make_joint_state
-    from ..node_util import CONTROL_QOS
-    from ..procs import ros_isolation_env
+    from robot_impedance.io.msgconv import fill_joint_state, make_joint_state
+    from robot_impedance.nodes.node_util import CONTROL_QOS
+    from robot_impedance.nodes.procs import ros_isolation_env
     import subprocess
     if domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)

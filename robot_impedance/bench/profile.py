@@ -6,13 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .compute import seed2_loop
-from .graphs import GraphMonitor, _variant
+from robot_impedance.bench.compute import seed2_loop
+from robot_impedance.bench.graphs import GraphMonitor, _variant
 
 
 def _profiled_node_process(prof_dir: Path):
     """A NodeProcess whose command line runs the node's module under cProfile."""
-    from ..procs import NodeProcess
+    from robot_impedance.nodes.procs import NodeProcess
 
     class ProfiledNodeProcess(NodeProcess):
         def __init__(self, executable, **kw):
@@ -70,8 +70,8 @@ def profile_lockstep(name: str, seconds: float, rate_hz: int, folder: Path, doma
     time per category and the top functions of each node."""
     import cProfile
 
-    from .. import scenario as scenario_mod
-    from ..closed_loop import run_closed_loop
+    from robot_impedance.experiments import scenario as scenario_mod
+    from robot_impedance.experiments.closed_loop import run_closed_loop
     prof_dir = folder / 'profile'
     prof_dir.mkdir(parents=True, exist_ok=True)
     path = _variant(name, rate_hz, folder / 'scenarios', 'profile')
@@ -95,10 +95,10 @@ def profile_lockstep(name: str, seconds: float, rate_hz: int, folder: Path, doma
         out['nodes'][p.stem] = _categorise(p)
         (prof_dir / f'{p.stem}.txt').write_text(_pstats_text(p))
     # The in-process loop, same scenario and rate.
-    from sim_bridge.scene import load_scene
+    from robot_impedance.sim.scene import load_scene
 
-    from ..controller_node import PARAMS
-    from ..scenario import load_scenario
+    from robot_impedance.nodes.controller_node import PARAMS
+    from robot_impedance.experiments.scenario import load_scenario
     sc = load_scenario(name)
     p = {s.name: s.default for s in PARAMS}
     p.update(sc['nodes'].get('impedance_controller') or {})

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from .common import GOALS, GROWTH_TOLERANCE_BYTES, LAW_NAMES, _fmt
+from robot_impedance.bench.common import GOALS, GROWTH_TOLERANCE_BYTES, LAW_NAMES, _fmt
 
 
 def _judged(ok: bool, short: bool):
@@ -294,7 +294,7 @@ def _budget(res: dict) -> dict:
     for r in res.get('lockstep') or []:
         if not r.get('at_robot_rate', True) or not math.isfinite(r.get('rtf', math.nan)) or not r['rtf'] > 0:
             continue
-        from ..scenario import load_scenario
+        from robot_impedance.experiments.scenario import load_scenario
         sc = load_scenario(r['scenario'])
         law = (sc['nodes'].get('impedance_controller') or {}).get('law', 'gravity_compensation')
         tick = 1e6 / (r['rtf'] * r['rate_hz'])

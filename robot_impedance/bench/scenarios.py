@@ -7,15 +7,15 @@ import time
 
 import numpy as np
 
-from ..procs import EXECUTABLES
-from .common import PAPER_RATE_HZ
-from .compute import seed2_loop
+from robot_impedance.nodes.procs import EXECUTABLES
+from robot_impedance.bench.common import PAPER_RATE_HZ
+from robot_impedance.bench.compute import seed2_loop
 
 
 def scenario_names() -> list[str]:
     """The scenarios of config/scenarios whose nodes all have an executable."""
-    from ..resources import config_dir
-    from ..scenario import load_scenario
+    from robot_impedance.model.resources import config_dir
+    from robot_impedance.experiments.scenario import load_scenario
     names = []
     for path in sorted((config_dir() / 'scenarios').glob('*.yaml')):
         try:
@@ -32,9 +32,9 @@ def scenario_rate(name: str) -> dict:
     scene's), the paper's rate for that robot, and its hops per tick (messages on the
     lockstep critical path: simulator -> [observer ->] [supervisor ->] controller ->
     simulator)."""
-    from sim_bridge.scene import load_scene
+    from robot_impedance.sim.scene import load_scene
 
-    from ..scenario import load_scenario
+    from robot_impedance.experiments.scenario import load_scenario
     nodes = load_scenario(name)['nodes']
     sim = nodes.get('sim_bridge') or {}
     scene = load_scene(sim.get('scene'), **({'robot': sim['robot']} if sim.get('robot') else {}))
@@ -51,7 +51,7 @@ _LAW_WEIGHT = {'momentum_observer': 4, 'task_observer': 3, 'nullspace_impedance'
 
 def richest_scenario(names=None) -> str:
     """The scenario with the most node processes (then the heaviest controller) among ``names``."""
-    from ..scenario import load_scenario
+    from robot_impedance.experiments.scenario import load_scenario
     names = list(names) if names is not None else scenario_names()
 
     def key(name):
@@ -66,14 +66,14 @@ def richest_scenario(names=None) -> str:
 
 
 def inprocess_benchmark(names, seconds: float = 5.0, rate_hz: int | None = None) -> dict:
-    """robot_impedance.closed_loop for each scenario at ``rate_hz`` (default: the
+    """robot_impedance.experiments.closed_loop for each scenario at ``rate_hz`` (default: the
     scenario's own rate, its robot's): steps per second (setup excluded: the wall
     time of a one-tick run is subtracted)."""
-    from sim_bridge.scene import load_scene
+    from robot_impedance.sim.scene import load_scene
 
-    from ..closed_loop import run_closed_loop
-    from ..controller_node import PARAMS
-    from ..scenario import load_scenario
+    from robot_impedance.experiments.closed_loop import run_closed_loop
+    from robot_impedance.nodes.controller_node import PARAMS
+    from robot_impedance.experiments.scenario import load_scenario
     out = {}
     fixed_rate = rate_hz
     for name in names:

@@ -1,5 +1,5 @@
-"""Kernels of the laws' bounds (robot_impedance.command_limits: ReferenceFilter,
-priority_saturate; robot_impedance.laws' bounded task error), see the package's rules.
+"""Kernels of the laws' bounds (robot_impedance.control.command_limits: ReferenceFilter,
+priority_saturate; robot_impedance.control.laws' bounded task error), see the package's rules.
 
 They are the per-tick checks that must cost next to nothing while no bound binds:
 one compiled call each instead of the handful of numpy calls (1–2 µs apiece) they
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from . import kernel
+from robot_impedance.kernels import kernel
 
 __all__ = ['clip_task_error', 'exceeds', 'priority_scale']
 

@@ -1,11 +1,11 @@
-"""Kernels of the controller's model (robot_impedance.dynamics); see the package's rules.
+"""Kernels of the controller's model (robot_impedance.model.dynamics); see the package's rules.
 
 `store_state` replaces the input check and the state copies of `Dynamics.update`
 (numpy's finiteness test and two ``copy`` calls, ~0.4–0.8 µs each on a 7-vector).
 """
 from __future__ import annotations
 
-from . import kernel
+from robot_impedance.kernels import kernel
 
 __all__ = ['store_state']
 

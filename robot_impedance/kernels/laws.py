@@ -1,5 +1,5 @@
-"""Per-tick kernels of the seed-1 laws (robot_impedance.laws, robot_impedance.admittance)
-and of the momentum observer (robot_impedance.observers).
+"""Per-tick kernels of the seed-1 laws (robot_impedance.control.laws, robot_impedance.control.admittance)
+and of the momentum observer (robot_impedance.control.observers).
 
 Each kernel does, in one compiled call, the algebra a law's tick does after its
 Pinocchio calls; the equations (and their numbers in seed 1) are those of the
@@ -25,8 +25,8 @@ import math
 
 import numpy as np
 
-from . import kernel
-from ._linalg import cholesky_lower, solve_rows
+from robot_impedance.kernels import kernel
+from robot_impedance.kernels._linalg import cholesky_lower, solve_rows
 
 __all__ = ['all_finite', 'inv3_into', 'seed1_impedance', 'seed1_task_observer', 'admittance_terms', 'admittance_torque',
            'momentum_update', 'wrench_from_torque']

@@ -1,7 +1,7 @@
 """Kernels of Park's null-space decomposition (seed 2, eqs. 3-6, 15, 25) and of the
-seed-2 law's tick (eq. 14 with the null-space compliance, robot_impedance.laws).
+seed-2 law's tick (eq. 14 with the null-space compliance, robot_impedance.control.laws).
 
-Compiled forms of numpy code in robot_impedance.nullspace and laws (references in
+Compiled forms of numpy code in robot_impedance.control.nullspace and laws (references in
 test/test_kernels_scbf.py): the cofactor basis of N(J) for r = 1 (nullspace.null_basis),
 the projector terms N, v_N, M_N for r = 1 (nullspace._projector_terms), the rotation
 log (nullspace._log3) and the whole torque of CartesianNullspaceCompliance.
@@ -14,8 +14,8 @@ import math
 import numpy as np
 from numba import types as nt
 
-from . import kernel
-from ._linalg import cholesky_lower, solve_rows
+from robot_impedance.kernels import kernel
+from robot_impedance.kernels._linalg import cholesky_lower, solve_rows
 
 __all__ = ['cofactor_null', 'projector_r1', 'checked_projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
            'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD', 'LAW_RANK_CHECK',

@@ -1,8 +1,8 @@
-"""Per-tick kernels of the redundancy indices' gradients (robot_impedance.redundancy):
+"""Per-tick kernels of the redundancy indices' gradients (robot_impedance.control.redundancy):
 the contractions of the Jacobian derivative ∂J/∂q with a 3×n matrix and of the
 inertia derivative ∂M/∂q with a rank-3 n×n matrix, neither derivative formed, and
 the algebra of the manipulability and DCI gradients around them. Equations:
-robot_impedance.redundancy (the ∂M contraction's derivation: its kernel below). The
+robot_impedance.control.redundancy (the ∂M contraction's derivation: its kernel below). The
 numpy references these are compared with live in test/test_kernels_laws.py and
 test/test_kernels_redundancy.py."""
 from __future__ import annotations
@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 
-from . import kernel
-from ._linalg import axis_rotation
-from .laws import _M, _V, admittance_terms, admittance_torque, inv3_into
+from robot_impedance.kernels import kernel
+from robot_impedance.kernels._linalg import axis_rotation
+from robot_impedance.kernels.laws import _M, _V, admittance_terms, admittance_torque, inv3_into
 
 __all__ = ['contract_jacobian_derivatives', 'inertia_derivative_contraction', 'manipulability_gradient',
            'dci_gradient', 'dci_gradient_into', 'admittance_dci_step']
@@ -48,7 +48,7 @@ def contract_jacobian_derivatives(J6, H):
 
 # Columns of the `chain` array of `inertia_derivative_contraction`: one row per joint
 # (revolute, chain order, parents first), the joint's constants from the Pinocchio model
-# (robot_impedance.redundancy.chain_constants).
+# (robot_impedance.control.redundancy.chain_constants).
 CHAIN_R0 = 0       # 9: rotation of the joint placement in the parent joint's frame, row-major
 CHAIN_P0 = 9       # 3: translation of the joint placement in the parent joint's frame
 CHAIN_AXIS = 12    # 3: unit rotation axis in the joint's frame
@@ -241,7 +241,7 @@ def dci_gradient(J6, Y, Lam, q, parent, chain, offdiag):
     return psi, grad
 
 
-# Entries of the `gains` array of `admittance_dci_step` (robot_impedance.admittance PARAMS).
+# Entries of the `gains` array of `admittance_dci_step` (robot_impedance.control.admittance PARAMS).
 # GAIN_DCI_OFFDIAG ≠ 0: the DCI of the off-diagonal terms (decoupling); GAIN_SPEED ≠ 0:
 # eq. (14) on the tool speed ‖v‖ (one damping for every axis) instead of per axis.
 GAIN_MASS, GAIN_BN, GAIN_K_DCI, GAIN_VARIABLE, GAIN_D, GAIN_A, GAIN_B, GAIN_D_MIN, GAIN_DCI_OFFDIAG, GAIN_SPEED = \
@@ -252,7 +252,7 @@ N_GAINS = 10
 @kernel(f'float64[::1]({_M}, {_V}, {_M}, {_V}, {_V}, {_V}, {_V}, float64[:], int64[:], {_M})')
 def admittance_dci_step(J6, a6, M, nle, dq, F, gains, q, parent, chain):
     """[τ | ψ | det | D_d] (n + 5) of an admittance tick that admits F with the DCI in
-    the null space (robot_impedance.admittance, A1–A2), in one call: v = J q̇, Y = J M⁻¹,
+    the null space (robot_impedance.control.admittance, A1–A2), in one call: v = J q̇, Y = J M⁻¹,
     Λ and det(Y Jᵀ) of kernels.laws.admittance_terms (J = J6[:3]); the damping D_d,
     constant (D I) or eq. (14) per direction, max{a e^{−b|v_i|}, D_min} (or on the
     speed, max{a e^{−b‖v‖}, D_min} on every axis: GAIN_SPEED); ψ and ∇ψ of

@@ -2,10 +2,10 @@
 (eqs. 31-34), the null-space input matrix and tank norms (eqs. 25, 39-43), and the
 exact 2-D solve of the QP (45).
 
-Each kernel is the compiled form of the numpy code it replaced in robot_impedance.scbf
+Each kernel is the compiled form of the numpy code it replaced in robot_impedance.safety.scbf
 (that code stays, as the reference, in test/test_kernels_scbf.py); same formulas, same
 order of the floating-point operations where it matters (sums of 2 or 3 terms), so the
-results agree to round-off (~1e-15 relative). Conventions as in robot_impedance.scbf:
+results agree to round-off (~1e-15 relative). Conventions as in robot_impedance.safety.scbf:
 world frame = robot base, [m, s, rad, Nm].
 """
 from __future__ import annotations
@@ -15,8 +15,8 @@ import math
 import numpy as np
 from numba import types as nt
 
-from . import kernel
-from ._linalg import axis_rotation, cholesky_lower
+from robot_impedance.kernels import kernel
+from robot_impedance.kernels._linalg import axis_rotation, cholesky_lower
 
 # Input arrays are typed read-only (so that Dynamics' and NullSpaceTerms' frozen arrays
 # are accepted without a copy; writable arrays convert to them), outputs writable;
@@ -374,7 +374,7 @@ def qp2_solve(C, u, row_scale, Hd, z_upper, feas_margin, zero_row_tol, active_to
     """The QP (45), min ½ zᵀ H z s.t. C z ≤ u, z ≤ z_upper, z ∈ R², solved exactly.
 
     H = diag(Hd) > 0 (Hd = (1, β²), eq. 28), C (m, 2), u (m,); z_upper entries may be
-    inf (no bound). Same preparation and acceptance as SCBFQP (robot_impedance.scbf):
+    inf (no bound). Same preparation and acceptance as SCBFQP (robot_impedance.safety.scbf):
       * a non-finite entry of C, u or row_scale (or an overflowing sum): QP_NONFINITE;
       * a row with ‖C_i‖ ≤ zero_row_tol · row_scale_i cannot be influenced by z: it is
         dropped if u_i ≥ 0, else QP_ZERO_ROW_INFEASIBLE (info[1] = its index);

@@ -3,8 +3,8 @@
 What they replace is numpy glue around small vectors, each a handful of numpy calls
 of 1–6 µs whatever their flops: the ball's broad phase over the robot's geoms, the
 bridge's refusal and clamping of a torque command, the controller's ramp, rate
-limit and saturation (robot_impedance.command_limits), and the simulated operator's
-search of the path point nearest to the tool (sim_bridge.operator).
+limit and saturation (robot_impedance.control.command_limits), and the simulated operator's
+search of the path point nearest to the tool (robot_impedance.sim.operator).
 
 Every kernel does exactly the element-wise operations of the numpy code it
 replaces, in the same order, so the results are bit-identical; in particular the
@@ -23,7 +23,7 @@ import math
 
 import numba
 
-from . import kernel
+from robot_impedance.kernels import kernel
 
 __all__ = ['ball_near', 'clamp_count', 'limit_command', 'path_project', 'RATE_LIMITED', 'SATURATED', 'NONFINITE']
 
@@ -82,7 +82,7 @@ def clamp_count(tau, tau_max, out):
 
 @kernel(f'int64({_RV}, {_RV}, float64, {_RV}, boolean, float64, {_RV}, float64[:])')
 def limit_command(tau, hold, a, prev, has_prev, step, tau_max, out):
-    """The command limiter's element-wise part (robot_impedance.command_limits, steps
+    """The command limiter's element-wise part (robot_impedance.control.command_limits, steps
     2, 3 and 5) into ``out``:
       a < 1: the ramp, τ = (1 − a) τ_hold + a τ (``hold`` is not read otherwise);
       has_prev: clip τ to [prev − step, prev + step] when any joint is outside;
@@ -140,7 +140,7 @@ def _search_left(a, v):
 
 @kernel('float64(float64[:], float64[:, :], float64, float64, float64, float64)')
 def path_project(s, points, s_near, window, px, py):
-    """sim_bridge.operator.PlanarPath.project: the arc length s[k] of the path point
+    """robot_impedance.sim.operator.PlanarPath.project: the arc length s[k] of the path point
     nearest to (px, py) in the sheet plane among those within ``window`` of arc
     length around ``s_near`` (the first of equal ones, as np.argmin; a NaN distance
     wins, as there)."""

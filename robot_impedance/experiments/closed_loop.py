@@ -1,0 +1,153 @@
+"""The closed loop in one process (no ROS): simulator, observer and law called in
+exactly the order and with exactly the inputs the nodes use, so the in-process run
+and the run through ROS in lockstep give the same numbers.
+
+Per control tick k (the ROS graph does the same, message by message):
+  1. the simulator's state k: t_k, q_k, q̇_k, the torque applied over [t_{k−1}, t_k]
+     (joint_states) and the true external torque (sim/external_torque);
+  2. the momentum observer (torque_observer) updates with state k: r_k;
+  3. the controller updates its own model with (q_k, q̇_k), its watchdog checks q̇_k
+     and the power of τ_{k−1} if asked (command_limits.Watchdog: a trip holds the arm
+     for the rest of the run), and its law gives τ_k, with r_k when the law uses it, and the
+     F/T wrench of state k (ee_wrench) when the law uses it, blended with the old law's
+     torque after a switch (command_limits.LawHost), then the command limits;
+  4. the simulator refuses/clamps τ_k as sim_bridge does and steps one period.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot_impedance.sim.scene import SceneConfig
+from robot_impedance.sim.simulator import Simulator, sanitize_command
+
+from robot_impedance.control.command_limits import CommandLimiter, LawHost, Watchdog, hold_torque
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.control.observers import MomentumObserver, Sample
+
+__all__ = ['Trace', 'run_closed_loop']
+
+
+@dataclass
+class Trace:
+    """Time series of one run, one row per control tick (state k and its answer).
+
+    t [s]; q, dq [rad, rad/s]; tau_applied [Nm] (over the period that led to the
+    state); tau_cmd [Nm] (the law's answer); tau_ext [Nm] true external torque;
+    x [m] tool position; r [Nm] momentum residual (or None); tau_hat [Nm] Case II
+    estimate (or None)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau_applied: np.ndarray
+    tau_cmd: np.ndarray
+    tau_ext: np.ndarray
+    x: np.ndarray
+    r: np.ndarray | None
+    tau_hat: np.ndarray | None
+    joint_names: tuple
+    extra: dict | None = None
+
+
+def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain: float | None = 8.0,
+                    duration: float | None = None, probe=None, on_tick=None, watchdog: bool = False) -> Trace:
+    """Run ``law`` on ``scene`` for ``duration`` s (default: the scene's).
+    ``probe(state, law, sim)``, if given, is called after each tick's answer and
+    returns a dict of numbers or arrays; they come back stacked in ``Trace.extra``.
+    ``on_tick(t, host)``, if given, is called before each tick's law with the
+    LawHost (what a user does between states: ``host.law.set_target``, ``host.switch``).
+    ``watchdog``: run the controller's joint-speed and power watchdog too (off by
+    default: the seed and co-manipulation studies drive the arm into instability on
+    purpose); ``Trace.extra['watchdog']`` holds its reason when it tripped."""
+    sim = Simulator(scene)
+    dyn = Dynamics(sim.desc)
+    obs = None
+    if observer_gain is not None:
+        # Built exactly as torque_observer builds it from its default parameters.
+        from robot_impedance.nodes.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
+        d = {s.name: s.default for s in OBS_PARAMS}
+        # Its model is the controller's own object here (the node has its own, of the same
+        # robot): both update it with the same state each tick, and its terms are a
+        # function of that state only, so the observer's update is the controller's too.
+        obs = MomentumObserver(dyn, observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
+                               max_residual=d['max_residual'])
+    host = LawHost(make_law, dyn, sim.desc.tool_frame, law, params)
+    ctl = host.law
+    limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
+    wd = Watchdog.from_params(sim.desc.dq_max, params) if watchdog else None
+    tripped = ''
+    tau_last = None
+    if ctl.needs_external_torque and obs is None:
+        raise ValueError(f'law {law} needs the momentum observer')
+    t_end = int(round((duration if duration is not None else scene.duration) * 1e9))
+    needs_r = ctl.needs_external_torque
+    needs_w = getattr(ctl, 'needs_wrench', False)
+    n = sim.n
+    fid = dyn.frame_id(sim.desc.tool_frame)
+    tau_max = sim.tau_max
+    # The trace's rows, preallocated (one per tick: the states t_0, t_0 + T, ... up to
+    # the first at or after t_end: the loop ends there, so ``cap`` rows are exactly
+    # enough) and written in place; each tick's q, q̇ and applied
+    # torque are read by the observer and the law straight from their rows (a row is
+    # written once, so anything that keeps one keeps that tick's values, as it kept
+    # the SimState's arrays before).
+    cap = 1 + max(0, -(-(t_end - sim.t_ns) // sim.control_dt_ns))
+    T = np.empty(cap)
+    Q, DQ, TA, TC, TE = (np.empty((cap, n)) for _ in range(5))
+    X = np.empty((cap, 3))
+    R = np.empty((cap, n)) if obs is not None else None
+    H = None                     # the law's estimate, if it has one (allocated at the first tick)
+    extra = {}
+    st = None
+    i = 0
+    while True:
+        q, dq, tau_applied = Q[i], DQ[i], TA[i]
+        t_ns = sim.read_state(q, dq, tau_applied, TE[i])
+        if probe is not None:
+            st = sim.state()     # the probe takes the state as the nodes see it
+        t = t_ns * 1e-9
+        T[i] = t
+        r = obs.update(t, q, dq, tau_applied) if obs is not None else None
+        if obs is None or obs.last is Sample.NOT_AFTER_LAST:
+            dyn.update(q, dq)    # (every other outcome of the observer's update updated dyn with q, q̇)
+        if on_tick is not None:
+            on_tick(t, host)
+            if host.law is not ctl:
+                ctl = host.law
+                needs_r = ctl.needs_external_torque
+                needs_w = getattr(ctl, 'needs_wrench', False)
+        if wd is not None and not tripped:
+            tripped = wd.check(dq, tau_last)
+        if tripped:
+            tau = hold_torque(dyn, limiter.params.hold_damping, limiter.params.nominal_dt)
+        else:
+            x_in = LawInput(t, q, dq, r if needs_r else None, None, sim.wrench() if needs_w else None)
+            tau = host.blend(x_in, ctl.compute(x_in))
+        tau = limiter(t_ns, tau, dyn)   # the controller's command limits (robot_impedance.control.command_limits)
+        tau_last = tau
+        TC[i] = tau
+        X[i] = dyn.frame_origin(fid)
+        if r is not None:
+            R[i] = r
+        if i == 0 or H is not None:
+            # the estimate's rows, if the law has one at the first tick (as before)
+            est = getattr(ctl, 'estimate', None)
+            if est is not None:
+                if H is None:
+                    H = np.full((cap, n), np.nan)
+                H[i] = est
+        if probe is not None:
+            for k, v in probe(st, ctl, sim).items():
+                extra.setdefault(k, []).append(v)
+        i += 1
+        if t_ns >= t_end:
+            break
+        tau_c, _ = sanitize_command(tau, tau_max)
+        sim.advance(tau_c)
+    return Trace(t=T[:i], q=Q[:i], dq=DQ[:i], tau_applied=TA[:i], tau_cmd=TC[:i], tau_ext=TE[:i], x=X[:i],
+                 r=None if R is None else R[:i], tau_hat=None if H is None else H[:i], joint_names=sim.joint_names,
+                 extra=({k: np.array(v) for k, v in extra.items()} | ({'watchdog': tripped} if tripped else {}))
+                 or None)

@@ -1,0 +1,768 @@
+"""Seed 1, §3: human–robot co-manipulation on the LWR4, the seed's studies in
+commands (simulation, simulated operators of robot_impedance/sim/operator.py).
+
+    python -m robot_impedance.experiments.comanip stability [--out DIR] [--quick] [--workers N | --scheduler ADDR]
+    python -m robot_impedance.experiments.comanip writing   [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
+    python -m robot_impedance.experiments.comanip all       [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
+    ... [--reading present|paper]
+
+``--reading`` chooses two readings of the seed's §3 (docs/COMANIP.md): 'present'
+(the default: the DCI as distance to an isotropic inertia, eq. 14 per world axis)
+or 'paper' (the DCI of the off-diagonal terms, i.e. decoupling, and eq. 14 on the
+tool speed), for every run, in process and through ROS.
+
+``stability`` (Fig. 7): in the worst-case configuration (the most uneven tool
+inertia found by a seeded search, see ``worst_case_configuration``) an operator
+holds the tool and shakes it along the direction of the largest inertia; for each
+D in [5, 60] Ns/m, α is lowered from 1 (Λ = α Λ̄, Λ̄ the largest eigenvalue there)
+and each run is judged by ``oscillation_verdict``; the full (D, α) grid is
+plotted with the smallest stable α per D, and example time histories show the
+detector's verdicts.
+
+``writing`` (Figs. 8–11): {manipulability, DCI} × {Λ = 1.1 kg with D = 60 Ns/m;
+Λ = 1.1 kg with D = 20 Ns/m; Λ = 1.1 kg with variable damping, eq. (14)}, five
+subjects each, on the path config/paths/lemniscate.yaml: the length error
+e = |l_d − l_e| (eq. 13), the execution time H and the mean contact force, plus
+DCI time histories at low and high virtual inertia (Fig. 8). All in process
+(robot_impedance.experiments.closed_loop, the nodes' core objects); unless ``--no-ros``, one
+run per combination (subject s1) goes through the ROS graph in lockstep, and its
+metrics, computed from the bag, are compared with the in-process ones.
+
+The runs are independent and seeded: they go through robot_impedance.experiments.sweep, on
+every core by default (``--workers 1``: one after the other in this process), or on
+a Dask cluster (``--scheduler tcp://host:port``; the ROS runs stay on this machine,
+two graphs at a time at most with ``--workers``), with the same results bit for bit.
+Each finished run is kept in ``<out>/runs/`` (one JSON, and an ``.npz`` of its time
+series, per run): the same command with the same ``--out`` resumes, running only
+what is missing.
+
+Everything measured is written to ``results.json`` (with ``meta``: wall time,
+workers, load) and ``report.md`` beside the figures; nothing is assumed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from robot_impedance.sim.operator import OperatorConfig, PlanarPath, load_path
+from robot_impedance.sim.scene import load_scene, scene_path
+
+from robot_impedance.experiments.closed_loop import Trace, run_closed_loop
+from robot_impedance.model.dynamics import Dynamics
+from robot_impedance.nodes.procs import experiment_cli
+from robot_impedance.control.redundancy import dci, manipulability
+from robot_impedance.model.robots import load_robot
+from robot_impedance.experiments.sweep import cli_options as sweep_options
+from robot_impedance.experiments.sweep import run_sweep
+
+__all__ = ['COMBOS', 'SUBJECTS', 'writing_metrics', 'oscillation_verdict', 'worst_case_configuration',
+           'run_writing', 'run_shake', 'shake_task', 'writing_task', 'ros_writing_task', 'controller_params', 'main']
+
+SCENE = 'lwr4_comanip'
+SUBJECTS = ('s1', 's2', 's3', 's4', 's5')
+COMBOS = {
+    'Man, D=60': dict(redundancy='manipulability', damping_mode='constant', damping=60.0, virtual_mass=1.1),
+    'Man, D=20': dict(redundancy='manipulability', damping_mode='constant', damping=20.0, virtual_mass=1.1),
+    'Man, variable': dict(redundancy='manipulability', damping_mode='variable', virtual_mass=1.1),
+    'DCI, D=60': dict(redundancy='dci', damping_mode='constant', damping=60.0, virtual_mass=1.1),
+    'DCI, D=20': dict(redundancy='dci', damping_mode='constant', damping=20.0, virtual_mass=1.1),
+    'DCI, variable': dict(redundancy='dci', damping_mode='variable', virtual_mass=1.1),
+}
+DONE_RADIUS = 0.01     # [m] the path is complete when the tool is this close to its end (after covering it)
+DONE_ARC = 0.02        # [m] ... and its progress along the path is within this of the path length
+T_MAX_FACTOR = 2.0     # a run lasts at most this times the subject's planned time (+ start)
+FIG8_MASSES = [1.1, 0.2, 0.1, 0.085, 0.07, 0.06, 0.05, 0.04]   # [kg], Fig. 8's sweep
+
+
+# The readings of --reading: admittance parameters every run of a study gets.
+READINGS = {'present': {},
+            'paper': {'dci_objective': 'decoupling', 'damping_argument': 'speed'}}
+_reading: dict = {}
+_reading_name = ['present']
+
+
+def set_reading(name: str) -> None:
+    """Every later run of this process (controller_params, the ROS runs, the DCI
+    series) uses the reading ``name`` of READINGS. A study's tasks carry the name
+    (``reading``) and each task sets it first, so runs in other processes (the sweep's
+    workers, a Dask cluster) use it too."""
+    _reading.clear()
+    _reading.update(READINGS[name])
+    _reading_name[0] = name
+
+
+def controller_params(**overrides) -> dict:
+    """The controller's snapshot (declared defaults) for law admittance, with the
+    chosen reading (`set_reading`)."""
+    from robot_impedance.nodes.controller_node import PARAMS
+    p = {s.name: s.default for s in PARAMS}
+    p.update(law='admittance', **_reading)
+    p.update(overrides)
+    return p
+
+
+# ---------------------------------------------------------------- metrics
+def writing_metrics(t, x, force, path: PlanarPath, t_start: float) -> dict:
+    """Eq. (13) and the execution time from the tool trajectory alone (so a bag and
+    an in-process trace give the same numbers).
+
+    Progress: the arc length s* of the nearest path point, tracked within ±5 cm
+    of the last one from t_start. Complete at the first sample with
+    s* ≥ l_d − DONE_ARC and ‖x − end‖ < DONE_RADIUS (sheet plane): H is that time
+    minus t_start (the marker touches the sheet at t_start). l_e: length of the
+    tool's trace in the sheet plane over [t_start, completion] at the control
+    samples, plus the straight rest from the completion point to the path's end. Mean/peak contact force: ‖F‖ of the F/T sensor over the same interval."""
+    t, x, force = np.asarray(t), np.asarray(x), np.asarray(force)
+    i0 = int(np.searchsorted(t, t_start))
+    end = path.points[-1]
+    s_prev, done = 0.0, None
+    prog = np.zeros(len(t))
+    for i in range(i0, len(t)):
+        s_prev = path.project(x[i], s_prev)
+        prog[i] = s_prev
+        if s_prev >= path.length - DONE_ARC and np.linalg.norm(x[i, :2] - end[:2]) < DONE_RADIUS:
+            done = i
+            break
+    i1 = done if done is not None else len(t) - 1
+    seg = np.linalg.norm(np.diff(x[i0:i1 + 1, :2], axis=0), axis=1)
+    # completion fires up to DONE_RADIUS before the end: the straight rest to the
+    # end point is counted, so a perfect trace has e = 0
+    l_e = float(seg.sum()) + (float(np.linalg.norm(x[i1, :2] - end[:2])) if done is not None else 0.0)
+    fn = np.linalg.norm(force[i0:i1 + 1, :3], axis=1)
+    # deviation from the path (sheet plane): distance to the nearest path point
+    dev = np.array([np.min(np.linalg.norm(path.points[:, :2] - p[:2], axis=1)) for p in x[i0:i1 + 1:10]])
+    return {'completed': done is not None, 'l_d_m': path.length, 'l_e_m': l_e,
+            'e_m': abs(path.length - l_e), 'H_s': float(t[i1] - t_start) if done is not None else None,
+            'progress_m': float(prog[i1]), 'force_mean_N': float(fn.mean()), 'force_peak_N': float(fn.max()),
+            'deviation_rms_mm': 1e3 * float(np.sqrt(np.mean(dev ** 2))), 'deviation_max_mm': 1e3 * float(dev.max())}
+
+
+def oscillation_verdict(t, x, tau, tau_max, shake_end: float, *, v_thr: float = 0.005, ratio_thr: float = 0.5,
+                        x0=None, max_excursion: float = 0.25) -> dict:
+    """Stable or not, from a shake test's tool trajectory (the seed: "vibrations can
+    be felt by an operator shaking the end effector").
+
+    After the shake ends the operator holds still, so a stable closed loop settles.
+    The run is *unstable* if any of:
+      * oscillating: the tool's RMS speed over the last 1 s is above v_thr
+        (5 mm/s) **and** is at least ratio_thr (0.5) of its RMS speed over the
+        0.5 s right after the shake (not decaying);
+      * diverged: non-finite state, or the tool more than max_excursion (0.25 m)
+        from where the shake started;
+      * saturated: a joint torque command at its limit in more than 5 % of the
+        ticks after the shake.
+    Returns the verdict and the figures behind it."""
+    t, x, tau = np.asarray(t), np.asarray(x), np.asarray(tau)
+    x0 = x[0] if x0 is None else np.asarray(x0)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(tau))):
+        return {'stable': False, 'reason': 'non-finite state'}
+    v = np.linalg.norm(np.diff(x, axis=0), axis=1) / np.diff(t)
+    tv = t[1:]
+    after = (tv > shake_end) & (tv <= shake_end + 0.5)
+    last = tv > tv[-1] - 1.0
+    rms_after = float(np.sqrt(np.mean(v[after] ** 2))) if after.any() else 0.0
+    rms_last = float(np.sqrt(np.mean(v[last] ** 2)))
+    excursion = float(np.linalg.norm(x - x0, axis=1).max())
+    sat = float(np.mean(np.any(np.abs(tau[t > shake_end]) >= 0.999 * np.asarray(tau_max), axis=1)))
+    ratio = rms_last / rms_after if rms_after > 0 else 0.0
+    out = {'rms_speed_last_1s_mm_s': 1e3 * rms_last, 'rms_speed_after_shake_mm_s': 1e3 * rms_after,
+           'decay_ratio': ratio, 'excursion_m': excursion, 'saturated_fraction': sat}
+    if excursion > max_excursion:
+        out.update(stable=False, reason='diverged')
+    elif sat > 0.05:
+        out.update(stable=False, reason='torque saturated')
+    elif rms_last > v_thr and ratio >= ratio_thr:
+        out.update(stable=False, reason='sustained oscillation')
+    else:
+        out.update(stable=True, reason='settled')
+    return out
+
+
+def _inertia(dyn: Dynamics, J: np.ndarray) -> np.ndarray:
+    """Λ = (J M⁻¹ Jᵀ)⁻¹ at the configuration ``dyn`` holds, J its tool position Jacobian."""
+    return np.linalg.inv(J @ dyn.mass_inverse() @ J.T)
+
+
+def tool_inertia(dyn: Dynamics, q, frame: str = 'tool') -> np.ndarray:
+    dyn.update(np.asarray(q, dtype=float), np.zeros(dyn.nq))
+    return _inertia(dyn, dyn.frame_jacobian(frame, 'position'))
+
+
+def worst_case_configuration(robot: str = 'lwr4', samples: int = 3000, seed: int = 7) -> dict:
+    """The configuration with the most uneven tool inertia (largest λ_max/λ_min of
+    Λ(q)) among ``samples`` seeded random configurations within 80 % of the joint
+    ranges whose tool is in front of the robot above the table (0.1 ≤ z ≤ 0.6 m,
+    0.35 ≤ ‖(x, y)‖ ≤ 0.7 m) and whose manipulability is at least half that of the
+    writing configuration (no near-singular poses)."""
+    desc = load_robot(robot)
+    dyn = Dynamics(desc)
+    q_ref = np.asarray(load_scene(SCENE).initial_q)
+    dyn.update(q_ref, np.zeros(desc.nq))
+    w_ref = manipulability(dyn.frame_jacobian(desc.tool_frame, 'position'))
+    lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
+    mid, half = (lo + hi) / 2, 0.8 * (hi - lo) / 2
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(samples):
+        q = mid + half * rng.uniform(-1, 1, desc.nq)
+        dyn.update(q, np.zeros(desc.nq))
+        p = dyn.frame_pose(desc.tool_frame)[0]
+        if not (0.1 <= p[2] <= 0.6 and 0.35 <= np.hypot(p[0], p[1]) <= 0.7):
+            continue
+        J = dyn.frame_jacobian(desc.tool_frame, 'position')
+        if manipulability(J) < 0.5 * w_ref:
+            continue
+        ev = np.linalg.eigvalsh(_inertia(dyn, J))
+        if best is None or ev[-1] / ev[0] > best[0]:
+            best = (ev[-1] / ev[0], q)
+    q = best[1]
+    Lam_ref = tool_inertia(dyn, q_ref, desc.tool_frame)
+    Lam = tool_inertia(dyn, q, desc.tool_frame)
+    ev, V = np.linalg.eigh(Lam)
+    return {'q': q.tolist(), 'eigenvalues_kg': ev.tolist(), 'Lambda_bar_kg': float(ev[-1]),
+            'axis': V[:, -1].tolist(), 'ratio': float(ev[-1] / ev[0]),
+            'tool_position_m': dyn.frame_pose(desc.tool_frame)[0].tolist(),
+            'writing_q': q_ref.tolist(), 'writing_eigenvalues_kg': np.linalg.eigvalsh(Lam_ref).tolist(),
+            'writing_Lambda_bar_kg': float(np.linalg.eigvalsh(Lam_ref)[-1]), 'samples': samples, 'seed': seed}
+
+
+# ---------------------------------------------------------------- runs
+def _probe(st, law, sim):
+    return {'f': st.ee_force}
+
+
+def writing_scene(subject: str, **operator):
+    sc = load_scene(SCENE)
+    op = replace(sc.operator, subject=subject, **operator)
+    return replace(sc, operator=op)
+
+
+def run_writing(combo: dict, subject: str, *, duration: float | None = None, path: str | None = None):
+    """(Trace, metrics) of one writing run in process (``path``: a config/paths
+    name; default the scene's)."""
+    scene = writing_scene(subject, **({'path': path} if path else {}))
+    subj = scene.operator.resolve_subject()
+    dur = duration or scene.operator.t_start + T_MAX_FACTOR * subj.plan_time
+    p = controller_params(**combo)
+    tr = run_closed_loop(scene, 'admittance', p, observer_gain=None, duration=dur, probe=_probe)
+    path = PlanarPath(load_path(scene.operator.path), tr.x[0])
+    m = writing_metrics(tr.t, tr.x, tr.extra['f'], path, scene.operator.t_start)
+    return tr, m
+
+
+def shake_scene(q, axis, *, subject='s1', duration=3.5):
+    sc = load_scene(SCENE)
+    op = OperatorConfig(task='shake', subject=subject, t_start=0.3, shake_amplitude=0.02, shake_frequency=2.0,
+                        shake_time=1.0, shake_axis=tuple(axis))
+    return replace(sc, initial_q=tuple(q), operator=op, duration=duration)
+
+
+def run_shake(q, axis, mass: float, D: float):
+    scene = shake_scene(q, axis)
+    p = controller_params(virtual_mass=mass, damping=D, damping_mode='constant', redundancy='none')
+    tr = run_closed_loop(scene, 'admittance', p, observer_gain=None, probe=_probe)
+    tau_max = np.asarray(load_robot('lwr4').tau_max)
+    v = oscillation_verdict(tr.t, tr.x, tr.tau_cmd, tau_max, scene.operator.t_start + scene.operator.shake_time)
+    return tr, v
+
+
+# ---------------------------------------------------------------- studies
+def shake_task(task: dict) -> dict:
+    """One run of the stability grid (a sweep task: D, alpha, the worst-case q, its
+    axis and Λ̄; reading): the verdict, and the tool trajectory for the figures."""
+    set_reading(task.get('reading', 'present'))
+    tr, v = run_shake(task['q'], task['axis'], task['alpha'] * task['Lambda_bar_kg'], task['D'])
+    return {'verdict': v, 'arrays': {'t': tr.t, 'x': tr.x}}
+
+
+def stability_study(out: Path, quick: bool = False, sweep: dict | None = None) -> dict:
+    """``sweep``: the options of sweep.run_sweep for the grid (workers, scheduler);
+    its runs are kept in ``out/runs/stability`` (a later call resumes from them)."""
+    wc = worst_case_configuration(samples=600 if quick else 3000)
+    Lb = wc['Lambda_bar_kg']
+    Ds = [5.0, 20.0, 60.0] if quick else [5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    alphas = [1.0, 0.1, 0.01, 0.003] if quick else [1.0, 0.5, 0.25, 0.12, 0.06, 0.04, 0.03, 0.02, 0.015, 0.01,
+                                                    0.007, 0.005, 0.003]
+    tasks = [{'key': f'shake_D{D:g}_alpha{a:g}', 'D': D, 'alpha': a, 'Lambda_bar_kg': Lb, 'q': wc['q'],
+              'axis': wc['axis'], 'reading': _reading_name[0]} for D in Ds for a in alphas]
+    results = run_sweep('robot_impedance.experiments.comanip:shake_task', tasks, folder=out / 'runs' / 'stability',
+                        label='stability grid', **(sweep or {}))
+    grid, runs = {}, {}
+    for task, r in zip(tasks, results):
+        D, a, v = task['D'], task['alpha'], r['verdict']
+        grid[(D, a)] = v
+        runs[(D, a)] = (r['arrays']['t'], r['arrays']['x'])
+        print(f'stability D={D:5.1f} α={a:5.3f} Λ={a * Lb:6.3f} kg: {v["reason"]:22s} '
+              f'rms last 1 s {v["rms_speed_last_1s_mm_s"]:8.2f} mm/s, ratio {v["decay_ratio"]:.2f}', flush=True)
+    smallest = {}
+    for D in Ds:
+        ok = None
+        for a in alphas:       # from α = 1 down, as the seed: stop at the first unstable
+            if not grid[(D, a)]['stable']:
+                break
+            ok = a
+        smallest[D] = ok
+    # the detector's verdicts on the two sides of the boundary, at the largest D
+    # that has both, and the most unstable run
+    examples = []
+    for D in reversed(Ds):
+        a_ok = smallest[D]
+        below = [a for a in alphas if a_ok is not None and a < a_ok]
+        if below:
+            examples = [(D, a_ok), (D, below[0]), (D, alphas[-1])]
+            break
+    _plot_stability(out, Ds, alphas, grid, smallest, [(D, a, *runs[(D, a)], grid[(D, a)]) for D, a in examples],
+                    Lb)
+    return {'worst_case': wc, 'D': Ds, 'alpha': alphas,
+            'grid': [{'D': D, 'alpha': a, 'Lambda_kg': a * Lb, **grid[(D, a)]} for D in Ds for a in alphas],
+            'smallest_stable_alpha': {str(D): smallest[D] for D in Ds},
+            'unstable_pairs': sum(not v['stable'] for v in grid.values()), 'pairs': len(grid)}
+
+
+def writing_task(task: dict) -> dict:
+    """One writing run (a sweep task: combo, subject, path, trace): its metrics, the
+    fraction of ticks with a torque at its limit, and (``trace``) the time series the
+    figures and the ROS comparison use."""
+    set_reading(task.get('reading', 'present'))
+    tr, m = run_writing(task['combo'], task['subject'], path=task['path'])
+    tau_max = np.asarray(load_robot('lwr4').tau_max)
+    sat = float(np.mean(np.any(np.abs(tr.tau_cmd) >= 0.999 * tau_max, axis=1)))
+    out = {'metrics': m, 'saturated_fraction': sat, 'joint_names': list(tr.joint_names)}
+    if task['trace']:
+        out['arrays'] = {'t': tr.t, 'q': tr.q, 'x': tr.x, 'f': tr.extra['f'], 'tau_cmd': tr.tau_cmd}
+    return out
+
+
+def _trace_of(r: dict) -> Trace:
+    """The parts of a writing run's Trace the study uses (writing_task's arrays)."""
+    a = r['arrays']
+    return Trace(t=a['t'], q=a['q'], dq=None, tau_applied=None, tau_cmd=a['tau_cmd'], tau_ext=None, x=a['x'],
+                 r=None, tau_hat=None, joint_names=tuple(r['joint_names']), extra={'f': a['f']})
+
+
+def _writing_key(combo: dict, subject: str, path) -> str:
+    c = combo
+    damping = 'variable' if c['damping_mode'] == 'variable' else f'D{c["damping"]:g}'
+    return f'writing_{c["redundancy"]}_{damping}_m{c["virtual_mass"]:g}_{subject}' + (f'_{path}' if path else '')
+
+
+def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=None,
+                  low_mass: float | None = None, path: str | None = None, sweep: dict | None = None) -> dict:
+    """``sweep``: as stability_study (runs kept in ``out/runs/writing``): the writing
+    runs of every combination and subject and every run of the Fig. 8 mass scan in
+    one sweep (the scan's stop at the first failure is applied to the results, so
+    the figures and numbers are those of the scan run one mass after the other)."""
+    subjects = SUBJECTS[:2] if quick else SUBJECTS
+    masses = [1.1, 0.1] if quick else FIG8_MASSES
+    fig8_combos = {(mass, crit): dict(redundancy=crit, damping_mode='constant', damping=20.0, virtual_mass=mass)
+                   for crit in ('manipulability', 'dci') for mass in masses}
+    wanted = [(combo, s, s == 's1') for combo in COMBOS.values() for s in subjects] + \
+        [(combo, 's1', True) for combo in fig8_combos.values()]
+    tasks = [{'key': _writing_key(c, s, path), 'combo': c, 'subject': s, 'path': path, 'trace': keep,
+              'reading': _reading_name[0]} for c, s, keep in wanted]
+    results = dict(zip((t['key'] for t in tasks),
+                       run_sweep('robot_impedance.experiments.comanip:writing_task', tasks, folder=out / 'runs' / 'writing',
+                                 label='writing study', **(sweep or {}))))
+
+    def result(combo, s):
+        return results[_writing_key(combo, s, path)]
+    res = {}
+    traces = {}
+    for name, combo in COMBOS.items():
+        res[name] = {}
+        for s in subjects:
+            r = result(combo, s)
+            m = dict(r['metrics'])
+            res[name][s] = m
+            if 'arrays' in r:
+                traces[(name, s)] = _trace_of(r)
+            print(f'writing {name:14s} {s}: e {1e3 * m["e_m"]:6.1f} mm, H {m["H_s"]} s, '
+                  f'F mean {m["force_mean_N"]:.2f} N, completed {m["completed"]}', flush=True)
+    summary = {}
+    for name in COMBOS:
+        ms = list(res[name].values())
+        done = [m for m in ms if m['completed']]
+        summary[name] = {
+            'completed': f'{len(done)}/{len(ms)}',
+            'e_mean_mm': 1e3 * float(np.mean([m['e_m'] for m in ms])),
+            'H_mean_s': float(np.mean([m['H_s'] for m in done])) if done else None,
+            'force_mean_N': float(np.mean([m['force_mean_N'] for m in ms])),
+            'deviation_rms_mm': float(np.mean([m['deviation_rms_mm'] for m in ms])),
+        }
+    # Fig. 8: how low the virtual mass can go in the writing task with each criterion
+    # (subject s1, D = 20 Ns/m; masses from high to low, stop at the first failure),
+    # then the DCI along the run at low (the smallest mass both complete, or the
+    # worst-case boundary of the stability study) and high (1.1 kg) virtual inertia.
+    smallest_ok, runs = {}, {}
+    for crit in ('manipulability', 'dci'):
+        smallest_ok[crit] = None
+        for mass in masses:
+            r = result(fig8_combos[(mass, crit)], 's1')
+            m = dict(r['metrics'], saturated_fraction=r['saturated_fraction'])
+            ok = m['completed'] and m['saturated_fraction'] <= 0.01
+            runs[(mass, crit)] = (_trace_of(r), m, mass)
+            print(f'Fig. 8 Λ={mass:.3f} kg {crit}: completed {m["completed"]}, H {m["H_s"]}, '
+                  f'saturated {m["saturated_fraction"]:.3f}', flush=True)
+            if not ok:
+                break
+            smallest_ok[crit] = mass
+    ok_masses = smallest_ok.values()
+    low = max(ok_masses) if None not in ok_masses else low_mass
+    fig8 = {(label, c): runs[(mass, c)] for label, mass in (('low', low), ('high', 1.1)) for c in smallest_ok
+            if (mass, c) in runs}
+    _plot_writing(out, res, summary, traces, fig8, path or writing_scene('s1').operator.path)
+    ros_cmp = {}
+    if ros:
+        # one graph per run; in parallel only when each can claim a domain of its own
+        # (on this machine: a Dask worker need not have ROS; two graphs at a time at most)
+        workers = (sweep or {}).get('workers') or os.cpu_count() or 1
+        ros_sweep = {'workers': 1 if domain_id is not None else min(2, workers)}
+        rtasks = [{'key': 'ros_' + _writing_key(combo, 's1', path),
+                   'out': str(out / 'ros' / name.replace(', ', '_').replace('=', '')), 'combo': combo,
+                   'subject': 's1', 'path': path, 'duration': float(traces[(name, 's1')].t[-1]),
+                   'joint_names': list(traces[(name, 's1')].joint_names), 'domain_id': domain_id,
+                   'reading': _reading_name[0]}
+                  for name, combo in COMBOS.items()]
+        rres = run_sweep('robot_impedance.experiments.comanip:ros_writing_task', rtasks, folder=out / 'runs' / 'ros',
+                         label='writing through ROS', **ros_sweep)
+        for (name, combo), r in zip(COMBOS.items(), rres):
+            ros_cmp[name] = ros_comparison(r, res[name]['s1'], traces[(name, 's1')])
+            print(f'ROS {name}: {json.dumps(ros_cmp[name])}', flush=True)
+    checks = _writing_checks(summary)
+    return {'per_subject': res, 'summary': summary, 'checks': checks, 'ros': ros_cmp,
+            'fig8_smallest_virtual_mass_kg': smallest_ok, 'fig8_masses_kg': masses,
+            'fig8': {f'{k[0]} {k[1]}': {'virtual_mass_kg': v[2], **v[1],
+                                        'dci_mean': float(np.nanmean(_dci_series(v[0])[1]))}
+                     for k, v in fig8.items()}}
+
+
+def _writing_checks(summary: dict) -> dict:
+    """The seed's compromise claim, as measured (both redundancy criteria)."""
+    out = {}
+    for crit in ('Man', 'DCI'):
+        var, lo, hi = summary[f'{crit}, variable'], summary[f'{crit}, D=20'], summary[f'{crit}, D=60']
+        out[crit] = {
+            'variable_e_no_worse_than_D20': var['e_mean_mm'] <= lo['e_mean_mm'],
+            'variable_H_no_worse_than_D60': (var['H_mean_s'] is not None and hi['H_mean_s'] is not None
+                                             and var['H_mean_s'] <= hi['H_mean_s']),
+            'variable_force_no_worse_than_D60': var['force_mean_N'] <= hi['force_mean_N'],
+            'D60_e_below_D20_e': hi['e_mean_mm'] < lo['e_mean_mm'],
+        }
+    out['DCI_vs_Man'] = {name.split(', ')[1]: {
+        'e_DCI_below_Man': summary[f'DCI, {name.split(", ")[1]}']['e_mean_mm'] < summary[name]['e_mean_mm'],
+        'H_DCI_below_Man': (summary[f'DCI, {name.split(", ")[1]}']['H_mean_s'] or np.inf)
+        < (summary[name]['H_mean_s'] or np.inf)} for name in summary if name.startswith('Man')}
+    return out
+
+
+def _dci_series(tr: Trace, every: int = 10):
+    desc = load_robot('lwr4')
+    dyn = Dynamics(desc)
+    idx = np.arange(0, len(tr.t), every)
+    vals = []
+    for i in idx:
+        vals.append(dci(tool_inertia(dyn, tr.q[i], desc.tool_frame), _reading.get('dci_objective') == 'decoupling'))
+    return tr.t[idx], np.array(vals)
+
+
+# ---------------------------------------------------------------- through ROS
+def ros_writing_task(task: dict) -> dict:
+    """One writing run through the ROS graph (lockstep; a sweep task: out, combo,
+    subject, path, duration, joint_names, domain_id): its metrics from the bag and
+    the recorded joint states (``ros_trace``), to compare with the in-process run.
+    Without a domain id the process claims one (procs.claim_domain_id), so runs in
+    parallel processes have graphs of their own."""
+    set_reading(task.get('reading', 'present'))
+    import shutil
+
+    from robot_impedance.experiments import scenario as runner
+    from robot_impedance.nodes.procs import claim_domain_id
+    from robot_impedance.experiments.seed1 import ros_trace
+    out = Path(task['out'])
+    subject, combo, path = task['subject'], task['combo'], task['path']
+    if (out / 'run').exists():
+        shutil.rmtree(out / 'run')    # an interrupted run's leftovers (its result was not stored)
+    out.mkdir(parents=True, exist_ok=True)
+    domain_id = task['domain_id'] if task['domain_id'] is not None else claim_domain_id()
+    joint_names = tuple(task['joint_names'])
+    scene = writing_scene(subject, **({'path': path} if path else {}))
+    scene_file = out / 'scene.yaml'
+    with open(scene_path(SCENE)) as f:
+        sdata = yaml.safe_load(f)
+    sdata['operator']['subject'] = subject
+    sdata['operator']['path'] = scene.operator.path
+    sdata['duration'] = task['duration']
+    scene_file.write_text(yaml.safe_dump(sdata))
+    sc = {'description': f'co-manipulation {combo} subject {subject}', 'mode': 'lockstep',
+          'nodes': {'sim_bridge': {'scene': str(scene_file)},
+                    'impedance_controller': {'robot': 'lwr4', 'law': 'admittance', 'observer_timeout': 10.0,
+                                             **_reading, **combo}},
+          'record': {'joint_states': 'sensor_msgs/msg/JointState', 'ee_wrench': 'geometry_msgs/msg/WrenchStamped',
+                     'ee_pose': 'geometry_msgs/msg/PoseStamped',
+                     'joint_torque_command': 'sensor_msgs/msg/JointState'}}
+    sc_file = out / 'scenario.yaml'
+    sc_file.write_text(yaml.safe_dump(sc))
+    s = runner.run(str(sc_file), out=out / 'run', domain_id=domain_id, report=False, quiet=True)
+    bag = out / 'run' / 'bag'
+    rt = ros_trace(bag, joint_names)
+    m = bag_writing_metrics(bag, scene, joint_names)
+    return {'ok': s['ok'], 'metrics': m, 'arrays': {'stamp_ns': rt['stamp_ns'], 'q': rt['q']}}
+
+
+def bag_writing_metrics(bag: Path, scene, joint_names) -> dict:
+    """:func:`writing_metrics` of a recorded run: the states (one per stamp; another
+    robot's joint_states refused) give the tool positions by the model, ee_wrench the
+    contact force at each state's stamp."""
+    from robot_impedance.io.bag import joint_state_series, read_bag
+    data = read_bag(bag, topics=['/joint_states', '/ee_wrench'])
+    js = joint_state_series(data['/joint_states'], names=joint_names)
+    _, first = np.unique(js.stamp_ns, return_index=True)
+    desc = load_robot('lwr4')
+    dyn = Dynamics(desc)
+    t = js.stamp_ns[first] * 1e-9
+    x = []
+    for q in js.position[first]:
+        dyn.update(q, np.zeros(desc.nq))
+        x.append(dyn.frame_pose(desc.tool_frame)[0])
+    x = np.array(x).reshape(-1, 3)
+    wr = {}
+    for _, msg in data['/ee_wrench']:
+        st = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+        f = msg.wrench.force
+        wr[st] = (f.x, f.y, f.z)
+    F = np.array([wr.get(int(st), (np.nan,) * 3) for st in js.stamp_ns[first]]).reshape(-1, 3)
+    path = PlanarPath(load_path(scene.operator.path), x[0])
+    m = writing_metrics(t, x, F, path, scene.operator.t_start)
+    m['joint_states_refused'] = int(js.refused)
+    return m
+
+
+def ros_comparison(r: dict, m_inproc: dict, tr: Trace) -> dict:
+    """A ROS writing run (ros_writing_task's result) against the in-process run."""
+    from robot_impedance.experiments.seed1 import compare
+    cmp = compare(r['arrays'], tr)
+    m = r['metrics']
+    diff = {k: abs((m[k] or 0) - (m_inproc[k] or 0)) for k in ('e_m', 'H_s', 'force_mean_N')}
+    return {'ok': r['ok'], **cmp, 'metrics': m, 'abs_difference_vs_inprocess': diff}
+
+
+def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace, domain_id=None,
+                path: str | None = None) -> dict:
+    """One writing run through the ROS graph (lockstep), its metrics from the bag,
+    compared with the in-process run."""
+    task = {'out': str(out), 'combo': combo, 'subject': subject, 'path': path, 'duration': float(tr.t[-1]),
+            'joint_names': list(tr.joint_names), 'domain_id': domain_id}
+    return ros_comparison(ros_writing_task(task), m_inproc, tr)
+
+
+# ---------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for D in Ds:
+        for a in alphas:
+            st = grid[(D, a)]['stable']
+            ax.plot(a, D, 'o' if st else 'x', color='tab:green' if st else 'tab:red', ms=6)
+    xs = [smallest[D] for D in Ds if smallest[D] is not None]
+    ys = [D for D in Ds if smallest[D] is not None]
+    ax.plot(xs, ys, 'k-', lw=1.2, label='smallest stable α (scanning down from 1)')
+    ax.set_xscale('log')
+    ax.set_xlabel(f'α (Λ = α Λ̄, Λ̄ = {Lb:.3f} kg)')
+    ax.set_ylabel('D [Ns/m]')
+    ax.set_title('Stability region, worst-case configuration (o stable, x unstable)')
+    ax.legend(loc='lower right', fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / 'fig7_stability_region.png', dpi=110)
+    plt.close(fig)
+    if not examples:
+        return
+    fig, axs = plt.subplots(len(examples), 1, figsize=(8, 3 * len(examples)), squeeze=False)
+    for axx, (D, a, t, x, v) in zip(axs[:, 0], examples):
+        axx.plot(t, 1e3 * (x - x[0]))
+        key = 'stable' if v['stable'] else 'unstable'
+        axx.set_title(f'D = {D:g} Ns/m, α = {a:g}: {key} ({v["reason"]}; rms speed last 1 s '
+                      f'{v["rms_speed_last_1s_mm_s"]:.2f} mm/s, decay ratio {v["decay_ratio"]:.2f})', fontsize=9)
+        axx.set_ylabel('tool displacement [mm]')
+    axs[-1, 0].set_xlabel('t [s]')
+    fig.tight_layout()
+    fig.savefig(out / 'fig7_detector_examples.png', dpi=110)
+    plt.close(fig)
+
+
+def _plot_writing(out: Path, res, summary, traces, fig8, path_name: str) -> None:
+    plt = _plt()
+    markers = {'D=60': 's', 'D=20': '^', 'variable': 'o'}
+    colors = {'Man': 'tab:blue', 'DCI': 'tab:orange'}
+    for fname, names in (('fig9_e_vs_H_man_vs_dci.png', [n for n in COMBOS if 'D=60' not in n]),
+                         ('fig10_e_vs_H_dci_impedances.png', [n for n in COMBOS if n.startswith('DCI')])):
+        fig, ax = plt.subplots(figsize=(7, 5))
+        for name in names:
+            crit, imp = name.split(', ')
+            ms = [m for m in res[name].values() if m['completed']]
+            ax.plot([m['H_s'] for m in ms], [1e3 * m['e_m'] for m in ms], markers[imp], color=colors[crit],
+                    alpha=0.5, ms=5)
+            sm = summary[name]
+            if sm['H_mean_s'] is not None:
+                ax.plot(sm['H_mean_s'], sm['e_mean_mm'], markers[imp], color=colors[crit], ms=12, label=name)
+        ax.set_xlabel('execution time H [s]')
+        ax.set_ylabel('length error e [mm]')
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=110)
+        plt.close(fig)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for name in [n for n in COMBOS if n.startswith('DCI')]:
+        tr = traces[(name, 's1')]
+        fn = np.linalg.norm(tr.extra['f'], axis=1)
+        ax[0].plot(tr.t, fn, lw=0.8, label=name)
+        ax[1].bar(name, summary[name]['force_mean_N'])
+    ax[0].set_ylabel('‖F‖ [N] (subject s1)')
+    ax[0].legend(fontsize=8)
+    ax[1].set_ylabel('mean ‖F‖ [N] (5 subjects)')
+    fig.tight_layout()
+    fig.savefig(out / 'fig11_contact_force.png', dpi=110)
+    plt.close(fig)
+    if fig8:
+        fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for (label, crit), (tr, m, mass) in fig8.items():
+            axx = axs[0 if label == 'low' else 1]
+            t, v = _dci_series(tr)
+            axx.plot(t, v, '-' if crit == 'manipulability' else '--',
+                     label=f'{crit} (Λ = {mass:.3f} kg; completed {m["completed"]})')
+            axx.set_ylabel('DCI ψ [kg²]')
+            axx.legend(fontsize=8)
+        axs[1].set_xlabel('t [s]')
+        fig.tight_layout()
+        fig.savefig(out / 'fig8_dci_histories.png', dpi=110)
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    tr = traces[('DCI, variable', 's1')]
+    path = PlanarPath(load_path(path_name), tr.x[0])
+    ax.plot(path.points[:, 0], path.points[:, 1], 'k--', lw=1, label='path')
+    for name in ('DCI, D=60', 'DCI, D=20', 'DCI, variable'):
+        tr = traces[(name, 's1')]
+        ax.plot(tr.x[:, 0], tr.x[:, 1], lw=0.8, label=name)
+    ax.set_aspect('equal')
+    ax.legend(fontsize=8)
+    ax.set_title('drawn paths, subject s1')
+    fig.tight_layout()
+    fig.savefig(out / 'paths_s1.png', dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------- command
+def _md(results: dict) -> str:
+    md = ['# Seed 1, §3: co-manipulation on the LWR4 (simulation)', '']
+    rd = results.get('reading')
+    if rd:
+        opts = ', '.join(f'{k} = {v}' for k, v in rd.items() if k != 'name') or 'defaults'
+        md += [f"Reading: {rd['name']} ({opts}).", '']
+    st = results.get('stability')
+    if st:
+        wc = st['worst_case']
+        md += ['## Stability region (Fig. 7)', '',
+               f"Worst-case configuration q = {np.round(wc['q'], 3).tolist()}: tool inertia eigenvalues "
+               f"{np.round(wc['eigenvalues_kg'], 3).tolist()} kg (ratio {wc['ratio']:.1f}); Λ̄ = "
+               f"{wc['Lambda_bar_kg']:.4f} kg (the seed's arm: 4.2456 kg). Writing configuration: eigenvalues "
+               f"{np.round(wc['writing_eigenvalues_kg'], 3).tolist()} kg.", '',
+               f"Unstable pairs: {st['unstable_pairs']} of {st['pairs']}.", '',
+               '| D [Ns/m] | smallest stable α (from 1 down) | Λ [kg] |', '|---|---|---|']
+        for D, a in st['smallest_stable_alpha'].items():
+            md.append(f"| {D} | {a if a is not None else 'none (α = 1 unstable)'} | "
+                      + ('' if a is None else f'{a * wc["Lambda_bar_kg"]:.3f}') + ' |')
+        md.append('')
+    wr = results.get('writing')
+    if wr:
+        md += ['## Writing task (Figs. 9-11)', '',
+               '| combination | completed | mean e [mm] | mean H [s] | mean ‖F‖ [N] | deviation RMS [mm] |',
+               '|---|---|---|---|---|---|']
+        for name, s in wr['summary'].items():
+            md.append(f"| {name} | {s['completed']} | {s['e_mean_mm']:.2f} | "
+                      + ('—' if s['H_mean_s'] is None else f'{s["H_mean_s"]:.2f}') + f" | {s['force_mean_N']:.2f} | "
+                      f"{s['deviation_rms_mm']:.2f} |")
+        md += ['', '### Checks (the seed\'s claims, as measured)', '', '```', json.dumps(wr['checks'], indent=1),
+               '```', '']
+        if wr['fig8']:
+            md += ['### Fig. 8 (subject s1, D = 20 Ns/m)', '',
+                   f"Smallest virtual mass [kg] with which the writing task completes without torque "
+                   f"saturation (masses {wr['fig8_masses_kg']} tried from high to low): "
+                   f"{wr['fig8_smallest_virtual_mass_kg']}.", '']
+            for k, v in wr['fig8'].items():
+                md.append(f"- {k}: Λ = {v['virtual_mass_kg']:.3f} kg, completed {v['completed']}, H {v['H_s']}, "
+                          f"mean DCI {v['dci_mean']:.3f} kg²")
+            md.append('')
+        if wr['ros']:
+            md += ['### Through ROS (lockstep, subject s1) against in process', '',
+                   '| combination | states compared | max joint difference [rad] | |Δe| [m] | |ΔH| [s] | |ΔF| [N] |',
+                   '|---|---|---|---|---|---|']
+            for name, r in wr['ros'].items():
+                d = r['abs_difference_vs_inprocess']
+                md.append(f"| {name} | {r['states_compared']} | {r['max_joint_difference_rad']:.3g} | "
+                          f"{d['e_m']:.3g} | {d['H_s']:.3g} | {d['force_mean_N']:.3g} |")
+    return '\n'.join(md) + '\n'
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def main(argv=None) -> int:
+    def add(ap):
+        ap.add_argument('study', choices=('stability', 'writing', 'all'))
+        ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
+        ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
+        ap.add_argument('--reading', choices=tuple(READINGS), default='present',
+                        help='DCI and eq. (14) readings (docs/COMANIP.md)')
+        sweep_options(ap)
+    a, out = experiment_cli('comanip', __doc__, argv, add)
+    sweep = {'workers': a.workers, 'scheduler': a.scheduler}
+    t0, load0 = time.monotonic(), os.getloadavg()
+    set_reading(a.reading)
+    results = {'reading': {'name': a.reading, **READINGS[a.reading]}}
+    low = None
+    if a.study in ('stability', 'all'):
+        results['stability'] = stability_study(out, a.quick, sweep=sweep)
+        st = results['stability']
+        a20 = st['smallest_stable_alpha'].get('20.0')
+        if a20 is not None:
+            low = a20 * st['worst_case']['Lambda_bar_kg']
+    if a.study in ('writing', 'all'):
+        results['writing'] = writing_study(out, a.quick, ros=not a.no_ros, domain_id=a.domain_id, low_mass=low,
+                                           path=a.path, sweep=sweep)
+    results['meta'] = {'study': a.study, 'quick': a.quick, 'ros': not a.no_ros, 'workers': a.workers or os.cpu_count(),
+                       'scheduler': a.scheduler, 'cpus': os.cpu_count(), 'wall_s': round(time.monotonic() - t0, 1),
+                       'loadavg_start': [round(x, 2) for x in load0],
+                       'loadavg_end': [round(x, 2) for x in os.getloadavg()]}
+    results = _jsonable(results)
+    (out / 'results.json').write_text(json.dumps(results, indent=2))
+    md = _md(results)
+    (out / 'report.md').write_text(md)
+    print(md)
+    print(f'written to {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

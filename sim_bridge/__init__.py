@@ -1,1 +1,0 @@
-from robot_impedance import quiet_start  # noqa: F401 - a signal while sim_bridge imports ends it quietly
