@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The main job: the headline experiment of each paper through ROS (seed 1's elastic
 # ball, Cases I-III; seed 2's SCBF supervisor), every node a separate ROS 2 process
-# in lockstep on a free ROS domain claimed for the job (printed; --domain-id N joins
-# another), and one summary page: out/main/<time>/summary.md, each paper claim beside
+# in lockstep, the two experiments at the same time, each on a free ROS domain it
+# claims (printed; --domain-id N: one after the other on N), and one summary page: out/main/<time>/summary.md, each paper claim beside
 # the paper's number and ours, with the figures.
 #   bash tools/run_main.sh [--duration S] [--domain-id N]   the main job (robot_impedance.experiments.main_job)
 #   bash tools/run_main.sh seed1 [...]     seed 1's elastic-ball experiment (Cases I-III)

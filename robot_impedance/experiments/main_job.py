@@ -2,10 +2,10 @@
 
     python -m robot_impedance.experiments.main_job [--out DIR] [--domain-id N] [--duration S] [--no-ros]
 
-(``bash tools/run_main.sh`` with no arguments.) It claims a free ROS domain for the
-whole job (printed; ``--domain-id N`` joins another), then runs each experiment of
+(``bash tools/run_main.sh`` with no arguments.) It runs each experiment of
 :data:`EXPERIMENTS` through its module's entry point, ``run(out, ros=, domain_id=,
-duration=)``: seed 1's elastic ball with Cases I–III (robot_impedance.experiments.seed1) and
+duration=)``, each in a process of its own on a free ROS domain it claims (printed),
+at the same time (``--domain-id N``: one after the other on domain N): seed 1's elastic ball with Cases I–III (robot_impedance.experiments.seed1) and
 seed 2's SCBF supervisor (robot_impedance.experiments.seed2), every node a separate process in
 lockstep, with a bag each. Each module's ``claims(results)`` gives the rows of its
 paper's claims (the claim, the paper's number, ours, the verdict); the experiments'
@@ -37,7 +37,7 @@ from robot_impedance.nodes.procs import REPO_ROOT, run_domain
 
 __all__ = ['EXPERIMENTS', 'run', 'summary_markdown', 'main']
 
-# Experiment module (robot_impedance.<name>) -> its title on the summary page.
+# Experiment module (robot_impedance.experiments.<name>) -> its title on the summary page.
 EXPERIMENTS = {
     'seed1': 'Seed 1 (Ficuciello, Villani, Siciliano), §2.4: null-space impedance and the two observers, '
              'elastic ball on the LWR4, Cases I–III',
@@ -52,47 +52,116 @@ OPTIONS = {'seed1': {'variants': False}, 'seed2': {'experiments': ['paper']}}
 
 
 def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: float | None = None,
-        experiments=tuple(EXPERIMENTS), say=None) -> dict:
-    """Run each experiment and write the summary page; returns summary.json's content."""
+        experiments=tuple(EXPERIMENTS), say=None, parallel: bool | None = None) -> dict:
+    """Run each experiment and write the summary page; returns summary.json's content.
+
+    ``parallel`` (default: through ROS on a domain of its own claiming, more than one
+    experiment): each experiment runs in a process of its own on a domain of its own,
+    at the same time. Every run is in lockstep, so its numbers do not depend on the
+    load; the experiments wait on messages most of the time and the two cores are
+    used together. With ``domain_id`` given they run one after the other on it."""
     say = say or (lambda m: print(m, flush=True))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if parallel is None:
+        parallel = ros and domain_id is None and len(experiments) > 1
     if ros:
         domain_id = run_domain(domain_id, say=say)
     t0 = time.monotonic()
-    parts = []
+    n = len(experiments)
     for i, name in enumerate(experiments, 1):
-        mod = importlib.import_module(f'robot_impedance.experiments.{name}')
-        say(f'[{i}/{len(experiments)}] {name}: {EXPERIMENTS.get(name, name)}')
-        t = time.monotonic()
-        try:
-            results = mod.run(out / name, ros=ros, domain_id=domain_id, duration=duration, **OPTIONS.get(name, {}),
-                              say=lambda m, name=name: say(f'  [{name} {time.monotonic() - t0:6.1f} s] {m}'))
-            rows, error = mod.claims(results), None
-            figs = [Path(p) for p in results.get('figures', [])]
-        except Exception as exc:   # noqa: BLE001  one experiment's failure is shown, the others still run
-            import traceback
-            traceback.print_exc()
-            rows, error, figs = [], f'{type(exc).__name__}: {exc}', []
-        copied = []
-        for f in figs:
-            if f.is_file():
-                dst = out / f'{name}_{f.name}'
-                shutil.copyfile(f, dst)
-                copied.append(dst.name)
-        wall = time.monotonic() - t
-        parts.append({'experiment': name, 'title': EXPERIMENTS.get(name, name), 'claims': rows, 'error': error,
-                      'figures': copied, 'wall_time_s': round(wall, 1),
-                      'report': f'{name}/report.md' if (out / name / 'report.md').is_file() else None})
-        say(f'[{i}/{len(experiments)}] {name}: done in {wall:.0f} s; '
+        say(f'[{i}/{n}] {name}: {EXPERIMENTS.get(name, name)}')
+    if parallel:
+        parts = _run_parallel(experiments, out, ros, domain_id, duration, t0, say)
+    else:
+        parts = [_run_one(name, out, ros, domain_id, duration, t0, say) for name in experiments]
+    for i, p in enumerate(parts, 1):
+        rows, error = p['claims'], p['error']
+        say(f'[{i}/{n}] {p["experiment"]}: done in {p["wall_time_s"]:.0f} s; '
             + (f'FAILED: {error}' if error else
                f'{sum(r["verdict"] == "reproduced" for r in rows)} of {len(rows)} claims reproduced'))
-    summary = {'domain_id': domain_id, 'ros': ros, 'duration_override_s': duration,
+    summary = {'domain_id': domain_id, 'domains': {p['experiment']: p['domain_id'] for p in parts},
+               'ros': ros, 'parallel': parallel, 'duration_override_s': duration,
                'wall_time_s': round(time.monotonic() - t0, 1), 'experiments': parts}
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     (out / 'summary.md').write_text(summary_markdown(summary))
     say(f'summary: {out / "summary.md"} ({summary["wall_time_s"]:.0f} s)')
     return summary
+
+
+def _run_one(name, out, ros, domain_id, duration, t0, say) -> dict:
+    """One experiment through its module's ``run``; its claims rows, figures copied
+    beside the summary page, wall time and error (one experiment's failure is shown,
+    the others still run)."""
+    if ros and domain_id is None:
+        domain_id = run_domain(None, say=say)
+    mod = importlib.import_module(f'robot_impedance.experiments.{name}')
+    t = time.monotonic()
+    try:
+        results = mod.run(out / name, ros=ros, domain_id=domain_id, duration=duration, **OPTIONS.get(name, {}),
+                          say=lambda m: say(f'  [{name} {time.monotonic() - t0:6.1f} s] {m}'))
+        rows, error = mod.claims(results), None
+        figs = [Path(p) for p in results.get('figures', [])]
+    except Exception as exc:   # noqa: BLE001
+        import traceback
+        traceback.print_exc()
+        rows, error, figs = [], f'{type(exc).__name__}: {exc}', []
+    copied = []
+    for f in figs:
+        if f.is_file():
+            dst = out / f'{name}_{f.name}'
+            shutil.copyfile(f, dst)
+            copied.append(dst.name)
+    return {'experiment': name, 'title': EXPERIMENTS.get(name, name), 'claims': rows, 'error': error,
+            'figures': copied, 'wall_time_s': round(time.monotonic() - t, 1), 'domain_id': domain_id,
+            'report': f'{name}/report.md' if (out / name / 'report.md').is_file() else None}
+
+
+def _child(name, out, ros, domain_id, duration, t0_wall, queue) -> None:
+    """An experiment in a process of its own; lines and the result go back through ``queue``."""
+    t0 = time.monotonic() - (time.time() - t0_wall)
+    try:
+        part = _run_one(name, out, ros, domain_id, duration, t0, lambda m: queue.put(('say', m)))
+    except BaseException as exc:  # noqa: BLE001  (reported as the experiment's error)
+        part = {'experiment': name, 'title': EXPERIMENTS.get(name, name), 'claims': [], 'figures': [],
+                'error': f'{type(exc).__name__}: {exc}', 'wall_time_s': 0.0, 'domain_id': domain_id,
+                'report': None}
+    queue.put(('part', part))
+
+
+def _run_parallel(experiments, out, ros, domain_id, duration, t0, say) -> list[dict]:
+    """Each experiment in a spawned process: the first on the job's domain, each other
+    on one it claims (the job's is held by this process, so it is skipped)."""
+    import multiprocessing as mp
+    ctx = mp.get_context('spawn')
+    queue = ctx.Queue()
+    t0_wall = time.time() - (time.monotonic() - t0)
+    procs = []
+    for i, name in enumerate(experiments):
+        p = ctx.Process(target=_child, args=(name, out, ros, domain_id if i == 0 else None, duration, t0_wall,
+                                             queue), name=f'main_job-{name}')
+        p.start()
+        procs.append(p)
+    parts = {}
+    while len(parts) < len(procs):
+        try:
+            kind, item = queue.get(timeout=1.0)
+        except Exception:  # noqa: BLE001  queue.Empty: check that the children live
+            dead = [p for p, name in zip(procs, experiments) if not p.is_alive() and name not in parts]
+            for p in dead:
+                name = experiments[procs.index(p)]
+                if p.exitcode not in (0, None):
+                    parts[name] = {'experiment': name, 'title': EXPERIMENTS.get(name, name), 'claims': [],
+                                   'figures': [], 'error': f'its process exited with code {p.exitcode}',
+                                   'wall_time_s': 0.0, 'domain_id': None, 'report': None}
+            continue
+        if kind == 'say':
+            say(item)
+        else:
+            parts[item['experiment']] = item
+    for p in procs:
+        p.join(timeout=10)
+    return [parts[name] for name in experiments]
 
 
 def summary_markdown(summary: dict) -> str:
