@@ -2,6 +2,7 @@
 until a condition or a deadline, parameter services, and node processes."""
 from __future__ import annotations
 
+import threading
 import time
 from contextlib import contextmanager
 
@@ -100,3 +101,43 @@ def running(*procs):
 
 def status_values(msg) -> dict:
     return {kv.key: kv.value for kv in msg.values}
+
+
+FOREIGN = [f'ur_joint{i}' for i in range(1, 7)]   # another robot's joint names
+PANDA = [f'panda_joint{i}' for i in range(1, 8)]
+
+
+class ForeignRobot:
+    """Another robot's graph: sensor_msgs/JointState with its own joint names on
+    /joint_states (and /joint_torque_command), 500 Hz, on the given domain."""
+
+    def __init__(self, domain_id: int):
+        import rclpy
+        from rclpy.context import Context
+        from sensor_msgs.msg import JointState
+        self.rclpy, self.JointState = rclpy, JointState
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id, args=[])
+        self.node = rclpy.create_node('foreign_robot', context=self.context)
+        self.pubs = [self.node.create_publisher(JointState, t, 10) for t in ('joint_states', 'joint_torque_command')]
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _loop(self):
+        msg = self.JointState(name=FOREIGN, position=[0.3] * 6, velocity=[0.0] * 6, effort=[5.0] * 6)
+        while not self._stop.wait(0.002):
+            msg.header.stamp.nanosec = (self.sent * 2_000_000) % 1_000_000_000
+            for p in self.pubs:
+                p.publish(msg)
+            self.sent += 1
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)

@@ -8,7 +8,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -18,47 +17,9 @@ from robot_impedance.io import bag
 from robot_impedance.experiments import report
 from robot_impedance.nodes.procs import ros_isolation_env
 
+from rosutil import FOREIGN, PANDA, ForeignRobot
+
 pytestmark = pytest.mark.timeout(600)
-
-FOREIGN = [f'ur_joint{i}' for i in range(1, 7)]   # another robot's joint names
-PANDA = [f'panda_joint{i}' for i in range(1, 8)]
-
-
-class ForeignRobot:
-    """Another robot's graph: sensor_msgs/JointState with its own joint names on
-    /joint_states (and /joint_torque_command), 500 Hz, on the given domain."""
-
-    def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.context import Context
-        from sensor_msgs.msg import JointState
-        self.rclpy, self.JointState = rclpy, JointState
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id, args=[])
-        self.node = rclpy.create_node('foreign_robot', context=self.context)
-        self.pubs = [self.node.create_publisher(JointState, t, 10) for t in ('joint_states', 'joint_torque_command')]
-        self.sent = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-
-    def _loop(self):
-        msg = self.JointState(name=FOREIGN, position=[0.3] * 6, velocity=[0.0] * 6, effort=[5.0] * 6)
-        while not self._stop.wait(0.002):
-            msg.header.stamp.nanosec = (self.sent * 2_000_000) % 1_000_000_000
-            for p in self.pubs:
-                p.publish(msg)
-            self.sent += 1
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.context)
-
 
 def _run_cli(out: Path, env_domain: int) -> dict:
     """run_scenario gravity_panda as a user runs it, with ROS_DOMAIN_ID set to the

@@ -1,14 +1,19 @@
 """The main job's pipeline (robot_impedance.experiments.main_job, `bash tools/run_main.sh`):
-each paper's headline experiment through ROS on one claimed domain, and a summary
-page with the claims table and the figures beside it. Shortened runs here."""
+each paper's headline experiment through ROS, each on a domain it claims, at the
+same time, and a summary page with the claims table and the figures beside it.
+Shortened runs here, with another robot's graph on domain 0 and on the environment's
+domain: the ROS runs must still equal the in-process loop bit for bit."""
 from __future__ import annotations
 
 import json
+import os
 import re
 
 import pytest
 
 from robot_impedance.experiments import main_job
+
+from rosutil import ForeignRobot
 
 pytestmark = pytest.mark.timeout(2400)
 
@@ -17,8 +22,12 @@ pytestmark = pytest.mark.timeout(2400)
 def test_the_main_job_writes_the_claims_table(tmp_path):
     out = tmp_path / 'main'
     lines = []
-    s = main_job.run(out, duration=2.0, say=lines.append)
-    assert any(line.startswith('ROS domain ') for line in lines)
+    old_rule = int(os.environ['ROS_DOMAIN_ID'])     # the test run's: what a run used to join
+    with ForeignRobot(0) as f0, ForeignRobot(old_rule) as f1:
+        s = main_job.run(out, duration=2.0, say=lines.append)
+        assert f0.sent > 50 and f1.sent > 50
+    assert sum(line.startswith('ROS domain ') for line in lines) == 2, lines
+    assert len(set(s['domains'].values())) == 2 and not set(s['domains'].values()) & {0, old_rule}
     assert any(line.startswith('[1/2] seed1') for line in lines) and any(line.startswith('[2/2] seed2')
                                                                           for line in lines)
     assert [p['experiment'] for p in s['experiments']] == ['seed1', 'seed2']
