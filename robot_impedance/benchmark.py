@@ -47,16 +47,18 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from robot_impedance.bench.common import (BENCH_WRENCH, GOALS, GROWTH_TOLERANCE_BYTES, LAW_NAMES, PAPER_RATE_HZ,  # noqa: F401
-                           RATES_HZ, REALTIME_GOAL_SCENARIOS, STATES_SCENARIO, SUPERVISOR_HEAD, _clean, _fmt,
-                           _indices, _json_default, _stats_us)
-from robot_impedance.bench.compute import (States, compute_benchmark, qp_benchmark, realistic_states,  # noqa: F401
-                            seed2_loop, seed2_supervisor_benchmark, supervisor_benchmark)
-from robot_impedance.bench.graphs import (GraphMonitor, floor_benchmark, lockstep_benchmark, publish_benchmark,  # noqa: F401
-                           realtime_benchmark)
+from robot_impedance.bench.common import (  # noqa: F401  (re-exported)
+    BENCH_WRENCH, GOALS, GROWTH_TOLERANCE_BYTES, LAW_NAMES, PAPER_RATE_HZ, RATES_HZ, REALTIME_GOAL_SCENARIOS,
+    STATES_SCENARIO, SUPERVISOR_HEAD, _clean, _fmt, _indices, _json_default, _stats_us)
+from robot_impedance.bench.compute import (  # noqa: F401
+    States, compute_benchmark, qp_benchmark, realistic_states, seed2_loop, seed2_supervisor_benchmark,
+    supervisor_benchmark)
+from robot_impedance.bench.graphs import (  # noqa: F401
+    GraphMonitor, floor_benchmark, lockstep_benchmark, publish_benchmark, realtime_benchmark)
 from robot_impedance.bench.profile import _categorise, format_profile, profile_lockstep  # noqa: F401
 from robot_impedance.bench.report import _budget, evaluate_goals, format_report  # noqa: F401
-from robot_impedance.bench.scenarios import inprocess_benchmark, richest_scenario, scenario_names, scenario_rate  # noqa: F401
+from robot_impedance.bench.scenarios import (  # noqa: F401
+    inprocess_benchmark, richest_scenario, scenario_names, scenario_rate)
 from robot_impedance.nodes.procs import REPO_ROOT, run_domain
 
 __all__ = ['GOALS', 'realistic_states', 'compute_benchmark', 'supervisor_benchmark', 'inprocess_benchmark',

@@ -96,7 +96,8 @@ def test_a_claimed_domain_is_not_handed_to_another_process():
     from robot_impedance.nodes.procs import claim_domain_id
     mine = int(os.environ['ROS_DOMAIN_ID'])
     assert claim_domain_id(mine) == mine   # held: the same again
-    code = 'import sys; from robot_impedance.nodes.procs import claim_domain_id; print(claim_domain_id(int(sys.argv[1])))'
+    code = ('import sys; from robot_impedance.nodes.procs import claim_domain_id; '
+            'print(claim_domain_id(int(sys.argv[1])))')
     env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
     other = int(subprocess.run([sys.executable, '-c', code, str(mine)], env=env, capture_output=True, text=True,
                                check=True).stdout)

@@ -49,7 +49,8 @@ def read_stl(path: Path) -> np.ndarray:
     data = path.read_bytes()
     (ntri,) = struct.unpack_from('<I', data, 80)
     assert len(data) == 84 + 50 * ntri, f'{path} is not a binary STL'
-    tri = np.frombuffer(data, dtype=np.dtype([('n', '<f4', 3), ('v', '<f4', (3, 3)), ('a', '<u2')]), count=ntri, offset=84)
+    tri = np.frombuffer(data, dtype=np.dtype(
+        [('n', '<f4', 3), ('v', '<f4', (3, 3)), ('a', '<u2')]), count=ntri, offset=84)
     return tri['v'].reshape(-1, 3).astype(np.float64)
 
 
@@ -197,7 +198,8 @@ def test_lwr4_defaults_are_its_urdf_capsules():
 def test_config_dict_roundtrip_and_validation(panda):
     caps = default_capsules(panda)
     d = capsules_to_dict(caps)
-    assert d == {k: {'p0': list(v['p0']), 'p1': list(v['p1']), 'radius': v['radius']} for k, v in PANDA_CAPSULES.items()}
+    assert d == {k: {'p0': list(v['p0']), 'p1': list(v['p1']), 'radius': v['radius']}
+                 for k, v in PANDA_CAPSULES.items()}
     back = capsules_from_dict(d)
     for x, y in zip(caps, back):
         assert x.link == y.link and x.radius == y.radius

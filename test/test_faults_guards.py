@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 
-from robot_impedance.io.msgconv import fill_joint_state, fill_pose, fill_wrench, make_joint_state, stamp_to_ns
+from robot_impedance.io.msgconv import fill_pose, fill_wrench, stamp_to_ns
 from robot_impedance.nodes.procs import NodeProcess
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, running, status_values
 from test_controller_node import UNLIMITED, Probe, _connect

@@ -28,7 +28,8 @@ class Status:
 
 def _sim(tmp_path, scene, listeners):
     return NodeProcess('sim_bridge', params={'scene': scene, 'mode': 'lockstep', 'duration': 0.0,
-                                             'on_timeout': 'hold', 'require_subscribers': [f'joint_states:{listeners}']},
+                                             'on_timeout': 'hold',
+                                             'require_subscribers': [f'joint_states:{listeners}']},
                        log_path=tmp_path / 'sim.log')
 
 

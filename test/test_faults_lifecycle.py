@@ -36,7 +36,8 @@ def test_every_node_exits_cleanly_within_a_second(tmp_path, sig):
         'torque_observer': NodeProcess('torque_observer', params={'robot': 'lwr4'}, log_path=tmp_path / 'obs.log'),
         'scbf_supervisor': NodeProcess('scbf_supervisor', params={'robot': 'panda'}, log_path=tmp_path / 'sup.log'),
         'head_pose_publisher': NodeProcess('head_pose_publisher', log_path=tmp_path / 'head.log'),
-        'recorder': NodeProcess('recorder', params={'topics': ['joint_states:sensor_msgs/msg/JointState', 'joint_torque_command:sensor_msgs/msg/JointState'],
+        'recorder': NodeProcess('recorder', params={'topics': ['joint_states:sensor_msgs/msg/JointState',
+                                                               'joint_torque_command:sensor_msgs/msg/JointState'],
                                                     'output': str(bag)}, log_path=tmp_path / 'rec.log'),
     }
     took = {}

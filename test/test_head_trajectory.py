@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from robot_impedance.sim.head_trajectory import (HeadTrajectory, TrajectoryError, from_dict, load_csv, load_yaml,
-                                             resolve_csv)
+                                                 resolve_csv)
 from robot_impedance.model.resources import config_dir
 
 pytestmark = pytest.mark.timeout(60)

@@ -21,11 +21,13 @@ from rosutil import FOREIGN, PANDA, ForeignRobot
 
 pytestmark = pytest.mark.timeout(600)
 
+
 def _run_cli(out: Path, env_domain: int) -> dict:
     """run_scenario gravity_panda as a user runs it, with ROS_DOMAIN_ID set to the
     domain the old rule (the environment's) would have used."""
     env = ros_isolation_env(env_domain)
-    done = subprocess.run([sys.executable, '-m', 'robot_impedance.experiments.scenario', 'gravity_panda', '--duration', '0.4',
+    done = subprocess.run([sys.executable, '-m', 'robot_impedance.experiments.scenario', 'gravity_panda',
+                           '--duration', '0.4',
                            '--out', str(out)], env=env, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert 'ROS domain' in done.stdout

@@ -40,7 +40,8 @@ def _seed1_params(desc):
     p = seed1.controller_params(seed1._scenario('seed1_case3'))
     q_mid = 0.5 * (np.asarray(desc.q_lower) + np.asarray(desc.q_upper)) + 0.1
     # law_bounds off: the equations as printed (the bounds: test_bounded_laws)
-    return dict(p, tool_frame=desc.tool_frame, q_d=list(q_mid), K_d=[8.0, 7.0, 6.0, 5.0, 4.0, 3.0, 2.0], law_bounds=False)
+    return dict(p, tool_frame=desc.tool_frame, q_d=list(q_mid), K_d=[8.0, 7.0, 6.0, 5.0, 4.0, 3.0, 2.0],
+                law_bounds=False)
 
 
 def _task(dyn, frame):

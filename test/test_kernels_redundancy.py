@@ -185,8 +185,8 @@ def test_admittance_dci_step_reports_a_singular_task_inertia():
 
 
 @pytest.mark.parametrize('mode, objective, argument', [('constant', 'isotropy', 'axis'),
-                                                      ('variable', 'isotropy', 'axis'),
-                                                      ('variable', 'decoupling', 'speed')])
+                                                       ('variable', 'isotropy', 'axis'),
+                                                       ('variable', 'decoupling', 'speed')])
 def test_admittance_with_the_dci_equals_its_numpy_path(mode, objective, argument):
     """Tick by tick against a twin that only takes the numpy form, through a fault:
     good samples, bad ones (held), good ones within fault_hold_time (still held), then

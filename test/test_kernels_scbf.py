@@ -167,7 +167,6 @@ def ref_qp_exact(H, C, u, tol=1e-12):
 
 def ref_scbfqp(C, u, scale, beta, z_upper, fm=1e-8, zero_tol=1e-9, active_tol=1e-6):
     """SCBFQP's preparation and checks around the exact solve: (status, z, active)."""
-    m = C.shape[0]
     if not (np.isfinite(C).all() and np.isfinite(u).all() and np.isfinite(scale).all()):
         return 'failed', None, None
     norms = np.linalg.norm(C, axis=1)

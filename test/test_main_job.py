@@ -29,7 +29,7 @@ def test_the_main_job_writes_the_claims_table(tmp_path):
     assert sum(line.startswith('ROS domain ') for line in lines) == 2, lines
     assert len(set(s['domains'].values())) == 2 and not set(s['domains'].values()) & {0, old_rule}
     assert any(line.startswith('[1/2] seed1') for line in lines) and any(line.startswith('[2/2] seed2')
-                                                                          for line in lines)
+                                                                         for line in lines)
     assert [p['experiment'] for p in s['experiments']] == ['seed1', 'seed2']
     assert not any(p['error'] for p in s['experiments']), [p['error'] for p in s['experiments']]
     md = (out / 'summary.md').read_text()

@@ -203,7 +203,8 @@ def test_torque_is_basis_invariant(robot):
     dq_err = rng.normal(scale=0.3, size=7)
     a = null_projector_terms(M, J, Z, dq)
     b = null_projector_terms(M, J, R @ Z, dq)
-    np.testing.assert_allclose(nullspace_torque(a, dq_err, 12.0, 3.0), nullspace_torque(b, dq_err, 12.0, 3.0), atol=1e-10)
+    np.testing.assert_allclose(nullspace_torque(a, dq_err, 12.0, 3.0),
+                               nullspace_torque(b, dq_err, 12.0, 3.0), atol=1e-10)
     np.testing.assert_allclose(nullspace_input_matrix(a, dq_err), nullspace_input_matrix(b, dq_err), atol=1e-10)
     w_a = a.v_N - 0.3 * a.Z @ dq_err
     w_b = b.v_N - 0.3 * b.Z @ dq_err

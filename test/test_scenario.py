@@ -203,7 +203,8 @@ def test_an_unknown_report_kind_is_an_error_naming_the_known_ones(tmp_path):
     bad.write_text('nodes:\n  sim_bridge: {scene: panda_gravity}\nreport: nonsense\n')
     with pytest.raises(ValueError, match="unknown report kind 'nonsense'; known: comanip, joint_hold, seed1, seed2"):
         load_scenario(str(bad))
-    done = subprocess.run([sys.executable, '-m', 'robot_impedance.experiments.scenario', str(bad), '--out', str(tmp_path / 'o')],
+    done = subprocess.run([sys.executable, '-m', 'robot_impedance.experiments.scenario', str(bad),
+                           '--out', str(tmp_path / 'o')],
                           capture_output=True, text=True, timeout=120, env=ros_isolation_env())
     assert done.returncode == 2 and 'unknown report kind' in done.stderr and 'seed1' in done.stderr
     assert not (tmp_path / 'o').exists()

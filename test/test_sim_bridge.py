@@ -75,7 +75,8 @@ def sim_proc(tmp_path, scene, **params):
 
 
 def run_to_end(c, sim, timeout):
-    assert c.spin_until(lambda: sim.poll() is not None, timeout), 'sim_bridge did not finish:\n' + sim.log_text()[-3000:]
+    assert c.spin_until(lambda: sim.poll() is not None,
+                        timeout), 'sim_bridge did not finish:\n' + sim.log_text()[-3000:]
     c.spin_for(0.2)
     return sim.poll()
 

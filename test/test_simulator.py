@@ -119,7 +119,7 @@ def test_ball_is_a_1200_N_per_m_spring_on_the_link():
     radius, depth, k = 0.06, 0.01, 1200.0
     centre = mid + n * (cap.radius + radius - depth)
     scene = _one_step_scene(ball={'radius': radius, 'stiffness': k, 'damping': 0.0,
-                                             'start': centre.tolist(), 'speed': 1.0, 't_start': 100.0})
+                                  'start': centre.tolist(), 'speed': 1.0, 't_start': 100.0})
     sim = Simulator(scene)
     before = sim.state()
     tau = sim.gravity(before.q)

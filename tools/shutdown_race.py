@@ -15,7 +15,11 @@ thread triggers that executor's SIGINT guard condition, which wakes the main thr
 KeyboardInterrupt and destroys the executors (unregister = free the guard-condition
 array, destroy the guard conditions) while the signal thread is still walking them.
 mode 'quiet': robot_impedance.nodes.node_util.quiet_signals() first (the fix)."""
-import os, signal, sys, threading, time
+import os
+import signal
+import sys
+import threading
+import time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 N, K, MODE = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]

@@ -317,7 +317,7 @@ def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD
             'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel or ProxSuite), '
                                   'residual check'),
             'proxsuite_solve': dict(solve, what="the QP solver's own solve time (qp_solver exact: the kernel; "
-                                   "proxsuite: ProxSuite's)"),
+                                    "proxsuite: ProxSuite's)"),
             'nullspace_terms': dict(_stats_us(t_ns), what='dyn.update + pose Jacobian + null basis + projector terms'),
         },
         'ratio_qp_to_solve_p50': round(qp['p50_us'] / solve['p50_us'], 2) if solve['p50_us'] > 0 else math.nan,
@@ -419,7 +419,7 @@ def seed2_supervisor_benchmark(ticks: int = 9000, name: str = 'seed2_ns_qp') -> 
             'supervisor_qp': dict(qp, what='SCBFQP.solve: row scaling, solve (exact kernel or ProxSuite), '
                                   'residual check'),
             'proxsuite_solve': dict(solve, what="the QP solver's own solve time (qp_solver exact: the kernel; "
-                                   "proxsuite: ProxSuite's)"),
+                                    "proxsuite: ProxSuite's)"),
             'supervisor_tick': dict(_stats_us(T['supervisor_tick']),
                                     what='dyn.update + law.nominal (null-space terms) + SafetySupervisor.step: '
                                     'the scbf_supervisor node\'s compute'),

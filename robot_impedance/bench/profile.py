@@ -135,7 +135,7 @@ def format_profile(prof: dict) -> str:
     wall_tick = (1e6 * st['stepping_wall_s'] / max(1, prof['periods'])) if st.get('stepping_wall_s') else None
     L = [f'Profile: {prof["scenario"]} lockstep at {prof["rate_hz"]} Hz, {prof["sim_seconds"]:g} s simulated, '
          f'{prof["periods"]} periods' + (f', {wall_tick:.0f} us wall per tick under the profiler '
-                                        f'(real-time factor {st.get("rtf")})' if wall_tick else ''),
+                                         f'(real-time factor {st.get("rtf")})' if wall_tick else ''),
          '(cProfile, main thread of each process. The profiler inflates Python-heavy parts: read shares. '
          '"busy" = own time of everything but start-up imports and waiting, per simulated tick. Exit codes '
          'under cProfile are always 0.)']

@@ -98,7 +98,7 @@ def evaluate_goals(res: dict) -> list[dict]:
                                    lambda v: not v.get('supervisor')),
                                   ('seed 2', G['inprocess_rtf_seed2'], lambda v: v.get('supervisor'))):
             rows = {k: v for k, v in ip.items() if pick(v) or (v.get('available') is False and
-                                                             (('seed2' in k) == (group == 'seed 2')))}
+                                                               (('seed2' in k) == (group == 'seed 2')))}
             if not rows:
                 continue
             fin = {k: v for k, v in rows.items() if math.isfinite(v.get('rtf', math.nan) or math.nan)}
@@ -152,7 +152,8 @@ def format_report(res: dict) -> str:
             verdict = ('' if name not in LAW_NAMES else
                        ('  MET' if r['p99_us'] <= GOALS['law_p99_us'] else '  NOT MET'))
             L.append(f'   {name:28s} {_fmt(r["p50_us"]):>8s} {_fmt(r["p99_us"]):>8s} {_fmt(r["max_us"]):>8s} '
-                     f'{_fmt(r["cpu_p99_us"]):>8s}   {_fmt(r["floor"]["p50_us"]):>9s} {_fmt(r["floor"]["p99_us"]):>9s}  '
+                     f'{_fmt(r["cpu_p99_us"]):>8s}   {_fmt(r["floor"]["p50_us"]):>9s} '
+                     f'{_fmt(r["floor"]["p99_us"]):>9s}  '
                      f'{_fmt(r["ratio_p50"], 1):>7s}  {goal}{verdict}')
         sup = res.get('supervisor') or {}
         if sup.get('available'):
@@ -162,14 +163,16 @@ def format_report(res: dict) -> str:
                            ('  MET' if r['p99_us'] <= GOALS['supervisor_p99_us'] else '  NOT MET'))
                 L.append(f'   {name:28s} {_fmt(r["p50_us"]):>8s} {_fmt(r["p99_us"]):>8s} {_fmt(r["max_us"]):>8s} '
                          f'{_fmt(r.get("cpu_p99_us")):>8s}   {"":>9s} {"":>9s}  {"":>7s}  {goal}{verdict}')
-            L.append(f'   (supervisor: {sup["robot"]} {sup["task"]}, {sup["capsules"]} capsules, {sup["qp_rows"]} QP rows, '
+            L.append(f'   (supervisor: {sup["robot"]} {sup["task"]}, {sup["capsules"]} capsules, '
+                     f'{sup["qp_rows"]} QP rows, '
                      f'head {sup["closest_distance_m"]} m from the arm; statuses {sup["statuses"]}; '
                      f'QP / ProxSuite solve {sup["ratio_qp_to_solve_p50"]}x)')
         else:
             L.append(f'   supervisor step: not available ({sup.get("reason", "")})')
         s2 = res.get('supervisor_seed2') or {}
         if s2.get('available'):
-            L.append(f'   as the scbf_supervisor node does it: {s2["robot"]}, {s2["scenario"]} in process, {s2["ticks"]} '
+            L.append(f'   as the scbf_supervisor node does it: {s2["robot"]}, {s2["scenario"]} in process, '
+                     f'{s2["ticks"]} '
                      f'ticks, {s2["capsules"]} capsules, {s2["qp_rows"]} QP rows; statuses {s2["statuses"]}; '
                      f'QP / ProxSuite solve {s2["ratio_qp_to_solve_p50"]}x')
             for name, r in s2['rows'].items():
@@ -191,7 +194,9 @@ def format_report(res: dict) -> str:
             if r.get('available', True) is False:
                 L.append(f'   {name:28s} not available ({r.get("reason")})')
             else:
-                L.append(f'   {name:28s} {_fmt(r["p50_us"]):>8s} {_fmt(r["p99_us"]):>8s} {_fmt(r["max_us"]):>8s}   {r["what"]}')
+                L.append(
+                    f'   {name:28s} {_fmt(r["p50_us"]):>8s} {_fmt(r["p99_us"]):>8s} {_fmt(r["max_us"]):>8s}   '
+                    f'{r["what"]}')
     fl = res.get('floor')
     if fl:
         L.append('')
@@ -276,7 +281,8 @@ def format_report(res: dict) -> str:
                      f'{n["rss_end_bytes"] / 2 ** 20:>7.1f}Mi {n["rss_growth_bytes"] / 2 ** 20:>+7.2f}Mi '
                      f'{n["rss_trend_bytes"] / 2 ** 20:>+7.2f}Mi '
                      f'{(n["pss_end_bytes"] or 0) / 2 ** 20:>7.1f}Mi' + ('  GROWING' if n['grew'] else ''))
-        L.append(f'   total VmHWM {mem["total_vmhwm_bytes"] / 2 ** 20:.0f} MiB (Pss {mem["total_pss_end_bytes"] / 2 ** 20:.0f}'
+        L.append(f'   total VmHWM {mem["total_vmhwm_bytes"] / 2 ** 20:.0f} MiB '
+                 f'(Pss {mem["total_pss_end_bytes"] / 2 ** 20:.0f}'
                  f' MiB: shared libraries counted once)')
     L.append('')
     L.append('Goals')

@@ -80,7 +80,8 @@ def measure_roundtrip(ticks: int = 2000, robot: str = 'lwr4', domain_id: int | N
     env = ros_isolation_env(domain_id)
     names = load_robot(robot).joint_names
     load0 = _load()
-    child = subprocess.Popen([sys.executable, '-m', 'robot_impedance.bench.roundtrip', 'echo', '--robot', robot], env=env,
+    child = subprocess.Popen([sys.executable, '-m', 'robot_impedance.bench.roundtrip', 'echo', '--robot', robot],
+                             env=env,
                              stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     ctx = Context()
     # this process's own graph must be the child's: the same domain and discovery range

@@ -345,7 +345,8 @@ def cartesian_compliance_tick(dyn: Dynamics, J, jdq, pose, ref, q, dq, q_D, K6, 
     Args: dyn updated at (q, dq); J its 6 × n pose Jacobian of the tool (m = n − 1),
     jdq its J̇ q̇ (6,) (read only with decouple); pose = (p, R) of the tool,
     ref = (p_D, R_D, v_D, ω_D); q_D (n,); K6, D6 the diagonals of K, D; decouple: the
-    bracketed Coriolis compensation; delta = (Δk_n, Δd_n) or None. Returns (τ (n,), e = [p_D − p; log(R_D Rᵀ)] (6,), NullSpaceTerms,
+    bracketed Coriolis compensation; delta = (Δk_n, Δd_n) or None. Returns (τ (n,),
+    e = [p_D − p; log(R_D Rᵀ)] (6,), NullSpaceTerms,
     Δq = q_D − q). Z is null_basis(J) (same checks: ValueError for a non-finite J,
     SingularJacobianError near a singularity), the terms those of null_projector_terms.
     """
@@ -481,7 +482,6 @@ def _log3(R: np.ndarray) -> np.ndarray:
     return theta * axis
 
 
-
 def _tangent_basis(Jf: np.ndarray) -> np.ndarray:
     """Orthonormal columns (k, n_f - rank) spanning N(Jf), from the SVD."""
     _, s, Vt = np.linalg.svd(Jf)
@@ -525,6 +525,7 @@ def _newton_direction(dyn, frame, kind, q, J_full, free, g, zero, eps=1e-6):
     if w[0] <= 1e-3:
         return None
     return T @ np.linalg.solve(H, T.T @ g)
+
 
 def pose_error(dyn: Dynamics, frame: str, xi_D, kind: str) -> np.ndarray:
     """Task error ξ_D - ξ(q) at dyn's state, world axes.

@@ -5,7 +5,8 @@
 (``bash tools/run_main.sh`` with no arguments.) It runs each experiment of
 :data:`EXPERIMENTS` through its module's entry point, ``run(out, ros=, domain_id=,
 duration=)``, each in a process of its own on a free ROS domain it claims (printed),
-at the same time (``--domain-id N``: one after the other on domain N): seed 1's elastic ball with Cases I–III (robot_impedance.experiments.seed1) and
+at the same time (``--domain-id N``: one after the other on domain N): seed 1's
+elastic ball with Cases I–III (robot_impedance.experiments.seed1) and
 seed 2's SCBF supervisor (robot_impedance.experiments.seed2), every node a separate process in
 lockstep, with a bag each. Each module's ``claims(results)`` gives the rows of its
 paper's claims (the claim, the paper's number, ours, the verdict); the experiments'

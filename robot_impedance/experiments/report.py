@@ -152,7 +152,8 @@ def _named_value_topics() -> dict[str, tuple[str, ...]]:
     return {'/scbf/state': tuple(STATE_FIELDS)}
 
 
-def robot_joint_names(data: Mapping[str, Sequence[tuple[int, Any]]], robot: str | None = None) -> tuple[str, ...] | None:
+def robot_joint_names(data: Mapping[str, Sequence[tuple[int, Any]]],
+                      robot: str | None = None) -> tuple[str, ...] | None:
     """The robot's joint names: those of ``robot`` when given, else of the known robot
     (robots.ROBOT_NAMES) whose joints the most ``/joint_states`` messages carry; None when
     no known robot's are there."""
@@ -160,7 +161,7 @@ def robot_joint_names(data: Mapping[str, Sequence[tuple[int, Any]]], robot: str 
     if robot is not None:
         return _joint_names_of(robot)
     samples = data.get('/joint_states') or next((v for k, v in sorted(data.items())
-                                                  if k not in _named_value_topics()), [])
+                                                 if k not in _named_value_topics()), [])
     best, votes = None, 0
     for name in ROBOT_NAMES:
         want = frozenset(_joint_names_of(name))
@@ -504,6 +505,7 @@ class Context:
     """What a report kind computes its headline from: the metrics so far, the
     JointState series (the robot's messages only), the bag, and the scenario's node
     parameters (``{executable: params}``, empty when unknown)."""
+
     metrics: dict[str, Any]
     series: dict[str, bag.JointStateSeries]
     bag_path: Path
@@ -668,7 +670,7 @@ def _comanip(ctx: Context) -> dict[str, Any]:
     scene = load_scene(ctx.params['sim_bridge'].get('scene'))
     m = comanip.bag_writing_metrics(ctx.bag_path, scene, ctx.robot_names)
     head = {k: m.get(k) for k in ('e_m', 'H_s', 'l_d_m', 'l_e_m', 'force_mean_N', 'force_peak_N',
-                                   'deviation_rms_mm', 'completed')}
+                                  'deviation_rms_mm', 'completed')}
     head['checks'] = {'writing completed': check(m.get('completed'), m.get('completed'), 'path end reached')}
     return head
 
@@ -725,7 +727,7 @@ def write_report(
     for t in data:
         expect = expected_names(t, data[t], robot_names)
         cols = expect if joints is None or t in _named_value_topics() else [n for n in joints
-                                                                           if expect is None or n in expect]
+                                                                            if expect is None or n in expect]
         every[t] = bag.joint_state_series(data[t], cols, expect=expect, strict=False)
     series = {t: every[t] for t in topics}
     refused = {t: s.refused for t, s in every.items()}

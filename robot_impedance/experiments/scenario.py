@@ -35,7 +35,8 @@ from pathlib import Path
 
 import yaml
 
-from robot_impedance.nodes.procs import COMPOSABLE, REPO_ROOT, NodeProcess, ros_isolation_env, run_domain, write_params_file
+from robot_impedance.nodes.procs import (
+    COMPOSABLE, REPO_ROOT, NodeProcess, ros_isolation_env, run_domain, write_params_file)
 from robot_impedance.model.resources import find_config
 
 __all__ = ['Scenario', 'load_scenario', 'run', 'main']

@@ -425,7 +425,7 @@ _SHORT = ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm'
 
 def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: float | None = None,
         write_docs_block: bool = False, variants: bool = True, say=print) -> dict:
-    """The experiment: per case the in-process run (friction on and off) and, with
+    """The experiment: per case the in-process loop (friction on and off) and, with
     ``ros``, the scenario through ROS (on ``domain_id``) compared with it; Case II under
     the continuous reading of eq. (6) and, with ``variants``, the three cases on the
     variant scene lwr4_ball_lateral (in process). ``duration``: simulated seconds

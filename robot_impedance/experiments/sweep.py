@@ -269,4 +269,3 @@ def cli_options(ap) -> None:
                     '1: serial in this process)')
     ap.add_argument('--scheduler', help='a Dask distributed scheduler address (tcp://host:port): the sweeps run '
                     'on its workers instead')
-

@@ -165,7 +165,8 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
         s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
         q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
     x, y, z, w = q
-    n = math.sqrt(x * x + y * y + z * z + w * w)     # the Euclidean norm, summed left to right (tests compare with numpy's within a few ULP)
+    # the Euclidean norm, summed left to right (tests compare with numpy's within a few ULP)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
     x, y, z, w = x / n, y / n, z / n, w / n
     return np.array((-x, -y, -z, -w) if w < 0 else (x, y, z, w))
 

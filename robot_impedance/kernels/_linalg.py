@@ -57,8 +57,6 @@ def solve_rows(L, J, Y):
             Y[r, i] = acc / L[i, i]
 
 
-
-
 @_helper
 def axis_rotation(x, y, z, angle, R):
     """R = Rot(a, angle) for the unit axis a = (x, y, z), by Rodrigues:

@@ -17,7 +17,8 @@ from numba import types as nt
 from robot_impedance.kernels import kernel
 from robot_impedance.kernels._linalg import cholesky_lower, solve_rows
 
-__all__ = ['cofactor_null', 'projector_r1', 'checked_projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick', 'cartesian_law_tick',
+__all__ = ['cofactor_null', 'projector_r1', 'checked_projector_r1', 'log3', 'exp3', 'pose_reference', 'cartesian_tick',
+           'cartesian_law_tick',
            'LAW_OK', 'LAW_BAD_TIME', 'LAW_SINGULAR', 'LAW_NOT_PD', 'LAW_RANK_CHECK',
            'LAW_BAD_INPUT']
 
@@ -343,7 +344,7 @@ LAW_BAD_TIME = 1       # the reference time is NaN (pose_reference wrote nothing
 LAW_SINGULAR = 2       # J M⁻¹ Jᵀ exactly singular (LU pivot 0)
 LAW_NOT_PD = 3         # M not numerically positive definite (Cholesky pivot ≤ 0 or NaN)
 LAW_RANK_CHECK = 4     # out written, but ‖z‖ / ‖J‖_F^m is below cond_tol (or J is not finite): the
-                       # caller's exact tests (nullspace._check_r1) decide
+# caller's exact tests (nullspace._check_r1) decide
 LAW_BAD_INPUT = 5      # inconsistent sizes (nothing read past them, nothing written)
 
 

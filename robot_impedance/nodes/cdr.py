@@ -42,7 +42,7 @@ __all__ = ['JointStateWire', 'PoseStampedWire', 'WrenchStampedWire', 'encode_joi
 _FIELDS = ('position', 'velocity', 'effort')
 _ENCAPSULATION = b'\x00\x01\x00\x00'   # CDR little endian, no options
 _CDR_LE = _ENCAPSULATION[:2]           # what a reader checks: the options bytes (XTypes uses
-                                       # them for the end padding) do not change the layout
+# them for the end padding) do not change the layout
 _BODY = len(_ENCAPSULATION)            # alignment counts from here
 
 

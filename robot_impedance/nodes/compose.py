@@ -1,6 +1,6 @@
-"""Several of the project's nodes in one process (manual composition).
+r"""Several of the project's nodes in one process (manual composition).
 
-    ros2 run robot_impedance compose sim_bridge impedance_controller torque_observer \\
+    ros2 run robot_impedance compose sim_bridge impedance_controller torque_observer \
         --ros-args --params-file sim.yaml --params-file controller.yaml ...
 
 Each node is the same class its own executable runs, with the same parameters,
@@ -42,7 +42,8 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.utilities import remove_ros_args
 
-from robot_impedance.nodes.node_util import HotInputs, HotLoop, WaitHub, _flush, _shutting_down, close_nodes, quiet_signals
+from robot_impedance.nodes.node_util import (
+    HotInputs, HotLoop, WaitHub, _flush, _shutting_down, close_nodes, quiet_signals)
 from robot_impedance.nodes.procs import COMPOSABLE
 
 __all__ = ['COMPOSABLE', 'run_composed', 'main']

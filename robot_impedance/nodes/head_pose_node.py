@@ -62,7 +62,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from robot_impedance.sim.head_trajectory import load_csv, load_yaml, resolve_csv
 from robot_impedance.io.msgconv import BadMessage, fill_pose, pose_to_arrays, set_stamp
-from robot_impedance.nodes.node_util import CONTROL_QOS, FaultCounter, StatusPublisher, make_status, run_node, status_timer
+from robot_impedance.nodes.node_util import (
+    CONTROL_QOS, FaultCounter, StatusPublisher, make_status, run_node, status_timer)
 from robot_impedance.control.params import P, ParamSet
 
 SOURCES = ('trajectory', 'csv', 'relay')

@@ -48,8 +48,8 @@ from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.nodes.cdr import JointStateWire, WrenchStampedWire
 from robot_impedance.control.guards import DUPLICATE, FUTURE, RESYNC, STALE, Refusals, StampGuard
 from robot_impedance.io.msgconv import BadMessage
-from robot_impedance.nodes.node_util import (CONTROL_QOS, FaultCounter, HotInputs, HotLoop, StatusPublisher, make_status, run_node,
-                        status_timer)
+from robot_impedance.nodes.node_util import (
+    CONTROL_QOS, FaultCounter, HotInputs, HotLoop, StatusPublisher, make_status, run_node, status_timer)
 from robot_impedance.control.observers import MomentumObserver, Sample, contact_detected, wrench_from_torque
 from robot_impedance.control.params import P, ParamSet
 from robot_impedance.model.robots import ROBOT_NAMES, load_robot
@@ -126,7 +126,8 @@ class TorqueObserver(HotLoop, Node):
         v = self.params.values
         self.pub_status.publish(make_status('torque_observer', not self.fault, self.fault or 'running', {
             'K_I': list(v['K_I']), 'contact_threshold': self._threshold, 'answered': self.answered,
-            'last_refusal': self.bad_state.last_reason, 'resent_states': self.stamps.duplicates, 'refused_states': self.bad_state.count,
+            'last_refusal': self.bad_state.last_reason, 'resent_states': self.stamps.duplicates,
+            'refused_states': self.bad_state.count,
             'stale_states': self.stamps.stale, 'future_states': self.stamps.future, 'resyncs': self.stamps.resyncs,
             'gaps': self.gap.count, 'faults': self.diverged.count, 'fault_latched': bool(self.fault),
             'published:external_torque': self.published, 'published:external_wrench': self.published,

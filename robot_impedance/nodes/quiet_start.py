@@ -16,9 +16,12 @@ import sys
 __all__ = ['install']
 
 # the executables (console_scripts names and `python -m` modules) this applies to
-EXECUTABLES = {'sim_bridge': 'robot_impedance.nodes.sim_bridge_node', 'impedance_controller': 'robot_impedance.nodes.controller_node',
-               'torque_observer': 'robot_impedance.nodes.observer_node', 'scbf_supervisor': 'robot_impedance.nodes.supervisor_node',
-               'head_pose_publisher': 'robot_impedance.nodes.head_pose_node', 'recorder': 'robot_impedance.nodes.recorder',
+EXECUTABLES = {'sim_bridge': 'robot_impedance.nodes.sim_bridge_node',
+               'impedance_controller': 'robot_impedance.nodes.controller_node',
+               'torque_observer': 'robot_impedance.nodes.observer_node',
+               'scbf_supervisor': 'robot_impedance.nodes.supervisor_node',
+               'head_pose_publisher': 'robot_impedance.nodes.head_pose_node',
+               'recorder': 'robot_impedance.nodes.recorder',
                'compose': 'robot_impedance.nodes.compose'}
 
 

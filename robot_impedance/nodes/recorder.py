@@ -1,9 +1,9 @@
-"""``recorder`` node: record topics, as received (raw CDR), into a rosbag2 MCAP bag.
+r"""``recorder`` node: record topics, as received (raw CDR), into a rosbag2 MCAP bag.
 
 Run::
 
-    python -m robot_impedance.nodes.recorder --ros-args \\
-        -p topics:="[/joint_states, /wrench:geometry_msgs/msg/WrenchStamped]" \\
+    python -m robot_impedance.nodes.recorder --ros-args \
+        -p topics:="[/joint_states, /wrench:geometry_msgs/msg/WrenchStamped]" \
         -p output:=bags/run1
 
 (``main`` quotes the list items for rcl's YAML parser, which rejects an unquoted
@@ -487,9 +487,9 @@ class Recorder(Node):
 
     @property
     def matched(self) -> dict[str, int]:
-        """Per topic, the publishers its subscription has matched (not the graph's
+        """Per topic, the publishers its subscription has matched: not the graph's
         count: a publisher is in the graph before the middleware has matched it, and
-        what it sends before then is not received)."""
+        what it sends before then is not received."""
         return {name: sub.get_publisher_count() for name, sub in getattr(self, '_subs', ())}
 
     def status(self) -> dict[str, Any]:
@@ -522,7 +522,6 @@ class Recorder(Node):
             f'recorded {sum(counts.values())} messages to {self._writer.path}: '
             + ', '.join(f'{t}={n}' for t, n in counts.items()))
         return counts
-
 
 
 def _make_executor(kind: str, context: Context) -> Any:

@@ -62,7 +62,7 @@ from robot_impedance.control.guards import Refusals, quat_norm_error
 from robot_impedance.io.msgconv import BadMessage, pose_to_arrays, wrench_to_arrays
 from robot_impedance.kernels.bounds import exceeds as _exceeds
 from robot_impedance.nodes.node_util import (CONTROL_QOS, LATCHED_QOS, HotInputs, HotLoop, StatusPublisher,
-                                      make_status, run_node)
+                                             make_status, run_node)
 from robot_impedance.control.params import P, ParamSet
 
 from robot_impedance.sim.scene import load_scene
