@@ -266,6 +266,9 @@ BOUND_DEFAULTS = {
     'workspace_radius': 0.85,        # m
     'workspace_z_min': 0.05,         # m
     'law_blend_time': 0.5,           # s
+    'max_rest_speed': 0.5,           # rad/s (norm over the joints)
+    'max_rest_accel': 2.0,           # rad/s^2
+    'min_null_damping_ratio': 0.04,  # ζ_min of the null-space impedance per joint
     'max_joint_speed_factor': 1.0,   # × the robot description's velocity limits
     'max_power': 1000.0,             # W, Σ |τ_i q̇_i|
 }
@@ -328,8 +331,9 @@ class Workspace:
 
 
 class ReferenceFilter:
-    """A rate limiter of the tool reference r (world, m) toward the goal x_g, per
-    tick of stamp time Δt (a step that is not in (0, 0.1] s moves nothing):
+    """A rate limiter of a reference r toward the goal x_g (the tool position, world,
+    m; or with ``dim`` = n the null-space rest configuration q_d, rad), per tick of
+    stamp time Δt (a step that is not in (0, 0.1] s moves nothing):
 
         d = x_g − r,  v* = d/‖d‖ · min(v_max, v_b(‖d‖), ‖d‖/Δt),
         v ← v + sat_{a_max Δt}(v* − v),   r ← r + v Δt,
@@ -340,10 +344,11 @@ class ReferenceFilter:
     without overshoot (at ‖d‖ < a_max Δt² with ‖v‖ ≤ a_max Δt it is set to x_g). A typed step of the goal becomes a smooth
     trapezoidal (or triangular) motion of r, as franka_ros2 filters its targets."""
 
-    def __init__(self, v_max: float, a_max: float):
+    def __init__(self, v_max: float, a_max: float, dim: int = 3):
         self.v_max, self.a_max = float(v_max), float(a_max)
+        self.dim = int(dim)
         self.r = None
-        self.v = np.zeros(3)
+        self.v = np.zeros(self.dim)
         self.goal = None
         self.active = False
         self._t = None
@@ -352,14 +357,14 @@ class ReferenceFilter:
         """r = the given point (the present tool position), at rest (r's array is kept:
         a law may read it where it lives)."""
         if self.r is None:
-            self.r = np.array(r, dtype=float).reshape(3)
+            self.r = np.array(r, dtype=float).reshape(self.dim)
         else:
-            self.r[:] = np.asarray(r, dtype=float).reshape(3)
-        self.v = np.zeros(3)
+            self.r[:] = np.asarray(r, dtype=float).reshape(self.dim)
+        self.v = np.zeros(self.dim)
         self.active = self.goal is not None and not np.array_equal(self.goal, self.r)
 
     def set_goal(self, goal) -> None:
-        self.goal = np.array(goal, dtype=float).reshape(3)
+        self.goal = np.array(goal, dtype=float).reshape(self.dim)
         self.active = self.r is not None and not (np.array_equal(self.goal, self.r) and not self.v.any())
 
     def step(self, t: float) -> np.ndarray:
@@ -380,7 +385,7 @@ class ReferenceFilter:
             self.active = False
             return self.r
         speed = min(self.v_max, a_dt * (math.sqrt(0.25 + 2.0 * dist / (a_dt * dt)) - 0.5), dist / dt)
-        dv = (d * (speed / dist) if dist > 0.0 else np.zeros(3)) - self.v
+        dv = (d * (speed / dist) if dist > 0.0 else np.zeros(self.dim)) - self.v
         dvn = math.sqrt(float(dv @ dv))
         if dvn > a_dt:
             dv *= a_dt / dvn
@@ -464,9 +469,20 @@ class LawHost:
 
     def switch(self, name: str, params, explicit=(), target=None) -> None:
         old = self.law
-        p = self.present_params(params, explicit) if self.dyn.q is not None else dict(params)
+        # An explicit q_d of a law with a rate-limited rest reference (set_rest) is its
+        # goal: the law starts at the present configuration and moves there, bounded.
+        rest = 'q_d' in explicit and self.dyn.q is not None
+        p = self.present_params(params, [k for k in explicit if k != 'q_d']) if self.dyn.q is not None \
+            else dict(params)
         self.law = self._make(name, self.dyn, p)
+        if rest and not hasattr(self.law, 'set_rest'):
+            p['q_d'] = params['q_d']
+            self.law = self._make(name, self.dyn, p)
         self.fallback = self._make('nullspace_impedance', self.dyn, p) if self.law.needs_external_torque else None
+        if rest:
+            for law in (self.law, self.fallback):
+                if law is not None and hasattr(law, 'set_rest'):
+                    law.set_rest(params['q_d'])
         if target is not None:
             for law in (self.law, self.fallback):
                 if law is not None and hasattr(law, 'set_target'):

@@ -113,6 +113,12 @@ PARAMS = [
       unit='m/s^2'),
     P('max_task_error', 0.05, 'Cases I-III: the task error the law acts on is saturated to this norm (along its '
       'direction); 0 = not saturated.', lo=0.0, hi=10.0, unit='m'),
+    P('max_rest_speed', 0.5, 'Cases I-III: the null-space rest reference moves to a new q_d at most this fast (norm '
+      'over the joints); 0 = at once.', lo=0.0, hi=10.0, unit='rad/s'),
+    P('max_rest_accel', 2.0, 'Cases I-III: ... and with at most this acceleration.', lo=0.01, hi=1000.0,
+      unit='rad/s^2'),
+    P('min_null_damping_ratio', 0.04, 'Cases I-III: each joint\'s null-space damping B_d is raised to at least '
+      'this ratio of critical, 2 zeta sqrt(K_d M_ii(q)); 0 = B_d as given.', lo=0.0, hi=2.0),
     P('workspace_center', (0.0, 0.0, 0.31), 'Tool targets are kept inside a ball around this point (world; the '
       'robot file gives the shoulder).', lo=-5.0, hi=5.0, length=3, unit='m'),
     P('workspace_radius', 0.85, 'Radius of that ball; a target outside stops at its boundary (warning).', lo=0.05,

@@ -166,7 +166,14 @@ class _Seed1Law:
       * a torque beyond a joint's limit is saturated with the task's priority
         (command_limits.priority_saturate): τ = h + α (τ_task + β N#ᵀ f), the
         null-space part scaled first (β), then the task as a whole (α), never clipped
-        joint by joint into another direction (``saturated``, ``saturations``).
+        joint by joint into another direction (``saturated``, ``saturations``);
+      * the null-space rest configuration q_d of eq. (3) (parameter, or a law switch's
+        explicit q_d) is followed through a rate-limited reference q_r(t)
+        (``max_rest_speed``, ``max_rest_accel``; the same ReferenceFilter in joint
+        space): q̃ = q_r − q, so a light joint outside the task (the Panda's wrist)
+        never springs to a q_d step;
+      * B_d of eq. (3) is raised per joint to 2 ζ_min √(K_d M_ii) at least
+        (``min_null_damping_ratio``): B_d = 0 leaves the null space undamped.
     """
 
     _bounded = False
@@ -178,9 +185,68 @@ class _Seed1Law:
     def _configure_common(self, p) -> None:
         n = self.dyn.nq
         self._fid = None  # the tool's frame id, looked up at the first tick (an unknown frame raises there)
-        self._set_gains(np.asarray(p['x_d'], dtype=float), np.asarray(p['q_d'], dtype=float),
-                        _vec(p, 'B_d', n), _vec(p, 'K_d', n))
+        q_goal = np.asarray(p['q_d'], dtype=float)
+        qref = getattr(self, 'qref', None)
+        # A running law keeps its rest reference where it is: a new q_d is its goal (below)
+        q_now = qref.r.copy() if qref is not None and qref.r is not None and q_goal.shape == (n,) else q_goal
+        self._Bd_user = _vec(p, 'B_d', n)
+        self._set_gains(np.asarray(p['x_d'], dtype=float), q_now, self._Bd_user, _vec(p, 'K_d', n))
         self._configure_bounds(p)
+        self._configure_rest(p, q_goal)
+
+    def _configure_rest(self, p, q_goal) -> None:
+        """The null-space bounds: the rest reference's rate limit (goal q_goal) and the
+        damping-ratio floor (applied at the next tick, `_floor_damping`)."""
+        get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
+        n = self.dyn.nq
+        v = float(get('max_rest_speed', BOUND_DEFAULTS['max_rest_speed']))
+        a = float(get('max_rest_accel', BOUND_DEFAULTS['max_rest_accel']))
+        self.zeta_min = float(get('min_null_damping_ratio', BOUND_DEFAULTS['min_null_damping_ratio']))
+        qref = getattr(self, 'qref', None)
+        if qref is None:
+            qref = self.qref = ReferenceFilter(v, a, n)
+        qref.v_max, qref.a_max = v, a
+        if self._gains is None:
+            qref.r, qref.active = None, False     # (sizes the kernels do not take: q_d as given)
+        else:
+            qref.r = self.q_d                     # the kernels' q_d (a view on G)
+            if not (self._bounded and v > 0.0):
+                self.q_d[:] = q_goal              # at once
+            qref.set_goal(q_goal)
+            qref._t = None
+        self._damp_dirty = True
+
+    def set_rest(self, q_d) -> None:
+        """A new null-space rest configuration q_d: the reference moves to it (bounded),
+        or at once with the bounds off."""
+        q_d = np.asarray(q_d, dtype=float)
+        if self._gains is None or q_d.shape != self.q_d.shape:
+            return
+        if not (self._bounded and self.qref.v_max > 0.0):
+            self.q_d[:] = q_d
+        self.qref.set_goal(q_d)
+        self.qref._t = None
+
+    def _floor_damping(self) -> None:
+        """B_d,i ≥ 2 ζ_min √(K_d,i M_ii(q)) (the null-space damping ratio of each joint at
+        least ``min_null_damping_ratio``, M_ii at the tick after the gains changed),
+        written into the kernels' B_d (G); with the bounds off B_d as given."""
+        self._damp_dirty = False
+        if self._gains is None:
+            return
+        B = self._gains[3 + 2 * self.dyn.nq:]
+        if self._bounded and self.zeta_min > 0.0:
+            m = np.diag(self.dyn.mass())
+            B[:] = np.maximum(self._Bd_user, 2.0 * self.zeta_min * np.sqrt(np.maximum(self.Kd, 0.0) * m))
+        else:
+            B[:] = self._Bd_user
+
+    def _bound_rest(self, t: float) -> None:
+        """Before the tick's equations: the rest reference q_d(t) and the damping floor."""
+        if self.qref.active:
+            self.qref.step(t)
+        if self._damp_dirty:
+            self._floor_damping()
 
     def _configure_bounds(self, p) -> None:
         get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
@@ -278,6 +344,10 @@ class _Seed1Law:
             self._gains = G
         else:
             self._xr, self.q_d, self.Bd, self.Kd, self._gains = x_d, q_d, Bd, Kd, None
+        qref = getattr(self, 'qref', None)
+        if qref is not None and self._gains is not None:
+            qref.r = self.q_d      # the rest reference lives in the new G
+        self._damp_dirty = True
         self.x_d = self._xr   # the goal (`set_target` makes it its own array); _xr: x_d as the kernels read it
 
     def _joint_impedance(self, x: LawInput) -> np.ndarray:
@@ -329,6 +399,8 @@ class NullSpaceImpedance(_Seed1Law):
         p, J6, a6 = dyn.frame_terms(self._fid)
         if self._bounded and (self.ref.active or not self._started):
             self._bound_reference(x.t, p)     # (at rest on the goal: nothing to move)
+        if self._damp_dirty or self.qref.active:
+            self._bound_rest(x.t)
         M, nle, _ = dyn.raw_terms()
         use_r = self.needs_external_torque
         try:
@@ -429,6 +501,8 @@ class TaskObserver(_Seed1Law):
             have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0, 0.0]))
         if self._bounded and (self.ref.active or not self._started):
             self._bound_reference(x.t, p)     # (at rest on the goal: nothing to move)
+        if self._damp_dirty or self.qref.active:
+            self._bound_rest(x.t)
         # Anti-windup: while the last command was saturated (the task could not get the
         # torque it asked for), τ̂ is not integrated (c = 0: eq. (6) frozen).
         c = 0.0 if self.saturated else self._observer_step(dt)

@@ -35,6 +35,7 @@ from hypothesis import strategies as st
 from robot_impedance.controller_core import PARAMS, ControllerCore, NullSink
 from robot_impedance.dynamics import Dynamics
 from robot_impedance.params import validate
+from robot_impedance.resources import robot_defaults
 from sim_bridge.scene import load_scene
 from sim_bridge.simulator import CommandError, Simulator, sanitize_command
 
@@ -133,9 +134,10 @@ class Episode:
         self.sim = Episode._sims[robot]
         self.sim.reset(advance=True)
         self.sim.unstable = 0
+        # the node's defaults under the robot's own (config/robots/<robot>.yaml, as the
+        # node loads them), the targets the robot's start pose
         p = dict(DEFAULTS)
-        # targets of the robot's own start pose (the node defaults are the LWR4's seed 1
-        # values; per-robot defaults are issue 14 item 2)
+        p.update(robot_defaults(robot, 'impedance_controller'))
         q0 = self.sim.state().q
         dyn = Dynamics(self.sim.desc)
         dyn.update(q0, np.zeros_like(q0))

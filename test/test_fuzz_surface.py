@@ -72,9 +72,44 @@ def _run(episodes, steps):
     run_state_machine_as_test(Surface, settings=s)
 
 
-@pytest.mark.xfail(strict=False, reason='known defect (issue 14, open): with the bounded laws and the bumpless law '
-                   'switch merged, a fuzzed episode on the Panda drives joint 7 beyond its speed limit '
-                   '(-3.5 rad/s against 2.61) and two episodes do not settle within 3 s; see the closing note')
+def _rest_step(over, dq7=0.1, K_d=32.0, B_d=0.4):
+    """The Panda at rest, then (within the declared ranges) K_d, B_d and a step of its
+    null-space rest configuration q_d on joint 7, the wrist joint with 0.0067 kg m^2
+    of inertia that does not move the tool: what the short fuzz run found."""
+    ep = fz.Episode(robot='panda')
+    ep.p.update(over)
+    ep.tick(5)
+    ep.set_param('K_d', K_d)
+    ep.set_param('B_d', B_d)
+    q = np.array(ep.base['q_d'])
+    q[6] += dq7
+    ep.set_param('q_d', q.tolist())
+    return ep
+
+
+def test_a_rest_step_on_the_pandas_wrist_stays_within_its_speed_limit():
+    """A q_d step of 0.1 rad with K_d = 32 Nm/rad: as printed (eq. 3) the wrist springs
+    to it at 2 sqrt(K_d/M_77) x 0.05 = 3.5 rad/s (limit 2.61); the rate-limited rest
+    reference (max_rest_speed) keeps it near that speed."""
+    with pytest.raises(AssertionError, match='joint speed'):
+        _rest_step({'max_rest_speed': 0.0}).tick(300)
+    ep = _rest_step({})
+    peak = 0.0
+    for _ in range(600):
+        ep.tick()
+        peak = max(peak, abs(ep.state.dq[6]))
+    assert peak < 0.25 * ep.dq_max[6], peak
+    ep.settle()
+
+
+def test_an_undamped_null_space_settles_with_the_damping_floor():
+    """B_d = 0 (in its range) leaves eq. (3)'s null space undamped: the wrist swings for
+    good; the damping-ratio floor (min_null_damping_ratio) lets it settle."""
+    with pytest.raises(AssertionError, match='not settled'):
+        _rest_step({'min_null_damping_ratio': 0.0}, B_d=0.0).settle()
+    assert _rest_step({}, B_d=0.0).settle() < fz.SETTLE_TIME
+
+
 def test_fuzz_in_process_short():
     _run(60, 12)
 
