@@ -107,10 +107,14 @@ PARAMS = [
     # The laws' own bounds (robot_impedance.laws._Seed1Law, command_limits; docs/SEED1.md)
     P('law_bounds', True, 'Cases I-III: the bounds below (reference rate limit, workspace, saturated task error, '
       'task-priority torque saturation, observer anti-windup); false = the seed equations as printed.'),
-    P('max_tool_speed', 0.25, 'Cases I-III: the reference moves to a new x_d / ee_target at most this fast; 0 = at '
+    P('max_tool_speed', 0.25, 'Cases I-III (and the seed-2 law, see max_tool_rotation_speed): the reference moves to a '
+      'new x_d / ee_target at most this fast; 0 = at '
       'once.', lo=0.0, hi=5.0, unit='m/s'),
     P('max_tool_accel', 1.0, 'Cases I-III: ... and with at most this acceleration.', lo=0.01, hi=100.0,
       unit='m/s^2'),
+    P('max_tool_rotation_speed', 1.0, 'cartesian_nullspace_compliance: waypoints given to a running law are reached '
+      'from the present tool pose with at most max_tool_speed, max_tool_accel and this rotation speed; 0 = not '
+      'limited.', lo=0.0, hi=20.0, unit='rad/s'),
     P('max_task_error', 0.05, 'Cases I-III: the task error the law acts on is saturated to this norm (along its '
       'direction); 0 = not saturated.', lo=0.0, hi=10.0, unit='m'),
     P('max_rest_speed', 0.5, 'Cases I-III: the null-space rest reference moves to a new q_d at most this fast (norm '

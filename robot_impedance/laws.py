@@ -38,7 +38,7 @@ from .kernels import laws as _k
 from .kernels import nullspace as _kn
 from .msgconv import matrix_from_quat
 from .msgconv import quat_from_matrix
-from .nullspace import (COND_TOL, NullBasisTracker, _check_r1, _log3, _projector_terms, _terms_r1,
+from .nullspace import (COND_TOL, NullBasisTracker, QDSolveError, _check_r1, _log3, _projector_terms, _terms_r1,
                         cartesian_compliance_tick, nullspace_torque, pose_error, solve_qD)
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
@@ -656,6 +656,9 @@ class CartesianNullspaceCompliance:
     """
 
     needs_external_torque = False
+    target_warnings = 0
+    warning = ''
+    _ticked = False
 
     def __init__(self, dyn: Dynamics, frame: str, p):
         self.dyn, self.frame = dyn, frame
@@ -698,24 +701,109 @@ class CartesianNullspaceCompliance:
         self.decouple = bool(p.get('decouple_task', True))
         self.variant = p['nullspace']
         self.needs_supervisor = self.variant == 'scbf'
+        get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
+        self._bounded = bool(get('law_bounds', True))
+        self.workspace = Workspace.from_params(p)
+        self.v_max = float(get('max_tool_speed', BOUND_DEFAULTS['max_tool_speed']))
+        self.a_max = float(get('max_tool_accel', BOUND_DEFAULTS['max_tool_accel']))
+        self.w_max = float(get('max_tool_rotation_speed', BOUND_DEFAULTS['max_tool_rotation_speed']))
         wp = tuple(p['pose_waypoints'])
-        if self.traj is None or wp != getattr(self, '_wp', None):
-            self._wp = wp
+        if self.traj is None or wp != getattr(self, '_wp_param', None):
+            self._wp_param = self._wp = wp
             self.traj = PoseTrajectory(wp) if len(wp) >= 8 else None
             self.q_D_waypoints = None  # solved again from the next state
 
-    def _prepare(self, q) -> None:
+    def set_target(self, x_d) -> None:
+        """A new tool position goal (ee_target): one waypoint at the orientation the
+        reference ends with, reached as `_bound_waypoints` says."""
+        x_d = np.asarray(x_d, dtype=float).reshape(3)
+        if self.traj is not None:
+            quat = quat_from_matrix(self.traj.R[-1])
+        else:
+            quat = quat_from_matrix(self.dyn.frame_pose(self.frame)[1]) if self.dyn.q is not None else \
+                np.array([0.0, 0.0, 0.0, 1.0])
+        self._wp = (0.0, *x_d.tolist(), *np.asarray(quat, dtype=float).tolist())
+        self.traj = PoseTrajectory(self._wp)
+        self.q_D_waypoints = None
+
+    def _bound_waypoints(self, t: float) -> None:
+        """Bounds of the tool reference (``law_bounds``; docs/SEED2.md): each waypoint
+        position is projected into the workspace (command_limits.Workspace, a warning);
+        waypoints given to a running law (a new ``pose_waypoints``, an ee_target) are
+        reached from the present tool pose at the present time t, each segment lasting
+        at least T = max(1.875 d / v_max, √(5.77 d / a_max), 1.875 θ / ω_max) (d, θ: its
+        distance and rotation angle; the minimum-jerk profile's peak speed is 1.875 d/T,
+        its peak acceleration 5.77 d/T²): the reference moves no faster than
+        ``max_tool_speed``, ``max_tool_accel``, ``max_tool_rotation_speed``."""
+        w = np.asarray(self._wp, dtype=float).reshape(-1, 8).copy()
+        why = ''
+        for row in w:
+            row[1:4], note = self.workspace.project(row[1:4])
+            why = why or note
+        if why:
+            self.target_warnings += 1
+            self.warning = why
+        if self._ticked:
+            p0, R0 = self.dyn.frame_pose(self.frame)
+            rows = [np.concatenate(([t], p0, quat_from_matrix(R0)))]
+            for row in w:
+                prev = rows[-1]
+                d = float(np.linalg.norm(row[1:4] - prev[1:4]))
+                Ra, Rb = matrix_from_quat(prev[4:8]), matrix_from_quat(row[4:8])
+                th = float(np.linalg.norm(_log3(Ra.T @ Rb)))
+                T = 1e-3
+                if self.v_max > 0.0:
+                    T = max(T, 1.875 * d / self.v_max, math.sqrt(5.77 * d / self.a_max))
+                if self.w_max > 0.0:
+                    T = max(T, 1.875 * th / self.w_max)
+                row = row.copy()
+                row[0] = max(row[0], prev[0] + T)
+                rows.append(row)
+            w = np.array(rows)
+        self.traj = PoseTrajectory(w.reshape(-1))
+
+    def _prepare(self, q, t: float = 0.0) -> None:
         """At the first tick: the reference (the current tool pose when no waypoints
         are given) and q_D of every waypoint (eq. 16)."""
         if self.traj is None:
             p, R = self.dyn.frame_pose(self.frame)
             self.traj = PoseTrajectory(np.concatenate(([0.0], p, quat_from_matrix(R))))
+        elif self._bounded:
+            self._bound_waypoints(t)
         sd = self._solver_dyn
         q0 = np.asarray(q, dtype=float)
         out = []
+        moved = False
         for i in range(len(self.traj)):
-            q0 = solve_qD(sd, self.frame, (self.traj.p[i], self.traj.R[i]), q0=q0)
+            try:
+                q0 = solve_qD(sd, self.frame, (self.traj.p[i], self.traj.R[i]), q0=q0)
+            except QDSolveError:
+                if not (self._bounded and self._ticked and i > 0):
+                    raise
+                # A pose given to a running law that no configuration reaches (e.g. a
+                # workspace boundary point at the orientation kept): the waypoint is
+                # moved back along the segment from the one before to the farthest point
+                # that is reached (bisection), and reported.
+                a, b, p0 = 0.0, 1.0, self.traj.p[i - 1].copy()
+                d = self.traj.p[i] - p0
+                q_ok = q0
+                for _ in range(12):
+                    m = 0.5 * (a + b)
+                    try:
+                        q_ok = solve_qD(sd, self.frame, (p0 + m * d, self.traj.R[i]), q0=q0)
+                        a = m
+                    except QDSolveError:
+                        b = m
+                self.traj.p[i] = p0 + a * d
+                moved = True
+                q0 = q_ok
+                self.target_warnings += 1
+                self.warning = (f'tool waypoint {i} is not reachable at its orientation: stopping at '
+                                f'{np.round(self.traj.p[i], 4).tolist()}')
             out.append(q0)
+        if moved:
+            w = np.column_stack((self.traj.t, self.traj.p, [quat_from_matrix(R) for R in self.traj.R]))
+            self.traj = PoseTrajectory(w.reshape(-1))
         self.q_D_waypoints = np.array(out)
 
     def q_D(self, t: float) -> np.ndarray:
@@ -755,7 +843,8 @@ class CartesianNullspaceCompliance:
         """
         dyn = self.dyn
         if self.q_D_waypoints is None:
-            self._prepare(x.q)
+            self._prepare(x.q, x.t)
+        self._ticked = True
         fid = self._fid
         if fid is None:
             fid = self._fid = dyn.frame_id(self.frame)

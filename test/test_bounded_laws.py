@@ -55,7 +55,7 @@ def _step_run(robot, law, target, **over):
             host.law.set_target(target)
 
     def probe(state, ctl, sim):
-        return {'warnings': ctl.target_warnings, 'saturations': ctl.saturations}
+        return {'warnings': ctl.target_warnings, 'saturations': getattr(ctl, 'saturations', 0)}
 
     tr = run_closed_loop(scene, law, p, observer_gain=8.0, on_tick=on_tick, probe=probe,
                          watchdog=over.get('max_power', 0) < 1e5)
@@ -94,6 +94,41 @@ def test_a_target_outside_the_workspace_stops_at_its_boundary_with_a_warning(rob
     tr, _ = _step_run(robot, law, out)
     assert 'watchdog' not in (tr.extra or {})
     assert np.all(np.abs(tr.dq) < load_robot(robot).dq_max)
+    assert np.linalg.norm(tr.x[-1] - boundary) < 1e-3, (tr.x[-1], boundary)
+    assert tr.extra['warnings'][-1] == 1
+
+
+@pytest.mark.parametrize('robot', ['panda', 'lwr4'])
+@pytest.mark.parametrize('step_cm', [1, 5, 10, 30])
+def test_seed2_law_a_target_step_settles_within_1_mm_without_running_away(robot, step_cm):
+    """cartesian_nullspace_compliance (seed 2, eq. 14) from a running controller: the
+    ee_target becomes a waypoint reached from the present pose within max_tool_speed /
+    max_tool_accel (as printed the step is at once: 30 cm trips the Panda's speed
+    watchdog)."""
+    d = DIRECTION[robot] / np.linalg.norm(DIRECTION[robot])
+    _, _, x0, _ = _start(robot)
+    target = x0 + step_cm * 0.01 * d
+    tr, _ = _step_run(robot, 'cartesian_nullspace_compliance', target)
+    assert 'watchdog' not in (tr.extra or {}), tr.extra.get('watchdog')
+    assert np.all(np.abs(tr.dq) < load_robot(robot).dq_max), np.abs(tr.dq).max(axis=0)
+    seg = target - x0
+    s = np.clip((tr.x - x0) @ seg / (seg @ seg), 0.0, 1.0)
+    off = np.linalg.norm(tr.x - (x0 + s[:, None] * seg), axis=1)
+    assert off.max() < 0.01, off.max()
+    assert np.linalg.norm(tr.x[-1] - target) < 1e-3, np.linalg.norm(tr.x[-1] - target)
+    assert tr.extra['warnings'][-1] == 0
+
+
+def test_seed2_law_a_target_outside_the_workspace_stops_at_its_boundary_with_a_warning():
+    """The LWR4 (the Panda's boundary point at the orientation kept is next to its
+    stretched-out singularity: see the README's fault table)."""
+    _, p, x0, _ = _start('lwr4')
+    ws = Workspace.from_params(p)
+    out = ws.center + (x0 - ws.center) / np.linalg.norm(x0 - ws.center) * (ws.radius + 1.0)
+    boundary, why = ws.project(out)
+    tr, _ = _step_run('lwr4', 'cartesian_nullspace_compliance', out)
+    assert 'watchdog' not in (tr.extra or {})
+    assert np.all(np.abs(tr.dq) < load_robot('lwr4').dq_max)
     assert np.linalg.norm(tr.x[-1] - boundary) < 1e-3, (tr.x[-1], boundary)
     assert tr.extra['warnings'][-1] == 1
 

@@ -172,15 +172,19 @@ class Wire:
         c.node.create_subscription(DiagnosticStatus, 'controller/status',
                                    lambda m: self.status['ctl'].update(status_values(m)), LATCHED_QOS)
         self.last_stamp = 0
+        self.ours = set()     # the stamps of the states this test sent (not the simulator's)
 
     def _on_state(self, msg):
         from robot_impedance.msgconv import stamp_to_ns
+        t = stamp_to_ns(msg.header.stamp)
+        if t in self.ours:
+            return     # one of ours (a bad one)
         try:
             _, dq = self.index.read(msg, position=True, velocity=True)
         except ValueError:
-            return     # one of ours (a bad one)
+            return
         self.dq.append(dq)
-        self.last_stamp = max(self.last_stamp, stamp_to_ns(msg.header.stamp))
+        self.last_stamp = max(self.last_stamp, t)
 
     def _on_cmd(self, msg):
         if not all(np.isfinite(msg.effort)):
@@ -203,11 +207,16 @@ NODE_STATS = fz.Stats()
 
 @pytest.mark.long
 @pytest.mark.timeout(600)
-@pytest.mark.skip(reason='unfinished: in its first run (lockstep, machine load ~12) episodes did not meet the '
-                  'settle condition within the wait; not yet diagnosed')
 def test_fuzz_through_the_real_nodes(graph):
+    """The same inputs through the real nodes (the simulator in lockstep: it never runs
+    ahead of the controller, so load changes when an input lands in simulated time, never
+    whether a property holds). One graph for every episode; each episode starts from the
+    same state through the services that exist: the controller's gains, targets and
+    limits set back (SetParameters), the tool target and wrench back, /sim_bridge/reset,
+    ~/clear_faults."""
     from hypothesis import given
     from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from std_srvs.srv import Trigger
 
     from robot_impedance.msgconv import fill_joint_state, fill_pose, fill_wrench, make_joint_state
     from rosutil import client
@@ -219,8 +228,21 @@ def test_fuzz_through_the_real_nodes(graph):
         p = w.poses[-1].pose.position
         x0 = [p.x, p.y, p.z]
         dq_max = np.asarray(w.desc.dq_max)
-        base = {'x_d': x0, 'q_d': list(fz.DEFAULTS['q_d']), 'torque_limits': list(w.desc.tau_max),
+        start = c.get_params('impedance_controller', list(fz.GAINS) + ['q_d', 'torque_limits'])
+        start = {k: (v if isinstance(v, (int, float)) else [float(e) for e in v]) for k, v in start.items()}
+        start['x_d'] = x0
+        base = {'x_d': x0, 'q_d': list(start['q_d']), 'torque_limits': list(w.desc.tau_max),
                 'pose_waypoints': None}
+
+        def reset():
+            res = c.set_params('impedance_controller', start)
+            assert all(r.successful for r in res), [r.reason for r in res]
+            w.pub_target.publish(fill_pose(PoseStamped(), 0, 'world', x0, [0.0, 0.0, 0.0, 1.0]))
+            w.pub_wrench.publish(fill_wrench(WrenchStamped(), 0, 'world', [0.0] * 3, [0.0] * 3))
+            assert c.call(Trigger, '/sim_bridge/reset', Trigger.Request()).success
+            n = len(w.dq)
+            assert c.spin_until(lambda: len(w.dq) > n + 100, 30)
+            c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request())
 
         @given(seq=inputs)
         @settings(max_examples=int(os.environ.get('FUZZ_NODE_EPISODES', 20)), derandomize=True, deadline=None,
@@ -230,6 +252,7 @@ def test_fuzz_through_the_real_nodes(graph):
                 ('ctl', 'refused_targets'), ('ctl', 'refused_states'), ('ctl', 'stale_states'),
                 ('ctl', 'future_states'), ('ctl', 'duplicate_states'), ('sim', 'refused_tool_wrenches'),
                 ('sim', 'refused_head_poses')))
+            reset()
             expect = 0
             for item in seq:
                 NODE_STATS.inputs += 1
@@ -264,6 +287,7 @@ def test_fuzz_through_the_real_nodes(graph):
                         stamp = {'past': max(0, t - 5 * 10 ** 9), 'future': t + 2 * 10 ** 9,
                                  'far_future': t + 10 ** 15, 'duplicate': t}[k]
                         m = make_joint_state(w.desc.joint_names)
+                        w.ours.add(stamp)
                         fill_joint_state(m, stamp, np.full(7, 3.0), np.zeros(7), np.zeros(7))
                         w.pub_js.publish(m)
                 c.spin_for(0.05)
