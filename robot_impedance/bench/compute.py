@@ -147,9 +147,9 @@ def compute_benchmark(states: States, ticks: int = 9000) -> dict:
                    ratio_p99=round(row['p99_us'] / fl['p99_us'], 2) if fl['p99_us'] > 0 else math.nan)
         rows[name] = row
 
-    def law_tick(law_name):
+    def law_tick(law_name, params=None):
         dyn = Dynamics(desc)
-        law = make_law(law_name, dyn, dict(states.params, law=law_name))
+        law = make_law(law_name, dyn, dict(params or states.params, law=law_name))
         use_r = law.needs_external_torque
         w = BENCH_WRENCH if getattr(law, 'needs_wrench', False) else None
 
@@ -165,6 +165,10 @@ def compute_benchmark(states: States, ticks: int = 9000) -> dict:
         kind = 'terms' if law_name == 'gravity_compensation' else 'task'
         record(law_name, kind, _time_pair(law_tick(law_name), _pin_floor(ref.model, kind, fid), states, idx),
                'dyn.update + law.compute (impedance_controller tick)')
+
+    bounds = {}
+    for law_name in ('nullspace_impedance', 'task_observer', 'momentum_observer'):
+        bounds[law_name] = _bounds_cost(law_tick, law_name, states, idx)
 
     d = {s.name: s.default for s in OBS_PARAMS}
     frame = desc.tool_frame
@@ -191,7 +195,33 @@ def compute_benchmark(states: States, ticks: int = 9000) -> dict:
            _time_pair(obs_tick, _pin_floor(ref.model, 'observer', fid), states, idx),
            'update + wrench_from_torque + contact_detected (the node\'s whole compute)')
     return {'ticks': int(len(idx)), 'states': states.describe(), 'gc_enabled': gc.isenabled(), 'rows': rows,
-            'extras': _extras(states, idx)}
+            'bounds': bounds, 'extras': _extras(states, idx)}
+
+
+def _bounds_cost(law_tick, law_name: str, states: States, idx: np.ndarray) -> dict:
+    """The per-tick cost of a seed-1 law with its bounds (law_bounds true, the default)
+    against the same law with law_bounds false, interleaved tick by tick on the same
+    states (issue 14: within 10 %)."""
+    pc = time.perf_counter_ns
+    on = law_tick(law_name)
+    p_off = dict(states.params, law_bounds=False)
+    off = law_tick(law_name, p_off)
+    for k in idx[:50]:
+        on(k)
+        off(k)
+    a, b = [], []
+    for k in idx:
+        t0 = pc()
+        on(k)
+        t1 = pc()
+        off(k)
+        t2 = pc()
+        a.append(t1 - t0)
+        b.append(t2 - t1)
+    sa, sb = _stats_us(a), _stats_us(b)
+    return {'bounded_p50_us': sa['p50_us'], 'bounded_p99_us': sa['p99_us'], 'unbounded_p50_us': sb['p50_us'],
+            'unbounded_p99_us': sb['p99_us'],
+            'ratio_p50': round(sa['p50_us'] / sb['p50_us'], 3) if sb['p50_us'] > 0 else math.nan}
 
 
 def _extras(states: States, idx: np.ndarray) -> dict:
