@@ -21,6 +21,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import uninstall_signal_handlers
 
+from .guards import Refusals
+
 __all__ = ['CONTROL_QOS', 'LATCHED_QOS', 'DIAGNOSTICS_QOS', 'FaultCounter', 'HotInputs', 'WaitHub', 'BackgroundSpin',
            'HotLoop', 'make_status', 'StatusPublisher', 'status_timer', 'quiet_signals', 'close_nodes', 'run_node']
 
@@ -35,24 +37,13 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-class FaultCounter:
-    """Counts a kind of bad input and logs it once per burst (the first of a burst,
-    then at most every ``period`` seconds with the count since), never per message."""
+class FaultCounter(Refusals):
+    """guards.Refusals with a node logger: counts a kind of bad input (``count``,
+    ``last_reason``) and logs it as an error once per burst (the first of a burst, then
+    at most every ``period`` seconds with the count since), never per message."""
 
     def __init__(self, logger, what: str, period: float = 1.0):
-        self._logger, self.what, self._period = logger, what, period
-        self.count = 0
-        self._since = 0
-        self._last = -1e18
-
-    def __call__(self, reason: str) -> None:
-        self.count += 1
-        self._since += 1
-        now = time.monotonic()
-        if now - self._last >= self._period:
-            extra = f' ({self._since} since last report)' if self._since > 1 else ''
-            self._logger.error(f'{self.what}: {reason}{extra}')
-            self._last, self._since = now, 0
+        super().__init__(logger.error if logger is not None else None, what, period)
 
 
 class _NotSpun(CallbackGroup):
