@@ -157,6 +157,8 @@ class Wire:
         from rosutil import CONTROL_QOS, LATCHED_QOS, status_values
         self.c = c
         self.desc = load_robot('lwr4')
+        from sim_bridge.scene import load_scene
+        self.dt = load_scene('lwr4_gravity').control_period
         self.index = JointIndex(self.desc.joint_names)
         self.dq, self.cmd_bad, self.poses = [], 0, []
         self.status = {'sim': {}, 'ctl': {}}
@@ -206,10 +208,10 @@ NODE_STATS = fz.Stats()
 
 
 @pytest.mark.long
-@pytest.mark.timeout(600)
-@pytest.mark.skip(reason='unfinished: at machine load ~20 (lockstep at ~100 periods/s) an episode left the graph '
-                  'without states for 30 s after /sim_bridge/reset (lockstep timeouts, the controller reporting '
-                  'joint_states silent); not yet diagnosed')
+@pytest.mark.timeout(1800)
+@pytest.mark.skip(reason='unfinished: at machine load 13-22 an episode takes ~1.5 min of wall time (lockstep at '
+                  '~100 periods/s), far from the < 2 min aim for 20; a first run lost the graph\'s states for 30 s '
+                  'after /sim_bridge/reset (lockstep timeouts, joint_states silent): not yet diagnosed')
 def test_fuzz_through_the_real_nodes(graph):
     """The same inputs through the real nodes (the simulator in lockstep: it never runs
     ahead of the controller, so load changes when an input lands in simulated time, never
@@ -244,7 +246,7 @@ def test_fuzz_through_the_real_nodes(graph):
             w.pub_wrench.publish(fill_wrench(WrenchStamped(), 0, 'world', [0.0] * 3, [0.0] * 3))
             assert c.call(Trigger, '/sim_bridge/reset', Trigger.Request()).success
             n = len(w.dq)
-            assert c.spin_until(lambda: len(w.dq) > n + 100, 30)
+            assert c.spin_until(lambda: len(w.dq) > n + 100, 120), (sim.log_text()[-1500:], ctl.log_text()[-1500:])
             c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request())
 
         @given(seq=inputs)
@@ -298,8 +300,14 @@ def test_fuzz_through_the_real_nodes(graph):
             w.pub_target.publish(fill_pose(PoseStamped(), 0, 'world', x0, [0.0, 0.0, 0.0, 1.0]))
             w.pub_wrench.publish(fill_wrench(WrenchStamped(), 0, 'world', [0.0] * 3, [0.0] * 3))
             n0 = len(w.dq)
-            settled = c.spin_until(lambda: len(w.dq) > n0 + 200 and np.abs(np.array(w.dq[-100:])).max()
-                                   < fz.SETTLE_SPEED, fz.SETTLE_TIME * 10)
+            # within SETTLE_TIME of simulated time (counted in states: lockstep, so the
+            # machine's load only stretches the wall time, bounded by a hang guard)
+            n_settle = n0 + int(fz.SETTLE_TIME / w.dt)
+
+            def still():
+                return len(w.dq) > n0 + 200 and np.abs(np.array(w.dq[-100:])).max() < fz.SETTLE_SPEED
+            c.spin_until(lambda: still() or len(w.dq) >= n_settle, 600)
+            settled = still() and len(w.dq) <= n_settle + 50
             assert sim.poll() is None and ctl.poll() is None, (sim.log_text()[-2000:], ctl.log_text()[-2000:])
             dq = np.abs(np.array(w.dq[n0 - 1 if n0 else 0:]))
             assert np.all(np.isfinite(dq)) and w.cmd_bad == 0
