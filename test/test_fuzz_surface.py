@@ -182,7 +182,7 @@ class Wire:
         if t in self.ours:
             return     # one of ours (a bad one)
         try:
-            _, dq = self.index.read(msg, position=True, velocity=True)
+            _, dq, _ = self.index.read(msg, position=True, velocity=True)
         except ValueError:
             return
         self.dq.append(dq)
@@ -209,9 +209,9 @@ NODE_STATS = fz.Stats()
 
 @pytest.mark.long
 @pytest.mark.timeout(1800)
-@pytest.mark.skip(reason='unfinished: at machine load 13-22 an episode takes ~1.5 min of wall time (lockstep at '
-                  '~100 periods/s), far from the < 2 min aim for 20; a first run lost the graph\'s states for 30 s '
-                  'after /sim_bridge/reset (lockstep timeouts, joint_states silent): not yet diagnosed')
+@pytest.mark.skipif(os.environ.get('FUZZ_NODES') != '1',
+                    reason='unfinished: its Wire dropped every joint state (JointIndex.read returns three fields; '
+                    'fixed), so no episode could settle; not yet run to the end since (FUZZ_NODES=1 runs it)')
 def test_fuzz_through_the_real_nodes(graph):
     """The same inputs through the real nodes (the simulator in lockstep: it never runs
     ahead of the controller, so load changes when an input lands in simulated time, never
