@@ -209,9 +209,6 @@ NODE_STATS = fz.Stats()
 
 @pytest.mark.long
 @pytest.mark.timeout(1800)
-@pytest.mark.skipif(os.environ.get('FUZZ_NODES') != '1',
-                    reason='unfinished: its Wire dropped every joint state (JointIndex.read returns three fields; '
-                    'fixed), so no episode could settle; not yet run to the end since (FUZZ_NODES=1 runs it)')
 def test_fuzz_through_the_real_nodes(graph):
     """The same inputs through the real nodes (the simulator in lockstep: it never runs
     ahead of the controller, so load changes when an input lands in simulated time, never
