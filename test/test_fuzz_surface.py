@@ -72,9 +72,44 @@ def _run(episodes, steps):
     run_state_machine_as_test(Surface, settings=s)
 
 
-@pytest.mark.xfail(strict=False, reason='known defect (issue 14, open): with the bounded laws and the bumpless law '
-                   'switch merged, a fuzzed episode on the Panda drives joint 7 beyond its speed limit '
-                   '(-3.5 rad/s against 2.61) and two episodes do not settle within 3 s; see the closing note')
+def _rest_step(over, dq7=0.1, K_d=32.0, B_d=0.4):
+    """The Panda at rest, then (within the declared ranges) K_d, B_d and a step of its
+    null-space rest configuration q_d on joint 7, the wrist joint with 0.0067 kg m^2
+    of inertia that does not move the tool: what the short fuzz run found."""
+    ep = fz.Episode(robot='panda')
+    ep.p.update(over)
+    ep.tick(5)
+    ep.set_param('K_d', K_d)
+    ep.set_param('B_d', B_d)
+    q = np.array(ep.base['q_d'])
+    q[6] += dq7
+    ep.set_param('q_d', q.tolist())
+    return ep
+
+
+def test_a_rest_step_on_the_pandas_wrist_stays_within_its_speed_limit():
+    """A q_d step of 0.1 rad with K_d = 32 Nm/rad: as printed (eq. 3) the wrist springs
+    to it at 2 sqrt(K_d/M_77) x 0.05 = 3.5 rad/s (limit 2.61); the rate-limited rest
+    reference (max_rest_speed) keeps it near that speed."""
+    with pytest.raises(AssertionError, match='joint speed'):
+        _rest_step({'max_rest_speed': 0.0}).tick(300)
+    ep = _rest_step({})
+    peak = 0.0
+    for _ in range(600):
+        ep.tick()
+        peak = max(peak, abs(ep.state.dq[6]))
+    assert peak < 0.25 * ep.dq_max[6], peak
+    ep.settle()
+
+
+def test_an_undamped_null_space_settles_with_the_damping_floor():
+    """B_d = 0 (in its range) leaves eq. (3)'s null space undamped: the wrist swings for
+    good; the damping-ratio floor (min_null_damping_ratio) lets it settle."""
+    with pytest.raises(AssertionError, match='not settled'):
+        _rest_step({'min_null_damping_ratio': 0.0}, B_d=0.0).settle()
+    assert _rest_step({}, B_d=0.0).settle() < fz.SETTLE_TIME
+
+
 def test_fuzz_in_process_short():
     _run(60, 12)
 
@@ -122,6 +157,8 @@ class Wire:
         from rosutil import CONTROL_QOS, LATCHED_QOS, status_values
         self.c = c
         self.desc = load_robot('lwr4')
+        from robot_impedance.sim.scene import load_scene
+        self.dt = load_scene('lwr4_gravity').control_period
         self.index = JointIndex(self.desc.joint_names)
         self.dq, self.cmd_bad, self.poses = [], 0, []
         self.status = {'sim': {}, 'ctl': {}}
@@ -137,15 +174,19 @@ class Wire:
         c.node.create_subscription(DiagnosticStatus, 'controller/status',
                                    lambda m: self.status['ctl'].update(status_values(m)), LATCHED_QOS)
         self.last_stamp = 0
+        self.ours = set()     # the stamps of the states this test sent (not the simulator's)
 
     def _on_state(self, msg):
         from robot_impedance.io.msgconv import stamp_to_ns
-        try:
-            _, dq = self.index.read(msg, position=True, velocity=True)
-        except ValueError:
+        t = stamp_to_ns(msg.header.stamp)
+        if t in self.ours:
             return     # one of ours (a bad one)
+        try:
+            _, dq, _ = self.index.read(msg, position=True, velocity=True)
+        except ValueError:
+            return
         self.dq.append(dq)
-        self.last_stamp = max(self.last_stamp, stamp_to_ns(msg.header.stamp))
+        self.last_stamp = max(self.last_stamp, t)
 
     def _on_cmd(self, msg):
         if not all(np.isfinite(msg.effort)):
@@ -167,12 +208,17 @@ NODE_STATS = fz.Stats()
 
 
 @pytest.mark.long
-@pytest.mark.timeout(600)
-@pytest.mark.skip(reason='unfinished: in its first run (lockstep, machine load ~12) episodes did not meet the '
-                  'settle condition within the wait; not yet diagnosed')
+@pytest.mark.timeout(1800)
 def test_fuzz_through_the_real_nodes(graph):
+    """The same inputs through the real nodes (the simulator in lockstep: it never runs
+    ahead of the controller, so load changes when an input lands in simulated time, never
+    whether a property holds). One graph for every episode; each episode starts from the
+    same state through the services that exist: the controller's gains, targets and
+    limits set back (SetParameters), the tool target and wrench back, /sim_bridge/reset,
+    ~/clear_faults."""
     from hypothesis import given
     from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from std_srvs.srv import Trigger
 
     from robot_impedance.io.msgconv import fill_joint_state, fill_pose, fill_wrench, make_joint_state
     from rosutil import client
@@ -184,8 +230,21 @@ def test_fuzz_through_the_real_nodes(graph):
         p = w.poses[-1].pose.position
         x0 = [p.x, p.y, p.z]
         dq_max = np.asarray(w.desc.dq_max)
-        base = {'x_d': x0, 'q_d': list(fz.DEFAULTS['q_d']), 'torque_limits': list(w.desc.tau_max),
+        start = c.get_params('impedance_controller', list(fz.GAINS) + ['q_d', 'torque_limits'])
+        start = {k: (v if isinstance(v, (int, float)) else [float(e) for e in v]) for k, v in start.items()}
+        start['x_d'] = x0
+        base = {'x_d': x0, 'q_d': list(start['q_d']), 'torque_limits': list(w.desc.tau_max),
                 'pose_waypoints': None}
+
+        def reset():
+            res = c.set_params('impedance_controller', start)
+            assert all(r.successful for r in res), [r.reason for r in res]
+            w.pub_target.publish(fill_pose(PoseStamped(), 0, 'world', x0, [0.0, 0.0, 0.0, 1.0]))
+            w.pub_wrench.publish(fill_wrench(WrenchStamped(), 0, 'world', [0.0] * 3, [0.0] * 3))
+            assert c.call(Trigger, '/sim_bridge/reset', Trigger.Request()).success
+            n = len(w.dq)
+            assert c.spin_until(lambda: len(w.dq) > n + 100, 120), (sim.log_text()[-1500:], ctl.log_text()[-1500:])
+            c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request())
 
         @given(seq=inputs)
         @settings(max_examples=int(os.environ.get('FUZZ_NODE_EPISODES', 20)), derandomize=True, deadline=None,
@@ -195,6 +254,7 @@ def test_fuzz_through_the_real_nodes(graph):
                 ('ctl', 'refused_targets'), ('ctl', 'refused_states'), ('ctl', 'stale_states'),
                 ('ctl', 'future_states'), ('ctl', 'duplicate_states'), ('sim', 'refused_tool_wrenches'),
                 ('sim', 'refused_head_poses')))
+            reset()
             expect = 0
             for item in seq:
                 NODE_STATS.inputs += 1
@@ -229,6 +289,7 @@ def test_fuzz_through_the_real_nodes(graph):
                         stamp = {'past': max(0, t - 5 * 10 ** 9), 'future': t + 2 * 10 ** 9,
                                  'far_future': t + 10 ** 15, 'duplicate': t}[k]
                         m = make_joint_state(w.desc.joint_names)
+                        w.ours.add(stamp)
                         fill_joint_state(m, stamp, np.full(7, 3.0), np.zeros(7), np.zeros(7))
                         w.pub_js.publish(m)
                 c.spin_for(0.05)
@@ -236,8 +297,14 @@ def test_fuzz_through_the_real_nodes(graph):
             w.pub_target.publish(fill_pose(PoseStamped(), 0, 'world', x0, [0.0, 0.0, 0.0, 1.0]))
             w.pub_wrench.publish(fill_wrench(WrenchStamped(), 0, 'world', [0.0] * 3, [0.0] * 3))
             n0 = len(w.dq)
-            settled = c.spin_until(lambda: len(w.dq) > n0 + 200 and np.abs(np.array(w.dq[-100:])).max()
-                                   < fz.SETTLE_SPEED, fz.SETTLE_TIME * 10)
+            # within SETTLE_TIME of simulated time (counted in states: lockstep, so the
+            # machine's load only stretches the wall time, bounded by a hang guard)
+            n_settle = n0 + int(fz.SETTLE_TIME / w.dt)
+
+            def still():
+                return len(w.dq) > n0 + 200 and np.abs(np.array(w.dq[-100:])).max() < fz.SETTLE_SPEED
+            c.spin_until(lambda: still() or len(w.dq) >= n_settle, 600)
+            settled = still() and len(w.dq) <= n_settle + 50
             assert sim.poll() is None and ctl.poll() is None, (sim.log_text()[-2000:], ctl.log_text()[-2000:])
             dq = np.abs(np.array(w.dq[n0 - 1 if n0 else 0:]))
             assert np.all(np.isfinite(dq)) and w.cmd_bad == 0

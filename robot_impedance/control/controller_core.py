@@ -107,12 +107,22 @@ PARAMS = [
     # The laws' own bounds (robot_impedance.control.laws._Seed1Law, command_limits; docs/SEED1.md)
     P('law_bounds', True, 'Cases I-III: the bounds below (reference rate limit, workspace, saturated task error, '
       'task-priority torque saturation, observer anti-windup); false = the seed equations as printed.'),
-    P('max_tool_speed', 0.25, 'Cases I-III: the reference moves to a new x_d / ee_target at most this fast; 0 = at '
+    P('max_tool_speed', 0.25, 'Cases I-III (and the seed-2 law, see max_tool_rotation_speed): the reference moves to a '
+      'new x_d / ee_target at most this fast; 0 = at '
       'once.', lo=0.0, hi=5.0, unit='m/s'),
     P('max_tool_accel', 1.0, 'Cases I-III: ... and with at most this acceleration.', lo=0.01, hi=100.0,
       unit='m/s^2'),
+    P('max_tool_rotation_speed', 1.0, 'cartesian_nullspace_compliance: waypoints given to a running law are reached '
+      'from the present tool pose with at most max_tool_speed, max_tool_accel and this rotation speed; 0 = not '
+      'limited.', lo=0.0, hi=20.0, unit='rad/s'),
     P('max_task_error', 0.05, 'Cases I-III: the task error the law acts on is saturated to this norm (along its '
       'direction); 0 = not saturated.', lo=0.0, hi=10.0, unit='m'),
+    P('max_rest_speed', 0.5, 'Cases I-III: the null-space rest reference moves to a new q_d at most this fast (norm '
+      'over the joints); 0 = at once.', lo=0.0, hi=10.0, unit='rad/s'),
+    P('max_rest_accel', 2.0, 'Cases I-III: ... and with at most this acceleration.', lo=0.01, hi=1000.0,
+      unit='rad/s^2'),
+    P('min_null_damping_ratio', 0.04, 'Cases I-III: each joint\'s null-space damping B_d is raised to at least '
+      'this ratio of critical, 2 zeta sqrt(K_d M_ii(q)); 0 = B_d as given.', lo=0.0, hi=2.0),
     P('workspace_center', (0.0, 0.0, 0.31), 'Tool targets are kept inside a ball around this point (world; the '
       'robot file gives the shoulder).', lo=-5.0, hi=5.0, length=3, unit='m'),
     P('workspace_radius', 0.85, 'Radius of that ball; a target outside stops at its boundary (warning).', lo=0.05,

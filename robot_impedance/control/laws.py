@@ -38,7 +38,7 @@ from robot_impedance.kernels import laws as _k
 from robot_impedance.kernels import nullspace as _kn
 from robot_impedance.io.msgconv import matrix_from_quat
 from robot_impedance.io.msgconv import quat_from_matrix
-from robot_impedance.control.nullspace import (COND_TOL, NullBasisTracker, _check_r1, _log3, _projector_terms, _terms_r1,
+from robot_impedance.control.nullspace import (COND_TOL, NullBasisTracker, QDSolveError, _check_r1, _log3, _projector_terms, _terms_r1,
                         cartesian_compliance_tick, nullspace_torque, pose_error, solve_qD)
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
@@ -166,7 +166,14 @@ class _Seed1Law:
       * a torque beyond a joint's limit is saturated with the task's priority
         (command_limits.priority_saturate): τ = h + α (τ_task + β N#ᵀ f), the
         null-space part scaled first (β), then the task as a whole (α), never clipped
-        joint by joint into another direction (``saturated``, ``saturations``).
+        joint by joint into another direction (``saturated``, ``saturations``);
+      * the null-space rest configuration q_d of eq. (3) (parameter, or a law switch's
+        explicit q_d) is followed through a rate-limited reference q_r(t)
+        (``max_rest_speed``, ``max_rest_accel``; the same ReferenceFilter in joint
+        space): q̃ = q_r − q, so a light joint outside the task (the Panda's wrist)
+        never springs to a q_d step;
+      * B_d of eq. (3) is raised per joint to 2 ζ_min √(K_d M_ii) at least
+        (``min_null_damping_ratio``): B_d = 0 leaves the null space undamped.
     """
 
     _bounded = False
@@ -178,9 +185,68 @@ class _Seed1Law:
     def _configure_common(self, p) -> None:
         n = self.dyn.nq
         self._fid = None  # the tool's frame id, looked up at the first tick (an unknown frame raises there)
-        self._set_gains(np.asarray(p['x_d'], dtype=float), np.asarray(p['q_d'], dtype=float),
-                        _vec(p, 'B_d', n), _vec(p, 'K_d', n))
+        q_goal = np.asarray(p['q_d'], dtype=float)
+        qref = getattr(self, 'qref', None)
+        # A running law keeps its rest reference where it is: a new q_d is its goal (below)
+        q_now = qref.r.copy() if qref is not None and qref.r is not None and q_goal.shape == (n,) else q_goal
+        self._Bd_user = _vec(p, 'B_d', n)
+        self._set_gains(np.asarray(p['x_d'], dtype=float), q_now, self._Bd_user, _vec(p, 'K_d', n))
         self._configure_bounds(p)
+        self._configure_rest(p, q_goal)
+
+    def _configure_rest(self, p, q_goal) -> None:
+        """The null-space bounds: the rest reference's rate limit (goal q_goal) and the
+        damping-ratio floor (applied at the next tick, `_floor_damping`)."""
+        get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
+        n = self.dyn.nq
+        v = float(get('max_rest_speed', BOUND_DEFAULTS['max_rest_speed']))
+        a = float(get('max_rest_accel', BOUND_DEFAULTS['max_rest_accel']))
+        self.zeta_min = float(get('min_null_damping_ratio', BOUND_DEFAULTS['min_null_damping_ratio']))
+        qref = getattr(self, 'qref', None)
+        if qref is None:
+            qref = self.qref = ReferenceFilter(v, a, n)
+        qref.v_max, qref.a_max = v, a
+        if self._gains is None:
+            qref.r, qref.active = None, False     # (sizes the kernels do not take: q_d as given)
+        else:
+            qref.r = self.q_d                     # the kernels' q_d (a view on G)
+            if not (self._bounded and v > 0.0):
+                self.q_d[:] = q_goal              # at once
+            qref.set_goal(q_goal)
+            qref._t = None
+        self._damp_dirty = True
+
+    def set_rest(self, q_d) -> None:
+        """A new null-space rest configuration q_d: the reference moves to it (bounded),
+        or at once with the bounds off."""
+        q_d = np.asarray(q_d, dtype=float)
+        if self._gains is None or q_d.shape != self.q_d.shape:
+            return
+        if not (self._bounded and self.qref.v_max > 0.0):
+            self.q_d[:] = q_d
+        self.qref.set_goal(q_d)
+        self.qref._t = None
+
+    def _floor_damping(self) -> None:
+        """B_d,i ≥ 2 ζ_min √(K_d,i M_ii(q)) (the null-space damping ratio of each joint at
+        least ``min_null_damping_ratio``, M_ii at the tick after the gains changed),
+        written into the kernels' B_d (G); with the bounds off B_d as given."""
+        self._damp_dirty = False
+        if self._gains is None:
+            return
+        B = self._gains[3 + 2 * self.dyn.nq:]
+        if self._bounded and self.zeta_min > 0.0:
+            m = np.diag(self.dyn.mass())
+            B[:] = np.maximum(self._Bd_user, 2.0 * self.zeta_min * np.sqrt(np.maximum(self.Kd, 0.0) * m))
+        else:
+            B[:] = self._Bd_user
+
+    def _bound_rest(self, t: float) -> None:
+        """Before the tick's equations: the rest reference q_d(t) and the damping floor."""
+        if self.qref.active:
+            self.qref.step(t)
+        if self._damp_dirty:
+            self._floor_damping()
 
     def _configure_bounds(self, p) -> None:
         get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
@@ -278,6 +344,10 @@ class _Seed1Law:
             self._gains = G
         else:
             self._xr, self.q_d, self.Bd, self.Kd, self._gains = x_d, q_d, Bd, Kd, None
+        qref = getattr(self, 'qref', None)
+        if qref is not None and self._gains is not None:
+            qref.r = self.q_d      # the rest reference lives in the new G
+        self._damp_dirty = True
         self.x_d = self._xr   # the goal (`set_target` makes it its own array); _xr: x_d as the kernels read it
 
     def _joint_impedance(self, x: LawInput) -> np.ndarray:
@@ -329,6 +399,8 @@ class NullSpaceImpedance(_Seed1Law):
         p, J6, a6 = dyn.frame_terms(self._fid)
         if self._bounded and (self.ref.active or not self._started):
             self._bound_reference(x.t, p)     # (at rest on the goal: nothing to move)
+        if self._damp_dirty or self.qref.active:
+            self._bound_rest(x.t)
         M, nle, _ = dyn.raw_terms()
         use_r = self.needs_external_torque
         try:
@@ -429,6 +501,8 @@ class TaskObserver(_Seed1Law):
             have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0, 0.0]))
         if self._bounded and (self.ref.active or not self._started):
             self._bound_reference(x.t, p)     # (at rest on the goal: nothing to move)
+        if self._damp_dirty or self.qref.active:
+            self._bound_rest(x.t)
         # Anti-windup: while the last command was saturated (the task could not get the
         # torque it asked for), τ̂ is not integrated (c = 0: eq. (6) frozen).
         c = 0.0 if self.saturated else self._observer_step(dt)
@@ -582,6 +656,9 @@ class CartesianNullspaceCompliance:
     """
 
     needs_external_torque = False
+    target_warnings = 0
+    warning = ''
+    _ticked = False
 
     def __init__(self, dyn: Dynamics, frame: str, p):
         self.dyn, self.frame = dyn, frame
@@ -624,24 +701,109 @@ class CartesianNullspaceCompliance:
         self.decouple = bool(p.get('decouple_task', True))
         self.variant = p['nullspace']
         self.needs_supervisor = self.variant == 'scbf'
+        get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
+        self._bounded = bool(get('law_bounds', True))
+        self.workspace = Workspace.from_params(p)
+        self.v_max = float(get('max_tool_speed', BOUND_DEFAULTS['max_tool_speed']))
+        self.a_max = float(get('max_tool_accel', BOUND_DEFAULTS['max_tool_accel']))
+        self.w_max = float(get('max_tool_rotation_speed', BOUND_DEFAULTS['max_tool_rotation_speed']))
         wp = tuple(p['pose_waypoints'])
-        if self.traj is None or wp != getattr(self, '_wp', None):
-            self._wp = wp
+        if self.traj is None or wp != getattr(self, '_wp_param', None):
+            self._wp_param = self._wp = wp
             self.traj = PoseTrajectory(wp) if len(wp) >= 8 else None
             self.q_D_waypoints = None  # solved again from the next state
 
-    def _prepare(self, q) -> None:
+    def set_target(self, x_d) -> None:
+        """A new tool position goal (ee_target): one waypoint at the orientation the
+        reference ends with, reached as `_bound_waypoints` says."""
+        x_d = np.asarray(x_d, dtype=float).reshape(3)
+        if self.traj is not None:
+            quat = quat_from_matrix(self.traj.R[-1])
+        else:
+            quat = quat_from_matrix(self.dyn.frame_pose(self.frame)[1]) if self.dyn.q is not None else \
+                np.array([0.0, 0.0, 0.0, 1.0])
+        self._wp = (0.0, *x_d.tolist(), *np.asarray(quat, dtype=float).tolist())
+        self.traj = PoseTrajectory(self._wp)
+        self.q_D_waypoints = None
+
+    def _bound_waypoints(self, t: float) -> None:
+        """Bounds of the tool reference (``law_bounds``; docs/SEED2.md): each waypoint
+        position is projected into the workspace (command_limits.Workspace, a warning);
+        waypoints given to a running law (a new ``pose_waypoints``, an ee_target) are
+        reached from the present tool pose at the present time t, each segment lasting
+        at least T = max(1.875 d / v_max, √(5.77 d / a_max), 1.875 θ / ω_max) (d, θ: its
+        distance and rotation angle; the minimum-jerk profile's peak speed is 1.875 d/T,
+        its peak acceleration 5.77 d/T²): the reference moves no faster than
+        ``max_tool_speed``, ``max_tool_accel``, ``max_tool_rotation_speed``."""
+        w = np.asarray(self._wp, dtype=float).reshape(-1, 8).copy()
+        why = ''
+        for row in w:
+            row[1:4], note = self.workspace.project(row[1:4])
+            why = why or note
+        if why:
+            self.target_warnings += 1
+            self.warning = why
+        if self._ticked:
+            p0, R0 = self.dyn.frame_pose(self.frame)
+            rows = [np.concatenate(([t], p0, quat_from_matrix(R0)))]
+            for row in w:
+                prev = rows[-1]
+                d = float(np.linalg.norm(row[1:4] - prev[1:4]))
+                Ra, Rb = matrix_from_quat(prev[4:8]), matrix_from_quat(row[4:8])
+                th = float(np.linalg.norm(_log3(Ra.T @ Rb)))
+                T = 1e-3
+                if self.v_max > 0.0:
+                    T = max(T, 1.875 * d / self.v_max, math.sqrt(5.77 * d / self.a_max))
+                if self.w_max > 0.0:
+                    T = max(T, 1.875 * th / self.w_max)
+                row = row.copy()
+                row[0] = max(row[0], prev[0] + T)
+                rows.append(row)
+            w = np.array(rows)
+        self.traj = PoseTrajectory(w.reshape(-1))
+
+    def _prepare(self, q, t: float = 0.0) -> None:
         """At the first tick: the reference (the current tool pose when no waypoints
         are given) and q_D of every waypoint (eq. 16)."""
         if self.traj is None:
             p, R = self.dyn.frame_pose(self.frame)
             self.traj = PoseTrajectory(np.concatenate(([0.0], p, quat_from_matrix(R))))
+        elif self._bounded:
+            self._bound_waypoints(t)
         sd = self._solver_dyn
         q0 = np.asarray(q, dtype=float)
         out = []
+        moved = False
         for i in range(len(self.traj)):
-            q0 = solve_qD(sd, self.frame, (self.traj.p[i], self.traj.R[i]), q0=q0)
+            try:
+                q0 = solve_qD(sd, self.frame, (self.traj.p[i], self.traj.R[i]), q0=q0)
+            except QDSolveError:
+                if not (self._bounded and self._ticked and i > 0):
+                    raise
+                # A pose given to a running law that no configuration reaches (e.g. a
+                # workspace boundary point at the orientation kept): the waypoint is
+                # moved back along the segment from the one before to the farthest point
+                # that is reached (bisection), and reported.
+                a, b, p0 = 0.0, 1.0, self.traj.p[i - 1].copy()
+                d = self.traj.p[i] - p0
+                q_ok = q0
+                for _ in range(12):
+                    m = 0.5 * (a + b)
+                    try:
+                        q_ok = solve_qD(sd, self.frame, (p0 + m * d, self.traj.R[i]), q0=q0)
+                        a = m
+                    except QDSolveError:
+                        b = m
+                self.traj.p[i] = p0 + a * d
+                moved = True
+                q0 = q_ok
+                self.target_warnings += 1
+                self.warning = (f'tool waypoint {i} is not reachable at its orientation: stopping at '
+                                f'{np.round(self.traj.p[i], 4).tolist()}')
             out.append(q0)
+        if moved:
+            w = np.column_stack((self.traj.t, self.traj.p, [quat_from_matrix(R) for R in self.traj.R]))
+            self.traj = PoseTrajectory(w.reshape(-1))
         self.q_D_waypoints = np.array(out)
 
     def q_D(self, t: float) -> np.ndarray:
@@ -681,7 +843,8 @@ class CartesianNullspaceCompliance:
         """
         dyn = self.dyn
         if self.q_D_waypoints is None:
-            self._prepare(x.q)
+            self._prepare(x.q, x.t)
+        self._ticked = True
         fid = self._fid
         if fid is None:
             fid = self._fid = dyn.frame_id(self.frame)
