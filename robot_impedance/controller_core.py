@@ -39,6 +39,7 @@ from .guards import DUPLICATE, FUTURE, RESYNC, STALE, Refusals, StampGuard, quat
 from .laws import LAWS, LawInput, make_law
 from .params import P, check_pose_waypoints, validate
 from .robots import ROBOT_NAMES
+from .ssm import CONTROLLER_PARAMS as SSM_PARAMS, ScaleFollower, check_scale, scaled_reference_torque
 
 __all__ = ['PARAMS', 'LIMIT_KEYS', 'ControllerCore', 'SEED1_Q_D', 'SEED1_X_D', 'check_params']
 
@@ -140,6 +141,7 @@ LIMIT_KEYS = ('torque_limits', 'torque_rate_limit', 'ramp_time', 'hold_damping',
 
 
 PARAMS += ADMITTANCE_PARAMS
+PARAMS += SSM_PARAMS
 
 
 _SPECS = {s.name: s for s in PARAMS}
@@ -204,6 +206,7 @@ class ControllerCore:
         self.bad_target = Refusals(err, 'refused ee_target')
         self.bad_delta = Refusals(err, 'refused scbf/nullspace_delta')
         self.bad_wrench = Refusals(err, 'refused ee_wrench')
+        self.bad_scale = Refusals(err, 'refused scbf/speed_scale')
         self.limiter = CommandLimiter.from_params(desc.tau_max, v)
         lead = int(round(v['max_stamp_lead'] * 1e9))
         self.stamps = StampGuard(lead, v['resync_after'])
@@ -223,6 +226,11 @@ class ControllerCore:
         self._residuals = {}          # stamp -> r
         self._deltas = {}             # stamp -> (Δk_n, Δd_n)
         self._wrenches = {}           # stamp -> (6,) force, torque (NaN: refused)
+        self._scales = {}             # stamp -> (scale, stop) of layer 3 (robot_impedance.ssm)
+        self._stop_latched = False    # no scale came: protective stop until cleared
+        self.follower = ScaleFollower(int(round(v['nominal_period'] * 1e9)), int(round(v['max_stamp_gap'] * 1e9)))
+        self.protective_stop_ticks = 0
+        self.scaled_ticks = 0
 
     # ------------------------------------------------------------ counters
     @property
@@ -239,6 +247,9 @@ class ControllerCore:
             'law': self.p['law'], 'answered': self.answered, 'refused_states': self.bad_state.count,
             'refused_residuals': self.bad_residual.count, 'refused_targets': self.bad_target.count,
             'refused_deltas': self.bad_delta.count, 'refused_wrenches': self.bad_wrench.count,
+            'refused_scales': self.bad_scale.count, 'protective_stop_ticks': self.protective_stop_ticks,
+            'scaled_ticks': self.scaled_ticks, 'task_time_lag': f'{self.follower.lag:.6g}',
+            'protective_stop_latched': self._stop_latched,
             'stale_states': g.stale, 'future_states': g.future, 'duplicate_states': g.duplicates,
             'resyncs': g.resyncs, 'duplicate_inputs': self.duplicate_inputs,
             'last_refusal': self.last_refusal(),
@@ -253,7 +264,7 @@ class ControllerCore:
 
     def last_refusal(self) -> str:
         rows = [(r.what, r.last_reason) for r in (self.bad_state, self.bad_residual, self.bad_target,
-                                                   self.bad_delta, self.bad_wrench) if r.count]
+                                                   self.bad_delta, self.bad_wrench, self.bad_scale) if r.count]
         return '; '.join(f'{w}: {why}' for w, why in rows)
 
     # ------------------------------------------------------------ faults
@@ -299,6 +310,7 @@ class ControllerCore:
             cleared = sorted(self._latched)
             self._latched.clear()
             self._ns_off_latched = False
+            self._stop_latched = False
             return True, (f'cleared {cleared}' if cleared else 'no latched faults')
 
     # ------------------------------------------------------------ time
@@ -364,6 +376,8 @@ class ControllerCore:
         self._residuals.clear()
         self._deltas.clear()
         self._wrenches.clear()
+        self._scales.clear()
+        self.follower.reset()
         self.limiter.reset()
 
     def _input_stamp_ok(self, stamp: int, refusals) -> bool:
@@ -391,9 +405,11 @@ class ControllerCore:
         if not self._pending:
             return
         need_r, need_d, need_w = self._needs()
+        need_s = self._follows_scale()
         ready = [st for st in self._pending if not ((need_r and st not in self._residuals)
                                                      or (need_d and st not in self._deltas)
-                                                     or (need_w and st not in self._wrenches))]
+                                                     or (need_w and st not in self._wrenches)
+                                                     or (need_s and st not in self._scales))]
         if ready:
             self._answer_pending(max(ready))
 
@@ -403,7 +419,7 @@ class ControllerCore:
             del self._pending[st]
         self._wait_since = self._clock() if self._pending else None
         self._answer(stamp, q, dq, residual=self._residuals.pop(stamp, None), delta=self._deltas.pop(stamp, None),
-                     wrench=self._wrenches.pop(stamp, None))
+                     wrench=self._wrenches.pop(stamp, None), scale=self._scales.pop(stamp, None))
 
     def on_residual(self, stamp: int, read) -> None:
         """The observer's residual for the state at ``stamp``; ``read()`` gives r or
@@ -440,6 +456,22 @@ class ControllerCore:
             self.bad_delta('non-finite null-space delta')
             return
         self._keep(self._deltas, stamp, d)
+
+    def _follows_scale(self) -> bool:
+        """Layer 3 in force: speed_scaling on a law with a pose trajectory."""
+        return bool(self.p.get('speed_scaling')) and getattr(self.law, 'needs_supervisor', False)
+
+    def on_scale(self, stamp: int, scale: float, stop: float) -> None:
+        """Layer 3's (scale, stop) for the state at ``stamp`` (scbf/speed_scale), checked
+        like the delta: a refused one is not stored (the state then waits, and without it
+        the protective stop applies)."""
+        if not self._input_stamp_ok(stamp, self.bad_scale):
+            return
+        why = check_scale(float(scale), float(stop))
+        if why is not None:
+            self.bad_scale(why)
+            return
+        self._keep(self._scales, stamp, (float(scale), float(stop) == 1.0))
 
     def on_wrench(self, stamp: int, read) -> None:
         """The F/T wrench for the state at ``stamp``; ``read()`` gives (frame, (6,)
@@ -505,10 +537,12 @@ class ControllerCore:
         if any(new[k] != self.p[k] for k in ('max_joint_speed_factor', 'max_power')):
             self.watchdog = Watchdog.from_params(self.desc.dq_max, new)
         self.host.blend_time = float(new['law_blend_time'])
+        self.follower.nominal_ns = int(round(new['nominal_period'] * 1e9))
+        self.follower.max_gap_ns = int(round(new['max_stamp_gap'] * 1e9))
         self.stamps.configure(int(round(new['max_stamp_lead'] * 1e9)), new['resync_after'])
         self.p = new
 
-    def _answer(self, stamp: int, q, dq, residual, delta=None, wrench=None) -> None:
+    def _answer(self, stamp: int, q, dq, residual, delta=None, wrench=None, scale=None) -> None:
         self._refresh_params()
         law = self.law
         if getattr(law, 'needs_supervisor', False):
@@ -534,6 +568,22 @@ class ControllerCore:
                         f'{self.p["observer_timeout"]} s; using nullspace_impedance without it')
         elif residual is not None:
             self._resolve('observer_silent', 'observer residuals resumed')
+        t_task, s_ref = stamp * 1e-9, 1.0
+        if law is self.law and self._follows_scale():
+            if scale is None:
+                # No scale vouches for the task's speed: protective stop (the pose held),
+                # latched like the delta's silence until clear_faults.
+                self._stop_latched = True
+                self._raise('scale_silent',
+                            f'supervisor silent: no scbf/speed_scale for the state at {stamp * 1e-9:.6f} s within '
+                            f'{self.p["observer_timeout"]} s; protective stop until ~/clear_faults')
+            else:
+                self._resolve('scale_silent', 'speed scales resumed (the protective stop stays until '
+                              '~/clear_faults)' if self._stop_latched else '')
+            sc, stop = (0.0, True) if (scale is None or self._stop_latched) else scale
+            t_task, s_ref = self.follower.advance(stamp, sc, stop)
+            self.protective_stop_ticks += int(stop)
+            self.scaled_ticks += int(not stop and s_ref < 1.0)
         self.dyn.update(q, dq)
         why = self.watchdog.check(dq, self._tau_last)
         if why:
@@ -548,8 +598,12 @@ class ControllerCore:
         if self._watchdog_hold:
             tau = hold_torque(self.dyn, self.p['hold_damping'], self.p['nominal_period'])
         else:
-            x = LawInput(stamp * 1e-9, q, dq, residual, delta, wrench)
-            tau = self.host.blend(x, law.compute(x))
+            x = LawInput(t_task, q, dq, residual, delta, wrench)
+            tau = law.compute(x)
+            corr = scaled_reference_torque(law, t_task, s_ref) if s_ref != 1.0 else None
+            if corr is not None:
+                tau = tau + corr
+            tau = self.host.blend(x, tau)
         key = (id(law), getattr(law, 'target_warnings', 0))
         if key != self._warn_key:         # a target the law had to move into the workspace
             self._warn_key = key

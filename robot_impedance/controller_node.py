@@ -7,6 +7,9 @@ Subscribes:  joint_states (sensor_msgs/JointState; joints matched by name)
              ee_target (geometry_msgs/PoseStamped, world: the desired tool position)
              ee_wrench (geometry_msgs/WrenchStamped, world axes at the tool: the F/T
                  sensor, stamped with the state it belongs to; law admittance)
+             scbf/speed_scale (geometry_msgs/Vector3Stamped: x = reference-speed scale,
+                 y = 1 during a protective stop; layer 3, robot_impedance.ssm; with
+                 speed_scaling, stamped with the state it answers)
 Publishes:   joint_torque_command (sensor_msgs/JointState effort [Nm], stamped with the
                  stamp of the state it answers)
              ee_pose (geometry_msgs/PoseStamped of the tool frame, world)
@@ -95,6 +98,7 @@ class ImpedanceController(HotLoop, Node):
         self.hot.subscribe(JointState, 'external_torque', self._on_residual, raw=True)
         self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
         self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
+        self.hot.subscribe(Vector3Stamped, 'scbf/speed_scale', self._on_scale)
         self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench, raw=True)
         self._spinner = None
         self.create_service(Trigger, '~/clear_faults', self._on_clear_faults)
@@ -152,6 +156,9 @@ class ImpedanceController(HotLoop, Node):
 
     def _on_delta(self, msg: Vector3Stamped) -> None:
         self.core.on_delta(stamp_to_ns(msg.header.stamp), msg.vector.x, msg.vector.y)
+
+    def _on_scale(self, msg: Vector3Stamped) -> None:
+        self.core.on_scale(stamp_to_ns(msg.header.stamp), msg.vector.x, msg.vector.y)
 
     def _on_wrench(self, data: bytes) -> None:
         try:

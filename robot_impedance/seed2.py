@@ -25,6 +25,7 @@ positive gains, QP solve time.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -57,7 +58,8 @@ def _scenario(name):
 
 
 def node_params(sc: dict):
-    """(controller, supervisor) parameter snapshots as the nodes would hold them."""
+    """(controller, supervisor) parameter snapshots as the nodes would hold them (each
+    with its robot's defaults, config/robots/<robot>.yaml, under the scenario's)."""
     from .controller_node import PARAMS as CP
     from .supervisor_node import PARAMS as SP
     from .resources import robot_defaults
@@ -65,6 +67,7 @@ def node_params(sc: dict):
     c.update(robot_defaults(sc['nodes']['impedance_controller'].get('robot', c['robot']), 'impedance_controller'))
     c.update(sc['nodes']['impedance_controller'])
     s = {x.name: x.default for x in SP}
+    s.update(robot_defaults(sc['nodes']['scbf_supervisor'].get('robot', s['robot']), 'scbf_supervisor'))
     s.update(sc['nodes']['scbf_supervisor'])
     return c, s
 
@@ -89,41 +92,79 @@ def build_graph(sc: dict, scene):
     return sim, head, dyn, law, sdyn, slaw, sup
 
 
-def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None,
-                  duration: float | None = None) -> dict:
+def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None, controller=None,
+                  duration: float | None = None, stop_at: float | None = None) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
-    the state's time, the supervisor's step on the state, the controller's law with
-    the supervisor's delta (variant ns_qp only) through the controller's command
-    limits, the simulator's step. `head`: a HeadTrajectory in place of the scenario's;
-    `supervisor`: scbf_supervisor parameters over the scenario's."""
+    the state's time, the supervisor's layer 3 (ssm.SeparationLayer, its scale and stop)
+    and its step on the state, the controller's law with the supervisor's delta (variant
+    ns_qp only) and, with the controller's ``speed_scaling``, the scale (the task time
+    of ssm.ScaleFollower) through the controller's command limits, the simulator's
+    step. `head`: a HeadTrajectory in place of the scenario's; `supervisor`, `controller`:
+    parameters over the scenario's; `stop_at` [s]: a protective stop commanded from then
+    on whatever layer 3 says (the stopping measurement, ssm.measure_stopping)."""
+    from .ssm import ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params
     sc = _scenario(EXPERIMENTS[experiment][variant])
     if supervisor:
         sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
-    sp = node_params(sc)[1]
+    if controller:
+        sc['nodes']['impedance_controller'] = {**sc['nodes']['impedance_controller'], **controller}
+    cp, sp = node_params(sc)
     scene = load_scene(sc['nodes']['sim_bridge']['scene'],
                        duration=duration if duration is not None else sc['nodes']['sim_bridge'].get('duration'))
     sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     head = head0 if head is None else head
     from .command_limits import CommandLimiter
-    limiter = CommandLimiter.from_params(sim.desc.tau_max, node_params(sc)[0])   # as the controller
+    limiter = CommandLimiter.from_params(sim.desc.tau_max, cp)   # as the controller
+    # As the nodes: the supervisor samples its nominal law at the task time of the scales
+    # it publishes (ssm), the controller at the one of the scales it follows (speed_scaling).
+    s_scaling = bool(sp['ssm']) or stop_at is not None
+    c_scaling = bool(cp['speed_scaling']) and law.needs_supervisor or stop_at is not None
+    layer = SeparationLayer(sdyn, sup.capsules, ssm_params(sp, sp['control_period']), links=sp['ssm_links'],
+                            r_o=sp['r_o'], resume_rate=sp['ssm_resume_rate']) if sp['ssm'] else None
+    nominal_ns = int(round(cp['nominal_period'] * 1e9))
+    gap_ns = int(round(cp['max_stamp_gap'] * 1e9))
+    sfol, cfol = ScaleFollower(nominal_ns, gap_ns), ScaleFollower(nominal_ns, gap_ns)   # supervisor's, controller's
+    mon_fids = [sdyn.frame_id(c.link) for c in sup.capsules if c.link in set(sp['ssm_links'])]
+    mon_pts = [np.array([list(c.p0) + [1.0], list(c.p1) + [1.0]]).T for c in sup.capsules
+               if c.link in set(sp['ssm_links'])]
     rows = []
     st = sim.state()
     t_end = int(round(scene.duration * 1e9))
+    row_state = None
     while True:
         t = st.t_ns * 1e-9
         h = np.asarray(head.position(t), dtype=float)
+        hv = np.asarray(head.velocity(t), dtype=float)
         sim.set_head(h)
         sdyn.update(st.q, st.dq)
-        tau_d, terms, dq_err = slaw.nominal(LawInput(t, st.q, st.dq))
-        res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=np.asarray(head.velocity(t), dtype=float))
+        l3 = layer.step(h, hv, row_state) if layer is not None else None
+        scale, stop = (l3.scale, l3.stop) if l3 is not None else (1.0, False)
+        if stop_at is not None and t >= stop_at - 1e-12:
+            scale, stop = 0.0, True
+        tau_t, s = sfol.advance(st.t_ns, scale, stop) if s_scaling else (t, 1.0)
+        tau_d, terms, dq_err = slaw.nominal(LawInput(tau_t, st.q, st.dq))
+        corr = scaled_reference_torque(slaw, tau_t, s)
+        if corr is not None:
+            tau_d = tau_d + corr
+        res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=hv)
+        row_state = res.row_state
         dyn.update(st.q, st.dq)
         delta = tuple(res.z) if law.needs_supervisor else None
-        tau = limiter(st.t_ns, law.compute(LawInput(t, st.q, st.dq, None, delta)), dyn)
+        tau_c, s_c = cfol.advance(st.t_ns, scale, stop) if c_scaling else (t, 1.0)
+        cmd = law.compute(LawInput(tau_c, st.q, st.dq, None, delta))
+        corr = scaled_reference_torque(law, tau_c, s_c)
+        if corr is not None:
+            cmd = cmd + corr
+        tau = limiter(st.t_ns, cmd, dyn)
         n_bf = len(sup.capsules)
+        pts = np.concatenate([(sdyn._oMf[f].homogeneous @ P)[:3].T for f, P in zip(mon_fids, mon_pts)]) \
+            if mon_fids else np.zeros((0, 3))
         rows.append(dict(t=t, q=st.q, dq=st.dq, e=np.array(law.task_error), h_min=res.h_min, distance=res.distance_min,
                          head=h, relaxed=res.status.value == 'relaxed', unmovable=bool(res.unmovable),
                          k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy, active=bool(np.any(res.active[:n_bf])),
-                         status=res.status.value, solve_us=res.solve_time_us, shutdown=res.shutdown))
+                         status=res.status.value, solve_us=res.solve_time_us, shutdown=res.shutdown,
+                         scale=s_c, stop=bool(stop), task_time=tau_c, capsule_points=pts,
+                         separation=l3.separation if l3 is not None else math.nan))
         if st.t_ns >= t_end:
             break
         st = sim.step(sanitize_command(tau, sim.tau_max)[0])
@@ -131,6 +172,7 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     out['q_mid'] = 0.5 * (np.asarray(sim.desc.q_lower) + np.asarray(sim.desc.q_upper))
     out['delta'] = sp['delta']
     out['shutdowns'] = sup.shutdowns
+    out['protective_stops'] = layer.stops if layer is not None else 0
     return out
 
 
@@ -195,19 +237,32 @@ def ros_trace(bag: Path, q_names) -> dict:
 
 
 def _pose_errors_from_bag(bag: Path, cp: dict) -> dict:
-    """Task error of a recorded run: ee_pose against the controller's reference."""
+    """Task error of a recorded run: ee_pose against the controller's reference, sampled
+    at the controller's task time (with speed_scaling: ssm.ScaleFollower over the
+    recorded scbf/speed_scale, as the controller ran it; else the stamp time)."""
     from .bag import read_bag
     from .laws import PoseTrajectory
     from .msgconv import matrix_from_quat
     from .nullspace import _log3
+    from .ssm import ScaleFollower
     traj = PoseTrajectory(cp['pose_waypoints'])
+    topics = ['/ee_pose'] + (['/scbf/speed_scale'] if cp.get('speed_scaling') else [])
+    data = read_bag(bag, topics=topics)
+    scales = {}
+    for _, m in data.get('/scbf/speed_scale', []):
+        scales.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, (m.vector.x, m.vector.y == 1.0))
+    fol = ScaleFollower(int(round(cp['nominal_period'] * 1e9)), int(round(cp['max_stamp_gap'] * 1e9)))
+    poses = {}
+    for _, m in data['/ee_pose']:
+        poses.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m)
     out = {}
-    for t_ns, m in read_bag(bag, topics=['/ee_pose'])['/ee_pose']:
-        s = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    for s in sorted(poses):
+        m = poses[s]
+        t = fol.advance(s, *scales.get(s, (0.0, True)))[0] if cp.get('speed_scaling') else s * 1e-9
         p = np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z])
         o = m.pose.orientation
         R = matrix_from_quat([o.x, o.y, o.z, o.w])
-        p_D, R_D, _, _ = traj.sample(s * 1e-9)
+        p_D, R_D, _, _ = traj.sample(t)
         out[s] = np.concatenate((p_D - p, _log3(R_D @ R.T)))
     return out
 
@@ -295,6 +350,7 @@ def _md(results: dict, chk: dict, where: str) -> list:
 
 HEADS_SEED = 0
 HEADS_N = 200
+HAND_REACH = 0.3    # [m] a head path closer than this to the hand's path A-B is within the hand's reach
 TOWARD_SPEED = 0.05  # [m/s] a contact counts against the robot when its closest point moved toward the head faster
 
 
@@ -313,30 +369,50 @@ def _task_geometry():
     return targets, w[0, 1:4], w[2, 1:4], float(scene.duration)
 
 
+_NS_CACHE = {}
+
+
+def _unsupervised_error():
+    """Task error of the paper task without any supervisor (variant ns): the head does
+    not touch the simulated arm (the scene's head does not collide), so one run serves
+    every head path."""
+    if 'e' not in _NS_CACHE:
+        tr = run_inprocess('ns', 'paper')
+        _NS_CACHE['e'], _NS_CACHE['t'] = tr['e'], tr['t']
+    return _NS_CACHE['t'], _NS_CACHE['e']
+
+
 def run_one(params) -> dict:
-    """One head path of the random set on the paper's task, supervised (variant ns_qp),
-    in process; independent of every other run (no shared state), so runs may go in
-    parallel. `params`: an int (the path index, seed HEADS_SEED) or a dict with
-    'index' and optionally 'seed', 'variant' ('ns_qp' or 'ns', the unsupervised
-    compare). Returns a flat dict: the path's description, h_min, min capsule
-    clearance [m], shutdowns, relaxed ticks, contact ticks (clearance < 0), contact
-    ticks while the robot's closest point moved toward the head faster than
-    TOWARD_SPEED, and whether the head stays out of the hand's reach and approaches
-    no faster than 0.5 m/s (the issue's h ≥ 0 class)."""
+    """One head path of the random set on the paper's task, supervised, in process;
+    independent of every other run (no shared state but a cached unsupervised run), so
+    runs may go in parallel. `params`: an int (the path index, seed HEADS_SEED) or a
+    dict with 'index' and optionally 'seed', 'ssm' (layer 3 on: the supervisor's ssm and
+    the controller's speed_scaling; default True), 'variant' ('ns_qp', or 'ns' for the
+    unsupervised compare). Returns a flat dict: the path's description, h_min, the
+    smallest clearance of the head sphere (the scene's radius) from the capsules [m],
+    shutdowns (and those entered while every h ≥ recover_margin), relaxed ticks,
+    protective stops and scaled ticks (layer 3), contact ticks (clearance < 0),
+    contact ticks while the robot's closest point moved toward the head faster than
+    TOWARD_SPEED, the task-error difference to the unsupervised run on the ticks with
+    neither a stop nor a scaling, and whether the head stays out of the hand's reach
+    and approaches no faster than 0.5 m/s (the issue's h ≥ 0 class)."""
     from .head_trajectory import random_head_path
     p = {'index': int(params)} if not isinstance(params, dict) else dict(params)
     seed, idx, variant = int(p.get('seed', HEADS_SEED)), int(p['index']), p.get('variant', 'ns_qp')
+    on = bool(p.get('ssm', True)) and variant == 'ns_qp'
     targets, a, b, duration = _task_geometry()
     traj, info = random_head_path(seed, idx, targets, a, b, duration=duration)
-    tr = run_inprocess(variant, 'paper', head=traj)
-    d = tr['distance']
+    sc = _scenario(EXPERIMENTS['paper'][variant])
+    r_head = float(load_scene(sc['nodes']['sim_bridge']['scene']).head.radius)
+    tr = run_inprocess(variant, 'paper', head=traj, supervisor={'ssm': on} if variant == 'ns_qp' else None,
+                       controller={'speed_scaling': on} if variant == 'ns_qp' else None)
+    d = tr['distance'] - r_head
     contact = d < 0.0
     toward = 0
     if contact.any():
         # The robot's closest point's own speed toward the head (the head's motion left
         # out): −n̂ᵀ J q̇ of the link with the smallest clearance, n̂ from the head to it.
         from .scbf import barrier
-        sc = _scenario(EXPERIMENTS['paper'][variant])
         sim = Simulator(load_scene(sc['nodes']['sim_bridge']['scene']))
         dyn = Dynamics(sim.desc)
         caps = default_capsules(sim.desc)
@@ -347,14 +423,34 @@ def run_one(params) -> dict:
             bt = barrier(tr['q'][k], tr['dq'][k], dyn, caps, tr['head'][k], bp)
             i = int(np.argmin(bt.clearance))
             toward += int(-bt.ddot[i] > TOWARD_SPEED)
-    hand_reach = min(np.linalg.norm(np.asarray(info['end']) - a), np.linalg.norm(np.asarray(info['end']) - b))
+    # Out of the hand's reach: the whole head path (centre) stays farther than HAND_REACH
+    # from the hand's path A-B.
+    ab = b - a
+    P = np.asarray(tr['head'])
+    s_ab = np.clip((P - a) @ ab / float(ab @ ab), 0.0, 1.0)
+    hand_reach = float(np.linalg.norm(P - (a + s_ab[:, None] * ab), axis=1).min())
     h = tr['h_min'][np.isfinite(tr['h_min'])]
-    return dict(seed=seed, **{k: v for k, v in info.items() if k not in ('start', 'end')}, variant=variant,
+    sd = tr['shutdown']
+    entered = np.flatnonzero(sd & ~np.concatenate(([False], sd[:-1])))
+    margin = node_params(sc)[1]['recover_margin']
+    # The task error against the unsupervised run's at the same point of the task (its
+    # error at the task time τ), on the ticks with neither a stop nor a scaling.
+    t_ns, e_ns = _unsupervised_error()
+    free = (tr['scale'] == 1.0) & ~tr['stop'] & (tr['task_time'] <= t_ns[-1])
+    e_at = np.stack([np.interp(tr['task_time'][free], t_ns, e_ns[:, j]) for j in range(3)], axis=1)
+    de = np.linalg.norm(tr['e'][free, :3] - e_at, axis=1)
+    return dict(seed=seed, **{k: v for k, v in info.items() if k not in ('start', 'end')}, variant=variant, ssm=on,
                 h_min=float(h.min()), h_nonneg=bool(h.min() >= 0.0), clearance_min_m=float(np.nanmin(d)),
-                shutdowns=int(tr['shutdowns']), shutdown_ticks=int(np.sum(tr['shutdown'])),
+                shutdowns=int(tr['shutdowns']), shutdown_ticks=int(np.sum(sd)),
+                shutdowns_above_margin=int(sum(tr['h_min'][k] >= margin for k in entered)),
                 relaxed_ticks=int(np.sum(tr['relaxed'])), unmovable_ticks=int(np.sum(tr['unmovable'])),
+                protective_stops=int(tr['protective_stops']) if on else 0,
+                stop_ticks=int(np.sum(tr['stop'])) if on else 0,
+                scaled_ticks=int(np.sum((tr['scale'] < 1.0) & ~tr['stop'])) if on else 0,
                 contact_ticks=int(contact.sum()), contact_toward_ticks=toward,
-                slow_and_out_of_reach=bool(info['speed'] <= 0.5 and hand_reach > 0.3),
+                slow_and_out_of_reach=bool(info['speed'] <= 0.5 and hand_reach > HAND_REACH),
+                head_to_hand_path_min_m=hand_reach,
+                task_error_vs_unsupervised_mm=1e3 * float(de.max()) if de.size else 0.0,
                 pos_error_max_mm=1e3 * float(np.linalg.norm(tr['e'][:, :3], axis=1).max()))
 
 
@@ -363,15 +459,17 @@ def heads_table(results) -> list[str]:
     rows = [('all', results)] + [(k, [r for r in results if r['kind'] == k])
                                  for k in sorted({r['kind'] for r in results})]
     rows.append(('slow, out of reach', [r for r in results if r['slow_and_out_of_reach']]))
-    out = ['| paths | n | h ≥ 0 throughout | min clearance [m] | shutdowns | paths with contact | '
-           'contacts while the robot moved toward the head | relaxed ticks |', '|---|---|---|---|---|---|---|---|']
+    out = ['| paths | n | h ≥ 0 throughout | min clearance [m] | protective stops | shutdowns (above margin) | '
+           'paths with contact | contacts while the robot moved toward the head | task error vs unsupervised, '
+           'unscaled ticks [mm] |', '|---|---|---|---|---|---|---|---|---|']
     for name, rs in rows:
         if not rs:
             continue
         out.append(f"| {name} | {len(rs)} | {np.mean([r['h_nonneg'] for r in rs]):.2f} | "
-                   f"{min(r['clearance_min_m'] for r in rs):.3f} | {sum(r['shutdowns'] for r in rs)} | "
+                   f"{min(r['clearance_min_m'] for r in rs):.3f} | {sum(r['protective_stops'] for r in rs)} | "
+                   f"{sum(r['shutdowns'] for r in rs)} ({sum(r['shutdowns_above_margin'] for r in rs)}) | "
                    f"{sum(r['contact_ticks'] > 0 for r in rs)} | {sum(r['contact_toward_ticks'] > 0 for r in rs)} | "
-                   f"{sum(r['relaxed_ticks'] for r in rs)} |")
+                   f"{max(r['task_error_vs_unsupervised_mm'] for r in rs):.3g} |")
     return out
 
 
@@ -425,8 +523,9 @@ def heads_main(argv) -> int:
     ap.add_argument('--seed', type=int, default=HEADS_SEED)
     ap.add_argument('--workers', type=int, default=1)
     ap.add_argument('--out', type=Path)
+    ap.add_argument('--no-ssm', action='store_true', help='layer 3 off (the supervisor\'s QP alone)')
     a = ap.parse_args(argv)
-    params = [dict(seed=a.seed, index=i) for i in range(a.n)]
+    params = [dict(seed=a.seed, index=i, ssm=not a.no_ssm) for i in range(a.n)]
     if a.workers > 1:
         from concurrent.futures import ProcessPoolExecutor
         with ProcessPoolExecutor(a.workers) as ex:

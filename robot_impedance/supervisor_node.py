@@ -59,6 +59,7 @@ from .node_util import (CONTROL_QOS, HotInputs, HotLoop, StatusPublisher, make_s
                         status_timer)
 from .params import P, ParamSet
 from .robots import ROBOT_NAMES, load_robot
+from .ssm import SUPERVISOR_PARAMS as SSM_PARAMS, ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params
 from .scbf import QP_SOLVERS, BarrierParams, SafetySupervisor, SupervisorParams, TankParams
 
 _BP, _TP, _SP = BarrierParams(), TankParams(), SupervisorParams()
@@ -127,6 +128,7 @@ PARAMS = [
     P('qp_solver', 'exact', 'QP (45) solver: exact (the compiled exact 2-D vertex solve) or proxsuite '
       '(ProxSuite, its answer certified by the exact solve).', choices=QP_SOLVERS),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
+    *SSM_PARAMS,
 ]
 
 
@@ -152,7 +154,7 @@ def load_capsules(desc, path: str):
 class ScbfSupervisor(HotLoop, Node):
     def __init__(self):
         super().__init__('scbf_supervisor')
-        self.params = ParamSet(self, PARAMS)
+        self.params = ParamSet(self, PARAMS, robot_defaults='scbf_supervisor')
         v = self.params.values
         self.desc = load_robot(v['robot'])
         self.dyn = Dynamics(self.desc)
@@ -162,11 +164,20 @@ class ScbfSupervisor(HotLoop, Node):
         self.law = CartesianNullspaceCompliance(self.dyn, v['tool_frame'], law_p)
         self.sup = SafetySupervisor(self.dyn, load_capsules(self.desc, v['capsules_file']), _supervisor_params(v),
                                     monitor_only=tuple(x for x in v['monitor_only'] if x))
+        # Layer 3 (robot_impedance.ssm): the separation monitor and the task time the
+        # controller follows (the nominal law is sampled at it, as the controller's).
+        self.layer = (SeparationLayer(self.dyn, self.sup.capsules, ssm_params(v, v['control_period']),
+                                      links=tuple(x for x in v['ssm_links'] if x), r_o=v['r_o'],
+                                      resume_rate=v['ssm_resume_rate'])
+                      if v['ssm'] else None)
+        self.follower = ScaleFollower(int(round(v['control_period'] * 1e9)))
+        self._row_state = None
+        self._scale_log = 0
         log = self.get_logger()
         self.bad_state = Refusals(log.error, 'refused joint state')
         self.bad_head = Refusals(log.error, 'refused head pose')
         self.answered = 0
-        self.published = {'scbf/nullspace_delta': 0, 'scbf/state': 0}
+        self.published = {'scbf/nullspace_delta': 0, 'scbf/state': 0, 'scbf/speed_scale': 0}
         self.unknown_head_ticks = 0
         lead = int(round(v['max_stamp_lead'] * 1e9))
         self.stamps = StampGuard(lead, v['resync_after'])        # joint_states
@@ -186,6 +197,8 @@ class ScbfSupervisor(HotLoop, Node):
         self.last = None
         self._msg_delta = Vector3Stamped()
         self._msg_state = make_joint_state(STATE_FIELDS)
+        self._msg_scale = Vector3Stamped()
+        self.pub_scale = self.create_publisher(Vector3Stamped, 'scbf/speed_scale', CONTROL_QOS)
         self.pub_delta = self.create_publisher(Vector3Stamped, 'scbf/nullspace_delta', CONTROL_QOS)
         self.pub_state = self.create_publisher(JointState, 'scbf/state', CONTROL_QOS)
         self.pub_status = StatusPublisher(self, 'scbf_supervisor/status')
@@ -215,7 +228,11 @@ class ScbfSupervisor(HotLoop, Node):
                   **{f'published:{k}': n for k, n in self.published.items()},
                   # subscriptions each publisher has matched (the scenario runner waits for them)
                   'matched:scbf/nullspace_delta': self.pub_delta.get_subscription_count(),
-                  'matched:scbf/state': self.pub_state.get_subscription_count()}
+                  'matched:scbf/state': self.pub_state.get_subscription_count(),
+                  'matched:scbf/speed_scale': self.pub_scale.get_subscription_count()}
+        if self.layer is not None:
+            values.update(protective_stops=self.layer.stops, protective_stop_ticks=self.layer.stopped_ticks,
+                          scaled_ticks=self.layer.scaled_ticks)
         ok = True
         if last is not None:
             values.update(status=last.status.value, shutdown=last.shutdown, reason=last.reason,
@@ -285,6 +302,14 @@ class ScbfSupervisor(HotLoop, Node):
         self.pub_delta.publish(m)
         self.published['scbf/nullspace_delta'] += 1
 
+    def _publish_scale(self, stamp: int, scale: float, stop: bool, separation: float) -> None:
+        m = self._msg_scale
+        set_stamp(m.header, stamp)
+        m.header.frame_id = ''
+        m.vector.x, m.vector.y, m.vector.z = float(scale), 1.0 if stop else 0.0, float(separation)
+        self.pub_scale.publish(m)
+        self.published['scbf/speed_scale'] += 1
+
     def _on_state(self, data: bytes) -> None:
         try:
             stamp = JointStateWire.stamp(data)
@@ -297,6 +322,9 @@ class ScbfSupervisor(HotLoop, Node):
             if stamp == self._last_stamp:
                 self.pub_delta.publish(self._msg_delta)
                 self.published['scbf/nullspace_delta'] += 1
+                if self.layer is not None:
+                    self.pub_scale.publish(self._msg_scale)
+                    self.published['scbf/speed_scale'] += 1
             return
         if kind == STALE:
             return
@@ -321,20 +349,44 @@ class ScbfSupervisor(HotLoop, Node):
             lead = int(round(new['max_stamp_lead'] * 1e9))
             self.stamps.configure(lead, new['resync_after'])
             self.head_stamps.configure(lead, new['resync_after'])
+            if self.layer is not None:
+                self.layer.configure(ssm_params(new, new['control_period']), new['r_o'], new['ssm_resume_rate'])
         if self._reset_requested:
             self._reset_requested = False
             self.sup.reset()
             self.get_logger().info('shutdown cleared by ~/reset')
         self.dyn.update(q, dq)
-        x = LawInput(stamp * 1e-9, q, dq)
-        tau_d, terms, dq_err = self.law.nominal(x)
         head, head_vel = self._head_for(stamp)
         if head is None:
             self.unknown_head_ticks += 1
-        if head is None and not self._head_seen:
+        waiting = head is None and not self._head_seen
+        # Layer 3 first (it needs no QP: the previous tick's row states name the links
+        # without authority), so the nominal law below is sampled at the task time the
+        # controller will use for this state.
+        l3 = None
+        if self.layer is not None:
+            if waiting:
+                scale, stop, sep = 0.0, True, math.nan
+            else:
+                l3 = self.layer.step(head, head_vel, self._row_state)
+                scale, stop, sep = l3.scale, l3.stop, l3.separation
+                if stop and l3.reason and self._scale_log == 0:
+                    self.get_logger().warning(f'protective stop: {l3.reason}')
+                self._scale_log = 1 if stop else 0
+            t_task, s_ref = self.follower.advance(stamp, scale, stop)
+        else:
+            t_task, s_ref = stamp * 1e-9, 1.0
+        x = LawInput(t_task, q, dq)
+        tau_d, terms, dq_err = self.law.nominal(x)
+        corr = scaled_reference_torque(self.law, t_task, s_ref)
+        if corr is not None:
+            tau_d = tau_d + corr
+        if waiting:
             # Before the first head pose: the shutdown action, not latched (nothing has
-            # failed yet; the null space simply does not move toward q_D).
+            # failed yet; the null space simply does not move toward q_D), and layer 3's stop.
             self._publish_delta(stamp, self.sup.shutdown_z(), waiting=True)
+            if self.layer is not None:
+                self._publish_scale(stamp, 0.0, True, math.nan)
             self._last_stamp = stamp
             return
         self._head_seen = True
@@ -342,8 +394,11 @@ class ScbfSupervisor(HotLoop, Node):
         if res.shutdown and (self.last is None or not self.last.shutdown):
             self.get_logger().error(f'safety shutdown of the null-space motion: {res.reason}')
         self.last = res
+        self._row_state = res.row_state
         self._last_stamp = stamp
         self._publish_delta(stamp, res.z, waiting=res.shutdown)
+        if self.layer is not None:
+            self._publish_scale(stamp, scale, stop, sep)
         bf_active = bool(np.any(res.active[:len(self.sup.capsules)])) if res.active is not None else False
         link_idx = (self.desc.link_names.index(res.h_min_link) if res.h_min_link in self.desc.link_names
                     else (-1 if res.h_min_link is None else len(self.desc.link_names)))

@@ -21,3 +21,11 @@ impedance_controller:
   workspace_radius: 0.7
   workspace_z_min: 0.05
   max_power: 600.0
+scbf_supervisor:
+  # Layer 3 (robot_impedance.ssm, ISO/TS 15066 S_p): the Panda's stopping time T_s and
+  # distance S_s under the protective stop (Category 2, the pose held), measured in
+  # simulation on the seed-2 task at six stop instants (the worst; the points of the
+  # monitored links' capsules, until slower than 0.01 m/s):
+  #   python -m robot_impedance.ssm stopping --robot panda     (2026-12-18: 0.980 s, 0.0220 m)
+  ssm_T_s: 0.98
+  ssm_S_s: 0.023

@@ -1,0 +1,316 @@
+"""Layer 3: speed and separation monitoring (ISO/TS 15066 §5.5.4) for what the null
+space cannot move (beyond seed 2; issue 15 item 3).
+
+Two pure halves, one per node, driven the same way by the in-process loop
+(seed2.run_inprocess):
+
+- supervisor side, :class:`SeparationLayer`: per tick, the separation S of the head's
+  protective sphere (radius r_o) from each *monitored* link's capsule — the hand and
+  link 7 (``ssm_links``) and every link whose null-space row had no authority at the
+  previous tick (SupervisorResult.row_state ROW_NO_AUTHORITY: ‖A'_BF‖ below
+  ``authority_min``) — against the protective separation distance of ISO/TS 15066
+  (eq. 1, constant speeds)
+
+      S_p = S_h + S_r + S_s + C + Z_d + Z_r,
+      S_h = v_h (T_r + T_s),   S_r = v_r T_r,
+
+  v_h the head's speed toward the link's closest point (measured, at least
+  ``ssm_v_h_min``), v_r that point's speed toward the head, T_r the reaction time,
+  T_s and S_s the robot's stopping time and distance (measured in simulation:
+  :func:`measure_stopping`, stored per robot in config/robots/<robot>.yaml), C the
+  intrusion distance, Z = Z_d + Z_r the position uncertainties. Of the monitored links
+  the one with the smallest S − S_p governs; scbf.SeparationMonitor turns it into a
+  reference-speed scale in [0, 1] (1 at S_p + scale_band, 0 at S_p) and, once S ≤ S_p
+  (the distance kept falling through the band), a protective stop (Category 2: the
+  pose is held, power stays on) released only after S > S_p + release has held for
+  release_hold (hysteresis). An unknown head is a stop. The published scale falls at
+  once and rises at most ``ssm_resume_rate`` per second (a smooth resume).
+
+- controller side, :class:`ScaleFollower`: the main task's time scaling. The pose
+  trajectory is sampled at the task time τ instead of the stamp time t,
+
+      τ_k = τ_{k−1} + s_{k−1} (t_k − t_{k−1})   (= t_k − λ_k, λ the accumulated lag),
+
+  (s the scale applied over the interval before t_k; a stop is s = 0: τ frozen
+  exactly; τ = t_k itself until the first scale below 1), and the reference velocity is scaled: ξ̇_D ← s_k ξ̇_D(τ_k), applied as the
+  torque correction −Jᵀ D (1 − s_k) ξ̇_D(τ_k) on the law's (:func:`scaled_reference_torque`).
+  With s = 1 throughout, λ = 0 exactly and nothing is added: the law is bit for bit the
+  unscaled one. The supervisor runs its own ScaleFollower on the scales it publishes, so
+  its nominal law (k^d, q_D) is the controller's.
+
+On the wire (scbf/speed_scale, geometry_msgs/Vector3Stamped, stamped with the state
+it answers, like scbf/nullspace_delta): x = scale, y = 1 during a protective stop (else
+0), z = the governing separation S [m] (NaN when unknown).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from robot_impedance.params import P
+from robot_impedance.scbf import ROW_NO_AUTHORITY, SeparationMonitor, SSMParams, _capsule_geometry
+
+__all__ = ['SUPERVISOR_PARAMS', 'CONTROLLER_PARAMS', 'ssm_params', 'SeparationLayer', 'SSMResult', 'ScaleFollower',
+           'scaled_reference_torque', 'check_scale', 'measure_stopping']
+
+_D = SSMParams()
+
+# scbf_supervisor's layer-3 parameters (T_s, S_s: per robot, config/robots/<robot>.yaml).
+SUPERVISOR_PARAMS = [
+    P('ssm', False, 'Layer 3 (ISO/TS 15066 speed and separation monitoring): publish scbf/speed_scale and '
+      'sample the nominal law at the task time the controller follows (its speed_scaling true).', read_only=True),
+    P('ssm_links', ['panda_link7', 'panda_hand'], 'Links always monitored by layer 3 (besides every link whose '
+      'row has less null-space authority than authority_min).', read_only=True),
+    P('ssm_T_r', _D.T_r, 'Reaction time T_r of S_p (sensing to the controller acting).', lo=0.0, hi=10.0, unit='s'),
+    P('ssm_T_s', _D.T_s, 'Stopping time T_s of S_p (measured in simulation, per robot).', lo=0.0, hi=10.0,
+      unit='s'),
+    P('ssm_S_s', _D.S_s, 'Stopping distance S_s of S_p (measured in simulation, per robot).', lo=0.0, hi=5.0,
+      unit='m'),
+    P('ssm_C', _D.C, 'Intrusion distance C of S_p.', lo=0.0, hi=5.0, unit='m'),
+    P('ssm_Z', _D.Z, 'Position uncertainties Z_d + Z_r of S_p.', lo=0.0, hi=5.0, unit='m'),
+    P('ssm_v_h_min', _D.v_h_min, 'Smallest head approach speed used in S_p.', lo=0.0, hi=10.0, unit='m/s'),
+    P('ssm_scale_band', _D.scale_band, 'The reference speed scales from 1 at S_p + this to 0 at S_p.', lo=1e-3,
+      hi=5.0, unit='m'),
+    P('ssm_release', _D.release, 'A protective stop is released once S > S_p + this ...', lo=0.0, hi=5.0, unit='m'),
+    P('ssm_release_hold', _D.release_hold, '... has held for this long.', lo=0.0, hi=60.0, unit='s'),
+    P('ssm_resume_rate', 2.0, 'The published scale rises at most this fast (a smooth resume after a stop or a '
+      'slow-down); it falls at once.', lo=0.01, hi=1e6, unit='1/s'),
+]
+
+# impedance_controller's input.
+CONTROLLER_PARAMS = [
+    P('speed_scaling', False, 'cartesian_nullspace_compliance: follow scbf/speed_scale (time scaling of the pose '
+      'trajectory, protective stop); a state waits for its scale like for its delta, and none within '
+      'observer_timeout is a protective stop until ~/clear_faults.'),
+]
+
+
+def ssm_params(v, dt: float) -> SSMParams:
+    """SSMParams from a supervisor parameter snapshot."""
+    return SSMParams(T_r=v['ssm_T_r'], T_s=v['ssm_T_s'], S_s=v['ssm_S_s'], C=v['ssm_C'], Z=v['ssm_Z'],
+                     v_h_min=v['ssm_v_h_min'], scale_band=v['ssm_scale_band'], release=v['ssm_release'],
+                     release_hold=v['ssm_release_hold'], dt=dt)
+
+
+def check_scale(scale: float, stop: float) -> str | None:
+    """Why a received (scale, stop) is refused, or None."""
+    if not (math.isfinite(scale) and math.isfinite(stop)):
+        return 'non-finite speed scale'
+    if not 0.0 <= scale <= 1.0:
+        return f'speed scale {scale!r} outside [0, 1]'
+    if stop not in (0.0, 1.0):
+        return f'protective stop flag {stop!r} is neither 0 nor 1'
+    return None
+
+
+@dataclass(frozen=True)
+class SSMResult:
+    """One tick of layer 3: scale in [0, 1], stop, reason, the governing link, its
+    separation S [m] (NaN: head unknown; inf: nothing monitored), S_p [m] and the
+    speeds v_h, v_r [m/s] it was computed with."""
+
+    scale: float
+    stop: bool
+    reason: str
+    link: str | None
+    separation: float
+    S_p: float
+    v_h: float
+    v_r: float
+
+
+class SeparationLayer:
+    """Supervisor side of layer 3 (pure; one `step` per tick after SafetySupervisor.step,
+    on the same updated Dynamics)."""
+
+    def __init__(self, dyn, capsules, params: SSMParams, *, links: Sequence[str], r_o: float,
+                 resume_rate: float = 2.0) -> None:
+        import pinocchio as pin
+        self.dyn = dyn
+        self.capsules = tuple(capsules)
+        names = [c.link for c in self.capsules]
+        unknown = set(links) - set(names)
+        if unknown:
+            raise ValueError(f'ssm_links names links without a capsule: {sorted(unknown)}')
+        self._always = np.array([n in set(links) for n in names])
+        self._names = names
+        fids, Pc, radius, _, _ = _capsule_geometry(dyn, self.capsules)
+        self._fids = [int(f) for f in fids]
+        self._P = np.asarray(Pc, dtype=float)      # (L, 4, 2) homogeneous end points in the link frame
+        self._radius = np.asarray(radius, dtype=float)
+        self._pin = pin
+        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        self.r_o = float(r_o)
+        self.resume_rate = float(resume_rate)
+        self._out = 1.0        # the scale published at the last tick (rate-limited on the way up)
+        self.monitor = SeparationMonitor(params)
+        self.stopped_ticks = 0
+        self.scaled_ticks = 0
+
+    def configure(self, params: SSMParams, r_o: float, resume_rate: float = 2.0) -> None:
+        """New parameters between ticks; the stop and its hold are kept."""
+        self.monitor.params = params
+        self.r_o = float(r_o)
+        self.resume_rate = float(resume_rate)
+
+    @property
+    def stops(self) -> int:
+        return self.monitor.stops
+
+    def separations(self, head, head_vel, row_state=None):
+        """(links, S [m], v_h, v_r [m/s]) of the monitored links (the always-monitored ones
+        and those of row_state ROW_NO_AUTHORITY)."""
+        mask = self._always.copy()
+        if row_state is not None:
+            mask |= np.asarray(row_state) == ROW_NO_AUTHORITY
+        idx = np.flatnonzero(mask)
+        m, d, oMf = self.dyn.model, self.dyn.data, self.dyn._oMf
+        p_o = np.asarray(head, dtype=float)
+        v_o = np.zeros(3) if head_vel is None else np.asarray(head_vel, dtype=float)
+        S = np.empty(len(idx))
+        vh = np.empty(len(idx))
+        vr = np.empty(len(idx))
+        for j, k in enumerate(idx):
+            f = self._fids[k]
+            H = oMf[f].homogeneous
+            ends = H @ self._P[k]                     # (4, 2): world end points
+            a, b = ends[:3, 0], ends[:3, 1]
+            u = b - a
+            uu = float(u @ u)
+            s = min(max(float((p_o - a) @ u), 0.0) / max(uu, 1e-300), 1.0)
+            rho = a + s * u
+            e = rho - p_o
+            dist = math.sqrt(float(e @ e))
+            n = e / max(dist, 1e-9)                   # from the head to the link
+            V = self._pin.getFrameVelocity(m, d, f, self._lwa).vector
+            w = V[3:]
+            r = rho - H[:3, 3]
+            v_rho = V[:3] + np.cross(w, r)
+            S[j] = dist - self._radius[k] - self.r_o
+            vh[j] = max(float(n @ v_o), 0.0)          # head toward the link
+            vr[j] = max(-float(n @ v_rho), 0.0)       # link toward the head
+        return [self._names[k] for k in idx], S, vh, vr
+
+    def step(self, head, head_vel, row_state=None) -> SSMResult:
+        """This tick's scale and stop; head None (unknown) → a protective stop."""
+        mon = self.monitor
+        if head is None:
+            sc, stop, why = mon.step(math.nan, 0.0, 0.0)
+            res = SSMResult(sc, stop, 'head unknown: protective stop', None, math.nan, math.nan, math.nan, math.nan)
+        else:
+            links, S, vh, vr = self.separations(head, head_vel, row_state)
+            if not links:
+                sc, stop, why = mon.step(math.inf, 0.0, 0.0)
+                res = SSMResult(sc, stop, why, None, math.inf, math.nan, 0.0, 0.0)
+            else:
+                Sp = np.array([mon.separation_distance(a, b) for a, b in zip(vh, vr)])
+                j = int(np.argmin(S - Sp))
+                sc, stop, why = mon.step(float(S[j]), float(vh[j]), float(vr[j]))
+                res = SSMResult(sc, stop, f'{links[j]}: {why}' if why else '', links[j], float(S[j]), float(Sp[j]),
+                                float(vh[j]), float(vr[j]))
+        # Down at once, up at most resume_rate per second (no step of the reference speed).
+        out = min(res.scale, self._out + self.resume_rate * self.monitor.params.dt) if not res.stop else 0.0
+        self._out = out
+        if out != res.scale:
+            res = SSMResult(out, res.stop, res.reason or f'resuming: speed scaled to {out:.2f}', res.link,
+                            res.separation, res.S_p, res.v_h, res.v_r)
+        self.stopped_ticks += int(res.stop)
+        self.scaled_ticks += int(not res.stop and res.scale < 1.0)
+        return res
+
+
+class ScaleFollower:
+    """Controller side of layer 3: the task time τ and the reference-speed factor of
+    each answered state (module docstring). ``advance(stamp_ns, scale, stop)`` →
+    (τ [s], s). A stamp step that is not positive, or longer than ``max_gap_ns``, is
+    taken as ``nominal_ns`` for the lag (never a negative or huge jump of τ)."""
+
+    def __init__(self, nominal_ns: int = 1_000_000, max_gap_ns: int = 100_000_000) -> None:
+        self.nominal_ns, self.max_gap_ns = int(nominal_ns), int(max_gap_ns)
+        self.reset()
+
+    def reset(self) -> None:
+        self._stamp = None
+        self._s = 1.0
+        self._tau = None
+        self.lag = 0.0
+
+    def advance(self, stamp_ns: int, scale: float, stop: bool) -> tuple[float, float]:
+        t = stamp_ns * 1e-9
+        if self._stamp is not None and (self._s != 1.0 or self.lag != 0.0):
+            step = stamp_ns - self._stamp
+            if step <= 0 or step > self.max_gap_ns:
+                step = self.nominal_ns
+            dt = step * 1e-9
+            # τ integrated (frozen exactly while stopped); λ = t − τ reported
+            self._tau = self._tau + self._s * dt
+            self.lag += (1.0 - self._s) * dt
+        else:
+            self._tau = t      # never scaled: the stamp time itself, bit for bit
+        s = 0.0 if stop else min(max(float(scale), 0.0), 1.0)
+        self._stamp, self._s = stamp_ns, s
+        return self._tau, s
+
+
+def scaled_reference_torque(law, tau: float, s: float):
+    """The torque that turns the law's damping on ξ̇_D(τ) − ξ̇ into one on s ξ̇_D(τ) − ξ̇:
+    −Jᵀ D (1 − s) ξ̇_D(τ) (law: CartesianNullspaceCompliance after its tick at τ, same
+    Dynamics state); None when s = 1 (nothing to add)."""
+    if s == 1.0 or law.traj is None:
+        return None
+    _, _, v, w = law.traj.sample(tau)
+    J = law.dyn.frame_jacobian(law.frame, 'pose')
+    xi = np.concatenate((v, w))
+    return -(J.T @ (law._D6 * ((1.0 - s) * xi)))
+
+
+def measure_stopping(robot: str = 'panda', *, stop_times=(1.6, 2.0, 2.25, 2.6, 5.6, 6.25), duration_after=1.0,
+                     speed_tol=0.01) -> dict:
+    """Stopping time T_s and distance S_s of the seed-2 task (config/scenarios/
+    seed2_paper_ns_qp.yaml, the head far away) in simulation: for each stop instant, the
+    protective stop (s = 0) commanded from that tick on, in process with the controller's
+    law, command limits and the simulator. T_s: until every capsule end point moves slower
+    than speed_tol [m/s]; S_s: the largest path length any of them travels meanwhile.
+    Returns the worst over the stop instants and each run's figures."""
+    from robot_impedance import seed2
+    runs = []
+    for t_stop in stop_times:
+        tr = seed2.run_inprocess('ns_qp', 'paper', stop_at=t_stop, duration=t_stop + duration_after,
+                                 head=_far_head())
+        t, pts = tr['t'], tr['capsule_points']
+        k0 = int(np.searchsorted(t, t_stop - 1e-9))
+        v = np.linalg.norm(np.diff(pts, axis=0), axis=2) / np.diff(t)[:, None]   # (N-1, points)
+        moving = np.flatnonzero(v[k0:].max(axis=1) >= speed_tol)
+        k_end = k0 + (int(moving[-1]) + 1 if len(moving) else 0)
+        seg = np.linalg.norm(np.diff(pts[k0:k_end + 1], axis=0), axis=2).sum(axis=0) if k_end > k0 else np.zeros(1)
+        runs.append(dict(t_stop=float(t_stop), T_s=float(t[min(k_end, len(t) - 1)] - t[k0]), S_s=float(seg.max()),
+                         speed_at_stop=float(v[max(k0 - 1, 0)].max())))
+    return dict(robot=robot, T_s=max(r['T_s'] for r in runs), S_s=max(r['S_s'] for r in runs), runs=runs,
+                speed_tol=speed_tol)
+
+
+def _far_head():
+    from robot_impedance.head_trajectory import HeadTrajectory
+    return HeadTrajectory([0.0, 100.0], np.array([[-2.0, 2.0, 2.0], [-2.0, 2.0, 2.0]]), interpolation='linear')
+
+
+def main(argv=None) -> int:
+    """python -m robot_impedance.ssm stopping [--robot panda]: prints T_s, S_s (YAML) for
+    config/robots/<robot>.yaml."""
+    import argparse
+    import json
+    ap = argparse.ArgumentParser(prog='python -m robot_impedance.ssm')
+    ap.add_argument('what', choices=('stopping',))
+    ap.add_argument('--robot', default='panda')
+    a = ap.parse_args(argv)
+    r = measure_stopping(a.robot)
+    print(json.dumps(r, indent=2))
+    print(f'scbf_supervisor:\n  ssm_T_s: {math.ceil(r["T_s"] * 1000) / 1000}\n  ssm_S_s: {math.ceil(r["S_s"] * 1000) / 1000}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
