@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -93,7 +94,7 @@ def build_graph(sc: dict, scene):
 
 
 def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None, controller=None,
-                  duration: float | None = None, stop_at: float | None = None) -> dict:
+                  duration: float | None = None, stop_at: float | None = None, timings: dict | None = None) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's layer 3 (ssm.SeparationLayer, its scale and stop)
     and its step on the state, the controller's law with the supervisor's delta (variant
@@ -101,7 +102,10 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     of ssm.ScaleFollower) through the controller's command limits, the simulator's
     step. `head`: a HeadTrajectory in place of the scenario's; `supervisor`, `controller`:
     parameters over the scenario's; `stop_at` [s]: a protective stop commanded from then
-    on whatever layer 3 says (the stopping measurement, ssm.measure_stopping)."""
+    on whatever layer 3 says (the stopping measurement, ssm.measure_stopping); `timings`: a
+    dict that receives per-tick lists 'layer3_ns', 'step_ns' (wall) and 'layer3_cpu_ns',
+    'step_cpu_ns' (thread CPU) of layer 3's and SafetySupervisor.step's calls, and each
+    tick's QP 'status' (robot_impedance.bench.ssm)."""
     from .ssm import ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params
     sc = _scenario(EXPERIMENTS[experiment][variant])
     if supervisor:
@@ -137,7 +141,13 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         hv = np.asarray(head.velocity(t), dtype=float)
         sim.set_head(h)
         sdyn.update(st.q, st.dq)
+        if timings is not None:
+            c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
         l3 = layer.step(h, hv, row_state) if layer is not None else None
+        if timings is not None:
+            w1, c1 = time.perf_counter_ns(), time.thread_time_ns()
+            timings.setdefault('layer3_ns', []).append(w1 - w0)
+            timings.setdefault('layer3_cpu_ns', []).append(c1 - c0)
         scale, stop = (l3.scale, l3.stop) if l3 is not None else (1.0, False)
         if stop_at is not None and t >= stop_at - 1e-12:
             scale, stop = 0.0, True
@@ -146,7 +156,14 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         corr = scaled_reference_torque(slaw, tau_t, s)
         if corr is not None:
             tau_d = tau_d + corr
+        if timings is not None:
+            c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
         res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=hv)
+        if timings is not None:
+            w1, c1 = time.perf_counter_ns(), time.thread_time_ns()
+            timings.setdefault('step_ns', []).append(w1 - w0)
+            timings.setdefault('step_cpu_ns', []).append(c1 - c0)
+            timings.setdefault('status', []).append(res.status.value)
         row_state = res.row_state
         dyn.update(st.q, st.dq)
         delta = tuple(res.z) if law.needs_supervisor else None
@@ -387,8 +404,9 @@ def run_one(params) -> dict:
     independent of every other run (no shared state but a cached unsupervised run), so
     runs may go in parallel. `params`: an int (the path index, seed HEADS_SEED) or a
     dict with 'index' and optionally 'seed', 'ssm' (layer 3 on: the supervisor's ssm and
-    the controller's speed_scaling; default True), 'variant' ('ns_qp', or 'ns' for the
-    unsupervised compare). Returns a flat dict: the path's description, h_min, the
+    the controller's speed_scaling, as config/scenarios/seed2_paper_ns_qp_ssm.yaml;
+    default True), 'variant' ('ns_qp', or 'ns' for the unsupervised compare), 'duration'
+    (simulated seconds, default the scenario's). Returns a flat dict: the path's description, h_min, the
     smallest clearance of the head sphere (the scene's radius) from the capsules [m],
     shutdowns (and those entered while every h ≥ recover_margin), relaxed ticks,
     protective stops and scaled ticks (layer 3), contact ticks (clearance < 0),
@@ -405,7 +423,7 @@ def run_one(params) -> dict:
     sc = _scenario(EXPERIMENTS['paper'][variant])
     r_head = float(load_scene(sc['nodes']['sim_bridge']['scene']).head.radius)
     tr = run_inprocess(variant, 'paper', head=traj, supervisor={'ssm': on} if variant == 'ns_qp' else None,
-                       controller={'speed_scaling': on} if variant == 'ns_qp' else None)
+                       controller={'speed_scaling': on} if variant == 'ns_qp' else None, duration=p.get('duration'))
     d = tr['distance'] - r_head
     contact = d < 0.0
     toward = 0

@@ -45,13 +45,73 @@ it answers, like scbf/nullspace_delta): x = scale, y = 1 during a protective sto
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from numba import types as nt
+
+from robot_impedance.kernels import kernel
+from robot_impedance.kernels import scbf as _kq
 from robot_impedance.params import P
 from robot_impedance.scbf import ROW_NO_AUTHORITY, SeparationMonitor, SSMParams, _capsule_geometry
+
+_R1, _R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 3))
+_B1 = nt.Array(nt.boolean, 1, 'A', readonly=True)
+
+
+@kernel(nt.int64(_R3, _R3, _R1, _R3, _R1, _R1, _R1, nt.float64, _B1, _R1, nt.float64[:], nt.float64[:],
+                 nt.float64[:], nt.float64[:]))
+def separation_kernel(Hf, J6, dq, P, radius, p_o, v_o, r_o, mask, iso, S, vh, vr, Sp):
+    """For each link l with mask[l] (S, vh, vr, Sp[l]; the others untouched): the closest point ρ
+    of its capsule segment (end points P[l] (4, 2), homogeneous, link frame; pose Hf[l],
+    pose Jacobian J6[l] [linear; angular] at the frame origin) to the head centre p_o,
+    S = ‖ρ − p_o‖ − radius[l] − r_o, n̂ = (ρ − p_o)/‖ρ − p_o‖, vh = max(n̂ᵀ v_o, 0) (the
+    head toward the link), vr = max(−n̂ᵀ v_ρ, 0) (the point toward the head), v_ρ = v +
+    ω × (ρ − o), and S_p = max(vh, v_h_min) (T_r + T_s) + vr T_r + S_s + C + Z
+    (scbf.SeparationMonitor.separation_distance) for iso = (T_r, T_s, S_s, C, Z, v_h_min).
+    Returns the link with the smallest S − S_p (−1 when no link is masked)."""
+    n = dq.shape[0]
+    k = -1
+    best = math.inf
+    for l in range(Hf.shape[0]):
+        if not mask[l]:
+            continue
+        H = Hf[l]
+        a = np.empty(3)
+        b = np.empty(3)
+        for i in range(3):
+            a[i] = H[i, 0] * P[l, 0, 0] + H[i, 1] * P[l, 1, 0] + H[i, 2] * P[l, 2, 0] + H[i, 3] * P[l, 3, 0]
+            b[i] = H[i, 0] * P[l, 0, 1] + H[i, 1] * P[l, 1, 1] + H[i, 2] * P[l, 2, 1] + H[i, 3] * P[l, 3, 1]
+        u0, u1, u2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        uu = u0 * u0 + u1 * u1 + u2 * u2
+        num = (p_o[0] - a[0]) * u0 + (p_o[1] - a[1]) * u1 + (p_o[2] - a[2]) * u2
+        s = min(max(num, 0.0) / max(uu, 1e-300), 1.0)
+        r0, r1, r2 = a[0] + s * u0, a[1] + s * u1, a[2] + s * u2
+        e0, e1, e2 = r0 - p_o[0], r1 - p_o[1], r2 - p_o[2]
+        dst = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        d = max(dst, 1e-9)
+        n0, n1, n2 = e0 / d, e1 / d, e2 / d
+        v0 = v1 = v2 = w0 = w1 = w2 = 0.0
+        for j in range(n):
+            v0 += J6[l, 0, j] * dq[j]
+            v1 += J6[l, 1, j] * dq[j]
+            v2 += J6[l, 2, j] * dq[j]
+            w0 += J6[l, 3, j] * dq[j]
+            w1 += J6[l, 4, j] * dq[j]
+            w2 += J6[l, 5, j] * dq[j]
+        x0, x1, x2 = r0 - H[0, 3], r1 - H[1, 3], r2 - H[2, 3]
+        v0 += w1 * x2 - w2 * x1
+        v1 += w2 * x0 - w0 * x2
+        v2 += w0 * x1 - w1 * x0
+        S[l] = dst - radius[l] - r_o
+        h_ = max(n0 * v_o[0] + n1 * v_o[1] + n2 * v_o[2], 0.0)
+        r_ = max(-(n0 * v0 + n1 * v1 + n2 * v2), 0.0)
+        vh[l], vr[l] = h_, r_
+        Sp[l] = max(h_, iso[5]) * (iso[0] + iso[1]) + r_ * iso[0] + iso[2] + iso[3] + iso[4]
+        if S[l] - Sp[l] < best:
+            best, k = S[l] - Sp[l], l
+    return k
 
 __all__ = ['SUPERVISOR_PARAMS', 'CONTROLLER_PARAMS', 'ssm_params', 'SeparationLayer', 'SSMResult', 'ScaleFollower',
            'scaled_reference_torque', 'check_scale', 'measure_stopping']
@@ -106,8 +166,7 @@ def check_scale(scale: float, stop: float) -> str | None:
     return None
 
 
-@dataclass(frozen=True)
-class SSMResult:
+class SSMResult(NamedTuple):
     """One tick of layer 3: scale in [0, 1], stop, reason, the governing link, its
     separation S [m] (NaN: head unknown; inf: nothing monitored), S_p [m] and the
     speeds v_h, v_r [m/s] it was computed with."""
@@ -128,7 +187,6 @@ class SeparationLayer:
 
     def __init__(self, dyn, capsules, params: SSMParams, *, links: Sequence[str], r_o: float,
                  resume_rate: float = 2.0) -> None:
-        import pinocchio as pin
         self.dyn = dyn
         self.capsules = tuple(capsules)
         names = [c.link for c in self.capsules]
@@ -137,12 +195,17 @@ class SeparationLayer:
             raise ValueError(f'ssm_links names links without a capsule: {sorted(unknown)}')
         self._always = np.array([n in set(links) for n in names])
         self._names = names
-        fids, Pc, radius, _, _ = _capsule_geometry(dyn, self.capsules)
+        fids, Pc, radius, _, chain = _capsule_geometry(dyn, self.capsules)
         self._fids = [int(f) for f in fids]
-        self._P = np.asarray(Pc, dtype=float)      # (L, 4, 2) homogeneous end points in the link frame
+        self._P = np.ascontiguousarray(Pc, dtype=float)   # (L, 4, 2) homogeneous end points in the link frame
         self._radius = np.asarray(radius, dtype=float)
-        self._pin = pin
-        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        self._chain = chain       # kernels.scbf.chain_frames' constants (None: Dynamics.frames_kinematics)
+        L = len(self.capsules)
+        self._Hf, self._J6, self._a6 = np.empty((L, 4, 4)), np.empty((L, 6, dyn.nq)), np.empty((L, 6))
+        self._S, self._vh, self._vr, self._Sp = np.empty(L), np.empty(L), np.empty(L), np.empty(L)
+        self._iso_src = None
+        self._iso = np.empty(6)
+        self._zero3 = np.zeros(3)
         self.r_o = float(r_o)
         self.resume_rate = float(resume_rate)
         self._out = 1.0        # the scale published at the last tick (rate-limited on the way up)
@@ -160,63 +223,57 @@ class SeparationLayer:
     def stops(self) -> int:
         return self.monitor.stops
 
+    def _kernel(self, head, head_vel, row_state):
+        mask = self._always
+        if row_state is not None:
+            mask = mask | (row_state == ROW_NO_AUTHORITY)
+        dyn = self.dyn
+        q, dq = dyn._q, dyn._dq    # the updated state's own buffers (read only here)
+        if self._chain is not None:
+            _kq.chain_frames(q, dq, *self._chain, self._Hf, self._J6, self._a6)
+            Hf, J6 = self._Hf, self._J6
+        else:
+            Hf, J6, _ = dyn.frames_kinematics(self._fids)
+        p = self.monitor.params
+        if self._iso_src is not p:
+            self._iso[:] = (p.T_r, p.T_s, p.S_s, p.C, p.Z, p.v_h_min)
+            self._iso_src = p
+        v_o = self._zero3 if head_vel is None else head_vel
+        j = separation_kernel(Hf, J6, dq, self._P, self._radius, head, v_o, self.r_o, mask, self._iso, self._S,
+                              self._vh, self._vr, self._Sp)
+        return mask, j
+
     def separations(self, head, head_vel, row_state=None):
         """(links, S [m], v_h, v_r [m/s]) of the monitored links (the always-monitored ones
-        and those of row_state ROW_NO_AUTHORITY)."""
-        mask = self._always.copy()
-        if row_state is not None:
-            mask |= np.asarray(row_state) == ROW_NO_AUTHORITY
-        idx = np.flatnonzero(mask)
-        m, d, oMf = self.dyn.model, self.dyn.data, self.dyn._oMf
-        p_o = np.asarray(head, dtype=float)
-        v_o = np.zeros(3) if head_vel is None else np.asarray(head_vel, dtype=float)
-        S = np.empty(len(idx))
-        vh = np.empty(len(idx))
-        vr = np.empty(len(idx))
-        for j, k in enumerate(idx):
-            f = self._fids[k]
-            H = oMf[f].homogeneous
-            ends = H @ self._P[k]                     # (4, 2): world end points
-            a, b = ends[:3, 0], ends[:3, 1]
-            u = b - a
-            uu = float(u @ u)
-            s = min(max(float((p_o - a) @ u), 0.0) / max(uu, 1e-300), 1.0)
-            rho = a + s * u
-            e = rho - p_o
-            dist = math.sqrt(float(e @ e))
-            n = e / max(dist, 1e-9)                   # from the head to the link
-            V = self._pin.getFrameVelocity(m, d, f, self._lwa).vector
-            w = V[3:]
-            r = rho - H[:3, 3]
-            v_rho = V[:3] + np.cross(w, r)
-            S[j] = dist - self._radius[k] - self.r_o
-            vh[j] = max(float(n @ v_o), 0.0)          # head toward the link
-            vr[j] = max(-float(n @ v_rho), 0.0)       # link toward the head
-        return [self._names[k] for k in idx], S, vh, vr
+        and those of row_state ROW_NO_AUTHORITY), in capsule order."""
+        mask, _ = self._kernel(np.asarray(head, dtype=np.float64),
+                               None if head_vel is None else np.asarray(head_vel, dtype=np.float64),
+                               None if row_state is None else np.asarray(row_state))
+        return ([self._names[i] for i in np.flatnonzero(mask)], self._S[mask].copy(), self._vh[mask].copy(),
+                self._vr[mask].copy())
 
     def step(self, head, head_vel, row_state=None) -> SSMResult:
-        """This tick's scale and stop; head None (unknown) → a protective stop."""
+        """This tick's scale and stop (head and head_vel float64 (3,) or None: head
+        unknown → a protective stop)."""
         mon = self.monitor
         if head is None:
             sc, stop, why = mon.step(math.nan, 0.0, 0.0)
             res = SSMResult(sc, stop, 'head unknown: protective stop', None, math.nan, math.nan, math.nan, math.nan)
         else:
-            links, S, vh, vr = self.separations(head, head_vel, row_state)
-            if not links:
+            _, j = self._kernel(head, head_vel, row_state)
+            if j < 0:
                 sc, stop, why = mon.step(math.inf, 0.0, 0.0)
                 res = SSMResult(sc, stop, why, None, math.inf, math.nan, 0.0, 0.0)
             else:
-                Sp = np.array([mon.separation_distance(a, b) for a, b in zip(vh, vr)])
-                j = int(np.argmin(S - Sp))
-                sc, stop, why = mon.step(float(S[j]), float(vh[j]), float(vr[j]))
-                res = SSMResult(sc, stop, f'{links[j]}: {why}' if why else '', links[j], float(S[j]), float(Sp[j]),
-                                float(vh[j]), float(vr[j]))
+                sj, hj, rj = float(self._S[j]), float(self._vh[j]), float(self._vr[j])
+                sc, stop, why = mon.step(sj, hj, rj)
+                link = self._names[j]
+                res = SSMResult(sc, stop, f'{link}: {why}' if why else '', link, sj, float(self._Sp[j]), hj, rj)
         # Down at once, up at most resume_rate per second (no step of the reference speed).
         out = min(res.scale, self._out + self.resume_rate * self.monitor.params.dt) if not res.stop else 0.0
         self._out = out
         if out != res.scale:
-            res = SSMResult(out, res.stop, res.reason or f'resuming: speed scaled to {out:.2f}', res.link,
-                            res.separation, res.S_p, res.v_h, res.v_r)
+            res = res._replace(scale=out, reason=res.reason or f'resuming: speed scaled to {out:.2f}')
         self.stopped_ticks += int(res.stop)
         self.scaled_ticks += int(not res.stop and res.scale < 1.0)
         return res

@@ -294,7 +294,8 @@ def test_nodes_scale_stop_and_a_silent_supervisor_stops_until_cleared(tmp_path):
     scene = load_scene('panda_gravity')
     desc = load_robot('panda')
     dyn = Dynamics(desc)
-    dyn.update(np.asarray(scene.initial_q, dtype=float), np.zeros(7))
+    q0 = scene.initial_q if scene.initial_q is not None else desc.q_home   # the scene's start
+    dyn.update(np.asarray(q0, dtype=float), np.zeros(7))
     head = _head_file(tmp_path, dyn.frame_pose('panda_hand')[0])
     sp = {'robot': 'panda', 'ssm': True, 'head_source': 'trajectory', 'head_trajectory': str(head),
           'use_sim_time': True}
@@ -332,3 +333,75 @@ def test_nodes_scale_stop_and_a_silent_supervisor_stops_until_cleared(tmp_path):
         finally:
             assert sup2.stop() == 0, sup2.log_text()
     assert ctl.proc.returncode == 0, ctl.log_text()
+
+
+# ------------------------------------------------------------------ the head set (issue 15 acceptance)
+
+
+def _acceptance(results):
+    """The issue's acceptance over head-set rows (seed2.run_one): no contact while the
+    robot's closest point moves toward the head faster than 0.05 m/s; no shutdown
+    entered while every h is above its margin; the task error within 1 mm of the
+    unsupervised run's on the ticks with neither stop nor scaling. Returns the failures."""
+    bad = []
+    for r in results:
+        if r['contact_toward_ticks']:
+            bad.append((r['index'], 'contact while moving toward the head', r['contact_toward_ticks']))
+        if r['shutdowns_above_margin']:
+            bad.append((r['index'], 'shutdown above margin', r['shutdowns_above_margin']))
+        if r['task_error_vs_unsupervised_mm'] >= 1.0:
+            bad.append((r['index'], 'task error vs unsupervised [mm]', r['task_error_vs_unsupervised_mm']))
+    return bad
+
+
+def test_random_head_set_short_seeded_subset():
+    """One path of each kind (indices 0-3 of seed 0), 3 s each, layer 3 on: every run
+    completes with finite numbers and meets the acceptance rules above."""
+    from robot_impedance import seed2
+    from robot_impedance.head_trajectory import HEAD_PATH_KINDS
+    results = [seed2.run_one(dict(index=i, duration=3.0)) for i in range(len(HEAD_PATH_KINDS))]
+    assert {r['kind'] for r in results} == set(HEAD_PATH_KINDS) and all(r['ssm'] for r in results)
+    for r in results:
+        assert np.isfinite(r['h_min']) and np.isfinite(r['clearance_min_m'])
+    assert _acceptance(results) == []
+
+
+@pytest.mark.long
+@pytest.mark.timeout(7200)
+def test_paper_experiment_with_layer3_through_ros_equals_in_process_under_cpu_load(tmp_path):
+    """config/scenarios/seed2_paper_ns_qp_ssm.yaml through ROS (every node a process,
+    lockstep, scbf/speed_scale between supervisor and controller) beside two CPU hogs:
+    the same joint trajectory, supervisor record and scales as in process, bit for bit."""
+    import subprocess
+    import sys
+
+    from robot_impedance import seed2
+    from robot_impedance.bag import read_bag
+    from robot_impedance.scenario import run
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
+    try:
+        s = run('seed2_paper_ns_qp_ssm', out=tmp_path / 'ros', duration=2.5, quiet=True, report=False)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    assert s['ok'], s
+    ros = seed2.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
+    ip = seed2.run_inprocess('ns_qp', 'paper', duration=2.5, supervisor={'ssm': True},
+                             controller={'speed_scaling': True})
+    n = min(len(ros['t']), len(ip['t']))
+    assert n >= 2400
+    assert np.array_equal(np.round(ros['t'][:n] * 1e9), np.round(ip['t'][:n] * 1e9))
+    assert np.array_equal(ros['q'][:n], ip['q'][:n])
+    h_ros, h_ip = ros['h_min'][:n], ip['h_min'][:n]
+    ok = np.isfinite(h_ros)
+    assert ok.mean() > 0.99 and np.array_equal(h_ros[ok], h_ip[ok])
+    sc = {}
+    for _, m in read_bag(tmp_path / 'ros' / 'bag', topics=['/scbf/speed_scale'])['/scbf/speed_scale']:
+        sc.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, m.vector.x)
+    stamps = np.round(ip['t'][:n] * 1e9).astype(np.int64)
+    got = np.array([sc.get(int(x), np.nan) for x in stamps])
+    seen = np.isfinite(got)
+    assert seen.mean() > 0.99 and (ip['scale'][:n][seen] < 1.0).sum() > 100   # layer 3 acted in this run
+    # the controller's scale is the published one (its follower's s: 0 during a stop)
+    assert np.array_equal(got[seen], np.where(ip['stop'][:n], 0.0, ip['scale'][:n])[seen])

@@ -14,7 +14,6 @@ nodes:
     head_trajectory: seed2_paper
     control_period: 0.001
     head_max_age: 0.2
-    ssm: true                  # layer 3 (robot_impedance.ssm): scbf/speed_scale, the controller follows it
     pose_waypoints: [0.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 1.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 3.5, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 5.0, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 7.5, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042]
   impedance_controller:
     robot: panda
@@ -22,7 +21,6 @@ nodes:
     nullspace: scbf
     pose_waypoints: [0.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 1.0, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042, 3.5, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 5.0, 0.40704, -0.00012, 0.38687, 1.0, -0.000211, 0.000144, -0.000042, 7.5, 0.30704, -0.00012, 0.48687, 1.0, -0.000211, 0.000144, -0.000042]
     observer_timeout: 10.0
-    speed_scaling: true
     ramp_time: 0.0    # the seed-2 experiment starts at rest with the tracking task: no start-up ramp
 record:
   joint_states: sensor_msgs/msg/JointState
@@ -31,5 +29,4 @@ record:
   head_pose: geometry_msgs/msg/PoseStamped
   scbf/state: sensor_msgs/msg/JointState
   scbf/nullspace_delta: geometry_msgs/msg/Vector3Stamped
-  scbf/speed_scale: geometry_msgs/msg/Vector3Stamped
 report: seed2
