@@ -544,12 +544,28 @@ def heads_main(argv) -> int:
     ap.add_argument('--no-ssm', action='store_true', help='layer 3 off (the supervisor\'s QP alone)')
     a = ap.parse_args(argv)
     params = [dict(seed=a.seed, index=i, ssm=not a.no_ssm) for i in range(a.n)]
+    rows = None
+    if a.out:
+        a.out.mkdir(parents=True, exist_ok=True)
+        rows = open(a.out / 'heads.jsonl', 'w')   # one row per finished path, as it finishes (in order)
+    results = []
     if a.workers > 1:
         from concurrent.futures import ProcessPoolExecutor
         with ProcessPoolExecutor(a.workers) as ex:
-            results = list(ex.map(run_one, params))
+            it = ex.map(run_one, params)
+            for r in it:
+                results.append(r)
+                if rows:
+                    rows.write(json.dumps(r) + '\n')
+                    rows.flush()
     else:
-        results = [run_one(x) for x in params]
+        for x in params:
+            results.append(run_one(x))
+            if rows:
+                rows.write(json.dumps(results[-1]) + '\n')
+                rows.flush()
+    if rows:
+        rows.close()
     lines = heads_table(results)
     print('\n'.join(lines))
     if a.out:

@@ -405,3 +405,23 @@ def test_paper_experiment_with_layer3_through_ros_equals_in_process_under_cpu_lo
     assert seen.mean() > 0.99 and (ip['scale'][:n][seen] < 1.0).sum() > 100   # layer 3 acted in this run
     # the controller's scale is the published one (its follower's s: 0 during a stop)
     assert np.array_equal(got[seen], np.where(ip['stop'][:n], 0.0, ip['scale'][:n])[seen])
+
+
+@pytest.mark.long
+@pytest.mark.timeout(14400)
+@pytest.mark.xfail(reason='issue 15 acceptance not met with layer 3 (docs/SEED2.md, layer 3 table): contacts while '
+                          'the robot moves toward a head that stays inside the envelope, task error > 1 mm after a '
+                          'resume, h < 0 on slow paths out of the hand\'s reach', strict=False)
+def test_random_head_set_meets_the_acceptance():
+    """The seeded random head set (its first 40 paths, seed 0: the full 200 take ~70 min
+    of CPU here), layer 3 on, two workers: the acceptance rules above, and h ≥ 0 throughout
+    every path whose head approaches no faster than 0.5 m/s and stays out of the hand's
+    reach."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from robot_impedance import seed2
+    with ProcessPoolExecutor(2) as ex:
+        results = list(ex.map(seed2.run_one, [dict(index=i) for i in range(40)]))
+    bad = _acceptance(results) + [(r['index'], 'h < 0 on a slow path out of reach', r['h_min']) for r in results
+                                  if r['slow_and_out_of_reach'] and not r['h_nonneg']]
+    assert bad == []
