@@ -1,0 +1,91 @@
+"""The controller side of layer 3 (speed and separation monitoring, safety/ssm.py):
+the main task's time scaling.
+
+the main task's time scaling. The pose
+trajectory is sampled at the task time τ instead of the stamp time t,
+
+    τ_k = τ_{k−1} + s_{k−1} (t_k − t_{k−1})   (= t_k − λ_k, λ the accumulated lag),
+
+(s the scale applied over the interval before t_k; a stop is s = 0: τ frozen
+exactly; τ = t_k itself until the first scale below 1), and the reference velocity is scaled: ξ̇_D ← s_k ξ̇_D(τ_k), applied as the
+torque correction −Jᵀ D (1 − s_k) ξ̇_D(τ_k) on the law's (:func:`scaled_reference_torque`).
+With s = 1 throughout, λ = 0 exactly and nothing is added: the law is bit for bit the
+unscaled one. The supervisor runs its own ScaleFollower on the scales it publishes, so
+its nominal law (k^d, q_D) is the controller's.
+
+On the wire (scbf/speed_scale, geometry_msgs/Vector3Stamped, stamped with the state
+it answers, like scbf/nullspace_delta): x = scale, y = 1 during a protective stop (else
+0), z = the governing separation S [m] (NaN when unknown).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from robot_impedance.control.params import P
+
+__all__ = ['CONTROLLER_PARAMS', 'ScaleFollower', 'scaled_reference_torque', 'check_scale']
+
+# impedance_controller's input.
+CONTROLLER_PARAMS = [
+    P('speed_scaling', False, 'cartesian_nullspace_compliance: follow scbf/speed_scale (time scaling of the pose '
+      'trajectory, protective stop); a state waits for its scale like for its delta, and none within '
+      'observer_timeout is a protective stop until ~/clear_faults.'),
+]
+
+
+def check_scale(scale: float, stop: float) -> str | None:
+    """Why a received (scale, stop) is refused, or None."""
+    if not (math.isfinite(scale) and math.isfinite(stop)):
+        return 'non-finite speed scale'
+    if not 0.0 <= scale <= 1.0:
+        return f'speed scale {scale!r} outside [0, 1]'
+    if stop not in (0.0, 1.0):
+        return f'protective stop flag {stop!r} is neither 0 nor 1'
+    return None
+
+
+class ScaleFollower:
+    """Controller side of layer 3: the task time τ and the reference-speed factor of
+    each answered state (module docstring). ``advance(stamp_ns, scale, stop)`` →
+    (τ [s], s). A stamp step that is not positive, or longer than ``max_gap_ns``, is
+    taken as ``nominal_ns`` for the lag (never a negative or huge jump of τ)."""
+
+    def __init__(self, nominal_ns: int = 1_000_000, max_gap_ns: int = 100_000_000) -> None:
+        self.nominal_ns, self.max_gap_ns = int(nominal_ns), int(max_gap_ns)
+        self.reset()
+
+    def reset(self) -> None:
+        self._stamp = None
+        self._s = 1.0
+        self._tau = None
+        self.lag = 0.0
+
+    def advance(self, stamp_ns: int, scale: float, stop: bool) -> tuple[float, float]:
+        t = stamp_ns * 1e-9
+        if self._stamp is not None and (self._s != 1.0 or self.lag != 0.0):
+            step = stamp_ns - self._stamp
+            if step <= 0 or step > self.max_gap_ns:
+                step = self.nominal_ns
+            dt = step * 1e-9
+            # τ integrated (frozen exactly while stopped); λ = t − τ reported
+            self._tau = self._tau + self._s * dt
+            self.lag += (1.0 - self._s) * dt
+        else:
+            self._tau = t      # never scaled: the stamp time itself, bit for bit
+        s = 0.0 if stop else min(max(float(scale), 0.0), 1.0)
+        self._stamp, self._s = stamp_ns, s
+        return self._tau, s
+
+
+def scaled_reference_torque(law, tau: float, s: float):
+    """The torque that turns the law's damping on ξ̇_D(τ) − ξ̇ into one on s ξ̇_D(τ) − ξ̇:
+    −Jᵀ D (1 − s) ξ̇_D(τ) (law: CartesianNullspaceCompliance after its tick at τ, same
+    Dynamics state); None when s = 1 (nothing to add)."""
+    if s == 1.0 or law.traj is None:
+        return None
+    _, _, v, w = law.traj.sample(tau)
+    J = law.dyn.frame_jacobian(law.frame, 'pose')
+    xi = np.concatenate((v, w))
+    return -(J.T @ (law._D6 * ((1.0 - s) * xi)))
