@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 
 from robot_impedance.experiments.closed_loop import run_closed_loop
 from robot_impedance.control.command_limits import (LawHost, ReferenceFilter, Watchdog, Workspace, priority_saturate,
-                                            torque_limits)
+                                                    torque_limits)
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import bounds as kb
 from robot_impedance.control.laws import LawInput, make_law

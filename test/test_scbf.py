@@ -215,7 +215,8 @@ def test_constraint_linearisation_matches_finite_differences(robot):
         worst = max(worst, float(err.max(initial=0.0)))
         # Same rows from the (32)-(33) form: A_BF u ≤ b_BF ⇔ ḣ + γκ(h) ≥ 0, scaled by ‖Δρ‖.
         A, b = barrier_constraint(bt, Minv, c, bp)
-        np.testing.assert_allclose((b - A @ u) / bt.dist, Lf + Lg @ u + kappa(bt.h, bp.gamma, bp.omega), rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose((b - A @ u) / bt.dist, Lf + Lg @ u +
+                                   kappa(bt.h, bp.gamma, bp.omega), rtol=1e-10, atol=1e-9)
         # Seed-literal derivative (material point frozen): off by the sliding term.
         bp0 = BarrierParams(omega=0.7, sliding_term=False)
         Lf0, _ = barrier_lie_derivatives(bt, Minv, c, bp0)
@@ -223,7 +224,8 @@ def test_constraint_linearisation_matches_finite_differences(robot):
             interior_seen += 1
             seed_gap = max(seed_gap, float(np.max(np.abs(fd - (Lf0 + Lg @ u))[bt.interior & ok])))
         assert np.all(Lf <= Lf0 + 1e-12)  # the sliding term only tightens
-    print(f'\n{robot.name}: max rel. error of ḣ = Lf + Lg u: {worst:.2e}; seed-literal (33) max error {seed_gap:.3f} m/s²')
+    print(f'\n{robot.name}: max rel. error of ḣ = Lf + Lg u: {worst:.2e}; '
+          f'seed-literal (33) max error {seed_gap:.3f} m/s²')
     assert worst < 1e-5
     assert interior_seen > 0 and seed_gap > 1e-3  # the test can tell the two apart
 
@@ -274,7 +276,8 @@ def test_nullspace_rows_eq34(robot):
         z = rng.normal(scale=5, size=2)
         np.testing.assert_allclose(b - A @ (kd + B @ z), b1 - A1 @ z, rtol=1e-10, atol=1e-9)
         # and B z is the torque change of eq. (25)
-        np.testing.assert_allclose(B @ z, nullspace_torque(ns, dq_err, 10 + z[0], 2 + z[1]) - nullspace_torque(ns, dq_err, 10, 2), atol=1e-10)
+        np.testing.assert_allclose(B @ z, nullspace_torque(ns, dq_err, 10 +
+                                   z[0], 2 + z[1]) - nullspace_torque(ns, dq_err, 10, 2), atol=1e-10)
 
 
 # ------------------------------------------------------------------ QP (45)
@@ -478,7 +481,8 @@ class ClosedLoop:
         if np.linalg.norm(self.q - self.q_D) < 0.2:  # already there: push along N(J)
             robot.dyn.update(self.q, self.dq)
             self.q = self.q + qD_offset * null_basis(robot.dyn.frame_jacobian(robot.frame, robot.kind))[0]
-        self.sup = SafetySupervisor(robot.dyn, robot.caps, params, monitor_only=robot.monitor_only) if supervised else None
+        self.sup = SafetySupervisor(robot.dyn, robot.caps, params,
+                                    monitor_only=robot.monitor_only) if supervised else None
         # Task impedance: stiff translation, soft rotation (the wrist's rotational inertia
         # is ~0.01 kg m²; explicit integration at 1 ms needs D dt / Λ < 2).
         if robot.kind == 'pose':
@@ -528,8 +532,8 @@ def test_supervisor_keeps_the_barrier_and_the_tank(robot):
     (unsupervised) run would have violated the barrier."""
     # d_max keeps the explicit 1 ms integration of the null-space stable (d dt / M_N < 2).
     params = SupervisorParams.seed_literal(barrier=BarrierParams(a_br=2.0, r_o=0.1, link_margin=0.0, gamma=20.0),
-                              tank=TankParams(T0=0.5, delta=0.05, alpha=0.5), k_n=20.0, d_n=4.0, dt=1e-3,
-                              k_max=200.0, d_max=60.0)
+                                           tank=TankParams(T0=0.5, delta=0.05, alpha=0.5), k_n=20.0, d_n=4.0, dt=1e-3,
+                                           k_max=200.0, d_max=60.0)
     rng = np.random.default_rng(SEED + 10)
     runs = 0
     for trial in range(12):
@@ -705,7 +709,8 @@ def test_supervisor_tank_and_positivity_over_random_sequence(robot):
 
 
 def test_params_validation_and_from_dict():
-    p = SupervisorParams.from_dict({'barrier': {'a_br': 2.0, 'gamma': 3.0}, 'tank': {'T0': 2.0}, 'k_n': 15.0, 'dt': 0.002})
+    p = SupervisorParams.from_dict({'barrier': {'a_br': 2.0, 'gamma': 3.0},
+                                   'tank': {'T0': 2.0}, 'k_n': 15.0, 'dt': 0.002})
     assert p.barrier.a_br == 2.0 and p.tank.T0 == 2.0 and p.k_n == 15.0 and p.dt == 0.002
     for bad in ({'k_n': -1.0}, {'dt': 0.0}, {'eps_k': 20.0}, {'nonsense': 1}, {'barrier': {'a_br': math.nan}},
                 {'tank': {'delta': 0.0}}, {'qp_max_iter': 0}):

@@ -18,8 +18,8 @@ from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import scbf as kq
 from robot_impedance.control.nullspace import alpha_bound, null_basis, null_projector_terms, nullspace_torque
 from robot_impedance.model.robots import load_robot
-from robot_impedance.safety.scbf import (ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY, BarrierParams, QPStatus, SafetySupervisor,
-                                  SupervisorParams, TankParams)
+from robot_impedance.safety.scbf import (
+    ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY, BarrierParams, QPStatus, SafetySupervisor, SupervisorParams, TankParams)
 
 SEED = 15
 

@@ -342,7 +342,8 @@ class ReferenceFilter:
 
     the speed ≤ v_max, the acceleration ≤ a_max (norms); v_b is the discrete braking
     curve (from v_b, slowing by a_max Δt a step covers exactly d), so r arrives at x_g
-    without overshoot (at ‖d‖ < a_max Δt² with ‖v‖ ≤ a_max Δt it is set to x_g). A typed step of the goal becomes a smooth
+    without overshoot (at ‖d‖ < a_max Δt² with ‖v‖ ≤ a_max Δt it is set to x_g). A typed step of the goal
+    becomes a smooth
     trapezoidal (or triangular) motion of r, as franka_ros2 filters its targets."""
 
     def __init__(self, v_max: float, a_max: float, dim: int = 3):

@@ -32,14 +32,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_impedance.control.admittance import Admittance
-from robot_impedance.control.command_limits import BOUND_DEFAULTS, ReferenceFilter, Workspace, priority_saturate, torque_limits
+from robot_impedance.control.command_limits import (
+    BOUND_DEFAULTS, ReferenceFilter, Workspace, priority_saturate, torque_limits)
 from robot_impedance.model.dynamics import Dynamics, inv3
 from robot_impedance.kernels import laws as _k
 from robot_impedance.kernels import nullspace as _kn
 from robot_impedance.io.msgconv import matrix_from_quat
 from robot_impedance.io.msgconv import quat_from_matrix
-from robot_impedance.control.nullspace import (COND_TOL, NullBasisTracker, QDSolveError, _check_r1, _log3, _projector_terms, _terms_r1,
-                        cartesian_compliance_tick, nullspace_torque, pose_error, solve_qD)
+from robot_impedance.control.nullspace import (
+    COND_TOL, NullBasisTracker, QDSolveError, _check_r1, _log3, _projector_terms, _terms_r1, cartesian_compliance_tick,
+    nullspace_torque, pose_error, solve_qD)
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
@@ -498,7 +500,8 @@ class TaskObserver(_Seed1Law):
             have, prev_out = dt > 0, prev[1]
         else:                                 # (t, Λ, J# s) of a tick the numpy path did
             dt = x.t - prev[0]
-            have, prev_out = dt > 0, np.concatenate((np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0, 0.0]))
+            have, prev_out = dt > 0, np.concatenate(
+                (np.zeros(n + 3), prev[2], np.zeros(n), prev[1].ravel(), [0.0, 0.0]))
         if self._bounded and (self.ref.active or not self._started):
             self._bound_reference(x.t, p)     # (at rest on the goal: nothing to move)
         if self._damp_dirty or self.qref.active:
@@ -557,7 +560,6 @@ class TaskObserver(_Seed1Law):
         self._prev = (x.t, Lam, T.JMinv.T @ (Lam @ s))
         self.task_error = e
         return tau
-
 
 
 def _exp3(w: np.ndarray) -> np.ndarray:

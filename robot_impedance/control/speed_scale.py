@@ -7,7 +7,8 @@ trajectory is sampled at the task time τ instead of the stamp time t,
     τ_k = τ_{k−1} + s_{k−1} (t_k − t_{k−1})   (= t_k − λ_k, λ the accumulated lag),
 
 (s the scale applied over the interval before t_k; a stop is s = 0: τ frozen
-exactly; τ = t_k itself until the first scale below 1), and the reference velocity is scaled: ξ̇_D ← s_k ξ̇_D(τ_k), applied as the
+exactly; τ = t_k itself until the first scale below 1), and the reference velocity is
+scaled: ξ̇_D ← s_k ξ̇_D(τ_k), applied as the
 torque correction −Jᵀ D (1 − s_k) ξ̇_D(τ_k) on the law's (:func:`scaled_reference_torque`).
 With s = 1 throughout, λ = 0 exactly and nothing is added: the law is bit for bit the
 unscaled one. The supervisor runs its own ScaleFollower on the scales it publishes, so

@@ -50,7 +50,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     r = measure_stopping(a.robot)
     print(json.dumps(r, indent=2))
-    print(f'scbf_supervisor:\n  ssm_T_s: {math.ceil(r["T_s"] * 1000) / 1000}\n  ssm_S_s: {math.ceil(r["S_s"] * 1000) / 1000}')
+    print(
+        f'scbf_supervisor:\n  ssm_T_s: {math.ceil(r["T_s"] * 1000) / 1000}\n'
+        f'  ssm_S_s: {math.ceil(r["S_s"] * 1000) / 1000}')
     return 0
 
 

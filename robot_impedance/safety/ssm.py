@@ -32,7 +32,8 @@ Two pure halves, one per node, driven the same way by the in-process loop
       τ_k = τ_{k−1} + s_{k−1} (t_k − t_{k−1})   (= t_k − λ_k, λ the accumulated lag),
 
   (s the scale applied over the interval before t_k; a stop is s = 0: τ frozen
-  exactly; τ = t_k itself until the first scale below 1), and the reference velocity is scaled: ξ̇_D ← s_k ξ̇_D(τ_k), applied as the
+  exactly; τ = t_k itself until the first scale below 1), and the reference velocity is
+  scaled: ξ̇_D ← s_k ξ̇_D(τ_k), applied as the
   torque correction −Jᵀ D (1 − s_k) ξ̇_D(τ_k) on the law's (:func:`scaled_reference_torque`).
   With s = 1 throughout, λ = 0 exactly and nothing is added: the law is bit for bit the
   unscaled one. The supervisor runs its own ScaleFollower on the scales it publishes, so
@@ -115,6 +116,7 @@ def separation_kernel(Hf, J6, dq, P, radius, p_o, v_o, r_o, mask, iso, S, vh, vr
             best, k = S[l] - Sp[l], l
     return k
 
+
 __all__ = ['SUPERVISOR_PARAMS', 'CONTROLLER_PARAMS', 'ssm_params', 'SeparationLayer', 'SSMResult', 'ScaleFollower',
            'scaled_reference_torque', 'check_scale']
 
@@ -141,6 +143,7 @@ SUPERVISOR_PARAMS = [
     P('ssm_resume_rate', 2.0, 'The published scale rises at most this fast (a smooth resume after a stop or a '
       'slow-down); it falls at once.', lo=0.01, hi=1e6, unit='1/s'),
 ]
+
 
 def ssm_params(v, dt: float) -> SSMParams:
     """SSMParams from a supervisor parameter snapshot."""
