@@ -5,6 +5,8 @@ the pose in the closed loop, the controller's stamped input with the delta's rul
 robot's stopping figures, and the nodes through real topics."""
 from __future__ import annotations
 
+import os
+
 import math
 import signal
 
@@ -409,6 +411,8 @@ def test_paper_experiment_with_layer3_through_ros_equals_in_process_under_cpu_lo
 
 @pytest.mark.long
 @pytest.mark.timeout(14400)
+@pytest.mark.skipif(os.environ.get('ROBOT_IMPEDANCE_SOAK') != '1',
+                    reason='a soak (~40 min of CPU): ROBOT_IMPEDANCE_SOAK=1 runs it')
 @pytest.mark.xfail(reason='issue 15 acceptance not met with layer 3 (docs/SEED2.md, layer 3 table): contacts while '
                           'the robot moves toward a head that stays inside the envelope, task error > 1 mm after a '
                           'resume, h < 0 on slow paths out of the hand\'s reach', strict=False)
