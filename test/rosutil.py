@@ -16,6 +16,10 @@ from rclpy.parameter import Parameter
 from robot_impedance.nodes.node_util import CONTROL_QOS, LATCHED_QOS  # noqa: F401 - re-exported for tests
 
 
+# How long a test waits for a freshly started node's service to appear.
+SERVICE_WAIT_S = 90.0
+
+
 class Client:
     """A test's own node and executor (its own Context, as rclpy's tests do)."""
 
@@ -45,7 +49,9 @@ class Client:
         call is retried; every call used here is idempotent."""
         cli = self.node.create_client(srv_type, name)
         try:
-            assert cli.wait_for_service(timeout_sec=timeout), f'no service {name}'
+            # A node just started may still be importing (seconds on a loaded machine):
+            # its services get a generous wait of their own before the call's timeout.
+            assert cli.wait_for_service(timeout_sec=max(timeout, SERVICE_WAIT_S)), f'no service {name}'
             self.spin_for(0.1)
             for _ in range(3):
                 fut = cli.call_async(request)
