@@ -207,12 +207,14 @@ def test_stability_boundary_exists_in_the_worst_case_configuration():
 
 
 def test_comanip_readings_reach_every_run():
+    assert comanip.DEFAULT_READING == 'paper'          # the studies' default: the paper's reading
     try:
         comanip.set_reading('paper')
         p = comanip.controller_params(damping=20.0)
         assert (p['dci_objective'], p['damping_argument'], p['damping']) == ('decoupling', 'speed', 20.0)
         assert comanip.controller_params(dci_objective='isotropy')['dci_objective'] == 'isotropy'  # a combo wins
-    finally:
         comanip.set_reading('present')
-    p = comanip.controller_params()
-    assert (p['dci_objective'], p['damping_argument']) == ('isotropy', 'axis')
+        p = comanip.controller_params()
+        assert (p['dci_objective'], p['damping_argument']) == ('isotropy', 'axis')
+    finally:
+        comanip.set_reading(comanip.DEFAULT_READING)

@@ -101,3 +101,44 @@ def test_oscillation_detector_verdicts():
     sat = tau.copy()
     sat[t > 2.0, 3] = 100.0
     assert oscillation_verdict(t, decaying, sat, lim, 1.3, x0=x0)['reason'] == 'torque saturated'
+
+
+def test_operator_alone_trades_speed_for_accuracy_fitts():
+    """Item 3 of issue 16: the operator with signal-dependent motor noise and tremor
+    (config/operators/subjects_motor.yaml) moving a free 0.2 kg tool, no robot: the
+    faster the reach, the larger the endpoint scatter, and MT = a + b ID_e has a
+    positive slope (seeded trials)."""
+    from robot_impedance.sim.operator import fitts_study
+    r = fitts_study('s1', plan_times=(0.3, 0.6, 1.1), trials=8)
+    sd = [row['endpoint_sd_mm'] for row in r['rows']]
+    assert sd[0] > 2 * sd[-1], sd                  # 0.3 s reaches scatter more than twice 1.1 s ones
+    assert sd[0] > sd[1] > sd[2] * 0.95, sd
+    assert r['fitts_b_s_per_bit'] > 0 and r['r'] > 0.8, r
+    # without the motor noise the scatter does not depend on the speed that much
+    base = fitts_study('s1', plan_times=(0.3, 1.1), trials=8, subjects='subjects')
+    sd0 = [row['endpoint_sd_mm'] for row in base['rows']]
+    assert sd0[0] < 1.5 * sd0[1], sd0
+
+
+def test_motor_noise_off_draws_nothing_and_tremor_is_in_band():
+    """Gains 0: the operator's numbers are those without the feature (no draw from
+    its generator); tremor alone: a force whose spectrum peaks in 8-12 Hz with the
+    configured standard deviation."""
+    a = Operator(OperatorConfig(subject='s2', t_start=0.0), 0.001, P0)
+    b = Operator(OperatorConfig(subject='s2', t_start=0.0, subject_overrides={'sdn_hz': 7.0}), 0.001, P0)
+    for op in (a, b):
+        _drive(op, 0.5)
+    assert np.array_equal(a.x_h, b.x_h)
+    op = Operator(OperatorConfig(subject='s2', t_start=0.0, subject_overrides={'tremor_std': 0.5, 'tremor_hz': 10.0}),
+                  0.001, P0)
+    f = []
+    for k in range(20000):
+        op.force(k * 0.001, op.x_h.copy(), op.v_h.copy())
+        f.append(op.f_motor[0])
+    f = np.asarray(f[2000:])
+    assert np.std(f) == pytest.approx(0.5, rel=0.15)
+    spec = np.abs(np.fft.rfft(f)) ** 2
+    freq = np.fft.rfftfreq(len(f), 0.001)
+    band = (freq >= 8) & (freq <= 12)
+    assert 8 <= freq[np.argmax(spec)] <= 12
+    assert spec[band].sum() > 0.4 * spec.sum()        # a 4 Hz band of 500 Hz holds 40 % of the power

@@ -4,12 +4,26 @@ commands (simulation, simulated operators of robot_impedance/sim/operator.py).
     python -m robot_impedance.experiments.comanip stability [--out DIR] [--quick] [--workers N | --scheduler ADDR]
     python -m robot_impedance.experiments.comanip writing   [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
     python -m robot_impedance.experiments.comanip all       [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
-    ... [--reading present|paper]
+    python -m robot_impedance.experiments.comanip fitts     [--out DIR] [--quick]
+    ... [--reading paper|present] [--operators subjects_motor|subjects] [--limits]
 
-``--reading`` chooses two readings of the seed's §3 (docs/COMANIP.md): 'present'
-(the default: the DCI as distance to an isotropic inertia, eq. 14 per world axis)
-or 'paper' (the DCI of the off-diagonal terms, i.e. decoupling, and eq. 14 on the
-tool speed), for every run, in process and through ROS.
+``--reading`` chooses two readings of the seed's §3 (docs/COMANIP.md): 'paper'
+(the default: the DCI of the off-diagonal terms, i.e. decoupling, and eq. 14 on the
+tool speed) or 'present' (the DCI as distance to an isotropic inertia, eq. 14 per
+world axis), for every run, in process and through ROS.
+
+``--operators`` names the subjects file of config/operators/ the writing study's
+operators come from: 'subjects_motor' (the default: signal-dependent motor noise and
+tremor, so speed costs accuracy) or 'subjects' (without them).
+
+``fitts``: the operators alone (a free 0.2 kg tool, no robot) reach 10 cm in
+0.3-1.1 s; endpoint scatter per movement time and the fitted Fitts slope
+(robot_impedance.sim.operator.fitts_study).
+
+``--limits`` (stability): the shake grid in a configuration whose largest tool
+inertia eigenvalue is the paper's Λ̄ = 4.2456 kg (``paper_lambda_configuration``),
+with the scene's joint elasticity, torque-loop bandwidth and F/T sensor noise on
+(``LIMITS``, docs/MODELS.md), on a coarse grid.
 
 ``stability`` (Fig. 7): in the worst-case configuration (the most uneven tool
 inertia found by a seeded search, see ``worst_case_configuration``) an operator
@@ -84,8 +98,10 @@ FIG8_MASSES = [1.1, 0.2, 0.1, 0.085, 0.07, 0.06, 0.05, 0.04]   # [kg], Fig. 8's 
 # The readings of --reading: admittance parameters every run of a study gets.
 READINGS = {'present': {},
             'paper': {'dci_objective': 'decoupling', 'damping_argument': 'speed'}}
-_reading: dict = {}
-_reading_name = ['present']
+DEFAULT_READING = 'paper'
+_reading: dict = dict(READINGS[DEFAULT_READING])
+_reading_name = [DEFAULT_READING]
+OPERATORS = 'subjects_motor'     # the writing study's subjects (config/operators/)
 
 
 def set_reading(name: str) -> None:
@@ -238,16 +254,17 @@ def _probe(st, law, sim):
     return {'f': st.ee_force}
 
 
-def writing_scene(subject: str, **operator):
+def writing_scene(subject: str, subjects: str = 'subjects', **operator):
     sc = load_scene(SCENE)
-    op = replace(sc.operator, subject=subject, **operator)
+    op = replace(sc.operator, subject=subject, subjects=subjects, **operator)
     return replace(sc, operator=op)
 
 
-def run_writing(combo: dict, subject: str, *, duration: float | None = None, path: str | None = None):
+def run_writing(combo: dict, subject: str, *, duration: float | None = None, path: str | None = None,
+                subjects: str = 'subjects'):
     """(Trace, metrics) of one writing run in process (``path``: a config/paths
-    name; default the scene's)."""
-    scene = writing_scene(subject, **({'path': path} if path else {}))
+    name; default the scene's; ``subjects``: the config/operators file)."""
+    scene = writing_scene(subject, subjects, **({'path': path} if path else {}))
     subj = scene.operator.resolve_subject()
     dur = duration or scene.operator.t_start + T_MAX_FACTOR * subj.plan_time
     p = controller_params(**combo)
@@ -277,7 +294,7 @@ def run_shake(q, axis, mass: float, D: float):
 def shake_task(task: dict) -> dict:
     """One run of the stability grid (a sweep task: D, alpha, the worst-case q, its
     axis and Λ̄; reading): the verdict, and the tool trajectory for the figures."""
-    set_reading(task.get('reading', 'present'))
+    set_reading(task.get('reading', DEFAULT_READING))
     tr, v = run_shake(task['q'], task['axis'], task['alpha'] * task['Lambda_bar_kg'], task['D'])
     return {'verdict': v, 'arrays': {'t': tr.t, 'x': tr.x}}
 
@@ -330,8 +347,8 @@ def writing_task(task: dict) -> dict:
     """One writing run (a sweep task: combo, subject, path, trace): its metrics, the
     fraction of ticks with a torque at its limit, and (``trace``) the time series the
     figures and the ROS comparison use."""
-    set_reading(task.get('reading', 'present'))
-    tr, m = run_writing(task['combo'], task['subject'], path=task['path'])
+    set_reading(task.get('reading', DEFAULT_READING))
+    tr, m = run_writing(task['combo'], task['subject'], path=task['path'], subjects=task.get('subjects', 'subjects'))
     tau_max = np.asarray(load_robot('lwr4').tau_max)
     sat = float(np.mean(np.any(np.abs(tr.tau_cmd) >= 0.999 * tau_max, axis=1)))
     out = {'metrics': m, 'saturated_fraction': sat, 'joint_names': list(tr.joint_names)}
@@ -353,8 +370,20 @@ def _writing_key(combo: dict, subject: str, path) -> str:
     return f'writing_{c["redundancy"]}_{damping}_m{c["virtual_mass"]:g}_{subject}' + (f'_{path}' if path else '')
 
 
+def _ci95(vals) -> list:
+    """The 95 % confidence interval of the mean (Student's t, n − 1 degrees of
+    freedom); [mean, mean] for a single value."""
+    from scipy import stats
+    v = np.asarray([x for x in vals if x is not None], dtype=float)
+    if len(v) < 2:
+        return [float(v.mean()), float(v.mean())] if len(v) else [None, None]
+    h = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+    return [float(v.mean() - h), float(v.mean() + h)]
+
+
 def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=None,
-                  low_mass: float | None = None, path: str | None = None, sweep: dict | None = None) -> dict:
+                  low_mass: float | None = None, path: str | None = None, sweep: dict | None = None,
+                  subjects_file: str = OPERATORS) -> dict:
     """``sweep``: as stability_study (runs kept in ``out/runs/writing``): the writing
     runs of every combination and subject and every run of the Fig. 8 mass scan in
     one sweep (the scan's stop at the first failure is applied to the results, so
@@ -366,7 +395,7 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
     wanted = [(combo, s, s == 's1') for combo in COMBOS.values() for s in subjects] + \
         [(combo, 's1', True) for combo in fig8_combos.values()]
     tasks = [{'key': _writing_key(c, s, path), 'combo': c, 'subject': s, 'path': path, 'trace': keep,
-              'reading': _reading_name[0]} for c, s, keep in wanted]
+              'reading': _reading_name[0], 'subjects': subjects_file} for c, s, keep in wanted]
     results = dict(zip((t['key'] for t in tasks),
                        run_sweep('robot_impedance.experiments.comanip:writing_task', tasks, folder=out / 'runs' / 'writing',
                                  label='writing study', **(sweep or {}))))
@@ -395,6 +424,10 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
             'H_mean_s': float(np.mean([m['H_s'] for m in done])) if done else None,
             'force_mean_N': float(np.mean([m['force_mean_N'] for m in ms])),
             'deviation_rms_mm': float(np.mean([m['deviation_rms_mm'] for m in ms])),
+            'n': len(ms),
+            'e_ci95_mm': [None if c is None else 1e3 * c for c in _ci95([m['e_m'] for m in ms])],
+            'H_ci95_s': _ci95([m['H_s'] for m in done]),
+            'force_ci95_N': _ci95([m['force_mean_N'] for m in ms]),
         }
     # Fig. 8: how low the virtual mass can go in the writing task with each criterion
     # (subject s1, D = 20 Ns/m; masses from high to low, stop at the first failure),
@@ -428,7 +461,7 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
                    'out': str(out / 'ros' / name.replace(', ', '_').replace('=', '')), 'combo': combo,
                    'subject': 's1', 'path': path, 'duration': float(traces[(name, 's1')].t[-1]),
                    'joint_names': list(traces[(name, 's1')].joint_names), 'domain_id': domain_id,
-                   'reading': _reading_name[0]}
+                   'reading': _reading_name[0], 'subjects': subjects_file}
                   for name, combo in COMBOS.items()]
         rres = run_sweep('robot_impedance.experiments.comanip:ros_writing_task', rtasks, folder=out / 'runs' / 'ros',
                          label='writing through ROS', **ros_sweep)
@@ -436,7 +469,7 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
             ros_cmp[name] = ros_comparison(r, res[name]['s1'], traces[(name, 's1')])
             print(f'ROS {name}: {json.dumps(ros_cmp[name])}', flush=True)
     checks = _writing_checks(summary)
-    return {'per_subject': res, 'summary': summary, 'checks': checks, 'ros': ros_cmp,
+    return {'subjects_file': subjects_file, 'per_subject': res, 'summary': summary, 'checks': checks, 'ros': ros_cmp,
             'fig8_smallest_virtual_mass_kg': smallest_ok, 'fig8_masses_kg': masses,
             'fig8': {f'{k[0]} {k[1]}': {'virtual_mass_kg': v[2], **v[1],
                                         'dci_mean': float(np.nanmean(_dci_series(v[0])[1]))}
@@ -479,7 +512,7 @@ def ros_writing_task(task: dict) -> dict:
     the recorded joint states (``ros_trace``), to compare with the in-process run.
     Without a domain id the process claims one (procs.claim_domain_id), so runs in
     parallel processes have graphs of their own."""
-    set_reading(task.get('reading', 'present'))
+    set_reading(task.get('reading', DEFAULT_READING))
     import shutil
 
     from robot_impedance.experiments import scenario as runner
@@ -492,11 +525,13 @@ def ros_writing_task(task: dict) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     domain_id = task['domain_id'] if task['domain_id'] is not None else claim_domain_id()
     joint_names = tuple(task['joint_names'])
-    scene = writing_scene(subject, **({'path': path} if path else {}))
+    subjects = task.get('subjects', 'subjects')
+    scene = writing_scene(subject, subjects, **({'path': path} if path else {}))
     scene_file = out / 'scene.yaml'
     with open(scene_path(SCENE)) as f:
         sdata = yaml.safe_load(f)
     sdata['operator']['subject'] = subject
+    sdata['operator']['subjects'] = subjects
     sdata['operator']['path'] = scene.operator.path
     sdata['duration'] = task['duration']
     scene_file.write_text(yaml.safe_dump(sdata))
@@ -667,6 +702,18 @@ def _plot_writing(out: Path, res, summary, traces, fig8, path_name: str) -> None
 # ---------------------------------------------------------------- command
 def _md(results: dict) -> str:
     md = ['# Seed 1, §3: co-manipulation on the LWR4 (simulation)', '']
+    fi = results.get('fitts')
+    if fi:
+        md += ['## The operator alone: Fitts\' law', '',
+               f"Free {fi['s1']['tool_mass_kg']} kg tool, no robot, reach A = {1e3 * fi['s1']['amplitude_m']:.0f} mm, "
+               f"{fi['s1']['trials']} seeded trials per movement time; W_e = 4.133 SD(endpoint along the reach), "
+               'ID_e = log2(A / W_e + 1), MT = a + b ID_e.', '',
+               '| subject | ' + ' | '.join(f"SD at MT {r['MT_s']:g} s [mm]" for r in fi['s1']['rows'])
+               + ' | b [s/bit] | a [s] | r |', '|---|' + '---|' * (len(fi['s1']['rows']) + 3)]
+        for name, r in fi.items():
+            md.append(f'| {name} | ' + ' | '.join(f"{x['endpoint_sd_mm']:.2f}" for x in r['rows'])
+                      + f" | {r['fitts_b_s_per_bit']:.3f} | {r['fitts_a_s']:.3f} | {r['r']:.3f} |")
+        md.append('')
     rd = results.get('reading')
     if rd:
         opts = ', '.join(f'{k} = {v}' for k, v in rd.items() if k != 'name') or 'defaults'
@@ -687,13 +734,17 @@ def _md(results: dict) -> str:
         md.append('')
     wr = results.get('writing')
     if wr:
+        def ci(c, f='.2f'):
+            return '' if c is None or c[0] is None else f' [{c[0]:{f}}, {c[1]:{f}}]'
         md += ['## Writing task (Figs. 9-11)', '',
-               '| combination | completed | mean e [mm] | mean H [s] | mean ‖F‖ [N] | deviation RMS [mm] |',
+               f"Operators: config/operators/{wr.get('subjects_file', 'subjects')}.yaml; means over the subjects "
+               "with 95 % confidence intervals (Student's t).", '',
+               '| combination | completed | e [mm] | H [s] | mean ‖F‖ [N] | deviation RMS [mm] |',
                '|---|---|---|---|---|---|']
         for name, s in wr['summary'].items():
-            md.append(f"| {name} | {s['completed']} | {s['e_mean_mm']:.2f} | "
-                      + ('—' if s['H_mean_s'] is None else f'{s["H_mean_s"]:.2f}') + f" | {s['force_mean_N']:.2f} | "
-                      f"{s['deviation_rms_mm']:.2f} |")
+            md.append(f"| {name} | {s['completed']} | {s['e_mean_mm']:.2f}{ci(s.get('e_ci95_mm'))} | "
+                      + ('—' if s['H_mean_s'] is None else f'{s["H_mean_s"]:.2f}{ci(s.get("H_ci95_s"))}')
+                      + f" | {s['force_mean_N']:.2f}{ci(s.get('force_ci95_N'))} | {s['deviation_rms_mm']:.2f} |")
         md += ['', '### Checks (the seed\'s claims, as measured)', '', '```', json.dumps(wr['checks'], indent=1),
                '```', '']
         if wr['fig8']:
@@ -730,11 +781,15 @@ def _jsonable(o):
 
 def main(argv=None) -> int:
     def add(ap):
-        ap.add_argument('study', choices=('stability', 'writing', 'all'))
+        ap.add_argument('study', choices=('stability', 'writing', 'all', 'fitts'))
         ap.add_argument('--quick', action='store_true', help='a few runs only (smoke test)')
         ap.add_argument('--path', help='writing path: a name in config/paths (default: the scene\'s, lemniscate)')
-        ap.add_argument('--reading', choices=tuple(READINGS), default='present',
+        ap.add_argument('--reading', choices=tuple(READINGS), default=DEFAULT_READING,
                         help='DCI and eq. (14) readings (docs/COMANIP.md)')
+        ap.add_argument('--operators', default=OPERATORS,
+                        help='the writing study\'s subjects: a file of config/operators (default subjects_motor)')
+        ap.add_argument('--limits', action='store_true',
+                        help='stability: at the paper\'s Λ̄ = 4.2456 kg with elasticity, torque lag and F/T noise on')
         sweep_options(ap)
     a, out = experiment_cli('comanip', __doc__, argv, add)
     sweep = {'workers': a.workers, 'scheduler': a.scheduler}
@@ -742,15 +797,19 @@ def main(argv=None) -> int:
     set_reading(a.reading)
     results = {'reading': {'name': a.reading, **READINGS[a.reading]}}
     low = None
+    if a.study == 'fitts':
+        from robot_impedance.sim.operator import fitts_study
+        subs = SUBJECTS[:2] if a.quick else SUBJECTS
+        results['fitts'] = {s: fitts_study(s, subjects=a.operators, trials=8 if a.quick else 16) for s in subs}
     if a.study in ('stability', 'all'):
-        results['stability'] = stability_study(out, a.quick, sweep=sweep)
+        results['stability'] = stability_study(out, a.quick, sweep=sweep, limits=a.limits)
         st = results['stability']
         a20 = st['smallest_stable_alpha'].get('20.0')
         if a20 is not None:
             low = a20 * st['worst_case']['Lambda_bar_kg']
     if a.study in ('writing', 'all'):
         results['writing'] = writing_study(out, a.quick, ros=not a.no_ros, domain_id=a.domain_id, low_mass=low,
-                                           path=a.path, sweep=sweep)
+                                           path=a.path, sweep=sweep, subjects_file=a.operators)
     results['meta'] = {'study': a.study, 'quick': a.quick, 'ros': not a.no_ros, 'workers': a.workers or os.cpu_count(),
                        'scheduler': a.scheduler, 'cpus': os.cpu_count(), 'wall_s': round(time.monotonic() - t0, 1),
                        'loadavg_start': [round(x, 2) for x in load0],

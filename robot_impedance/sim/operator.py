@@ -22,7 +22,16 @@ Model (all per subject, config/operators/subjects.yaml; world axes):
     projected on the sheet, s* the arc length of the nearest path point (searched
     near the last one), height held at the sheet;
   * noise: an Ornstein–Uhlenbeck process of standard deviation σ and corner
-    frequency f_n added to x_i in the sheet plane (motor noise), seeded per subject.
+    frequency f_n added to x_i in the sheet plane (planning noise), seeded per subject;
+  * signal-dependent motor noise (Harris & Wolpert 1998): a force added to the
+    arm's, F_sdn = k_sdn ‖F_arm‖ n(t) in the sheet plane, n a unit-variance OU
+    process of corner f_sdn (the muscles' low-pass), so its standard deviation grows
+    with the motor command: faster movements (larger forces) scatter more;
+  * physiological tremor: a force F_tr in the sheet plane, band-limited around
+    f_tr (8–12 Hz: a resonant AR(2) filter of white noise, centre f_tr, −3 dB
+    bandwidth ±2 Hz) of standard deviation σ_tr [N] per axis.
+  Both are off when their gains are 0 (then no random number is drawn for them, so
+  the other noise's sequence is unchanged); seeded by the subject's seed.
 The path's first point is placed at the tool position of the initial state (the
 marker touches the sheet there at ``t_start``); before ``t_start`` the hand holds
 the tool where it is. After the plan ends the operator keeps holding the end point.
@@ -42,7 +51,8 @@ import yaml
 from robot_impedance.kernels.sim import path_project
 from robot_impedance.model.resources import find_config
 
-__all__ = ['Subject', 'OperatorConfig', 'PlanarPath', 'Operator', 'load_subjects', 'load_path']
+__all__ = ['Subject', 'OperatorConfig', 'PlanarPath', 'Operator', 'load_subjects', 'load_path', 'free_reach',
+           'fitts_study']
 
 
 @dataclass(frozen=True)
@@ -61,6 +71,10 @@ class Subject:
     plan_time: float = 8.0          # T [s]
     comfort_force: float = 6.0      # F_c [N]
     correction: float = 0.5         # k_c [-]
+    sdn_gain: float = 0.0           # k_sdn [-]: motor noise std / ‖F_arm‖ (0: off)
+    sdn_hz: float = 5.0             # f_sdn [Hz]: its corner
+    tremor_std: float = 0.0         # σ_tr [N] per axis (0: off)
+    tremor_hz: float = 10.0         # f_tr [Hz]: the tremor band's centre
     seed: int = 0
 
     def __post_init__(self):
@@ -72,6 +86,8 @@ class Subject:
                 raise ValueError(f'subject {self.name}: {f.name} must be a finite number >= 0, got {v!r}')
         if self.hand_mass <= 0 or self.plan_time <= 0 or self.comfort_force <= 0:
             raise ValueError(f'subject {self.name}: hand_mass, plan_time and comfort_force must be > 0')
+        if not (0 < self.sdn_hz <= 100 and 2 <= self.tremor_hz <= 40 and self.sdn_gain <= 1):
+            raise ValueError(f'subject {self.name}: sdn_hz in (0, 100], tremor_hz in [2, 40], sdn_gain <= 1')
 
 
 def load_subjects(name: str = 'subjects') -> dict:
@@ -214,6 +230,20 @@ class Operator:
         # OU noise, exact discretisation: n ← a n + b w, w ~ N(0, 1) (numpy's exp and sqrt)
         a = np.exp(-2 * np.pi * s.noise_hz * self.dt)
         self._noise_a, self._noise_b = float(a), float(s.noise_std * np.sqrt(1 - a * a))
+        # signal-dependent noise and tremor: their own generator, used only when on
+        self._motor = s.sdn_gain > 0 or s.tremor_std > 0
+        self._rng_m = np.random.default_rng([int(s.seed), 1998]) if self._motor else None
+        a_s = float(np.exp(-2 * np.pi * s.sdn_hz * self.dt))
+        self._sdn_a, self._sdn_b = a_s, float(np.sqrt(1 - a_s * a_s))     # unit-variance OU
+        self._sdn = (0.0, 0.0)
+        # tremor: y_k = c1 y_{k-1} + c2 y_{k-2} + b w_k, poles r e^{±iθ}, θ = 2π f_tr dt,
+        # r = exp(−2π (2 Hz) dt) (−3 dB half-bandwidth ≈ 2 Hz), b for stationary std σ_tr
+        r, th = float(np.exp(-2 * np.pi * 2.0 * self.dt)), 2 * np.pi * s.tremor_hz * self.dt
+        c1, c2 = 2 * r * float(np.cos(th)), -r * r
+        var1 = (1 - c2) / ((1 + c2) * ((1 - c2) ** 2 - c1 * c1))          # variance for b = 1
+        self._tr_c1, self._tr_c2, self._tr_b = c1, c2, float(s.tremor_std / np.sqrt(var1))
+        self._tr = ((0.0, 0.0), (0.0, 0.0))                                  # (y_{k-1}, y_{k-2})
+        self._f_motor = (0.0, 0.0)
         nd = max(int(round(self.subj.reaction_delay / self.dt)), 0) + 1
         self._buf_p = [self._x0] * nd        # what the operator saw, τ_r ago (ring buffer)
         self._buf_f = [0.0] * nd
@@ -226,7 +256,9 @@ class Operator:
     v_h = property(lambda self: np.array(self._v_h), doc='hand velocity [m/s]')
     x_i = property(lambda self: np.array(self._x_i), doc='intention [m]')
     f_grip = property(lambda self: np.array(self._f_grip), doc='force on the tool [N]')
-    noise = property(lambda self: np.array(self._noise), doc='motor noise in the sheet plane [m]')
+    noise = property(lambda self: np.array(self._noise), doc='planning noise in the sheet plane [m]')
+    f_motor = property(lambda self: np.array(self._f_motor),
+                       doc='signal-dependent noise + tremor force on the hand, sheet plane [N]')
 
     @property
     def plan_done(self) -> bool:
@@ -269,6 +301,22 @@ class Operator:
                path.origin_z)
         return x_i, vel
 
+    def _motor_noise(self, a0: float, a1: float, a2: float):
+        """The arm's force (sheet plane) plus signal-dependent noise and tremor."""
+        s = self.subj
+        w = self._rng_m.standard_normal(4).tolist()
+        a, b = self._sdn_a, self._sdn_b
+        n0, n1 = self._sdn
+        self._sdn = n0, n1 = a * n0 + b * w[0], a * n1 + b * w[1]
+        g = s.sdn_gain * math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        (y0, y1), (z0, z1) = self._tr
+        c1, c2, bt = self._tr_c1, self._tr_c2, self._tr_b
+        u0, u1 = c1 * y0 + c2 * z0 + bt * w[2], c1 * y1 + c2 * z1 + bt * w[3]
+        self._tr = (u0, u1), (y0, y1)
+        f0, f1 = g * n0 + u0, g * n1 + u1
+        self._f_motor = f0, f1
+        return a0 + f0, a1 + f1
+
     def force(self, t: float, p, v) -> np.ndarray:
         """F_grip on the tool [N] for one physics step at scene time t (p, v: the
         tool's position and velocity, not kept)."""
@@ -289,6 +337,8 @@ class Operator:
             kg * (xh2 - p2) + dg * (vh2 - u2)
         a0, a1, a2 = ka * (xi0 - xh0) + da * (vi0 - vh0), ka * (xi1 - xh1) + da * (vi1 - vh1), \
             ka * (xi2 - xh2) + da * (vi2 - vh2)
+        if self._motor and t >= self.cfg.t_start:
+            a0, a1 = self._motor_noise(a0, a1, a2)
         # semi-implicit Euler of the hand
         vh0, vh1, vh2 = vh0 + dt * (a0 - g0) / m, vh1 + dt * (a1 - g1) / m, vh2 + dt * (a2 - g2) / m
         self._v_h = vh0, vh1, vh2
@@ -300,3 +350,57 @@ class Operator:
         self._f_grip = f_grip
         self.t = t
         return np.array(f_grip)
+
+
+def free_reach(cfg: 'OperatorConfig', tool_mass: float = 0.2, dt: float = 0.001, settle: float = 0.0):
+    """The operator alone: it moves a free point mass ``tool_mass`` [kg] (a light
+    tool against nothing, no robot) along ``cfg``'s path, semi-implicit Euler at
+    ``dt``. Returns (tool position at the end of the plan + ``settle`` s, the
+    operator): the endpoint of one aimed movement."""
+    x = np.zeros(3) + 0.0
+    x[:] = (0.5, 0.0, 0.3)
+    v = np.zeros(3)
+    op = Operator(cfg, dt, x.copy())
+    n = int(round((cfg.t_start + op.subj.plan_time + settle) / dt))
+    for k in range(n):
+        f = op.force(k * dt, x, v)
+        v = v + dt * f / tool_mass
+        x = x + dt * v
+    return x, op
+
+
+def fitts_study(subject: str = 's1', plan_times=(0.3, 0.45, 0.7, 1.1), trials: int = 16, path: str = 'reach_10cm',
+                subjects: str = 'subjects_motor', tool_mass: float = 0.2, seed0: int = 100) -> dict:
+    """Fitts' law of the simulated operator alone (no robot): for each movement time
+    MT = plan time T, ``trials`` seeded reaches of the path's length A (a straight
+    line: config/paths/reach_10cm.yaml, 0.1 m) with a free ``tool_mass``; the
+    endpoint scatter along the movement, SD, gives the effective width
+    W_e = 4.133 SD and the effective index of difficulty ID_e = log2(A / W_e + 1)
+    (MacKenzie's Shannon form, ISO 9241-9); MT = a + b ID_e fitted by least squares.
+    A speed–accuracy trade-off is SD growing as MT shrinks, i.e. b > 0."""
+    rows = []
+    A = None
+    for T in plan_times:
+        ends = []
+        for k in range(trials):
+            cfg = OperatorConfig(task='path', path=path, subject=subject, subjects=subjects, t_start=0.1,
+                                 subject_overrides={'plan_time': float(T), 'seed': seed0 + k})
+            x, op = free_reach(cfg, tool_mass)
+            A = op.path.length
+            ends.append(x - op.path.points[0])
+        ends = np.array(ends)
+        d = op.path.points[-1] - op.path.points[0]
+        d = d / np.linalg.norm(d)
+        along = ends @ d
+        sd = float(np.std(along, ddof=1))
+        perp = float(np.std(ends[:, :2] @ np.array([-d[1], d[0]]), ddof=1))
+        we = 4.133 * sd
+        rows.append({'MT_s': float(T), 'endpoint_sd_mm': 1e3 * sd, 'endpoint_sd_perp_mm': 1e3 * perp,
+                     'mean_undershoot_mm': 1e3 * float(A - along.mean()), 'W_e_mm': 1e3 * we,
+                     'ID_e_bits': float(np.log2(A / we + 1))})
+    ide = np.array([r['ID_e_bits'] for r in rows])
+    mt = np.array([r['MT_s'] for r in rows])
+    b, a = np.polyfit(ide, mt, 1)
+    r = float(np.corrcoef(ide, mt)[0, 1])
+    return {'subject': subject, 'subjects': subjects, 'amplitude_m': A, 'trials': trials, 'tool_mass_kg': tool_mass,
+            'rows': rows, 'fitts_a_s': float(a), 'fitts_b_s_per_bit': float(b), 'r': r}
