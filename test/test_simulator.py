@@ -380,3 +380,64 @@ def test_a_state_mujoco_flags_as_unstable_is_refused_and_reported():
     # the physics goes on from there
     st = sim.step(sim.gravity(st.q))
     assert sim.unstable == 1 and np.all(np.isfinite(st.q)) and np.abs(st.q - q_good).max() < 1e-3
+
+
+# ---------------------------------------------------------------- the real loop's limits (issue 16 item 4)
+def test_elastic_joints_deflect_by_tau_over_K_in_a_static_hold():
+    """Two-mass joints: the arm held by τ = g(q) stays put, and the motor–link
+    deflection is the joint torque over the stiffness, θ − q = g(q) / K; a torque
+    step makes the link ring (the spring is really there: not the rigid answer)."""
+    sc = load_scene('lwr4_gravity', joint_elasticity=True)
+    sim = Simulator(sc)
+    K = np.asarray(sc.joint_elasticity.stiffness)
+    st = sim.state()
+    g = sim.gravity(st.q)
+    assert np.abs(g).max() > 5.0                       # a real load on the shoulder
+    for _ in range(500):                               # 1 s
+        st = sim.step(sim.gravity(st.q))
+    np.testing.assert_allclose(sim.motor_position - st.q, sim.gravity(st.q) / K, rtol=1e-3, atol=1e-7)
+    assert np.abs(st.q - np.asarray(sc.initial_q)).max() < 1e-4
+    rigid = Simulator(load_scene('lwr4_gravity'))
+    a, b = sim.state(), rigid.state()
+    step = np.zeros(7)
+    step[6] = 0.5
+    for _ in range(10):
+        a, b = sim.step(sim.gravity(a.q) + step), rigid.step(rigid.gravity(b.q) + step)
+    assert abs(a.q[6] - b.q[6]) > 1e-5                 # the spring delays the link
+
+
+def test_torque_loop_lag_has_its_time_constant():
+    """torque_bandwidth_hz: the motor torque follows a command step as a first-order
+    lag, 63 % after 1 / (2π f_c)."""
+    f = 20.0
+    sim = Simulator(load_scene('lwr4_gravity', control_period=0.001, torque_bandwidth_hz=f))
+    st = sim.state()
+    g = sim.gravity(st.q)
+    sim.step(g)                                        # the first command acts at once
+    step = np.zeros(7)
+    step[0] = 10.0
+    tc = 1.0 / (2 * np.pi * f)
+    n = int(round(tc / 0.001))
+    for _ in range(n):
+        sim.step(g + step)
+    frac = (sim.motor_torque[0] - g[0]) / 10.0
+    assert frac == pytest.approx(1 - np.exp(-n * 0.001 / tc), abs=1e-9)
+    assert frac == pytest.approx(0.632, abs=0.02)
+
+
+def test_ft_sensor_noise_std_after_its_filter():
+    """ft_noise_force σ per physics step through the first-order filter a: the reading's
+    std is σ √((1 − a) / (1 + a)); seeded (two sensors, the same numbers)."""
+    sig, fc = 0.5, 20.0
+    sc = load_scene('lwr4_gravity', control_period=0.001, ft_filter_hz=fc, ft_noise_force=sig, ft_noise_seed=3)
+    w = []
+    for sim in (Simulator(sc), Simulator(sc)):
+        q0 = sim.state().q
+        out = []
+        for _ in range(6000):
+            st = sim.step(sim.gravity(q0))
+            out.append(st.ee_force)
+        w.append(np.array(out))
+    np.testing.assert_array_equal(w[0], w[1])
+    a = np.exp(-2 * np.pi * fc * 0.001)
+    assert np.std(w[0][500:], axis=0) == pytest.approx(np.full(3, sig * np.sqrt((1 - a) / (1 + a))), rel=0.08)

@@ -249,6 +249,39 @@ def worst_case_configuration(robot: str = 'lwr4', samples: int = 3000, seed: int
             'writing_Lambda_bar_kg': float(np.linalg.eigvalsh(Lam_ref)[-1]), 'samples': samples, 'seed': seed}
 
 
+PAPER_LAMBDA_BAR = 4.2456    # [kg] the seed's largest tool-inertia eigenvalue (§3.1)
+# --limits: what limits the real loop, on (scene options; values and sources in docs/MODELS.md)
+LIMITS = {'joint_elasticity': True, 'torque_bandwidth_hz': 30.0, 'ft_filter_hz': 30.0, 'ft_noise_force': 0.1,
+          'ft_noise_torque': 0.005, 'ft_noise_seed': 16}
+
+
+def paper_lambda_configuration(target: float = PAPER_LAMBDA_BAR, robot: str = 'lwr4') -> dict:
+    """The configuration nearest the writing one (the scene's initial_q) whose
+    largest tool-inertia eigenvalue is ``target``: minimise
+    (λ_max(Λ(q)) − target)² + 10⁻⁴ ‖q − q_ref‖² from q_ref (Nelder–Mead, seeded by
+    its start; joint ranges clipped)."""
+    from scipy.optimize import minimize
+    desc = load_robot(robot)
+    dyn = Dynamics(desc)
+    q_ref = np.asarray(load_scene(SCENE).initial_q, dtype=float)
+    lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
+
+    def lam(q):
+        return np.linalg.eigvalsh(tool_inertia(dyn, np.clip(q, lo, hi), desc.tool_frame))[-1]
+
+    def cost(q):
+        return (lam(q) - target) ** 2 + 1e-4 * float(np.sum((q - q_ref) ** 2))
+    r = minimize(cost, q_ref, method='Nelder-Mead', options={'xatol': 1e-6, 'fatol': 1e-12, 'maxiter': 4000})
+    q = np.clip(r.x, lo, hi)
+    Lam = tool_inertia(dyn, q, desc.tool_frame)
+    ev, V = np.linalg.eigh(Lam)
+    return {'q': q.tolist(), 'eigenvalues_kg': ev.tolist(), 'Lambda_bar_kg': float(ev[-1]), 'axis': V[:, -1].tolist(),
+            'ratio': float(ev[-1] / ev[0]), 'tool_position_m': dyn.frame_pose(desc.tool_frame)[0].tolist(),
+            'writing_q': q_ref.tolist(), 'writing_eigenvalues_kg': np.linalg.eigvalsh(tool_inertia(
+                dyn, q_ref, desc.tool_frame)).tolist(), 'writing_Lambda_bar_kg': float(lam(q_ref)),
+            'target_kg': target, 'distance_from_writing_q_rad': float(np.linalg.norm(q - q_ref))}
+
+
 # ---------------------------------------------------------------- runs
 def _probe(st, law, sim):
     return {'f': st.ee_force}
@@ -274,15 +307,15 @@ def run_writing(combo: dict, subject: str, *, duration: float | None = None, pat
     return tr, m
 
 
-def shake_scene(q, axis, *, subject='s1', duration=3.5):
-    sc = load_scene(SCENE)
+def shake_scene(q, axis, *, subject='s1', duration=3.5, limits: bool = False):
+    sc = load_scene(SCENE, **(LIMITS if limits else {}))
     op = OperatorConfig(task='shake', subject=subject, t_start=0.3, shake_amplitude=0.02, shake_frequency=2.0,
                         shake_time=1.0, shake_axis=tuple(axis))
     return replace(sc, initial_q=tuple(q), operator=op, duration=duration)
 
 
-def run_shake(q, axis, mass: float, D: float):
-    scene = shake_scene(q, axis)
+def run_shake(q, axis, mass: float, D: float, limits: bool = False):
+    scene = shake_scene(q, axis, limits=limits)
     p = controller_params(virtual_mass=mass, damping=D, damping_mode='constant', redundancy='none')
     tr = run_closed_loop(scene, 'admittance', p, observer_gain=None, probe=_probe)
     tau_max = np.asarray(load_robot('lwr4').tau_max)
@@ -295,20 +328,25 @@ def shake_task(task: dict) -> dict:
     """One run of the stability grid (a sweep task: D, alpha, the worst-case q, its
     axis and Λ̄; reading): the verdict, and the tool trajectory for the figures."""
     set_reading(task.get('reading', DEFAULT_READING))
-    tr, v = run_shake(task['q'], task['axis'], task['alpha'] * task['Lambda_bar_kg'], task['D'])
+    tr, v = run_shake(task['q'], task['axis'], task['alpha'] * task['Lambda_bar_kg'], task['D'],
+                      limits=task.get('limits', False))
     return {'verdict': v, 'arrays': {'t': tr.t, 'x': tr.x}}
 
 
-def stability_study(out: Path, quick: bool = False, sweep: dict | None = None) -> dict:
+def stability_study(out: Path, quick: bool = False, sweep: dict | None = None, limits: bool = False) -> dict:
     """``sweep``: the options of sweep.run_sweep for the grid (workers, scheduler);
     its runs are kept in ``out/runs/stability`` (a later call resumes from them)."""
-    wc = worst_case_configuration(samples=600 if quick else 3000)
+    wc = paper_lambda_configuration() if limits else worst_case_configuration(samples=600 if quick else 3000)
     Lb = wc['Lambda_bar_kg']
     Ds = [5.0, 20.0, 60.0] if quick else [5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0]
     alphas = [1.0, 0.1, 0.01, 0.003] if quick else [1.0, 0.5, 0.25, 0.12, 0.06, 0.04, 0.03, 0.02, 0.015, 0.01,
                                                     0.007, 0.005, 0.003]
-    tasks = [{'key': f'shake_D{D:g}_alpha{a:g}', 'D': D, 'alpha': a, 'Lambda_bar_kg': Lb, 'q': wc['q'],
-              'axis': wc['axis'], 'reading': _reading_name[0]} for D in Ds for a in alphas]
+    if limits:       # the coarse grid of the limits run
+        Ds = [2.0, 5.0, 20.0, 60.0] if not quick else [5.0, 60.0]
+        alphas = [1.0, 0.5, 0.25, 0.12, 0.06, 0.03, 0.015] if not quick else [1.0, 0.12, 0.015]
+    tasks = [{'key': f'shake_D{D:g}_alpha{a:g}' + ('_limits' if limits else ''), 'D': D, 'alpha': a,
+              'Lambda_bar_kg': Lb, 'q': wc['q'], 'axis': wc['axis'], 'reading': _reading_name[0], 'limits': limits}
+             for D in Ds for a in alphas]
     results = run_sweep('robot_impedance.experiments.comanip:shake_task', tasks, folder=out / 'runs' / 'stability',
                         label='stability grid', **(sweep or {}))
     grid, runs = {}, {}
@@ -337,7 +375,7 @@ def stability_study(out: Path, quick: bool = False, sweep: dict | None = None) -
             break
     _plot_stability(out, Ds, alphas, grid, smallest, [(D, a, *runs[(D, a)], grid[(D, a)]) for D, a in examples],
                     Lb)
-    return {'worst_case': wc, 'D': Ds, 'alpha': alphas,
+    return {'worst_case': wc, 'limits': LIMITS if limits else None, 'D': Ds, 'alpha': alphas,
             'grid': [{'D': D, 'alpha': a, 'Lambda_kg': a * Lb, **grid[(D, a)]} for D in Ds for a in alphas],
             'smallest_stable_alpha': {str(D): smallest[D] for D in Ds},
             'unstable_pairs': sum(not v['stable'] for v in grid.values()), 'pairs': len(grid)}

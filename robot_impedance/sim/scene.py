@@ -40,7 +40,8 @@ from robot_impedance.model.resources import find_config
 
 from robot_impedance.sim.operator import OperatorConfig
 
-__all__ = ['BallConfig', 'HeadConfig', 'ToolForceConfig', 'SceneConfig', 'load_scene', 'scene_path']
+__all__ = ['BallConfig', 'HeadConfig', 'ToolForceConfig', 'ElasticityConfig', 'SceneConfig', 'load_scene',
+           'scene_path']
 
 def _vec(value, n, name):
     arr = np.asarray(value, dtype=float).reshape(-1)
@@ -167,6 +168,33 @@ class ToolForceConfig:
 
 
 @dataclass(frozen=True)
+class ElasticityConfig:
+    """Elastic joints, a two-mass model per joint (Spong's reduced model: the rotor's
+    gyroscopic coupling neglected): the motor side θ of inertia B (reflected through
+    the gear) is driven by the motor torque and coupled to the link side q by the
+    harmonic drive and torque sensor, a spring K with damping D,
+        B θ̈ = τ_m − τ_j,   τ_j = K (θ − q) + D (θ̇ − q̇),
+    and τ_j is what acts on the link (MuJoCo's joint). Per joint, SI units
+    (docs/MODELS.md for the values and their sources)."""
+
+    stiffness: tuple = (15000.0, 15000.0, 15000.0, 15000.0, 8000.0, 8000.0, 8000.0)     # K [Nm/rad]
+    damping: tuple = (20.0, 20.0, 12.0, 12.0, 4.0, 3.0, 3.0)                          # D [Nm s/rad]
+    motor_inertia: tuple = (0.8, 0.8, 0.4, 0.4, 0.15, 0.1, 0.1)                        # B [kg m²]
+
+    def __post_init__(self):
+        for name in ('stiffness', 'damping', 'motor_inertia'):
+            v = np.asarray(getattr(self, name), dtype=float).reshape(-1)
+            if not (np.all(np.isfinite(v)) and np.all(v >= 0)) or (name != 'damping' and not np.all(v > 0)):
+                raise ValueError(f'joint_elasticity.{name} must be finite and > 0 (damping >= 0), got {v!r}')
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+
+    def arrays(self, n: int):
+        """(K, D, B) as (n,) arrays."""
+        return tuple(_vec(getattr(self, k), n, f'joint_elasticity.{k}')
+                     for k in ('stiffness', 'damping', 'motor_inertia'))
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     robot: str = 'panda'
     physics_dt: float = 0.001
@@ -183,6 +211,15 @@ class SceneConfig:
     ft_filter_hz: float = 0.0
     actuation_delay: int = 0
     duration: float = 0.0
+    # What limits a real torque loop (each off by default): elastic joints (a
+    # two-mass model per joint, ElasticityConfig), the drives' torque-loop bandwidth
+    # (a first-order lag on the motor torque, cutoff [Hz]), and the F/T sensor's
+    # white noise per physics step [N, Nm] (before its filter, ft_filter_hz), seeded.
+    joint_elasticity: ElasticityConfig | None = None
+    torque_bandwidth_hz: float = 0.0
+    ft_noise_force: float = 0.0
+    ft_noise_torque: float = 0.0
+    ft_noise_seed: int = 0
 
     def __post_init__(self):
         if not 1e-5 <= self.physics_dt <= 0.01:
@@ -198,6 +235,9 @@ class SceneConfig:
             raise ValueError('duration must be >= 0 (0 = run until stopped)')
         if not (np.isfinite(self.ft_filter_hz) and self.ft_filter_hz >= 0):
             raise ValueError('ft_filter_hz must be >= 0 (0 = unfiltered)')
+        for k in ('torque_bandwidth_hz', 'ft_noise_force', 'ft_noise_torque'):
+            if not (np.isfinite(getattr(self, k)) and getattr(self, k) >= 0):
+                raise ValueError(f'{k} must be >= 0 (0 = off)')
         if not (isinstance(self.actuation_delay, int) and 0 <= self.actuation_delay <= 100):
             raise ValueError('actuation_delay must be a whole number of control periods in [0, 100]')
 
@@ -221,11 +261,15 @@ class SceneConfig:
         data['head'] = _build(HeadConfig, data.get('head'), 'head')
         data['tool_force'] = _build(ToolForceConfig, data.get('tool_force'), 'tool_force')
         data['operator'] = _build(OperatorConfig, data.get('operator'), 'operator')
+        je = data.get('joint_elasticity')
+        data['joint_elasticity'] = ElasticityConfig() if je is True else (None if je is False else
+                                                                          _build(ElasticityConfig, je, 'joint_elasticity'))
         if data.get('initial_q') is not None:
             data['initial_q'] = tuple(float(v) for v in data['initial_q'])
         if data.get('friction') is None:
             data['friction'] = {}
-        for k in ('physics_dt', 'control_period', 'duration', 'ft_filter_hz'):
+        for k in ('physics_dt', 'control_period', 'duration', 'ft_filter_hz', 'torque_bandwidth_hz', 'ft_noise_force',
+                  'ft_noise_torque'):
             if k in data:
                 data[k] = float(data[k])
         return cls(**data)

@@ -178,8 +178,17 @@ class Simulator:
         self.physics_dt_ns = int(round(scene.physics_dt * 1e9))
         self.substeps = scene.substeps
         # whether `advance` may take its short path (then only while no tool wrench is set)
+        # the real-loop limits (scene options, each off by default)
+        self._elastic = scene.joint_elasticity is not None
+        if self._elastic:
+            self._K, self._Dj, self._B = scene.joint_elasticity.arrays(n)
+        f_bw = scene.torque_bandwidth_hz
+        self._c_bw = float(1.0 - np.exp(-2 * np.pi * f_bw * scene.physics_dt)) if f_bw > 0 else 0.0
+        self._ft_noise = (np.array([scene.ft_noise_force] * 3 + [scene.ft_noise_torque] * 3)
+                          if scene.ft_noise_force > 0 or scene.ft_noise_torque > 0 else None)
+        self._per_substep = self._elastic or self._c_bw > 0
         self._plain = (not self._scene_active and self.substeps == 1 and not scene.actuation_delay
-                       and self._ctrl is not None)
+                       and self._ctrl is not None and not self._per_substep and self._ft_noise is None)
         self.control_dt_ns = self.physics_dt_ns * self.substeps
         f_ft = scene.ft_filter_hz    # the F/T sensor's first-order filter per physics step (0: ideal)
         self._a_ft = float(np.exp(-2 * np.pi * f_ft * scene.physics_dt)) if f_ft > 0 else 0.0
@@ -246,6 +255,8 @@ class Simulator:
         self._warn_seen = 0                # (mj_resetData cleared the warning counts)
         self._applied = False              # whether qfrc_applied holds a non-zero force
         self._head_pos = None
+        self._tau_m = None                 # the lagged motor torque (torque_bandwidth_hz; None: no command yet)
+        self._ft_rng = np.random.default_rng(self.scene.ft_noise_seed) if self._ft_noise is not None else None
         self._ball_pen = {}
         self._ball_s = None                # the mover's travel last written to mocap_pos
         if self.scene.head is not None:
@@ -253,6 +264,10 @@ class Simulator:
         self._place_ball()
         mujoco.mj_forward(m, d)
         self._mocap_ok = d.mocap_pos.copy()
+        if self._elastic:
+            # at rest, holding the arm: the springs already carry gravity, θ = q + g(q)/K
+            self._theta = q0 + self.gravity(q0) / self._K
+            self._dtheta = np.zeros(self.n)
         self.operator = None
         if self.scene.operator is not None:
             self.operator = Operator(self.scene.operator, self.scene.physics_dt, d.site_xpos[self._tool_site].copy())
@@ -392,6 +407,8 @@ class Simulator:
             d.ctrl[self._act] = tau
         ball = self.scene.ball is not None
         for _ in range(self.substeps):
+            if self._per_substep:
+                self._drive(tau)
             if not (self._scene_active or self._tool_wrench_on or self._applied):
                 # No force to write between the two halves (qfrc_applied already zero):
                 # mj_step is mj_step1 then mj_step2 (the same computation, in one call).
@@ -414,6 +431,44 @@ class Simulator:
         self._tau = tau.copy()
         self._check_stable()
 
+    @property
+    def motor_torque(self) -> np.ndarray:
+        """The motor torque acting now [Nm]: the command after the torque loop's lag
+        (torque_bandwidth_hz; the command itself without it)."""
+        return (self._tau if self._tau_m is None else self._tau_m).copy()
+
+    @property
+    def motor_position(self) -> np.ndarray | None:
+        """The motor-side angles θ [rad] of the elastic joints (None: rigid joints)."""
+        return self._theta.copy() if self._elastic else None
+
+    def _drive(self, tau: np.ndarray) -> None:
+        """One physics step of the drives before MuJoCo's: the torque loop's
+        first-order lag on the motor torque, then, with elastic joints, the spring
+        torque τ_j = K (θ − q) + D (θ̇ − q̇) as the link's actuation and the motor side
+        B θ̈ = τ_m − τ_j by semi-implicit Euler (the link side is MuJoCo's)."""
+        if self._c_bw > 0:
+            if self._tau_m is None:
+                self._tau_m = tau.copy()       # until a command has come, the first one acts
+            else:
+                self._tau_m += self._c_bw * (tau - self._tau_m)
+            tau_m = self._tau_m
+        else:
+            tau_m = tau
+        if self._elastic:
+            q, dq = self._q_view, self._dq_view
+            tau_j = self._K * (self._theta - q) + self._Dj * (self._dtheta - dq)
+            dt = self.scene.physics_dt
+            self._dtheta = self._dtheta + dt * (tau_m - tau_j) / self._B
+            self._theta = self._theta + dt * self._dtheta
+            act = tau_j
+        else:
+            act = tau_m
+        if self._ctrl is not None:
+            self._ctrl[...] = act
+        else:
+            self.data.ctrl[self._act] = act
+
     def _after_physics_step(self, ext, ee) -> None:
         """The bookkeeping of one physics step, given the scene's generalised forces
         ``ext`` and their F/T wrench ``ee`` (None: none this step): the true external
@@ -426,6 +481,8 @@ class Simulator:
             tau_ext = tau_ext + self._contact_torque()
             raw = raw + self._contact_wrench_on_tool(self._p_tool)
         self._tau_ext = tau_ext
+        if self._ft_noise is not None:
+            raw = raw + self._ft_noise * self._ft_rng.standard_normal(6)
         # the F/T sensor's first-order filter (a_ft = 0: ideal)
         a_ft = self._a_ft
         self._ee = raw if a_ft == 0.0 else a_ft * self._ee + (1.0 - a_ft) * raw
