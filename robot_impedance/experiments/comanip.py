@@ -333,18 +333,21 @@ def shake_task(task: dict) -> dict:
     return {'verdict': v, 'arrays': {'t': tr.t, 'x': tr.x}}
 
 
-def stability_study(out: Path, quick: bool = False, sweep: dict | None = None, limits: bool = False) -> dict:
+def stability_study(out: Path, quick: bool = False, sweep: dict | None = None, limits: bool = False,
+                    paper_lambda: bool = False) -> dict:
     """``sweep``: the options of sweep.run_sweep for the grid (workers, scheduler);
     its runs are kept in ``out/runs/stability`` (a later call resumes from them)."""
-    wc = paper_lambda_configuration() if limits else worst_case_configuration(samples=600 if quick else 3000)
+    paper_lambda = paper_lambda or limits
+    wc = paper_lambda_configuration() if paper_lambda else worst_case_configuration(samples=600 if quick else 3000)
     Lb = wc['Lambda_bar_kg']
     Ds = [5.0, 20.0, 60.0] if quick else [5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0]
     alphas = [1.0, 0.1, 0.01, 0.003] if quick else [1.0, 0.5, 0.25, 0.12, 0.06, 0.04, 0.03, 0.02, 0.015, 0.01,
                                                     0.007, 0.005, 0.003]
-    if limits:       # the coarse grid of the limits run
+    if paper_lambda:       # the coarse grid of the runs at the paper's Λ̄
         Ds = [2.0, 5.0, 20.0, 60.0] if not quick else [5.0, 60.0]
         alphas = [1.0, 0.5, 0.25, 0.12, 0.06, 0.03, 0.015] if not quick else [1.0, 0.12, 0.015]
-    tasks = [{'key': f'shake_D{D:g}_alpha{a:g}' + ('_limits' if limits else ''), 'D': D, 'alpha': a,
+    tasks = [{'key': f'shake_D{D:g}_alpha{a:g}' + ('_plam' if paper_lambda else '') + ('_limits' if limits else ''),
+              'D': D, 'alpha': a,
               'Lambda_bar_kg': Lb, 'q': wc['q'], 'axis': wc['axis'], 'reading': _reading_name[0], 'limits': limits}
              for D in Ds for a in alphas]
     results = run_sweep('robot_impedance.experiments.comanip:shake_task', tasks, folder=out / 'runs' / 'stability',
@@ -375,7 +378,7 @@ def stability_study(out: Path, quick: bool = False, sweep: dict | None = None, l
             break
     _plot_stability(out, Ds, alphas, grid, smallest, [(D, a, *runs[(D, a)], grid[(D, a)]) for D, a in examples],
                     Lb)
-    return {'worst_case': wc, 'limits': LIMITS if limits else None, 'D': Ds, 'alpha': alphas,
+    return {'worst_case': wc, 'at_paper_lambda': paper_lambda, 'limits': LIMITS if limits else None, 'D': Ds, 'alpha': alphas,
             'grid': [{'D': D, 'alpha': a, 'Lambda_kg': a * Lb, **grid[(D, a)]} for D in Ds for a in alphas],
             'smallest_stable_alpha': {str(D): smallest[D] for D in Ds},
             'unstable_pairs': sum(not v['stable'] for v in grid.values()), 'pairs': len(grid)}
@@ -759,8 +762,12 @@ def _md(results: dict) -> str:
     st = results.get('stability')
     if st:
         wc = st['worst_case']
+        where = ("Configuration at the paper's Λ̄ (nearest the writing one)" if st.get('at_paper_lambda')
+                 else 'Worst-case configuration')
+        lim = st.get('limits')
         md += ['## Stability region (Fig. 7)', '',
-               f"Worst-case configuration q = {np.round(wc['q'], 3).tolist()}: tool inertia eigenvalues "
+               'Scene limits on: ' + (', '.join(f'{k} = {v}' for k, v in lim.items()) if lim else 'none') + '.', '',
+               f"{where} q = {np.round(wc['q'], 3).tolist()}: tool inertia eigenvalues "
                f"{np.round(wc['eigenvalues_kg'], 3).tolist()} kg (ratio {wc['ratio']:.1f}); Λ̄ = "
                f"{wc['Lambda_bar_kg']:.4f} kg (the seed's arm: 4.2456 kg). Writing configuration: eigenvalues "
                f"{np.round(wc['writing_eigenvalues_kg'], 3).tolist()} kg.", '',
@@ -826,6 +833,8 @@ def main(argv=None) -> int:
                         help='DCI and eq. (14) readings (docs/COMANIP.md)')
         ap.add_argument('--operators', default=OPERATORS,
                         help='the writing study\'s subjects: a file of config/operators (default subjects_motor)')
+        ap.add_argument('--paper-lambda', action='store_true',
+                        help='stability: at the configuration whose largest tool inertia is the paper\'s Λ̄')
         ap.add_argument('--limits', action='store_true',
                         help='stability: at the paper\'s Λ̄ = 4.2456 kg with elasticity, torque lag and F/T noise on')
         sweep_options(ap)
@@ -840,7 +849,8 @@ def main(argv=None) -> int:
         subs = SUBJECTS[:2] if a.quick else SUBJECTS
         results['fitts'] = {s: fitts_study(s, subjects=a.operators, trials=8 if a.quick else 16) for s in subs}
     if a.study in ('stability', 'all'):
-        results['stability'] = stability_study(out, a.quick, sweep=sweep, limits=a.limits)
+        results['stability'] = stability_study(out, a.quick, sweep=sweep, limits=a.limits,
+                                               paper_lambda=a.paper_lambda)
         st = results['stability']
         a20 = st['smallest_stable_alpha'].get('20.0')
         if a20 is not None:
