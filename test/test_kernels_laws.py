@@ -170,7 +170,9 @@ def test_seed1_laws_refuse_what_the_numpy_path_refused():
 def test_admittance_matches_a1_a2(robot, redundancy, mode):
     desc = load_robot(robot)
     dyn, ref_dyn = Dynamics(desc), Dynamics(desc)
-    p = dict(comanip.controller_params(redundancy=redundancy, damping_mode=mode), tool_frame=desc.tool_frame)
+    # the per-axis eq. (14) and the isotropy DCI, the reading written out below
+    p = dict(comanip.controller_params(redundancy=redundancy, damping_mode=mode, dci_objective='isotropy',
+                                       damping_argument='axis'), tool_frame=desc.tool_frame)
     law, ref_law = make_law('admittance', dyn, p), make_law('admittance', ref_dyn, p)
     ind = RedundancyIndices(ref_dyn, desc.tool_frame)
     for k, (q, dq, rng) in enumerate(_states(desc, 24, 4)):
