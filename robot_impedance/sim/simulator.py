@@ -374,6 +374,10 @@ class Simulator:
         self._applied = False
         mujoco.mj_forward(m, d)
         self._warn_seen = self._warnings()     # (mj_resetData cleared the counts)
+        if self._elastic:                      # the drives at rest too, the springs carrying gravity
+            self._theta = self._q_ok + self.gravity(self._q_ok) / self._K
+            self._dtheta = np.zeros(self.n)
+        self._tau_m = None
         self._tau_ext = np.zeros(self.n)
         self._ee = np.zeros(6)
 
