@@ -376,8 +376,10 @@ def stability_study(out: Path, quick: bool = False, sweep: dict | None = None, l
         if below:
             examples = [(D, a_ok), (D, below[0]), (D, alphas[-1])]
             break
+    where = ("the paper's Λ̄" + (', elastic joints, torque lag, F/T noise' if limits else ', rigid arm')
+             if paper_lambda else 'worst-case configuration')
     _plot_stability(out, Ds, alphas, grid, smallest, [(D, a, *runs[(D, a)], grid[(D, a)]) for D, a in examples],
-                    Lb)
+                    Lb, where)
     return {'worst_case': wc, 'at_paper_lambda': paper_lambda, 'limits': LIMITS if limits else None, 'D': Ds, 'alpha': alphas,
             'grid': [{'D': D, 'alpha': a, 'Lambda_kg': a * Lb, **grid[(D, a)]} for D in Ds for a in alphas],
             'smallest_stable_alpha': {str(D): smallest[D] for D in Ds},
@@ -646,7 +648,7 @@ def _plt():
     return plt
 
 
-def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb) -> None:
+def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb, where: str = 'worst-case configuration') -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 5))
     for D in Ds:
@@ -659,7 +661,7 @@ def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb) -> None
     ax.set_xscale('log')
     ax.set_xlabel(f'α (Λ = α Λ̄, Λ̄ = {Lb:.3f} kg)')
     ax.set_ylabel('D [Ns/m]')
-    ax.set_title('Stability region, worst-case configuration (o stable, x unstable)')
+    ax.set_title(f'Stability region, {where} (o stable, x unstable)', fontsize=10)
     ax.legend(loc='lower right', fontsize=8)
     fig.tight_layout()
     fig.savefig(out / 'fig7_stability_region.png', dpi=110)
