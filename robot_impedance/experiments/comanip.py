@@ -2,8 +2,10 @@
 commands (simulation, simulated operators of robot_impedance/sim/operator.py).
 
     python -m robot_impedance.experiments.comanip stability [--out DIR] [--quick] [--workers N | --scheduler ADDR]
-    python -m robot_impedance.experiments.comanip writing   [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
-    python -m robot_impedance.experiments.comanip all       [--out DIR] [--quick] [--no-ros] [--workers N | --scheduler ADDR]
+    python -m robot_impedance.experiments.comanip writing   [--out DIR] [--quick] [--no-ros]
+                                                            [--workers N | --scheduler ADDR]
+    python -m robot_impedance.experiments.comanip all       [--out DIR] [--quick] [--no-ros]
+                                                            [--workers N | --scheduler ADDR]
     python -m robot_impedance.experiments.comanip fitts     [--out DIR] [--quick]
     ... [--reading paper|present] [--operators subjects_motor|subjects] [--limits]
 
@@ -134,7 +136,8 @@ def writing_metrics(t, x, force, path: PlanarPath, t_start: float) -> dict:
     s* ≥ l_d − DONE_ARC and ‖x − end‖ < DONE_RADIUS (sheet plane): H is that time
     minus t_start (the marker touches the sheet at t_start). l_e: length of the
     tool's trace in the sheet plane over [t_start, completion] at the control
-    samples, plus the straight rest from the completion point to the path's end. Mean/peak contact force: ‖F‖ of the F/T sensor over the same interval."""
+    samples, plus the straight rest from the completion point to the path's end. Mean/peak
+    contact force: ‖F‖ of the F/T sensor over the same interval."""
     t, x, force = np.asarray(t), np.asarray(x), np.asarray(force)
     i0 = int(np.searchsorted(t, t_start))
     end = path.points[-1]
@@ -380,7 +383,8 @@ def stability_study(out: Path, quick: bool = False, sweep: dict | None = None, l
              if paper_lambda else 'worst-case configuration')
     _plot_stability(out, Ds, alphas, grid, smallest, [(D, a, *runs[(D, a)], grid[(D, a)]) for D, a in examples],
                     Lb, where)
-    return {'worst_case': wc, 'at_paper_lambda': paper_lambda, 'limits': LIMITS if limits else None, 'D': Ds, 'alpha': alphas,
+    return {'worst_case': wc, 'at_paper_lambda': paper_lambda, 'limits': LIMITS if limits else None, 'D': Ds,
+            'alpha': alphas,
             'grid': [{'D': D, 'alpha': a, 'Lambda_kg': a * Lb, **grid[(D, a)]} for D in Ds for a in alphas],
             'smallest_stable_alpha': {str(D): smallest[D] for D in Ds},
             'unstable_pairs': sum(not v['stable'] for v in grid.values()), 'pairs': len(grid)}
@@ -440,8 +444,8 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
     tasks = [{'key': _writing_key(c, s, path), 'combo': c, 'subject': s, 'path': path, 'trace': keep,
               'reading': _reading_name[0], 'subjects': subjects_file} for c, s, keep in wanted]
     results = dict(zip((t['key'] for t in tasks),
-                       run_sweep('robot_impedance.experiments.comanip:writing_task', tasks, folder=out / 'runs' / 'writing',
-                                 label='writing study', **(sweep or {}))))
+                       run_sweep('robot_impedance.experiments.comanip:writing_task', tasks,
+                                 folder=out / 'runs' / 'writing', label='writing study', **(sweep or {}))))
 
     def result(combo, s):
         return results[_writing_key(combo, s, path)]
@@ -648,7 +652,8 @@ def _plt():
     return plt
 
 
-def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb, where: str = 'worst-case configuration') -> None:
+def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb,
+                    where: str = 'worst-case configuration') -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 5))
     for D in Ds:

@@ -156,7 +156,8 @@ class PlanarPath:
         i, _ = self._segment(s)
         (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
         d0, d1, d2 = b0 - a0, b1 - a1, b2 - a2
-        nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)   # the Euclidean norm, summed left to right (tests compare with numpy's within a few ULP)
+        # the Euclidean norm, summed left to right (tests compare with numpy's within a few ULP)
+        nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
         return d0 / nd, d1 / nd, d2 / nd
 
     def at(self, s: float) -> np.ndarray:
@@ -345,7 +346,8 @@ class Operator:
         self._x_h = xh0 + dt * vh0, xh1 + dt * vh1, xh2 + dt * vh2
         f_grip = g0, g1, g2
         self._buf_p[j] = p
-        self._buf_f[j] = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)   # the Euclidean norm, summed left to right (tests compare with numpy's within a few ULP)
+        # the Euclidean norm, summed left to right (tests compare with numpy's within a few ULP)
+        self._buf_f[j] = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
         self._k += 1
         self._f_grip = f_grip
         self.t = t

@@ -43,6 +43,7 @@ from robot_impedance.sim.operator import OperatorConfig
 __all__ = ['BallConfig', 'HeadConfig', 'ToolForceConfig', 'ElasticityConfig', 'SceneConfig', 'load_scene',
            'scene_path']
 
+
 def _vec(value, n, name):
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.size == 1 and n > 1:
@@ -262,8 +263,8 @@ class SceneConfig:
         data['tool_force'] = _build(ToolForceConfig, data.get('tool_force'), 'tool_force')
         data['operator'] = _build(OperatorConfig, data.get('operator'), 'operator')
         je = data.get('joint_elasticity')
-        data['joint_elasticity'] = ElasticityConfig() if je is True else (None if je is False else
-                                                                          _build(ElasticityConfig, je, 'joint_elasticity'))
+        data['joint_elasticity'] = (ElasticityConfig() if je is True else None if je is False
+                                    else _build(ElasticityConfig, je, 'joint_elasticity'))
         if data.get('initial_q') is not None:
             data['initial_q'] = tuple(float(v) for v in data['initial_q'])
         if data.get('friction') is None:

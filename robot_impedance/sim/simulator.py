@@ -362,8 +362,8 @@ class Simulator:
         m, d = self.model, self.data
         names = [mujoco.mjtWarning(i).name for i in self._warn_ids if self._warn_num[i]]
         self.unstable += 1
-        self.unstable_reason = (f'MuJoCo flagged the state at t={self.t_ns * 1e-9:.6f} s as unstable ({", ".join(names)}'
-                                '); refused: the last good configuration restored at rest')
+        self.unstable_reason = (f'MuJoCo flagged the state at t={self.t_ns * 1e-9:.6f} s as unstable '
+                                f'({", ".join(names)}); refused: the last good configuration restored at rest')
         t = d.time
         mujoco.mj_resetData(m, d)
         d.time = t
