@@ -80,6 +80,12 @@ PARAMS = [
       'couple null-space motion into the task (seed 2 §II-B).'),
     P('joint_damping', 0.0, 'gravity_compensation: joint damping D in τ = g(q) − D q̇.', lo=0.0, hi=100.0,
       unit='Nm s/rad'),
+    P('prediction', 'predictive', "nullspace scbf: 'predictive' (the supervisor answers each state with the delta "
+      'for the next state it predicts, stamped for it: the controller answers at once with the delta stamped for '
+      'its state, else the last valid one within observer_timeout, else at the start zero deltas; the real-time '
+      "default) or 'synchronous' (it waits for the delta answering its state; the scenario runner's lockstep "
+      'default). The supervisor declares the same parameter: both must agree (docs/SEED2.md §prediction).',
+      choices=('synchronous', 'predictive'), read_only=True),
     P('observer_timeout', 0.1, 'Longest wait for the observer residual (momentum_observer), the supervisor '
       'delta (nullspace scbf) or the F/T ee_wrench (admittance) answering a state.',
       lo=0.001, hi=600.0, unit='s'),
@@ -222,6 +228,10 @@ class ControllerCore:
         self._wait_since = None       # steady-clock time since when a state has been waiting unanswered
         self._residuals = {}          # stamp -> r
         self._deltas = {}             # stamp -> (Δk_n, Δd_n)
+        self._predictive = v.get('prediction', 'synchronous') == 'predictive'
+        self._last_delta = None       # predictive: (stamp, delta) of the newest delta applied
+        self._first_stamp = None      # predictive: the first state answered (the zero-delta start)
+        self.delta_kinds = {'stamped': 0, 'held': 0, 'zero': 0, 'none': 0}   # predictive: deltas applied, by kind
         self._wrenches = {}           # stamp -> (6,) force, torque (NaN: refused)
 
     # ------------------------------------------------------------ counters
@@ -249,7 +259,8 @@ class ControllerCore:
             'ramp_alpha': f'{lim.ramp_alpha:.6g}', 'ramps': lim.ramps, 'nominal_dt_used': lim.bad_dt,
             'law_saturations': getattr(self.law, 'saturations', 0), 'target_warning': self.target_warning,
             'target_warnings': self._target_warnings, 'law_blend_alpha': f'{self.host.blend_alpha:.6g}',
-            'law_switches': self.host.switches, 'watchdog_trips': self.watchdog.trips}
+            'law_switches': self.host.switches, 'watchdog_trips': self.watchdog.trips,
+            **({f'deltas_{k}': n for k, n in self.delta_kinds.items()} if self._predictive else {})}
 
     def last_refusal(self) -> str:
         rows = [(r.what, r.last_reason) for r in (self.bad_state, self.bad_residual, self.bad_target,
@@ -363,6 +374,7 @@ class ControllerCore:
         self._wait_since = None
         self._residuals.clear()
         self._deltas.clear()
+        self._last_delta = self._first_stamp = None
         self._wrenches.clear()
         self.limiter.reset()
 
@@ -379,8 +391,26 @@ class ControllerCore:
         return True
 
     def _needs(self):
-        return (self.law.needs_external_torque, getattr(self.law, 'needs_supervisor', False),
+        # Predictive: the supervisor's delta for a state is sent before the state exists;
+        # the controller never waits for it (_predicted_delta).
+        return (self.law.needs_external_torque, getattr(self.law, 'needs_supervisor', False) and not self._predictive,
                 getattr(self.law, 'needs_wrench', False))
+
+    def _predicted_delta(self, stamp: int):
+        """Predictive mode: the delta for the state at ``stamp`` by the rules of
+        robot_impedance.prediction.select_delta (stamped, else held within
+        observer_timeout, else zero at the start, else None: supervisor silent)."""
+        from .prediction import select_delta
+        if self._first_stamp is None:
+            self._first_stamp = stamp
+        d, kind = select_delta(self._deltas, stamp, self._last_delta, self._first_stamp,
+                               int(round(self.p['observer_timeout'] * 1e9)))
+        self.delta_kinds[kind] += 1
+        for st in [st for st in self._deltas if st <= stamp]:
+            if self._last_delta is None or st > self._last_delta[0]:
+                self._last_delta = (st, self._deltas[st])
+            del self._deltas[st]
+        return d
 
     def _try_answer(self) -> None:
         """Answer a waiting state once every input its law needs, stamped like it, has
@@ -402,7 +432,11 @@ class ControllerCore:
         for st in [st for st in self._pending if st <= stamp]:
             del self._pending[st]
         self._wait_since = self._clock() if self._pending else None
-        self._answer(stamp, q, dq, residual=self._residuals.pop(stamp, None), delta=self._deltas.pop(stamp, None),
+        if self._predictive and getattr(self.law, 'needs_supervisor', False):
+            delta = self._predicted_delta(stamp)
+        else:
+            delta = self._deltas.pop(stamp, None)
+        self._answer(stamp, q, dq, residual=self._residuals.pop(stamp, None), delta=delta,
                      wrench=self._wrenches.pop(stamp, None))
 
     def on_residual(self, stamp: int, read) -> None:

@@ -91,10 +91,13 @@ class ImpedanceController(HotLoop, Node):
         self.core = ControllerCore(self.desc, v, self, take_params=self.params.take, log=self.get_logger(),
                                    now_ns=lambda: clock.now().nanoseconds or None)
         self.hot = HotInputs(self)
+        # The supervisor's deltas first: of the messages one wake-up finds, a predictive
+        # delta for the next state is taken before that state (HotInputs dispatches in
+        # subscription order), so the state finds it.
+        self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
         self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True, raw=True)
         self.hot.subscribe(JointState, 'external_torque', self._on_residual, raw=True)
         self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
-        self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
         self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench, raw=True)
         self._spinner = None
         self.create_service(Trigger, '~/clear_faults', self._on_clear_faults)

@@ -41,7 +41,12 @@ def scenario_node_params(scenario: str, exe: str) -> dict:
     """The parameters scenario ``scenario`` (config/scenarios/<name>.yaml) gives node
     ``exe``, without its per-run settings."""
     data = yaml.safe_load((share_dir() / 'config' / 'scenarios' / f'{scenario}.yaml').read_text())
-    params = dict((data.get('nodes') or {}).get(exe) or {})
+    nodes = {k: dict(v or {}) for k, v in (data.get('nodes') or {}).items()}
+    # Launched graphs run in real time: seed 2's supervisor predictive by default, with the
+    # controller's command limits (robot_impedance.scenario.seed2_prediction).
+    from .scenario import seed2_prediction
+    seed2_prediction(nodes, 'realtime')
+    params = dict(nodes.get(exe) or {})
     for k in _SCENARIO_ONLY.get(exe, ()):
         params.pop(k, None)
     return params

@@ -1226,7 +1226,8 @@ class SafetySupervisor:
                 pass  # no usable λ: the constant α
         return a
 
-    def step(self, ns: NullSpaceTerms, dq_err, u_nominal, head_pos, *, head_vel=None) -> SupervisorResult:
+    def step(self, ns: NullSpaceTerms, dq_err, u_nominal, head_pos, *, head_vel=None,
+             margin=None) -> SupervisorResult:
         """One tick. `self.dyn` must already be updated at the measured (q, q̇).
 
         Args:
@@ -1237,6 +1238,10 @@ class SafetySupervisor:
                 of the external torque or 0).
             head_pos: operator head ρ_o, world [m] (3,), or None if unknown/stale.
             head_vel: head velocity, world [m/s] (3,), or None (= 0, as in the seed).
+            margin: None (synchronous: the rows as the seed's), or the predictive mode's
+                (ε_v, dt, G, Q, ‖q̇‖₁, c) of robot_impedance.prediction (this state is a
+                one-step prediction): every active barrier row is tightened by the bound
+                of its prediction error (kernels.scbf.row_margins, docs/SEED2.md §prediction).
 
         For a chain of revolute joints and the exact QP solver (the supervisor's
         default) the algebra below is one kernel call (kernels.scbf.supervisor_step:
@@ -1271,6 +1276,11 @@ class SafetySupervisor:
         if geo is None:  # this supervisor's capsules and model never change: looked up once
             geo = self._geo = _capsule_geometry(self.dyn, self.capsules)
         alpha = self._alpha(ns)
+        bpar = self._kernel_params()[0]
+        if margin is None:
+            bpar[8] = 0.0
+        else:
+            bpar[8:14] = margin
         if shapes_ok and geo[4] is not None and self.qp.solver == 'exact':
             res = self._step_fused(t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo, alpha)
             if res is not None:
@@ -1284,9 +1294,10 @@ class SafetySupervisor:
         src = self._kpar_src
         if src is None or src[0] is not p or src[1] is not qp:
             # Constant per parameter set / QP: BarrierParams, row selection and qp2_solve's tolerances.
+            # [8:14]: the prediction margin's mpar (kernels.scbf.row_margins), written per step; ε_v = 0: none.
             self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
                                    1.0 if bp.sliding_term else 0.0, p.activation_distance,
-                                   p.authority_min if p.authority_min > 0.0 else -1.0))
+                                   p.authority_min if p.authority_min > 0.0 else -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
             self._qpar = np.array((qp.feas_margin, qp.zero_row_tol, qp.active_tol, _EXACT_TOL))
             self._kpar_src = (p, qp)
         return self._bpar, self._qpar
@@ -1481,6 +1492,10 @@ class SafetySupervisor:
                                             bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
                                             dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u,
                                             scale, h, dist, clearance, d_act, auth, rowstate)
+            if bpar[8] > 0.0:   # predictive: the prediction error's margin
+                _kq.row_margins(self._Hf if chain is not None else Hf, self._J6 if chain is not None else J6, P,
+                                radius, dq_state, head, v_o, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
+                                bp.omega, bpar[8:], rowstate, h, u)
             nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min)
 
         if self._shutdown:

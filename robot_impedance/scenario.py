@@ -1,6 +1,7 @@
 """The scenario runner: every node a separate process, a bag and a report at the end.
 
     run_scenario <scenario> [--out DIR] [--mode lockstep|realtime] [--duration S] [--compose] [--no-record]
+                 [--prediction synchronous|predictive]
 
 A scenario (config/scenarios/<name>.yaml) names the nodes with their parameters, the
 topics to record with their types, and the report to write. The runner
@@ -114,11 +115,35 @@ def scenario_robot(sc: dict) -> str | None:
         return None
 
 
-def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None) -> dict:
+def seed2_prediction(params: dict, mode: str, prediction: str | None = None) -> str | None:
+    """Seed 2's supervisor mode for a graph with the SCBF supervisor and the controller
+    (robot_impedance.prediction), written into both nodes' parameters (``params``, per
+    node): ``prediction``, else what the scenario gives either node, else synchronous in
+    lockstep (exact lockstep experiments) and predictive in real time. The supervisor
+    predicts the controller's command with the controller's command limits: it takes
+    them from the controller's section unless its own gives them. None: no such graph."""
+    from .controller_core import LIMIT_KEYS
+    sup, ctl = params.get('scbf_supervisor'), params.get('impedance_controller')
+    if sup is None or ctl is None:
+        return None
+    pred = (prediction or sup.get('prediction') or ctl.get('prediction')
+            or ('synchronous' if mode == 'lockstep' else 'predictive'))
+    sup['prediction'] = ctl['prediction'] = pred
+    for k in LIMIT_KEYS:
+        if k in ctl:
+            sup.setdefault(k, ctl[k])
+    return pred
+
+
+def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None, prediction: str | None = None) -> dict:
     """Per node: its parameters as the runner passes them."""
     params = {k: dict(v) for k, v in sc['nodes'].items()}
     sim = params['sim_bridge']
     sim['mode'] = mode
+    if seed2_prediction(params, mode, prediction) == 'predictive' and mode == 'lockstep':
+        # The controller never waits for the supervisor; the simulator steps once both the
+        # command and the supervisor's answer (the delta for the next state) have come.
+        sim.setdefault('lockstep_wait_delta', True)
     sim.setdefault('on_timeout', 'exit')
     sim.setdefault('summary_file', str(out / 'sim_summary.json'))
     if duration is not None:
@@ -155,7 +180,8 @@ def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None) -> 
             counts['/clock'] = clocked + counts.pop('clock', 0)
     sim.setdefault('require_subscribers', [f'{t}:{n}' for t, n in counts.items() if n > 0])
     sim.setdefault('require_publishers',
-                   ['joint_torque_command:1'] if 'impedance_controller' in params else [''])
+                   (['joint_torque_command:1'] if 'impedance_controller' in params else [''])
+                   + (['scbf/nullspace_delta:1'] if sim.get('lockstep_wait_delta') else []))
     return params
 
 
@@ -286,11 +312,13 @@ class _Watcher:
 
 def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, duration: float | None = None,
         domain_id: int | None = None, timeout: float = 1800.0, report: bool = True, quiet: bool = False,
-        compose: bool = False, record: bool = True) -> dict:
+        compose: bool = False, record: bool = True, prediction: str | None = None) -> dict:
     """Run one scenario; returns a summary dict (also written to <out>/summary.json).
     With ``compose`` the simulator, controller, observer, supervisor and head publisher
     of the scenario run in one process (robot_impedance.compose), the recorder in its own.
-    ``record`` False: no recorder and no bag (e.g. to time the graph without it)."""
+    ``record`` False: no recorder and no bag (e.g. to time the graph without it).
+    ``prediction``: seed 2's supervisor mode (synchronous, predictive) over the
+    scenario's (`seed2_prediction`)."""
     sc = load_scenario(name_or_path)
     if not record:
         sc['record'] = {}
@@ -305,7 +333,7 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     # every run of the process), never the environment's; --domain-id joins another.
     domain_id = run_domain(domain_id, say=lambda m: None)
     env = ros_isolation_env(domain_id)
-    params = _node_params(sc, out, mode, duration)
+    params = _node_params(sc, out, mode, duration, prediction)
     say(f'scenario {sc.name} ({mode}, ROS domain {domain_id}) -> {out}')
     procs: dict[str, NodeProcess] = {}
     watcher = _Watcher(env)
@@ -413,6 +441,8 @@ def main(argv=None) -> int:
     ap.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID to join (default: a free one, claimed for the run '
                     'and printed)')
     ap.add_argument('--no-report', action='store_true')
+    ap.add_argument('--prediction', choices=('synchronous', 'predictive'),
+                    help="seed 2's supervisor mode (default: synchronous in lockstep, predictive in real time)")
     ap.add_argument('--no-record', action='store_true', help='no recorder, no bag (the report is skipped)')
     ap.add_argument('--compose', action='store_true',
                     help='run the simulator, controller, observer, supervisor and head publisher in one process '
@@ -429,7 +459,7 @@ def main(argv=None) -> int:
     for name in a.scenario:
         out = a.out if a.out is None or len(a.scenario) == 1 else a.out / Path(name).stem
         s = run(name, out=out, mode=a.mode, duration=a.duration, domain_id=a.domain_id, report=not a.no_report,
-                compose=a.compose, record=not a.no_record)
+                compose=a.compose, record=not a.no_record, prediction=a.prediction)
         ok = ok and s['ok']
     return 0 if ok else 1
 

@@ -57,15 +57,21 @@ def _scenario(name):
 
 
 def node_params(sc: dict):
-    """(controller, supervisor) parameter snapshots as the nodes would hold them."""
+    """(controller, supervisor) parameter snapshots as the nodes would hold them in a
+    lockstep run of the scenario runner (robot_impedance.scenario.seed2_prediction:
+    the supervisor mode, synchronous unless the scenario says predictive, and the
+    controller's command limits for the supervisor's prediction)."""
     from .controller_node import PARAMS as CP
+    from .scenario import seed2_prediction
     from .supervisor_node import PARAMS as SP
     from .resources import robot_defaults
+    nodes = {k: dict(v) for k, v in sc['nodes'].items()}
+    seed2_prediction(nodes, 'lockstep')
     c = {s.name: s.default for s in CP}
-    c.update(robot_defaults(sc['nodes']['impedance_controller'].get('robot', c['robot']), 'impedance_controller'))
-    c.update(sc['nodes']['impedance_controller'])
+    c.update(robot_defaults(nodes['impedance_controller'].get('robot', c['robot']), 'impedance_controller'))
+    c.update(nodes['impedance_controller'])
     s = {x.name: x.default for x in SP}
-    s.update(sc['nodes']['scbf_supervisor'])
+    s.update(nodes['scbf_supervisor'])
     return c, s
 
 
@@ -90,20 +96,27 @@ def build_graph(sc: dict, scene):
 
 
 def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None,
-                  duration: float | None = None) -> dict:
+                  duration: float | None = None, prediction: str | None = None) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's step on the state, the controller's law with
     the supervisor's delta (variant ns_qp only) through the controller's command
     limits, the simulator's step. `head`: a HeadTrajectory in place of the scenario's;
-    `supervisor`: scbf_supervisor parameters over the scenario's."""
+    `supervisor`: scbf_supervisor parameters over the scenario's; `prediction`: the
+    supervisor mode (synchronous, predictive: `_run_predictive`) over the scenario's
+    (whose lockstep default is synchronous)."""
     sc = _scenario(EXPERIMENTS[experiment][variant])
     if supervisor:
         sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
+    if prediction:
+        for k in ('scbf_supervisor', 'impedance_controller'):
+            sc['nodes'][k] = {**sc['nodes'][k], 'prediction': prediction}
     sp = node_params(sc)[1]
     scene = load_scene(sc['nodes']['sim_bridge']['scene'],
                        duration=duration if duration is not None else sc['nodes']['sim_bridge'].get('duration'))
     sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     head = head0 if head is None else head
+    if sp['prediction'] == 'predictive':
+        return _run_predictive(sc, scene, sim, head, sdyn, slaw, sup)
     from .command_limits import CommandLimiter
     limiter = CommandLimiter.from_params(sim.desc.tau_max, node_params(sc)[0])   # as the controller
     rows = []
@@ -131,6 +144,72 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     out['q_mid'] = 0.5 * (np.asarray(sim.desc.q_lower) + np.asarray(sim.desc.q_upper))
     out['delta'] = sp['delta']
     out['shutdowns'] = sup.shutdowns
+    return out
+
+
+def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup) -> dict:
+    """run_inprocess in predictive mode, the same objects and order as the ROS graph:
+    the controller's core (ControllerCore, as the node) answers state k at once with
+    the delta stamped for it; the supervisor's PredictiveSupervisor (as the node)
+    answers state k with the delta for t_{k+1}, which reaches the controller before
+    state k+1 (lockstep_wait_delta). Row k carries the supervisor's answer stamped t_k
+    (computed at state k-1 for its prediction of state k; none at k = 0, NaN), and the
+    prediction's error at state k: err_v = ‖q̇ − q̇̂‖, err_q = ‖q − q̂‖, bound_v = ε_v
+    (eq. P0), h_true (h of every link at the true state) beside h_pred (the answer's)."""
+    from .controller_core import ControllerCore, NullSink
+    from .scbf import barrier
+    from .supervisor_node import _supervisor_params, make_predictor
+    cp, sp = node_params(sc)
+    sink = NullSink()
+    core = ControllerCore(sim.desc, cp, sink)
+    pred = make_predictor(sdyn, slaw, sup, sp)
+    bp = _supervisor_params(sp).barrier
+    tdyn = Dynamics(sim.desc)   # the true state's h (a check, not part of the loop)
+    n_bf = len(sup.capsules)
+    rows = []
+    st = sim.state()
+    t_end = int(round(scene.duration * 1e9))
+    res = None
+
+    def head_for(t_ns):
+        t = t_ns * 1e-9
+        return np.asarray(head.position(t), dtype=float), np.asarray(head.velocity(t), dtype=float)
+
+    while True:
+        t = st.t_ns * 1e-9
+        h, hv = head_for(st.t_ns)
+        sim.set_head(h)
+        p = pred.predicted
+        err_q = float(np.linalg.norm(st.q - p[1])) if p is not None and p[0] == st.t_ns else np.nan
+        pred.check(st.t_ns, st.q, st.dq)
+        core.on_state(st.t_ns, lambda: (st.q, st.dq))
+        tau = sink.tau
+        e = np.array(core.law.task_error)
+        tdyn.update(st.q, st.dq)
+        h_true = barrier(st.q, st.dq, tdyn, sup.capsules, h, bp, head_vel=hv).h
+        row = dict(t=t, q=st.q, dq=st.dq, e=e, head=h, err_v=pred.error_v if p is not None else np.nan,
+                   bound_v=pred.bound_v if p is not None else np.nan, err_q=err_q, h_true=h_true)
+        if res is None:
+            row.update(h_min=np.nan, distance=np.nan, relaxed=False, unmovable=False, k_n=np.nan, d_n=np.nan,
+                       tank=np.nan, active=False, status='none', solve_us=np.nan, shutdown=False,
+                       h_pred=np.full(n_bf, np.nan))
+        else:
+            row.update(h_min=res.h_min, distance=res.distance_min, relaxed=res.status.value == 'relaxed',
+                       unmovable=bool(res.unmovable), k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy,
+                       active=bool(np.any(res.active[:n_bf])), status=res.status.value, solve_us=res.solve_time_us,
+                       shutdown=res.shutdown, h_pred=res.h if res.h is not None else np.full(n_bf, np.nan))
+        rows.append(row)
+        nxt, res = pred.step(st.t_ns, st.q, st.dq, head_for)
+        core.on_delta(nxt, float(res.z[0]), float(res.z[1]))
+        if st.t_ns >= t_end:
+            break
+        st = sim.step(sanitize_command(tau, sim.tau_max)[0])
+    out = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    out['q_mid'] = 0.5 * (np.asarray(sim.desc.q_lower) + np.asarray(sim.desc.q_upper))
+    out['delta'] = sp['delta']
+    out['shutdowns'] = sup.shutdowns
+    out['delta_kinds'] = dict(core.delta_kinds)
+    out['prediction_violations'] = pred.violations
     return out
 
 

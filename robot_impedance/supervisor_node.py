@@ -49,6 +49,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from .capsules import capsules_from_dict, default_capsules
+from .controller_core import LIMIT_KEYS
 from .controller_node import PARAMS as CONTROLLER_PARAMS
 from .dynamics import Dynamics
 from .laws import CartesianNullspaceCompliance, LawInput
@@ -70,7 +71,10 @@ STATE_FIELDS = ('h_min', 'h_min_link', 'distance_min', 'tank_energy', 'constrain
 QP_STATUS_CODES = {'solved': 0, 'infeasible': 1, 'max_iter': 2, 'failed': 3, 'head_unknown': 4, 'shutdown': 5,
                    'relaxed': 6}
 
-_SHARED = ('tool_frame', 'K_t', 'K_r', 'D_t', 'D_r', 'k_n', 'd_n', 'pose_waypoints', 'decouple_task')
+# The controller's specs the supervisor declares too (one spec each): the nominal law's
+# gains, the prediction mode and (predictive) the command limits it predicts the command with.
+_SHARED = ('tool_frame', 'K_t', 'K_r', 'D_t', 'D_r', 'k_n', 'd_n', 'pose_waypoints', 'decouple_task', 'prediction',
+           *LIMIT_KEYS)
 
 PARAMS = [
     P('robot', 'panda', 'Robot model.', choices=ROBOT_NAMES, read_only=True),
@@ -124,6 +128,11 @@ PARAMS = [
       'last state, or the node clock) is refused and counted.', lo=1e-4, hi=3600.0, unit='s'),
     P('resync_after', 10, 'This many consecutive refused (older or future) stamps of a stream, each newer than '
       'the one before, are a new time line: the supervisor re-synchronises to it (counted).', lo=1, hi=100000),
+    P('prediction_torque_error', 1e-6, 'Predictive mode: the bound δ_τ of ‖τ − τ̂‖ (the applied command less the '
+      'predicted one, model mismatch included) the barrier margin covers (docs/SEED2.md eq. P0).', lo=0.0, hi=1e3,
+      unit='Nm'),
+    P('prediction_margin_factor', 2.0, 'Predictive mode: c of eq. P5, the first-order error bound times this.',
+      lo=1.0, hi=1e3),
     P('qp_solver', 'exact', 'QP (45) solver: exact (the compiled exact 2-D vertex solve) or proxsuite '
       '(ProxSuite, its answer certified by the exact solve).', choices=QP_SOLVERS),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
@@ -139,6 +148,21 @@ def _supervisor_params(v) -> SupervisorParams:
         k_max=v['k_max'], d_max=v['d_max'], qp_solver=v['qp_solver'], activation_distance=v['activation_distance'],
         authority_min=v['authority_min'], relaxed=v['relaxed'], latch=v['latch'], recover_margin=v['recover_margin'],
         recover_hold=v['recover_hold'], alpha_adapt=v['alpha_adapt'])
+
+
+def make_predictor(dyn, law, sup, v):
+    """The predictive mode's PredictiveSupervisor (robot_impedance.prediction) from the
+    node's parameter snapshot ``v`` (the in-process loop builds it with this too)."""
+    from .prediction import PredictiveSupervisor
+    return PredictiveSupervisor(dyn, law, sup, v, dt=v['control_period'], torque_error=v['prediction_torque_error'],
+                                factor=v['prediction_margin_factor'], tool_frame=v['tool_frame'],
+                                task_damping=(v['D_t'], v['D_r']), d_max=v['d_max'])
+
+
+def _configure_predictor(pred, v) -> None:
+    pred.configure(dt=v['control_period'], torque_error=v['prediction_torque_error'],
+                   factor=v['prediction_margin_factor'], task_damping=(v['D_t'], v['D_r']), d_max=v['d_max'],
+                   limits=v)
 
 
 def load_capsules(desc, path: str):
@@ -162,6 +186,7 @@ class ScbfSupervisor(HotLoop, Node):
         self.law = CartesianNullspaceCompliance(self.dyn, v['tool_frame'], law_p)
         self.sup = SafetySupervisor(self.dyn, load_capsules(self.desc, v['capsules_file']), _supervisor_params(v),
                                     monitor_only=tuple(x for x in v['monitor_only'] if x))
+        self.predictor = make_predictor(self.dyn, self.law, self.sup, v) if v['prediction'] == 'predictive' else None
         log = self.get_logger()
         self.bad_state = Refusals(log.error, 'refused joint state')
         self.bad_head = Refusals(log.error, 'refused head pose')
@@ -210,12 +235,17 @@ class ScbfSupervisor(HotLoop, Node):
                   'stale_states': self.stamps.stale, 'future_states': self.stamps.future,
                   'resyncs': self.stamps.resyncs, 'stale_head_poses': self.head_stamps.stale,
                   'future_head_poses': self.head_stamps.future, 'duplicate_head_poses': self.head_stamps.duplicates,
-                  'head_resyncs': self.head_stamps.resyncs, 'last_refusal': self.bad_head.last_reason or
+                  'head_resyncs': self.head_stamps.resyncs, 'prediction': self.params.values['prediction'],
+                  'last_refusal': self.bad_head.last_reason or
                   self.bad_state.last_reason,
                   **{f'published:{k}': n for k, n in self.published.items()},
                   # subscriptions each publisher has matched (the scenario runner waits for them)
                   'matched:scbf/nullspace_delta': self.pub_delta.get_subscription_count(),
                   'matched:scbf/state': self.pub_state.get_subscription_count()}
+        pred = self.predictor
+        if pred is not None:
+            values.update(prediction_violations=pred.violations, prediction_error_v=f'{pred.error_v:.3g}',
+                          prediction_bound_v=f'{pred.bound_v:.3g}', prediction_max_ratio=f'{pred.max_ratio:.3g}')
         ok = True
         if last is not None:
             values.update(status=last.status.value, shutdown=last.shutdown, reason=last.reason,
@@ -318,6 +348,8 @@ class ScbfSupervisor(HotLoop, Node):
             law_p['nullspace'] = 'compliance'
             self.law.configure(law_p)
             self.sup.configure(_supervisor_params(new))   # whole, at this tick; tank and latch kept
+            if self.predictor is not None:
+                _configure_predictor(self.predictor, new)
             lead = int(round(new['max_stamp_lead'] * 1e9))
             self.stamps.configure(lead, new['resync_after'])
             self.head_stamps.configure(lead, new['resync_after'])
@@ -325,25 +357,36 @@ class ScbfSupervisor(HotLoop, Node):
             self._reset_requested = False
             self.sup.reset()
             self.get_logger().info('shutdown cleared by ~/reset')
-        self.dyn.update(q, dq)
-        x = LawInput(stamp * 1e-9, q, dq)
-        tau_d, terms, dq_err = self.law.nominal(x)
-        head, head_vel = self._head_for(stamp)
+        pred = self.predictor
+        # Synchronous: the answer for this state. Predictive: the answer for the next
+        # state, predicted from this one (robot_impedance.prediction), stamped for it.
+        out = stamp if pred is None else stamp + pred.dt_ns
+        if pred is not None:
+            pred.check(stamp, q, dq)
+        head, head_vel = self._head_for(out)
         if head is None:
             self.unknown_head_ticks += 1
         if head is None and not self._head_seen:
             # Before the first head pose: the shutdown action, not latched (nothing has
             # failed yet; the null space simply does not move toward q_D).
-            self._publish_delta(stamp, self.sup.shutdown_z(), waiting=True)
+            z = self.sup.shutdown_z()
+            if pred is not None:
+                pred.answered(z)
+            self._publish_delta(out, z, waiting=True)
             self._last_stamp = stamp
             return
         self._head_seen = True
-        res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel)
+        if pred is None:
+            self.dyn.update(q, dq)
+            tau_d, terms, dq_err = self.law.nominal(LawInput(stamp * 1e-9, q, dq))
+            res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel)
+        else:
+            _, res = pred.step(stamp, q, dq, lambda t: (head, head_vel))
         if res.shutdown and (self.last is None or not self.last.shutdown):
             self.get_logger().error(f'safety shutdown of the null-space motion: {res.reason}')
         self.last = res
         self._last_stamp = stamp
-        self._publish_delta(stamp, res.z, waiting=res.shutdown)
+        self._publish_delta(out, res.z, waiting=res.shutdown)
         bf_active = bool(np.any(res.active[:len(self.sup.capsules)])) if res.active is not None else False
         link_idx = (self.desc.link_names.index(res.h_min_link) if res.h_min_link in self.desc.link_names
                     else (-1 if res.h_min_link is None else len(self.desc.link_names)))
@@ -351,7 +394,7 @@ class ScbfSupervisor(HotLoop, Node):
                 QP_STATUS_CODES.get(res.status.value, -1), res.k_n, res.d_n, res.solve_time_us, res.step_time_us,
                 float(res.shutdown)]
         # NaN stands for "unknown" (h_min and the distance when the head is unknown).
-        self.pub_state.publish(fill_joint_state(self._msg_state, stamp,
+        self.pub_state.publish(fill_joint_state(self._msg_state, out,
                                                 position=[v if math.isfinite(v) else math.nan
                                                           for v in map(float, vals)]))
         self.published['scbf/state'] += 1

@@ -50,7 +50,7 @@ from collections import deque
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 
 from robot_impedance.cdr import JointStateWire, WrenchStampedWire
 from robot_impedance.guards import Refusals, quat_norm_error
-from robot_impedance.msgconv import BadMessage, pose_to_arrays, wrench_to_arrays
+from robot_impedance.msgconv import BadMessage, pose_to_arrays, stamp_to_ns, wrench_to_arrays
 from robot_impedance.kernels.bounds import exceeds as _exceeds
 from robot_impedance.node_util import (CONTROL_QOS, LATCHED_QOS, HotInputs, HotLoop, StatusPublisher,
                                       make_status, run_node)
@@ -84,6 +84,10 @@ PARAMS = [
     P('lockstep_timeout', 5.0, 'Lockstep: longest wait for the command answering a state.', lo=0.01, hi=600.0,
       unit='s'),
     P('resend_period', 0.25, 'Lockstep: re-send the waiting state this often.', lo=0.001, hi=60.0, unit='s'),
+    P('lockstep_wait_delta', False, "Lockstep with seed 2's supervisor in predictive mode: before stepping also wait "
+      'for its scbf/nullspace_delta answering the state (stamped for the next one), so the controller finds the '
+      'delta stamped for each state it receives (deterministic; the controller itself never waits).',
+      read_only=True),
     P('on_timeout', 'hold', 'Lockstep timeout: exit with an error, or hold with the safe torque.',
       choices=('exit', 'hold')),
     P('max_late_periods', 20, 'Consecutive late periods before the safe torque applies.', lo=1, hi=100000),
@@ -163,6 +167,9 @@ class SimBridge(HotLoop, Node):
         subs = [self.hot.subscribe(JointState, 'joint_torque_command', self._on_command, raw=True),  # each checked
                 self.hot.subscribe(PoseStamped, 'head_pose', self._on_head, newest_only=True),
                 self.hot.subscribe(WrenchStamped, 'sim/tool_wrench', self._on_tool_wrench)]
+        self._delta_stamp = -1   # lockstep_wait_delta: the newest scbf/nullspace_delta stamp
+        if v['lockstep_wait_delta']:
+            subs.append(self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta))
         # The start condition counts matched endpoints on the bridge's own topics (see _graph_ready).
         pubs = [p for p in (self.pub_state, self.pub_ext, self.pub_wrench, self.pub_status, self.pub_clock)
                 if p is not None]
@@ -205,6 +212,9 @@ class SimBridge(HotLoop, Node):
             self.clamped(f'{n_clamped} joint(s) beyond ±tau_max {self.sim.tau_max.tolist()}')
         self._cmd_tau, self._cmd_stamp = tau, stamp
         self._cmd_wall_ns = time.perf_counter_ns()
+
+    def _on_delta(self, msg: Vector3Stamped) -> None:
+        self._delta_stamp = max(self._delta_stamp, stamp_to_ns(msg.header.stamp))
 
     def _check_stamp(self, stamp: int) -> None:
         lead = self.params.values['max_stamp_lead']
@@ -477,7 +487,10 @@ class SimBridge(HotLoop, Node):
         holding = self.fault.startswith('lockstep timeout')
         deadline = t0 + (self.sim.control_dt_ns * 1e-9 if holding else v['lockstep_timeout'])
         resend = t0 + v['resend_period']
-        answered = lambda: self._cmd_stamp == st.t_ns  # noqa: E731
+        if v['lockstep_wait_delta']:   # and the supervisor's (predictive) answer to this state
+            answered = lambda: self._cmd_stamp == st.t_ns and self._delta_stamp > st.t_ns  # noqa: E731
+        else:
+            answered = lambda: self._cmd_stamp == st.t_ns  # noqa: E731
         while not answered():
             if self._spin_until(answered, min(deadline, resend)):
                 break

@@ -30,7 +30,7 @@ I64W = nt.int64[:]
 f8, b1 = nt.float64, nt.boolean
 
 __all__ = ['chain_frames', 'input_terms', 'barrier_rows', 'chain_barrier_rows', 'qp2_solve', 'spd_inverse',
-           'supervisor_step', 'qp2_relaxed', 'STEP_NO_QP', 'ROW_ACTIVE', 'ROW_MONITOR', 'ROW_FAR', 'ROW_NO_AUTHORITY', 'STEP_NOT_PD', 'QP_SOLVED',
+           'supervisor_step', 'qp2_relaxed', 'row_margins', 'STEP_NO_QP', 'ROW_ACTIVE', 'ROW_MONITOR', 'ROW_FAR', 'ROW_NO_AUTHORITY', 'STEP_NOT_PD', 'QP_SOLVED',
            'QP_INFEASIBLE', 'QP_ZERO_ROW_INFEASIBLE', 'QP_NONFINITE', 'QP_RESIDUAL']
 
 _TINY_DIST = 1e-9  # [m] as scbf._TINY_DIST: below it the head centre is on the segment
@@ -527,6 +527,78 @@ def spd_inverse(M, Minv):
 
 # supervisor_step's code when the QP was not run (shutdown latched, inputs refused, no
 # head) and when M is not positive definite (the caller's separate-kernel path decides).
+@kernel(nt.void(R3, R3, R3, R1, R1, R1, R1, f8, f8, f8, f8, f8, R1, I1, R1, W1))
+def row_margins(Hf, J6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, omega, mpar, rowstate, h, u):
+    """The predictive supervisor's margin on each active barrier row (docs/SEED2.md
+    §prediction, eqs. P3-P5): u[l] -= m_l with
+
+        ε_h,l = ‖J_l‖ ε_v + (‖J_l‖ (φ'_l + ‖v_l‖/d_l) + 2 Q) dt ε_v                 (P3)
+        ε_ḣ,l = ε_v (‖J_l‖ (G + φ'_l + |φ''_l| |ḋ_l| dt) + 2 Q
+                     + (4 ‖v_l‖ ‖J_l‖ + 2 (‖v_l‖ + d_l w) (‖J_l‖ + d_l √n)) / d_l)     (P4)
+        m_l = c d_l (ε_ḣ,l + κ(h_l) − κ(h_l − ε_h,l))                              (P5)
+
+    at the predicted state (the link kinematics Hf, J6 and h of barrier_rows there),
+    ‖J_l‖ the Frobenius norm of the closest point's Jacobian, v_l its velocity
+    relative to the head, d_l = ‖Δρ_l‖, φ' = a_br / root, φ'' = −a_br² / root³;
+    mpar = (ε_v [rad/s], dt [s], G [1/s], Q [1/s], w = ‖q̇‖₁ [rad/s], c [1]). Rows not
+    ROW_ACTIVE are left as they are (always satisfied)."""
+    L = Hf.shape[0]
+    n = dq.shape[0]
+    eps_v, dt, G, Q, w, c = mpar[0], mpar[1], mpar[2], mpar[3], mpar[4], mpar[5]
+    sqn = math.sqrt(n)
+    for l in range(L):
+        if rowstate[l] != ROW_ACTIVE:
+            continue
+        H = Hf[l]
+        A0 = H[0, 0] * P[l, 0, 0] + H[0, 1] * P[l, 1, 0] + H[0, 2] * P[l, 2, 0] + H[0, 3] * P[l, 3, 0]
+        A1 = H[1, 0] * P[l, 0, 0] + H[1, 1] * P[l, 1, 0] + H[1, 2] * P[l, 2, 0] + H[1, 3] * P[l, 3, 0]
+        A2 = H[2, 0] * P[l, 0, 0] + H[2, 1] * P[l, 1, 0] + H[2, 2] * P[l, 2, 0] + H[2, 3] * P[l, 3, 0]
+        B0 = H[0, 0] * P[l, 0, 1] + H[0, 1] * P[l, 1, 1] + H[0, 2] * P[l, 2, 1] + H[0, 3] * P[l, 3, 1]
+        B1 = H[1, 0] * P[l, 0, 1] + H[1, 1] * P[l, 1, 1] + H[1, 2] * P[l, 2, 1] + H[1, 3] * P[l, 3, 1]
+        B2 = H[2, 0] * P[l, 0, 1] + H[2, 1] * P[l, 1, 1] + H[2, 2] * P[l, 2, 1] + H[2, 3] * P[l, 3, 1]
+        U0, U1, U2 = B0 - A0, B1 - A1, B2 - A2
+        uu = U0 * U0 + U1 * U1 + U2 * U2
+        num = (p_o[0] - A0) * U0 + (p_o[1] - A1) * U1 + (p_o[2] - A2) * U2
+        s = min(max(num, 0.0) / max(uu, 1e-300), 1.0)
+        r0, r1, r2 = A0 + s * U0, A1 + s * U1, A2 + s * U2
+        e0, e1, e2 = r0 - p_o[0], r1 - p_o[1], r2 - p_o[2]
+        dst = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        d = max(dst, _TINY_DIST)
+        r0, r1, r2 = r0 - H[0, 3], r1 - H[1, 3], r2 - H[2, 3]
+        jj = 0.0
+        v0 = -v_o[0]
+        v1 = -v_o[1]
+        v2 = -v_o[2]
+        for j in range(n):
+            ja0, ja1, ja2 = J6[l, 3, j], J6[l, 4, j], J6[l, 5, j]
+            p0 = J6[l, 0, j] - (r1 * ja2 - r2 * ja1)
+            p1 = J6[l, 1, j] - (r2 * ja0 - r0 * ja2)
+            p2 = J6[l, 2, j] - (r0 * ja1 - r1 * ja0)
+            jj += p0 * p0 + p1 * p1 + p2 * p2
+            v0 += p0 * dq[j]
+            v1 += p1 * dq[j]
+            v2 += p2 * dq[j]
+        Jn = math.sqrt(jj)
+        vn = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        ddot = (e0 * v0 + e1 * v1 + e2 * v2) / d
+        x = dst - (radius[l] + d_extra)
+        root = math.sqrt(max(2.0 * a_br * abs(x) + h_eps * h_eps, 1e-24))
+        dphi = a_br / root
+        ddphi = a_br * a_br / (root * root * root)
+        eh = Jn * eps_v + (Jn * (dphi + vn / d) + 2.0 * Q) * dt * eps_v
+        ehd = eps_v * (Jn * (G + dphi + ddphi * abs(ddot) * dt) + 2.0 * Q
+                       + (4.0 * vn * Jn + 2.0 * (vn + d * w) * (Jn + d * sqn)) / d)
+        hl = h[l]
+        if omega == 1.0:
+            dk = gamma * eh
+        else:
+            h2 = hl - eh
+            k1 = gamma * (1.0 if hl > 0.0 else (-1.0 if hl < 0.0 else 0.0)) * abs(hl) ** omega
+            k2 = gamma * (1.0 if h2 > 0.0 else (-1.0 if h2 < 0.0 else 0.0)) * abs(h2) ** omega
+            dk = k1 - k2
+        u[l] -= c * d * (ehd + dk)
+
+
 STEP_NO_QP = -1
 STEP_NOT_PD = -2
 
@@ -545,7 +617,8 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
     and Δτ_ns = B z (eq. 25) of its solution into dtau.
 
     bpar = (a_br, link_margin + r_o, h_eps, γ, ω, sliding ≠ 0, activation distance,
-    authority threshold); tank = (Δk_n(t_s), T(t_s), δ, margin, d_n, dt, pricing) with
+    authority threshold[, row_margins' mpar: with bpar[8] = ε_v > 0 the barrier rows get
+    the prediction margin]); tank = (Δk_n(t_s), T(t_s), δ, margin, d_n, dt, pricing) with
     pricing ≠ 0: the stiffness change is priced with ‖Z Δq‖² (norms[2]), else ‖Δq‖²
     (norms[0], eq. 40 literally); qpar = (feas_margin, zero_row_tol, active_tol, tol) of
     `qp2_solve`; Hd, z_upper as there. The other arguments and outputs are those of the
@@ -581,6 +654,9 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
         i_min, c_min = barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, bpar[0], bpar[1], bpar[2], bpar[3], bpar[4],
                                     bpar[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, dist, clearance,
                                     bpar[6], bpar[7], rowstate)
+        if bpar.shape[0] > 8 and bpar[8] > 0.0:   # predictive: the prediction error's margin (row_margins)
+            row_margins(Hf, J6, P, radius, dq, p_o, v_o, bpar[0], bpar[1], bpar[2], bpar[3], bpar[4], bpar[8:],
+                        rowstate, h, u)
     if not (solve and ok and have_head):
         return ok, i_min, c_min, STEP_NO_QP
     # Tank row (42), (43), as EnergyTank.row (same order of operations).
