@@ -96,14 +96,16 @@ def build_graph(sc: dict, scene):
 
 
 def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None,
-                  duration: float | None = None, prediction: str | None = None) -> dict:
+                  duration: float | None = None, prediction: str | None = None, check_prediction: bool = False) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's step on the state, the controller's law with
     the supervisor's delta (variant ns_qp only) through the controller's command
     limits, the simulator's step. `head`: a HeadTrajectory in place of the scenario's;
     `supervisor`: scbf_supervisor parameters over the scenario's; `prediction`: the
     supervisor mode (synchronous, predictive: `_run_predictive`) over the scenario's
-    (whose lockstep default is synchronous)."""
+    (whose lockstep default is synchronous); `check_prediction` (predictive): each
+    row also carries h of every link at the true state (h_true, a check outside the
+    loop)."""
     sc = _scenario(EXPERIMENTS[experiment][variant])
     if supervisor:
         sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
@@ -116,7 +118,7 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     head = head0 if head is None else head
     if sp['prediction'] == 'predictive':
-        return _run_predictive(sc, scene, sim, head, sdyn, slaw, sup)
+        return _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check_prediction)
     from .command_limits import CommandLimiter
     limiter = CommandLimiter.from_params(sim.desc.tau_max, node_params(sc)[0])   # as the controller
     rows = []
@@ -147,7 +149,7 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     return out
 
 
-def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup) -> dict:
+def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check: bool = False) -> dict:
     """run_inprocess in predictive mode, the same objects and order as the ROS graph:
     the controller's core (ControllerCore, as the node) answers state k at once with
     the delta stamped for it; the supervisor's PredictiveSupervisor (as the node)
@@ -155,7 +157,8 @@ def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup) -> dict:
     state k+1 (lockstep_wait_delta). Row k carries the supervisor's answer stamped t_k
     (computed at state k-1 for its prediction of state k; none at k = 0, NaN), and the
     prediction's error at state k: err_v = ‖q̇ − q̇̂‖, err_q = ‖q − q̂‖, bound_v = ε_v
-    (eq. P0), h_true (h of every link at the true state) beside h_pred (the answer's)."""
+    (eq. P0), with ``check`` h_true (h of every link at the true state; else NaN) beside
+    h_pred (the answer's)."""
     from .controller_core import ControllerCore, NullSink
     from .scbf import barrier
     from .supervisor_node import _supervisor_params, make_predictor
@@ -185,8 +188,10 @@ def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup) -> dict:
         core.on_state(st.t_ns, lambda: (st.q, st.dq))
         tau = sink.tau
         e = np.array(core.law.task_error)
-        tdyn.update(st.q, st.dq)
-        h_true = barrier(st.q, st.dq, tdyn, sup.capsules, h, bp, head_vel=hv).h
+        h_true = np.full(n_bf, np.nan)
+        if check:
+            tdyn.update(st.q, st.dq)
+            h_true = barrier(st.q, st.dq, tdyn, sup.capsules, h, bp, head_vel=hv).h
         row = dict(t=t, q=st.q, dq=st.dq, e=e, head=h, err_v=pred.error_v if p is not None else np.nan,
                    bound_v=pred.bound_v if p is not None else np.nan, err_q=err_q, h_true=h_true)
         if res is None:
@@ -397,7 +402,9 @@ def run_one(params) -> dict:
     in process; independent of every other run (no shared state), so runs may go in
     parallel. `params`: an int (the path index, seed HEADS_SEED) or a dict with
     'index' and optionally 'seed', 'variant' ('ns_qp' or 'ns', the unsupervised
-    compare). Returns a flat dict: the path's description, h_min, min capsule
+    compare), 'prediction' (the supervisor mode, default the scenario's: synchronous)
+    and 'duration' (simulated seconds: the run stops there; the path is the same).
+    Returns a flat dict: the path's description, h_min, min capsule
     clearance [m], shutdowns, relaxed ticks, contact ticks (clearance < 0), contact
     ticks while the robot's closest point moved toward the head faster than
     TOWARD_SPEED, and whether the head stays out of the hand's reach and approaches
@@ -407,7 +414,7 @@ def run_one(params) -> dict:
     seed, idx, variant = int(p.get('seed', HEADS_SEED)), int(p['index']), p.get('variant', 'ns_qp')
     targets, a, b, duration = _task_geometry()
     traj, info = random_head_path(seed, idx, targets, a, b, duration=duration)
-    tr = run_inprocess(variant, 'paper', head=traj)
+    tr = run_inprocess(variant, 'paper', head=traj, prediction=p.get('prediction'), duration=p.get('duration'))
     d = tr['distance']
     contact = d < 0.0
     toward = 0
@@ -429,6 +436,7 @@ def run_one(params) -> dict:
     hand_reach = min(np.linalg.norm(np.asarray(info['end']) - a), np.linalg.norm(np.asarray(info['end']) - b))
     h = tr['h_min'][np.isfinite(tr['h_min'])]
     return dict(seed=seed, **{k: v for k, v in info.items() if k not in ('start', 'end')}, variant=variant,
+                prediction=p.get('prediction') or 'synchronous',
                 h_min=float(h.min()), h_nonneg=bool(h.min() >= 0.0), clearance_min_m=float(np.nanmin(d)),
                 shutdowns=int(tr['shutdowns']), shutdown_ticks=int(np.sum(tr['shutdown'])),
                 relaxed_ticks=int(np.sum(tr['relaxed'])), unmovable_ticks=int(np.sum(tr['unmovable'])),

@@ -128,7 +128,7 @@ PARAMS = [
       'last state, or the node clock) is refused and counted.', lo=1e-4, hi=3600.0, unit='s'),
     P('resync_after', 10, 'This many consecutive refused (older or future) stamps of a stream, each newer than '
       'the one before, are a new time line: the supervisor re-synchronises to it (counted).', lo=1, hi=100000),
-    P('prediction_torque_error', 1e-6, 'Predictive mode: the bound δ_τ of ‖τ − τ̂‖ (the applied command less the '
+    P('prediction_torque_error', 1e-9, 'Predictive mode: the bound δ_τ of ‖τ − τ̂‖ (the applied command less the '
       'predicted one, model mismatch included) the barrier margin covers (docs/SEED2.md eq. P0).', lo=0.0, hi=1e3,
       unit='Nm'),
     P('prediction_margin_factor', 2.0, 'Predictive mode: c of eq. P5, the first-order error bound times this.',
