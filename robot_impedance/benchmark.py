@@ -177,7 +177,15 @@ def main(argv=None) -> int:
         say('2. lockstep, every node a process ...')
         res['lockstep'] = lockstep_benchmark(names, lock_s, a.rates, folder, domain, say=say, other_rate=other,
                                              floor=res['floor'])
-        say(f'3./5. real time, {", ".join(rt_names)} ...')
+        seed2 = [n for n in names if 'scbf_supervisor' in _nodes_of(n)]
+        if seed2:
+            # Seed 2 with its supervisor predictive (beside the goal rows: the lockstep default is synchronous)
+            say('2c. lockstep, seed 2 with the supervisor predictive ...')
+            pick = ['seed2_ns_qp'] if 'seed2_ns_qp' in seed2 else seed2[-1:]
+            res['lockstep_predictive'] = lockstep_benchmark(pick, lock_s, a.rates, folder, domain, say=say,
+                                                            other_rate=False, floor=res['floor'],
+                                                            prediction='predictive')
+        say(f'3./5. real time, {", ".join(rt_names)} (seed 2: the supervisor predictive) ...')
         res['realtime'] = [r for n in rt_names for r in realtime_benchmark(n, rt_s, a.rates, folder, domain, say=say)]
         r1 = next((r for r in res['realtime'] if r['scenario'] == rich),
                   res['realtime'][0] if res['realtime'] else None)

@@ -239,13 +239,13 @@ def test_predictive_through_ros_equals_in_process_bitwise(tmp_path):
     joint trajectory and supervisor record as predictive in process, bitwise."""
     from robot_impedance.robots import load_robot
     from robot_impedance.scenario import run
-    dur = 1.4
+    dur = 2.0
     s = run('seed2_paper_ns_qp', out=tmp_path / 'ros', duration=dur, quiet=True, report=False,
             prediction='predictive')
     assert s['ok'], s
     ros = seed2.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
     ip = seed2.run_inprocess('ns_qp', 'paper', duration=dur, prediction='predictive')
-    assert len(ros['t']) == len(ip['t']) == 1401
+    assert len(ros["t"]) == len(ip["t"]) == 2001
     assert np.array_equal(np.round(ros['t'] * 1e9), np.round(ip['t'] * 1e9))
     assert np.array_equal(ros['q'], ip['q'])
     for k in ('h_min', 'k_n', 'd_n', 'tank'):

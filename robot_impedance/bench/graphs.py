@@ -205,17 +205,18 @@ def _variant(name: str, rate_hz: int, folder: Path, mode: str) -> Path:
 
 
 def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path, domain_id: int | None,
-               warmup_s: float = 5.0, compose: bool = False) -> dict:
+               warmup_s: float = 5.0, compose: bool = False, prediction: str | None = None) -> dict:
     from ..scenario import run
     path = _variant(name, rate_hz, folder / 'scenarios', mode)
-    out = folder / (f'{name}_{mode}_{rate_hz}hz' + ('_composed' if compose else ''))
+    out = folder / (f'{name}_{mode}_{rate_hz}hz' + ('_composed' if compose else '')
+                    + (f'_{prediction}' if prediction else ''))
     if domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     load0 = os.getloadavg()[0]
     mon = GraphMonitor()
     try:
         summary = run(str(path), out=out, mode=mode, duration=seconds, domain_id=domain_id, report=False,
-                      quiet=True, timeout=max(600.0, 20 * seconds), compose=compose)
+                      quiet=True, timeout=max(600.0, 20 * seconds), compose=compose, prediction=prediction)
         err = None
     except Exception as e:  # noqa: BLE001 - one failed run must not end the benchmark
         summary, err = {}, f'{type(e).__name__}: {e}'
@@ -231,6 +232,8 @@ def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path,
     periods, late = num('periods', int), num('late', int)
     res = {
         'scenario': name, 'mode': mode, 'rate_hz': rate_hz, 'composed': compose, 'sim_seconds': seconds,
+        # seed 2's supervisor mode (robot_impedance.scenario.seed2_prediction); None: no supervisor
+        'prediction': _prediction_of(name, mode, prediction),
         'out': str(out),
         'ok': bool(summary.get('ok')) and err is None, 'error': err,
         'exit_codes': summary.get('exit_codes'), 'wall_time_s': summary.get('wall_time_s'),
@@ -245,6 +248,15 @@ def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path,
     return res
 
 
+def _prediction_of(name: str, mode: str, prediction: str | None) -> str | None:
+    from ..scenario import load_scenario, seed2_prediction
+    try:
+        nodes = {k: dict(v or {}) for k, v in load_scenario(name)['nodes'].items()}
+    except Exception:  # noqa: BLE001 - only a label
+        return None
+    return seed2_prediction(nodes, mode, prediction)
+
+
 def _rates_for(name: str, rates, other: bool) -> list[int]:
     if rates:
         return list(rates)
@@ -254,21 +266,23 @@ def _rates_for(name: str, rates, other: bool) -> list[int]:
 
 def lockstep_benchmark(names, seconds: float = 5.0, rates=None, folder: Path | None = None,
                        domain_id: int | None = None, say=print, compose: bool = False, other_rate: bool = True,
-                       floor: dict | None = None) -> list[dict]:
+                       floor: dict | None = None, prediction: str | None = None) -> list[dict]:
     """Lockstep real-time factor of each scenario at its robot's rate (and, with
     ``other_rate``, at the other paper rate, as information; ``rates`` overrides
     both), every node a process (``compose``: the nodes but the recorder in one
     process). With ``floor`` (floor_benchmark's result) each row has its tick as a
-    multiple of the floor for its hops."""
+    multiple of the floor for its hops. ``prediction``: seed 2's supervisor mode over
+    the runner's lockstep default (synchronous)."""
     folder = Path(folder) if folder is not None else _default_folder()
     rows = []
     how = ', composed' if compose else ''
     for name in names:
         sr = scenario_rate(name)
         for rate in _rates_for(name, rates, other_rate):
-            say(f'  lockstep {name} at {rate} Hz{how}, {seconds:g} s simulated ...')
+            say(f'  lockstep {name} at {rate} Hz{how}{", " + prediction if prediction else ""}, {seconds:g} s '
+                'simulated ...')
             r = _graph_run(name, rate, 'lockstep', seconds, folder / 'lockstep', domain_id, warmup_s=0.0,
-                           compose=compose)
+                           compose=compose, prediction=prediction)
             r.update(robot=sr['robot'], robot_rate_hz=sr['rate_hz'], at_robot_rate=rate == sr['rate_hz'],
                      hops=sr['hops'])
             _floor_ratio(r, floor)

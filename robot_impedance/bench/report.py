@@ -205,7 +205,9 @@ def format_report(res: dict) -> str:
             L.append(f'0. The floor: not measured ({fl.get("error")})')
     for key, title in (('lockstep', '2. Lockstep, every node a process'),
                        ('lockstep_composed', '2b. Lockstep, composed: the nodes in one process, the recorder in its '
-                        'own (not the goal\'s layout)')):
+                        'own (not the goal\'s layout)'),
+                       ('lockstep_predictive', '2c. Lockstep, every node a process, seed 2\'s supervisor predictive '
+                        '(information: the goal rows are synchronous)')):
         ls = res.get(key)
         if not ls:
             continue
