@@ -80,12 +80,12 @@ PARAMS = [
       'couple null-space motion into the task (seed 2 §II-B).'),
     P('joint_damping', 0.0, 'gravity_compensation: joint damping D in τ = g(q) − D q̇.', lo=0.0, hi=100.0,
       unit='Nm s/rad'),
-    P('prediction', 'predictive', "nullspace scbf: 'predictive' (the supervisor answers each state with the delta "
-      'for the next state it predicts, stamped for it: the controller answers at once with the delta stamped for '
-      'its state, else the last valid one within observer_timeout, else at the start zero deltas; the real-time '
-      "default) or 'synchronous' (it waits for the delta answering its state; the scenario runner's lockstep "
-      'default). The supervisor declares the same parameter: both must agree (docs/SEED2.md §prediction).',
-      choices=('synchronous', 'predictive'), read_only=True),
+    P('prediction', 'synchronous', "nullspace scbf: 'synchronous' (the controller waits for the supervisor's delta "
+      "answering its state; exact lockstep) or 'predictive' (the supervisor answers each state with the delta for "
+      'the next state it predicts, stamped for it: the controller answers at once with the delta stamped for its '
+      'state, else the last valid one within observer_timeout, else at the start zero deltas). The supervisor '
+      'declares the same parameter: both must agree. The scenario runner sets predictive for real-time runs '
+      '(docs/SEED2.md §prediction).', choices=('synchronous', 'predictive'), read_only=True),
     P('observer_timeout', 0.1, 'Longest wait for the observer residual (momentum_observer), the supervisor '
       'delta (nullspace scbf) or the F/T ee_wrench (admittance) answering a state.',
       lo=0.001, hi=600.0, unit='s'),

@@ -40,7 +40,10 @@ until ``~/clear_faults`` (std_srvs/Trigger), which refuses while the cause lasts
   residual: Case I); residuals are used again as soon as they come;
 - supervisor silent (no delta within ``observer_timeout``): its safety shutdown, the
   null-space stiffness to ~0 (k_n + Δk_n = 0.01 Nm/rad; q_D is no longer vouched
-  for), damping not below nominal; it stays off until ``~/clear_faults``;
+  for), damping not below nominal; it stays off until ``~/clear_faults``. With
+  ``prediction`` predictive the controller does not wait for the delta: the one
+  stamped for the state, else the last within ``observer_timeout``, else zero deltas
+  before the first (robot_impedance.prediction.select_delta), else silent as above;
 - joint_states silent for ``state_timeout``: nothing to answer (the robot side applies
   its safe torque); after a stamp gap above ``max_stamp_gap`` the ramp starts again;
 - a state that cannot be used (NaN, unknown or missing joints, wrong count): counted,

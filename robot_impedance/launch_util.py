@@ -42,10 +42,11 @@ def scenario_node_params(scenario: str, exe: str) -> dict:
     ``exe``, without its per-run settings."""
     data = yaml.safe_load((share_dir() / 'config' / 'scenarios' / f'{scenario}.yaml').read_text())
     nodes = {k: dict(v or {}) for k, v in (data.get('nodes') or {}).items()}
-    # Launched graphs run in real time: seed 2's supervisor predictive by default, with the
-    # controller's command limits (robot_impedance.scenario.seed2_prediction).
+    # Seed 2: both nodes in the same supervisor mode (the nodes' default, synchronous, unless
+    # the scenario says), the supervisor with the controller's command limits
+    # (robot_impedance.scenario.seed2_prediction).
     from .scenario import seed2_prediction
-    seed2_prediction(nodes, 'realtime')
+    seed2_prediction(nodes, 'lockstep')
     params = dict(nodes.get(exe) or {})
     for k in _SCENARIO_ONLY.get(exe, ()):
         params.pop(k, None)

@@ -2,7 +2,9 @@
 
 Subscribes:  joint_states (sensor_msgs/JointState; joints by name)
              head_pose (geometry_msgs/PoseStamped; the operator's head, frame ``head_frame``)
-Publishes (each stamped with the stamp of the state it answers):
+Publishes (each stamped with the stamp of the state it is for: with ``prediction``
+synchronous the state it answers, with predictive the next state, which it predicts
+from the one it answers; robot_impedance.prediction, docs/SEED2.md §prediction):
              scbf/nullspace_delta (geometry_msgs/Vector3Stamped: x = Δk_n [Nm/rad],
                  y = Δd_n [Nm s/rad], z = 1 while the shutdown action applies (latched, or
                  before the first head pose), else 0)

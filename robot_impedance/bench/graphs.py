@@ -302,16 +302,18 @@ def _floor_ratio(r: dict, floor: dict | None) -> None:
 
 
 def realtime_benchmark(name: str, seconds: float = 60.0, rates=None, folder: Path | None = None,
-                       domain_id: int | None = None, say=print, compose: bool = False) -> list[dict]:
+                       domain_id: int | None = None, say=print, compose: bool = False,
+                       prediction: str | None = None) -> list[dict]:
     """Real-time mode of scenario ``name`` at each rate (default its robot's):
-    latency, late periods, memory (``compose``: as lockstep_benchmark)."""
+    latency, late periods, memory (``compose``, ``prediction``: as lockstep_benchmark;
+    the real-time default is predictive)."""
     folder = Path(folder) if folder is not None else _default_folder()
     rows = []
     sr = scenario_rate(name)
     for rate in _rates_for(name, rates, False):
         say(f'  realtime {name} at {rate} Hz{", composed" if compose else ""}, {seconds:g} s ...')
         r = _graph_run(name, rate, 'realtime', seconds, folder / 'realtime', domain_id,
-                       warmup_s=min(5.0, 0.2 * seconds), compose=compose)
+                       warmup_s=min(5.0, 0.2 * seconds), compose=compose, prediction=prediction)
         r.update(robot=sr['robot'], robot_rate_hz=sr['rate_hz'], at_robot_rate=rate == sr['rate_hz'],
                  period_us=1e6 / rate)
         rows.append(r)
