@@ -10,7 +10,8 @@ Supervisor side (`PredictiveSupervisor`, pure; the scbf_supervisor node and the
 in-process loop of robot_impedance.seed2 drive the same object):
   1. at state k: the nominal law τ^d_k, and the command the controller applies,
      τ̂_k = lim(τ^d_k + Nᵀ(Δk Z Δq − Δd v_N)) with the delta stamped t_k (the
-     supervisor's own last answer) and the controller's command limits (a
+     supervisor's own last answer; for a controller whose ``nullspace`` is
+     compliance no delta, for none k_n = 0) and the controller's command limits (a
      CommandLimiter of the same parameter specs);                            (P1)
   2. one semi-implicit Euler step with the supervisor's model (MuJoCo's integrator):
         q̇̂_{k+1} = q̇_k + dt M⁻¹(q_k) (τ̂_k − h(q_k, q̇_k)),  q̂_{k+1} = q_k + dt q̇̂_{k+1}; (P2)
@@ -83,11 +84,12 @@ class PredictiveSupervisor:
     and the supervisor's d_max for K_u (P4)."""
 
     def __init__(self, dyn, law, sup, limits, *, dt: float, torque_error: float, factor: float, tool_frame: str,
-                 task_damping: tuple, d_max: float):
+                 task_damping: tuple, d_max: float, variant: str = 'scbf'):
         self.dyn, self.law, self.sup = dyn, law, sup
         self.limiter = CommandLimiter.from_params(dyn.desc.tau_max, limits)
         self.dt_ns = int(round(dt * 1e9))
-        self.configure(dt=dt, torque_error=torque_error, factor=factor, task_damping=task_damping, d_max=d_max)
+        self.configure(dt=dt, torque_error=torque_error, factor=factor, task_damping=task_damping, d_max=d_max,
+                       variant=variant, k_n=law.k_n)
         self.tool_frame = tool_frame
         self.R = robot_reach(dyn, sup.capsules)
         self.z = None            # the delta the controller applies at the next state (this object's last answer)
@@ -97,7 +99,14 @@ class PredictiveSupervisor:
         self.violations = 0      # states whose prediction error exceeded ε_v (the assumption δ_τ broken)
         self.max_ratio = 0.0     # the largest ‖q̇ − q̇̂‖ / ε_v seen
 
-    def configure(self, *, dt, torque_error, factor, task_damping, d_max, limits=None) -> None:
+    def configure(self, *, dt, torque_error, factor, task_damping, d_max, limits=None, variant='scbf',
+                  k_n=None) -> None:
+        """``variant``: the controller's null-space variant (its ``nullspace``), which P1
+        predicts: scbf (k_n + Δk_n, d_n + Δd_n), compliance (k_n, d_n: the delta unused),
+        none (0, d_n)."""
+        self.variant = variant
+        if k_n is not None:
+            self.k_n = float(k_n)
         self.dt = float(dt)
         self.dt_ns = int(round(dt * 1e9))
         self.torque_error = float(torque_error)
@@ -127,8 +136,13 @@ class PredictiveSupervisor:
         dyn, dt = self.dyn, self.dt
         dyn.update(q, dq)
         tau_d, terms, dq_err = self.law.nominal(LawInput(stamp * 1e-9, q, dq))
-        z = self.z if self.z is not None else (0.0, 0.0)
-        tau = tau_d + nullspace_torque(terms, dq_err, float(z[0]), float(z[1]))          # eq. (25)
+        if self.variant == 'scbf':
+            z = self.z if self.z is not None else (0.0, 0.0)
+            tau = tau_d + nullspace_torque(terms, dq_err, float(z[0]), float(z[1]))      # eq. (25)
+        elif self.variant == 'none':
+            tau = tau_d + nullspace_torque(terms, dq_err, -self.k_n, 0.0)                # k_n = 0: no spring
+        else:
+            tau = tau_d                                                                  # compliance: no delta
         tau = self.limiter(stamp, tau, dyn)                                               # P1
         Minv = dyn.mass_inverse()
         dq1 = dq + dt * (Minv @ (tau - dyn.nonlinear()))                                  # P2

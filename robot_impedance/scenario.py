@@ -120,8 +120,9 @@ def seed2_prediction(params: dict, mode: str, prediction: str | None = None) -> 
     (robot_impedance.prediction), written into both nodes' parameters (``params``, per
     node): ``prediction``, else what the scenario gives either node, else synchronous in
     lockstep (exact lockstep experiments) and predictive in real time. The supervisor
-    predicts the controller's command with the controller's command limits: it takes
-    them from the controller's section unless its own gives them. None: no such graph."""
+    predicts the controller's command with the controller's null-space variant and
+    command limits: it takes them from the controller's section unless its own gives
+    them. None: no such graph."""
     from .controller_core import LIMIT_KEYS
     sup, ctl = params.get('scbf_supervisor'), params.get('impedance_controller')
     if sup is None or ctl is None:
@@ -129,7 +130,7 @@ def seed2_prediction(params: dict, mode: str, prediction: str | None = None) -> 
     pred = (prediction or sup.get('prediction') or ctl.get('prediction')
             or ('synchronous' if mode == 'lockstep' else 'predictive'))
     sup['prediction'] = ctl['prediction'] = pred
-    for k in LIMIT_KEYS:
+    for k in (*LIMIT_KEYS, 'nullspace'):
         if k in ctl:
             sup.setdefault(k, ctl[k])
     return pred

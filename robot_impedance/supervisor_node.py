@@ -74,9 +74,10 @@ QP_STATUS_CODES = {'solved': 0, 'infeasible': 1, 'max_iter': 2, 'failed': 3, 'he
                    'relaxed': 6}
 
 # The controller's specs the supervisor declares too (one spec each): the nominal law's
-# gains, the prediction mode and (predictive) the command limits it predicts the command with.
+# gains, the prediction mode and (predictive) the controller's null-space variant and
+# command limits it predicts the command with (its own nominal law is always 'compliance').
 _SHARED = ('tool_frame', 'K_t', 'K_r', 'D_t', 'D_r', 'k_n', 'd_n', 'pose_waypoints', 'decouple_task', 'prediction',
-           *LIMIT_KEYS)
+           'nullspace', *LIMIT_KEYS)
 
 PARAMS = [
     P('robot', 'panda', 'Robot model.', choices=ROBOT_NAMES, read_only=True),
@@ -158,13 +159,13 @@ def make_predictor(dyn, law, sup, v):
     from .prediction import PredictiveSupervisor
     return PredictiveSupervisor(dyn, law, sup, v, dt=v['control_period'], torque_error=v['prediction_torque_error'],
                                 factor=v['prediction_margin_factor'], tool_frame=v['tool_frame'],
-                                task_damping=(v['D_t'], v['D_r']), d_max=v['d_max'])
+                                task_damping=(v['D_t'], v['D_r']), d_max=v['d_max'], variant=v['nullspace'])
 
 
 def _configure_predictor(pred, v) -> None:
     pred.configure(dt=v['control_period'], torque_error=v['prediction_torque_error'],
                    factor=v['prediction_margin_factor'], task_damping=(v['D_t'], v['D_r']), d_max=v['d_max'],
-                   limits=v)
+                   limits=v, variant=v['nullspace'], k_n=v['k_n'])
 
 
 def load_capsules(desc, path: str):
