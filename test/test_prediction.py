@@ -140,6 +140,7 @@ def test_predictive_same_verdicts_random_heads_short():
 
 
 @pytest.mark.long
+@pytest.mark.timeout(3600)   # 32 whole in-process runs (~10 min idle; past 20 min under load)
 def test_predictive_same_verdicts_random_heads():
     """The first 16 paths of the seeded random head set (every kind), whole runs."""
     _heads_compare(range(16))
