@@ -59,17 +59,23 @@ def _scenario(name):
 
 
 def node_params(sc: dict):
-    """(controller, supervisor) parameter snapshots as the nodes would hold them (each
-    with its robot's defaults, config/robots/<robot>.yaml, under the scenario's)."""
+    """(controller, supervisor) parameter snapshots as the nodes would hold them in a
+    lockstep run of the scenario runner (each with its robot's defaults,
+    config/robots/<robot>.yaml, under the scenario's; scenario.seed2_prediction: the
+    supervisor mode, synchronous unless the scenario says predictive, and the
+    controller's command limits for the supervisor's prediction)."""
     from robot_impedance.nodes.controller_node import PARAMS as CP
+    from robot_impedance.nodes.procs import seed2_prediction
     from robot_impedance.nodes.supervisor_node import PARAMS as SP
     from robot_impedance.model.resources import robot_defaults
+    nodes = {k: dict(v) for k, v in sc['nodes'].items()}
+    seed2_prediction(nodes, 'lockstep')
     c = {s.name: s.default for s in CP}
-    c.update(robot_defaults(sc['nodes']['impedance_controller'].get('robot', c['robot']), 'impedance_controller'))
-    c.update(sc['nodes']['impedance_controller'])
+    c.update(robot_defaults(nodes['impedance_controller'].get('robot', c['robot']), 'impedance_controller'))
+    c.update(nodes['impedance_controller'])
     s = {x.name: x.default for x in SP}
-    s.update(robot_defaults(sc['nodes']['scbf_supervisor'].get('robot', s['robot']), 'scbf_supervisor'))
-    s.update(sc['nodes']['scbf_supervisor'])
+    s.update(robot_defaults(nodes['scbf_supervisor'].get('robot', s['robot']), 'scbf_supervisor'))
+    s.update(nodes['scbf_supervisor'])
     return c, s
 
 
@@ -94,7 +100,8 @@ def build_graph(sc: dict, scene):
 
 
 def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None, controller=None,
-                  duration: float | None = None, stop_at: float | None = None, timings: dict | None = None) -> dict:
+                  duration: float | None = None, stop_at: float | None = None, timings: dict | None = None,
+                  prediction: str | None = None, check_prediction: bool = False) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's layer 3 (ssm.SeparationLayer, its scale and stop)
     and its step on the state, the controller's law with the supervisor's delta (variant
@@ -105,18 +112,28 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     on whatever layer 3 says (the stopping measurement, experiments/stopping.py); `timings`: a
     dict that receives per-tick lists 'layer3_ns', 'step_ns' (wall) and 'layer3_cpu_ns',
     'step_cpu_ns' (thread CPU) of layer 3's and SafetySupervisor.step's calls, and each
-    tick's QP 'status' (robot_impedance.bench.ssm)."""
+    tick's QP 'status' (robot_impedance.bench.ssm); `prediction`: the supervisor mode
+    (synchronous, predictive: `_run_predictive`, without layer 3) over the scenario's
+    (whose lockstep default is synchronous); `check_prediction` (predictive): each row
+    also carries h of every link at the true state (h_true, a check outside the loop)."""
     from robot_impedance.safety.ssm import ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params
     sc = _scenario(EXPERIMENTS[experiment][variant])
     if supervisor:
         sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
     if controller:
         sc['nodes']['impedance_controller'] = {**sc['nodes']['impedance_controller'], **controller}
+    if prediction:
+        for k in ('scbf_supervisor', 'impedance_controller'):
+            sc['nodes'][k] = {**sc['nodes'][k], 'prediction': prediction}
     cp, sp = node_params(sc)
     scene = load_scene(sc['nodes']['sim_bridge']['scene'],
                        duration=duration if duration is not None else sc['nodes']['sim_bridge'].get('duration'))
     sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     head = head0 if head is None else head
+    if sp['prediction'] == 'predictive':
+        if sp['ssm'] or stop_at is not None:
+            raise ValueError('the in-process predictive loop has no layer 3 (ssm, stop_at): run it synchronous')
+        return _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check_prediction)
     from robot_impedance.control.command_limits import CommandLimiter
     limiter = CommandLimiter.from_params(sim.desc.tau_max, cp)   # as the controller
     # As the nodes: the supervisor samples its nominal law at the task time of the scales
@@ -191,6 +208,75 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     out['delta'] = sp['delta']
     out['shutdowns'] = sup.shutdowns
     out['protective_stops'] = layer.stops if layer is not None else 0
+    return out
+
+
+def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check: bool = False) -> dict:
+    """run_inprocess in predictive mode, the same objects and order as the ROS graph:
+    the controller's core (ControllerCore, as the node) answers state k at once with
+    the delta stamped for it; the supervisor's PredictiveSupervisor (as the node)
+    answers state k with the delta for t_{k+1}, which reaches the controller before
+    state k+1 (lockstep_wait_delta). Row k carries the supervisor's answer stamped t_k
+    (computed at state k-1 for its prediction of state k; none at k = 0, NaN), and the
+    prediction's error at state k: err_v = ‖q̇ − q̇̂‖, err_q = ‖q − q̂‖, bound_v = ε_v
+    (eq. P0), with ``check`` h_true (h of every link at the true state; else NaN) beside
+    h_pred (the answer's)."""
+    from robot_impedance.control.controller_core import ControllerCore, NullSink
+    from robot_impedance.safety.scbf import barrier
+    from robot_impedance.nodes.supervisor_node import _supervisor_params, make_predictor
+    cp, sp = node_params(sc)
+    sink = NullSink()
+    core = ControllerCore(sim.desc, cp, sink)
+    pred = make_predictor(sdyn, slaw, sup, sp)
+    bp = _supervisor_params(sp).barrier
+    tdyn = Dynamics(sim.desc)   # the true state's h (a check, not part of the loop)
+    n_bf = len(sup.capsules)
+    rows = []
+    st = sim.state()
+    t_end = int(round(scene.duration * 1e9))
+    res = None
+
+    def head_for(t_ns):
+        t = t_ns * 1e-9
+        return np.asarray(head.position(t), dtype=float), np.asarray(head.velocity(t), dtype=float)
+
+    while True:
+        t = st.t_ns * 1e-9
+        h, hv = head_for(st.t_ns)
+        sim.set_head(h)
+        p = pred.predicted
+        err_q = float(np.linalg.norm(st.q - p[1])) if p is not None and p[0] == st.t_ns else np.nan
+        pred.check(st.t_ns, st.q, st.dq)
+        core.on_state(st.t_ns, lambda: (st.q, st.dq))
+        tau = sink.tau
+        e = np.array(core.law.task_error)
+        h_true = np.full(n_bf, np.nan)
+        if check:
+            tdyn.update(st.q, st.dq)
+            h_true = barrier(st.q, st.dq, tdyn, sup.capsules, h, bp, head_vel=hv).h
+        row = dict(t=t, q=st.q, dq=st.dq, e=e, head=h, err_v=pred.error_v if p is not None else np.nan,
+                   bound_v=pred.bound_v if p is not None else np.nan, err_q=err_q, h_true=h_true)
+        if res is None:
+            row.update(h_min=np.nan, distance=np.nan, relaxed=False, unmovable=False, k_n=np.nan, d_n=np.nan,
+                       tank=np.nan, active=False, status='none', solve_us=np.nan, shutdown=False,
+                       h_pred=np.full(n_bf, np.nan))
+        else:
+            row.update(h_min=res.h_min, distance=res.distance_min, relaxed=res.status.value == 'relaxed',
+                       unmovable=bool(res.unmovable), k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy,
+                       active=bool(np.any(res.active[:n_bf])), status=res.status.value, solve_us=res.solve_time_us,
+                       shutdown=res.shutdown, h_pred=res.h if res.h is not None else np.full(n_bf, np.nan))
+        rows.append(row)
+        nxt, res = pred.step(st.t_ns, st.q, st.dq, head_for)
+        core.on_delta(nxt, float(res.z[0]), float(res.z[1]))
+        if st.t_ns >= t_end:
+            break
+        st = sim.step(sanitize_command(tau, sim.tau_max)[0])
+    out = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    out['q_mid'] = 0.5 * (np.asarray(sim.desc.q_lower) + np.asarray(sim.desc.q_upper))
+    out['delta'] = sp['delta']
+    out['shutdowns'] = sup.shutdowns
+    out['delta_kinds'] = dict(core.delta_kinds)
+    out['prediction_violations'] = pred.violations
     return out
 
 
@@ -407,7 +493,8 @@ def run_one(params) -> dict:
     dict with 'index' and optionally 'seed', 'ssm' (layer 3 on: the supervisor's ssm and
     the controller's speed_scaling, as config/scenarios/seed2_paper_ns_qp_ssm.yaml;
     default True), 'variant' ('ns_qp', or 'ns' for the unsupervised compare), 'duration'
-    (simulated seconds, default the scenario's). Returns a flat dict: the path's description, h_min, the
+    (simulated seconds, default the scenario's), 'prediction' (the supervisor mode, default
+    the scenario's: synchronous; predictive runs without layer 3). Returns a flat dict: the path's description, h_min, the
     smallest clearance of the head sphere (the scene's radius) from the capsules [m],
     shutdowns (and those entered while every h ≥ recover_margin), relaxed ticks,
     protective stops and scaled ticks (layer 3), contact ticks (clearance < 0),
@@ -424,7 +511,8 @@ def run_one(params) -> dict:
     sc = _scenario(EXPERIMENTS['paper'][variant])
     r_head = float(load_scene(sc['nodes']['sim_bridge']['scene']).head.radius)
     tr = run_inprocess(variant, 'paper', head=traj, supervisor={'ssm': on} if variant == 'ns_qp' else None,
-                       controller={'speed_scaling': on} if variant == 'ns_qp' else None, duration=p.get('duration'))
+                       controller={'speed_scaling': on} if variant == 'ns_qp' else None, duration=p.get('duration'),
+                       prediction=p.get('prediction'))
     d = tr['distance'] - r_head
     contact = d < 0.0
     toward = 0
@@ -459,6 +547,7 @@ def run_one(params) -> dict:
     e_at = np.stack([np.interp(tr['task_time'][free], t_ns, e_ns[:, j]) for j in range(3)], axis=1)
     de = np.linalg.norm(tr['e'][free, :3] - e_at, axis=1)
     return dict(seed=seed, **{k: v for k, v in info.items() if k not in ('start', 'end')}, variant=variant, ssm=on,
+                prediction=p.get('prediction') or 'synchronous',
                 h_min=float(h.min()), h_nonneg=bool(h.min() >= 0.0), clearance_min_m=float(np.nanmin(d)),
                 shutdowns=int(tr['shutdowns']), shutdown_ticks=int(np.sum(sd)),
                 shutdowns_above_margin=int(sum(tr['h_min'][k] >= margin for k in entered)),

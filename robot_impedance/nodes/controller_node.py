@@ -43,7 +43,10 @@ until ``~/clear_faults`` (std_srvs/Trigger), which refuses while the cause lasts
   residual: Case I); residuals are used again as soon as they come;
 - supervisor silent (no delta within ``observer_timeout``): its safety shutdown, the
   null-space stiffness to ~0 (k_n + Δk_n = 0.01 Nm/rad; q_D is no longer vouched
-  for), damping not below nominal; it stays off until ``~/clear_faults``;
+  for), damping not below nominal; it stays off until ``~/clear_faults``. With
+  ``prediction`` predictive the controller does not wait for the delta: the one
+  stamped for the state, else the last within ``observer_timeout``, else zero deltas
+  before the first (robot_impedance.control.prediction.select_delta), else silent as above;
 - joint_states silent for ``state_timeout``: nothing to answer (the robot side applies
   its safe torque); after a stamp gap above ``max_stamp_gap`` the ramp starts again;
 - a state that cannot be used (NaN, unknown or missing joints, wrong count): counted,
@@ -61,10 +64,11 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from robot_impedance.nodes.cdr import JointStateWire, PoseStampedWire, WrenchStampedWire, header_stamp
-from robot_impedance.control.controller_core import (LIMIT_KEYS, PARAMS, SEED1_Q_D, SEED1_X_D, ControllerCore,  # noqa: F401 - re-exported
-                              check_params)
+from robot_impedance.control.controller_core import (  # noqa: F401 - re-exported
+    LIMIT_KEYS, PARAMS, SEED1_Q_D, SEED1_X_D, ControllerCore, check_params)
 from robot_impedance.io.msgconv import BadMessage, pose_to_arrays, stamp_to_ns
-from robot_impedance.nodes.node_util import CONTROL_QOS, HotInputs, HotLoop, StatusPublisher, make_status, run_node, status_timer
+from robot_impedance.nodes.node_util import (
+    CONTROL_QOS, HotInputs, HotLoop, StatusPublisher, make_status, run_node, status_timer)
 from robot_impedance.control.params import ParamSet
 from robot_impedance.model.robots import load_robot
 
@@ -94,11 +98,14 @@ class ImpedanceController(HotLoop, Node):
         self.core = ControllerCore(self.desc, v, self, take_params=self.params.take, log=self.get_logger(),
                                    now_ns=lambda: clock.now().nanoseconds or None)
         self.hot = HotInputs(self)
+        # The supervisor's deltas (and layer 3's scales) first: of the messages one wake-up
+        # finds, a predictive delta for the next state is taken before that state (HotInputs dispatches in
+        # subscription order), so the state finds it.
+        self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
+        self.hot.subscribe(Vector3Stamped, 'scbf/speed_scale', self._on_scale)
         self.hot.subscribe(JointState, 'joint_states', self._on_state, newest_only=True, raw=True)
         self.hot.subscribe(JointState, 'external_torque', self._on_residual, raw=True)
         self.hot.subscribe(PoseStamped, 'ee_target', self._on_target)
-        self.hot.subscribe(Vector3Stamped, 'scbf/nullspace_delta', self._on_delta)
-        self.hot.subscribe(Vector3Stamped, 'scbf/speed_scale', self._on_scale)
         self.hot.subscribe(WrenchStamped, 'ee_wrench', self._on_wrench, raw=True)
         self._spinner = None
         self.create_service(Trigger, '~/clear_faults', self._on_clear_faults)

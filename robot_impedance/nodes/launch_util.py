@@ -41,7 +41,13 @@ def scenario_node_params(scenario: str, exe: str) -> dict:
     """The parameters scenario ``scenario`` (config/scenarios/<name>.yaml) gives node
     ``exe``, without its per-run settings."""
     data = yaml.safe_load((share_dir() / 'config' / 'scenarios' / f'{scenario}.yaml').read_text())
-    params = dict((data.get('nodes') or {}).get(exe) or {})
+    nodes = {k: dict(v or {}) for k, v in (data.get('nodes') or {}).items()}
+    # Seed 2: both nodes in the same supervisor mode (the nodes' default, synchronous, unless
+    # the scenario says), the supervisor with the controller's command limits
+    # (robot_impedance.nodes.procs.seed2_prediction).
+    from robot_impedance.nodes.procs import seed2_prediction
+    seed2_prediction(nodes, 'lockstep')
+    params = dict(nodes.get(exe) or {})
     for k in _SCENARIO_ONLY.get(exe, ()):
         params.pop(k, None)
     return params

@@ -264,3 +264,24 @@ def wait_for(pred, timeout: float, interval: float = 0.05) -> bool:
             return True
         time.sleep(interval)
     return pred()
+
+
+def seed2_prediction(params: dict, mode: str, prediction: str | None = None) -> str | None:
+    """Seed 2's supervisor mode for a graph with the SCBF supervisor and the controller
+    (robot_impedance.control.prediction), written into both nodes' parameters (``params``, per
+    node): ``prediction``, else what the scenario gives either node, else synchronous in
+    lockstep (exact lockstep experiments) and predictive in real time. The supervisor
+    predicts the controller's command with the controller's null-space variant and
+    command limits: it takes them from the controller's section unless its own gives
+    them. None: no such graph."""
+    from robot_impedance.control.controller_core import LIMIT_KEYS
+    sup, ctl = params.get('scbf_supervisor'), params.get('impedance_controller')
+    if sup is None or ctl is None:
+        return None
+    pred = (prediction or sup.get('prediction') or ctl.get('prediction')
+            or ('synchronous' if mode == 'lockstep' else 'predictive'))
+    sup['prediction'] = ctl['prediction'] = pred
+    for k in (*LIMIT_KEYS, 'nullspace'):
+        if k in ctl:
+            sup.setdefault(k, ctl[k])
+    return pred

@@ -34,7 +34,7 @@ import numpy as np
 import proxsuite
 
 from robot_impedance.kernels import scbf as _kq
-from robot_impedance.control.nullspace import NullSpaceTerms, alpha_bound, nullspace_input_matrix
+from robot_impedance.control.nullspace import NullSpaceTerms, alpha_bound
 
 __all__ = [
     'BarrierParams',
@@ -447,7 +447,8 @@ def barrier(q, dq, dyn, capsules, head_pos, params: BarrierParams, *, head_vel=N
     is never NaN. The second term is d‖Δρ_i‖/dt: moving AWAY from the head increases h.
 
     Args:
-        q, dq: joint state [rad, rad/s]; `dyn` must have been updated at exactly it.
+        q: joint positions [rad]; `dyn` must have been updated at exactly (q, dq).
+        dq: joint velocities [rad/s].
         dyn: robot_impedance.model.dynamics.Dynamics.
         capsules: sequence of robots.Capsule (link frame segments, radius).
         head_pos: ρ_o, world [m] (3,), finite (unknown heads are the caller's
@@ -520,7 +521,9 @@ def barrier_lie_derivatives(terms: BarrierTerms, Minv, coriolis, params: Barrier
 
     Args:
         terms: BarrierTerms of this state.
-        Minv: M⁻¹ (n, n); coriolis: C(q, q̇) q̇ [Nm] (n,) (`Dynamics.coriolis`).
+        Minv: M⁻¹ (n, n).
+        coriolis: C(q, q̇) q̇ [Nm] (n,) (`Dynamics.coriolis`).
+        params: BarrierParams (φ's a_br and ε, the sliding term).
 
     Returns (Lf (L,) [m/s²], Lg (L, n) [m/s² per Nm]) with, per link (n̂ = Δρ/‖Δρ‖,
     v = v_rel, d = ‖Δρ‖, U the segment vector, U̇ = ω × U):
@@ -1226,7 +1229,8 @@ class SafetySupervisor:
                 pass  # no usable λ: the constant α
         return a
 
-    def step(self, ns: NullSpaceTerms, dq_err, u_nominal, head_pos, *, head_vel=None) -> SupervisorResult:
+    def step(self, ns: NullSpaceTerms, dq_err, u_nominal, head_pos, *, head_vel=None,
+             margin=None) -> SupervisorResult:
         """One tick. `self.dyn` must already be updated at the measured (q, q̇).
 
         Args:
@@ -1237,6 +1241,10 @@ class SafetySupervisor:
                 of the external torque or 0).
             head_pos: operator head ρ_o, world [m] (3,), or None if unknown/stale.
             head_vel: head velocity, world [m/s] (3,), or None (= 0, as in the seed).
+            margin: None (synchronous: the rows as the seed's), or the predictive mode's
+                (ε_v, dt, G, Q, ‖q̇‖₁, c) of robot_impedance.control.prediction (this state is a
+                one-step prediction): every active barrier row is tightened by the bound
+                of its prediction error (kernels.scbf.row_margins, docs/SEED2.md §prediction).
 
         For a chain of revolute joints and the exact QP solver (the supervisor's
         default) the algebra below is one kernel call (kernels.scbf.supervisor_step:
@@ -1271,6 +1279,11 @@ class SafetySupervisor:
         if geo is None:  # this supervisor's capsules and model never change: looked up once
             geo = self._geo = _capsule_geometry(self.dyn, self.capsules)
         alpha = self._alpha(ns)
+        bpar = self._kernel_params()[0]
+        if margin is None:
+            bpar[8] = 0.0
+        else:
+            bpar[8:14] = margin
         if shapes_ok and geo[4] is not None and self.qp.solver == 'exact':
             res = self._step_fused(t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo, alpha)
             if res is not None:
@@ -1284,9 +1297,10 @@ class SafetySupervisor:
         src = self._kpar_src
         if src is None or src[0] is not p or src[1] is not qp:
             # Constant per parameter set / QP: BarrierParams, row selection and qp2_solve's tolerances.
+            # [8:14]: the prediction margin's mpar (kernels.scbf.row_margins), written per step; ε_v = 0: none.
             self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
                                    1.0 if bp.sliding_term else 0.0, p.activation_distance,
-                                   p.authority_min if p.authority_min > 0.0 else -1.0))
+                                   p.authority_min if p.authority_min > 0.0 else -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
             self._qpar = np.array((qp.feas_margin, qp.zero_row_tol, qp.active_tol, _EXACT_TOL))
             self._kpar_src = (p, qp)
         return self._bpar, self._qpar
@@ -1354,9 +1368,11 @@ class SafetySupervisor:
         if self._shutdown:
             status, reason = QPStatus.SHUTDOWN, self._reason
         elif not inputs_ok:
-            status, reason = QPStatus.FAILED, 'link (none), row (none): non-finite or mis-shaped dq_err / u_nominal / null-space terms'
+            status, reason = QPStatus.FAILED, ('link (none), row (none): non-finite or mis-shaped dq_err / '
+                                               'u_nominal / null-space terms')
         elif not have_head:
-            status, reason = QPStatus.HEAD_UNKNOWN, 'link (all), row (all): head position unknown: worst case (head anywhere) is infeasible'
+            status, reason = QPStatus.HEAD_UNKNOWN, ('link (all), row (all): head position unknown: worst case '
+                                                     '(head anywhere) is infeasible')
         else:
             # The QP's time: the kernel call (rows and solve) and the QPSolution.
             if code == _kq.QP_SOLVED:  # SCBFQP._out's SOLVED solution, built here
@@ -1409,7 +1425,8 @@ class SafetySupervisor:
                     zr.setflags(write=False)
                     sol = _frozen_new(QPSolution, dict(
                         z=zr, status=QPStatus.RELAXED, reason=reason, active=np.zeros(qp.n_in + 2, bool),
-                        max_violation=max(violated.values(), default=0.0), iterations=0, solve_time_us=sol.solve_time_us,
+                        max_violation=max(violated.values(), default=0.0), iterations=0,
+                        solve_time_us=sol.solve_time_us,
                         wall_time_us=sol.wall_time_us, solver='exact-relaxed'))
                 else:
                     k = max(bad, key=lambda j: v_at[j])
@@ -1481,6 +1498,10 @@ class SafetySupervisor:
                                             bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
                                             dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u,
                                             scale, h, dist, clearance, d_act, auth, rowstate)
+            if bpar[8] > 0.0:   # predictive: the prediction error's margin
+                _kq.row_margins(self._Hf if chain is not None else Hf, self._J6 if chain is not None else J6, P,
+                                radius, dq_state, head, v_o, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
+                                bp.omega, bpar[8:], rowstate, h, u)
             nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min)
 
         if self._shutdown:
@@ -1488,14 +1509,16 @@ class SafetySupervisor:
         if self._shutdown:
             status, reason = QPStatus.SHUTDOWN, self._reason
         elif not inputs_ok:
-            status, reason = QPStatus.FAILED, 'link (none), row (none): non-finite or mis-shaped dq_err / u_nominal / null-space terms'
+            status, reason = QPStatus.FAILED, ('link (none), row (none): non-finite or mis-shaped dq_err / '
+                                               'u_nominal / null-space terms')
         elif head is None:
-            status, reason = QPStatus.HEAD_UNKNOWN, 'link (all), row (all): head position unknown: worst case (head anywhere) is infeasible'
+            status, reason = QPStatus.HEAD_UNKNOWN, ('link (all), row (all): head position unknown: worst case '
+                                                     '(head anywhere) is infeasible')
         else:
             self._tank_rows(C, u, pq, w_sq)
             qp = self.qp
             sol = qp.solve(C, u, row_scale=scale) if qp.solver != 'exact' else qp._solve_exact(C, u, scale,
-                                                                                                time.perf_counter_ns())
+                                                                                               time.perf_counter_ns())
             return self._decide(t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres, rowstate, links, C, u, scale,
                                 h, alpha)
         return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres, rowstate, links, h,
