@@ -543,6 +543,9 @@ def run_one(params) -> dict:
     # The task error against the unsupervised run's at the same point of the task (its
     # error at the task time τ), on the ticks with neither a stop nor a scaling.
     t_ns, e_ns = _unsupervised_error()
+    if 'scale' not in tr:          # the predictive loop has no layer 3: never scaled, τ = t
+        tr = {**tr, 'scale': np.ones(len(tr['t'])), 'stop': np.zeros(len(tr['t']), dtype=bool),
+              'task_time': np.asarray(tr['t'], dtype=float), 'protective_stops': 0}
     free = (tr['scale'] == 1.0) & ~tr['stop'] & (tr['task_time'] <= t_ns[-1])
     e_at = np.stack([np.interp(tr['task_time'][free], t_ns, e_ns[:, j]) for j in range(3)], axis=1)
     de = np.linalg.norm(tr['e'][free, :3] - e_at, axis=1)
