@@ -60,13 +60,24 @@ def _seed1(name: str) -> str:
 
 
 def _seed2(name: str) -> str:
+    """A seed-2 scenario through seed2.run_inprocess: one of its experiments' own, or
+    another on the same scene and law (e.g. with layer 3 on), its node parameters
+    given over that one's."""
     from robot_impedance.experiments import seed2
+    from robot_impedance.experiments.scenario import load_scenario
+    nodes = load_scenario(name)['nodes']
+    kw, fallback = None, None
     for experiment, variants in seed2.EXPERIMENTS.items():
         for variant, scenario in variants.items():
             if scenario == name:
-                tr = seed2.run_inprocess(variant, experiment)
-                return _digest(tr['t'], tr['q'], tr['dq'], tr['tau_cmd'], tr['k_n'], tr['d_n'], tr['h_min'])
-    raise KeyError(name)
+                kw = dict(variant=variant, experiment=experiment)
+            other = load_scenario(scenario)['nodes']
+            if fallback is None and all(other[n].get(k) == nodes[n].get(k) for n, k in (
+                    ('sim_bridge', 'scene'), ('impedance_controller', 'law'), ('impedance_controller', 'nullspace'))):
+                fallback = dict(variant=variant, experiment=experiment, supervisor=nodes.get('scbf_supervisor'),
+                                controller=nodes.get('impedance_controller'))
+    tr = seed2.run_inprocess(**(kw or fallback))
+    return _digest(tr['t'], tr['q'], tr['dq'], tr['tau_cmd'], tr['k_n'], tr['d_n'], tr['h_min'])
 
 
 def inprocess(name: str) -> str:
