@@ -26,22 +26,13 @@ Two pure halves, one per node, driven the same way by the in-process loop
   release_hold (hysteresis). An unknown head is a stop. The published scale falls at
   once and rises at most ``ssm_resume_rate`` per second (a smooth resume).
 
-- controller side, :class:`ScaleFollower` (control/speed_scale.py): the main task's time scaling. The pose
-  trajectory is sampled at the task time τ instead of the stamp time t,
+- controller side, :class:`ScaleFollower` and :func:`scaled_reference_torque`
+  (control/speed_scale.py, its equations there): the main task's time scaling, the
+  pose trajectory sampled at the task time τ. The supervisor runs its own
+  ScaleFollower on the scales it publishes, so its nominal law (k^d, q_D) is the
+  controller's.
 
-      τ_k = τ_{k−1} + s_{k−1} (t_k − t_{k−1})   (= t_k − λ_k, λ the accumulated lag),
-
-  (s the scale applied over the interval before t_k; a stop is s = 0: τ frozen
-  exactly; τ = t_k itself until the first scale below 1), and the reference velocity is
-  scaled: ξ̇_D ← s_k ξ̇_D(τ_k), applied as the
-  torque correction −Jᵀ D (1 − s_k) ξ̇_D(τ_k) on the law's (:func:`scaled_reference_torque`).
-  With s = 1 throughout, λ = 0 exactly and nothing is added: the law is bit for bit the
-  unscaled one. The supervisor runs its own ScaleFollower on the scales it publishes, so
-  its nominal law (k^d, q_D) is the controller's.
-
-On the wire (scbf/speed_scale, geometry_msgs/Vector3Stamped, stamped with the state
-it answers, like scbf/nullspace_delta): x = scale, y = 1 during a protective stop (else
-0), z = the governing separation S [m] (NaN when unknown).
+On the wire: see control/speed_scale.py.
 """
 from __future__ import annotations
 
