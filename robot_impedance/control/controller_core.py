@@ -503,8 +503,12 @@ class ControllerCore:
         self._keep(self._deltas, stamp, d)
 
     def _follows_scale(self) -> bool:
-        """Layer 3 in force: speed_scaling on a law with a pose trajectory."""
-        return bool(self.p.get('speed_scaling')) and getattr(self.law, 'needs_supervisor', False)
+        """Layer 3 in force: speed_scaling on a law with a pose trajectory, with the
+        synchronous supervisor (layer 3 runs only there: a predictive supervisor turns it
+        off, and the controller, which never waits in predictive mode, does not wait for
+        scales that will not come)."""
+        return (bool(self.p.get('speed_scaling')) and getattr(self.law, 'needs_supervisor', False)
+                and not self._predictive)
 
     def on_scale(self, stamp: int, scale: float, stop: float) -> None:
         """Layer 3's (scale, stop) for the state at ``stamp`` (scbf/speed_scale), checked

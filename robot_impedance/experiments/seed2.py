@@ -131,7 +131,7 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
     head = head0 if head is None else head
     if sp['prediction'] == 'predictive':
-        if sp['ssm'] or stop_at is not None:
+        if sp['ssm'] or stop_at is not None or (cp['speed_scaling'] and law.needs_supervisor):
             raise ValueError('the in-process predictive loop has no layer 3 (ssm, stop_at): run it synchronous')
         return _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check_prediction)
     from robot_impedance.control.command_limits import CommandLimiter
@@ -505,7 +505,7 @@ def run_one(params) -> dict:
     from robot_impedance.sim.head_trajectory import random_head_path
     p = {'index': int(params)} if not isinstance(params, dict) else dict(params)
     seed, idx, variant = int(p.get('seed', HEADS_SEED)), int(p['index']), p.get('variant', 'ns_qp')
-    on = bool(p.get('ssm', True)) and variant == 'ns_qp'
+    on = bool(p.get('ssm', p.get('prediction') != 'predictive')) and variant == 'ns_qp'
     targets, a, b, duration = _task_geometry()
     traj, info = random_head_path(seed, idx, targets, a, b, duration=duration)
     sc = _scenario(EXPERIMENTS['paper'][variant])

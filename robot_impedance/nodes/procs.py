@@ -270,7 +270,8 @@ def seed2_prediction(params: dict, mode: str, prediction: str | None = None) -> 
     """Seed 2's supervisor mode for a graph with the SCBF supervisor and the controller
     (robot_impedance.control.prediction), written into both nodes' parameters (``params``, per
     node): ``prediction``, else what the scenario gives either node, else synchronous in
-    lockstep (exact lockstep experiments) and predictive in real time. The supervisor
+    lockstep (exact lockstep experiments) and with layer 3 (``ssm``: it runs with the
+    synchronous supervisor only), and predictive in real time. The supervisor
     predicts the controller's command with the controller's null-space variant and
     command limits: it takes them from the controller's section unless its own gives
     them. None: no such graph."""
@@ -279,7 +280,7 @@ def seed2_prediction(params: dict, mode: str, prediction: str | None = None) -> 
     if sup is None or ctl is None:
         return None
     pred = (prediction or sup.get('prediction') or ctl.get('prediction')
-            or ('synchronous' if mode == 'lockstep' else 'predictive'))
+            or ('synchronous' if mode == 'lockstep' or sup.get('ssm') else 'predictive'))
     sup['prediction'] = ctl['prediction'] = pred
     for k in (*LIMIT_KEYS, 'nullspace'):
         if k in ctl:

@@ -398,7 +398,7 @@ class ScbfSupervisor(HotLoop, Node):
             self.get_logger().info('shutdown cleared by ~/reset')
         pred = self.predictor
         # Synchronous: the answer for this state. Predictive: the answer for the next
-        # state, predicted from this one (robot_impedance.safety.prediction), stamped for it.
+        # state, predicted from this one (robot_impedance.control.prediction), stamped for it.
         out = stamp if pred is None else stamp + pred.dt_ns
         if pred is None:
             self.dyn.update(q, dq)
