@@ -338,7 +338,8 @@ def claims(results: dict) -> list[dict]:
         d = results.get('checks', {}).get('ros_vs_inprocess_max_joint_difference_rad')
         if d is not None:
             rows.append(claim_row('(ours)', 'through ROS and in process give the same numbers', '—',
-                                  f'largest joint difference {d:g} rad', d == 0.0, note='lockstep, every node a process'))
+                                  f'largest joint difference {d:g} rad',
+                                  d == 0.0, note='lockstep, every node a process'))
         return rows
     cs, ck = results['cases'], results['checks']
     I, II, III = cs['I'], cs['II'], cs['III']
@@ -478,12 +479,12 @@ def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: 
         checks['I_residual_error_after_release_mm'] = I['task_error_final_mm']
         checks['III_residual_vs_filtered_friction_off'] = III['friction_off'].get('residual_vs_filtered_max_rel')
         checks['III_residual_non_external_friction_on_rms_Nm'] = III.get('residual_non_external_rms_Nm')
-        checks['joint_offset_friction_off_max_deg'] = max(r['friction_off']['joint_offset_final_max_deg']
-                                                         for r in results.values())
+        checks['joint_offset_friction_off_max_deg'] = max(
+            r['friction_off']['joint_offset_final_max_deg'] for r in results.values())
         checks['joint_offset_friction_on_max_deg'] = max(r['joint_offset_final_max_deg'] for r in results.values())
     if ros:
-        checks['ros_vs_inprocess_max_joint_difference_rad'] = max(r['ros']['max_joint_difference_rad']
-                                                                 for r in results.values())
+        checks['ros_vs_inprocess_max_joint_difference_rad'] = max(
+            r['ros']['max_joint_difference_rad'] for r in results.values())
         checks['ros_runs_ok'] = all(r['ros']['ok'] for r in results.values())
         checks['joint_states_refused'] = sum(r['ros']['joint_states_refused'] for r in results.values())
     doc = {'cases': results, 'checks': checks, 'case_II_continuous': m_c, 'lateral': lateral}
@@ -493,9 +494,9 @@ def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: 
         rows = []      # a shortened run that did not reach the contact's phases
     table = _table({f'Case {k}': v for k, v in results.items()} | {'Case II (continuous)': m_c})
     table_nf = _table({f'Case {k}': v['friction_off'] for k, v in results.items()})
-    block = ['### Claims', ''] + claims_markdown(rows) + ['',
-             '### Friction on (the scenario; Case II under both readings of eq. 6)', '', table, '',
-             '### Friction off (in process)', '', table_nf]
+    block = (['### Claims', ''] + claims_markdown(rows)
+             + ['', '### Friction on (the scenario; Case II under both readings of eq. 6)', '', table, '',
+                '### Friction off (in process)', '', table_nf])
     if lateral:
         block += ['', '### Variant scene lwr4_ball_lateral (friction on, in process)', '',
                   _table({f'Case {k}': v for k, v in lateral.items()})]

@@ -409,7 +409,7 @@ def figures(traces: dict, path: Path, title: str) -> None:
 
 
 def checks(traces: dict, delta: float) -> dict:
-    qp, ns, no = traces['ns_qp'], traces['ns'], traces['no_ns']
+    qp, ns = traces['ns_qp'], traces['ns']
     n = min(len(qp['t']), len(ns['t']))
     out = {
         'h_min_with_qp_min': float(np.nanmin(qp['h_min'])),
@@ -494,7 +494,8 @@ def run_one(params) -> dict:
     the controller's speed_scaling, as config/scenarios/seed2_paper_ns_qp_ssm.yaml;
     default True), 'variant' ('ns_qp', or 'ns' for the unsupervised compare), 'duration'
     (simulated seconds, default the scenario's), 'prediction' (the supervisor mode, default
-    the scenario's: synchronous; predictive runs without layer 3). Returns a flat dict: the path's description, h_min, the
+    the scenario's: synchronous; predictive runs without layer 3). Returns a flat dict: the
+    path's description, h_min, the
     smallest clearance of the head sphere (the scene's radius) from the capsules [m],
     shutdowns (and those entered while every h ≥ recover_margin), relaxed ticks,
     protective stops and scaled ticks (layer 3), contact ticks (clearance < 0),
@@ -741,7 +742,8 @@ def main(argv=None) -> int:
     res = run(out, ros=not a.no_ros, domain_id=a.domain_id, duration=a.duration)
     print((out / 'report.md').read_text())
     print(f'written to {out}')
-    ok = [v for e in EXPERIMENTS for v in ((res[e].get('ros') or {}).get('checks', {}).get('runs_ok', {}) or {}).values()]
+    ok = [v for e in EXPERIMENTS
+          for v in ((res[e].get('ros') or {}).get('checks', {}).get('runs_ok', {}) or {}).values()]
     return 0 if all(ok) else 1
 
 
