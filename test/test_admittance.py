@@ -155,7 +155,9 @@ def test_controller_node_admittance_waits_for_the_wrench_and_holds_on_nan(tmp_pa
     from robot_impedance.nodes.procs import NodeProcess
     from rosutil import CONTROL_QOS, client, status_values
 
-    over = dict(virtual_mass=1.1, damping=20.0, damping_mode='constant', redundancy='dci')
+    # the studies' reading (comanip.controller_params applies it) given to the node too
+    over = dict(virtual_mass=1.1, damping=20.0, damping_mode='constant', redundancy='dci',
+                **comanip.READINGS[comanip.DEFAULT_READING])
     proc = NodeProcess('impedance_controller', params={'robot': 'lwr4', 'law': 'admittance', 'observer_timeout': 5.0,
                                                        'status_period': 0.1, **over, **UNLIMITED},
                        log_path=tmp_path / 'ctl.log')
