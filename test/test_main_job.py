@@ -8,10 +8,13 @@ from __future__ import annotations
 import json
 import os
 import re
+import subprocess
+import sys
 
 import pytest
 
-from robot_impedance.experiments import main_job
+from robot_impedance.experiments import main_job  # noqa: F401  (the module under test, run as a command)
+from robot_impedance.nodes.procs import ros_isolation_env
 
 from rosutil import ForeignRobot
 
@@ -21,11 +24,18 @@ pytestmark = pytest.mark.timeout(2400)
 @pytest.mark.long
 def test_the_main_job_writes_the_claims_table(tmp_path):
     out = tmp_path / 'main'
-    lines = []
-    old_rule = int(os.environ['ROS_DOMAIN_ID'])     # the test run's: what a run used to join
+    # As a user runs it (`bash tools/run_main.sh` runs this module), in a shell whose
+    # ROS_DOMAIN_ID is the one a run used to join, beside another robot's graph there
+    # and on domain 0.
+    old_rule = int(os.environ['ROS_DOMAIN_ID'])
     with ForeignRobot(0) as f0, ForeignRobot(old_rule) as f1:
-        s = main_job.run(out, duration=2.0, say=lines.append)
+        done = subprocess.run([sys.executable, '-m', 'robot_impedance.experiments.main_job', '--out', str(out),
+                               '--duration', '2.0'], env=ros_isolation_env(old_rule), capture_output=True, text=True,
+                              timeout=2400)
         assert f0.sent > 50 and f1.sent > 50
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    lines = done.stdout.splitlines()
+    s = json.loads((out / 'summary.json').read_text())
     assert sum(line.startswith('ROS domain ') for line in lines) == 2, lines
     assert len(set(s['domains'].values())) == 2 and not set(s['domains'].values()) & {0, old_rule}
     assert any(line.startswith('[1/2] seed1') for line in lines) and any(line.startswith('[2/2] seed2')

@@ -7,6 +7,7 @@ ROS == predictive in process, bitwise."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -140,7 +141,9 @@ def test_predictive_same_verdicts_random_heads_short():
 
 
 @pytest.mark.long
-@pytest.mark.timeout(3600)   # 32 whole in-process runs (~10 min idle; past 20 min under load)
+@pytest.mark.timeout(3600)   # 32 whole in-process runs (~6.5 min idle; past 20 min under load)
+@pytest.mark.skipif(os.environ.get('ROBOT_IMPEDANCE_SOAK') != '1',
+                    reason='a soak (16 heads, ~6.5 min): ROBOT_IMPEDANCE_SOAK=1 runs it; the 2-head subset runs always')
 def test_predictive_same_verdicts_random_heads():
     """The first 16 paths of the seeded random head set (every kind), whole runs."""
     _heads_compare(range(16))

@@ -5,9 +5,8 @@ the pose in the closed loop, the controller's stamped input with the delta's rul
 robot's stopping figures, and the nodes through real topics."""
 from __future__ import annotations
 
-import os
-
 import math
+import os
 import signal
 
 import numpy as np
