@@ -193,21 +193,32 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         n_bf = len(sup.capsules)
         pts = np.concatenate([(sdyn._oMf[f].homogeneous @ P)[:3].T for f, P in zip(mon_fids, mon_pts)]) \
             if mon_fids else np.zeros((0, 3))
-        rows.append(dict(t=t, q=st.q, dq=st.dq, tau_cmd=tau, e=np.array(law.task_error), h_min=res.h_min,
-                         distance=res.distance_min,
-                         head=h, relaxed=res.status.value == 'relaxed', unmovable=bool(res.unmovable),
-                         k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy, active=bool(np.any(res.active[:n_bf])),
-                         status=res.status.value, solve_us=res.solve_time_us, shutdown=res.shutdown,
+        rows.append(dict(t=t, q=st.q, dq=st.dq, tau_cmd=tau, e=np.array(law.task_error), head=h,
+                         **_result_columns(res, n_bf),
                          scale=s_c, stop=bool(stop), task_time=tau_c, capsule_points=pts,
                          separation=l3.separation if l3 is not None else math.nan))
         if st.t_ns >= t_end:
             break
         st = sim.step(sanitize_command(tau, sim.tau_max)[0])
+    out = _trace(rows, sim, sp, sup)
+    out['protective_stops'] = layer.stops if layer is not None else 0
+    return out
+
+
+def _result_columns(res, n_bf: int) -> dict:
+    """A supervisor result's columns of a trace row (both in-process loops)."""
+    return dict(h_min=res.h_min, distance=res.distance_min, relaxed=res.status.value == 'relaxed',
+                unmovable=bool(res.unmovable), k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy,
+                active=bool(np.any(res.active[:n_bf])), status=res.status.value, solve_us=res.solve_time_us,
+                shutdown=res.shutdown)
+
+
+def _trace(rows, sim, sp, sup) -> dict:
+    """The rows stacked into arrays, with the run's constants (both in-process loops)."""
     out = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     out['q_mid'] = 0.5 * (np.asarray(sim.desc.q_lower) + np.asarray(sim.desc.q_upper))
     out['delta'] = sp['delta']
     out['shutdowns'] = sup.shutdowns
-    out['protective_stops'] = layer.stops if layer is not None else 0
     return out
 
 
@@ -261,20 +272,14 @@ def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check: bool = False) 
                        tank=np.nan, active=False, status='none', solve_us=np.nan, shutdown=False,
                        h_pred=np.full(n_bf, np.nan))
         else:
-            row.update(h_min=res.h_min, distance=res.distance_min, relaxed=res.status.value == 'relaxed',
-                       unmovable=bool(res.unmovable), k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy,
-                       active=bool(np.any(res.active[:n_bf])), status=res.status.value, solve_us=res.solve_time_us,
-                       shutdown=res.shutdown, h_pred=res.h if res.h is not None else np.full(n_bf, np.nan))
+            row.update(**_result_columns(res, n_bf), h_pred=res.h if res.h is not None else np.full(n_bf, np.nan))
         rows.append(row)
         nxt, res = pred.step(st.t_ns, st.q, st.dq, head_for)
         core.on_delta(nxt, float(res.z[0]), float(res.z[1]))
         if st.t_ns >= t_end:
             break
         st = sim.step(sanitize_command(tau, sim.tau_max)[0])
-    out = {k: np.array([r[k] for r in rows]) for k in rows[0]}
-    out['q_mid'] = 0.5 * (np.asarray(sim.desc.q_lower) + np.asarray(sim.desc.q_upper))
-    out['delta'] = sp['delta']
-    out['shutdowns'] = sup.shutdowns
+    out = _trace(rows, sim, sp, sup)
     out['delta_kinds'] = dict(core.delta_kinds)
     out['prediction_violations'] = pred.violations
     return out
