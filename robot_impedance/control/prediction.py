@@ -58,7 +58,8 @@ def select_delta(deltas: dict, stamp: int, last, first_stamp, max_age_ns: int):
         s = max(older)
         last = (s, deltas[s]) if last is None or s > last[0] else last
     if last is not None:
-        return (last[1], HELD) if stamp - last[0] <= max_age_ns else (None, NONE)
+        # only one stamped before this state (a later state's delta is not this one's)
+        return (last[1], HELD) if 0 <= stamp - last[0] <= max_age_ns else (None, NONE)
     if first_stamp is None or stamp - first_stamp <= max_age_ns:
         return (0.0, 0.0), ZERO
     return None, NONE

@@ -75,7 +75,7 @@ class ScaleFollower:
             self.lag += (1.0 - self._s) * dt
         else:
             self._tau = t      # never scaled: the stamp time itself, bit for bit
-        s = 0.0 if stop else min(max(float(scale), 0.0), 1.0)
+        s = 0.0 if stop or not math.isfinite(scale) else min(max(float(scale), 0.0), 1.0)   # unknown: a stop
         self._stamp, self._s = stamp_ns, s
         return self._tau, s
 
