@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The test suite. Each run isolates its ROS graph (own ROS_DOMAIN_ID, localhost-only
 # discovery; see test/conftest.py). Extra arguments go to pytest; without a test path
-# among them the whole test/ folder runs.
+# among them the whole test/ folder runs, on ROBOT_IMPEDANCE_TEST_WORKERS pytest-xdist
+# workers (default 2, a module per worker at a time: its module-scoped node fixtures
+# start once; each worker claims its own ROS domain; 0 or 1 runs in one process).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "$ROOT/tools/venv.sh"
@@ -9,4 +11,8 @@ cd "$ROOT"
 for a in "$@"; do
   case "$a" in test/*|*.py|*::*) exec python -m pytest -q -p no:cacheprovider "$@";; esac
 done
+workers="${ROBOT_IMPEDANCE_TEST_WORKERS:-2}"
+if [ "$workers" -gt 1 ]; then
+  exec python -m pytest -q -p no:cacheprovider -n "$workers" --dist loadfile "$@" test
+fi
 exec python -m pytest -q -p no:cacheprovider "$@" test
