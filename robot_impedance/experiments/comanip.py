@@ -73,15 +73,18 @@ from robot_impedance.sim.scene import load_scene, scene_path
 from robot_impedance.experiments.closed_loop import Trace, run_closed_loop
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.nodes.procs import experiment_cli
-from robot_impedance.control.redundancy import dci, manipulability
+from robot_impedance.control.redundancy import dci
 from robot_impedance.model.robots import load_robot
 from robot_impedance.experiments.sweep import cli_options as sweep_options
 from robot_impedance.experiments.sweep import run_sweep
+from robot_impedance.experiments.comanip_figures import _plot_stability, _plot_writing
+from robot_impedance.experiments.comanip_metrics import (  # noqa: F401 - writing_metrics etc. re-exported (__all__)
+    DONE_ARC, DONE_RADIUS, LIMITS, PAPER_LAMBDA_BAR, SCENE, oscillation_verdict, paper_lambda_configuration,
+    tool_inertia, worst_case_configuration, writing_metrics)
 
 __all__ = ['COMBOS', 'SUBJECTS', 'writing_metrics', 'oscillation_verdict', 'worst_case_configuration',
            'run_writing', 'run_shake', 'shake_task', 'writing_task', 'ros_writing_task', 'controller_params', 'main']
 
-SCENE = 'lwr4_comanip'
 SUBJECTS = ('s1', 's2', 's3', 's4', 's5')
 COMBOS = {
     'Man, D=60': dict(redundancy='manipulability', damping_mode='constant', damping=60.0, virtual_mass=1.1),
@@ -91,8 +94,6 @@ COMBOS = {
     'DCI, D=20': dict(redundancy='dci', damping_mode='constant', damping=20.0, virtual_mass=1.1),
     'DCI, variable': dict(redundancy='dci', damping_mode='variable', virtual_mass=1.1),
 }
-DONE_RADIUS = 0.01     # [m] the path is complete when the tool is this close to its end (after covering it)
-DONE_ARC = 0.02        # [m] ... and its progress along the path is within this of the path length
 T_MAX_FACTOR = 2.0     # a run lasts at most this times the subject's planned time (+ start)
 FIG8_MASSES = [1.1, 0.2, 0.1, 0.085, 0.07, 0.06, 0.05, 0.04]   # [kg], Fig. 8's sweep
 
@@ -124,165 +125,6 @@ def controller_params(**overrides) -> dict:
     p.update(law='admittance', **_reading)
     p.update(overrides)
     return p
-
-
-# ---------------------------------------------------------------- metrics
-def writing_metrics(t, x, force, path: PlanarPath, t_start: float) -> dict:
-    """Eq. (13) and the execution time from the tool trajectory alone (so a bag and
-    an in-process trace give the same numbers).
-
-    Progress: the arc length s* of the nearest path point, tracked within ±5 cm
-    of the last one from t_start. Complete at the first sample with
-    s* ≥ l_d − DONE_ARC and ‖x − end‖ < DONE_RADIUS (sheet plane): H is that time
-    minus t_start (the marker touches the sheet at t_start). l_e: length of the
-    tool's trace in the sheet plane over [t_start, completion] at the control
-    samples, plus the straight rest from the completion point to the path's end. Mean/peak
-    contact force: ‖F‖ of the F/T sensor over the same interval."""
-    t, x, force = np.asarray(t), np.asarray(x), np.asarray(force)
-    i0 = int(np.searchsorted(t, t_start))
-    end = path.points[-1]
-    s_prev, done = 0.0, None
-    prog = np.zeros(len(t))
-    for i in range(i0, len(t)):
-        s_prev = path.project(x[i], s_prev)
-        prog[i] = s_prev
-        if s_prev >= path.length - DONE_ARC and np.linalg.norm(x[i, :2] - end[:2]) < DONE_RADIUS:
-            done = i
-            break
-    i1 = done if done is not None else len(t) - 1
-    seg = np.linalg.norm(np.diff(x[i0:i1 + 1, :2], axis=0), axis=1)
-    # completion fires up to DONE_RADIUS before the end: the straight rest to the
-    # end point is counted, so a perfect trace has e = 0
-    l_e = float(seg.sum()) + (float(np.linalg.norm(x[i1, :2] - end[:2])) if done is not None else 0.0)
-    fn = np.linalg.norm(force[i0:i1 + 1, :3], axis=1)
-    # deviation from the path (sheet plane): distance to the nearest path point
-    dev = np.array([np.min(np.linalg.norm(path.points[:, :2] - p[:2], axis=1)) for p in x[i0:i1 + 1:10]])
-    return {'completed': done is not None, 'l_d_m': path.length, 'l_e_m': l_e,
-            'e_m': abs(path.length - l_e), 'H_s': float(t[i1] - t_start) if done is not None else None,
-            'progress_m': float(prog[i1]), 'force_mean_N': float(fn.mean()), 'force_peak_N': float(fn.max()),
-            'deviation_rms_mm': 1e3 * float(np.sqrt(np.mean(dev ** 2))), 'deviation_max_mm': 1e3 * float(dev.max())}
-
-
-def oscillation_verdict(t, x, tau, tau_max, shake_end: float, *, v_thr: float = 0.005, ratio_thr: float = 0.5,
-                        x0=None, max_excursion: float = 0.25) -> dict:
-    """Stable or not, from a shake test's tool trajectory (the seed: "vibrations can
-    be felt by an operator shaking the end effector").
-
-    After the shake ends the operator holds still, so a stable closed loop settles.
-    The run is *unstable* if any of:
-      * oscillating: the tool's RMS speed over the last 1 s is above v_thr
-        (5 mm/s) **and** is at least ratio_thr (0.5) of its RMS speed over the
-        0.5 s right after the shake (not decaying);
-      * diverged: non-finite state, or the tool more than max_excursion (0.25 m)
-        from where the shake started;
-      * saturated: a joint torque command at its limit in more than 5 % of the
-        ticks after the shake.
-    Returns the verdict and the figures behind it."""
-    t, x, tau = np.asarray(t), np.asarray(x), np.asarray(tau)
-    x0 = x[0] if x0 is None else np.asarray(x0)
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(tau))):
-        return {'stable': False, 'reason': 'non-finite state'}
-    v = np.linalg.norm(np.diff(x, axis=0), axis=1) / np.diff(t)
-    tv = t[1:]
-    after = (tv > shake_end) & (tv <= shake_end + 0.5)
-    last = tv > tv[-1] - 1.0
-    rms_after = float(np.sqrt(np.mean(v[after] ** 2))) if after.any() else 0.0
-    rms_last = float(np.sqrt(np.mean(v[last] ** 2)))
-    excursion = float(np.linalg.norm(x - x0, axis=1).max())
-    sat = float(np.mean(np.any(np.abs(tau[t > shake_end]) >= 0.999 * np.asarray(tau_max), axis=1)))
-    ratio = rms_last / rms_after if rms_after > 0 else 0.0
-    out = {'rms_speed_last_1s_mm_s': 1e3 * rms_last, 'rms_speed_after_shake_mm_s': 1e3 * rms_after,
-           'decay_ratio': ratio, 'excursion_m': excursion, 'saturated_fraction': sat}
-    if excursion > max_excursion:
-        out.update(stable=False, reason='diverged')
-    elif sat > 0.05:
-        out.update(stable=False, reason='torque saturated')
-    elif rms_last > v_thr and ratio >= ratio_thr:
-        out.update(stable=False, reason='sustained oscillation')
-    else:
-        out.update(stable=True, reason='settled')
-    return out
-
-
-def _inertia(dyn: Dynamics, J: np.ndarray) -> np.ndarray:
-    """Λ = (J M⁻¹ Jᵀ)⁻¹ at the configuration ``dyn`` holds, J its tool position Jacobian."""
-    return np.linalg.inv(J @ dyn.mass_inverse() @ J.T)
-
-
-def tool_inertia(dyn: Dynamics, q, frame: str = 'tool') -> np.ndarray:
-    dyn.update(np.asarray(q, dtype=float), np.zeros(dyn.nq))
-    return _inertia(dyn, dyn.frame_jacobian(frame, 'position'))
-
-
-def worst_case_configuration(robot: str = 'lwr4', samples: int = 3000, seed: int = 7) -> dict:
-    """The configuration with the most uneven tool inertia (largest λ_max/λ_min of
-    Λ(q)) among ``samples`` seeded random configurations within 80 % of the joint
-    ranges whose tool is in front of the robot above the table (0.1 ≤ z ≤ 0.6 m,
-    0.35 ≤ ‖(x, y)‖ ≤ 0.7 m) and whose manipulability is at least half that of the
-    writing configuration (no near-singular poses)."""
-    desc = load_robot(robot)
-    dyn = Dynamics(desc)
-    q_ref = np.asarray(load_scene(SCENE).initial_q)
-    dyn.update(q_ref, np.zeros(desc.nq))
-    w_ref = manipulability(dyn.frame_jacobian(desc.tool_frame, 'position'))
-    lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
-    mid, half = (lo + hi) / 2, 0.8 * (hi - lo) / 2
-    rng = np.random.default_rng(seed)
-    best = None
-    for _ in range(samples):
-        q = mid + half * rng.uniform(-1, 1, desc.nq)
-        dyn.update(q, np.zeros(desc.nq))
-        p = dyn.frame_pose(desc.tool_frame)[0]
-        if not (0.1 <= p[2] <= 0.6 and 0.35 <= np.hypot(p[0], p[1]) <= 0.7):
-            continue
-        J = dyn.frame_jacobian(desc.tool_frame, 'position')
-        if manipulability(J) < 0.5 * w_ref:
-            continue
-        ev = np.linalg.eigvalsh(_inertia(dyn, J))
-        if best is None or ev[-1] / ev[0] > best[0]:
-            best = (ev[-1] / ev[0], q)
-    q = best[1]
-    Lam_ref = tool_inertia(dyn, q_ref, desc.tool_frame)
-    Lam = tool_inertia(dyn, q, desc.tool_frame)
-    ev, V = np.linalg.eigh(Lam)
-    return {'q': q.tolist(), 'eigenvalues_kg': ev.tolist(), 'Lambda_bar_kg': float(ev[-1]),
-            'axis': V[:, -1].tolist(), 'ratio': float(ev[-1] / ev[0]),
-            'tool_position_m': dyn.frame_pose(desc.tool_frame)[0].tolist(),
-            'writing_q': q_ref.tolist(), 'writing_eigenvalues_kg': np.linalg.eigvalsh(Lam_ref).tolist(),
-            'writing_Lambda_bar_kg': float(np.linalg.eigvalsh(Lam_ref)[-1]), 'samples': samples, 'seed': seed}
-
-
-PAPER_LAMBDA_BAR = 4.2456    # [kg] the seed's largest tool-inertia eigenvalue (§3.1)
-# --limits: what limits the real loop, on (scene options; values and sources in docs/MODELS.md)
-LIMITS = {'joint_elasticity': True, 'torque_bandwidth_hz': 30.0, 'ft_filter_hz': 30.0, 'ft_noise_force': 0.1,
-          'ft_noise_torque': 0.005, 'ft_noise_seed': 16}
-
-
-def paper_lambda_configuration(target: float = PAPER_LAMBDA_BAR, robot: str = 'lwr4') -> dict:
-    """The configuration nearest the writing one (the scene's initial_q) whose
-    largest tool-inertia eigenvalue is ``target``: minimise
-    (λ_max(Λ(q)) − target)² + 10⁻⁴ ‖q − q_ref‖² from q_ref (Nelder–Mead, seeded by
-    its start; joint ranges clipped)."""
-    from scipy.optimize import minimize
-    desc = load_robot(robot)
-    dyn = Dynamics(desc)
-    q_ref = np.asarray(load_scene(SCENE).initial_q, dtype=float)
-    lo, hi = np.asarray(desc.q_lower), np.asarray(desc.q_upper)
-
-    def lam(q):
-        return np.linalg.eigvalsh(tool_inertia(dyn, np.clip(q, lo, hi), desc.tool_frame))[-1]
-
-    def cost(q):
-        return (lam(q) - target) ** 2 + 1e-4 * float(np.sum((q - q_ref) ** 2))
-    r = minimize(cost, q_ref, method='Nelder-Mead', options={'xatol': 1e-6, 'fatol': 1e-12, 'maxiter': 4000})
-    q = np.clip(r.x, lo, hi)
-    Lam = tool_inertia(dyn, q, desc.tool_frame)
-    ev, V = np.linalg.eigh(Lam)
-    return {'q': q.tolist(), 'eigenvalues_kg': ev.tolist(), 'Lambda_bar_kg': float(ev[-1]), 'axis': V[:, -1].tolist(),
-            'ratio': float(ev[-1] / ev[0]), 'tool_position_m': dyn.frame_pose(desc.tool_frame)[0].tolist(),
-            'writing_q': q_ref.tolist(), 'writing_eigenvalues_kg': np.linalg.eigvalsh(tool_inertia(
-                dyn, q_ref, desc.tool_frame)).tolist(), 'writing_Lambda_bar_kg': float(lam(q_ref)),
-            'target_kg': target, 'distance_from_writing_q_rad': float(np.linalg.norm(q - q_ref))}
 
 
 # ---------------------------------------------------------------- runs
@@ -497,7 +339,7 @@ def writing_study(out: Path, quick: bool = False, ros: bool = True, domain_id=No
     low = max(ok_masses) if None not in ok_masses else low_mass
     fig8 = {(label, c): runs[(mass, c)] for label, mass in (('low', low), ('high', 1.1)) for c in smallest_ok
             if (mass, c) in runs}
-    _plot_writing(out, res, summary, traces, fig8, path or writing_scene('s1').operator.path)
+    _plot_writing(out, res, summary, traces, fig8, path or writing_scene('s1').operator.path, COMBOS, _dci_series)
     ros_cmp = {}
     if ros:
         # one graph per run; in parallel only when each can claim a domain of its own
@@ -642,109 +484,6 @@ def ros_writing(out: Path, combo: dict, subject: str, m_inproc: dict, tr: Trace,
     task = {'out': str(out), 'combo': combo, 'subject': subject, 'path': path, 'duration': float(tr.t[-1]),
             'joint_names': list(tr.joint_names), 'domain_id': domain_id}
     return ros_comparison(ros_writing_task(task), m_inproc, tr)
-
-
-# ---------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _plot_stability(out: Path, Ds, alphas, grid, smallest, examples, Lb,
-                    where: str = 'worst-case configuration') -> None:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 5))
-    for D in Ds:
-        for a in alphas:
-            st = grid[(D, a)]['stable']
-            ax.plot(a, D, 'o' if st else 'x', color='tab:green' if st else 'tab:red', ms=6)
-    xs = [smallest[D] for D in Ds if smallest[D] is not None]
-    ys = [D for D in Ds if smallest[D] is not None]
-    ax.plot(xs, ys, 'k-', lw=1.2, label='smallest stable α (scanning down from 1)')
-    ax.set_xscale('log')
-    ax.set_xlabel(f'α (Λ = α Λ̄, Λ̄ = {Lb:.3f} kg)')
-    ax.set_ylabel('D [Ns/m]')
-    ax.set_title(f'Stability region, {where} (o stable, x unstable)', fontsize=10)
-    ax.legend(loc='lower right', fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / 'fig7_stability_region.png', dpi=110)
-    plt.close(fig)
-    if not examples:
-        return
-    fig, axs = plt.subplots(len(examples), 1, figsize=(8, 3 * len(examples)), squeeze=False)
-    for axx, (D, a, t, x, v) in zip(axs[:, 0], examples):
-        axx.plot(t, 1e3 * (x - x[0]))
-        key = 'stable' if v['stable'] else 'unstable'
-        axx.set_title(f'D = {D:g} Ns/m, α = {a:g}: {key} ({v["reason"]}; rms speed last 1 s '
-                      f'{v["rms_speed_last_1s_mm_s"]:.2f} mm/s, decay ratio {v["decay_ratio"]:.2f})', fontsize=9)
-        axx.set_ylabel('tool displacement [mm]')
-    axs[-1, 0].set_xlabel('t [s]')
-    fig.tight_layout()
-    fig.savefig(out / 'fig7_detector_examples.png', dpi=110)
-    plt.close(fig)
-
-
-def _plot_writing(out: Path, res, summary, traces, fig8, path_name: str) -> None:
-    plt = _plt()
-    markers = {'D=60': 's', 'D=20': '^', 'variable': 'o'}
-    colors = {'Man': 'tab:blue', 'DCI': 'tab:orange'}
-    for fname, names in (('fig9_e_vs_H_man_vs_dci.png', [n for n in COMBOS if 'D=60' not in n]),
-                         ('fig10_e_vs_H_dci_impedances.png', [n for n in COMBOS if n.startswith('DCI')])):
-        fig, ax = plt.subplots(figsize=(7, 5))
-        for name in names:
-            crit, imp = name.split(', ')
-            ms = [m for m in res[name].values() if m['completed']]
-            ax.plot([m['H_s'] for m in ms], [1e3 * m['e_m'] for m in ms], markers[imp], color=colors[crit],
-                    alpha=0.5, ms=5)
-            sm = summary[name]
-            if sm['H_mean_s'] is not None:
-                ax.plot(sm['H_mean_s'], sm['e_mean_mm'], markers[imp], color=colors[crit], ms=12, label=name)
-        ax.set_xlabel('execution time H [s]')
-        ax.set_ylabel('length error e [mm]')
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=110)
-        plt.close(fig)
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for name in [n for n in COMBOS if n.startswith('DCI')]:
-        tr = traces[(name, 's1')]
-        fn = np.linalg.norm(tr.extra['f'], axis=1)
-        ax[0].plot(tr.t, fn, lw=0.8, label=name)
-        ax[1].bar(name, summary[name]['force_mean_N'])
-    ax[0].set_ylabel('‖F‖ [N] (subject s1)')
-    ax[0].legend(fontsize=8)
-    ax[1].set_ylabel('mean ‖F‖ [N] (5 subjects)')
-    fig.tight_layout()
-    fig.savefig(out / 'fig11_contact_force.png', dpi=110)
-    plt.close(fig)
-    if fig8:
-        fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-        for (label, crit), (tr, m, mass) in fig8.items():
-            axx = axs[0 if label == 'low' else 1]
-            t, v = _dci_series(tr)
-            axx.plot(t, v, '-' if crit == 'manipulability' else '--',
-                     label=f'{crit} (Λ = {mass:.3f} kg; completed {m["completed"]})')
-            axx.set_ylabel('DCI ψ [kg²]')
-            axx.legend(fontsize=8)
-        axs[1].set_xlabel('t [s]')
-        fig.tight_layout()
-        fig.savefig(out / 'fig8_dci_histories.png', dpi=110)
-        plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 6))
-    tr = traces[('DCI, variable', 's1')]
-    path = PlanarPath(load_path(path_name), tr.x[0])
-    ax.plot(path.points[:, 0], path.points[:, 1], 'k--', lw=1, label='path')
-    for name in ('DCI, D=60', 'DCI, D=20', 'DCI, variable'):
-        tr = traces[(name, 's1')]
-        ax.plot(tr.x[:, 0], tr.x[:, 1], lw=0.8, label=name)
-    ax.set_aspect('equal')
-    ax.legend(fontsize=8)
-    ax.set_title('drawn paths, subject s1')
-    fig.tight_layout()
-    fig.savefig(out / 'paths_s1.png', dpi=110)
-    plt.close(fig)
 
 
 # ---------------------------------------------------------------- command
