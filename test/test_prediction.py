@@ -234,6 +234,53 @@ def test_row_margins_kernel_matches_its_numpy_reference():
         assert (ref > 0).all()
 
 
+def _gains_reference(Minv, C, J, N, dq, D_task, d_max, R):
+    """P4's (G, Q, ‖q̇‖₁) in numpy (the form kernels.prediction.margin_gains replaced)."""
+    n = Minv.shape[0]
+    JM = J @ Minv
+    Lam = np.linalg.inv(JM @ J.T)
+    JtL = J.T @ Lam
+    nC = float(np.linalg.norm(C))
+    w = float(np.abs(dq).sum())
+    K_u = (float(np.linalg.norm(J)) ** 2 * D_task + d_max * float(np.linalg.norm(N)) ** 2
+           + 2.0 * nC * float(np.linalg.norm(JtL @ JM)) + 2.0 * R * math.sqrt(n) * w * float(np.linalg.norm(JtL)))
+    return float(np.linalg.norm(Minv)) * (K_u + 2.0 * nC), R * math.sqrt(n) * w, w
+
+
+@settings(max_examples=60)
+@given(seed=st.integers(0, 2 ** 31 - 1), robot=st.sampled_from(['panda', 'lwr4']))
+def test_margin_gains_kernel_matches_its_numpy_reference(seed, robot):
+    """P4's gains at random states of both arms: the kernel equals the numpy form to
+    round-off (relative 1e-10: the 6×6 inverse by Cholesky vs LU, condition numbers
+    up to ~1e4 at these states)."""
+    from robot_impedance.kernels.prediction import margin_gains
+    from robot_impedance.model.dynamics import Dynamics
+    from robot_impedance.model.robots import load_robot
+    desc = load_robot(robot)
+    dyn = Dynamics(desc)
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(desc.q_lower, desc.q_upper)
+    dq = rng.normal(0, 0.5, dyn.nq)
+    dyn.update(q, dq)
+    Minv, C, J = dyn.mass_inverse(), dyn.coriolis_matrix(), dyn.frame_jacobian(desc.tool_frame, 'pose')
+    N = np.eye(dyn.nq) - np.linalg.pinv(J) @ J
+    D, dmax, R = rng.uniform(0, 100), rng.uniform(0, 100), rng.uniform(0.5, 1.5)
+    out = np.zeros(3)
+    assert margin_gains(Minv, C, J, N, dq, D, dmax, R, out)
+    np.testing.assert_allclose(out, _gains_reference(Minv, C, J, N, dq, D, dmax, R), rtol=1e-10)
+
+
+def test_margin_gains_refuses_a_singular_jacobian():
+    """A rank-deficient tool Jacobian (J M⁻¹ Jᵀ singular) gives False, not a wrong bound."""
+    from robot_impedance.kernels.prediction import margin_gains
+    n = 7
+    J = np.zeros((6, n))
+    J[0, 0] = 1.0
+    out = np.full(3, -1.0)
+    assert not margin_gains(np.eye(n), np.zeros((n, n)), J, np.eye(n), np.ones(n), 1.0, 1.0, 1.0, out)
+    assert (out == -1.0).all()
+
+
 # ------------------------------------------------------------------ through ROS
 
 def test_predictive_through_ros_equals_in_process_bitwise(tmp_path):

@@ -32,6 +32,7 @@ import numpy as np
 from robot_impedance.control.command_limits import CommandLimiter
 from robot_impedance.control.laws import LawInput
 from robot_impedance.control.nullspace import nullspace_torque
+from robot_impedance.kernels.prediction import margin_gains
 
 __all__ = ['PREDICTION_MODES', 'PredictiveSupervisor', 'select_delta', 'robot_reach']
 
@@ -93,6 +94,7 @@ class PredictiveSupervisor:
                        variant=variant, k_n=law.k_n)
         self.tool_frame = tool_frame
         self.R = robot_reach(dyn, sup.capsules)
+        self._gains = np.zeros(3)   # margin_gains' (G, Q, ‖q̇‖₁)
         self.z = None            # the delta the controller applies at the next state (this object's last answer)
         self.predicted = None    # (stamp, q̂, q̇̂, ε_v) of the last prediction
         self.error_v = math.nan  # ‖q̇ − q̇̂‖ of the last state that had a prediction
@@ -159,21 +161,14 @@ class PredictiveSupervisor:
         ‖J_t‖² D + d_max ‖N‖² + 2 ‖C‖ ‖J_tᵀ Λ J_t M⁻¹‖ + 2 R_t √n ‖q̇‖₁ ‖J_tᵀ Λ‖ (P4;
         Frobenius norms, upper bounds of the spectral ones)."""
         dyn = self.dyn
-        n = dyn.nq
-        Minv = dyn.mass_inverse()
-        C = dyn.coriolis_matrix()
-        J = dyn.frame_jacobian(self.tool_frame, 'pose')
-        JM = J @ Minv
-        Lam = np.linalg.inv(JM @ J.T)
-        JtL = J.T @ Lam
-        nC = float(np.linalg.norm(C))
-        w = float(np.abs(dq).sum())
-        N = np.asarray(terms.N)
-        K_u = (float(np.linalg.norm(J)) ** 2 * self.D_task + self.d_max * float(np.linalg.norm(N)) ** 2
-               + 2.0 * nC * float(np.linalg.norm(JtL @ JM))
-               + 2.0 * self.R * math.sqrt(n) * w * float(np.linalg.norm(JtL)))
-        G = float(np.linalg.norm(Minv)) * (K_u + 2.0 * nC)
-        Q = self.R * math.sqrt(n) * w
+        out = self._gains
+        ok = margin_gains(dyn.mass_inverse(), dyn.coriolis_matrix(), dyn.frame_jacobian(self.tool_frame, 'pose'),
+                          np.asarray(terms.N), np.asarray(dq, dtype=float), self.D_task, self.d_max, self.R, out)
+        if ok:
+            G, Q, w = (float(v) for v in out)
+        else:   # J M⁻¹ Jᵀ not positive definite (singular tool Jacobian): no finite bound, the widest margin
+            w = float(np.abs(dq).sum())
+            G, Q = math.inf, self.R * math.sqrt(dyn.nq) * w
         return (eps_v, self.dt, G, Q, w, self.factor)
 
     def step(self, stamp: int, q, dq, head_for):
