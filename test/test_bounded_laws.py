@@ -190,9 +190,10 @@ def _priority_ref(h, tt, tn, L):
         return np.all(np.abs(v) <= L)
     if fits(h + tt + tn):
         return h + tt + tn
-    ok = [b for b in np.linspace(0.0, 1.0, 20001) if fits(h + tt + b * tn)]
-    if ok:
-        lo, hi = max(ok), 1.0
+    betas = np.linspace(0.0, 1.0, 20001)
+    ok = betas[np.all(np.abs(h + tt + betas[:, None] * tn) <= L, axis=1)]   # fits() of every sample at once
+    if ok.size:
+        lo, hi = float(ok.max()), 1.0
         for _ in range(200):
             m = 0.5 * (lo + hi)
             lo, hi = (m, hi) if fits(h + tt + m * tn) else (lo, m)

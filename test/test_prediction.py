@@ -113,7 +113,19 @@ def test_predictive_without_margin_is_the_synchronous_run():
     assert np.abs(sync['h_min'][ok] - pred['h_min'][ok]).max() < 1e-12
 
 
-@pytest.mark.long
+@pytest.mark.parametrize('experiment', list(seed2.EXPERIMENTS))
+@pytest.mark.parametrize('variant', [v for v in seed2.VARIANTS if v != 'ns_qp'])
+def test_predictive_same_verdicts_every_seed2_scenario_short(experiment, variant):
+    """The other seed-2 scenarios (config/scenarios/seed2_*; ns_qp is above) over their
+    first SHORT seconds, where the paper's head approaches and the static head is met."""
+    sync = seed2.run_inprocess(variant, experiment, duration=SHORT)
+    pred = seed2.run_inprocess(variant, experiment, duration=SHORT, prediction='predictive')
+    _compare(sync, pred, H_TOL[experiment])
+
+
+@pytest.mark.skipif(os.environ.get('ROBOT_IMPEDANCE_SOAK') != '1',
+                    reason='a soak (6 scenarios, whole durations, ~10 min): ROBOT_IMPEDANCE_SOAK=1 runs it; '
+                           'the short runs run always')
 @pytest.mark.parametrize('experiment', list(seed2.EXPERIMENTS))
 @pytest.mark.parametrize('variant', list(seed2.VARIANTS))
 def test_predictive_same_verdicts_every_seed2_scenario(experiment, variant):
