@@ -29,3 +29,18 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile('robot_impedance', derandomize=True, database=None, deadline=None,
                           print_blob=True)
 settings.load_profile('robot_impedance')
+
+# Under pytest-xdist (tools/run_tests.sh: a module per worker at a time) the longest
+# modules start first, so that no long module starts last and runs alone while the
+# other worker idles. Order only: no test depends on it. Measured module times
+# (2 workers, a fresh clone); a module not listed runs after these, in file order.
+LONG_MODULES = ('test_prediction', 'test_package', 'test_seed2', 'test_faults_nothing_lost', 'test_main_job',
+                'test_scenario', 'test_ssm', 'test_sim_bridge', 'test_isolation', 'test_bounded_nodes',
+                'test_supervisor_node', 'test_benchmark', 'test_fuzz_surface', 'test_lint')
+
+
+def pytest_collection_modifyitems(session, config, items):
+    if not os.environ.get('PYTEST_XDIST_WORKER'):
+        return
+    rank = {name: i for i, name in enumerate(LONG_MODULES)}
+    items.sort(key=lambda it: rank.get(Path(str(it.fspath)).stem, len(rank)))   # stable: file order kept within
