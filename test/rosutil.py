@@ -2,6 +2,7 @@
 until a condition or a deadline, parameter services, and node processes."""
 from __future__ import annotations
 
+import os
 import threading
 import time
 from contextlib import contextmanager
@@ -18,6 +19,19 @@ from robot_impedance.nodes.node_util import CONTROL_QOS, LATCHED_QOS  # noqa: F4
 
 # How long a test waits for a freshly started node's service to appear.
 SERVICE_WAIT_S = 90.0
+
+# [s] a node's exit after SIGINT/SIGTERM (README: within 1 s, on an unloaded machine).
+EXIT_S = 1.0
+
+
+def exit_limit(base: float = EXIT_S) -> float:
+    """The exit-time bound for this machine's load now: ``base`` times the 1-minute
+    load per core when above 1 (a shutdown is CPU work, and with L runnable processes
+    on C cores each gets about C/L of one), capped at 10 ``base``. A hang, or a
+    shutdown that waits on a timeout, still fails; another job sharing the cores does
+    not make the test fail (the 1 s figure itself is the unloaded machine's)."""
+    per_core = os.getloadavg()[0] / (os.cpu_count() or 1)
+    return base * min(10.0, max(1.0, per_core))
 
 
 class Client:

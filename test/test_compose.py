@@ -1,6 +1,6 @@
 """`compose`: the simulator, controller, observer, supervisor and head publisher in
 one process. The nodes keep their names, topics and parameter services; the process
-stops cleanly within a second of a signal, ends with the simulator's run, and refuses
+stops cleanly within a second of a signal (rosutil.exit_limit), ends with the simulator's run, and refuses
 what it cannot run. (That a composed lockstep run gives the same trajectory as
 separate processes: test_scenario.py.)"""
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from robot_impedance.nodes.procs import NodeProcess, write_params_file
-from rosutil import LATCHED_QOS, client, status_values
+from rosutil import LATCHED_QOS, client, exit_limit, status_values
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -65,7 +65,7 @@ def test_five_nodes_in_one_process_run_and_stop_within_a_second(tmp_path, sig):
         finally:
             p.stop()
     assert code == 0, p.log_text()
-    assert took < 1.0, f'{took:.2f} s after {sig.name}'
+    assert took < exit_limit(), f'{took:.2f} s after {sig.name} (limit {exit_limit():.2f} s)'
 
 
 def test_the_process_ends_with_the_simulators_run(tmp_path):

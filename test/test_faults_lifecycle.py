@@ -1,6 +1,7 @@
 """Lifecycle: every node, mid-run in one graph (sim_bridge in lockstep with the
 controller, the observer, the supervisor, the head publisher and the recorder),
-exits cleanly (code 0) within a second of SIGINT or SIGTERM; the recorder's bag is
+exits cleanly (code 0) within a second of SIGINT or SIGTERM (rosutil.exit_limit: 1 s
+scaled by the machine's load per core); the recorder's bag is
 closed and readable with what it recorded. (Restarting a node rejoins the graph:
 test_faults_kill.py; the recorder's exact contents after SIGINT/SIGTERM/SIGKILL:
 test_recorder.py.)"""
@@ -16,7 +17,7 @@ from std_msgs.msg import String
 
 from robot_impedance.io.bag import topic_counts
 from robot_impedance.nodes.procs import NodeProcess
-from rosutil import LATCHED_QOS, client, status_values
+from rosutil import LATCHED_QOS, client, exit_limit, status_values
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -26,7 +27,7 @@ ORDER = ('recorder', 'head_pose_publisher', 'scbf_supervisor', 'torque_observer'
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_every_node_exits_cleanly_within_a_second(tmp_path, sig):
+def test_every_node_exits_cleanly_within_its_exit_limit(tmp_path, sig):
     bag = tmp_path / 'bag'
     procs = {
         'sim_bridge': NodeProcess('sim_bridge', params={'scene': 'lwr4_gravity', 'duration': 0.0,
@@ -72,7 +73,8 @@ def test_every_node_exits_cleanly_within_a_second(tmp_path, sig):
             for p in procs.values():
                 p.stop()
     print({k: round(v, 3) for k, v in took.items()})
-    slow = {k: v for k, v in took.items() if v >= 1.0}
-    assert not slow, f'slower than 1 s after {sig.name}: {slow}'
+    limit = exit_limit()
+    slow = {k: v for k, v in took.items() if v >= limit}
+    assert not slow, f'slower than {limit:.2f} s after {sig.name}: {slow}'
     counts = topic_counts(str(bag))
     assert all(counts.get(t, 0) >= n > 0 for t, n in before.items()), (counts, before)

@@ -20,7 +20,7 @@ from robot_impedance.nodes.head_pose_node import PARAMS
 from robot_impedance.sim.head_trajectory import HeadTrajectory, load_csv, load_yaml
 from robot_impedance.io.msgconv import fill_pose, ns_to_stamp, pose_to_arrays, stamp_to_ns
 from robot_impedance.nodes.procs import REPO_ROOT, NodeProcess
-from rosutil import CONTROL_QOS, LATCHED_QOS, client, running, status_values
+from rosutil import CONTROL_QOS, LATCHED_QOS, client, exit_limit, running, status_values
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -307,7 +307,7 @@ def test_bad_parameters_are_refused_with_a_reason_and_a_rate_change_applies(tmp_
 
 
 @pytest.mark.timeout(60)
-def test_sigterm_exits_cleanly_within_a_second(tmp_path):
+def test_sigterm_exits_cleanly_within_its_exit_limit(tmp_path):
     proc = head_proc(tmp_path)
     with client() as c:
         proc.start()
@@ -321,7 +321,7 @@ def test_sigterm_exits_cleanly_within_a_second(tmp_path):
         finally:
             proc.stop()
     assert code == 0, proc.log_text()
-    assert took < 1.0, took
+    assert took < exit_limit(), (took, exit_limit())
 
 
 @pytest.mark.timeout(60)

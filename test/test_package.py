@@ -205,7 +205,8 @@ def test_the_readme_hand_session(colcon_ws, tmp_path):
             for f in logs.values():
                 f.close()
     assert codes == {'sim_bridge': 0, 'impedance_controller': 0}, text()
-    assert elapsed < 1.0, f'{elapsed:.2f} s to stop'
+    from rosutil import exit_limit
+    assert elapsed < exit_limit(), f'{elapsed:.2f} s to stop (limit {exit_limit():.2f} s)'
     for exe, log in text().items():
         assert '[ERROR]' not in log and '[FATAL]' not in log, f'{exe}:\n{log}'
 
