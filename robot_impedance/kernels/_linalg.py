@@ -11,7 +11,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ['axis_rotation', 'cholesky_lower', 'solve_rows']
+__all__ = ['axis_rotation', 'cholesky_lower', 'fro2', 'matmul', 'solve_rows']
 
 _helper = numba.njit(cache=True, nogil=True, fastmath=False, error_model='numpy', boundscheck=False)
 
@@ -66,3 +66,30 @@ def axis_rotation(x, y, z, angle, R):
     R[0, 0], R[0, 1], R[0, 2] = cs + c1 * x * x, c1 * x * y - sn * z, c1 * x * z + sn * y
     R[1, 0], R[1, 1], R[1, 2] = c1 * x * y + sn * z, cs + c1 * y * y, c1 * y * z - sn * x
     R[2, 0], R[2, 1], R[2, 2] = c1 * x * z - sn * y, c1 * y * z + sn * x, cs + c1 * z * z
+
+
+@_helper
+def matmul(A, B, C, transpose_a=False, transpose_b=False):
+    """C = op(A) op(B) by plain loops (op: transposed when asked), for the small
+    matrices of a tick, where a BLAS call costs more than the flops; accumulates in
+    index order, so the result does not depend on the arrays' layout."""
+    m, p = C.shape
+    k_n = A.shape[0] if transpose_a else A.shape[1]
+    for i in range(m):
+        for j in range(p):
+            acc = 0.0
+            for k in range(k_n):
+                a = A[k, i] if transpose_a else A[i, k]
+                b = B[j, k] if transpose_b else B[k, j]
+                acc += a * b
+            C[i, j] = acc
+
+
+@_helper
+def fro2(A):
+    """‖A‖²_F of a 2-D array."""
+    acc = 0.0
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            acc += A[i, j] * A[i, j]
+    return acc

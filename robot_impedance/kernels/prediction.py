@@ -13,6 +13,7 @@ import numpy as np
 from numba import types as nt
 
 from robot_impedance.kernels import kernel
+from robot_impedance.kernels._linalg import fro2, matmul
 from robot_impedance.kernels.scbf import spd_inverse
 
 R1, R2 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 2))
@@ -31,62 +32,24 @@ def margin_gains(Minv, C, J, N, dq, D_task, d_max, R, out):
     ``J`` (m, n) the tool Jacobian, ``N`` (n, n) the null-space projector, ``dq`` (n,).
     False (out untouched) when J M⁻¹ Jᵀ is not positive definite (a singular J)."""
     m, n = J.shape[0], J.shape[1]
-    JM = np.zeros((m, n))                      # J M⁻¹
-    for i in range(m):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += J[i, k] * Minv[k, j]
-            JM[i, j] = acc
-    A = np.zeros((m, m))                       # J M⁻¹ Jᵀ
-    for i in range(m):
-        for j in range(m):
-            acc = 0.0
-            for k in range(n):
-                acc += JM[i, k] * J[j, k]
-            A[i, j] = acc
+    JM = np.empty((m, n))
+    matmul(J, Minv, JM)                        # J M⁻¹
+    A = np.empty((m, m))
+    matmul(JM, J, A, False, True)              # J M⁻¹ Jᵀ
     Lam = np.empty((m, m))
     if not spd_inverse(A, Lam):
         return False
-    JtL = np.zeros((n, m))                     # Jᵀ Λ
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for k in range(m):
-                acc += J[k, i] * Lam[k, j]
-            JtL[i, j] = acc
-    P = np.zeros((n, n))                       # Jᵀ Λ J M⁻¹
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(m):
-                acc += JtL[i, k] * JM[k, j]
-            P[i, j] = acc
+    JtL = np.empty((n, m))
+    matmul(J, Lam, JtL, True, False)           # Jᵀ Λ
+    P = np.empty((n, n))
+    matmul(JtL, JM, P)                         # Jᵀ Λ J M⁻¹
     w = 0.0
     for i in range(n):
         w += abs(dq[i])
-    fJ = 0.0
-    for i in range(m):
-        for j in range(n):
-            fJ += J[i, j] * J[i, j]
-    fN = 0.0
-    fC = 0.0
-    fMi = 0.0
-    fP = 0.0
-    for i in range(n):
-        for j in range(n):
-            fN += N[i, j] * N[i, j]
-            fC += C[i, j] * C[i, j]
-            fMi += Minv[i, j] * Minv[i, j]
-            fP += P[i, j] * P[i, j]
-    fL = 0.0
-    for i in range(n):
-        for j in range(m):
-            fL += JtL[i, j] * JtL[i, j]
-    nC = math.sqrt(fC)
+    nC = math.sqrt(fro2(C))
     sn = math.sqrt(n)
-    K_u = fJ * D_task + d_max * fN + 2.0 * nC * math.sqrt(fP) + 2.0 * R * sn * w * math.sqrt(fL)
-    out[0] = math.sqrt(fMi) * (K_u + 2.0 * nC)
+    K_u = fro2(J) * D_task + d_max * fro2(N) + 2.0 * nC * math.sqrt(fro2(P)) + 2.0 * R * sn * w * math.sqrt(fro2(JtL))
+    out[0] = math.sqrt(fro2(Minv)) * (K_u + 2.0 * nC)
     out[1] = R * sn * w
     out[2] = w
     return True
