@@ -119,18 +119,65 @@ def test_seed2_law_a_target_step_settles_within_1_mm_without_running_away(robot,
     assert tr.extra['warnings'][-1] == 0
 
 
-def test_seed2_law_a_target_outside_the_workspace_stops_at_its_boundary_with_a_warning():
-    """The LWR4 (the Panda's boundary point at the orientation kept is next to its
-    stretched-out singularity: see the README's fault table)."""
-    _, p, x0, _ = _start('lwr4')
+def _seed2_outside(robot, **over):
+    """The seed-2 law given a target 1 m outside the workspace ball (away from its
+    centre through the start pose): (trace, the ball's boundary point, the law's last
+    waypoint, σ_min of the pose Jacobian at the final state)."""
+    _, p, x0, _ = _start(robot)
     ws = Workspace.from_params(p)
     out = ws.center + (x0 - ws.center) / np.linalg.norm(x0 - ws.center) * (ws.radius + 1.0)
     boundary, why = ws.project(out)
-    tr, _ = _step_run('lwr4', 'cartesian_nullspace_compliance', out)
-    assert 'watchdog' not in (tr.extra or {})
-    assert np.all(np.abs(tr.dq) < load_robot('lwr4').dq_max)
-    assert np.linalg.norm(tr.x[-1] - boundary) < 1e-3, (tr.x[-1], boundary)
-    assert tr.extra['warnings'][-1] == 1
+    assert why and np.isclose(np.linalg.norm(boundary - ws.center), ws.radius)
+    end = {}
+
+    def probe(state, ctl, sim):
+        end['stop'] = ctl.traj.p[-1].copy()
+        end['sigma'] = float(np.linalg.svd(ctl.dyn.frame_jacobian(ctl.frame, 'pose'), compute_uv=False)[-1])
+        return {'warnings': ctl.target_warnings}
+
+    scene, p, _, _ = _start(robot)
+    p.update(law='cartesian_nullspace_compliance', **over)
+    seen = {}
+
+    def on_tick(t, host):
+        if t >= T_STEP and 'set' not in seen:
+            seen['set'] = True
+            host.law.set_target(out)
+
+    # (5 s: the Panda's stop lies near its reach, its last millimetre converges slowly)
+    tr = run_closed_loop(scene, 'cartesian_nullspace_compliance', p, observer_gain=8.0, on_tick=on_tick, probe=probe,
+                         watchdog=True, duration=5.0)
+    return tr, x0, boundary, end['stop'], end['sigma']
+
+
+@pytest.mark.parametrize('robot', ['panda', 'lwr4'])
+def test_seed2_law_a_target_outside_the_workspace_stops_at_its_boundary_with_a_warning(robot):
+    """The target is projected onto the workspace ball; the LWR4 reaches that point.
+    The Panda's, at the orientation kept, lies at its reach (the arm stretched out,
+    J losing rank): the waypoint is moved back along the segment to the farthest point
+    whose q_D keeps σ_min(J) ≥ min_reach_sigma, a second warning, and the tool stops
+    there with every joint within its limit."""
+    tr, x0, boundary, stop, sigma = _seed2_outside(robot)
+    assert 'watchdog' not in (tr.extra or {}), tr.extra.get('watchdog')
+    assert np.all(np.abs(tr.dq) < load_robot(robot).dq_max), np.abs(tr.dq).max(axis=0)
+    assert np.linalg.norm(tr.x[-1] - stop) < 1e-3, (tr.x[-1], stop)
+    seg = boundary - x0
+    s = float((stop - x0) @ seg / (seg @ seg))
+    assert np.linalg.norm(stop - (x0 + s * seg)) < 1e-5 and 0.0 < s <= 1.0, (stop, s)   # (from the present pose)
+    if robot == 'lwr4':
+        assert np.linalg.norm(stop - boundary) < 1e-9, (stop, boundary)
+        assert tr.extra['warnings'][-1] == 1
+    else:
+        assert s < 0.95 and sigma >= 0.08, (s, sigma)
+        assert tr.extra['warnings'][-1] == 2
+
+
+def test_seed2_law_without_the_reach_margin_the_panda_runs_into_its_singularity():
+    """min_reach_sigma = 0 (only unsolvable poses moved back): the farthest solvable
+    point is the stretched-out arm; tracking into it drives joint 4 past its speed
+    limit (the speed watchdog trips)."""
+    tr, *_ = _seed2_outside('panda', min_reach_sigma=0.0)
+    assert 'joint 4' in tr.extra.get('watchdog', ''), tr.extra.get('watchdog')
 
 
 def test_without_the_bounds_the_panda_diverges_on_an_8_3_cm_step():

@@ -262,6 +262,7 @@ BOUND_DEFAULTS = {
     'max_tool_speed': 0.25,          # m/s
     'max_tool_accel': 1.0,           # m/s^2
     'max_tool_rotation_speed': 1.0,  # rad/s
+    'min_reach_sigma': 0.08,          # smallest singular value of the pose Jacobian at a running law's waypoint
     'max_task_error': 0.05,          # m
     'workspace_center': (0.0, 0.0, 0.31),   # m, world (the robot file gives each robot's)
     'workspace_radius': 0.85,        # m

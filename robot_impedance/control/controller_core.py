@@ -123,6 +123,10 @@ PARAMS = [
     P('max_tool_rotation_speed', 1.0, 'cartesian_nullspace_compliance: waypoints given to a running law are reached '
       'from the present tool pose with at most max_tool_speed, max_tool_accel and this rotation speed; 0 = not '
       'limited.', lo=0.0, hi=20.0, unit='rad/s'),
+    P('min_reach_sigma', 0.08, 'cartesian_nullspace_compliance: a waypoint given to a running law whose q_D (eq. 16) '
+      'has its pose Jacobian\'s smallest singular value below this counts as unreachable: it is moved back along its '
+      'segment (warning), so the arm never tracks into the stretched-out singularity; 0 = only unsolvable poses.',
+      lo=0.0, hi=1.0),
     P('max_task_error', 0.05, 'Cases I-III: the task error the law acts on is saturated to this norm (along its '
       'direction); 0 = not saturated.', lo=0.0, hi=10.0, unit='m'),
     P('max_rest_speed', 0.5, 'Cases I-III: the null-space rest reference moves to a new q_d at most this fast (norm '

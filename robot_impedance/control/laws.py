@@ -709,6 +709,7 @@ class CartesianNullspaceCompliance:
         self.v_max = float(get('max_tool_speed', BOUND_DEFAULTS['max_tool_speed']))
         self.a_max = float(get('max_tool_accel', BOUND_DEFAULTS['max_tool_accel']))
         self.w_max = float(get('max_tool_rotation_speed', BOUND_DEFAULTS['max_tool_rotation_speed']))
+        self.sigma_min = float(get('min_reach_sigma', BOUND_DEFAULTS['min_reach_sigma']))
         wp = tuple(p['pose_waypoints'])
         if self.traj is None or wp != getattr(self, '_wp_param', None):
             self._wp_param = self._wp = wp
@@ -776,23 +777,25 @@ class CartesianNullspaceCompliance:
         q0 = np.asarray(q, dtype=float)
         out = []
         moved = False
+        running = self._bounded and self._ticked
         for i in range(len(self.traj)):
             try:
-                q0 = solve_qD(sd, self.frame, (self.traj.p[i], self.traj.R[i]), q0=q0)
+                q0 = self._solve_waypoint(sd, self.traj.p[i], self.traj.R[i], q0, running and i > 0)
             except QDSolveError:
-                if not (self._bounded and self._ticked and i > 0):
+                if not (running and i > 0):
                     raise
-                # A pose given to a running law that no configuration reaches (e.g. a
-                # workspace boundary point at the orientation kept): the waypoint is
-                # moved back along the segment from the one before to the farthest point
-                # that is reached (bisection), and reported.
+                # A pose given to a running law that no configuration reaches well away
+                # from a singularity (e.g. a workspace boundary point at the orientation
+                # kept, where the arm would be stretched out): the waypoint is moved back
+                # along the segment from the one before to the farthest point that is
+                # reached with σ_min(J(q_D)) ≥ min_reach_sigma (bisection), and reported.
                 a, b, p0 = 0.0, 1.0, self.traj.p[i - 1].copy()
                 d = self.traj.p[i] - p0
                 q_ok = q0
                 for _ in range(12):
                     m = 0.5 * (a + b)
                     try:
-                        q_ok = solve_qD(sd, self.frame, (p0 + m * d, self.traj.R[i]), q0=q0)
+                        q_ok = self._solve_waypoint(sd, p0 + m * d, self.traj.R[i], q0, True)
                         a = m
                     except QDSolveError:
                         b = m
@@ -800,13 +803,28 @@ class CartesianNullspaceCompliance:
                 moved = True
                 q0 = q_ok
                 self.target_warnings += 1
-                self.warning = (f'tool waypoint {i} is not reachable at its orientation: stopping at '
-                                f'{np.round(self.traj.p[i], 4).tolist()}')
+                self.warning = (f'tool waypoint {i} is not reachable at its orientation away from a singularity: '
+                                f'stopping at {np.round(self.traj.p[i], 4).tolist()}')
             out.append(q0)
         if moved:
             w = np.column_stack((self.traj.t, self.traj.p, [quat_from_matrix(R) for R in self.traj.R]))
             self.traj = PoseTrajectory(w.reshape(-1))
         self.q_D_waypoints = np.array(out)
+
+    def _solve_waypoint(self, sd, p, R, q0, margin: bool) -> np.ndarray:
+        """q_D of one waypoint pose (eq. 16, solve_qD from q0); with ``margin`` (a waypoint
+        given to a running law) a q_D whose pose Jacobian has its smallest singular value
+        below ``min_reach_sigma`` is refused as unreachable too (QDSolveError): at the
+        reach boundary the arm is stretched out, J loses rank and the law's joint speeds
+        grow as ‖ξ̇‖ / σ_min, beyond the robot's limits (the Panda's elbow at 2.3 rad/s,
+        limit 2.175)."""
+        qD = solve_qD(sd, self.frame, (p, R), q0=q0)
+        if margin and self.sigma_min > 0.0:
+            sd.update(qD, np.zeros_like(qD))     # (the solver's own model: nothing else reads its state)
+            sigma = float(np.linalg.svd(sd.frame_jacobian(self.frame, 'pose'), compute_uv=False)[-1])
+            if sigma < self.sigma_min:
+                raise QDSolveError(f'q_D has sigma_min(J) = {sigma:.4g} < min_reach_sigma {self.sigma_min}')
+        return qD
 
     def q_D(self, t: float) -> np.ndarray:
         tr, Q = self.traj, self.q_D_waypoints
