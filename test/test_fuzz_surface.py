@@ -110,6 +110,44 @@ def test_an_undamped_null_space_settles_with_the_damping_floor():
     assert _rest_step({}, B_d=0.0).settle() < fz.SETTLE_TIME
 
 
+def _x_d_step(over, unchecked=None, **gains):
+    """The LWR4 at rest under nullspace_impedance, ``over`` in its parameters from the
+    start, then an x_d step of 7.8 mm up with ``gains`` (through validate) and
+    ``unchecked`` (not) in the same update: the 1000-episode soak's two finds."""
+    ep = fz.Episode(robot='lwr4')
+    ep.p.update(over)
+    ep.tick(5)
+    x = list(ep.base['x_d'])
+    x[2] += 0.0078125
+    ep.set_param('x_d', x)
+    for k, v in gains.items():
+        ep.set_param(k, v)
+    if unchecked:
+        ep._staged = ep.p = {**(ep._staged or ep.p), **unchecked}
+    ep.tick(14)
+    return ep
+
+
+def test_an_undamped_task_settles_with_the_damping_floor():
+    """K_v = 0 (in its range) leaves eq. (2)'s task loop undamped: the tool oscillates for
+    good; the damping-ratio floor (min_task_damping_ratio: K_v >= 2 zeta sqrt(K_p)) lets
+    it settle."""
+    with pytest.raises(AssertionError, match='not settled'):
+        _x_d_step({'min_task_damping_ratio': 0.0}, K_v=0.0).settle()
+    assert _x_d_step({}, K_v=0.0).settle() < fz.SETTLE_TIME
+
+
+def test_a_torque_rate_limit_too_slow_for_gravity_is_out_of_its_range():
+    """A command slewing at 10 Nm/s cannot follow the gravity torque of the moving arm:
+    the LWR4 swings past its speed limits. The range starts at 100 Nm/s (a tenth of
+    libfranka's 1000)."""
+    assert fz.validate(fz.SPECS['torque_rate_limit'], 10.0) is not None
+    assert fz.validate(fz.SPECS['torque_rate_limit'], 100.0) is None
+    with pytest.raises(AssertionError, match='joint speed'):
+        _x_d_step({}, {'torque_rate_limit': 10.0}).settle()
+    assert _x_d_step({}, torque_rate_limit=100.0).settle() < fz.SETTLE_TIME
+
+
 def test_fuzz_in_process_short():
     _run(60, 12)
 

@@ -94,7 +94,8 @@ PARAMS = [
     P('torque_limits', [0.0] * 7, 'Command saturation per joint; 0 (or more than the robot description\'s effort '
       'limit) = that limit.', lo=0.0, hi=1000.0, length=7, unit='Nm'),
     P('torque_rate_limit', 1000.0, 'Largest change of a joint\'s command per second of stamp time between answered '
-      'states (libfranka: 1000 Nm/s).', lo=1.0, hi=1e6, unit='Nm/s'),
+      'states (libfranka: 1000 Nm/s). Below ~30 Nm/s the command cannot follow the gravity torque of a moving '
+      'arm, which then swings past its speed limits: the range starts at 100.', lo=100.0, hi=1e6, unit='Nm/s'),
     P('ramp_time', 0.5, 'Start-up ramp: for this long (stamp time) after the first state, and after a stamp gap '
       'above max_stamp_gap, the command blends from the hold torque g(q) - hold_damping M(q) dq to the law\'s; '
       '0 = no ramp.', lo=0.0, hi=60.0, unit='s'),
@@ -135,6 +136,8 @@ PARAMS = [
       unit='rad/s^2'),
     P('min_null_damping_ratio', 0.04, 'Cases I-III: each joint\'s null-space damping B_d is raised to at least '
       'this ratio of critical, 2 zeta sqrt(K_d M_ii(q)); 0 = B_d as given.', lo=0.0, hi=2.0),
+    P('min_task_damping_ratio', 0.05, 'Cases I and III: the task damping K_v is raised to at least this ratio of '
+      'critical, 2 zeta sqrt(K_p) (eq. 2\'s loop per axis); 0 = K_v as given.', lo=0.0, hi=2.0),
     P('workspace_center', (0.0, 0.0, 0.31), 'Tool targets are kept inside a ball around this point (world; the '
       'robot file gives the shoulder).', lo=-5.0, hi=5.0, length=3, unit='m'),
     P('workspace_radius', 0.85, 'Radius of that ball; a target outside stops at its boundary (warning).', lo=0.05,

@@ -373,7 +373,8 @@ class NullSpaceImpedance(_Seed1Law):
     K_d = 8).
     Bounds (`_Seed1Law`, docs/SEED1.md): in eq. (2) x_d → r(t) (rate-limited
     reference, goal in the workspace) and x̃ → sat_{e_max}(r − x), so
-    ‖K_p x̃‖ ≤ K_p·max_task_error; τ saturated with the task's priority over N#ᵀ f.
+    ‖K_p x̃‖ ≤ K_p·max_task_error; τ saturated with the task's priority over N#ᵀ f;
+    K_v raised to 2 ζ_min √K_p at least (``min_task_damping_ratio``).
     """
 
     def __init__(self, dyn: Dynamics, frame: str, p, *, use_residual: bool):
@@ -389,6 +390,14 @@ class NullSpaceImpedance(_Seed1Law):
     def configure(self, p) -> None:
         self._configure_common(p)
         self.Kp, self.Kv = float(p['K_p']), float(p['K_v'])
+        # The task's damping floor (bounds on): the closed loop of eq. (2) per axis is
+        # x̃̈ + K_v x̃̇ + K_p x̃ = 0, damping ratio K_v / (2 √K_p); K_v is raised to
+        # 2 ζ_min √K_p at least (``min_task_damping_ratio``): K_v = 0 (in its range)
+        # leaves the task undamped and the tool oscillates for good.
+        get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
+        zeta = float(get('min_task_damping_ratio', BOUND_DEFAULTS['min_task_damping_ratio']))
+        if self._bounded and zeta > 0.0:
+            self.Kv = max(self.Kv, 2.0 * zeta * math.sqrt(max(self.Kp, 0.0)))
 
     def compute(self, x: LawInput) -> np.ndarray:
         # The tick's algebra below in one compiled call (kernels.laws.seed1_impedance);

@@ -23,10 +23,13 @@ refused SetParameters with a reason, never an exception at a later tick.
 from __future__ import annotations
 
 import math
+import numbers
 import threading
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Callable, Sequence
+
+import numpy as np
 
 __all__ = ['P', 'ParamSet', 'as_double', 'validate', 'check_pose_waypoints']
 
@@ -92,34 +95,100 @@ def as_double(spec: P, value):
     return value
 
 
+def _kind(spec: P) -> str:
+    """What ``spec`` holds, decided by its default: 'bool', 'str', 'int', 'float',
+    or an array of one of them ('bool[]', 'str[]', 'int[]', 'float[]'). An empty
+    array default is a string array if the spec has choices, else a float array."""
+    d = spec.default
+    if isinstance(d, (bool, str)):
+        return type(d).__name__
+    if isinstance(d, int):
+        return 'int'
+    if isinstance(d, float):
+        return 'float'
+    items = list(d)
+    if not items:
+        return 'str[]' if spec.choices else 'float[]'
+    if all(isinstance(x, bool) for x in items):
+        return 'bool[]'
+    if all(isinstance(x, str) for x in items):
+        return 'str[]'
+    if all(isinstance(x, int) and not isinstance(x, bool) for x in items):
+        return 'int[]'
+    return 'float[]'
+
+
+def _is_bool(v) -> bool:
+    return isinstance(v, (bool, np.bool_))
+
+
+def _number_reason(kind: str, v) -> str | None:
+    """Why ``v`` is not a finite number of ``kind`` ('int' or 'float'), or None.
+
+    A float takes any real number (int, float, numpy's); an int takes an integer or a
+    float with an integral value. Neither takes a bool, a string or anything else."""
+    if _is_bool(v) or not isinstance(v, numbers.Real):
+        return f'must be {"an integer" if kind == "int" else "a number"}, got {type(v).__name__} {v!r}'
+    try:
+        f = float(v)
+    except (TypeError, ValueError, OverflowError):
+        return f'{v!r} is not a finite number'
+    if not math.isfinite(f):
+        return f'{v} is not finite'
+    if kind == 'int' and not isinstance(v, numbers.Integral) and not f.is_integer():
+        return f'must be an integer, got {v!r}'
+    return None
+
+
 def validate(spec: P, value) -> str | None:
-    """The reason ``value`` is refused for ``spec``, or None if it is acceptable."""
-    if isinstance(spec.default, bool):
-        return None if isinstance(value, bool) else f'{spec.name} must be a bool'
-    if isinstance(spec.default, str):
+    """The reason ``value`` is refused for ``spec``, or None if it is acceptable.
+
+    The type is the default's (:func:`_kind`): a bool spec takes a bool only; a string
+    spec a string (one of the choices, if any); a float spec any finite real number
+    (Python's or numpy's, never a bool or a string); an int spec an integer (or an
+    integral float); an array spec a sequence (not a string) whose every element is of
+    the element type, so a numeric array refuses a string, a bool or a non-finite
+    number anywhere in it. Then the length, the range of every number, the choices and
+    the spec's ``check``."""
+    kind = _kind(spec)
+    if kind == 'bool':
+        return None if _is_bool(value) else f'{spec.name} must be a bool, got {type(value).__name__}'
+    if kind == 'str':
         if not isinstance(value, str):
-            return f'{spec.name} must be a string'
+            return f'{spec.name} must be a string, got {type(value).__name__}'
         if spec.choices and value not in spec.choices:
             return f'{spec.name}={value!r} is not one of {list(spec.choices)}'
         return None
-    if isinstance(spec.default, (int, float)):
-        values, what = [value], spec.name
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return f'{spec.name} must be a number'
+    if kind in ('int', 'float'):
+        values, what, elem = [value], spec.name, kind
+        reason = _number_reason(kind, value)
+        if reason is not None:
+            return f'{spec.name} {reason}'
     else:
-        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
-            return f'{spec.name} must be an array'
-        values, what = list(value), f'{spec.name} element'
+        if isinstance(value, (str, bytes, dict)) or not hasattr(value, '__len__') or not hasattr(value, '__iter__'):
+            return f'{spec.name} must be an array, got {type(value).__name__}'
+        values = list(value.tolist() if isinstance(value, np.ndarray) else value)
+        what, elem = f'{spec.name} element', kind[:-2]
         if spec.length is not None and len(values) != spec.length:
             return f'{spec.name} needs {spec.length} values, got {len(values)}'
+        for i, v in enumerate(values):
+            if elem == 'str':
+                ok = isinstance(v, str)
+            elif elem == 'bool':
+                ok = _is_bool(v)
+            else:
+                reason = _number_reason(elem, v)
+                if reason is not None:
+                    return f'{what} {i} {reason}'
+                continue
+            if not ok:
+                return f'{what} {i} must be a {elem}, got {type(v).__name__} {v!r}'
         if spec.choices:
             bad = [v for v in values if v not in spec.choices]
             return f'{spec.name} values {bad} are not in {list(spec.choices)}' if bad else None
-        if values and isinstance(values[0], str):
+        if elem in ('str', 'bool'):
             return None
     for v in values:
-        if isinstance(v, float) and not math.isfinite(v):
-            return f'{what} {v} is not finite'
         if spec.lo is not None and v < spec.lo:
             return f'{what} {v} is below the minimum {spec.lo}'
         if spec.hi is not None and v > spec.hi:
