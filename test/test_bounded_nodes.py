@@ -170,3 +170,83 @@ def test_simulator_reports_joint_speeds_beyond_the_robots_limits(tmp_path):
         assert over > 0
         assert int(a.status['overspeed_states']) >= over, a.status   # (a re-sent state counts again)
         assert 'joint 7' in a.status['overspeed'] and float(a.status['max_speed_ratio']) > 1.0
+
+
+@pytest.fixture
+def seed2_graph(tmp_path):
+    """The seed-2 graph's arm (seed2_ns: sim_bridge on panda_seed2 in lockstep, the
+    controller on cartesian_nullspace_compliance with null-space compliance, no ramp);
+    no supervisor: in that variant it only reports, and no head is near the tool."""
+    sim = NodeProcess('sim_bridge', params={'scene': 'panda_seed2', 'duration': 0.0, 'mode': 'lockstep',
+                                            'on_timeout': 'hold', 'status_period': 0.1},
+                      log_path=tmp_path / 'sim.log')
+    ctl = NodeProcess('impedance_controller', params={'robot': 'panda', 'law': 'cartesian_nullspace_compliance',
+                                                      'nullspace': 'compliance', 'ramp_time': 0.0,
+                                                      'status_period': 0.1},
+                      log_path=tmp_path / 'ctl.log')
+    ctl.start()
+    sim.start()
+    yield sim, ctl
+    assert (ctl.stop(), sim.stop()) == (0, 0), (ctl.log_text()[-2000:], sim.log_text()[-2000:])
+
+
+def test_seed2_law_ee_target_steps_through_the_nodes_stay_within_the_watchdog_limits(seed2_graph):
+    """Typed ee_target steps on the seed-2 law (the arm's null space still moving toward
+    q_D): a 10 cm step converges within 1 mm; one outside the workspace stops short of
+    the boundary, still, with a reported warning; a target with a non-unit quaternion
+    is refused, counted in the status, and nothing moves. Every state of the run: each
+    joint below its velocity limit, the speed watchdog never trips."""
+    from robot_impedance.model.robots import load_robot
+    sim, ctl = seed2_graph
+    desc = load_robot('panda')
+    pa = robot_defaults('panda', 'impedance_controller')
+    with client() as c:
+        w = Watch(c)
+        ratio = [0.0]
+        dq_last = [np.zeros(7)]
+
+        def on_state(m):
+            dq = np.abs(np.array(m.velocity))
+            dq_last[0] = dq
+            ratio[0] = max(ratio[0], float((dq / np.asarray(desc.dq_max)).max()))
+        c.node.create_subscription(JointState, 'joint_states', on_state, CONTROL_QOS)
+        assert c.spin_until(lambda: w.t > 4.0 and w.status, 180), ctl.log_text()[-2000:]
+        x0 = w.pose.copy()
+        d = np.array([0.0, 0.5, 1.0]) / np.linalg.norm([0.0, 0.5, 1.0])
+        goal = x0 + 0.1 * d
+        w.target(goal)
+        w.run_for(c, 3.0)
+        assert np.linalg.norm(w.pose - goal) < 1e-3, (w.pose, goal)
+        assert int(w.status.get('target_warnings', -1)) == 0, w.status
+        # Outside the workspace ball (through the present pose, away from its centre).
+        ws = Workspace(pa['workspace_center'], pa['workspace_radius'], pa['workspace_z_min'])
+        here = w.pose.copy()
+        out = ws.center + (here - ws.center) / np.linalg.norm(here - ws.center) * (ws.radius + 1.0)
+        edge, why = ws.project(out)
+        assert why
+        w.target(out)
+        w.run_for(c, 5.0)      # (its stop lies near the reach: the last millimetres converge slowly)
+        assert c.spin_until(lambda: int(w.status.get('target_warnings', 0)) >= 1, 5), w.status
+        assert 'singularity' in w.status['target_warning'] or 'outside' in w.status['target_warning'], w.status
+        stop = w.pose.copy()
+        seg = edge - here
+        s = float((stop - here) @ seg / (seg @ seg))
+        assert 0.0 < s <= 1.0 + 1e-3 and np.linalg.norm(stop - (here + s * seg)) < 2e-3, (stop, here, edge)
+        assert np.linalg.norm(stop - ws.center) <= ws.radius + 1e-3
+        w.run_for(c, 1.0)
+        assert np.linalg.norm(w.pose - stop) < 1e-3, (w.pose, stop)      # converged
+        assert dq_last[0].max() < 0.05, dq_last[0]                       # still
+        stop = w.pose.copy()
+        # Refused: a non-unit quaternion (counted, reported); the tool stays.
+        n = int(w.status.get('refused_targets', 0))
+        m = PoseStamped()
+        m.header.frame_id = 'world'
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in x0)
+        m.pose.orientation.w = 2.0
+        w.pub.publish(m)
+        w.run_for(c, 0.5)
+        assert c.spin_until(lambda: int(w.status.get('refused_targets', 0)) == n + 1, 5), w.status
+        assert np.linalg.norm(w.pose - stop) < 1e-3, (w.pose, stop)
+        assert ratio[0] < 1.0, ratio[0]
+        assert int(w.status.get('watchdog_trips', -1)) == 0 and 'watchdog' not in w.status.get('latched_keys', ''), \
+            w.status
