@@ -76,3 +76,30 @@ def test_every_node_exits_cleanly_within_a_second(tmp_path, sig):
     assert not slow, f'slower than 1 s after {sig.name}: {slow}'
     counts = topic_counts(str(bag))
     assert all(counts.get(t, 0) >= n > 0 for t, n in before.items()), (counts, before)
+
+
+@pytest.mark.parametrize('name', ['sim_bridge', 'impedance_controller', 'torque_observer', 'scbf_supervisor'])
+def test_a_signal_during_the_imports_ends_the_node_quietly(tmp_path, name):
+    """SIGINT while the node's modules are still being imported (the interpreter's
+    import-time log shows quiet_start done, the node's own module not yet): exit code
+    0, no traceback. (Before quiet_start these four ended with a KeyboardInterrupt
+    traceback.)"""
+    from robot_impedance.nodes.procs import ros_isolation_env
+    env = dict(ros_isolation_env(), PYTHONPROFILEIMPORTTIME='1')
+    log = tmp_path / f'{name}.log'
+    p = NodeProcess(name, log_path=log, env=env).start()
+    try:
+        t0 = time.monotonic()
+        while 'robot_impedance.nodes.quiet_start' not in p.log_text():
+            assert p.poll() is None and time.monotonic() - t0 < 60, p.log_text()[-2000:]
+            time.sleep(0.002)
+        p.signal(signal.SIGINT)
+        seen = p.log_text()
+        code = p.wait(timeout=10)
+    finally:
+        p.stop()
+    import re
+    assert not re.search(r'\|\s*rclpy$', seen, re.M), 'rclpy was imported before the signal: not the case tested'
+    text = p.log_text()
+    assert code == 0, (code, text[-2000:])
+    assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text[-2000:]
