@@ -9,7 +9,7 @@ Inputs (one per tick at most, between states):
   target      ee_target: inside the workspace (a step of up to TARGET_STEP from the
               start pose) or outside it (beyond ±5 m, non-unit quaternion, other frame)
   gain        K_p, K_v, B_d, K_d, joint_damping, torque_rate_limit: any value in
-              the declared range, or outside it (refused by validate)
+              the whole declared range, or outside it (refused by validate)
   array       x_d, q_d, torque_limits, pose_waypoints: arrays of every length 0-17,
               elements in and out of range (refused unless validate accepts)
   wrench      sim/tool_wrench up to 1e30 N (refused beyond max_tool_force /
@@ -52,12 +52,11 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 anyfloat = st.one_of(finite, st.just(math.nan), st.just(math.inf), st.floats(-1e30, 1e30))
 
 
-# The gains are drawn within [lo, GAIN_BAND x default] of their declared range (and
-# outside it, refused). The whole declared range is not yet safe: K_p 3.5e4, K_v 8e3,
-# K_d 8.6e3 (each within its range) drive the Panda's joints beyond their speed
-# limits at a 1 ms period: discrete-time instability the laws do not bound yet
-# (issue 14 items 1 and 4: bounded laws, speed watchdog).
-GAIN_BAND = 4.0
+# The gains are drawn from their whole declared range (and outside it, refused): the
+# laws' sampled-loop ceilings (max_damping_period_ratio, max_stiffness_period_ratio)
+# and damping floors keep every accepted set stable at the 1 ms period (without them
+# K_p 3.5e4, K_v 8e3, K_d 8.6e3 or B_d 1e3 drove a joint beyond its speed limit).
+
 # Targets inside the workspace are steps of up to TARGET_STEP from the start pose: a
 # 3 cm step of the LWR4 under nullspace_impedance (no reference rate limit yet, issue
 # 14 item 1) moves joint 5 at 3.7 rad/s, beyond its 3.56 rad/s limit.
@@ -66,8 +65,7 @@ TARGET_STEP = 0.01   # m
 
 def gain_values(name):
     s = SPECS[name]
-    hi = min(s.hi, GAIN_BAND * s.default) if s.default > 0 else s.hi
-    return st.one_of(st.floats(s.lo, hi), anyfloat)
+    return st.one_of(st.floats(s.lo, s.hi), anyfloat)
 
 
 def array_values(name, base=None):

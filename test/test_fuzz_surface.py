@@ -148,6 +148,44 @@ def test_a_torque_rate_limit_too_slow_for_gravity_is_out_of_its_range():
     assert _x_d_step({}, torque_rate_limit=100.0).settle() < fz.SETTLE_TIME
 
 
+def _wrist(over, **gains):
+    ep = fz.Episode(robot='lwr4')
+    ep.p.update(over)
+    ep.tick(5)
+    for k, v in gains.items():
+        ep.set_param(k, v)
+    ep.tick(1)
+    return ep
+
+
+NO_CEILINGS = {'max_damping_period_ratio': 0.0, 'max_stiffness_period_ratio': 0.0}
+
+
+def test_a_null_space_damping_at_its_maximum_keeps_the_lwr4_wrist_within_its_speed_limit():
+    """B_d = 1000 Nm s/rad (the top of its range) on the LWR4's wrist, m_7 = 0.010 kg m^2:
+    applied one 1 ms period late, -B_d dq overshoots each tick (B T / m = 99) and joint 7
+    spins past 3.21 rad/s (what a random fuzz run found); the sampled-loop ceiling
+    B_d,i <= 0.5 m_i / T keeps it still."""
+    with pytest.raises(AssertionError, match='joint speed'):
+        _wrist(NO_CEILINGS, B_d=1000.0).settle()
+    assert _wrist({}, B_d=1000.0).settle() < fz.SETTLE_TIME
+
+
+@pytest.mark.parametrize('robot', ['lwr4', 'panda'])
+def test_every_gain_at_the_top_of_its_range_settles(robot):
+    """K_p, K_v, K_d, B_d all at their maxima (1e5, 1e4, 1e4, 1e3) and a 1 cm x_d step:
+    within the robot's speed limits and still within SETTLE_TIME."""
+    ep = fz.Episode(robot=robot)
+    ep.tick(5)
+    x = list(ep.base['x_d'])
+    x[2] += 0.01
+    ep.set_param('x_d', x)
+    for k in ('K_p', 'K_v', 'K_d', 'B_d'):
+        ep.set_param(k, fz.SPECS[k].hi)
+    ep.tick(300)
+    assert ep.settle() < fz.SETTLE_TIME
+
+
 def test_fuzz_in_process_short():
     _run(60, 12)
 

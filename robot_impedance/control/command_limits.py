@@ -271,6 +271,9 @@ BOUND_DEFAULTS = {
     'max_rest_speed': 0.5,           # rad/s (norm over the joints)
     'max_rest_accel': 2.0,           # rad/s^2
     'min_null_damping_ratio': 0.04,  # ζ_min of the null-space impedance per joint
+    'max_damping_period_ratio': 0.5,     # c_B: B_d,i ≤ c_B m_i / T, K_v ≤ c_B / T
+    'max_stiffness_period_ratio': 0.01,  # c_K: K_d,i ≤ c_K m_i / T², K_p ≤ c_K / T²
+    'nominal_period': 0.001,         # s
     'min_task_damping_ratio': 0.05,  # ζ_min of Cases I and III's task loop (K_v ≥ 2 ζ_min √K_p)
     'max_joint_speed_factor': 1.0,   # × the robot description's velocity limits
     'max_power': 1000.0,             # W, Σ |τ_i q̇_i|

@@ -136,6 +136,10 @@ PARAMS = [
       unit='rad/s^2'),
     P('min_null_damping_ratio', 0.04, 'Cases I-III: each joint\'s null-space damping B_d is raised to at least '
       'this ratio of critical, 2 zeta sqrt(K_d M_ii(q)); 0 = B_d as given.', lo=0.0, hi=2.0),
+    P('max_damping_period_ratio', 0.5, 'Cases I-III: ceilings of the sampled loop, m_i = 1/(M^-1)_ii joint i\'s '
+      'own inertia, T = nominal_period: B_d,i <= this x m_i / T and K_v <= this / T; 0 = none.', lo=0.0, hi=10.0),
+    P('max_stiffness_period_ratio', 0.01, 'Cases I-III: ... and K_d,i <= this x m_i / T^2, K_p <= this / T^2; '
+      '0 = none.', lo=0.0, hi=10.0),
     P('min_task_damping_ratio', 0.05, 'Cases I and III: the task damping K_v is raised to at least this ratio of '
       'critical, 2 zeta sqrt(K_p) (eq. 2\'s loop per axis); 0 = K_v as given.', lo=0.0, hi=2.0),
     P('workspace_center', (0.0, 0.0, 0.31), 'Tool targets are kept inside a ball around this point (world; the '

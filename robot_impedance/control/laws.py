@@ -175,7 +175,13 @@ class _Seed1Law:
         space): q̃ = q_r − q, so a light joint outside the task (the Panda's wrist)
         never springs to a q_d step;
       * B_d of eq. (3) is raised per joint to 2 ζ_min √(K_d M_ii) at least
-        (``min_null_damping_ratio``): B_d = 0 leaves the null space undamped.
+        (``min_null_damping_ratio``): B_d = 0 leaves the null space undamped;
+      * the sampled loop's ceilings per joint, m_i = 1/(M⁻¹)_ii its own inertia and T
+        the control period (``nominal_period``): K_d,i ≤ c_K m_i/T², B_d,i ≤ c_B m_i/T
+        (``max_stiffness_period_ratio``, ``max_damping_period_ratio``): a damping torque
+        −B q̇ applied one period late on a light joint is unstable once B T/m ≳ 1 (B_d
+        = 1000, in its range, spun the LWR4's wrist, m_7 = 0.010 kg m², past its speed
+        limit); in eq. (2) alike, K_v ≤ c_B/T and K_p ≤ c_K/T² (unit mass).
     """
 
     _bounded = False
@@ -192,7 +198,8 @@ class _Seed1Law:
         # A running law keeps its rest reference where it is: a new q_d is its goal (below)
         q_now = qref.r.copy() if qref is not None and qref.r is not None and q_goal.shape == (n,) else q_goal
         self._Bd_user = _vec(p, 'B_d', n)
-        self._set_gains(np.asarray(p['x_d'], dtype=float), q_now, self._Bd_user, _vec(p, 'K_d', n))
+        self._Kd_user = _vec(p, 'K_d', n)
+        self._set_gains(np.asarray(p['x_d'], dtype=float), q_now, self._Bd_user, self._Kd_user.copy())
         self._configure_bounds(p)
         self._configure_rest(p, q_goal)
 
@@ -204,6 +211,9 @@ class _Seed1Law:
         v = float(get('max_rest_speed', BOUND_DEFAULTS['max_rest_speed']))
         a = float(get('max_rest_accel', BOUND_DEFAULTS['max_rest_accel']))
         self.zeta_min = float(get('min_null_damping_ratio', BOUND_DEFAULTS['min_null_damping_ratio']))
+        self.period = float(get('nominal_period', BOUND_DEFAULTS['nominal_period']))
+        self.c_damp = float(get('max_damping_period_ratio', BOUND_DEFAULTS['max_damping_period_ratio']))
+        self.c_stiff = float(get('max_stiffness_period_ratio', BOUND_DEFAULTS['max_stiffness_period_ratio']))
         qref = getattr(self, 'qref', None)
         if qref is None:
             qref = self.qref = ReferenceFilter(v, a, n)
@@ -236,12 +246,24 @@ class _Seed1Law:
         self._damp_dirty = False
         if self._gains is None:
             return
-        B = self._gains[3 + 2 * self.dyn.nq:]
-        if self._bounded and self.zeta_min > 0.0:
+        n = self.dyn.nq
+        B, K = self._gains[3 + 2 * n:], self._gains[3 + n:3 + 2 * n]
+        K[:] = self._Kd_user
+        B[:] = self._Bd_user
+        if not self._bounded:
+            return
+        T = self.period
+        if T > 0.0 and (self.c_damp > 0.0 or self.c_stiff > 0.0):
+            # The sampled loop's ceilings: joint i's own inertia m_i = 1 / (M⁻¹)_ii (the
+            # others free): K_d,i ≤ c_K m_i / T², B_d,i ≤ c_B m_i / T (see the class).
+            m_eff = 1.0 / np.diag(self.dyn.mass_inverse())
+            if self.c_stiff > 0.0:
+                K[:] = np.minimum(K, self.c_stiff * m_eff / (T * T))
+            if self.c_damp > 0.0:
+                B[:] = np.minimum(B, self.c_damp * m_eff / T)
+        if self.zeta_min > 0.0:
             m = np.diag(self.dyn.mass())
-            B[:] = np.maximum(self._Bd_user, 2.0 * self.zeta_min * np.sqrt(np.maximum(self.Kd, 0.0) * m))
-        else:
-            B[:] = self._Bd_user
+            B[:] = np.maximum(B, 2.0 * self.zeta_min * np.sqrt(np.maximum(K, 0.0) * m))
 
     def _bound_rest(self, t: float) -> None:
         """Before the tick's equations: the rest reference q_d(t) and the damping floor."""
@@ -396,8 +418,14 @@ class NullSpaceImpedance(_Seed1Law):
         # leaves the task undamped and the tool oscillates for good.
         get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
         zeta = float(get('min_task_damping_ratio', BOUND_DEFAULTS['min_task_damping_ratio']))
-        if self._bounded and zeta > 0.0:
-            self.Kv = max(self.Kv, 2.0 * zeta * math.sqrt(max(self.Kp, 0.0)))
+        if self._bounded:
+            T = self.period
+            if T > 0.0 and self.c_stiff > 0.0:
+                self.Kp = min(self.Kp, self.c_stiff / (T * T))
+            if T > 0.0 and self.c_damp > 0.0:
+                self.Kv = min(self.Kv, self.c_damp / T)
+            if zeta > 0.0:
+                self.Kv = max(self.Kv, 2.0 * zeta * math.sqrt(max(self.Kp, 0.0)))
 
     def compute(self, x: LawInput) -> np.ndarray:
         # The tick's algebra below in one compiled call (kernels.laws.seed1_impedance);
