@@ -94,7 +94,8 @@ PARAMS = [
     P('torque_limits', [0.0] * 7, 'Command saturation per joint; 0 (or more than the robot description\'s effort '
       'limit) = that limit.', lo=0.0, hi=1000.0, length=7, unit='Nm'),
     P('torque_rate_limit', 1000.0, 'Largest change of a joint\'s command per second of stamp time between answered '
-      'states (libfranka: 1000 Nm/s).', lo=1.0, hi=1e6, unit='Nm/s'),
+      'states (libfranka: 1000 Nm/s). Below ~30 Nm/s the command cannot follow the gravity torque of a moving '
+      'arm, which then swings past its speed limits: the range starts at 100.', lo=100.0, hi=1e6, unit='Nm/s'),
     P('ramp_time', 0.5, 'Start-up ramp: for this long (stamp time) after the first state, and after a stamp gap '
       'above max_stamp_gap, the command blends from the hold torque g(q) - hold_damping M(q) dq to the law\'s; '
       '0 = no ramp.', lo=0.0, hi=60.0, unit='s'),
@@ -123,6 +124,10 @@ PARAMS = [
     P('max_tool_rotation_speed', 1.0, 'cartesian_nullspace_compliance: waypoints given to a running law are reached '
       'from the present tool pose with at most max_tool_speed, max_tool_accel and this rotation speed; 0 = not '
       'limited.', lo=0.0, hi=20.0, unit='rad/s'),
+    P('min_reach_sigma', 0.08, 'cartesian_nullspace_compliance: a waypoint given to a running law whose q_D (eq. 16) '
+      'has its pose Jacobian\'s smallest singular value below this counts as unreachable: it is moved back along its '
+      'segment (warning), so the arm never tracks into the stretched-out singularity; 0 = only unsolvable poses.',
+      lo=0.0, hi=1.0),
     P('max_task_error', 0.05, 'Cases I-III: the task error the law acts on is saturated to this norm (along its '
       'direction); 0 = not saturated.', lo=0.0, hi=10.0, unit='m'),
     P('max_rest_speed', 0.5, 'Cases I-III: the null-space rest reference moves to a new q_d at most this fast (norm '
@@ -131,6 +136,12 @@ PARAMS = [
       unit='rad/s^2'),
     P('min_null_damping_ratio', 0.04, 'Cases I-III: each joint\'s null-space damping B_d is raised to at least '
       'this ratio of critical, 2 zeta sqrt(K_d M_ii(q)); 0 = B_d as given.', lo=0.0, hi=2.0),
+    P('max_damping_period_ratio', 0.5, 'Cases I-III: ceilings of the sampled loop, m_i = 1/(M^-1)_ii joint i\'s '
+      'own inertia, T = nominal_period: B_d,i <= this x m_i / T and K_v <= this / T; 0 = none.', lo=0.0, hi=10.0),
+    P('max_stiffness_period_ratio', 0.01, 'Cases I-III: ... and K_d,i <= this x m_i / T^2, K_p <= this / T^2; '
+      '0 = none.', lo=0.0, hi=10.0),
+    P('min_task_damping_ratio', 0.05, 'Cases I and III: the task damping K_v is raised to at least this ratio of '
+      'critical, 2 zeta sqrt(K_p) (eq. 2\'s loop per axis); 0 = K_v as given.', lo=0.0, hi=2.0),
     P('workspace_center', (0.0, 0.0, 0.31), 'Tool targets are kept inside a ball around this point (world; the '
       'robot file gives the shoulder).', lo=-5.0, hi=5.0, length=3, unit='m'),
     P('workspace_radius', 0.85, 'Radius of that ball; a target outside stops at its boundary (warning).', lo=0.05,

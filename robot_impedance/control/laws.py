@@ -175,7 +175,13 @@ class _Seed1Law:
         space): q̃ = q_r − q, so a light joint outside the task (the Panda's wrist)
         never springs to a q_d step;
       * B_d of eq. (3) is raised per joint to 2 ζ_min √(K_d M_ii) at least
-        (``min_null_damping_ratio``): B_d = 0 leaves the null space undamped.
+        (``min_null_damping_ratio``): B_d = 0 leaves the null space undamped;
+      * the sampled loop's ceilings per joint, m_i = 1/(M⁻¹)_ii its own inertia and T
+        the control period (``nominal_period``): K_d,i ≤ c_K m_i/T², B_d,i ≤ c_B m_i/T
+        (``max_stiffness_period_ratio``, ``max_damping_period_ratio``): a damping torque
+        −B q̇ applied one period late on a light joint is unstable once B T/m ≳ 1 (B_d
+        = 1000, in its range, spun the LWR4's wrist, m_7 = 0.010 kg m², past its speed
+        limit); in eq. (2) alike, K_v ≤ c_B/T and K_p ≤ c_K/T² (unit mass).
     """
 
     _bounded = False
@@ -192,7 +198,8 @@ class _Seed1Law:
         # A running law keeps its rest reference where it is: a new q_d is its goal (below)
         q_now = qref.r.copy() if qref is not None and qref.r is not None and q_goal.shape == (n,) else q_goal
         self._Bd_user = _vec(p, 'B_d', n)
-        self._set_gains(np.asarray(p['x_d'], dtype=float), q_now, self._Bd_user, _vec(p, 'K_d', n))
+        self._Kd_user = _vec(p, 'K_d', n)
+        self._set_gains(np.asarray(p['x_d'], dtype=float), q_now, self._Bd_user, self._Kd_user.copy())
         self._configure_bounds(p)
         self._configure_rest(p, q_goal)
 
@@ -204,6 +211,9 @@ class _Seed1Law:
         v = float(get('max_rest_speed', BOUND_DEFAULTS['max_rest_speed']))
         a = float(get('max_rest_accel', BOUND_DEFAULTS['max_rest_accel']))
         self.zeta_min = float(get('min_null_damping_ratio', BOUND_DEFAULTS['min_null_damping_ratio']))
+        self.period = float(get('nominal_period', BOUND_DEFAULTS['nominal_period']))
+        self.c_damp = float(get('max_damping_period_ratio', BOUND_DEFAULTS['max_damping_period_ratio']))
+        self.c_stiff = float(get('max_stiffness_period_ratio', BOUND_DEFAULTS['max_stiffness_period_ratio']))
         qref = getattr(self, 'qref', None)
         if qref is None:
             qref = self.qref = ReferenceFilter(v, a, n)
@@ -236,12 +246,24 @@ class _Seed1Law:
         self._damp_dirty = False
         if self._gains is None:
             return
-        B = self._gains[3 + 2 * self.dyn.nq:]
-        if self._bounded and self.zeta_min > 0.0:
+        n = self.dyn.nq
+        B, K = self._gains[3 + 2 * n:], self._gains[3 + n:3 + 2 * n]
+        K[:] = self._Kd_user
+        B[:] = self._Bd_user
+        if not self._bounded:
+            return
+        T = self.period
+        if T > 0.0 and (self.c_damp > 0.0 or self.c_stiff > 0.0):
+            # The sampled loop's ceilings: joint i's own inertia m_i = 1 / (M⁻¹)_ii (the
+            # others free): K_d,i ≤ c_K m_i / T², B_d,i ≤ c_B m_i / T (see the class).
+            m_eff = 1.0 / np.diag(self.dyn.mass_inverse())
+            if self.c_stiff > 0.0:
+                K[:] = np.minimum(K, self.c_stiff * m_eff / (T * T))
+            if self.c_damp > 0.0:
+                B[:] = np.minimum(B, self.c_damp * m_eff / T)
+        if self.zeta_min > 0.0:
             m = np.diag(self.dyn.mass())
-            B[:] = np.maximum(self._Bd_user, 2.0 * self.zeta_min * np.sqrt(np.maximum(self.Kd, 0.0) * m))
-        else:
-            B[:] = self._Bd_user
+            B[:] = np.maximum(B, 2.0 * self.zeta_min * np.sqrt(np.maximum(K, 0.0) * m))
 
     def _bound_rest(self, t: float) -> None:
         """Before the tick's equations: the rest reference q_d(t) and the damping floor."""
@@ -373,7 +395,8 @@ class NullSpaceImpedance(_Seed1Law):
     K_d = 8).
     Bounds (`_Seed1Law`, docs/SEED1.md): in eq. (2) x_d → r(t) (rate-limited
     reference, goal in the workspace) and x̃ → sat_{e_max}(r − x), so
-    ‖K_p x̃‖ ≤ K_p·max_task_error; τ saturated with the task's priority over N#ᵀ f.
+    ‖K_p x̃‖ ≤ K_p·max_task_error; τ saturated with the task's priority over N#ᵀ f;
+    K_v raised to 2 ζ_min √K_p at least (``min_task_damping_ratio``).
     """
 
     def __init__(self, dyn: Dynamics, frame: str, p, *, use_residual: bool):
@@ -389,6 +412,20 @@ class NullSpaceImpedance(_Seed1Law):
     def configure(self, p) -> None:
         self._configure_common(p)
         self.Kp, self.Kv = float(p['K_p']), float(p['K_v'])
+        # The task's damping floor (bounds on): the closed loop of eq. (2) per axis is
+        # x̃̈ + K_v x̃̇ + K_p x̃ = 0, damping ratio K_v / (2 √K_p); K_v is raised to
+        # 2 ζ_min √K_p at least (``min_task_damping_ratio``): K_v = 0 (in its range)
+        # leaves the task undamped and the tool oscillates for good.
+        get = p.get if hasattr(p, 'get') else (lambda k, d=None: p[k])
+        zeta = float(get('min_task_damping_ratio', BOUND_DEFAULTS['min_task_damping_ratio']))
+        if self._bounded:
+            T = self.period
+            if T > 0.0 and self.c_stiff > 0.0:
+                self.Kp = min(self.Kp, self.c_stiff / (T * T))
+            if T > 0.0 and self.c_damp > 0.0:
+                self.Kv = min(self.Kv, self.c_damp / T)
+            if zeta > 0.0:
+                self.Kv = max(self.Kv, 2.0 * zeta * math.sqrt(max(self.Kp, 0.0)))
 
     def compute(self, x: LawInput) -> np.ndarray:
         # The tick's algebra below in one compiled call (kernels.laws.seed1_impedance);
@@ -709,6 +746,7 @@ class CartesianNullspaceCompliance:
         self.v_max = float(get('max_tool_speed', BOUND_DEFAULTS['max_tool_speed']))
         self.a_max = float(get('max_tool_accel', BOUND_DEFAULTS['max_tool_accel']))
         self.w_max = float(get('max_tool_rotation_speed', BOUND_DEFAULTS['max_tool_rotation_speed']))
+        self.sigma_min = float(get('min_reach_sigma', BOUND_DEFAULTS['min_reach_sigma']))
         wp = tuple(p['pose_waypoints'])
         if self.traj is None or wp != getattr(self, '_wp_param', None):
             self._wp_param = self._wp = wp
@@ -776,23 +814,25 @@ class CartesianNullspaceCompliance:
         q0 = np.asarray(q, dtype=float)
         out = []
         moved = False
+        running = self._bounded and self._ticked
         for i in range(len(self.traj)):
             try:
-                q0 = solve_qD(sd, self.frame, (self.traj.p[i], self.traj.R[i]), q0=q0)
+                q0 = self._solve_waypoint(sd, self.traj.p[i], self.traj.R[i], q0, running and i > 0)
             except QDSolveError:
-                if not (self._bounded and self._ticked and i > 0):
+                if not (running and i > 0):
                     raise
-                # A pose given to a running law that no configuration reaches (e.g. a
-                # workspace boundary point at the orientation kept): the waypoint is
-                # moved back along the segment from the one before to the farthest point
-                # that is reached (bisection), and reported.
+                # A pose given to a running law that no configuration reaches well away
+                # from a singularity (e.g. a workspace boundary point at the orientation
+                # kept, where the arm would be stretched out): the waypoint is moved back
+                # along the segment from the one before to the farthest point that is
+                # reached with σ_min(J(q_D)) ≥ min_reach_sigma (bisection), and reported.
                 a, b, p0 = 0.0, 1.0, self.traj.p[i - 1].copy()
                 d = self.traj.p[i] - p0
                 q_ok = q0
                 for _ in range(12):
                     m = 0.5 * (a + b)
                     try:
-                        q_ok = solve_qD(sd, self.frame, (p0 + m * d, self.traj.R[i]), q0=q0)
+                        q_ok = self._solve_waypoint(sd, p0 + m * d, self.traj.R[i], q0, True)
                         a = m
                     except QDSolveError:
                         b = m
@@ -800,13 +840,28 @@ class CartesianNullspaceCompliance:
                 moved = True
                 q0 = q_ok
                 self.target_warnings += 1
-                self.warning = (f'tool waypoint {i} is not reachable at its orientation: stopping at '
-                                f'{np.round(self.traj.p[i], 4).tolist()}')
+                self.warning = (f'tool waypoint {i} is not reachable at its orientation away from a singularity: '
+                                f'stopping at {np.round(self.traj.p[i], 4).tolist()}')
             out.append(q0)
         if moved:
             w = np.column_stack((self.traj.t, self.traj.p, [quat_from_matrix(R) for R in self.traj.R]))
             self.traj = PoseTrajectory(w.reshape(-1))
         self.q_D_waypoints = np.array(out)
+
+    def _solve_waypoint(self, sd, p, R, q0, margin: bool) -> np.ndarray:
+        """q_D of one waypoint pose (eq. 16, solve_qD from q0); with ``margin`` (a waypoint
+        given to a running law) a q_D whose pose Jacobian has its smallest singular value
+        below ``min_reach_sigma`` is refused as unreachable too (QDSolveError): at the
+        reach boundary the arm is stretched out, J loses rank and the law's joint speeds
+        grow as ‖ξ̇‖ / σ_min, beyond the robot's limits (the Panda's elbow at 2.3 rad/s,
+        limit 2.175)."""
+        qD = solve_qD(sd, self.frame, (p, R), q0=q0)
+        if margin and self.sigma_min > 0.0:
+            sd.update(qD, np.zeros_like(qD))     # (the solver's own model: nothing else reads its state)
+            sigma = float(np.linalg.svd(sd.frame_jacobian(self.frame, 'pose'), compute_uv=False)[-1])
+            if sigma < self.sigma_min:
+                raise QDSolveError(f'q_D has sigma_min(J) = {sigma:.4g} < min_reach_sigma {self.sigma_min}')
+        return qD
 
     def q_D(self, t: float) -> np.ndarray:
         tr, Q = self.traj, self.q_D_waypoints
