@@ -35,7 +35,7 @@ import numpy as np
 from robot_impedance.control.admittance import PARAMS as ADMITTANCE_PARAMS
 from robot_impedance.control.command_limits import CommandLimiter, LawHost, LimitParams, Watchdog, hold_torque
 from robot_impedance.model.dynamics import Dynamics
-from robot_impedance.control.guards import DUPLICATE, FUTURE, RESYNC, STALE, Refusals, StampGuard, quat_norm_error
+from robot_impedance.control.guards import RESEND, RESYNC, Refusals, StampGuard, admit_state, quat_norm_error
 from robot_impedance.control.laws import LAWS, LawInput, make_law
 from robot_impedance.control.params import P, check_pose_waypoints, validate
 from robot_impedance.model.robots import ROBOT_NAMES
@@ -163,6 +163,17 @@ PARAMS += SSM_PARAMS
 
 _SPECS = {s.name: s for s in PARAMS}
 MAX_TABLE = 20     # waiting states / inputs kept per table (only the newest can still be matched)
+# The inputs a state waits for and their silence (ControllerCore._input_rule): fault key ->
+# (who is silent, the topic, the safe action, the note when it comes back, what stays
+# latched until clear_faults or None).
+SILENT_INPUTS = {
+    'supervisor_silent': ('supervisor', 'scbf/nullspace_delta', 'null-space stiffness off until ~/clear_faults',
+                          'supervisor deltas resumed', 'null-space stiffness stays off until ~/clear_faults'),
+    'observer_silent': ('observer', 'external_torque', 'using nullspace_impedance without it',
+                        'observer residuals resumed', None),
+    'scale_silent': ('supervisor', 'scbf/speed_scale', 'protective stop until ~/clear_faults',
+                     'speed scales resumed', 'the protective stop stays until ~/clear_faults'),
+}
 
 
 class NullSink:
@@ -324,6 +335,20 @@ class ControllerCore:
             if note and self._log is not None:
                 self._log.info(note)
 
+    def _input_rule(self, key: str, came: bool, stamp: int, latched: bool = False) -> None:
+        """The silent-input rule of an input a state waits for (SILENT_INPUTS[key]): it
+        did not come for the state at ``stamp`` within observer_timeout: the fault
+        ``key`` (the caller applies its safe action first); it came: the fault resolved,
+        noting what stays ``latched`` until clear_faults."""
+        who, topic, then, resumed, stays = SILENT_INPUTS[key]
+        if not came:
+            self._raise(key, f'{who} silent: no {topic} for the state at {stamp * 1e-9:.6f} s within '
+                        f'{self.p["observer_timeout"]} s; {then}')
+        elif stays is None:
+            self._resolve(key, resumed)
+        else:
+            self._resolve(key, f'{resumed} ({stays})' if latched else '')
+
     def clear_faults(self):
         """(success, message) of ~/clear_faults: refused while a cause lasts."""
         with self._faults_lock:
@@ -357,17 +382,12 @@ class ControllerCore:
         """A joint state stamped ``stamp``; ``read()`` gives (q, dq) or raises
         ValueError with the reason it cannot be used (called only when needed)."""
         before = self.stamps.last
-        kind = self.stamps.check(stamp, self._now_ns())
-        if kind == DUPLICATE:
-            if stamp == self._last_stamp:
-                self.sink.resend_command()   # the same answer to a re-sent state
-            return                           # (a waiting one keeps its place and its wait)
-        if kind == STALE:
-            return
-        if kind == FUTURE:
-            self.bad_state(f'stamp {stamp * 1e-9:.6f} s is more than max_stamp_lead {self.p["max_stamp_lead"]} s '
-                           'ahead of the newest trusted time')
-            return
+        kind = admit_state(self.stamps, stamp, self._now_ns(), self._last_stamp, self.bad_state,
+                           self.p['max_stamp_lead'])
+        if kind == RESEND:
+            self.sink.resend_command()   # the same answer to a re-sent state
+        if kind is None or kind == RESEND:
+            return                       # (a waiting one keeps its place and its wait)
         if kind == RESYNC:
             self._resync(stamp)
         try:
@@ -601,34 +621,22 @@ class ControllerCore:
                 # (k_n + Δk_n = 0.01 Nm/rad), damping nominal; latched until clear_faults.
                 self.fallback_ticks += 1
                 self._ns_off_latched = True
-                self._raise('supervisor_silent',
-                            f'supervisor silent: no scbf/nullspace_delta for the state at {stamp * 1e-9:.6f} s within '
-                            f'{self.p["observer_timeout"]} s; null-space stiffness off until ~/clear_faults')
-            else:
-                self._resolve('supervisor_silent', 'supervisor deltas resumed (null-space stiffness stays off until '
-                              '~/clear_faults)' if self._ns_off_latched else '')
+            self._input_rule('supervisor_silent', delta is not None, stamp, self._ns_off_latched)
             if delta is None or self._ns_off_latched:
                 delta = (-self.p['k_n'] + 0.01, max(0.0, float(delta[1])) if delta is not None else 0.0)
         if law.needs_external_torque and residual is None:
             law = self.fallback
             self.fallback_ticks += 1
-            self._raise('observer_silent',
-                        f'observer silent: no external_torque for the state at {stamp * 1e-9:.6f} s within '
-                        f'{self.p["observer_timeout"]} s; using nullspace_impedance without it')
+            self._input_rule('observer_silent', False, stamp)
         elif residual is not None:
-            self._resolve('observer_silent', 'observer residuals resumed')
+            self._input_rule('observer_silent', True, stamp)
         t_task, s_ref = stamp * 1e-9, 1.0
         if law is self.law and self._follows_scale():
             if scale is None:
                 # No scale vouches for the task's speed: protective stop (the pose held),
                 # latched like the delta's silence until clear_faults.
                 self._stop_latched = True
-                self._raise('scale_silent',
-                            f'supervisor silent: no scbf/speed_scale for the state at {stamp * 1e-9:.6f} s within '
-                            f'{self.p["observer_timeout"]} s; protective stop until ~/clear_faults')
-            else:
-                self._resolve('scale_silent', 'speed scales resumed (the protective stop stays until '
-                              '~/clear_faults)' if self._stop_latched else '')
+            self._input_rule('scale_silent', scale is not None, stamp, self._stop_latched)
             sc, stop = (0.0, True) if (scale is None or self._stop_latched) else scale
             t_task, s_ref = self.follower.advance(stamp, sc, stop)
             self.protective_stop_ticks += int(stop)

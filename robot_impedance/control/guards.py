@@ -25,14 +25,20 @@ else the newest accepted stamp of the stream the input belongs to (the simulator
 state stream in lockstep); a stream's own last accepted stamp bounds it too (a
 state more than ``max_lead`` after the one before it is refused). ``None`` trusts
 nothing yet (the first stamp is taken).
+
+:func:`admit_state` is the joint_states prologue every node core shares (controller,
+observer, supervisor): a state's stamp classified by its StampGuard, a re-sent
+answered state told apart from one to drop, a future one refused with its reason.
 """
 from __future__ import annotations
 
 import time
 
-__all__ = ['Refusals', 'StampGuard', 'NEW', 'DUPLICATE', 'STALE', 'FUTURE', 'RESYNC', 'quat_norm_error']
+__all__ = ['Refusals', 'StampGuard', 'NEW', 'DUPLICATE', 'STALE', 'FUTURE', 'RESYNC', 'RESEND', 'admit_state',
+           'quat_norm_error']
 
 NEW, DUPLICATE, STALE, FUTURE, RESYNC = 'new', 'duplicate', 'stale', 'future', 'resync'
+RESEND = 'resend'    # admit_state: a re-sent state already answered (the same answer again)
 
 
 class Refusals:
@@ -117,6 +123,26 @@ class StampGuard:
         """No reference any more (a reset): the next stamp is taken."""
         self.last = None
         self._run, self._run_last = 0, None
+
+
+def admit_state(guard: StampGuard, stamp: int, trusted_ns: int | None, answered: int, refused: Refusals,
+                max_stamp_lead: float) -> str | None:
+    """A joint state stamped ``stamp`` through the stream's ``guard`` (trusted time
+    ``trusted_ns``: the node clock, or None): ``NEW`` or ``RESYNC`` (use it),
+    ``RESEND`` (a duplicate of ``answered``, the last answered stamp: the same answer
+    again) or None (dropped: older, a duplicate of a state not answered, or more than
+    ``max_stamp_lead`` [s] ahead of the newest trusted time, refused through
+    ``refused`` with that reason)."""
+    kind = guard.check(stamp, trusted_ns)
+    if kind == DUPLICATE:
+        return RESEND if stamp == answered else None
+    if kind == STALE:
+        return None
+    if kind == FUTURE:
+        refused(f'stamp {stamp * 1e-9:.6f} s is more than max_stamp_lead {max_stamp_lead} s ahead of the newest '
+                'trusted time')
+        return None
+    return kind
 
 
 def quat_norm_error(quat) -> float:

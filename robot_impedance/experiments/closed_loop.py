@@ -5,7 +5,7 @@ and the run through ROS in lockstep give the same numbers.
 Per control tick k (the ROS graph does the same, message by message):
   1. the simulator's state k: t_k, q_k, q̇_k, the torque applied over [t_{k−1}, t_k]
      (joint_states) and the true external torque (sim/external_torque);
-  2. the momentum observer (torque_observer) updates with state k: r_k;
+  2. the torque observer's core (ObserverCore, as torque_observer) answers state k: r_k;
   3. the controller updates its own model with (q_k, q̇_k), its watchdog checks q̇_k
      and the power of τ_{k−1} if asked (command_limits.Watchdog: a trip holds the arm
      for the rest of the run), and its law gives τ_k, with r_k when the law uses it, and the
@@ -25,7 +25,6 @@ from robot_impedance.sim.simulator import Simulator, sanitize_command
 from robot_impedance.control.command_limits import CommandLimiter, LawHost, Watchdog, hold_torque
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.control.laws import LawInput, make_law
-from robot_impedance.control.observers import MomentumObserver, Sample
 
 __all__ = ['Trace', 'run_closed_loop']
 
@@ -66,14 +65,15 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     dyn = Dynamics(sim.desc)
     obs = None
     if observer_gain is not None:
-        # Built exactly as torque_observer builds it from its default parameters.
-        from robot_impedance.nodes.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
-        d = {s.name: s.default for s in OBS_PARAMS}
-        # Its model is the controller's own object here (the node has its own, of the same
-        # robot): both update it with the same state each tick, and its terms are a
-        # function of that state only, so the observer's update is the controller's too.
-        obs = MomentumObserver(dyn, observer_gain, NOMINAL_DT, max_dt=d['max_dt'],
-                               max_residual=d['max_residual'])
+        # The torque_observer node's core (ObserverCore), built from its default
+        # parameters with this gain. Its model is the controller's own object here (the
+        # node has its own, of the same robot): both update it with the same state each
+        # tick, and its terms are a function of that state only, so the observer's
+        # update is the controller's too.
+        from robot_impedance.control.observer_core import ANSWER, PARAMS as OBS_PARAMS, ObserverCore
+        obs_p = {s.name: s.default for s in OBS_PARAMS}
+        obs_p.update(robot=sim.desc.name, K_I=observer_gain)
+        obs = ObserverCore(sim.desc, obs_p, dyn=dyn)
     host = LawHost(make_law, dyn, sim.desc.tool_frame, law, params)
     ctl = host.law
     limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
@@ -110,9 +110,11 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
             st = sim.state()     # the probe takes the state as the nodes see it
         t = t_ns * 1e-9
         T[i] = t
-        r = obs.update(t, q, dq, tau_applied) if obs is not None else None
-        if obs is None or obs.last is Sample.NOT_AFTER_LAST:
-            dyn.update(q, dq)    # (every other outcome of the observer's update updated dyn with q, q̇)
+        r = None
+        if obs is not None and obs.on_state(t_ns, lambda: (q, dq, tau_applied)) == ANSWER:
+            r = obs.r            # (its update updated dyn with q, q̇)
+        else:
+            dyn.update(q, dq)
         if on_tick is not None:
             on_tick(t, host)
             if host.law is not ctl:

@@ -38,10 +38,9 @@ from robot_impedance.sim.simulator import Simulator, sanitize_command
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.sim.head_trajectory import load_yaml as load_head
-from robot_impedance.control.laws import CartesianNullspaceCompliance, LawInput, make_law
+from robot_impedance.control.laws import LawInput, make_law
 from robot_impedance.nodes.procs import experiment_cli
 from robot_impedance.experiments.scenario import load_scenario
-from robot_impedance.safety.scbf import SafetySupervisor
 
 __all__ = ['VARIANTS', 'EXPERIMENTS', 'run', 'run_inprocess', 'metrics', 'run_one', 'heads_table', 'claims',
            'main']
@@ -64,9 +63,9 @@ def node_params(sc: dict):
     config/robots/<robot>.yaml, under the scenario's; scenario.seed2_prediction: the
     supervisor mode, synchronous unless the scenario says predictive, and the
     controller's command limits for the supervisor's prediction)."""
-    from robot_impedance.nodes.controller_node import PARAMS as CP
+    from robot_impedance.control.controller_core import PARAMS as CP
     from robot_impedance.nodes.procs import seed2_prediction
-    from robot_impedance.nodes.supervisor_node import PARAMS as SP
+    from robot_impedance.safety.supervisor_core import PARAMS as SP
     from robot_impedance.model.resources import robot_defaults
     nodes = {k: dict(v) for k, v in sc['nodes'].items()}
     seed2_prediction(nodes, 'lockstep')
@@ -82,21 +81,50 @@ def node_params(sc: dict):
 def build_graph(sc: dict, scene):
     """The core objects of a seed-2 scenario, each as its node builds it:
     (simulator, head trajectory, controller Dynamics and law, supervisor Dynamics,
-    its nominal law and the SafetySupervisor)."""
-    from robot_impedance.nodes.supervisor_node import _supervisor_params
-    cp, sp = node_params(sc)
-    # The supervisor's own head source when it samples the trajectory (head_source
-    # trajectory), else the publisher's: what the supervisor node would see.
-    head = load_head(sp['head_trajectory'] if sp.get('head_source') == 'trajectory'
+    its nominal law and the SafetySupervisor; the last three are the SupervisorCore's,
+    :func:`_supervisor_core`)."""
+    sim, head, dyn, law, core = _build(sc, scene)
+    return sim, head, dyn, law, core.dyn, core.law, core.sup
+
+
+def _head(sc: dict, sp: dict):
+    """The supervisor's own head source when it samples the trajectory (head_source
+    trajectory), else the publisher's: what the supervisor node would see."""
+    return load_head(sp['head_trajectory'] if sp.get('head_source') == 'trajectory'
                      else sc['nodes']['head_pose_publisher']['trajectory'])
+
+
+def _supervisor_core(desc, sp: dict, head):
+    """The scbf_supervisor node's core on parameters ``sp``, its head ``head`` sampled at
+    each answer's stamp (in process the head pose is never late, never lost)."""
+    from robot_impedance.safety.supervisor_core import SupervisorCore
+    return SupervisorCore(desc, sp, capsules=default_capsules(desc), head_trajectory=head)
+
+
+def _build(sc: dict, scene, head=None):
+    """(simulator, head trajectory, controller Dynamics and law, SupervisorCore) of a
+    seed-2 scenario; ``head``: a HeadTrajectory in place of the scenario's."""
+    cp, sp = node_params(sc)
+    head = _head(sc, sp) if head is None else head
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     law = make_law(cp['law'], dyn, cp)
-    sdyn = Dynamics(sim.desc)
-    slaw = CartesianNullspaceCompliance(sdyn, sp['tool_frame'], dict(sp, nullspace='compliance'))
-    sup = SafetySupervisor(sdyn, default_capsules(sim.desc), _supervisor_params(sp),
-                           monitor_only=tuple(sp['monitor_only']))
-    return sim, head, dyn, law, sdyn, slaw, sup
+    return sim, head, dyn, law, _supervisor_core(sim.desc, sp, head)
+
+
+def _timed(fn, timings: dict, wall: str, cpu: str, status: bool = False):
+    """``fn`` timed per call into ``timings[wall]`` (perf counter) and ``timings[cpu]``
+    (thread CPU) [ns], and (``status``) its result's QP status into ``timings['status']``."""
+    def call(*a, **kw):
+        c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+        out = fn(*a, **kw)
+        w1, c1 = time.perf_counter_ns(), time.thread_time_ns()
+        timings.setdefault(wall, []).append(w1 - w0)
+        timings.setdefault(cpu, []).append(c1 - c0)
+        if status:
+            timings.setdefault('status', []).append(out.status.value)
+        return out
+    return call
 
 
 def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, supervisor=None, controller=None,
@@ -116,7 +144,6 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     (synchronous, predictive: `_run_predictive`, without layer 3) over the scenario's
     (whose lockstep default is synchronous); `check_prediction` (predictive): each row
     also carries h of every link at the true state (h_true, a check outside the loop)."""
-    from robot_impedance.safety.ssm import ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params
     sc = _scenario(EXPERIMENTS[experiment][variant])
     if supervisor:
         sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
@@ -128,75 +155,52 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     cp, sp = node_params(sc)
     scene = load_scene(sc['nodes']['sim_bridge']['scene'],
                        duration=duration if duration is not None else sc['nodes']['sim_bridge'].get('duration'))
-    sim, head0, dyn, law, sdyn, slaw, sup = build_graph(sc, scene)
-    head = head0 if head is None else head
+    sim, head, dyn, law, core = _build(sc, scene, head)
     if sp['prediction'] == 'predictive':
         if sp['ssm'] or stop_at is not None or (cp['speed_scaling'] and law.needs_supervisor):
             raise ValueError('the in-process predictive loop has no layer 3 (ssm, stop_at): run it synchronous')
-        return _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check_prediction)
+        return _run_predictive(sc, scene, sim, head, core, check_prediction)
     from robot_impedance.control.command_limits import CommandLimiter
+    from robot_impedance.safety.ssm import ScaleFollower, scaled_reference_torque
     limiter = CommandLimiter.from_params(sim.desc.tau_max, cp)   # as the controller
-    # As the nodes: the supervisor samples its nominal law at the task time of the scales
-    # it publishes (ssm), the controller at the one of the scales it follows (speed_scaling).
-    s_scaling = bool(sp['ssm']) or stop_at is not None
+    # As the controller node: the law is sampled at the task time of the scales it
+    # follows (speed_scaling), those the supervisor's core answered.
     c_scaling = bool(cp['speed_scaling']) and law.needs_supervisor or stop_at is not None
-    layer = SeparationLayer(sdyn, sup.capsules, ssm_params(sp, sp['control_period']), links=sp['ssm_links'],
-                            r_o=sp['r_o'], resume_rate=sp['ssm_resume_rate']) if sp['ssm'] else None
-    nominal_ns = int(round(cp['nominal_period'] * 1e9))
-    gap_ns = int(round(cp['max_stamp_gap'] * 1e9))
-    sfol, cfol = ScaleFollower(nominal_ns, gap_ns), ScaleFollower(nominal_ns, gap_ns)   # supervisor's, controller's
+    cfol = ScaleFollower(int(round(cp['nominal_period'] * 1e9)), int(round(cp['max_stamp_gap'] * 1e9)))
+    sup, sdyn, layer = core.sup, core.dyn, core.layer
+    if timings is not None:
+        if layer is not None:
+            layer.step = _timed(layer.step, timings, 'layer3_ns', 'layer3_cpu_ns')
+        sup.step = _timed(sup.step, timings, 'step_ns', 'step_cpu_ns', status=True)
     mon_fids = [sdyn.frame_id(c.link) for c in sup.capsules if c.link in set(sp['ssm_links'])]
     mon_pts = [np.array([list(c.p0) + [1.0], list(c.p1) + [1.0]]).T for c in sup.capsules
                if c.link in set(sp['ssm_links'])]
+    n_bf = len(sup.capsules)
     rows = []
     st = sim.state()
     t_end = int(round(scene.duration * 1e9))
-    row_state = None
     while True:
         t = st.t_ns * 1e-9
         h = np.asarray(head.position(t), dtype=float)
-        hv = np.asarray(head.velocity(t), dtype=float)
         sim.set_head(h)
-        sdyn.update(st.q, st.dq)
-        if timings is not None:
-            c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-        l3 = layer.step(h, hv, row_state) if layer is not None else None
-        if timings is not None:
-            w1, c1 = time.perf_counter_ns(), time.thread_time_ns()
-            timings.setdefault('layer3_ns', []).append(w1 - w0)
-            timings.setdefault('layer3_cpu_ns', []).append(c1 - c0)
-        scale, stop = (l3.scale, l3.stop) if l3 is not None else (1.0, False)
-        if stop_at is not None and t >= stop_at - 1e-12:
-            scale, stop = 0.0, True
-        tau_t, s = sfol.advance(st.t_ns, scale, stop) if s_scaling else (t, 1.0)
-        tau_d, terms, dq_err = slaw.nominal(LawInput(tau_t, st.q, st.dq))
-        corr = scaled_reference_torque(slaw, tau_t, s)
-        if corr is not None:
-            tau_d = tau_d + corr
-        if timings is not None:
-            c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-        res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=hv)
-        if timings is not None:
-            w1, c1 = time.perf_counter_ns(), time.thread_time_ns()
-            timings.setdefault('step_ns', []).append(w1 - w0)
-            timings.setdefault('step_cpu_ns', []).append(c1 - c0)
-            timings.setdefault('status', []).append(res.status.value)
-        row_state = res.row_state
+        core.forced_stop = stop_at is not None and t >= stop_at - 1e-12
+        core.on_state(st.t_ns, lambda: (st.q, st.dq))   # the supervisor's answer to the state
+        a = core.answer
+        res = a.result
+        scale, stop, sep = a.scale if a.scale is not None else (1.0, False, math.nan)
         dyn.update(st.q, st.dq)
-        delta = tuple(res.z) if law.needs_supervisor else None
+        delta = tuple(a.z) if law.needs_supervisor else None
         tau_c, s_c = cfol.advance(st.t_ns, scale, stop) if c_scaling else (t, 1.0)
         cmd = law.compute(LawInput(tau_c, st.q, st.dq, None, delta))
         corr = scaled_reference_torque(law, tau_c, s_c)
         if corr is not None:
             cmd = cmd + corr
         tau = limiter(st.t_ns, cmd, dyn)
-        n_bf = len(sup.capsules)
         pts = np.concatenate([(sdyn._oMf[f].homogeneous @ P)[:3].T for f, P in zip(mon_fids, mon_pts)]) \
             if mon_fids else np.zeros((0, 3))
         rows.append(dict(t=t, q=st.q, dq=st.dq, tau_cmd=tau, e=np.array(law.task_error), head=h,
                          **_result_columns(res, n_bf),
-                         scale=s_c, stop=bool(stop), task_time=tau_c, capsule_points=pts,
-                         separation=l3.separation if l3 is not None else math.nan))
+                         scale=s_c, stop=bool(stop), task_time=tau_c, capsule_points=pts, separation=sep))
         if st.t_ns >= t_end:
             break
         st = sim.step(sanitize_command(tau, sim.tau_max)[0])
@@ -222,42 +226,37 @@ def _trace(rows, sim, sp, sup) -> dict:
     return out
 
 
-def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check: bool = False) -> dict:
+def _run_predictive(sc, scene, sim, head, score, check: bool = False) -> dict:
     """run_inprocess in predictive mode, the same objects and order as the ROS graph:
     the controller's core (ControllerCore, as the node) answers state k at once with
-    the delta stamped for it; the supervisor's PredictiveSupervisor (as the node)
-    answers state k with the delta for t_{k+1}, which reaches the controller before
-    state k+1 (lockstep_wait_delta). Row k carries the supervisor's answer stamped t_k
-    (computed at state k-1 for its prediction of state k; none at k = 0, NaN), and the
-    prediction's error at state k: err_v = ‖q̇ − q̇̂‖, err_q = ‖q − q̂‖, bound_v = ε_v
-    (eq. P0), with ``check`` h_true (h of every link at the true state; else NaN) beside
-    h_pred (the answer's)."""
+    the delta stamped for it; the supervisor's core ``score`` (SupervisorCore, as the
+    node, its PredictiveSupervisor) answers state k with the delta for t_{k+1}, which
+    reaches the controller before state k+1 (lockstep_wait_delta). Row k carries the
+    supervisor's answer stamped t_k (computed at state k-1 for its prediction of state
+    k; none at k = 0, NaN), and the prediction's error at state k: err_v = ‖q̇ − q̇̂‖,
+    err_q = ‖q − q̂‖, bound_v = ε_v (eq. P0), with ``check`` h_true (h of every link at
+    the true state; else NaN) beside h_pred (the answer's)."""
     from robot_impedance.control.controller_core import ControllerCore, NullSink
     from robot_impedance.safety.scbf import barrier
-    from robot_impedance.nodes.supervisor_node import _supervisor_params, make_predictor
+    from robot_impedance.safety.supervisor_core import supervisor_params
     cp, sp = node_params(sc)
     sink = NullSink()
     core = ControllerCore(sim.desc, cp, sink)
-    pred = make_predictor(sdyn, slaw, sup, sp)
-    bp = _supervisor_params(sp).barrier
+    pred, sup = score.predictor, score.sup
+    bp = supervisor_params(sp).barrier
     tdyn = Dynamics(sim.desc)   # the true state's h (a check, not part of the loop)
     n_bf = len(sup.capsules)
     rows = []
     st = sim.state()
     t_end = int(round(scene.duration * 1e9))
     res = None
-
-    def head_for(t_ns):
-        t = t_ns * 1e-9
-        return np.asarray(head.position(t), dtype=float), np.asarray(head.velocity(t), dtype=float)
-
     while True:
         t = st.t_ns * 1e-9
-        h, hv = head_for(st.t_ns)
+        h = np.asarray(head.position(t), dtype=float)
+        hv = np.asarray(head.velocity(t), dtype=float)
         sim.set_head(h)
         p = pred.predicted
         err_q = float(np.linalg.norm(st.q - p[1])) if p is not None and p[0] == st.t_ns else np.nan
-        pred.check(st.t_ns, st.q, st.dq)
         core.on_state(st.t_ns, lambda: (st.q, st.dq))
         tau = sink.tau
         e = np.array(core.law.task_error)
@@ -265,17 +264,19 @@ def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check: bool = False) 
         if check:
             tdyn.update(st.q, st.dq)
             h_true = barrier(st.q, st.dq, tdyn, sup.capsules, h, bp, head_vel=hv).h
-        row = dict(t=t, q=st.q, dq=st.dq, e=e, head=h, err_v=pred.error_v if p is not None else np.nan,
-                   bound_v=pred.bound_v if p is not None else np.nan, err_q=err_q, h_true=h_true)
+        row = dict(t=t, q=st.q, dq=st.dq, e=e, head=h, err_q=err_q, h_true=h_true)
         if res is None:
             row.update(h_min=np.nan, distance=np.nan, relaxed=False, unmovable=False, k_n=np.nan, d_n=np.nan,
                        tank=np.nan, active=False, status='none', solve_us=np.nan, shutdown=False,
                        h_pred=np.full(n_bf, np.nan))
         else:
             row.update(**_result_columns(res, n_bf), h_pred=res.h if res.h is not None else np.full(n_bf, np.nan))
+        score.on_state(st.t_ns, lambda: (st.q, st.dq))   # the check of state k, the answer for k+1
+        row.update(err_v=pred.error_v if p is not None else np.nan, bound_v=pred.bound_v if p is not None else np.nan)
         rows.append(row)
-        nxt, res = pred.step(st.t_ns, st.q, st.dq, head_for)
-        core.on_delta(nxt, float(res.z[0]), float(res.z[1]))
+        a = score.answer
+        res = a.result
+        core.on_delta(a.out, float(a.z[0]), float(a.z[1]))
         if st.t_ns >= t_end:
             break
         st = sim.step(sanitize_command(tau, sim.tau_max)[0])
@@ -327,7 +328,7 @@ def ros_trace(bag: Path, q_names) -> dict:
     whose joint names are not ``q_names`` (another robot's) or not the supervisor's
     fields are refused, counted in ``refused``."""
     from robot_impedance.io.bag import joint_state_series, read_bag
-    from robot_impedance.nodes.supervisor_node import STATE_FIELDS
+    from robot_impedance.safety.supervisor_core import STATE_FIELDS
     data = read_bag(bag, topics=['/joint_states', '/scbf/state'])
     js = joint_state_series(data['/joint_states'], names=q_names)
     ss = joint_state_series(data['/scbf/state'], names=STATE_FIELDS)
@@ -529,8 +530,8 @@ def run_one(params) -> dict:
         sim = Simulator(load_scene(sc['nodes']['sim_bridge']['scene']))
         dyn = Dynamics(sim.desc)
         caps = default_capsules(sim.desc)
-        from robot_impedance.nodes.supervisor_node import _supervisor_params
-        bp = _supervisor_params(node_params(sc)[1]).barrier
+        from robot_impedance.safety.supervisor_core import supervisor_params
+        bp = supervisor_params(node_params(sc)[1]).barrier
         for k in np.flatnonzero(contact):
             dyn.update(tr['q'][k], tr['dq'][k])
             bt = barrier(tr['q'][k], tr['dq'][k], dyn, caps, tr['head'][k], bp)
