@@ -428,3 +428,111 @@ def test_random_head_set_meets_the_acceptance():
     bad = _acceptance(results) + [(r['index'], 'h < 0 on a slow path out of reach', r['h_min']) for r in results
                                   if r['slow_and_out_of_reach'] and not r['h_nonneg']]
     assert bad == []
+
+
+# ------------------------------------------------------------------ the stop holds the whole configuration
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 1.0), st.booleans()), min_size=1, max_size=40),
+       st.integers(0, 2 ** 31 - 1))
+def test_nullspace_hold_anchors_at_the_stop_and_releases_bumplessly(seq, seed):
+    """NullspaceHold (control/speed_scale.py): no reference before the first stop; every
+    stopped state's reference is its own q (the anchor q_H); after the release,
+    r = q_H + s (q_D − q_H) with q_H the last stopped q (so r moves by at most
+    |Δs| ‖q_D − q_H‖: bumpless as s rises); the first unstopped state with s = 1 drops
+    the anchor."""
+    from robot_impedance.control.speed_scale import NullspaceHold
+    rng = np.random.default_rng(seed)
+    hold = NullspaceHold()
+    q_D = rng.normal(size=7)
+    anchor, prev = None, None
+    for s, stop in seq:
+        q = rng.normal(size=7)
+        r = hold.reference(q, q_D, s, stop)
+        if stop:
+            anchor = q.copy()
+            prev = None
+        elif anchor is not None and not stop and s >= 1.0:
+            anchor = None
+        if anchor is None:
+            assert r is None
+            prev = None
+            continue
+        sig = 0.0 if stop else s
+        np.testing.assert_allclose(r, anchor + sig * (q_D - anchor), rtol=1e-14, atol=1e-14)
+        if stop:
+            assert np.array_equal(r, anchor)
+        if prev is not None:
+            step = abs(sig - prev[1]) * np.linalg.norm(q_D - anchor)
+            assert np.linalg.norm(r - prev[0]) <= step * (1 + 1e-12) + 1e-14
+        prev = (r, sig)
+
+
+def test_controller_stop_holds_the_configuration_through_its_stamped_input():
+    """Through the controller's stamped inputs (ControllerCore: joint state, delta, scale):
+    at scale 1 the null-space spring pulls the arm toward q_D; once scbf/speed_scale says
+    stop, the configuration of the first stopped state is held: at that configuration,
+    at rest, the command equals the one without any null-space stiffness
+    (k_n + Δk_n = 0) to round-off (once the command's rate limit has passed the removed
+    pull); after the release the scale rises and the pull comes back by at most the
+    scale's steps (no torque step)."""
+    from robot_impedance.model.robots import load_robot as lr
+    q0 = np.asarray(lr('panda').q_home, dtype=float)
+    core, sink, _ = _core(True)
+    ref, rsink, _ = _core(True)
+    k_n = core.p['k_n']
+
+    def tick(k, scale, stop):
+        stamp = k * 1_000_000
+        for c, dk in ((core, 0.0), (ref, -k_n)):
+            c.on_state(stamp, lambda: (q0, np.zeros(7)))
+            c.on_delta(stamp, dk, 0.0)
+            c.on_scale(stamp, scale, stop)
+        return sink.tau.copy(), rsink.tau.copy()
+
+    pulls = [np.linalg.norm(np.subtract(*tick(k, 1.0, 0.0))) for k in range(1, 20)]
+    assert min(pulls) > 1e-3                            # the null-space spring pulls toward q_D
+    for k in range(20, 400):
+        a, b = tick(k, 0.0, 1.0)
+        if k >= 380:
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()))
+    assert core.hold.anchor is not None and np.array_equal(core.hold.anchor, q0)
+    prev = 0.0
+    for k in range(400, 420):                           # release: the scale rises 0.05 per tick
+        s = 0.05 * (k - 399)
+        d = np.linalg.norm(np.subtract(*tick(k, s, 0.0)))
+        assert d <= prev + 0.06 * max(pulls) + 1e-9
+        prev = d
+
+
+def test_protective_stop_holds_the_whole_configuration(stopped):
+    """The stop is Category 2 of the whole arm, not of the tool pose alone: the null-space
+    motion (v_N = N q̇, 0.06 rad/s at the stop instant) is braked to rest within 0.2 s
+    and stays at rest for the rest of the stop (the null space no longer moves toward
+    q_mid while stopped; the tool's own settling is the stopping test's above)."""
+    from robot_impedance.control.nullspace import null_basis, null_projector_terms
+    desc = load_robot('panda')
+    dyn = Dynamics(desc)
+    tr = stopped
+    t = tr['t']
+
+    def v_N(k):
+        dyn.update(tr['q'][k], tr['dq'][k])
+        J = dyn.frame_jacobian(desc.tool_frame, 'pose')
+        return float(np.abs(null_projector_terms(dyn.mass(), J, null_basis(J), tr['dq'][k]).v_N).max())
+
+    k0 = int(np.searchsorted(t, 2.25 - 1e-9))
+    assert v_N(k0) > 0.02                               # the null space was moving
+    assert max(v_N(k) for k in range(int(np.searchsorted(t, 2.45)), len(t), 10)) < 1e-3
+
+
+def test_a_head_standing_inside_the_envelope_meets_no_link_moving_toward_it():
+    """Path 5 of the seeded head set (stop_stay, 0.92 m/s, stops by link 5 at ~2.7 s), layer
+    3 on, to t = 4 s: during the protective stop the relaxed QP had driven k_n and d_n to
+    their floors and the undamped null space coasted link 5 into the head (19 contact ticks
+    at ~0.05 m/s toward it); with the stop holding the configuration (Δk_n, Δd_n ≥ 0) none."""
+    from robot_impedance.experiments import seed2
+    r = seed2.run_one(dict(index=5, duration=4.0))
+    assert r['protective_stops'] >= 1 and r['contact_ticks'] > 0      # the head does stand in the arm
+    assert r['contact_toward_ticks'] == 0

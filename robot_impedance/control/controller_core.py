@@ -40,7 +40,8 @@ from robot_impedance.control.laws import LAWS, LawInput, make_law
 from robot_impedance.control.params import P, check_pose_waypoints, validate
 from robot_impedance.model.robots import ROBOT_NAMES
 from robot_impedance.control.speed_scale import CONTROLLER_PARAMS as SSM_PARAMS
-from robot_impedance.control.speed_scale import ScaleFollower, check_scale, scaled_reference_torque
+from robot_impedance.control.speed_scale import (NullspaceHold, ScaleFollower, check_scale, law_hold_torque,
+                                                 scaled_reference_torque)
 
 __all__ = ['PARAMS', 'LIMIT_KEYS', 'ControllerCore', 'SEED1_Q_D', 'SEED1_X_D', 'check_params']
 
@@ -250,6 +251,7 @@ class ControllerCore:
         self._scales = {}             # stamp -> (scale, stop) of layer 3 (robot_impedance.safety.ssm)
         self._stop_latched = False    # no scale came: protective stop until cleared
         self.follower = ScaleFollower(int(round(v['nominal_period'] * 1e9)), int(round(v['max_stamp_gap'] * 1e9)))
+        self.hold = NullspaceHold()   # a protective stop holds the whole configuration (speed_scale.py)
         self.protective_stop_ticks = 0
         self.scaled_ticks = 0
 
@@ -401,6 +403,7 @@ class ControllerCore:
         self._wrenches.clear()
         self._scales.clear()
         self.follower.reset()
+        self.hold.reset()
         self.limiter.reset()
 
     def _input_stamp_ok(self, stamp: int, refusals) -> bool:
@@ -617,7 +620,7 @@ class ControllerCore:
                         f'{self.p["observer_timeout"]} s; using nullspace_impedance without it')
         elif residual is not None:
             self._resolve('observer_silent', 'observer residuals resumed')
-        t_task, s_ref = stamp * 1e-9, 1.0
+        t_task, s_ref, stop = stamp * 1e-9, 1.0, None
         if law is self.law and self._follows_scale():
             if scale is None:
                 # No scale vouches for the task's speed: protective stop (the pose held),
@@ -652,6 +655,10 @@ class ControllerCore:
             corr = scaled_reference_torque(law, t_task, s_ref) if s_ref != 1.0 else None
             if corr is not None:
                 tau = tau + corr
+            if stop is not None:
+                corr = law_hold_torque(law, self.hold, q, t_task, s_ref, stop, delta)
+                if corr is not None:
+                    tau = tau + corr
             tau = self.host.blend(x, tau)
         key = (id(law), getattr(law, 'target_warnings', 0))
         if key != self._warn_key:         # a target the law had to move into the workspace

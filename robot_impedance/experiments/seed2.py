@@ -116,7 +116,8 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     (synchronous, predictive: `_run_predictive`, without layer 3) over the scenario's
     (whose lockstep default is synchronous); `check_prediction` (predictive): each row
     also carries h of every link at the true state (h_true, a check outside the loop)."""
-    from robot_impedance.safety.ssm import ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params
+    from robot_impedance.safety.ssm import (NullspaceHold, ScaleFollower, SeparationLayer, law_hold_torque,
+                                            nominal_with_hold, scaled_reference_torque, ssm_params)
     sc = _scenario(EXPERIMENTS[experiment][variant])
     if supervisor:
         sc['nodes']['scbf_supervisor'] = {**sc['nodes']['scbf_supervisor'], **supervisor}
@@ -145,6 +146,7 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     nominal_ns = int(round(cp['nominal_period'] * 1e9))
     gap_ns = int(round(cp['max_stamp_gap'] * 1e9))
     sfol, cfol = ScaleFollower(nominal_ns, gap_ns), ScaleFollower(nominal_ns, gap_ns)   # supervisor's, controller's
+    shold, chold = NullspaceHold(), NullspaceHold()     # the stop's held configuration, each side's
     mon_fids = [sdyn.frame_id(c.link) for c in sup.capsules if c.link in set(sp['ssm_links'])]
     mon_pts = [np.array([list(c.p0) + [1.0], list(c.p1) + [1.0]]).T for c in sup.capsules
                if c.link in set(sp['ssm_links'])]
@@ -173,9 +175,11 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         corr = scaled_reference_torque(slaw, tau_t, s)
         if corr is not None:
             tau_d = tau_d + corr
+        if s_scaling:
+            tau_d, dq_err = nominal_with_hold(slaw, shold, st.q, tau_t, s, stop, tau_d, terms, dq_err)
         if timings is not None:
             c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
-        res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=hv)
+        res = sup.step(terms, dq_err, tau_d - sdyn.gravity(), h, head_vel=hv, hold=bool(stop) and s_scaling)
         if timings is not None:
             w1, c1 = time.perf_counter_ns(), time.thread_time_ns()
             timings.setdefault('step_ns', []).append(w1 - w0)
@@ -189,6 +193,10 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         corr = scaled_reference_torque(law, tau_c, s_c)
         if corr is not None:
             cmd = cmd + corr
+        if c_scaling:
+            corr = law_hold_torque(law, chold, st.q, tau_c, s_c, stop, delta)
+            if corr is not None:
+                cmd = cmd + corr
         tau = limiter(st.t_ns, cmd, dyn)
         n_bf = len(sup.capsules)
         pts = np.concatenate([(sdyn._oMf[f].homogeneous @ P)[:3].T for f, P in zip(mon_fids, mon_pts)]) \

@@ -63,7 +63,8 @@ from robot_impedance.nodes.node_util import (CONTROL_QOS, HotInputs, HotLoop, St
 from robot_impedance.control.params import P, ParamSet
 from robot_impedance.model.robots import ROBOT_NAMES, load_robot
 from robot_impedance.safety.ssm import (
-    SUPERVISOR_PARAMS as SSM_PARAMS, ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params)
+    SUPERVISOR_PARAMS as SSM_PARAMS, NullspaceHold, ScaleFollower, SeparationLayer, nominal_with_hold,
+    scaled_reference_torque, ssm_params)
 from robot_impedance.safety.scbf import QP_SOLVERS, BarrierParams, SafetySupervisor, SupervisorParams, TankParams
 
 _BP, _TP, _SP = BarrierParams(), TankParams(), SupervisorParams()
@@ -199,6 +200,7 @@ class ScbfSupervisor(HotLoop, Node):
                                       resume_rate=v['ssm_resume_rate'])
                       if v['ssm'] else None)
         self.follower = ScaleFollower(int(round(v['control_period'] * 1e9)))
+        self.hold = NullspaceHold()     # the stop's held configuration, as the controller's
         self._row_state = None
         self._scale_log = 0
         self.predictor = make_predictor(self.dyn, self.law, self.sup, v) if v['prediction'] == 'predictive' else None
@@ -423,12 +425,14 @@ class ScbfSupervisor(HotLoop, Node):
                 self._scale_log = 1 if stop else 0
             t_task, s_ref = self.follower.advance(stamp, scale, stop)
         else:
-            t_task, s_ref = stamp * 1e-9, 1.0
+            t_task, s_ref, stop = stamp * 1e-9, 1.0, False
         if pred is None:
             tau_d, terms, dq_err = self.law.nominal(LawInput(t_task, q, dq))
             corr = scaled_reference_torque(self.law, t_task, s_ref)
             if corr is not None:
                 tau_d = tau_d + corr
+            if self.layer is not None:
+                tau_d, dq_err = nominal_with_hold(self.law, self.hold, q, t_task, s_ref, stop, tau_d, terms, dq_err)
         if waiting:
             # Before the first head pose: the shutdown action, not latched (nothing has
             # failed yet; the null space simply does not move toward q_D), and layer 3's stop.
@@ -442,7 +446,8 @@ class ScbfSupervisor(HotLoop, Node):
             return
         self._head_seen = True
         if pred is None:
-            res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel)
+            res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel,
+                                hold=bool(stop) and self.layer is not None)
         else:
             _, res = pred.step(stamp, q, dq, lambda t: (head, head_vel))
         if res.shutdown and (self.last is None or not self.last.shutdown):

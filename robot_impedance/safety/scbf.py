@@ -1230,7 +1230,7 @@ class SafetySupervisor:
         return a
 
     def step(self, ns: NullSpaceTerms, dq_err, u_nominal, head_pos, *, head_vel=None,
-             margin=None) -> SupervisorResult:
+             margin=None, hold: bool = False) -> SupervisorResult:
         """One tick. `self.dyn` must already be updated at the measured (q, q̇).
 
         Args:
@@ -1245,6 +1245,10 @@ class SafetySupervisor:
                 (ε_v, dt, G, Q, ‖q̇‖₁, c) of robot_impedance.control.prediction (this state is a
                 one-step prediction): every active barrier row is tightened by the bound
                 of its prediction error (kernels.scbf.row_margins, docs/SEED2.md §prediction).
+            hold: layer 3's protective stop holds the configuration (control/speed_scale.py
+                NullspaceHold; dq_err is then r − q): the positivity rows (44) become
+                Δk_n ≥ 0, Δd_n ≥ 0 for this tick, so the QP (solved or relaxed) may stiffen
+                or damp the hold but never soften it (docs/SEED2.md, layer 3).
 
         For a chain of revolute joints and the exact QP solver (the supervisor's
         default) the algebra below is one kernel call (kernels.scbf.supervisor_step:
@@ -1255,6 +1259,11 @@ class SafetySupervisor:
         """
         t0 = time.perf_counter_ns()
         n = self.dyn.nq
+        L = len(self.capsules)
+        if hold:
+            self._u_buf[L + 1:] = 0.0
+        elif self._u_buf[L + 1] != self._b_kd[0] or self._u_buf[L + 2] != self._b_kd[1]:
+            self._u_buf[L + 1:] = self._b_kd
         dq_err = _f64(dq_err)
         u_nominal = _f64(u_nominal)
         Z = _f64(ns.Z)

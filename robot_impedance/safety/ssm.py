@@ -47,7 +47,8 @@ from robot_impedance.kernels import kernel
 from robot_impedance.kernels import scbf as _kq
 from robot_impedance.control.params import P
 from robot_impedance.control.speed_scale import (  # noqa: F401  (the controller side, re-exported)
-    CONTROLLER_PARAMS, ScaleFollower, check_scale, scaled_reference_torque)
+    CONTROLLER_PARAMS, NullspaceHold, ScaleFollower, check_scale, law_hold_torque, nominal_with_hold,
+    scaled_reference_torque)
 from robot_impedance.safety.scbf import ROW_NO_AUTHORITY, SeparationMonitor, SSMParams, _capsule_geometry
 
 _R1, _R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 3))
@@ -109,7 +110,7 @@ def separation_kernel(Hf, J6, dq, P, radius, p_o, v_o, r_o, mask, iso, S, vh, vr
 
 
 __all__ = ['SUPERVISOR_PARAMS', 'CONTROLLER_PARAMS', 'ssm_params', 'SeparationLayer', 'SSMResult', 'ScaleFollower',
-           'scaled_reference_torque', 'check_scale']
+           'scaled_reference_torque', 'check_scale', 'NullspaceHold', 'law_hold_torque', 'nominal_with_hold']
 
 _D = SSMParams()
 
