@@ -215,7 +215,9 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
 
 def _result_columns(res, n_bf: int) -> dict:
     """A supervisor result's columns of a trace row (both in-process loops)."""
-    return dict(h_min=res.h_min, distance=res.distance_min, relaxed=res.status.value == 'relaxed',
+    return dict(h_min=res.h_min, h=np.full(n_bf, np.nan) if res.h is None else np.array(res.h[:n_bf], dtype=float),
+                row_state=np.full(n_bf, -1) if res.row_state is None else np.array(res.row_state[:n_bf]),
+                distance=res.distance_min, relaxed=res.status.value == 'relaxed',
                 unmovable=bool(res.unmovable), k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy,
                 active=bool(np.any(res.active[:n_bf])), status=res.status.value, solve_us=res.solve_time_us,
                 shutdown=res.shutdown)
@@ -276,9 +278,9 @@ def _run_predictive(sc, scene, sim, head, sdyn, slaw, sup, check: bool = False) 
         row = dict(t=t, q=st.q, dq=st.dq, e=e, head=h, err_v=pred.error_v if p is not None else np.nan,
                    bound_v=pred.bound_v if p is not None else np.nan, err_q=err_q, h_true=h_true)
         if res is None:
-            row.update(h_min=np.nan, distance=np.nan, relaxed=False, unmovable=False, k_n=np.nan, d_n=np.nan,
-                       tank=np.nan, active=False, status='none', solve_us=np.nan, shutdown=False,
-                       h_pred=np.full(n_bf, np.nan))
+            row.update(h_min=np.nan, h=np.full(n_bf, np.nan), row_state=np.full(n_bf, -1), distance=np.nan,
+                       relaxed=False, unmovable=False, k_n=np.nan, d_n=np.nan, tank=np.nan, active=False,
+                       status='none', solve_us=np.nan, shutdown=False, h_pred=np.full(n_bf, np.nan))
         else:
             row.update(**_result_columns(res, n_bf), h_pred=res.h if res.h is not None else np.full(n_bf, np.nan))
         rows.append(row)

@@ -1141,6 +1141,7 @@ class SafetySupervisor:
         self._reason = ''
         self._z_prev = np.zeros(2)
         self._hold = 0.0        # seconds of ticks with every h ≥ recover_margin while shut down
+        self._holding = False   # this tick under layer 3's protective stop (step's hold)
         self._zdq_prev = 0.0    # ‖Z Δq‖ of the previous tick (α adaptation)
         self.shutdowns = 0      # shutdowns entered
         self.recoveries = 0     # shutdowns cleared by the hysteresis
@@ -1248,7 +1249,8 @@ class SafetySupervisor:
             hold: layer 3's protective stop holds the configuration (control/speed_scale.py
                 NullspaceHold; dq_err is then r − q): the positivity rows (44) become
                 Δk_n ≥ 0, Δd_n ≥ 0 for this tick, so the QP (solved or relaxed) may stiffen
-                or damp the hold but never soften it (docs/SEED2.md, layer 3).
+                or damp the hold but never soften it, and a violated row they cannot improve
+                is left to the stop (RELAXED, no shutdown) (docs/SEED2.md, layer 3).
 
         For a chain of revolute joints and the exact QP solver (the supervisor's
         default) the algebra below is one kernel call (kernels.scbf.supervisor_step:
@@ -1260,6 +1262,7 @@ class SafetySupervisor:
         t0 = time.perf_counter_ns()
         n = self.dyn.nq
         L = len(self.capsules)
+        self._holding = bool(hold)
         if hold:
             self._u_buf[L + 1:] = 0.0
         elif self._u_buf[L + 1] != self._b_kd[0] or self._u_buf[L + 2] != self._b_kd[1]:
@@ -1426,11 +1429,14 @@ class SafetySupervisor:
                 if self.tank.predict(zr, pq, w_sq, p.d_n, p.dt) < p.tank.delta:
                     reason = 'link (none), row tank: the relaxed solution would deplete the tank'
                     status = QPStatus.FAILED
-                elif not bad:
+                elif not bad or self._holding:
+                    # (While layer 3's stop holds the configuration, a row Δk_n, Δd_n ≥ 0 cannot
+                    # improve is the stop's, not a shutdown: the stop is the reaction to it.)
                     violated = {f'bf:{links[k]}': float(v_at[k]) for k in range(L) if v_at[k] > 1e-9}
                     status = QPStatus.RELAXED
                     worst = max(violated, key=violated.get) if violated else 'none'
-                    reason = f'infeasible QP relaxed: {len(violated)} rows violated, worst {worst}'
+                    reason = (f'infeasible QP relaxed: {len(violated)} rows violated, worst {worst}'
+                              + (' (held by the protective stop)' if bad else ''))
                     zr.setflags(write=False)
                     sol = _frozen_new(QPSolution, dict(
                         z=zr, status=QPStatus.RELAXED, reason=reason, active=np.zeros(qp.n_in + 2, bool),
