@@ -161,12 +161,13 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
             raise ValueError('the in-process predictive loop has no layer 3 (ssm, stop_at): run it synchronous')
         return _run_predictive(sc, scene, sim, head, core, check_prediction)
     from robot_impedance.control.command_limits import CommandLimiter
-    from robot_impedance.safety.ssm import ScaleFollower, scaled_reference_torque
+    from robot_impedance.safety.ssm import NullspaceHold, ScaleFollower, law_hold_torque, scaled_reference_torque
     limiter = CommandLimiter.from_params(sim.desc.tau_max, cp)   # as the controller
     # As the controller node: the law is sampled at the task time of the scales it
     # follows (speed_scaling), those the supervisor's core answered.
     c_scaling = bool(cp['speed_scaling']) and law.needs_supervisor or stop_at is not None
     cfol = ScaleFollower(int(round(cp['nominal_period'] * 1e9)), int(round(cp['max_stamp_gap'] * 1e9)))
+    chold = NullspaceHold()     # the controller's held configuration of a stop (the core holds the supervisor's)
     sup, sdyn, layer = core.sup, core.dyn, core.layer
     if timings is not None:
         if layer is not None:
@@ -195,6 +196,10 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         corr = scaled_reference_torque(law, tau_c, s_c)
         if corr is not None:
             cmd = cmd + corr
+        if c_scaling:
+            corr = law_hold_torque(law, chold, st.q, tau_c, s_c, stop, delta)
+            if corr is not None:
+                cmd = cmd + corr
         tau = limiter(st.t_ns, cmd, dyn)
         pts = np.concatenate([(sdyn._oMf[f].homogeneous @ P)[:3].T for f, P in zip(mon_fids, mon_pts)]) \
             if mon_fids else np.zeros((0, 3))
@@ -211,7 +216,9 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
 
 def _result_columns(res, n_bf: int) -> dict:
     """A supervisor result's columns of a trace row (both in-process loops)."""
-    return dict(h_min=res.h_min, distance=res.distance_min, relaxed=res.status.value == 'relaxed',
+    return dict(h_min=res.h_min, h=np.full(n_bf, np.nan) if res.h is None else np.array(res.h[:n_bf], dtype=float),
+                row_state=np.full(n_bf, -1) if res.row_state is None else np.array(res.row_state[:n_bf]),
+                distance=res.distance_min, relaxed=res.status.value == 'relaxed',
                 unmovable=bool(res.unmovable), k_n=res.k_n, d_n=res.d_n, tank=res.tank_energy,
                 active=bool(np.any(res.active[:n_bf])), status=res.status.value, solve_us=res.solve_time_us,
                 shutdown=res.shutdown)
@@ -266,9 +273,9 @@ def _run_predictive(sc, scene, sim, head, score, check: bool = False) -> dict:
             h_true = barrier(st.q, st.dq, tdyn, sup.capsules, h, bp, head_vel=hv).h
         row = dict(t=t, q=st.q, dq=st.dq, e=e, head=h, err_q=err_q, h_true=h_true)
         if res is None:
-            row.update(h_min=np.nan, distance=np.nan, relaxed=False, unmovable=False, k_n=np.nan, d_n=np.nan,
-                       tank=np.nan, active=False, status='none', solve_us=np.nan, shutdown=False,
-                       h_pred=np.full(n_bf, np.nan))
+            row.update(h_min=np.nan, h=np.full(n_bf, np.nan), row_state=np.full(n_bf, -1), distance=np.nan,
+                       relaxed=False, unmovable=False, k_n=np.nan, d_n=np.nan, tank=np.nan, active=False,
+                       status='none', solve_us=np.nan, shutdown=False, h_pred=np.full(n_bf, np.nan))
         else:
             row.update(**_result_columns(res, n_bf), h_pred=res.h if res.h is not None else np.full(n_bf, np.nan))
         score.on_state(st.t_ns, lambda: (st.q, st.dq))   # the check of state k, the answer for k+1

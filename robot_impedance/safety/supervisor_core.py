@@ -44,7 +44,8 @@ from robot_impedance.model.robots import ROBOT_NAMES
 from robot_impedance.safety.capsules import capsules_from_dict, default_capsules
 from robot_impedance.safety.scbf import QP_SOLVERS, BarrierParams, SafetySupervisor, SupervisorParams, TankParams
 from robot_impedance.safety.ssm import (
-    SUPERVISOR_PARAMS as SSM_PARAMS, ScaleFollower, SeparationLayer, scaled_reference_torque, ssm_params)
+    SUPERVISOR_PARAMS as SSM_PARAMS, NullspaceHold, ScaleFollower, SeparationLayer, nominal_with_hold,
+    scaled_reference_torque, ssm_params)
 
 __all__ = ['PARAMS', 'STATE_FIELDS', 'QP_STATUS_CODES', 'ANSWER', 'RESEND', 'SupervisorAnswer', 'SupervisorCore',
            'supervisor_params', 'make_predictor', 'configure_predictor', 'load_capsules']
@@ -224,6 +225,7 @@ class SupervisorCore:
                                       resume_rate=v['ssm_resume_rate'])
                       if v['ssm'] else None)
         self.follower = ScaleFollower(int(round(v['control_period'] * 1e9)))
+        self.hold = NullspaceHold()     # the stop's held configuration, as the controller's
         self.forced_stop = False
         self._row_state = None
         self._scale_log = 0
@@ -425,13 +427,16 @@ class SupervisorCore:
         if scale is not None:
             t_task, s_ref = self.follower.advance(stamp, scale, stop)
         else:
-            t_task, s_ref = stamp * 1e-9, 1.0
+            t_task, s_ref, stop = stamp * 1e-9, 1.0, False
         l3_out = (scale, stop, sep) if self.layer is not None or self.forced_stop else None
+        scaling = scale is not None     # layer 3 on, or a stop commanded from outside
         if pred is None:
             tau_d, terms, dq_err = self.law.nominal(LawInput(t_task, q, dq))
             corr = scaled_reference_torque(self.law, t_task, s_ref)
             if corr is not None:
                 tau_d = tau_d + corr
+            if scaling:   # a protective stop holds the whole configuration (docs/SEED2.md §layer 3)
+                tau_d, dq_err = nominal_with_hold(self.law, self.hold, q, t_task, s_ref, stop, tau_d, terms, dq_err)
         if waiting:
             # Before the first head pose: the shutdown action, not latched (nothing has
             # failed yet; the null space simply does not move toward q_D), and layer 3's stop.
@@ -443,7 +448,8 @@ class SupervisorCore:
             return
         self._head_seen = True
         if pred is None:
-            res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel)
+            res = self.sup.step(terms, dq_err, tau_d - self.dyn.gravity(), head, head_vel=head_vel,
+                                hold=bool(stop) and scaling)
         else:
             _, res = pred.step(stamp, q, dq, lambda t: (head, head_vel))
         if res.shutdown and (self.last is None or not self.last.shutdown) and self._log is not None:
