@@ -263,8 +263,7 @@ def _gains_reference(Minv, C, J, N, dq, D_task, d_max, R):
 @given(seed=st.integers(0, 2 ** 31 - 1), robot=st.sampled_from(['panda', 'lwr4']))
 def test_margin_gains_kernel_matches_its_numpy_reference(seed, robot):
     """P4's gains at random states of both arms: the kernel equals the numpy form to
-    round-off (relative 1e-10: the 6×6 inverse by Cholesky vs LU, condition numbers
-    up to ~1e4 at these states)."""
+    round-off (relative 100 cond(J M⁻¹ Jᵀ) ε: the 6×6 inverse by Cholesky vs LU)."""
     from robot_impedance.kernels.prediction import margin_gains
     from robot_impedance.model.dynamics import Dynamics
     from robot_impedance.model.robots import load_robot
@@ -279,7 +278,11 @@ def test_margin_gains_kernel_matches_its_numpy_reference(seed, robot):
     D, dmax, R = rng.uniform(0, 100), rng.uniform(0, 100), rng.uniform(0.5, 1.5)
     out = np.zeros(3)
     assert margin_gains(Minv, C, J, N, dq, D, dmax, R, out)
-    np.testing.assert_allclose(out, _gains_reference(Minv, C, J, N, dq, D, dmax, R), rtol=1e-10)
+    # Λ = (J M⁻¹ Jᵀ)⁻¹ by Cholesky vs LU: they agree to ~cond · ε (near a singular J the
+    # condition number reaches 1e7 and more at these random states)
+    cond = np.linalg.cond(J @ Minv @ J.T)
+    np.testing.assert_allclose(out, _gains_reference(Minv, C, J, N, dq, D, dmax, R),
+                               rtol=max(1e-12, 100.0 * cond * np.finfo(float).eps))
 
 
 def test_margin_gains_refuses_a_singular_jacobian():
