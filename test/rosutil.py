@@ -27,11 +27,11 @@ EXIT_S = 1.0
 def exit_limit(base: float = EXIT_S) -> float:
     """The exit-time bound for this machine's load now: ``base`` times the 1-minute
     load per core when above 1 (a shutdown is CPU work, and with L runnable processes
-    on C cores each gets about C/L of one), capped at 10 ``base``. A hang, or a
-    shutdown that waits on a timeout, still fails; another job sharing the cores does
-    not make the test fail (the 1 s figure itself is the unloaded machine's)."""
+    on C cores each gets about C/L of one), capped at 3 ``base``. A hang, or a
+    shutdown that waits on a timeout of seconds, still fails; another job sharing the
+    cores does not make the test fail (the 1 s figure itself is the unloaded machine's)."""
     per_core = os.getloadavg()[0] / (os.cpu_count() or 1)
-    return base * min(10.0, max(1.0, per_core))
+    return base * min(3.0, max(1.0, per_core))
 
 
 class Client:

@@ -161,3 +161,35 @@ class _FarHead:
 def capsules(panda):
     from robot_impedance.safety.capsules import default_capsules
     return default_capsules(panda)
+
+
+def test_supervisor_core_restarts_task_time_and_hold_on_a_new_time_line(panda):
+    """A re-sync (resync_after states on an older time line) restarts the supervisor's
+    task time and drops a stop's held configuration, as ControllerCore._resync does on
+    the controller's side, so both sides keep following one reference."""
+    from robot_impedance.safety.capsules import default_capsules
+    ms = 1_000_000
+    dyn = Dynamics(panda)
+    q0 = np.asarray(panda.q_home, dtype=float)
+    dyn.update(q0, np.zeros(7))
+    hand = dyn.frame_pose('panda_hand')[0]
+
+    class Head:   # beside the hand for 10 ms (a protective stop), then far away
+        def position(self, t):
+            return hand + np.array([0.05, 0.0, 0.0]) if 1.0 < t < 1.01 else np.array([3.0, 3.0, 3.0])
+
+        def velocity(self, t):
+            return np.zeros(3)
+
+    p = _defaults(SUPERVISOR_PARAMS, ssm=True, ssm_resume_rate=1.0)
+    core = SupervisorCore(panda, p, capsules=default_capsules(panda), head_trajectory=Head())
+    stamp = 1000 * ms
+    for _ in range(40):
+        stamp += ms
+        core.on_state(stamp, lambda: (q0, np.zeros(7)))
+    assert core.hold.anchor is not None and core.follower.lag > 0.03       # stopped, its task time behind
+    for k in range(p['resync_after'] + 2):
+        core.on_state(10 * ms + k * ms, lambda: (q0, np.zeros(7)))
+    assert core.stamps.resyncs == 1
+    assert core.follower.lag < 0.005                                        # restarted on the new time line
+    assert core.hold.anchor is None or np.array_equal(core.hold.anchor, q0)  # re-anchored at the present q only

@@ -294,6 +294,11 @@ def test_margin_gains_refuses_a_singular_jacobian():
     out = np.full(3, -1.0)
     assert not margin_gains(np.eye(n), np.zeros((n, n)), J, np.eye(n), np.ones(n), 1.0, 1.0, 1.0, out)
     assert (out == -1.0).all()
+    rng = np.random.default_rng(5)   # a repeated row: positive semi-definite, pivots of round-off size
+    J = rng.normal(size=(6, n))
+    J[5] = J[4]
+    assert not margin_gains(np.eye(n), np.zeros((n, n)), J, np.eye(n), np.ones(n), 1.0, 1.0, 1.0, out)
+    assert (out == -1.0).all()
 
 
 # ------------------------------------------------------------------ through ROS

@@ -12,7 +12,10 @@ for a in "$@"; do
   case "$a" in test/*|*.py|*::*) exec python -m pytest -q -p no:cacheprovider "$@";; esac
 done
 workers="${ROBOT_IMPEDANCE_TEST_WORKERS:-2}"
-if [ "$workers" -gt 1 ]; then
+# One ROS domain forced for the run (ROBOT_IMPEDANCE_TEST_DOMAIN): one process, or the
+# workers' nodes would meet on it.
+if [ -n "${ROBOT_IMPEDANCE_TEST_DOMAIN:-}" ]; then workers=1; fi
+if [ "$workers" = auto ] || { [ "$workers" -eq "$workers" ] 2>/dev/null && [ "$workers" -gt 1 ]; }; then
   exec python -m pytest -q -p no:cacheprovider -n "$workers" --dist loadfile "$@" test
 fi
 exec python -m pytest -q -p no:cacheprovider "$@" test

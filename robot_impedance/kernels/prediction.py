@@ -30,7 +30,8 @@ def margin_gains(Minv, C, J, N, dq, D_task, d_max, R, out):
     G = ‖M⁻¹‖ (K_u + 2 ‖C‖), Q = R √n ‖q̇‖₁, Λ = (J M⁻¹ Jᵀ)⁻¹ (Frobenius norms, upper
     bounds of the spectral ones). ``Minv`` (n, n), ``C`` (n, n) the Coriolis matrix,
     ``J`` (m, n) the tool Jacobian, ``N`` (n, n) the null-space projector, ``dq`` (n,).
-    False (out untouched) when J M⁻¹ Jᵀ is not positive definite (a singular J)."""
+    False (out untouched) when J M⁻¹ Jᵀ is not positive definite or so ill-conditioned
+    that its inverse misses Λ A = I by more than 1e-6 (a singular J)."""
     m, n = J.shape[0], J.shape[1]
     JM = np.empty((m, n))
     matmul(J, Minv, JM)                        # J M⁻¹
@@ -39,6 +40,13 @@ def margin_gains(Minv, C, J, N, dq, D_task, d_max, R, out):
     Lam = np.empty((m, m))
     if not spd_inverse(A, Lam):
         return False
+    for i in range(m):         # Λ A = I to 1e-6: else A is too ill-conditioned for a bound
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += Lam[i, k] * A[k, j]
+            if not abs(acc - (1.0 if i == j else 0.0)) <= 1e-6:
+                return False
     JtL = np.empty((n, m))
     matmul(J, Lam, JtL, True, False)           # Jᵀ Λ
     P = np.empty((n, n))

@@ -376,8 +376,13 @@ class SupervisorCore:
                            self.p['max_stamp_lead'])
         if kind is None or kind == RESEND:
             return kind if self.answer is not None else None
-        if kind == RESYNC and self._log is not None:
-            self._log.error(f'joint_states re-synchronised to a new time line at {stamp * 1e-9:.6f} s')
+        if kind == RESYNC:
+            # A new time line: the task time and a stop's held configuration start again,
+            # as the controller's (ControllerCore._resync), so both sides keep one reference.
+            self.follower.reset()
+            self.hold.reset()
+            if self._log is not None:
+                self._log.error(f'joint_states re-synchronised to a new time line at {stamp * 1e-9:.6f} s')
         try:
             q, dq = read()
         except ValueError as e:
