@@ -218,6 +218,22 @@ class JointStateWire:
         `read` refuses. Raises BadMessage if there is none."""
         return header_stamp(data, JointState)
 
+    def state_input(self, data, refused, *, effort: bool = False):
+        """A node's joint-state input for its core: ``(stamp, read)``, ``read()`` giving
+        (q, dq) or, with ``effort``, (q, dq, τ), decoded only when the core calls it
+        (raising BadMessage, a ValueError, for a state it cannot use); or None when the
+        message has no stamp (refused through ``refused`` with the reason)."""
+        try:
+            stamp = header_stamp(data, JointState)
+        except BadMessage as e:
+            refused(str(e))
+            return None
+
+        def read():
+            _, q, dq, tau = self.read(data, position=True, velocity=True, effort=effort)
+            return (q, dq, tau) if effort else (q, dq)
+        return stamp, read
+
     def _read_slow(self, data, position, velocity, effort):
         try:
             msg = deserialize_message(bytes(data), JointState)

@@ -142,16 +142,9 @@ class ImpedanceController(HotLoop, Node):
     def _on_state(self, data: bytes) -> None:
         core = self.core
         core.state_arrived()
-        try:
-            stamp = JointStateWire.stamp(data)
-        except BadMessage as e:
-            core.bad_state(str(e))
-            return
-
-        def read():
-            _, q, dq, _ = self._wire_state.read(data, position=True, velocity=True)
-            return q, dq
-        core.on_state(stamp, read)
+        got = self._wire_state.state_input(data, core.bad_state)
+        if got is not None:
+            core.on_state(*got)
 
     def _on_residual(self, data: bytes) -> None:
         try:

@@ -48,7 +48,6 @@ from std_msgs.msg import Bool
 from robot_impedance.control.observer_core import (  # noqa: F401 - re-exported
     ANSWER, K_I_MAX, NOMINAL_DT, PARAMS, RESEND, ObserverCore)
 from robot_impedance.control.params import ParamSet
-from robot_impedance.io.msgconv import BadMessage
 from robot_impedance.model.robots import load_robot
 from robot_impedance.nodes.cdr import JointStateWire, WrenchStampedWire
 from robot_impedance.nodes.node_util import (
@@ -112,15 +111,10 @@ class TorqueObserver(HotLoop, Node):
 
     def _on_state(self, data: bytes) -> None:
         core = self.core
-        try:
-            stamp = JointStateWire.stamp(data)
-        except BadMessage as e:
-            core.bad_state(str(e))
+        got = self._wire_state.state_input(data, core.bad_state, effort=True)
+        if got is None:
             return
-
-        def read():
-            _, q, dq, tau = self._wire_state.read(data, position=True, velocity=True, effort=True)
-            return q, dq, tau
+        stamp, read = got
         kind = core.on_state(stamp, read)
         if kind == RESEND:
             self._publish_answer()      # the same answer to a re-sent state

@@ -115,16 +115,10 @@ class ScbfSupervisor(HotLoop, Node):
 
     def _on_state(self, data: bytes) -> None:
         core = self.core
-        try:
-            stamp = JointStateWire.stamp(data)
-        except BadMessage as e:
-            core.bad_state(str(e))
+        got = self._wire_state.state_input(data, core.bad_state)
+        if got is None:
             return
-
-        def read():
-            _, q, dq, _ = self._wire_state.read(data, position=True, velocity=True)
-            return q, dq
-        kind = core.on_state(stamp, read)
+        kind = core.on_state(*got)
         if kind == RESEND:        # the same answer to a re-sent state
             self.pub_delta.publish(self._msg_delta)
             self.published['scbf/nullspace_delta'] += 1
