@@ -36,6 +36,21 @@ def test_the_parameters_the_launch_files_read():
     assert scenario_node_params('seed1_case3', 'impedance_controller')['law'] == 'momentum_observer'
 
 
+def test_no_parameter_file_sets_a_per_robot_value():
+    """config/nodes/*.yaml (loaded by every launch file whatever robot:= says) sets none of
+    the values config/robots/<robot>.yaml gives per robot: a Panda launched with them gets
+    the Panda's q_d, gains and workspace, never another robot's."""
+    per_robot = {}
+    for f in (REPO_ROOT / 'config' / 'robots').glob('*.yaml'):
+        for node, values in yaml.safe_load(f.read_text()).items():
+            per_robot.setdefault(node, set()).update(values or {})
+    assert per_robot.get('impedance_controller')
+    for f in (REPO_ROOT / 'config' / 'nodes').glob('*.yaml'):
+        for node, body in yaml.safe_load(f.read_text()).items():
+            clash = set(body.get('ros__parameters') or {}) & per_robot.get(node, set())
+            assert not clash, f'{f.name} sets per-robot values {sorted(clash)}'
+
+
 def _launch_ros_missing() -> str:
     for mod in ('launch', 'launch_ros'):
         if importlib.util.find_spec(mod) is None:

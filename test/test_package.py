@@ -109,15 +109,19 @@ def test_parameter_files_load(stem, tmp_path):
     data = yaml.safe_load(path.read_text())
     (node,) = data
     values = data[node]['ros__parameters']
-    overrides = {'sim_bridge': {'scene': 'lwr4_gravity'}, 'head_pose_publisher': {}}.get(node, {'robot': 'lwr4'})
+    # The controller's file with robot:=panda, as sim.launch.py loads it by default: the
+    # Panda's per-robot values (config/robots/panda.yaml) are in force, none of the LWR4's.
+    robot = 'panda' if stem == 'impedance_controller' else 'lwr4'
+    overrides = {'sim_bridge': {'scene': 'lwr4_gravity'}, 'head_pose_publisher': {}}.get(node, {'robot': robot})
+    per_robot = dict(yaml.safe_load((REPO_ROOT / 'config' / 'robots' / f'{robot}.yaml').read_text()).get(node) or {})
     p = NodeProcess(node, params_file=path, params=overrides, log_path=tmp_path / 'log')
     with client() as c:
         p.start()
         try:
             names = [k for k in values if k not in overrides]
-            got = c.get_params(node, names, timeout=30)
-            for k in names:
-                want = values[k]
+            want_all = {**per_robot, **{k: values[k] for k in names}}
+            got = c.get_params(node, list(want_all), timeout=30)
+            for k, want in want_all.items():
                 assert (list(got[k]) if isinstance(want, list) else got[k]) == want, k
         finally:
             p.stop()

@@ -1,19 +1,14 @@
-# Defaults of the impedance_controller node (the seed-1 gains); load with
+# Defaults of the impedance_controller node; load with
 #   ros2 run robot_impedance impedance_controller --ros-args --params-file config/nodes/impedance_controller.yaml
+# The per-robot values (x_d, q_d, the gains of Cases I-III, the workspace, max_power) are
+# not here: the node takes them from config/robots/<robot>.yaml for the robot it runs
+# (robot:=panda gets the Panda's), so a launch with another robot never inherits this
+# file's robot. test/test_launch.py checks that no file here sets a per-robot value.
 impedance_controller:
   ros__parameters:
     robot: lwr4                   # panda | lwr4 (read-only)
     law: gravity_compensation     # gravity_compensation | zero | nullspace_impedance | task_observer | momentum_observer
     tool_frame: tool
-    x_d: [-0.242, -0.133, 0.968]  # m, world; ee_target overrides
-    q_d: [0.7853981633974483, -0.5235987755982988, 0.0, -1.7453292519943295, 0.5235987755982988, -0.7853981633974483, 0.0]
-    K_p: 2000.0                   # 1/s^2  (Cases I, III)
-    K_v: 90.0                     # 1/s    (Cases I, III)
-    B_d: 0.4                      # Nm s/rad
-    K_d: 8.0                      # Nm/rad
-    P: 25.0                       # 1/s    (Case II)
-    K: 80.0                       # N s/m  (Case II)
-    Gamma_f: 0.125                # (Case II, eq. 6)
     joint_damping: 0.0            # Nm s/rad (gravity_compensation)
     observer_timeout: 0.1         # s
     # Command limits (robot_impedance/control/command_limits.py)
@@ -27,16 +22,11 @@ impedance_controller:
     max_stamp_lead: 0.5           # s
     resync_after: 10
     status_period: 0.5            # s
-    # The laws' bounds (Cases I-III, docs/SEED1.md) and the watchdog; per-robot values
-    # (x_d, q_d, gains, workspace, max_power) come from config/robots/<robot>.yaml
+    # The laws' bounds (Cases I-III, docs/SEED1.md) and the watchdog
     law_bounds: true
     max_tool_speed: 0.25          # m/s: the reference's speed toward a new target
     max_tool_accel: 1.0           # m/s^2
     max_task_error: 0.05          # m: the task error the law acts on is saturated at this norm
-    workspace_center: [0.0, 0.0, 0.31]   # m, world (the LWR4's shoulder)
-    workspace_radius: 0.85        # m
-    workspace_z_min: 0.05         # m
     law_blend_time: 0.5           # s: a law switch blends the command from the old law to the new
     allow_zero_law: false         # law zero (the arm falls) only when true
     max_joint_speed_factor: 1.0   # watchdog: x the robot's joint velocity limits
-    max_power: 1500.0             # W: watchdog on sum |tau_i dq_i|
