@@ -8,7 +8,7 @@ It measures, in one run, and prints a table with the goals beside the figures:
 1. per-tick compute of each control law on the LWR4 (``dyn.update`` + ``law.compute``
    exactly as ``impedance_controller`` calls them), of the momentum observer update
    (and of the observer node's whole tick), and of the SCBF supervisor's step when
-   ``robot_impedance.safety.scbf`` provides one, over states of an in-process run of the
+   ``robot_impedance.safety.supervisor`` provides one, over states of an in-process run of the
    seed-1 ball scenario (Case III, so contact states are included); beside each, the
    raw Pinocchio floor for the same dynamics terms (``computeAllTerms`` + frame
    placements + the Jacobian calls, called directly), interleaved tick by tick;

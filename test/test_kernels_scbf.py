@@ -27,14 +27,9 @@ from robot_impedance.control.nullspace import (
     null_projector_terms,
 )
 from robot_impedance.model.robots import load_robot
-from robot_impedance.safety.scbf import (
-    BarrierParams,
-    QPStatus,
-    SafetySupervisor,
-    SCBFQP,
-    SupervisorParams,
-    positivity_rows,
-)
+from robot_impedance.safety.params import BarrierParams, SupervisorParams
+from robot_impedance.safety.qp import SCBFQP, QPStatus, positivity_rows
+from robot_impedance.safety.supervisor import SafetySupervisor
 
 SEED = 20261214
 TINY = 1e-9
@@ -289,7 +284,7 @@ def test_barrier_rows_equal_numpy(robot):
 
 def test_chain_frames_equal_pinocchio(robot):
     """The kernel's link-frame kinematics equal Dynamics.frames_kinematics (Pinocchio)."""
-    from robot_impedance.safety.scbf import _chain_constants
+    from robot_impedance.safety.barrier import _chain_constants
 
     rng = np.random.default_rng(SEED + 10)
     dyn = robot.dyn
@@ -727,15 +722,15 @@ def test_pose_reference_equals_numpy():
 def test_supervisor_chain_kernel_equals_frames_kinematics_path(name, monkeypatch):
     """The supervisor's kernel kinematics (chain_barrier_rows) and its fallback through
     Dynamics.frames_kinematics (models with other joints) give the same step."""
-    import robot_impedance.safety.scbf as scbf_mod
+    import robot_impedance.safety.barrier as barrier_mod
 
     rob = Robot(name)
     rng = np.random.default_rng(SEED + 12)
     kind = 'pose' if name == 'panda' else 'position'
     # Two capsule tuples (the geometry is cached per tuple); the fast one's cached first.
     fast = SafetySupervisor(rob.dyn, tuple(list(rob.caps)), SupervisorParams(d_max=30.0))
-    assert scbf_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
-    monkeypatch.setattr(scbf_mod, '_chain_constants', lambda model, fids: None)
+    assert barrier_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
+    monkeypatch.setattr(barrier_mod, '_chain_constants', lambda model, fids: None)
     slow = SafetySupervisor(rob.dyn, tuple(list(rob.caps)), SupervisorParams(d_max=30.0))
     assert slow.capsules is not fast.capsules
     for _ in range(60):
@@ -752,8 +747,8 @@ def test_supervisor_chain_kernel_equals_frames_kinematics_path(name, monkeypatch
         assert a.distance_min == pytest.approx(b.distance_min, rel=1e-13)
         fast.reset()
         slow.reset()
-    assert scbf_mod._capsule_geometry(rob.dyn, slow.capsules)[4] is None  # the fallback really ran
-    assert scbf_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
+    assert barrier_mod._capsule_geometry(rob.dyn, slow.capsules)[4] is None  # the fallback really ran
+    assert barrier_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
 
 
 # ------------------------------------------- the fused per-tick kernels (round 2)

@@ -71,7 +71,7 @@ def test_prediction_error_within_its_bound_every_tick(paper_short):
     from robot_impedance.sim.head_trajectory import load_yaml
     from robot_impedance.control.prediction import robot_reach
     from robot_impedance.model.robots import load_robot
-    from robot_impedance.safety.scbf import BarrierParams, barrier
+    from robot_impedance.safety.barrier import BarrierParams, barrier
     desc = load_robot('panda')
     dyn = Dynamics(desc)
     caps = default_capsules(desc)
@@ -215,7 +215,7 @@ def test_row_margins_kernel_matches_its_numpy_reference():
     from robot_impedance.model.dynamics import Dynamics
     from robot_impedance.kernels import scbf as kq
     from robot_impedance.model.robots import load_robot
-    from robot_impedance.safety.scbf import BarrierParams, _capsule_geometry, barrier
+    from robot_impedance.safety.barrier import BarrierParams, _capsule_geometry, barrier
     desc = load_robot('panda')
     dyn = Dynamics(desc)
     caps = default_capsules(desc)

@@ -18,8 +18,10 @@ from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import scbf as kq
 from robot_impedance.control.nullspace import alpha_bound, null_basis, null_projector_terms, nullspace_torque
 from robot_impedance.model.robots import load_robot
-from robot_impedance.safety.scbf import (
-    ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY, BarrierParams, QPStatus, SafetySupervisor, SupervisorParams, TankParams)
+from robot_impedance.safety.barrier import ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY
+from robot_impedance.safety.params import BarrierParams, SupervisorParams, TankParams
+from robot_impedance.safety.qp import QPStatus
+from robot_impedance.safety.supervisor import SafetySupervisor
 
 SEED = 15
 
@@ -262,7 +264,7 @@ def test_separation_monitor_scales_stops_and_releases():
     speed scale falls linearly to 0 over scale_band above S_p (monotone in the distance),
     a protective stop at S_p or an unknown head, released only after the distance stays
     above S_p + release for release_hold."""
-    from robot_impedance.safety.scbf import SeparationMonitor, SSMParams
+    from robot_impedance.safety.ssm import SeparationMonitor, SSMParams
     p = SSMParams(T_r=0.01, T_s=0.1, S_s=0.02, C=0.01, Z=0.03, scale_band=0.1, release=0.05, release_hold=0.01)
     m = SeparationMonitor(p)
     S = m.separation_distance(0.5, 0.2)

@@ -18,8 +18,10 @@ from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.control.nullspace import null_basis, null_projector_terms, nullspace_torque
 from robot_impedance.model.robots import load_robot
-from robot_impedance.safety.scbf import ROW_NO_AUTHORITY, SafetySupervisor, SSMParams, SupervisorParams
-from robot_impedance.safety.ssm import ScaleFollower, SeparationLayer, check_scale
+from robot_impedance.safety.barrier import ROW_NO_AUTHORITY
+from robot_impedance.safety.params import SupervisorParams
+from robot_impedance.safety.supervisor import SafetySupervisor
+from robot_impedance.safety.ssm import ScaleFollower, SeparationLayer, SSMParams, check_scale
 
 pytestmark = pytest.mark.timeout(600)
 SEED = 153

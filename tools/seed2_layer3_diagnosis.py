@@ -2,7 +2,7 @@
 """Why a head path has h < 0 under the seed-2 supervisor (docs/SEED2.md, layer 3, "the
 finding"): per path of the seeded random head set (or the paper's head), with layer 3
 on and off, over the ticks with some h_i < 0: the link of the smallest h, the phase
-(protective stop, scaled, none), the row's state (robot_impedance.safety.scbf ROW_STATES),
+(protective stop, scaled, none), the row's state (robot_impedance.safety.barrier ROW_STATES),
 the QP status, and the closest point's own speed toward the head split into its
 null-space part −n̂ᵀ J_i Zᵀ N q̇ and its task part −n̂ᵀ J_i (q̇ − Zᵀ N q̇) (means over
 those ticks, m/s; n̂ from the head to the point); and each contact tick (head sphere
@@ -26,7 +26,7 @@ def diagnose(index, ssm: bool, seed: int = 0) -> dict:
     from robot_impedance.model.dynamics import Dynamics
     from robot_impedance.nodes.supervisor_node import _supervisor_params
     from robot_impedance.safety.capsules import default_capsules
-    from robot_impedance.safety.scbf import ROW_STATES, barrier
+    from robot_impedance.safety.barrier import ROW_STATES, barrier
     from robot_impedance.sim.head_trajectory import load_yaml, random_head_path
     from robot_impedance.sim.scene import load_scene
     from robot_impedance.sim.simulator import Simulator

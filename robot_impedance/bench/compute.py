@@ -285,7 +285,7 @@ def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD
     (barrier rows of every capsule, tank row, the ProxSuite QP and its checks). The
     floor of the QP is ProxSuite's own solve time."""
     try:
-        from robot_impedance.safety import scbf
+        from robot_impedance.safety import supervisor as scbf
         from robot_impedance.safety.capsules import default_capsules
         from robot_impedance.control.nullspace import NullBasisTracker, null_projector_terms
         if not hasattr(scbf, 'SafetySupervisor'):
@@ -466,7 +466,7 @@ def qp_benchmark(n: int = 2000, seed: int = 20240614 + 8) -> dict:
     """SCBFQP.solve with ProxSuite on supervisor-sized problems (8 links + tank + 2
     positivity rows, rows varying slowly), wall time per solve and ProxSuite's own
     solve time: the figure test_scbf.py used to assert (median < 5 ms)."""
-    from robot_impedance.safety.scbf import SCBFQP, QPStatus, positivity_rows
+    from robot_impedance.safety.qp import SCBFQP, QPStatus, positivity_rows
     rng = np.random.default_rng(seed)
     qp = SCBFQP(11, 1.0)
     C = rng.normal(size=(9, 2))

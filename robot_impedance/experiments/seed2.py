@@ -244,7 +244,7 @@ def _run_predictive(sc, scene, sim, head, score, check: bool = False) -> dict:
     err_q = ‖q − q̂‖, bound_v = ε_v (eq. P0), with ``check`` h_true (h of every link at
     the true state; else NaN) beside h_pred (the answer's)."""
     from robot_impedance.control.controller_core import ControllerCore, NullSink
-    from robot_impedance.safety.scbf import barrier
+    from robot_impedance.safety.barrier import barrier
     from robot_impedance.safety.supervisor_core import supervisor_params
     cp, sp = node_params(sc)
     sink = NullSink()
@@ -533,7 +533,7 @@ def run_one(params) -> dict:
     if contact.any():
         # The robot's closest point's own speed toward the head (the head's motion left
         # out): −n̂ᵀ J q̇ of the link with the smallest clearance, n̂ from the head to it.
-        from robot_impedance.safety.scbf import barrier
+        from robot_impedance.safety.barrier import barrier
         sim = Simulator(load_scene(sc['nodes']['sim_bridge']['scene']))
         dyn = Dynamics(sim.desc)
         caps = default_capsules(sim.desc)

@@ -17,7 +17,7 @@ Services:    ~/reset (std_srvs/Trigger): clears a shutdown (the tank keeps its e
 
 Per state: the controller's nominal law (the same CartesianNullspaceCompliance with
 the same parameters, Δ = 0) gives k^d = τ^d − g(q) (τ_ext taken as 0) and the
-null-space terms; the SafetySupervisor (robot_impedance.safety.scbf) builds the barrier rows
+null-space terms; the SafetySupervisor (robot_impedance.safety.supervisor) builds the barrier rows
 (31)–(34) for every capsule, the tank row (41)–(43), positivity (44), solves the QP
 (45) (parameter ``qp_solver``: the compiled exact 2-D solve by default, or ProxSuite
 certified by it) and the answer is published.

@@ -19,7 +19,7 @@ Two pure halves, one per node, driven the same way by the in-process loop
   T_s and S_s the robot's stopping time and distance (measured in simulation:
   experiments/stopping.py, stored per robot in config/robots/<robot>.yaml), C the
   intrusion distance, Z = Z_d + Z_r the position uncertainties. Of the monitored links
-  the one with the smallest S − S_p governs; scbf.SeparationMonitor turns it into a
+  the one with the smallest S − S_p governs; SeparationMonitor (below) turns it into a
   reference-speed scale in [0, 1] (1 at S_p + scale_band, 0 at S_p) and, once S ≤ S_p
   (the distance kept falling through the band), a protective stop (Category 2: the
   pose is held, power stays on) released only after S > S_p + release has held for
@@ -37,6 +37,7 @@ On the wire: see control/speed_scale.py.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
 import numpy as np
@@ -49,7 +50,8 @@ from robot_impedance.control.params import P
 from robot_impedance.control.speed_scale import (  # noqa: F401  (the controller side, re-exported)
     CONTROLLER_PARAMS, NullspaceHold, ScaleFollower, check_scale, law_hold_torque, nominal_with_hold,
     scaled_reference_torque)
-from robot_impedance.safety.scbf import ROW_NO_AUTHORITY, SeparationMonitor, SSMParams, _capsule_geometry
+from robot_impedance.safety.barrier import ROW_NO_AUTHORITY, _capsule_geometry
+from robot_impedance.safety.params import _check_positive
 
 _R1, _R3 = (nt.Array(nt.float64, d, 'A', readonly=True) for d in (1, 3))
 _B1 = nt.Array(nt.boolean, 1, 'A', readonly=True)
@@ -64,7 +66,7 @@ def separation_kernel(Hf, J6, dq, P, radius, p_o, v_o, r_o, mask, iso, S, vh, vr
     S = ‖ρ − p_o‖ − radius[l] − r_o, n̂ = (ρ − p_o)/‖ρ − p_o‖, vh = max(n̂ᵀ v_o, 0) (the
     head toward the link), vr = max(−n̂ᵀ v_ρ, 0) (the point toward the head), v_ρ = v +
     ω × (ρ − o), and S_p = max(vh, v_h_min) (T_r + T_s) + vr T_r + S_s + C + Z
-    (scbf.SeparationMonitor.separation_distance) for iso = (T_r, T_s, S_s, C, Z, v_h_min).
+    (SeparationMonitor.separation_distance) for iso = (T_r, T_s, S_s, C, Z, v_h_min).
     Returns the link with the smallest S − S_p (−1 when no link is masked)."""
     n = dq.shape[0]
     k = -1
@@ -109,8 +111,94 @@ def separation_kernel(Hf, J6, dq, P, radius, p_o, v_o, r_o, mask, iso, S, vh, vr
     return k
 
 
-__all__ = ['SUPERVISOR_PARAMS', 'CONTROLLER_PARAMS', 'ssm_params', 'SeparationLayer', 'SSMResult', 'ScaleFollower',
-           'scaled_reference_torque', 'check_scale', 'NullspaceHold', 'law_hold_torque', 'nominal_with_hold']
+__all__ = ['SUPERVISOR_PARAMS', 'CONTROLLER_PARAMS', 'ssm_params', 'SSMParams', 'SeparationMonitor', 'SeparationLayer',
+           'SSMResult', 'ScaleFollower', 'scaled_reference_torque', 'check_scale', 'NullspaceHold', 'law_hold_torque',
+           'nominal_with_hold']
+
+
+@dataclass(frozen=True)
+class SSMParams:
+    """Speed and separation monitoring (ISO/TS 15066 §5.5.4) for what the null space
+    cannot move (SupervisorResult.unmovable; beyond the seed).
+
+    Protective separation distance (ISO/TS 15066 eq. 1, constant speeds):
+        S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z_d + Z_r
+    with v_h the head's approach speed (measured toward the link, at least
+    v_h_min), v_r the robot's closest point's speed toward the head, T_r the reaction
+    time, T_s and S_s the robot's stopping time and distance (measured in simulation),
+    C the intrusion distance, Z_d + Z_r the sensing and robot position uncertainties.
+
+    Attributes (all ≥ 0): T_r [s], T_s [s], S_s [m], C [m], Z [m] (= Z_d + Z_r),
+        v_h_min [m/s], scale_band [m]: the reference speed scales linearly from 1 at
+        S_p + scale_band to 0 at S_p; below S_p (or the distance falling while scaled
+        to 0) a protective stop (Category 2: hold the pose), which clears once the
+        distance exceeds S_p + release for release_hold seconds of ticks.
+    """
+
+    T_r: float = 0.01
+    T_s: float = 0.1
+    S_s: float = 0.02
+    C: float = 0.0
+    Z: float = 0.03
+    v_h_min: float = 0.0
+    scale_band: float = 0.15
+    release: float = 0.05
+    release_hold: float = 0.5
+    dt: float = 1e-3
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ('T_r', 'T_s', 'S_s', 'C', 'Z', 'v_h_min', 'scale_band', 'release', 'release_hold',
+                               'dt'), allow_zero=('T_r', 'T_s', 'S_s', 'C', 'Z', 'v_h_min', 'release',
+                                                  'release_hold'))
+
+
+class SeparationMonitor:
+    """Layer 3: the main task's reference-speed scale and the protective stop from the
+    separation of the head to the links the null space cannot move (pure; one `step`
+    per tick). A pose-trajectory time scaling follows `scale` (d s/dt = scale); `stop`
+    means hold the present pose (Category 2)."""
+
+    def __init__(self, params: SSMParams) -> None:
+        self.params = params
+        self._stop = False
+        self._hold = 0.0
+        self.stops = 0
+
+    def separation_distance(self, v_h: float, v_r: float) -> float:
+        p = self.params
+        v_h = max(float(v_h), p.v_h_min)
+        return v_h * (p.T_r + p.T_s) + max(float(v_r), 0.0) * p.T_r + p.S_s + p.C + p.Z
+
+    def step(self, distance: float, v_h: float, v_r: float) -> tuple[float, bool, str]:
+        """(scale in [0, 1], protective stop, reason) for the smallest head-to-link
+        surface distance [m] among the monitored links (nan: head unknown → stop; inf: none
+        monitored → 1), v_h the head's approach speed and v_r the link's speed toward
+        the head [m/s]."""
+        p = self.params
+        if not math.isfinite(distance) and not (distance == math.inf):
+            self._hold = 0.0
+            if not self._stop:
+                self.stops += 1
+            self._stop = True
+            return 0.0, True, 'head unknown: protective stop'
+        S_p = self.separation_distance(v_h, v_r)
+        if distance <= S_p:
+            if not self._stop:
+                self.stops += 1
+            self._stop, self._hold = True, 0.0
+            return 0.0, True, f'separation {distance:.3f} m <= S_p {S_p:.3f} m: protective stop'
+        if self._stop:
+            if distance > S_p + p.release:
+                self._hold += p.dt
+                if self._hold + 1e-12 >= p.release_hold:
+                    self._stop, self._hold = False, 0.0
+            else:
+                self._hold = 0.0
+            if self._stop:
+                return 0.0, True, f'separation {distance:.3f} m: protective stop until > {S_p + p.release:.3f} m held'
+        scale = min(1.0, (distance - S_p) / p.scale_band)
+        return scale, False, '' if scale >= 1.0 else f'separation {distance:.3f} m: speed scaled to {scale:.2f}'
+
 
 _D = SSMParams()
 

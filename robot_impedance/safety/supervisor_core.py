@@ -6,7 +6,7 @@ core's answer (robot_impedance.nodes.supervisor_node); seed 2's in-process loops
 
 Per state: the controller's nominal law (the same CartesianNullspaceCompliance with the
 same parameters, Δ = 0) gives k^d = τ^d − g(q) (τ_ext taken as 0) and the null-space
-terms; the SafetySupervisor (robot_impedance.safety.scbf) solves the QP (45); with
+terms; the SafetySupervisor (robot_impedance.safety.supervisor) solves the QP (45); with
 ``prediction`` predictive the PredictiveSupervisor (robot_impedance.control.prediction)
 answers for the next state, stamped for it; with ``ssm`` layer 3
 (robot_impedance.safety.ssm) gives the reference-speed scale first.
@@ -42,7 +42,8 @@ from robot_impedance.control.params import P
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.model.robots import ROBOT_NAMES
 from robot_impedance.safety.capsules import capsules_from_dict, default_capsules
-from robot_impedance.safety.scbf import QP_SOLVERS, BarrierParams, SafetySupervisor, SupervisorParams, TankParams
+from robot_impedance.safety.params import QP_SOLVERS, BarrierParams, SupervisorParams, TankParams
+from robot_impedance.safety.supervisor import SafetySupervisor
 from robot_impedance.safety.ssm import (
     SUPERVISOR_PARAMS as SSM_PARAMS, NullspaceHold, ScaleFollower, SeparationLayer, nominal_with_hold,
     scaled_reference_torque, ssm_params)
@@ -72,7 +73,7 @@ PARAMS = [
     *[s for s in CONTROLLER_PARAMS if s.name in _SHARED],
     P('control_period', 0.001, 'Control period t_f − t_s of eqs. (42)–(43).', lo=1e-5, hi=0.1, unit='s',
       read_only=True),
-    # Defaults: BarrierParams / TankParams / SupervisorParams (robot_impedance.safety.scbf), the one source.
+    # Defaults: BarrierParams / TankParams / SupervisorParams (robot_impedance.safety.params), the one source.
     P('a_br', _BP.a_br, 'Braking acceleration a_br of eq. (31).', lo=1e-3, hi=100.0, unit='m/s^2'),
     P('r_o', _BP.r_o, 'Protective radius of the head r_o (D_s,i = r_r,i + r_o).', lo=0.0, hi=2.0, unit='m'),
     P('link_margin', _BP.link_margin, 'r_r,i = capsule radius + link_margin.', lo=0.0, hi=1.0, unit='m'),
