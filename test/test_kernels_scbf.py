@@ -1,5 +1,5 @@
 """Compiled kernels of the SCBF supervisor and of the seed-2 law against their numpy
-references (robot_impedance.kernels.scbf, robot_impedance.kernels.nullspace).
+references (robot_impedance.kernels.barrier, .qp2, .scbf and .nullspace).
 
 Each reference below is the numpy implementation the kernel replaced, typed in here
 (so that it stays fixed while the module changes); every kernel must equal it to
@@ -19,6 +19,8 @@ import pytest
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import nullspace as kn
+from robot_impedance.kernels import barrier as kb
+from robot_impedance.kernels import qp2 as kqp
 from robot_impedance.kernels import scbf as kq
 from robot_impedance.control.nullspace import (
     SingularJacobianError,
@@ -263,11 +265,11 @@ def test_barrier_rows_equal_numpy(robot):
         h, dist, clear = np.empty(L), np.empty(L), np.empty(L)
         rowstate = np.empty(L, dtype=np.int64)
         # activation inf, authority test off (-1): the rows of every constrained link.
-        i_min, c_min = kq.barrier_rows(H, J6, a6, P, radius, dyn.dq, head, hv, bp.a_br, bp.link_margin + bp.r_o,
+        i_min, c_min = kb.barrier_rows(H, J6, a6, P, radius, dyn.dq, head, hv, bp.a_br, bp.link_margin + bp.r_o,
                                        bp.h_eps, bp.gamma, bp.omega, bp.sliding_term, dyn.mass_inverse(),
                                        dyn.coriolis(), B, u_nom, constrained, C, u, scale, h, dist, clear, np.inf,
                                        -1.0, rowstate)
-        assert np.array_equal(rowstate, np.where(constrained, kq.ROW_ACTIVE, kq.ROW_MONITOR))
+        assert np.array_equal(rowstate, np.where(constrained, kb.ROW_ACTIVE, kb.ROW_MONITOR))
         # Head centre on a segment: n̂ = Δρ / 1e-9 with |Δρ| ~ 1e-17 is round-off of the
         # end points (H @ P summed in another order), amplified 1e8 in h and the rows.
         on_segment = k % 10 == 0
@@ -298,7 +300,7 @@ def test_chain_frames_equal_pinocchio(robot):
         dq = rng.normal(scale=(0.0, 1.0, 3.0)[k % 3], size=7)
         dyn.update(q, dq)
         H, J, a = dyn.frames_kinematics(fids)
-        kq.chain_frames(q, dq, *chain, Hf, J6, a6)
+        kb.chain_frames(q, dq, *chain, Hf, J6, a6)
         close(Hf, H)
         close(J6, J)
         close(a6, a)
@@ -370,14 +372,14 @@ def degenerate_qp(rng, m):
 def kernel_qp(C, u, scale, beta, z_upper):
     m = C.shape[0]
     z, active, info = np.empty(2), np.empty(m + 2, dtype=bool), np.empty(2)
-    code = kq.qp2_solve(C, u, scale, np.array((1.0, beta**2)), z_upper, 1e-8, 1e-9, 1e-6, 1e-12, z, active, info)
+    code = kqp.qp2_solve(C, u, scale, np.array((1.0, beta**2)), z_upper, 1e-8, 1e-9, 1e-6, 1e-12, z, active, info)
     return code, z, active
 
 
 def test_qp_kernel_equals_numpy_exact():
     rng = np.random.default_rng(SEED + 2)
-    names = {kq.QP_SOLVED: 'solved', kq.QP_INFEASIBLE: 'infeasible', kq.QP_ZERO_ROW_INFEASIBLE: 'infeasible',
-             kq.QP_NONFINITE: 'failed', kq.QP_RESIDUAL: 'failed'}
+    names = {kqp.QP_SOLVED: 'solved', kqp.QP_INFEASIBLE: 'infeasible', kqp.QP_ZERO_ROW_INFEASIBLE: 'infeasible',
+             kqp.QP_NONFINITE: 'failed', kqp.QP_RESIDUAL: 'failed'}
     seen = {}
     for k in range(1500):
         m = int(rng.integers(1, 14))

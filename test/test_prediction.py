@@ -213,7 +213,7 @@ def _margin_reference(terms, mpar, bp, n):
 def test_row_margins_kernel_matches_its_numpy_reference():
     from robot_impedance.safety.capsules import default_capsules
     from robot_impedance.model.dynamics import Dynamics
-    from robot_impedance.kernels import scbf as kq
+    from robot_impedance.kernels import barrier as kb
     from robot_impedance.model.robots import load_robot
     from robot_impedance.safety.barrier import BarrierParams, _capsule_geometry, barrier
     desc = load_robot('panda')
@@ -233,13 +233,13 @@ def test_row_margins_kernel_matches_its_numpy_reference():
         Hf, J6, a6 = dyn.frames_kinematics(fids)
         mpar = np.array((rng.uniform(1e-9, 1e-3), 1e-3, rng.uniform(0, 1e4), rng.uniform(0, 10), np.abs(dq).sum(),
                          rng.uniform(1, 3)))
-        rowstate = np.array([kq.ROW_ACTIVE if k % 3 else kq.ROW_FAR for k in range(len(caps))], dtype=np.int64)
+        rowstate = np.array([kb.ROW_ACTIVE if k % 3 else kb.ROW_FAR for k in range(len(caps))], dtype=np.int64)
         u = rng.normal(size=len(caps) + 3)
         u0 = u.copy()
-        kq.row_margins(Hf, J6, P, radius, dq, head, hv, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
+        kb.row_margins(Hf, J6, P, radius, dq, head, hv, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
                        bp.omega, mpar, rowstate, t.h, u)
         ref = _margin_reference(t, mpar, bp, n)
-        act = rowstate == kq.ROW_ACTIVE
+        act = rowstate == kb.ROW_ACTIVE
         np.testing.assert_allclose((u0 - u)[:len(caps)][act], ref[act], rtol=1e-12, atol=1e-300)
         assert np.array_equal(u[:len(caps)][~act], u0[:len(caps)][~act]) and np.array_equal(u[len(caps):],
                                                                                             u0[len(caps):])

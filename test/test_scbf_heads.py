@@ -15,7 +15,7 @@ import pytest
 
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
-from robot_impedance.kernels import scbf as kq
+from robot_impedance.kernels import qp2 as kqp
 from robot_impedance.control.nullspace import alpha_bound, null_basis, null_projector_terms, nullspace_torque
 from robot_impedance.model.robots import load_robot
 from robot_impedance.safety.barrier import ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY
@@ -131,7 +131,7 @@ def test_relaxed_qp_kernel_is_the_least_violating_solution():
         u[n_soft + 1:] = (5.0, 3.0)
         Hd, z_up, rho = np.array((1.0, rng.uniform(0.5, 2.0))), np.array((4.0, np.inf)), 50.0
         z, viol = np.empty(2), np.empty((2, n_soft + 3))
-        rc = kq.qp2_relaxed(C, u, np.ones(n_soft + 3), n_soft, Hd, z_up, 0.0, 1e-12, rho, z, viol)
+        rc = kqp.qp2_relaxed(C, u, np.ones(n_soft + 3), n_soft, Hd, z_up, 0.0, 1e-12, rho, z, viol)
         assert rc == 0
         zb, fb = _relaxed_brute(C, u, n_soft, Hd, z_up, rho, 8.0)
         nrm = np.linalg.norm(C, axis=1)

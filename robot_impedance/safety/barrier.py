@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_impedance.kernels import scbf as _kb
+from robot_impedance.kernels import barrier as _kb
 from robot_impedance.safety.params import BarrierParams
 
 __all__ = ['BarrierTerms', 'barrier', 'kappa', 'barrier_lie_derivatives', 'barrier_constraint',
@@ -127,7 +127,7 @@ _AXES = {'JointModelRX': (1.0, 0.0, 0.0), 'JointModelRY': (0.0, 1.0, 0.0), 'Join
 
 
 def _chain_constants(model, fids):
-    """The Pinocchio model's constants for kernels.scbf.chain_frames (parents, joint
+    """The Pinocchio model's constants for kernels.barrier.chain_frames (parents, joint
     placements, unit axes, coordinate indices, the frames' joints and placements), or
     None when a joint is not a 1-DoF revolute joint (then Dynamics.frames_kinematics
     is used)."""

@@ -143,7 +143,7 @@ class SupervisorParams:
             exact-zero test (the seed).
         relaxed: when the QP is infeasible, apply the least-violating z of the
             slack-relaxed QP (barrier rows soft with penalty relax_penalty, tank and
-            positivity hard; kernels.scbf.qp2_relaxed), status RELAXED, unless a
+            positivity hard; kernels.qp2.qp2_relaxed), status RELAXED, unless a
             violated row is violated at least as much as at z = 0 (Δk_n, Δd_n cannot
             improve it): then the shutdown of §VI. False: every infeasible QP shuts
             down (the seed).

@@ -17,7 +17,7 @@ from typing import Sequence
 import numpy as np
 import proxsuite
 
-from robot_impedance.kernels import scbf as _kq
+from robot_impedance.kernels import qp2 as _kq
 from robot_impedance.safety.params import QP_SOLVERS
 
 __all__ = ['QPStatus', 'QPSolution', 'SCBFQP', 'solve_qp2_exact', 'positivity_rows']
@@ -141,7 +141,7 @@ class SCBFQP:
     Two solvers (``solver``), same preparation, same acceptance, same statuses:
 
     * ``'exact'`` (the supervisor's default, `SupervisorParams.qp_solver`): the exact
-      2-D active-set/vertex solve in one compiled kernel (`robot_impedance.kernels.scbf.qp2_solve`, the method of
+      2-D active-set/vertex solve in one compiled kernel (`robot_impedance.kernels.qp2.qp2_solve`, the method of
       `solve_qp2_exact`): the optimum of a strictly convex QP in R² is z = 0, the
       H-projection of 0 on one row's line, or the intersection of two rows' lines; the
       feasible candidate of least objective is the optimum, and no feasible candidate

@@ -45,7 +45,7 @@ import numpy as np
 from numba import types as nt
 
 from robot_impedance.kernels import kernel
-from robot_impedance.kernels import scbf as _kq
+from robot_impedance.kernels import barrier as _kb
 from robot_impedance.control.params import P
 from robot_impedance.control.speed_scale import (  # noqa: F401  (the controller side, re-exported)
     CONTROLLER_PARAMS, NullspaceHold, ScaleFollower, check_scale, law_hold_torque, nominal_with_hold,
@@ -265,7 +265,7 @@ class SeparationLayer:
         self._fids = [int(f) for f in fids]
         self._P = np.ascontiguousarray(Pc, dtype=float)   # (L, 4, 2) homogeneous end points in the link frame
         self._radius = np.asarray(radius, dtype=float)
-        self._chain = chain       # kernels.scbf.chain_frames' constants (None: Dynamics.frames_kinematics)
+        self._chain = chain       # kernels.barrier.chain_frames' constants (None: Dynamics.frames_kinematics)
         L = len(self.capsules)
         self._Hf, self._J6, self._a6 = np.empty((L, 4, 4)), np.empty((L, 6, dyn.nq)), np.empty((L, 6))
         self._S, self._vh, self._vr, self._Sp = np.empty(L), np.empty(L), np.empty(L), np.empty(L)
@@ -296,7 +296,7 @@ class SeparationLayer:
         dyn = self.dyn
         q, dq = dyn._q, dyn._dq    # the updated state's own buffers (read only here)
         if self._chain is not None:
-            _kq.chain_frames(q, dq, *self._chain, self._Hf, self._J6, self._a6)
+            _kb.chain_frames(q, dq, *self._chain, self._Hf, self._J6, self._a6)
             Hf, J6 = self._Hf, self._J6
         else:
             Hf, J6, _ = dyn.frames_kinematics(self._fids)

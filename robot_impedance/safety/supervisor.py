@@ -20,7 +20,9 @@ from typing import Sequence
 
 import numpy as np
 
-from robot_impedance.kernels import scbf as _kq
+from robot_impedance.kernels import barrier as _kb
+from robot_impedance.kernels import qp2 as _kq
+from robot_impedance.kernels import scbf as _ks
 from robot_impedance.control.nullspace import NullSpaceTerms, alpha_bound
 from robot_impedance.safety.barrier import ROW_ACTIVE, ROW_MONITOR, ROW_NO_AUTHORITY, ROW_STATES, _capsule_geometry
 from robot_impedance.safety.params import SupervisorParams
@@ -288,7 +290,7 @@ class SafetySupervisor:
             margin: None (synchronous: the rows as the seed's), or the predictive mode's
                 (ε_v, dt, G, Q, ‖q̇‖₁, c) of robot_impedance.control.prediction (this state is a
                 one-step prediction): every active barrier row is tightened by the bound
-                of its prediction error (kernels.scbf.row_margins, docs/SEED2.md §prediction).
+                of its prediction error (kernels.barrier.row_margins, docs/SEED2.md §prediction).
             hold: layer 3's protective stop holds the configuration (control/speed_scale.py
                 NullspaceHold; dq_err is then r − q): the positivity rows (44) become
                 Δk_n ≥ 0, Δd_n ≥ 0 for this tick, so the QP (solved or relaxed) may stiffen
@@ -352,7 +354,7 @@ class SafetySupervisor:
         src = self._kpar_src
         if src is None or src[0] is not p or src[1] is not qp:
             # Constant per parameter set / QP: BarrierParams, row selection and qp2_solve's tolerances.
-            # [8:14]: the prediction margin's mpar (kernels.scbf.row_margins), written per step; ε_v = 0: none.
+            # [8:14]: the prediction margin's mpar (kernels.barrier.row_margins), written per step; ε_v = 0: none.
             self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
                                    1.0 if bp.sliding_term else 0.0, p.activation_distance,
                                    p.authority_min if p.authority_min > 0.0 else -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -403,13 +405,13 @@ class SafetySupervisor:
         B, C, u, scale, norms = self._B, self._C_buf, self._u_buf, self._scale_buf, self._norms
         M, nle, g = dyn.raw_terms()
         t1 = time.perf_counter_ns()
-        inputs_ok, i, c_min, code = _kq.supervisor_step(
+        inputs_ok, i, c_min, code = _ks.supervisor_step(
             dyn.q, dyn.dq, *chain, P, radius, head if have_head else self._zeros3, self._zeros3 if hv is None else hv,
             bpar, M, nle, g, Z, N, v_N, dq_err, u_nominal, alpha, self._constrained, tb, have_head,
             not self._shutdown, qp._H_diag, qp.z_upper, qpar, B, self._zdq, norms, C, u, scale, h, self._dist,
             self._clearance, z, active, qp._info, dtau, rowstate)
         st = (time.perf_counter_ns() - t1) / 1e3
-        if code == _kq.STEP_NOT_PD:
+        if code == _ks.STEP_NOT_PD:
             return None
         nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min) if have_head else None
         sol = None
@@ -517,7 +519,7 @@ class SafetySupervisor:
         zdq = self._zdq
         norms = self._norms
         if inputs_ok:
-            inputs_ok = _kq.input_terms(Z, N, v_N, dq_err, u_nominal, alpha, B, zdq, norms)
+            inputs_ok = _ks.input_terms(Z, N, v_N, dq_err, u_nominal, alpha, B, zdq, norms)
         if inputs_ok:
             dq_sq, w_sq, zdq_sq = float(norms[0]), float(norms[1]), float(norms[2])
             u_rows = u_nominal
@@ -545,19 +547,19 @@ class SafetySupervisor:
             if chain is not None:
                 # The link frames' poses, Jacobians, J̇ q̇ (Dynamics.frames_kinematics' values,
                 # test_kernels_scbf checks them) from the model's constants, then the rows: one call.
-                i, c_min = _kq.chain_barrier_rows(
+                i, c_min = _kb.chain_barrier_rows(
                     dyn.q, dq_state, *chain, self._Hf, self._J6, self._a6, P, radius, head, v_o, bp.a_br,
                     bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term, dyn.mass_inverse(),
                     dyn.coriolis(), B, u_rows, self._constrained, C, u, scale, h, dist, clearance, d_act, auth,
                     rowstate)
             else:
                 Hf, J6, a6 = dyn.frames_kinematics(fids)
-                i, c_min = _kq.barrier_rows(Hf, J6, a6, P, radius, dq_state, head, v_o, bp.a_br,
+                i, c_min = _kb.barrier_rows(Hf, J6, a6, P, radius, dq_state, head, v_o, bp.a_br,
                                             bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
                                             dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u,
                                             scale, h, dist, clearance, d_act, auth, rowstate)
             if bpar[8] > 0.0:   # predictive: the prediction error's margin
-                _kq.row_margins(self._Hf if chain is not None else Hf, self._J6 if chain is not None else J6, P,
+                _kb.row_margins(self._Hf if chain is not None else Hf, self._J6 if chain is not None else J6, P,
                                 radius, dq_state, head, v_o, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
                                 bp.omega, bpar[8:], rowstate, h, u)
             nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min)
