@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from robot_impedance.experiments import seed2
+from robot_impedance.experiments import seed2, seed2_heads, seed2_report
 from robot_impedance.control.prediction import HELD, NONE, STAMPED, ZERO, select_delta
 
 pytestmark = pytest.mark.timeout(1200)
@@ -93,7 +93,7 @@ def test_prediction_error_within_its_bound_every_tick(paper_short):
 
 def test_predictive_same_verdicts_paper_short(paper_short):
     _compare(paper_short['sync'], paper_short['pred'], H_TOL['paper'])
-    assert seed2.metrics(paper_short['pred'])['active_ticks'] > 50   # the constraint was at work
+    assert seed2_report.metrics(paper_short['pred'])['active_ticks'] > 50   # the constraint was at work
 
 
 def test_predictive_same_verdicts_static_head_short():
@@ -137,8 +137,8 @@ def test_predictive_same_verdicts_every_seed2_scenario(experiment, variant):
 
 def _heads_compare(indices, duration=None):
     for i in indices:
-        a = seed2.run_one({'index': i, 'duration': duration, 'ssm': False})
-        b = seed2.run_one({'index': i, 'duration': duration, 'prediction': 'predictive', 'ssm': False})
+        a = seed2_heads.run_one({'index': i, 'duration': duration, 'ssm': False})
+        b = seed2_heads.run_one({'index': i, 'duration': duration, 'prediction': 'predictive', 'ssm': False})
         va = (a['shutdowns'] > 0, a['h_nonneg'], a['contact_ticks'] > 0)
         vb = (b['shutdowns'] > 0, b['h_nonneg'], b['contact_ticks'] > 0)
         assert va == vb, (i, a, b)
@@ -314,7 +314,7 @@ def test_predictive_through_ros_equals_in_process_bitwise(tmp_path):
     s = run('seed2_paper_ns_qp', out=tmp_path / 'ros', duration=dur, quiet=True, report=False,
             prediction='predictive')
     assert s['ok'], s
-    ros = seed2.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
+    ros = seed2_report.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
     ip = seed2.run_inprocess('ns_qp', 'paper', duration=dur, prediction='predictive')
     assert len(ros["t"]) == len(ip["t"]) == 2001
     assert np.array_equal(np.round(ros['t'] * 1e9), np.round(ip['t'] * 1e9))

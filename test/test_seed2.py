@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robot_impedance.experiments import seed2
+from robot_impedance.experiments import seed2, seed2_heads, seed2_report
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -17,16 +17,16 @@ def traces():
 
 
 def test_supervisor_keeps_the_barrier_nonnegative_and_does_work(traces):
-    c = seed2.checks(traces, traces['ns_qp']['delta'])
+    c = seed2_report.checks(traces, traces['ns_qp']['delta'])
     assert c['h_min_with_qp_nonnegative_every_tick'], c
     assert c['h_min_without_qp_goes_negative'], c      # the supervisor is shown to do work
-    m = seed2.metrics(traces['ns_qp'])
+    m = seed2_report.metrics(traces['ns_qp'])
     assert m['constraint_active_interval_s'] is not None and m['active_ticks'] > 100
     assert not m['shutdown']
 
 
 def test_main_task_unperturbed_and_passivity_kept(traces):
-    c = seed2.checks(traces, traces['ns_qp']['delta'])
+    c = seed2_report.checks(traces, traces['ns_qp']['delta'])
     assert c['pose_error_difference_max_mm'] < 1.0, c
     assert c['pose_error_difference_max_rad'] < 0.01, c
     assert c['tank_never_below_delta'] and c['gains_positive_always'], c
@@ -38,16 +38,16 @@ def test_main_task_unperturbed_and_passivity_kept(traces):
 
 @pytest.mark.long
 def test_random_head_set_subset():
-    """A subset of the seeded random head set (seed2.run_one, independent runs): every run
+    """A subset of the seeded random head set (seed2_heads.run_one, independent runs): every run
     completes with finite numbers, reports its table row, and no contact happens while
     the robot's closest point moves toward the head."""
     from robot_impedance.sim.head_trajectory import HEAD_PATH_KINDS
-    results = [seed2.run_one(i) for i in range(len(HEAD_PATH_KINDS))]
+    results = [seed2_heads.run_one(i) for i in range(len(HEAD_PATH_KINDS))]
     assert {r['kind'] for r in results} == set(HEAD_PATH_KINDS)
     for r in results:
         assert np.isfinite(r['h_min']) and np.isfinite(r['clearance_min_m'])
         assert r['contact_toward_ticks'] == 0
-    assert len(seed2.heads_table(results)) >= 3
+    assert len(seed2_heads.heads_table(results)) >= 3
 
 
 def test_random_head_paths_are_seeded_and_independent():
@@ -76,8 +76,8 @@ def test_paper_experiment_like_table_1(paper):
     approach and the gains vary, no shutdown, D_min beyond the safety distance and a
     finite TTC at the highest-risk instant (Table I measured as the paper does), the
     main task unperturbed."""
-    qp = seed2.metrics(paper['ns_qp'])
-    assert qp['h_min_min'] >= 0.0 and seed2.metrics(paper['ns'])['h_min_min'] < 0.0
+    qp = seed2_report.metrics(paper['ns_qp'])
+    assert qp['h_min_min'] >= 0.0 and seed2_report.metrics(paper['ns'])['h_min_min'] < 0.0
     iv = qp['constraint_active_interval_s']
     assert iv is not None and 1.0 < iv[0] < 2.1       # while the head approaches (0.8-2.06 s)
     assert qp['k_total_max'] > 10.5 or qp['k_total_min'] < 9.5
@@ -104,7 +104,7 @@ def test_paper_experiment_through_ros_equals_in_process_under_cpu_load(tmp_path)
             h.kill()
             h.wait()
     assert s['ok'], s
-    ros = seed2.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
+    ros = seed2_report.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
     ip = seed2.run_inprocess('ns_qp', 'paper', duration=2.5)
     n = min(len(ros['t']), len(ip['t']))
     assert n >= 2400
@@ -117,7 +117,7 @@ def test_paper_experiment_through_ros_equals_in_process_under_cpu_load(tmp_path)
 
 
 def test_claims_rows_from_a_report():
-    """seed2.claims: one row per claim (claim, paper, ours, verdict) from main()'s report
+    """seed2_report.claims: one row per claim (claim, paper, ours, verdict) from main()'s report
     shape, ROS preferred over in process; the verdict follows the numbers."""
     qp = {'h_min_min': 0.01, 'D_min_m': 0.24, 'TTC_s': 0.5, 'constraint_active_interval_s': [1.8, 2.0],
           'feasible_while_active_s': 0.13, 'shutdown': False}
@@ -126,13 +126,13 @@ def test_claims_rows_from_a_report():
     bad = dict(qp, h_min_min=-0.1, shutdown=True)
     rep = {'paper': {'inprocess': {'variants': {'ns_qp': qp}, 'checks': chk},
                      'ros': {'variants': {'ns_qp': bad}, 'checks': chk}}}
-    rows = seed2.claims(rep)
+    rows = seed2_report.claims(rep)
     assert all(set(r) == {'paper', 'claim', 'paper_value', 'ours', 'verdict', 'note'} for r in rows)
     assert len(rows) >= 8
     v = {r['claim']: r['verdict'] for r in rows}
     assert v['h ≥ 0 throughout with the QP (Fig. 3)'] == 'not reproduced'
     assert v['no safety shutdown'] == 'not reproduced'
     del rep['paper']['ros']
-    v = {r['claim']: r['verdict'] for r in seed2.claims(rep)}
+    v = {r['claim']: r['verdict'] for r in seed2_report.claims(rep)}
     assert v['h ≥ 0 throughout with the QP (Fig. 3)'] == 'reproduced'
     assert v['QP feasible while active, k and d varying (Fig. 3)'] == 'not reproduced'

@@ -342,7 +342,7 @@ def test_nodes_scale_stop_and_a_silent_supervisor_stops_until_cleared(tmp_path):
 
 
 def _acceptance(results):
-    """The issue's acceptance over head-set rows (seed2.run_one): no contact while the
+    """The issue's acceptance over head-set rows (seed2_heads.run_one): no contact while the
     robot's closest point moves toward the head faster than 0.05 m/s; no shutdown
     entered while every h is above its margin; the task error within 1 mm of the
     unsupervised run's on the ticks with neither stop nor scaling. Returns the failures."""
@@ -360,9 +360,9 @@ def _acceptance(results):
 def test_random_head_set_short_seeded_subset():
     """One path of each kind (indices 0-3 of seed 0), 3 s each, layer 3 on: every run
     completes with finite numbers and meets the acceptance rules above."""
-    from robot_impedance.experiments import seed2
+    from robot_impedance.experiments import seed2_heads
     from robot_impedance.sim.head_trajectory import HEAD_PATH_KINDS
-    results = [seed2.run_one(dict(index=i, duration=3.0)) for i in range(len(HEAD_PATH_KINDS))]
+    results = [seed2_heads.run_one(dict(index=i, duration=3.0)) for i in range(len(HEAD_PATH_KINDS))]
     assert {r['kind'] for r in results} == set(HEAD_PATH_KINDS) and all(r['ssm'] for r in results)
     for r in results:
         assert np.isfinite(r['h_min']) and np.isfinite(r['clearance_min_m'])
@@ -378,7 +378,7 @@ def test_paper_experiment_with_layer3_through_ros_equals_in_process_under_cpu_lo
     import subprocess
     import sys
 
-    from robot_impedance.experiments import seed2
+    from robot_impedance.experiments import seed2, seed2_report
     from robot_impedance.io.bag import read_bag
     from robot_impedance.experiments.scenario import run
     hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
@@ -389,7 +389,7 @@ def test_paper_experiment_with_layer3_through_ros_equals_in_process_under_cpu_lo
             h.kill()
             h.wait()
     assert s['ok'], s
-    ros = seed2.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
+    ros = seed2_report.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
     ip = seed2.run_inprocess('ns_qp', 'paper', duration=2.5, supervisor={'ssm': True},
                              controller={'speed_scaling': True})
     n = min(len(ros['t']), len(ip['t']))
@@ -424,9 +424,9 @@ def test_random_head_set_meets_the_acceptance():
     reach."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from robot_impedance.experiments import seed2
+    from robot_impedance.experiments import seed2_heads
     with ProcessPoolExecutor(2) as ex:
-        results = list(ex.map(seed2.run_one, [dict(index=i) for i in range(40)]))
+        results = list(ex.map(seed2_heads.run_one, [dict(index=i) for i in range(40)]))
     bad = _acceptance(results) + [(r['index'], 'h < 0 on a slow path out of reach', r['h_min']) for r in results
                                   if r['slow_and_out_of_reach'] and not r['h_nonneg']]
     assert bad == []
@@ -534,7 +534,7 @@ def test_a_head_standing_inside_the_envelope_meets_no_link_moving_toward_it():
     3 on, to t = 4 s: during the protective stop the relaxed QP had driven k_n and d_n to
     their floors and the undamped null space coasted link 5 into the head (19 contact ticks
     at ~0.05 m/s toward it); with the stop holding the configuration (Δk_n, Δd_n ≥ 0) none."""
-    from robot_impedance.experiments import seed2
-    r = seed2.run_one(dict(index=5, duration=4.0))
+    from robot_impedance.experiments import seed2_heads
+    r = seed2_heads.run_one(dict(index=5, duration=4.0))
     assert r['protective_stops'] >= 1 and r['contact_ticks'] > 0      # the head does stand in the arm
     assert r['contact_toward_ticks'] == 0

@@ -7,7 +7,7 @@ the QP status, and the closest point's own speed toward the head split into its
 null-space part −n̂ᵀ J_i Zᵀ N q̇ and its task part −n̂ᵀ J_i (q̇ − Zᵀ N q̇) (means over
 those ticks, m/s; n̂ from the head to the point); and each contact tick (head sphere
 inside a capsule) at which the closest point moved toward the head faster than
-seed2.TOWARD_SPEED, with the applied k_n + Δk_n, d_n + Δd_n.
+seed2_heads.TOWARD_SPEED, with the applied k_n + Δk_n, d_n + Δd_n.
 
     python tools/seed2_layer3_diagnosis.py paper 0 4 5 13     # one JSON line per path and layer-3 setting
 """
@@ -22,7 +22,7 @@ import numpy as np
 
 def diagnose(index, ssm: bool, seed: int = 0) -> dict:
     from robot_impedance.control.nullspace import null_basis, null_projector_terms
-    from robot_impedance.experiments import seed2
+    from robot_impedance.experiments import seed2, seed2_heads
     from robot_impedance.model.dynamics import Dynamics
     from robot_impedance.nodes.supervisor_node import _supervisor_params
     from robot_impedance.safety.capsules import default_capsules
@@ -65,7 +65,7 @@ def diagnose(index, ssm: bool, seed: int = 0) -> dict:
             if i == int(np.argmin(bt.h)) and k in set(bad.tolist()):
                 rows.append((names[i], str(phase[k]), v_ns, v_task, ROW_STATES.get(int(tr['row_state'][k][i]), '?'),
                              str(tr['status'][k])))
-            if k in set(contact.tolist()) and v_ns + v_task > seed2.TOWARD_SPEED:
+            if k in set(contact.tolist()) and v_ns + v_task > seed2_heads.TOWARD_SPEED:
                 toward.append(dict(t=round(float(tr['t'][k]), 3), link=names[i], phase=str(phase[k]),
                                    v_ns=round(v_ns, 4), v_task=round(v_task, 4), k_n=float(tr['k_n'][k]),
                                    d_n=float(tr['d_n'][k])))

@@ -246,22 +246,22 @@ def _seed1(ctx: Context) -> dict[str, Any]:
 @register_kind('seed2')
 def _seed2(ctx: Context) -> dict[str, Any]:
     """Seed 2: h_min, D_min and TTC at the highest-risk instant, the safety shutdown,
-    ‖q − q_mid‖, by seed2.metrics (the experiment's own) on the recorded run."""
-    from robot_impedance.experiments import seed2
+    ‖q − q_mid‖, by seed2_report.metrics (the experiment's own) on the recorded run."""
+    from robot_impedance.experiments import seed2, seed2_report
     from robot_impedance.model.robots import load_robot
     if not ctx.series.get('/joint_states') or not ctx.series.get('/scbf/state') \
             or not len(ctx.series['/scbf/state']) or not len(ctx.series['/joint_states']):
         return {'checks': {'supervisor state recorded': check(None, False, 'joint_states and scbf/state')}}
     desc = load_robot(ctx.params.get('scbf_supervisor', {}).get('robot', 'panda'))
-    tr = seed2.ros_trace(ctx.bag_path, desc.joint_names)
+    tr = seed2_report.ros_trace(ctx.bag_path, desc.joint_names)
     tr['q_mid'] = 0.5 * (np.asarray(desc.q_lower) + np.asarray(desc.q_upper))
     tr['e'] = np.zeros((len(tr['t']), 6))
     if 'impedance_controller' in ctx.params and ctx.params['impedance_controller'].get('pose_waypoints'):
         cp, _ = seed2.node_params({'nodes': {**ctx.params, 'scbf_supervisor': ctx.params.get('scbf_supervisor', {})}})
-        errs = seed2._pose_errors_from_bag(ctx.bag_path, cp)
+        errs = seed2_report.pose_errors_from_bag(ctx.bag_path, cp)
         stamps = np.round(tr['t'] * 1e9).astype(np.int64)
         tr['e'] = np.array([errs.get(int(s), np.full(6, np.nan)) for s in stamps])
-    m = seed2.metrics(tr)
+    m = seed2_report.metrics(tr)
     applied = ctx.params.get('impedance_controller', {}).get('nullspace') == 'scbf'
     head = {'supervisor_gains_applied': applied}
     for key in ('h_min_min', 'time_of_highest_risk_s', 'D_min_m', 'TTC_s', 'constraint_active_interval_s',
