@@ -110,6 +110,15 @@ class SimState:
 
 
 class Simulator:
+    """One scene in MuJoCo: the robot, its motors and friction, the scene's objects and
+    forces (ball, tool force, operator, head), advanced one control period per `step`.
+
+    (One class of ~500 lines on purpose: every method reads or writes the one MuJoCo
+    model and data and the per-substep scratch arrays that `advance` reuses; the scene
+    forces, contacts and state read-back are steps of the same substep, not separable
+    objects.)
+    """
+
     def __init__(self, scene: SceneConfig):
         self.scene = scene
         self.desc = load_robot(scene.robot)
