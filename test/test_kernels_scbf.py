@@ -74,8 +74,8 @@ def robot(request):
 
 
 def ref_barrier_rows(dyn, caps, p_o, v_o, bp: BarrierParams, B, u_nom, constrained):
-    """The numpy code of scbf.barrier + barrier_lie_derivatives + barrier_constraint +
-    nullspace_barrier_rows (+ the supervisor's row assembly) before the kernel."""
+    """The numpy code of safety.barrier.barrier + reference.scbf's barrier_lie_derivatives,
+    barrier_constraint, nullspace_barrier_rows (+ the supervisor's row assembly)."""
     fids = [dyn.frame_id(c.link) for c in caps]
     H, J6, a6 = dyn.frames_kinematics(fids)
     L = len(caps)
@@ -138,7 +138,7 @@ def ref_input_terms(Z, N, v_N, dq_err, alpha):
 
 
 def ref_qp_exact(H, C, u, tol=1e-12):
-    """scbf.solve_qp2_exact's enumeration, with the kernel's candidate tolerance
+    """safety.qp.solve_qp2_exact's enumeration, with the kernel's candidate tolerance
     tol (1 + |u_i| + ‖z‖∞)."""
     m = C.shape[0]
     hinv = 1.0 / np.diag(H)

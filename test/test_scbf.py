@@ -26,17 +26,13 @@ from robot_impedance.control.nullspace import (
     solve_qD,
 )
 from robot_impedance.model.robots import load_robot
-from robot_impedance.safety.barrier import (
-    barrier,
-    barrier_constraint,
-    barrier_lie_derivatives,
-    kappa,
-    nullspace_barrier_rows,
-)
+from robot_impedance.safety.barrier import barrier
 from robot_impedance.safety.params import BarrierParams, SupervisorParams, TankParams
 from robot_impedance.safety.qp import SCBFQP, QPStatus, positivity_rows
 from robot_impedance.safety.supervisor import SafetySupervisor
 from robot_impedance.safety.tank import EnergyTank, TankDepletedError
+
+from reference.scbf import barrier_constraint, barrier_lie_derivatives, kappa, nullspace_barrier_rows
 
 SEED = 20240614
 CASES = {'panda': 'pose', 'lwr4': 'position'}

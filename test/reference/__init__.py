@@ -1,0 +1,1 @@
+"""Numpy and Python references the tests compare production's compiled kernels with."""
