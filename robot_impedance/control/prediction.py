@@ -172,9 +172,9 @@ class PredictiveSupervisor:
         return (eps_v, self.dt, G, Q, w, self.factor)
 
     def step(self, stamp: int, q, dq, head_for):
-        """State k in, the answer for state k+1 out: (t_{k+1}, SupervisorResult, head
-        known). ``head_for(t_ns)`` gives (head position, velocity) or (None, None).
-        The result's z is what the controller applies at t_{k+1}."""
+        """State k in, the answer for state k+1 out: (t_{k+1}, SupervisorResult).
+        ``head_for(t_ns)`` gives (head position, velocity) or (None, None). The result's
+        z is what the controller applies at t_{k+1}."""
         nxt, q1, dq1, eps_v = self.predict(stamp, q, dq)
         dyn = self.dyn
         dyn.update(q1, dq1)
