@@ -195,6 +195,10 @@ class SupervisorCore:
     """One supervisor: its nominal law, SafetySupervisor, layer 3, predictor, head and
     stamp rules.
 
+    (One class of ~270 lines on purpose: it is everything the scbf_supervisor node does
+    per message, kept in one place so that the node and the in-process loop run the same
+    object; the algebra itself is in SafetySupervisor and SeparationLayer.)
+
     ``desc``: the robot description; ``params``: the parameter snapshot (a mapping of
     PARAMS); ``capsules``: the capsule model (default ``capsules_file``'s);
     ``head_trajectory``: a HeadTrajectory sampled at each answer's stamp in place of
