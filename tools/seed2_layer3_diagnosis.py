@@ -24,9 +24,9 @@ def diagnose(index, ssm: bool, seed: int = 0) -> dict:
     from robot_impedance.control.nullspace import null_basis, null_projector_terms
     from robot_impedance.experiments import seed2, seed2_heads
     from robot_impedance.model.dynamics import Dynamics
-    from robot_impedance.nodes.supervisor_node import _supervisor_params
     from robot_impedance.safety.capsules import default_capsules
     from robot_impedance.safety.barrier import ROW_STATES, barrier
+    from robot_impedance.safety.supervisor_core import supervisor_params
     from robot_impedance.sim.head_trajectory import load_yaml, random_head_path
     from robot_impedance.sim.scene import load_scene
     from robot_impedance.sim.simulator import Simulator
@@ -42,7 +42,7 @@ def diagnose(index, ssm: bool, seed: int = 0) -> dict:
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     caps = default_capsules(sim.desc)
-    bp = _supervisor_params(seed2.node_params(sc)[1]).barrier
+    bp = supervisor_params(seed2.node_params(sc)[1]).barrier
     names = [c.link for c in caps]
     phase = np.where(tr['stop'], 'stop', np.where(tr['scale'] < 1.0, 'scaled', 'none'))
     out = dict(index=index, kind=kind, ssm=ssm, h_min=float(np.nanmin(tr['h_min'])))
