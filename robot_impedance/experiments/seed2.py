@@ -43,7 +43,8 @@ from robot_impedance.experiments.scenario import load_scenario
 from robot_impedance.experiments.seed2_report import (
     checks, claims, figures, metrics, pose_errors_from_bag, report_section, ros_trace)
 
-__all__ = ['VARIANTS', 'EXPERIMENTS', 'run', 'run_inprocess', 'main']
+# run and claims: the interface of an experiment module (experiments.main_job).
+__all__ = ['VARIANTS', 'EXPERIMENTS', 'run', 'claims', 'run_inprocess', 'main']
 
 VARIANTS = {'no_ns': 'seed2_no_ns', 'ns': 'seed2_ns', 'ns_qp': 'seed2_ns_qp'}
 EXPERIMENTS = {'paper': {v: f'seed2_paper_{v}' for v in VARIANTS}, 'static_head': VARIANTS}
