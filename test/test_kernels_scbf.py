@@ -1,5 +1,5 @@
 """Compiled kernels of the SCBF supervisor and of the seed-2 law against their numpy
-references (robot_impedance.kernels.scbf, robot_impedance.kernels.nullspace).
+references (robot_impedance.kernels.barrier, .qp2, .scbf and .nullspace).
 
 Each reference below is the numpy implementation the kernel replaced, typed in here
 (so that it stays fixed while the module changes); every kernel must equal it to
@@ -19,6 +19,8 @@ import pytest
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import nullspace as kn
+from robot_impedance.kernels import barrier as kb
+from robot_impedance.kernels import qp2 as kqp
 from robot_impedance.kernels import scbf as kq
 from robot_impedance.control.nullspace import (
     SingularJacobianError,
@@ -27,14 +29,9 @@ from robot_impedance.control.nullspace import (
     null_projector_terms,
 )
 from robot_impedance.model.robots import load_robot
-from robot_impedance.safety.scbf import (
-    BarrierParams,
-    QPStatus,
-    SafetySupervisor,
-    SCBFQP,
-    SupervisorParams,
-    positivity_rows,
-)
+from robot_impedance.safety.params import BarrierParams, SupervisorParams
+from robot_impedance.safety.qp import SCBFQP, QPStatus, positivity_rows
+from robot_impedance.safety.supervisor import SafetySupervisor
 
 SEED = 20261214
 TINY = 1e-9
@@ -77,8 +74,8 @@ def robot(request):
 
 
 def ref_barrier_rows(dyn, caps, p_o, v_o, bp: BarrierParams, B, u_nom, constrained):
-    """The numpy code of scbf.barrier + barrier_lie_derivatives + barrier_constraint +
-    nullspace_barrier_rows (+ the supervisor's row assembly) before the kernel."""
+    """The numpy code of safety.barrier.barrier + reference.scbf's barrier_lie_derivatives,
+    barrier_constraint, nullspace_barrier_rows (+ the supervisor's row assembly)."""
     fids = [dyn.frame_id(c.link) for c in caps]
     H, J6, a6 = dyn.frames_kinematics(fids)
     L = len(caps)
@@ -141,7 +138,7 @@ def ref_input_terms(Z, N, v_N, dq_err, alpha):
 
 
 def ref_qp_exact(H, C, u, tol=1e-12):
-    """scbf.solve_qp2_exact's enumeration, with the kernel's candidate tolerance
+    """safety.qp.solve_qp2_exact's enumeration, with the kernel's candidate tolerance
     tol (1 + |u_i| + ‖z‖∞)."""
     m = C.shape[0]
     hinv = 1.0 / np.diag(H)
@@ -268,11 +265,11 @@ def test_barrier_rows_equal_numpy(robot):
         h, dist, clear = np.empty(L), np.empty(L), np.empty(L)
         rowstate = np.empty(L, dtype=np.int64)
         # activation inf, authority test off (-1): the rows of every constrained link.
-        i_min, c_min = kq.barrier_rows(H, J6, a6, P, radius, dyn.dq, head, hv, bp.a_br, bp.link_margin + bp.r_o,
+        i_min, c_min = kb.barrier_rows(H, J6, a6, P, radius, dyn.dq, head, hv, bp.a_br, bp.link_margin + bp.r_o,
                                        bp.h_eps, bp.gamma, bp.omega, bp.sliding_term, dyn.mass_inverse(),
                                        dyn.coriolis(), B, u_nom, constrained, C, u, scale, h, dist, clear, np.inf,
                                        -1.0, rowstate)
-        assert np.array_equal(rowstate, np.where(constrained, kq.ROW_ACTIVE, kq.ROW_MONITOR))
+        assert np.array_equal(rowstate, np.where(constrained, kb.ROW_ACTIVE, kb.ROW_MONITOR))
         # Head centre on a segment: n̂ = Δρ / 1e-9 with |Δρ| ~ 1e-17 is round-off of the
         # end points (H @ P summed in another order), amplified 1e8 in h and the rows.
         on_segment = k % 10 == 0
@@ -289,7 +286,7 @@ def test_barrier_rows_equal_numpy(robot):
 
 def test_chain_frames_equal_pinocchio(robot):
     """The kernel's link-frame kinematics equal Dynamics.frames_kinematics (Pinocchio)."""
-    from robot_impedance.safety.scbf import _chain_constants
+    from robot_impedance.safety.barrier import _chain_constants
 
     rng = np.random.default_rng(SEED + 10)
     dyn = robot.dyn
@@ -303,7 +300,7 @@ def test_chain_frames_equal_pinocchio(robot):
         dq = rng.normal(scale=(0.0, 1.0, 3.0)[k % 3], size=7)
         dyn.update(q, dq)
         H, J, a = dyn.frames_kinematics(fids)
-        kq.chain_frames(q, dq, *chain, Hf, J6, a6)
+        kb.chain_frames(q, dq, *chain, Hf, J6, a6)
         close(Hf, H)
         close(J6, J)
         close(a6, a)
@@ -375,14 +372,14 @@ def degenerate_qp(rng, m):
 def kernel_qp(C, u, scale, beta, z_upper):
     m = C.shape[0]
     z, active, info = np.empty(2), np.empty(m + 2, dtype=bool), np.empty(2)
-    code = kq.qp2_solve(C, u, scale, np.array((1.0, beta**2)), z_upper, 1e-8, 1e-9, 1e-6, 1e-12, z, active, info)
+    code = kqp.qp2_solve(C, u, scale, np.array((1.0, beta**2)), z_upper, 1e-8, 1e-9, 1e-6, 1e-12, z, active, info)
     return code, z, active
 
 
 def test_qp_kernel_equals_numpy_exact():
     rng = np.random.default_rng(SEED + 2)
-    names = {kq.QP_SOLVED: 'solved', kq.QP_INFEASIBLE: 'infeasible', kq.QP_ZERO_ROW_INFEASIBLE: 'infeasible',
-             kq.QP_NONFINITE: 'failed', kq.QP_RESIDUAL: 'failed'}
+    names = {kqp.QP_SOLVED: 'solved', kqp.QP_INFEASIBLE: 'infeasible', kqp.QP_ZERO_ROW_INFEASIBLE: 'infeasible',
+             kqp.QP_NONFINITE: 'failed', kqp.QP_RESIDUAL: 'failed'}
     seen = {}
     for k in range(1500):
         m = int(rng.integers(1, 14))
@@ -727,15 +724,15 @@ def test_pose_reference_equals_numpy():
 def test_supervisor_chain_kernel_equals_frames_kinematics_path(name, monkeypatch):
     """The supervisor's kernel kinematics (chain_barrier_rows) and its fallback through
     Dynamics.frames_kinematics (models with other joints) give the same step."""
-    import robot_impedance.safety.scbf as scbf_mod
+    import robot_impedance.safety.barrier as barrier_mod
 
     rob = Robot(name)
     rng = np.random.default_rng(SEED + 12)
     kind = 'pose' if name == 'panda' else 'position'
     # Two capsule tuples (the geometry is cached per tuple); the fast one's cached first.
     fast = SafetySupervisor(rob.dyn, tuple(list(rob.caps)), SupervisorParams(d_max=30.0))
-    assert scbf_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
-    monkeypatch.setattr(scbf_mod, '_chain_constants', lambda model, fids: None)
+    assert barrier_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
+    monkeypatch.setattr(barrier_mod, '_chain_constants', lambda model, fids: None)
     slow = SafetySupervisor(rob.dyn, tuple(list(rob.caps)), SupervisorParams(d_max=30.0))
     assert slow.capsules is not fast.capsules
     for _ in range(60):
@@ -752,8 +749,8 @@ def test_supervisor_chain_kernel_equals_frames_kinematics_path(name, monkeypatch
         assert a.distance_min == pytest.approx(b.distance_min, rel=1e-13)
         fast.reset()
         slow.reset()
-    assert scbf_mod._capsule_geometry(rob.dyn, slow.capsules)[4] is None  # the fallback really ran
-    assert scbf_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
+    assert barrier_mod._capsule_geometry(rob.dyn, slow.capsules)[4] is None  # the fallback really ran
+    assert barrier_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
 
 
 # ------------------------------------------- the fused per-tick kernels (round 2)

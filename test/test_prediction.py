@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from robot_impedance.experiments import seed2
+from robot_impedance.experiments import seed2, seed2_heads, seed2_report
 from robot_impedance.control.prediction import HELD, NONE, STAMPED, ZERO, select_delta
 
 pytestmark = pytest.mark.timeout(1200)
@@ -71,7 +71,7 @@ def test_prediction_error_within_its_bound_every_tick(paper_short):
     from robot_impedance.sim.head_trajectory import load_yaml
     from robot_impedance.control.prediction import robot_reach
     from robot_impedance.model.robots import load_robot
-    from robot_impedance.safety.scbf import BarrierParams, barrier
+    from robot_impedance.safety.barrier import BarrierParams, barrier
     desc = load_robot('panda')
     dyn = Dynamics(desc)
     caps = default_capsules(desc)
@@ -93,7 +93,7 @@ def test_prediction_error_within_its_bound_every_tick(paper_short):
 
 def test_predictive_same_verdicts_paper_short(paper_short):
     _compare(paper_short['sync'], paper_short['pred'], H_TOL['paper'])
-    assert seed2.metrics(paper_short['pred'])['active_ticks'] > 50   # the constraint was at work
+    assert seed2_report.metrics(paper_short['pred'])['active_ticks'] > 50   # the constraint was at work
 
 
 def test_predictive_same_verdicts_static_head_short():
@@ -137,8 +137,8 @@ def test_predictive_same_verdicts_every_seed2_scenario(experiment, variant):
 
 def _heads_compare(indices, duration=None):
     for i in indices:
-        a = seed2.run_one({'index': i, 'duration': duration, 'ssm': False})
-        b = seed2.run_one({'index': i, 'duration': duration, 'prediction': 'predictive', 'ssm': False})
+        a = seed2_heads.run_one({'index': i, 'duration': duration, 'ssm': False})
+        b = seed2_heads.run_one({'index': i, 'duration': duration, 'prediction': 'predictive', 'ssm': False})
         va = (a['shutdowns'] > 0, a['h_nonneg'], a['contact_ticks'] > 0)
         vb = (b['shutdowns'] > 0, b['h_nonneg'], b['contact_ticks'] > 0)
         assert va == vb, (i, a, b)
@@ -213,9 +213,9 @@ def _margin_reference(terms, mpar, bp, n):
 def test_row_margins_kernel_matches_its_numpy_reference():
     from robot_impedance.safety.capsules import default_capsules
     from robot_impedance.model.dynamics import Dynamics
-    from robot_impedance.kernels import scbf as kq
+    from robot_impedance.kernels import barrier as kb
     from robot_impedance.model.robots import load_robot
-    from robot_impedance.safety.scbf import BarrierParams, _capsule_geometry, barrier
+    from robot_impedance.safety.barrier import BarrierParams, _capsule_geometry, barrier
     desc = load_robot('panda')
     dyn = Dynamics(desc)
     caps = default_capsules(desc)
@@ -233,13 +233,13 @@ def test_row_margins_kernel_matches_its_numpy_reference():
         Hf, J6, a6 = dyn.frames_kinematics(fids)
         mpar = np.array((rng.uniform(1e-9, 1e-3), 1e-3, rng.uniform(0, 1e4), rng.uniform(0, 10), np.abs(dq).sum(),
                          rng.uniform(1, 3)))
-        rowstate = np.array([kq.ROW_ACTIVE if k % 3 else kq.ROW_FAR for k in range(len(caps))], dtype=np.int64)
+        rowstate = np.array([kb.ROW_ACTIVE if k % 3 else kb.ROW_FAR for k in range(len(caps))], dtype=np.int64)
         u = rng.normal(size=len(caps) + 3)
         u0 = u.copy()
-        kq.row_margins(Hf, J6, P, radius, dq, head, hv, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
+        kb.row_margins(Hf, J6, P, radius, dq, head, hv, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
                        bp.omega, mpar, rowstate, t.h, u)
         ref = _margin_reference(t, mpar, bp, n)
-        act = rowstate == kq.ROW_ACTIVE
+        act = rowstate == kb.ROW_ACTIVE
         np.testing.assert_allclose((u0 - u)[:len(caps)][act], ref[act], rtol=1e-12, atol=1e-300)
         assert np.array_equal(u[:len(caps)][~act], u0[:len(caps)][~act]) and np.array_equal(u[len(caps):],
                                                                                             u0[len(caps):])
@@ -314,7 +314,7 @@ def test_predictive_through_ros_equals_in_process_bitwise(tmp_path):
     s = run('seed2_paper_ns_qp', out=tmp_path / 'ros', duration=dur, quiet=True, report=False,
             prediction='predictive')
     assert s['ok'], s
-    ros = seed2.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
+    ros = seed2_report.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
     ip = seed2.run_inprocess('ns_qp', 'paper', duration=dur, prediction='predictive')
     assert len(ros["t"]) == len(ip["t"]) == 2001
     assert np.array_equal(np.round(ros['t'] * 1e9), np.round(ip['t'] * 1e9))

@@ -15,11 +15,13 @@ import pytest
 
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
-from robot_impedance.kernels import scbf as kq
+from robot_impedance.kernels import qp2 as kqp
 from robot_impedance.control.nullspace import alpha_bound, null_basis, null_projector_terms, nullspace_torque
 from robot_impedance.model.robots import load_robot
-from robot_impedance.safety.scbf import (
-    ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY, BarrierParams, QPStatus, SafetySupervisor, SupervisorParams, TankParams)
+from robot_impedance.safety.barrier import ROW_ACTIVE, ROW_FAR, ROW_NO_AUTHORITY
+from robot_impedance.safety.params import BarrierParams, SupervisorParams, TankParams
+from robot_impedance.safety.qp import QPStatus
+from robot_impedance.safety.supervisor import SafetySupervisor
 
 SEED = 15
 
@@ -129,7 +131,7 @@ def test_relaxed_qp_kernel_is_the_least_violating_solution():
         u[n_soft + 1:] = (5.0, 3.0)
         Hd, z_up, rho = np.array((1.0, rng.uniform(0.5, 2.0))), np.array((4.0, np.inf)), 50.0
         z, viol = np.empty(2), np.empty((2, n_soft + 3))
-        rc = kq.qp2_relaxed(C, u, np.ones(n_soft + 3), n_soft, Hd, z_up, 0.0, 1e-12, rho, z, viol)
+        rc = kqp.qp2_relaxed(C, u, np.ones(n_soft + 3), n_soft, Hd, z_up, 0.0, 1e-12, rho, z, viol)
         assert rc == 0
         zb, fb = _relaxed_brute(C, u, n_soft, Hd, z_up, rho, 8.0)
         nrm = np.linalg.norm(C, axis=1)
@@ -262,7 +264,7 @@ def test_separation_monitor_scales_stops_and_releases():
     speed scale falls linearly to 0 over scale_band above S_p (monotone in the distance),
     a protective stop at S_p or an unknown head, released only after the distance stays
     above S_p + release for release_hold."""
-    from robot_impedance.safety.scbf import SeparationMonitor, SSMParams
+    from robot_impedance.safety.ssm import SeparationMonitor, SSMParams
     p = SSMParams(T_r=0.01, T_s=0.1, S_s=0.02, C=0.01, Z=0.03, scale_band=0.1, release=0.05, release_hold=0.01)
     m = SeparationMonitor(p)
     S = m.separation_distance(0.5, 0.2)

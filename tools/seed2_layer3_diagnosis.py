@@ -2,12 +2,12 @@
 """Why a head path has h < 0 under the seed-2 supervisor (docs/SEED2.md, layer 3, "the
 finding"): per path of the seeded random head set (or the paper's head), with layer 3
 on and off, over the ticks with some h_i < 0: the link of the smallest h, the phase
-(protective stop, scaled, none), the row's state (robot_impedance.safety.scbf ROW_STATES),
+(protective stop, scaled, none), the row's state (robot_impedance.safety.barrier ROW_STATES),
 the QP status, and the closest point's own speed toward the head split into its
 null-space part −n̂ᵀ J_i Zᵀ N q̇ and its task part −n̂ᵀ J_i (q̇ − Zᵀ N q̇) (means over
 those ticks, m/s; n̂ from the head to the point); and each contact tick (head sphere
 inside a capsule) at which the closest point moved toward the head faster than
-seed2.TOWARD_SPEED, with the applied k_n + Δk_n, d_n + Δd_n.
+seed2_heads.TOWARD_SPEED, with the applied k_n + Δk_n, d_n + Δd_n.
 
     python tools/seed2_layer3_diagnosis.py paper 0 4 5 13     # one JSON line per path and layer-3 setting
 """
@@ -22,11 +22,11 @@ import numpy as np
 
 def diagnose(index, ssm: bool, seed: int = 0) -> dict:
     from robot_impedance.control.nullspace import null_basis, null_projector_terms
-    from robot_impedance.experiments import seed2
+    from robot_impedance.experiments import seed2, seed2_heads
     from robot_impedance.model.dynamics import Dynamics
-    from robot_impedance.nodes.supervisor_node import _supervisor_params
     from robot_impedance.safety.capsules import default_capsules
-    from robot_impedance.safety.scbf import ROW_STATES, barrier
+    from robot_impedance.safety.barrier import ROW_STATES, barrier
+    from robot_impedance.safety.supervisor_core import supervisor_params
     from robot_impedance.sim.head_trajectory import load_yaml, random_head_path
     from robot_impedance.sim.scene import load_scene
     from robot_impedance.sim.simulator import Simulator
@@ -42,7 +42,7 @@ def diagnose(index, ssm: bool, seed: int = 0) -> dict:
     sim = Simulator(scene)
     dyn = Dynamics(sim.desc)
     caps = default_capsules(sim.desc)
-    bp = _supervisor_params(seed2.node_params(sc)[1]).barrier
+    bp = supervisor_params(seed2.node_params(sc)[1]).barrier
     names = [c.link for c in caps]
     phase = np.where(tr['stop'], 'stop', np.where(tr['scale'] < 1.0, 'scaled', 'none'))
     out = dict(index=index, kind=kind, ssm=ssm, h_min=float(np.nanmin(tr['h_min'])))
@@ -65,7 +65,7 @@ def diagnose(index, ssm: bool, seed: int = 0) -> dict:
             if i == int(np.argmin(bt.h)) and k in set(bad.tolist()):
                 rows.append((names[i], str(phase[k]), v_ns, v_task, ROW_STATES.get(int(tr['row_state'][k][i]), '?'),
                              str(tr['status'][k])))
-            if k in set(contact.tolist()) and v_ns + v_task > seed2.TOWARD_SPEED:
+            if k in set(contact.tolist()) and v_ns + v_task > seed2_heads.TOWARD_SPEED:
                 toward.append(dict(t=round(float(tr['t'][k]), 3), link=names[i], phase=str(phase[k]),
                                    v_ns=round(v_ns, 4), v_task=round(v_task, 4), k_n=float(tr['k_n'][k]),
                                    d_n=float(tr['d_n'][k])))
