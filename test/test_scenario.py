@@ -29,6 +29,7 @@ def _check_complete(s) -> None:
     """The run ended cleanly and its bag holds every state the simulator published
     (one per period plus the first) and one answer of each node per state."""
     assert s['ok'], json.dumps(s, indent=1, default=str)
+    assert s['lost_messages'] == {}
     bag = f"{s['out']}/bag"
     types = topic_types(bag)
     counts = topic_counts(bag)
@@ -127,6 +128,25 @@ def test_the_simulator_waits_until_the_recorder_and_the_publishers_have_matched(
         observer.stop(timeout=5.0)
         recorder.stop(timeout=5.0)
         watcher.close()
+
+
+def test_a_bag_that_misses_published_messages_fails_the_run(tmp_path):
+    """A recorder that cannot keep up (here made so: a queue of one message, emptied
+    every 0.1 s, against 500 states a second) loses messages; the run says which and how
+    many, against the simulator's own counts, and is not ok."""
+    import yaml
+    from robot_impedance.experiments.scenario import scenario_path
+    sc = yaml.safe_load(scenario_path('gravity_lwr4').read_text())
+    sc['nodes']['recorder'] = {'qos_depth': 1, 'batch_period': 0.1}
+    path = tmp_path / 'starved_recorder.yaml'
+    path.write_text(yaml.safe_dump(sc))
+    s = run(str(path), out=tmp_path / 'run', duration=1.0, quiet=True, report=False)
+    assert all(c == 0 for c in s['exit_codes'].values()), s['exit_codes']
+    assert not s['ok']
+    published = int(s['sim_status']['published:joint_states'])
+    recorded = topic_counts(tmp_path / 'run' / 'bag')['/joint_states']
+    assert published == 501 and recorded < published
+    assert s['lost_messages']['joint_states'] == published - recorded
 
 
 def test_a_run_without_recording_has_no_recorder_and_no_bag(tmp_path):

@@ -130,8 +130,10 @@ def _node_params(sc: Scenario, out: Path, mode: str, duration: float | None, pre
     if duration is not None:
         sim['duration'] = float(duration)
     record = sc['record']
+    recorder = params.pop('recorder', {})   # a scenario's own recorder settings (qos_depth, ...)
     if record:
         params['recorder'] = {
+            **recorder,
             'topics': [f'{t}:{ty}' for t, ty in record.items()],
             'output': str(out / 'bag'),
         }
@@ -390,6 +392,15 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
         summary['exit_codes'] = codes
         summary['wall_time_s'] = round(time.monotonic() - t_wall, 3)
     ok = all(c == 0 for c in codes.values()) and not summary.get('sim_status', {}).get('fault')
+    if 'recorder' in procs and (out / 'bag').exists():
+        # Nothing lost: the bag holds every message the simulator says it published on
+        # each topic it records (a recorder starved of CPU drops what overflows its
+        # queues; a run whose bag misses messages is not ok, whatever else it did).
+        summary['lost_messages'] = lost_messages(out / 'bag', summary.get('sim_status', {}))
+        if summary['lost_messages']:
+            say(f'scenario {sc.name}: the bag misses messages the simulator published: '
+                f'{summary["lost_messages"]}')
+            ok = False
     summary['ok'] = bool(ok)
     if report and 'recorder' in procs and (out / 'bag').exists():
         from robot_impedance.experiments import report as report_mod
@@ -403,6 +414,28 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, default=str))
     say(f'scenario {sc.name}: {"ok" if ok else "FAILED"}; exit codes {codes}; bag {out / "bag"}')
     return summary
+
+
+def lost_messages(bag_path: Path, sim_status: dict) -> dict[str, int]:
+    """``{topic: published − recorded}`` for each topic the bag records whose publisher's
+    final count the simulator's summary gives (``published:<topic>``) and which the bag
+    holds fewer messages of; ``{}`` when nothing is missing. An unreadable (incomplete)
+    bag counts as every published message lost."""
+    from robot_impedance.io import bag
+    try:
+        counts = {name.lstrip('/'): int(n) for name, n in bag.topic_counts(bag_path).items()}
+    except Exception:   # an incomplete bag (bag.topic_counts refuses it)
+        counts = {}
+    lost = {}
+    for key, n in sim_status.items():
+        if not key.startswith('published:'):
+            continue
+        topic = key.split(':', 1)[1].lstrip('/')
+        if topic in counts or not counts:
+            missing = int(n) - counts.get(topic, 0)
+            if missing > 0:
+                lost[topic] = missing
+    return lost
 
 
 def _check_alive(procs: dict) -> None:
