@@ -1,8 +1,10 @@
 """Seed 1, §2.4, in process (the same cores the nodes run), on a shortened hold: the
 per-sample reading of eq. (6) with the printed gains gives Case II's claims and the
 continuous reading does not; the ball of lwr4_ball loads joints 1–4 with Case I
-errors of millimetres, the lateral variant essentially joint 1; the claims table
-follows the results it is given and lands between the docs' markers."""
+errors of millimetres, the lateral variant essentially joint 1; on the real loop
+(elastic joints, 30 Hz torque loop) Case II keeps its claims and Case III oscillates
+as Case I does; the claims table follows the results it is given and lands between
+the docs' markers."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -19,11 +21,11 @@ pytestmark = pytest.mark.timeout(600)
 HOLD = 3.0   # s (the scene's 10 s hold shortened: the same approach and retreat)
 
 
-def _run(case: str, scene_name: str = 'lwr4_ball', **params):
+def _run(case: str, scene_name: str = 'lwr4_ball', scene_options: dict | None = None, **params):
     sc = seed1._scenario(seed1.CASES[case])
     p = seed1.controller_params(sc)
     p.update(params)
-    scene = load_scene(scene_name)
+    scene = load_scene(scene_name, **(scene_options or {}))
     b = scene.ball
     ball = replace(b, hold=HOLD)
     dur = b.t_start + 2 * b.travel / b.speed + HOLD + 2.0
@@ -35,7 +37,8 @@ def _run(case: str, scene_name: str = 'lwr4_ball', **params):
 @pytest.fixture(scope='module')
 def runs():
     return {'I': _run('I'), 'II': _run('II'), 'II_cont': _run('II', observer_discretization='continuous'),
-            'I_lateral': _run('I', 'lwr4_ball_lateral')}
+            'I_lateral': _run('I', 'lwr4_ball_lateral'),
+            **{f'{c}_real': _run(c, scene_options=seed1.REAL_LOOP) for c in ('I', 'II', 'III')}}
 
 
 def _ratios(a, b):
@@ -67,6 +70,26 @@ def test_ball_loads_joints_1_to_4_with_millimetre_errors(runs):
     assert runs['I_lateral']['task_error_peak_mm'] < 1.0
 
 
+def test_real_loop_keeps_case_II_and_case_III_oscillates_as_case_I(runs):
+    """Elastic joints and a 30 Hz torque loop (seed1.REAL_LOOP): Case II keeps its
+    claims; the joint-elastic mode oscillates in every case, in the hold too (the
+    rigid arm's oscillating part there is ~1e-5 mm), and Case III's oscillating part
+    while the push changes stays that of Case I (within 25 %: above K_I the
+    residual adds only K_I/K_v ≈ 9 % of Case I's task damping), so Case III's
+    "high-frequency oscillations" are not this loop's (docs/SEED1.md)."""
+    I, II, III = runs['I_real'], runs['II_real'], runs['III_real']
+    pk, rms = _ratios(I, II)
+    assert pk >= 3.0 and rms >= 3.0, (pk, rms)
+    # (the elastic loop slows Case II's convergence: 5 % of Case I after this 3 s hold,
+    # 0.14 % after the scene's 10 s, the claims block of docs/SEED1.md)
+    assert II['task_error_end_of_hold_mm'] < 0.1 * I['task_error_end_of_hold_mm']
+    hf = 'task_error_hf_changing_rms_mm'
+    assert 0.8 < III[hf] / I[hf] < 1.25, (III[hf], I[hf])
+    assert III['task_error_hf_hold_rms_mm'] > 10 * runs['I']['task_error_hf_hold_rms_mm'], III
+    row = seed1._oscillation({'I': I, 'III': III})
+    assert row[1] is False and 'Case I' in row[0]
+
+
 def test_claims_follow_the_results(runs, tmp_path):
     I, II = dict(runs['I']), dict(runs['II'])
     for m in (I, II):
@@ -81,6 +104,16 @@ def test_claims_follow_the_results(runs, tmp_path):
                       'joint_offset_friction_off_max_deg': 0.01}}
     rows = seed1.claims(doc)
     assert all(set(r) == {'paper', 'claim', 'paper_value', 'ours', 'verdict', 'note'} for r in rows)
+    assert not any(r['note'] == seed1.REAL_LOOP_READING for r in rows)         # no real-loop runs: no rows
+    real = seed1.claims(dict(doc, real_loop={c: runs[f'{c}_real'] for c in ('I', 'II', 'III')}))
+    assert len(real) == len(rows) + 2
+    osc = [r for r in real if r['note'] == seed1.REAL_LOOP_READING]
+    assert len(osc) == 1 and osc[0]['verdict'] == 'not reproduced' and 'oscillat' in osc[0]['claim']
+    keep = real[real.index(osc[0]) + 1]                                        # Cases I, II keep their claims
+    rI, rII = runs['I_real'], runs['II_real']
+    held = (min(_ratios(rI, rII)) >= 3 and rII['task_error_end_of_hold_mm'] < 0.01 * rI['task_error_end_of_hold_mm']
+            and rII['task_error_final_mm'] < 0.1 * rI['task_error_final_mm'])
+    assert keep['verdict'] == ('reproduced' if held else 'not reproduced') and '(ours)' in keep['claim']
     first = rows[0]
     assert first['verdict'] == 'reproduced' and 'per control sample' in first['note']
     # the same claim against the continuous reading's numbers

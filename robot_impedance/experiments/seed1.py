@@ -9,8 +9,10 @@ trajectories, and writes per case a figure like the seed's Figs. 2–4 (task err
 estimated against true external torque; joint positions; contact interval marked),
 plus a table comparing the cases (markdown and JSON). In process only: the
 friction-off variants (the observer check of eq. 9 and the joints' return to q_d),
-Case II under the other reading of eq. (6) (``observer_discretization``) and the
-three cases on the variant scene ``lwr4_ball_lateral``. The claims table
+Case II under the other reading of eq. (6) (``observer_discretization``), the three
+cases on the real loop (``REAL_LOOP``: the scene ``lwr4_ball`` with elastic joints
+and a 30 Hz torque loop, the hypothesis for Case III's oscillations) and on the
+variant scene ``lwr4_ball_lateral``. The claims table
 (`claims`: claim | paper's figure | ours | verdict | reading) goes into the report
 and, with ``--write-docs``, between the markers of docs/SEED1.md.
 """
@@ -25,6 +27,7 @@ import numpy as np
 from robot_impedance.sim.scene import load_scene
 
 from robot_impedance.experiments.closed_loop import Trace, run_closed_loop
+from robot_impedance.experiments.comanip_metrics import LIMITS
 from robot_impedance.nodes.procs import experiment_cli
 from robot_impedance.experiments.scenario import load_scenario
 
@@ -32,6 +35,12 @@ __all__ = ['CASES', 'claim_row', 'claims', 'claims_markdown', 'controller_params
            'run_inprocess', 'main']
 
 CASES = {'I': 'seed1_case1', 'II': 'seed1_case2', 'III': 'seed1_case3'}
+# The real loop's reading of Case III (docs/SEED1.md): the scene lwr4_ball on an arm
+# with elastic joints and a finite torque-loop bandwidth, the values of the
+# co-manipulation study's LIMITS (docs/MODELS.md, *What limits the real torque loop*).
+REAL_LOOP = {k: LIMITS[k] for k in ('joint_elasticity', 'torque_bandwidth_hz')}
+REAL_LOOP_READING = ('lwr4_ball with elastic joints (two masses per joint) and a 30 Hz torque loop '
+                     '(docs/MODELS.md); the same reading of the claim')
 
 
 def _scenario(name: str) -> dict:
@@ -324,6 +333,17 @@ CLAIMS = [
 ]
 
 
+def _oscillation(cs: dict) -> tuple[str, bool]:
+    """Case III's "high-frequency oscillations while the push changes" on one scene's
+    cases: (ours, verdict). The oscillating part (x̃ − its 50 ms mean) while the push
+    changes against the hold and against Case I's while the push changes."""
+    I, III = cs['I'], cs['III']
+    h_ch, h_hold, h_I = (III['task_error_hf_changing_rms_mm'], III['task_error_hf_hold_rms_mm'],
+                         I['task_error_hf_changing_rms_mm'])
+    return (f"oscillating part (x̃ − its 50 ms mean) RMS: {h_ch:.2g} mm changing vs {h_hold:.2g} mm "
+            f"constant; Case I {h_I:.2g} mm changing", bool(h_ch > 3 * h_hold and h_ch > 1.5 * h_I))
+
+
 def claims(results: dict) -> list[dict]:
     """The seed's §2.4 claims against a run's results (``results.json`` of
     :func:`run`, as a dict): one :func:`claim_row` each (the claim, the paper's figure,
@@ -372,12 +392,24 @@ def claims(results: dict) -> list[dict]:
                  f"hold RMS: III {III['task_error_hold_rms_mm']:.4f}, II {II['task_error_hold_rms_mm']:.4f}, "
                  f"I {I['task_error_hold_rms_mm']:.3f} mm", ok(best == 'III'),
                  'hold from 0.5 s after the mover stops; "very well" read as lowest of the three'))
-    h_ch, h_hold = III['task_error_hf_changing_rms_mm'], III['task_error_hf_hold_rms_mm']
     rows.append(('Case III: high-frequency oscillations of the task error while the push changes', 'Fig. 4',
-                 f"oscillating part (x̃ − its 50 ms mean) RMS: {h_ch:.2g} mm changing vs {h_hold:.2g} mm "
-                 f"constant; Case I {I['task_error_hf_changing_rms_mm']:.2g} mm changing",
-                 ok(h_ch > 3 * h_hold and h_ch > 1.5 * I['task_error_hf_changing_rms_mm']),
-                 'approach and retreat in contact vs the hold; read as > 3× the hold and > 1.5× Case I\'s'))
+                 *_oscillation(cs), 'rigid arm (lwr4_ball); approach and retreat in contact vs the hold; read as '
+                 '> 3× the hold and > 1.5× Case I\'s'))
+    real = results.get('real_loop') or {}
+    if set(real) == set(CASES):
+        rows.append(('Case III: high-frequency oscillations of the task error while the push changes', 'Fig. 4',
+                     *_oscillation(real), REAL_LOOP_READING))
+        rI, rII = real['I'], real['II']
+        pk_r, rms_r = (_ratio(rI['task_error_peak_mm'], rII['task_error_peak_mm']),
+                       _ratio(rI['task_error_rms_mm'], rII['task_error_rms_mm']))
+        rows.append(('(ours) on the real-loop scene Cases I and II keep their claims', 'Figs. 2, 3',
+                     f"I/II = {pk_r:.2f} (peak), {rms_r:.2f} (RMS); Case II {rII['task_error_end_of_hold_mm']:.4f} mm "
+                     f"at the end of the hold (I {rI['task_error_end_of_hold_mm']:.3f}), "
+                     f"{rII['task_error_final_mm']:.4f} mm after release (I {rI['task_error_final_mm']:.3f})",
+                     ok(pk_r >= 3 and rms_r >= 3
+                        and rII['task_error_end_of_hold_mm'] < 0.01 * rI['task_error_end_of_hold_mm']
+                        and rII['task_error_final_mm'] < 0.1 * rI['task_error_final_mm']),
+                     'lwr4_ball with elastic joints and a 30 Hz torque loop; the readings of the rows above'))
     rows.append(('Momentum residual r = τ_ext through K_I/(s + K_I) (eq. 9)', 'Fig. 4 (r against sensors)',
                  f"max ‖r − filtered τ_ext‖ = "
                  f"{100 * ck['III_residual_vs_filtered_friction_off']:.2f} % of the peak "
@@ -425,11 +457,12 @@ _SHORT = ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_end_of_hold_mm'
 
 
 def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: float | None = None,
-        write_docs_block: bool = False, variants: bool = True, say=print) -> dict:
+        write_docs_block: bool = False, variants: bool = True, real_loop: bool = True, say=print) -> dict:
     """The experiment: per case the in-process loop (friction on and off) and, with
     ``ros``, the scenario through ROS (on ``domain_id``) compared with it; Case II under
-    the continuous reading of eq. (6) and, with ``variants``, the three cases on the
-    variant scene lwr4_ball_lateral (in process). ``duration``: simulated seconds
+    the continuous reading of eq. (6); with ``real_loop``, the three cases on the
+    real loop (lwr4_ball with the options REAL_LOOP) and, with ``variants``, on the
+    variant scene lwr4_ball_lateral (both in process). ``duration``: simulated seconds
     instead of the scene's (a shortened run). Writes figures, report.md and
     results.json into ``out`` (and, with ``write_docs_block``, the claims block of
     docs/SEED1.md); returns the results, what :func:`claims` reads."""
@@ -472,6 +505,16 @@ def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: 
     for case in (CASES if variants else ()):
         tr_v, p_v = run_inprocess(case, scene='lwr4_ball_lateral', **over)
         lateral[case] = metrics(tr_v, p_v, load_scene('lwr4_ball_lateral', **over))
+    # The real loop's reading of Case III's oscillations (the same ball on an arm with
+    # the real loop's limits), in process.
+    real = {}
+    for case in (CASES if real_loop else ()):
+        say(f'seed1 case {case}: in process on the real loop {REAL_LOOP}')
+        tr_v, p_v = run_inprocess(case, **REAL_LOOP, **over)
+        real[case] = metrics(tr_v, p_v, _scene(_scenario(CASES[case]), **REAL_LOOP, **over))
+        est, lab = (tr_v.tau_hat, 'τ̂ of eq. (6)') if case == 'II' else (tr_v.r, 'momentum residual r')
+        figure(tr_v, p_v, labels[case] + ' — real loop (elastic joints, 30 Hz torque loop)',
+               out / f'case{case}_real_loop.png', est, lab)
     I, II, III = results['I'], results['II'], results['III']
     if all(r.get('contact') is not None for r in results.values()):
         checks['II_vs_I_peak_ratio'] = I['task_error_peak_mm'] / II['task_error_peak_mm']
@@ -487,7 +530,7 @@ def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: 
             r['ros']['max_joint_difference_rad'] for r in results.values())
         checks['ros_runs_ok'] = all(r['ros']['ok'] for r in results.values())
         checks['joint_states_refused'] = sum(r['ros']['joint_states_refused'] for r in results.values())
-    doc = {'cases': results, 'checks': checks, 'case_II_continuous': m_c, 'lateral': lateral}
+    doc = {'cases': results, 'checks': checks, 'case_II_continuous': m_c, 'lateral': lateral, 'real_loop': real}
     try:
         rows = claims(doc)
     except (KeyError, TypeError):
@@ -497,6 +540,10 @@ def run(out: Path, *, ros: bool = True, domain_id: int | None = None, duration: 
     block = (['### Claims', ''] + claims_markdown(rows)
              + ['', '### Friction on (the scenario; Case II under both readings of eq. 6)', '', table, '',
                 '### Friction off (in process)', '', table_nf])
+    if real:
+        block += ['', '### The real loop: lwr4_ball with elastic joints and a 30 Hz torque loop (friction on, '
+                  'in process)', '',
+                  _table({f'Case {k}': v for k, v in real.items()})]
     if lateral:
         block += ['', '### Variant scene lwr4_ball_lateral (friction on, in process)', '',
                   _table({f'Case {k}': v for k, v in lateral.items()})]
