@@ -698,6 +698,11 @@ class CartesianNullspaceCompliance:
     target_warnings = 0
     warning = ''
     _ticked = False
+    # The tool's pose Jacobian (6, n) of the last tick, at the Dynamics state it ran on
+    # (None before the first): for a caller that needs it at that state too (the
+    # predictive supervisor's margin, the speed scaling's correction), instead of a
+    # second Pinocchio query of the same numbers.
+    tool_jacobian = None
 
     def __init__(self, dyn: Dynamics, frame: str, p):
         self.dyn, self.frame = dyn, frame
@@ -910,6 +915,7 @@ class CartesianNullspaceCompliance:
             self._R = dyn.data.oMf[fid].rotation
             self._R.setflags(write=False)
         p, J, jdq = dyn.frame_terms(fid)
+        self.tool_jacobian = J
         if J.shape[1] - J.shape[0] == 1:
             M, nle, g = dyn.raw_terms()
             k_n = 0.0 if self.variant == 'none' else self.k_n
@@ -938,7 +944,7 @@ class CartesianNullspaceCompliance:
         What decides whatever kernels.nullspace.cartesian_law_tick refuses."""
         dyn = self.dyn
         p_D, R_D, v_D, w_D, q_D = self.traj.reference(x.t, self.q_D_waypoints)  # q_D(t): eq. (16), interpolated
-        J = dyn.frame_jacobian(self.frame, 'pose')
+        J = self.tool_jacobian = dyn.frame_jacobian(self.frame, 'pose')
         k_n = 0.0 if self.variant == 'none' else self.k_n
         q = np.asarray(x.q, dtype=float)
         dq = np.asarray(x.dq, dtype=float)

@@ -157,13 +157,19 @@ class PredictiveSupervisor:
 
     def margin(self, terms, dq, eps_v: float) -> tuple:
         """row_margins' mpar (ε_v, dt, G, Q, ‖q̇‖₁, c) at the predicted state (``dyn``
-        updated there, ``terms`` its NullSpaceTerms): G = ‖M⁻¹‖ (K_u + 2‖C‖), K_u =
+        updated there, ``terms`` the NullSpaceTerms of the law's tick there; the law's
+        ``tool_jacobian`` of that tick is J_t): G = ‖M⁻¹‖ (K_u + 2‖C‖), K_u =
         ‖J_t‖² D + d_max ‖N‖² + 2 ‖C‖ ‖J_tᵀ Λ J_t M⁻¹‖ + 2 R_t √n ‖q̇‖₁ ‖J_tᵀ Λ‖ (P4;
         Frobenius norms, upper bounds of the spectral ones)."""
         dyn = self.dyn
         out = self._gains
-        ok = margin_gains(dyn.mass_inverse(), dyn.coriolis_matrix(), dyn.frame_jacobian(self.tool_frame, 'pose'),
-                          np.asarray(terms.N), np.asarray(dq, dtype=float), self.D_task, self.d_max, self.R, out)
+        # J_t: the nominal law's own, of its tick at this state (the same Pinocchio query,
+        # not repeated); C: a view on the model's buffer, read at once by the kernel.
+        J = self.law.tool_jacobian if self.law.frame == self.tool_frame else None
+        if J is None:
+            J = dyn.frame_jacobian(self.tool_frame, 'pose')
+        ok = margin_gains(dyn.mass_inverse(), dyn.coriolis_matrix_view(), J, np.asarray(terms.N),
+                          np.asarray(dq, dtype=float), self.D_task, self.d_max, self.R, out)
         if ok:
             G, Q, w = (float(v) for v in out)
         else:   # J M⁻¹ Jᵀ not positive definite (singular tool Jacobian): no finite bound, the widest margin
