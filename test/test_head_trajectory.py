@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings, strategies as st
 
 from robot_impedance.sim.head_trajectory import (HeadTrajectory, TrajectoryError, from_dict, load_csv, load_yaml,
                                                  resolve_csv)
@@ -72,6 +73,32 @@ def test_vectorised_evaluation_matches_scalar():
     np.testing.assert_array_equal(tr.position(ts), np.array([tr.position(t) for t in ts]))
     np.testing.assert_array_equal(tr.velocity(ts), np.array([tr.velocity(t) for t in ts]))
     assert tr.position(ts).shape == (37, 3) and tr.orientation(ts).shape == (37, 4)
+
+
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(st.integers(2, 6), st.integers(0, 2 ** 31 - 1), st.sampled_from(['linear', 'smooth']), st.booleans(),
+       st.lists(st.floats(-20.0, 40.0, allow_nan=False), min_size=1, max_size=12))
+def test_one_time_python_float_path_is_the_array_path_bit_for_bit(n, seed, interpolation, loop, extra):
+    """A Python float t takes the scalar path (HeadTrajectory._at: Python floats, what a
+    control loop calls once a tick): its position and velocity are the array path's,
+    bit for bit, at random times, at the waypoints, just around them and at ±0."""
+    rng = np.random.default_rng(seed)
+    times = np.cumsum(rng.uniform(0.01, 2.0, n)) - rng.uniform(0.0, 2.0)
+    pos = rng.normal(size=(n, 3))
+    if loop:
+        pos[-1] = pos[0]
+    tr = HeadTrajectory(times, pos, interpolation=interpolation, loop=loop)
+    ts = extra + times.tolist() + [math.nextafter(x, -math.inf) for x in times.tolist()] + [-0.0, 0.0]
+    for t in ts:
+        for f in (tr.position, tr.velocity):
+            a, b = f(float(t)), f(np.array([t]))[0]
+            assert a.shape == (3,) and a.dtype == np.float64
+            assert a.tobytes() == b.tobytes(), (f.__name__, t, a, b)
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError, match='finite'):
+            tr.position(bad)
+        with pytest.raises(ValueError, match='finite'):
+            tr.velocity(bad)
 
 
 def test_single_waypoint_is_a_constant():

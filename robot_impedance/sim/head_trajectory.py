@@ -40,7 +40,9 @@ Files:
 """
 from __future__ import annotations
 
+import bisect
 import csv
+import math
 from pathlib import Path
 from typing import Iterable
 
@@ -121,6 +123,8 @@ class HeadTrajectory:
         self._t, self._p, self._q, self._dt = t, p, q, dt
         for a in (t, p, dt) + ((q,) if q is not None else ()):
             a.setflags(write=False)
+        # The same numbers as Python floats, for the evaluation at one time (`_at`).
+        self._tl, self._pl, self._dtl = t.tolist(), p.tolist(), dt.tolist()
         self.interpolation = interpolation
         self.frame = frame
         self.loop = bool(loop)
@@ -205,8 +209,37 @@ class HeadTrajectory:
         inside = (ta >= t0) & (ta < self._t[-1])
         return scalar, i, tau, inside
 
+    def _at(self, t: float):
+        """`_locate` and `_profile` for one time t (a Python float) and ≥ 2 waypoints, in
+        Python floats: (i, s(τ), ds/dτ, inside), the same operations in the same order on
+        the same numbers as the array path (bit for bit), without numpy's per-call cost
+        (a control loop samples the head once a tick: ~10 µs here against ~100 µs)."""
+        if not math.isfinite(t):
+            raise ValueError(f't must be finite, got {t}')
+        T = self._tl
+        t0 = T[0]
+        if self.loop and t > t0:
+            d = T[-1] - t0
+            if d > 0.0:
+                t = t0 + (t - t0) % d          # np.mod's floor remainder, as Python's %
+        last = len(T) - 2
+        i = bisect.bisect_right(T, t) - 1      # np.searchsorted(.., side='right') - 1
+        i = 0 if i < 0 else (last if i > last else i)
+        tau = (t - T[i]) / self._dtl[i]
+        tau = 0.0 if tau < 0.0 else (1.0 if tau > 1.0 else tau)     # np.clip(.., 0, 1)
+        if self.interpolation == 'linear':
+            s, ds = tau, 1.0
+        else:
+            t2 = tau * tau
+            s, ds = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - 2.0 * tau + t2)
+        return i, s, ds, t0 <= t < T[-1]
+
     def position(self, t):
         """Position [m] at time t [s]: (3,) for a scalar t, (m, 3) for m times."""
+        if type(t) is float and len(self._tl) >= 2:
+            i, s, _, _ = self._at(t)
+            a, b = self._pl[i], self._pl[i + 1]
+            return np.array((a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * (b[2] - a[2])))
         scalar, i, tau, _ = self._locate(t)
         if len(self) < 2:
             out = np.repeat(self._p[:1], tau.size, axis=0)
@@ -218,6 +251,11 @@ class HeadTrajectory:
     def velocity(self, t):
         """Velocity [m/s] at time t [s] (zero while holding before the start and
         after the end; at a waypoint, that of the segment starting there)."""
+        if type(t) is float and len(self._tl) >= 2:
+            i, _, ds, inside = self._at(t)
+            a, b = self._pl[i], self._pl[i + 1]
+            f = ds * (1.0 if inside else 0.0) / self._dtl[i]
+            return np.array((f * (b[0] - a[0]), f * (b[1] - a[1]), f * (b[2] - a[2])))
         scalar, i, tau, inside = self._locate(t)
         if len(self) < 2:
             out = np.zeros((tau.size, 3))
