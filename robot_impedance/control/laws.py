@@ -90,7 +90,8 @@ class GravityCompensation:
 
     def compute(self, x: LawInput) -> np.ndarray:
         if self.damping == 0.0:
-            return self.dyn.gravity().copy()  # g − 0 q̇ (q̇ finite: Dynamics.update checks it)
+            # g − 0 q̇ (q̇ finite: Dynamics.update checks it): one copy of the model's g
+            return self.dyn.raw_terms()[2].copy()
         return self.dyn.gravity() - self.damping * x.dq
 
 

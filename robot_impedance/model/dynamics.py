@@ -37,6 +37,7 @@ from robot_impedance.model.robots import RobotDescription, build_pinocchio
 __all__ = ["Dynamics", "inv3"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_F64 = np.dtype(np.float64)
 _KINDS = ("position", "pose")
 
 
@@ -98,8 +99,11 @@ class Dynamics:
         Raises ValueError if a shape is wrong or a value is not finite (the cached
         state is then left as it was).
         """
-        q = np.asarray(q, dtype=np.float64)
-        dq = np.asarray(dq, dtype=np.float64)
+        # (a float64 ndarray, the usual input, is taken as it is: np.asarray costs ~0.4 µs)
+        if type(q) is not np.ndarray or q.dtype is not _F64:
+            q = np.asarray(q, dtype=np.float64)
+        if type(dq) is not np.ndarray or dq.dtype is not _F64:
+            dq = np.asarray(dq, dtype=np.float64)
         if q.shape != self._shape or dq.shape != self._shape:
             self._vec(q, "q")
             self._vec(dq, "dq")
