@@ -40,8 +40,8 @@ from robot_impedance.kernels import nullspace as _kn
 from robot_impedance.io.msgconv import matrix_from_quat
 from robot_impedance.io.msgconv import quat_from_matrix
 from robot_impedance.control.nullspace import (
-    COND_TOL, NullBasisTracker, QDSolveError, _check_r1, _log3, _projector_terms, _terms_r1, cartesian_compliance_tick,
-    nullspace_torque, pose_error, solve_qD)
+    COND_TOL, NullBasisTracker, NullSpaceTerms, QDSolveError, _check_r1, _log3, _projector_terms,
+    cartesian_compliance_tick, nullspace_torque, pose_error, solve_qD)
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
@@ -725,7 +725,16 @@ class CartesianNullspaceCompliance:
         if self._terms is None and self._last is not None:
             out, m_n, v = self._last
             n = self.dyn.nq
-            self._terms = _terms_r1(out[n + 6:2 * n + 6].reshape(1, n), out[2 * n + 6:3 * n + 6].reshape(1, n), m_n, v)
+            # Z and N: rows of one read-only view on the kernel's output (the views of a
+            # read-only view are read-only: one setflags for both); M_N and v_N views on one
+            # read-only pair. The same arrays as _terms_r1 builds, ~3 µs less.
+            zn = out[n + 6:3 * n + 6].reshape(2, n)
+            zn.setflags(write=False)
+            mv = np.array((m_n, v))
+            mv.setflags(write=False)
+            t = object.__new__(NullSpaceTerms)
+            t.__dict__.update(Z=zn[:1], N=zn[1:], v_N=mv[1:], M_N=mv[:1].reshape(1, 1), lambda_max=m_n)
+            self._terms = t
         return self._terms
 
     @terms.setter
