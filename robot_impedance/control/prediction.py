@@ -148,7 +148,7 @@ class PredictiveSupervisor:
             tau = tau_d                                                                  # compliance: no delta
         tau = self.limiter(stamp, tau, dyn)                                               # P1
         Minv = dyn.mass_inverse()
-        dq1 = dq + dt * (Minv @ (tau - dyn.nonlinear()))                                  # P2
+        dq1 = dq + dt * (Minv @ (tau - dyn.raw_terms()[1]))                               # P2 (h, read at once)
         q1 = q + dt * dq1
         eps_v = dt * float(np.linalg.norm(Minv)) * self.torque_error                      # P0
         nxt = stamp + self.dt_ns

@@ -100,6 +100,7 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     X = np.empty((cap, 3))
     R = np.empty((cap, n)) if obs is not None else None
     H = None                     # the law's estimate, if it has one (allocated at the first tick)
+    x_tool = None                # the tool position: a view on the model's buffer (frame_origin), taken once
     extra = {}
     st = None
     i = 0
@@ -131,7 +132,9 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         tau = limiter(t_ns, tau, dyn)   # the controller's command limits (robot_impedance.control.command_limits)
         tau_last = tau
         TC[i] = tau
-        X[i] = dyn.frame_origin(fid)
+        if x_tool is None:
+            x_tool = dyn.frame_origin(fid)   # (it follows the buffer, which every update rewrites)
+        X[i] = x_tool
         if r is not None:
             R[i] = r
         if i == 0 or H is not None:
