@@ -40,8 +40,8 @@ from robot_impedance.kernels import nullspace as _kn
 from robot_impedance.io.msgconv import matrix_from_quat
 from robot_impedance.io.msgconv import quat_from_matrix
 from robot_impedance.control.nullspace import (
-    COND_TOL, NullBasisTracker, QDSolveError, _check_r1, _log3, _projector_terms, _terms_r1, cartesian_compliance_tick,
-    nullspace_torque, pose_error, solve_qD)
+    COND_TOL, NullBasisTracker, NullSpaceTerms, QDSolveError, _check_r1, _log3, _projector_terms,
+    cartesian_compliance_tick, nullspace_torque, pose_error, solve_qD)
 
 __all__ = ['LawInput', 'GravityCompensation', 'ZeroTorque', 'NullSpaceImpedance', 'TaskObserver',
            'PoseTrajectory', 'CartesianNullspaceCompliance', 'LAWS', 'make_law']
@@ -90,7 +90,8 @@ class GravityCompensation:
 
     def compute(self, x: LawInput) -> np.ndarray:
         if self.damping == 0.0:
-            return self.dyn.gravity().copy()  # g − 0 q̇ (q̇ finite: Dynamics.update checks it)
+            # g − 0 q̇ (q̇ finite: Dynamics.update checks it): one copy of the model's g
+            return self.dyn.raw_terms()[2].copy()
         return self.dyn.gravity() - self.damping * x.dq
 
 
@@ -698,6 +699,11 @@ class CartesianNullspaceCompliance:
     target_warnings = 0
     warning = ''
     _ticked = False
+    # The tool's pose Jacobian (6, n) of the last tick, at the Dynamics state it ran on
+    # (None before the first): for a caller that needs it at that state too (the
+    # predictive supervisor's margin, the speed scaling's correction), instead of a
+    # second Pinocchio query of the same numbers.
+    tool_jacobian = None
 
     def __init__(self, dyn: Dynamics, frame: str, p):
         self.dyn, self.frame = dyn, frame
@@ -719,7 +725,16 @@ class CartesianNullspaceCompliance:
         if self._terms is None and self._last is not None:
             out, m_n, v = self._last
             n = self.dyn.nq
-            self._terms = _terms_r1(out[n + 6:2 * n + 6].reshape(1, n), out[2 * n + 6:3 * n + 6].reshape(1, n), m_n, v)
+            # Z and N: rows of one read-only view on the kernel's output (the views of a
+            # read-only view are read-only: one setflags for both); M_N and v_N views on one
+            # read-only pair. The same arrays as _terms_r1 builds, ~3 µs less.
+            zn = out[n + 6:3 * n + 6].reshape(2, n)
+            zn.setflags(write=False)
+            mv = np.array((m_n, v))
+            mv.setflags(write=False)
+            t = object.__new__(NullSpaceTerms)
+            t.__dict__.update(Z=zn[:1], N=zn[1:], v_N=mv[1:], M_N=mv[:1].reshape(1, 1), lambda_max=m_n)
+            self._terms = t
         return self._terms
 
     @terms.setter
@@ -910,6 +925,7 @@ class CartesianNullspaceCompliance:
             self._R = dyn.data.oMf[fid].rotation
             self._R.setflags(write=False)
         p, J, jdq = dyn.frame_terms(fid)
+        self.tool_jacobian = J
         if J.shape[1] - J.shape[0] == 1:
             M, nle, g = dyn.raw_terms()
             k_n = 0.0 if self.variant == 'none' else self.k_n
@@ -938,7 +954,7 @@ class CartesianNullspaceCompliance:
         What decides whatever kernels.nullspace.cartesian_law_tick refuses."""
         dyn = self.dyn
         p_D, R_D, v_D, w_D, q_D = self.traj.reference(x.t, self.q_D_waypoints)  # q_D(t): eq. (16), interpolated
-        J = dyn.frame_jacobian(self.frame, 'pose')
+        J = self.tool_jacobian = dyn.frame_jacobian(self.frame, 'pose')
         k_n = 0.0 if self.variant == 'none' else self.k_n
         q = np.asarray(x.q, dtype=float)
         dq = np.asarray(x.dq, dtype=float)
