@@ -278,7 +278,7 @@ def _extras(states: States, idx: np.ndarray) -> dict:
 
 def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD) -> dict:
     """Per-tick cost of the SCBF supervisor (seed 2) on the same LWR4 states, when
-    robot_impedance.safety.scbf provides SafetySupervisor; else {'available': False}.
+    robot_impedance.safety.supervisor provides SafetySupervisor; else {'available': False}.
 
     Per tick, as a supervisor node would: the null-space terms (basis tracker and
     Park's projector for the tool's 6-D pose task), then SafetySupervisor.step
@@ -289,9 +289,10 @@ def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD
         from robot_impedance.safety.capsules import default_capsules
         from robot_impedance.control.nullspace import NullBasisTracker, null_projector_terms
         if not hasattr(scbf, 'SafetySupervisor'):
-            return {'available': False, 'reason': 'robot_impedance.safety.scbf has no SafetySupervisor'}
+            return {'available': False, 'reason': 'robot_impedance.safety.supervisor has no SafetySupervisor'}
     except Exception as e:  # noqa: BLE001 - module missing or broken mid-edit: say so
-        return {'available': False, 'reason': f'robot_impedance.safety.scbf not importable: {type(e).__name__}: {e}'}
+        return {'available': False,
+                'reason': f'robot_impedance.safety.supervisor not importable: {type(e).__name__}: {e}'}
     from robot_impedance.model.dynamics import Dynamics
     from robot_impedance.model.robots import load_robot
     try:

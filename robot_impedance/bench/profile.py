@@ -34,7 +34,8 @@ _CATEGORIES = (
     ('Pinocchio (dynamics.py)', ('dynamics.py',)),
     ('numpy', ('/numpy/', "of 'numpy.", 'numpy.')),
     ('message conversion (msgconv)', ('msgconv.py',)),
-    ('laws / observers (own Python)', ('laws.py', 'observers.py', 'scbf.py', 'nullspace.py', 'capsules.py')),
+    ('laws / observers / supervisor (own Python)', ('/robot_impedance/control/', '/robot_impedance/safety/',
+                                                    '/robot_impedance/kernels/')),
     ('YAML', ('/yaml/',)),
     ('sleep', ('time.sleep',)),
 )

@@ -17,7 +17,7 @@ in-process loop of robot_impedance.experiments.seed2 drive the same object):
         q̇̂_{k+1} = q̇_k + dt M⁻¹(q_k) (τ̂_k − h(q_k, q̇_k)),  q̂_{k+1} = q_k + dt q̇̂_{k+1}; (P2)
   3. the SafetySupervisor's step at (q̂, q̇̂)_{k+1}, t_{k+1} (the head at t_{k+1}), its
      barrier rows tightened by the bound of the prediction error (P3-P5,
-     kernels.scbf.row_margins), from
+     kernels.barrier.row_margins), from
         ‖q̇_{k+1} − q̇̂_{k+1}‖ ≤ ε_v = dt ‖M⁻¹(q_k)‖_F δ_τ,   ‖q − q̂‖ ≤ dt ε_v     (P0)
      with δ_τ (``prediction_torque_error``) the bound of ‖τ_k − τ̂_k‖ the
      prediction assumes (the command it could not reproduce, and the model's
