@@ -146,7 +146,11 @@ def test_a_bag_that_misses_published_messages_fails_the_run(tmp_path):
     published = int(s['sim_status']['published:joint_states'])
     recorded = topic_counts(tmp_path / 'run' / 'bag')['/joint_states']
     assert published == 501 and recorded < published
+    counts = topic_counts(tmp_path / 'run' / 'bag')
     assert s['lost_messages']['joint_states'] == published - recorded
+    # the controller's answers too, against its last status (a lower bound of its count)
+    assert 0 < s['lost_messages']['joint_torque_command'] <= published - counts['/joint_torque_command']
+    assert set(s['lost_messages']) <= {t.lstrip('/') for t in sc['record']}
 
 
 def test_a_run_without_recording_has_no_recorder_and_no_bag(tmp_path):

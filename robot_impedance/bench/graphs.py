@@ -234,7 +234,10 @@ def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path,
         # seed 2's supervisor mode (robot_impedance.experiments.scenario.seed2_prediction); None: no supervisor
         'prediction': _prediction_of(name, mode, prediction),
         'out': str(out),
-        'ok': bool(summary.get('ok')) and err is None, 'error': err,
+        'ok': bool(summary.get('ok')) and err is None,
+        'error': err or (f"the bag misses published messages: {summary['lost_messages']}"
+                         if summary.get('lost_messages') else None),
+        'lost_messages': summary.get('lost_messages'),
         'exit_codes': summary.get('exit_codes'), 'wall_time_s': summary.get('wall_time_s'),
         'periods': periods, 'late': late, 'safe_periods': num('safe_periods', int),
         'late_fraction': (late / periods) if isinstance(periods, int) and periods > 0 else math.nan,

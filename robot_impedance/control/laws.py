@@ -701,8 +701,8 @@ class CartesianNullspaceCompliance:
     _ticked = False
     # The tool's pose Jacobian (6, n) of the last tick, at the Dynamics state it ran on
     # (None before the first): for a caller that needs it at that state too (the
-    # predictive supervisor's margin, the speed scaling's correction), instead of a
-    # second Pinocchio query of the same numbers.
+    # predictive supervisor's margin), instead of a second Pinocchio query of the same
+    # numbers.
     tool_jacobian = None
 
     def __init__(self, dyn: Dynamics, frame: str, p):

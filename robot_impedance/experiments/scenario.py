@@ -31,6 +31,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Iterable
 from datetime import datetime
 from pathlib import Path
 
@@ -388,6 +389,10 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
             if composed and exe == composed[-1] and 'compose' in procs:
                 codes['compose'] = procs['compose'].stop(timeout=5.0)
         summary['watcher_refused'] = watcher.refused
+        # The last status of each node that answers states (its published:* counts; the
+        # head publisher runs on its own clock and keeps no such count).
+        node_statuses = {k: v for k, v in watcher.node_status.items()
+                         if k in ('impedance_controller', 'torque_observer', 'scbf_supervisor')}
         watcher.close()
         summary['exit_codes'] = codes
         summary['wall_time_s'] = round(time.monotonic() - t_wall, 3)
@@ -396,7 +401,8 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
         # Nothing lost: the bag holds every message the simulator says it published on
         # each topic it records (a recorder starved of CPU drops what overflows its
         # queues; a run whose bag misses messages is not ok, whatever else it did).
-        summary['lost_messages'] = lost_messages(out / 'bag', summary.get('sim_status', {}))
+        summary['lost_messages'] = lost_messages(out / 'bag', sc['record'],
+                                                 [summary.get('sim_status', {}), *node_statuses.values()])
         if summary['lost_messages']:
             say(f'scenario {sc.name}: the bag misses messages the simulator published: '
                 f'{summary["lost_messages"]}')
@@ -416,26 +422,29 @@ def run(name_or_path: str, *, out: Path | None = None, mode: str | None = None, 
     return summary
 
 
-def lost_messages(bag_path: Path, sim_status: dict) -> dict[str, int]:
-    """``{topic: published − recorded}`` for each topic the bag records whose publisher's
-    final count the simulator's summary gives (``published:<topic>``) and which the bag
-    holds fewer messages of; ``{}`` when nothing is missing. An unreadable (incomplete)
-    bag counts as every published message lost."""
+def lost_messages(bag_path: Path, recorded: Iterable[str], statuses: Iterable[dict]) -> dict[str, int]:
+    """``{topic: published − recorded}`` for each recorded topic of which the bag holds
+    fewer messages than a publisher says it published (``published:<topic>`` in the
+    simulator's final counters and in each node's last status: a status is a lower
+    bound of what its node published by the end, and everything published before it
+    must be in the bag); ``{}`` when nothing is missing. A recorded topic absent from
+    the bag, or an unreadable (incomplete) bag, counts as holding no message."""
     from robot_impedance.io import bag
     try:
         counts = {name.lstrip('/'): int(n) for name, n in bag.topic_counts(bag_path).items()}
     except Exception:   # an incomplete bag (bag.topic_counts refuses it)
         counts = {}
-    lost = {}
-    for key, n in sim_status.items():
-        if not key.startswith('published:'):
-            continue
-        topic = key.split(':', 1)[1].lstrip('/')
-        if topic in counts or not counts:
-            missing = int(n) - counts.get(topic, 0)
-            if missing > 0:
-                lost[topic] = missing
-    return lost
+    topics = {t.lstrip('/') for t in recorded}
+    published: dict[str, int] = {}
+    for status in statuses:
+        for key, n in (status or {}).items():
+            topic = key.split(':', 1)[1].lstrip('/') if key.startswith('published:') else None
+            if topic in topics:
+                try:
+                    published[topic] = max(published.get(topic, 0), int(n))
+                except (TypeError, ValueError):
+                    continue
+    return {t: n - counts.get(t, 0) for t, n in sorted(published.items()) if n > counts.get(t, 0)}
 
 
 def _check_alive(procs: dict) -> None:
