@@ -30,8 +30,8 @@ class Probe:
         self.index = JointIndex(self.desc.joint_names)
         self.cmds, self.poses = [], []
         self.pub = c.node.create_publisher(JointState, 'joint_states', CONTROL_QOS)
-        c.node.create_subscription(JointState, 'joint_torque_command', self.cmds.append, CONTROL_QOS)
-        c.node.create_subscription(PoseStamped, 'ee_pose', self.poses.append, CONTROL_QOS)
+        self.subs = [c.node.create_subscription(JointState, 'joint_torque_command', self.cmds.append, CONTROL_QOS),
+                     c.node.create_subscription(PoseStamped, 'ee_pose', self.poses.append, CONTROL_QOS)]
 
     def state(self, t_ns, q, dq, names=None):
         msg = make_joint_state(names or self.desc.joint_names)
@@ -47,8 +47,14 @@ def controller(tmp_path):
     assert p.stop() == 0, p.log_text()
 
 
-def _connect(c, probe):
-    assert c.spin_until(lambda: probe.pub.get_subscription_count() > 0, 30)
+def _connect(c, probe, answers=None):
+    """Both directions matched: the node hears the probe's states and the probe its
+    answers, on ``answers`` (subscriptions; default: the controller's command and pose).
+    Matching is asynchronous in each process: one side matched says nothing of the
+    other, and an answer sent before the probe's reader matched is lost."""
+    subs = probe.subs if answers is None else answers
+    assert c.spin_until(lambda: probe.pub.get_subscription_count() > 0
+                        and all(s.get_publisher_count() > 0 for s in subs), 30)
     c.spin_for(0.3)
 
 

@@ -75,8 +75,8 @@ def test_the_observer_refuses_a_state_from_the_future(tmp_path):
         st = _status(c, 'torque_observer/status')
         pr = Probe(c, 'lwr4')
         res = []
-        c.node.create_subscription(JointState, 'external_torque', res.append, CONTROL_QOS)
-        _connect(c, pr)
+        sub = c.node.create_subscription(JointState, 'external_torque', res.append, CONTROL_QOS)
+        _connect(c, pr, [sub])
         q, dq = np.array(pr.desc.q_home, float), np.zeros(7)
         pr.state(10 * S, q, dq)
         assert c.spin_until(lambda: len(res) == 1, 10)
@@ -179,11 +179,11 @@ def test_pose_waypoints_are_checked_when_set_never_at_the_next_tick(tmp_path, no
         assert c.set_params(node, {'pose_waypoints': [0.0]})[0].successful
         # the node is alive and answers a state
         pr = Probe(c, 'lwr4' if node == 'impedance_controller' else 'panda')
-        got = []
+        got, answers = [], None
         if node == 'scbf_supervisor':
             from geometry_msgs.msg import Vector3Stamped
-            c.node.create_subscription(Vector3Stamped, 'scbf/nullspace_delta', got.append, CONTROL_QOS)
-        _connect(c, pr)
+            answers = [c.node.create_subscription(Vector3Stamped, 'scbf/nullspace_delta', got.append, CONTROL_QOS)]
+        _connect(c, pr, answers)
         pr.state(MS, np.array(pr.desc.q_home, float), np.zeros(7))
         assert c.spin_until(lambda: (pr.cmds if node == 'impedance_controller' else got), 10)
     assert proc.poll() == 0, proc.log_text()
