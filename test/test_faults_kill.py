@@ -50,9 +50,13 @@ def test_kill_9_of_the_observer_then_a_restart(tmp_path):
     obs2 = NodeProcess('torque_observer', params={'robot': 'lwr4'}, log_path=tmp_path / 'obs2.log')
     with client() as c, running(ctl, obs, sim):
         st = Status(c, 'controller/status')
-        # Running with residuals: answered grows, no fallback.
+        # Running with residuals: answered grows, no fallback. (The first states may fall
+        # back: the controller's reader of the residuals matches the observer's publisher
+        # asynchronously, after the simulator has seen both nodes on joint_states.)
         assert c.spin_until(lambda: st.int('answered') > 200, 60), st.v
-        assert st.int('fallback_ticks') == 0 and st.v.get('fault') == '', st.v
+        n_fb, n_ans = st.int('fallback_ticks'), st.int('answered')
+        assert c.spin_until(lambda: st.int('answered') > n_ans + 200, 60), st.v
+        assert st.int('fallback_ticks') == n_fb and st.v.get('fault') == '', st.v
         _kill9(obs)
         assert c.spin_until(lambda: 'observer silent' in st.v.get('fault', ''), 30), st.v
         assert 'observer_silent' in st.v['latched_keys']
