@@ -124,7 +124,8 @@ def _time_pair(item, floor, states: States, idx: np.ndarray, warmup: int = 50) -
 def compute_benchmark(states: States, ticks: int = 9000) -> dict:
     """Per-tick compute of each law, of the observer, and their Pinocchio floors."""
     from robot_impedance.model.dynamics import Dynamics
-    from robot_impedance.control.laws import LawInput, make_law
+    from robot_impedance.control.law_input import LawInput
+    from robot_impedance.control.laws import make_law
     from robot_impedance.nodes.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
     from robot_impedance.control.observers import MomentumObserver, contact_detected, wrench_from_torque
     from robot_impedance.model.robots import load_robot
@@ -366,7 +367,7 @@ def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed
     from robot_impedance.sim.simulator import sanitize_command
 
     from robot_impedance.experiments import seed2
-    from robot_impedance.control.laws import LawInput
+    from robot_impedance.control.law_input import LawInput
     sc = seed2._scenario(name)
     simp = sc['nodes']['sim_bridge']
     over = {'duration': seconds if seconds is not None else simp.get('duration')}

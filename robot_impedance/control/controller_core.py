@@ -36,7 +36,8 @@ from robot_impedance.control.admittance import PARAMS as ADMITTANCE_PARAMS
 from robot_impedance.control.command_limits import CommandLimiter, LawHost, LimitParams, Watchdog, hold_torque
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.control.guards import RESEND, RESYNC, Refusals, StampGuard, admit_state, quat_norm_error
-from robot_impedance.control.laws import LAWS, LawInput, make_law
+from robot_impedance.control.law_input import LawInput
+from robot_impedance.control.laws import LAWS, make_law
 from robot_impedance.control.params import P, check_pose_waypoints, validate
 from robot_impedance.model.robots import ROBOT_NAMES
 from robot_impedance.control.speed_scale import CONTROLLER_PARAMS as SSM_PARAMS
@@ -114,7 +115,7 @@ PARAMS = [
     P('resync_after', 10, 'This many consecutive refused (older or future) joint_states stamps, each newer than '
       'the one before, are a new time line: the controller re-synchronises to it (counted).', lo=1, hi=100000),
     P('status_period', 0.5, 'Seconds between status messages.', lo=0.01, hi=60.0, unit='s'),
-    # The laws' own bounds (robot_impedance.control.laws._Seed1Law, command_limits; docs/SEED1.md)
+    # The laws' own bounds (robot_impedance.control.laws_seed1._Seed1Law, command_limits; docs/SEED1.md)
     P('law_bounds', True, 'Cases I-III: the bounds below (reference rate limit, workspace, saturated task error, '
       'task-priority torque saturation, observer anti-windup); false = the seed equations as printed.'),
     P('max_tool_speed', 0.25, 'Cases I-III (and the seed-2 law, see max_tool_rotation_speed): the reference moves to a '

@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from robot_impedance.control.command_limits import CommandLimiter
-from robot_impedance.control.laws import LawInput
+from robot_impedance.control.law_input import LawInput
 from robot_impedance.control.nullspace import nullspace_torque
 from robot_impedance.kernels.prediction import margin_gains
 

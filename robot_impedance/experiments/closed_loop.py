@@ -24,7 +24,8 @@ from robot_impedance.sim.simulator import Simulator, sanitize_command
 
 from robot_impedance.control.command_limits import CommandLimiter, LawHost, Watchdog, hold_torque
 from robot_impedance.model.dynamics import Dynamics
-from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.control.law_input import LawInput
+from robot_impedance.control.laws import make_law
 
 __all__ = ['Trace', 'run_closed_loop']
 

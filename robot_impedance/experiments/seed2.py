@@ -37,7 +37,8 @@ from robot_impedance.sim.simulator import Simulator, sanitize_command
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.sim.head_trajectory import load_yaml as load_head
-from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.control.law_input import LawInput
+from robot_impedance.control.laws import make_law
 from robot_impedance.nodes.procs import experiment_cli
 from robot_impedance.experiments.scenario import load_scenario
 from robot_impedance.experiments.seed2_report import (

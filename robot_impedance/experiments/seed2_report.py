@@ -82,7 +82,7 @@ def pose_errors_from_bag(bag: Path, cp: dict) -> dict:
     at the controller's task time (with speed_scaling: ssm.ScaleFollower over the
     recorded scbf/speed_scale, as the controller ran it; else the stamp time)."""
     from robot_impedance.io.bag import read_bag
-    from robot_impedance.control.laws import PoseTrajectory
+    from robot_impedance.control.laws_seed2 import PoseTrajectory
     from robot_impedance.io.msgconv import matrix_from_quat
     from robot_impedance.control.nullspace import _log3
     from robot_impedance.safety.ssm import ScaleFollower

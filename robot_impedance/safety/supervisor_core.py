@@ -37,7 +37,8 @@ import numpy as np
 from robot_impedance.control.controller_core import LIMIT_KEYS
 from robot_impedance.control.controller_core import PARAMS as CONTROLLER_PARAMS
 from robot_impedance.control.guards import DUPLICATE, FUTURE, RESEND, RESYNC, STALE, Refusals, StampGuard, admit_state
-from robot_impedance.control.laws import CartesianNullspaceCompliance, LawInput
+from robot_impedance.control.law_input import LawInput
+from robot_impedance.control.laws_seed2 import CartesianNullspaceCompliance
 from robot_impedance.control.params import P
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.model.robots import ROBOT_NAMES
