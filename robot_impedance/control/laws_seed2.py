@@ -4,7 +4,8 @@ robot_impedance.model.dynamics).
 
   * ``PoseTrajectory``: waypoints interpolated with a minimum-jerk profile;
   * ``CartesianNullspaceCompliance``: eqs. (14), (15), (25) with Park's decomposition
-    (robot_impedance.control.nullspace) and q_D of eq. (16).
+    (robot_impedance.control.nullspace) and q_D of eq. (16)
+    (robot_impedance.control.desired_configuration).
 
 Built through the law table (robot_impedance.control.laws).
 """
@@ -20,9 +21,10 @@ from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels import nullspace as _kn
 from robot_impedance.io.msgconv import matrix_from_quat
 from robot_impedance.io.msgconv import quat_from_matrix
+from robot_impedance.control.desired_configuration import QDSolveError, _log3, pose_error, solve_qD
 from robot_impedance.control.nullspace import (
-    COND_TOL, NullBasisTracker, NullSpaceTerms, QDSolveError, _check_r1, _log3, _projector_terms,
-    cartesian_compliance_tick, nullspace_torque, pose_error, solve_qD)
+    COND_TOL, NullBasisTracker, NullSpaceTerms, _check_r1, _projector_terms, cartesian_compliance_tick,
+    nullspace_torque)
 
 __all__ = ['PoseTrajectory', 'CartesianNullspaceCompliance']
 

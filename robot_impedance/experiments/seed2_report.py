@@ -84,7 +84,7 @@ def pose_errors_from_bag(bag: Path, cp: dict) -> dict:
     from robot_impedance.io.bag import read_bag
     from robot_impedance.control.laws_seed2 import PoseTrajectory
     from robot_impedance.io.msgconv import matrix_from_quat
-    from robot_impedance.control.nullspace import _log3
+    from robot_impedance.control.desired_configuration import _log3
     from robot_impedance.safety.ssm import ScaleFollower
     traj = PoseTrajectory(cp['pose_waypoints'])
     topics = ['/ee_pose'] + (['/scbf/speed_scale'] if cp.get('speed_scaling') else [])
