@@ -64,7 +64,7 @@ def node_params(sc: dict):
     config/robots/<robot>.yaml, under the scenario's; scenario.seed2_prediction: the
     supervisor mode, synchronous unless the scenario says predictive, and the
     controller's command limits for the supervisor's prediction)."""
-    from robot_impedance.control.controller_core import PARAMS as CP
+    from robot_impedance.control.controller_params import PARAMS as CP
     from robot_impedance.nodes.procs import seed2_prediction
     from robot_impedance.safety.supervisor_core import PARAMS as SP
     from robot_impedance.model.resources import robot_defaults

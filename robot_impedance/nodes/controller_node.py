@@ -64,8 +64,9 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from robot_impedance.nodes.cdr import JointStateWire, PoseStampedWire, WrenchStampedWire, header_stamp
-from robot_impedance.control.controller_core import (  # noqa: F401 - re-exported
-    LIMIT_KEYS, PARAMS, SEED1_Q_D, SEED1_X_D, ControllerCore, check_params)
+from robot_impedance.control.controller_core import ControllerCore
+from robot_impedance.control.controller_params import (  # noqa: F401 - re-exported
+    LIMIT_KEYS, PARAMS, SEED1_Q_D, SEED1_X_D, check_params)
 from robot_impedance.io.msgconv import BadMessage, pose_to_arrays, stamp_to_ns
 from robot_impedance.nodes.node_util import (
     CONTROL_QOS, HotInputs, HotLoop, StatusPublisher, make_status, run_node, status_timer)

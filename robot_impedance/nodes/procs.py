@@ -275,7 +275,7 @@ def seed2_prediction(params: dict, mode: str, prediction: str | None = None) -> 
     predicts the controller's command with the controller's null-space variant and
     command limits: it takes them from the controller's section unless its own gives
     them. None: no such graph."""
-    from robot_impedance.control.controller_core import LIMIT_KEYS
+    from robot_impedance.control.controller_params import LIMIT_KEYS
     sup, ctl = params.get('scbf_supervisor'), params.get('impedance_controller')
     if sup is None or ctl is None:
         return None

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_impedance.control.controller_core import LIMIT_KEYS
-from robot_impedance.control.controller_core import PARAMS as CONTROLLER_PARAMS
+from robot_impedance.control.controller_params import LIMIT_KEYS
+from robot_impedance.control.controller_params import PARAMS as CONTROLLER_PARAMS
 from robot_impedance.control.guards import DUPLICATE, FUTURE, RESEND, RESYNC, STALE, Refusals, StampGuard, admit_state
 from robot_impedance.control.law_input import LawInput
 from robot_impedance.control.laws_seed2 import CartesianNullspaceCompliance
