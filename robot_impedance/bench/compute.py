@@ -228,7 +228,8 @@ def _bounds_cost(law_tick, law_name: str, states: States, idx: np.ndarray) -> di
 def _extras(states: States, idx: np.ndarray) -> dict:
     """Other per-tick costs of the graph, for the tick budget: one physics step, the
     message conversion each node does, rclpy's serialisation of one JointState."""
-    from robot_impedance.sim.simulator import Simulator, sanitize_command
+    from robot_impedance.sim.command import sanitize_command
+    from robot_impedance.sim.simulator import Simulator
 
     from robot_impedance.io.msgconv import JointIndex, fill_joint_state, make_joint_state
     from robot_impedance.sim.scene import load_scene
@@ -364,7 +365,7 @@ def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed
     for ``seconds`` of scenario ``name``. With ``timed`` each stage is timed per
     tick; the loop's wall time (setup excluded) gives the in-process real-time factor."""
     from robot_impedance.sim.scene import load_scene
-    from robot_impedance.sim.simulator import sanitize_command
+    from robot_impedance.sim.command import sanitize_command
 
     from robot_impedance.experiments import seed2
     from robot_impedance.control.law_input import LawInput

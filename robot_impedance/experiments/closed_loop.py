@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_impedance.sim.scene import SceneConfig
-from robot_impedance.sim.simulator import Simulator, sanitize_command
+from robot_impedance.sim.command import sanitize_command
+from robot_impedance.sim.simulator import Simulator
 
 from robot_impedance.control.command_limits import CommandLimiter, LawHost, Watchdog, hold_torque
 from robot_impedance.model.dynamics import Dynamics

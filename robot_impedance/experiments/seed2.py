@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from robot_impedance.sim.scene import load_scene
-from robot_impedance.sim.simulator import Simulator, sanitize_command
+from robot_impedance.sim.command import sanitize_command
+from robot_impedance.sim.simulator import Simulator
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.sim.head_trajectory import load_yaml as load_head

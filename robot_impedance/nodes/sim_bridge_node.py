@@ -66,7 +66,8 @@ from robot_impedance.nodes.node_util import (CONTROL_QOS, LATCHED_QOS, HotInputs
 from robot_impedance.control.params import P, ParamSet
 
 from robot_impedance.sim.scene import load_scene
-from robot_impedance.sim.simulator import CommandError, Simulator, sanitize_command
+from robot_impedance.sim.command import CommandError, sanitize_command
+from robot_impedance.sim.simulator import Simulator
 
 WORLD = 'world'
 

@@ -21,20 +21,20 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from robot_impedance.kernels.sim import ball_near, clamp_count
+from robot_impedance.kernels.sim import ball_near
 from robot_impedance.model.robots import build_mjspec, load_robot
 
+# The command guard (sim.command) and the published state (sim.sim_state), named here too (__all__)
+from robot_impedance.sim.command import CommandError, sanitize_command
 from robot_impedance.sim.operator import Operator
 from robot_impedance.sim.scene import SceneConfig
+from robot_impedance.sim.sim_state import SimState
 
 __all__ = ['SimState', 'Simulator', 'CommandError', 'sanitize_command']
-
-_F64 = np.dtype(np.float64)
 
 _CONTACT_TYPES = (
     int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
@@ -48,65 +48,6 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a0, a1, a2 = a.tolist()
     b0, b1, b2 = b.tolist()
     return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
-
-
-class CommandError(ValueError):
-    """A torque command that must not reach the physics."""
-
-
-def sanitize_command(tau, tau_max: np.ndarray, plausible: np.ndarray | None = None) -> tuple[np.ndarray, int]:
-    """Refuse a non-finite or mis-sized command, and one beyond ``plausible`` (per
-    joint: corrupt, not a torque a controller meant); clamp each joint at ±tau_max.
-
-    Returns (clamped torque, number of joints that were clamped).
-    """
-    tau = np.asarray(tau, dtype=float)
-    if tau.shape != tau_max.shape:
-        raise CommandError(f'torque command has shape {tau.shape}, expected {tau_max.shape}')
-    if plausible is not None and tau.ndim == 1:
-        for k, (x, b) in enumerate(zip(tau.tolist(), plausible.tolist())):
-            if not -b <= x <= b:     # (NaN fails too)
-                raise CommandError(f'implausible torque command: joint {k} {x:.6g} Nm beyond ±{b:.6g} Nm '
-                                   '(refused as corrupt, not clamped)')
-    if tau.ndim == 1 and tau_max.dtype == _F64:
-        # the usual case in one compiled call: the same clip and count as below (tau is
-        # float64 here; the kernel takes read-only arrays as well)
-        clamped = np.empty(tau.shape[0])
-        count = clamp_count(tau, tau_max, clamped)
-        if count < 0:
-            raise CommandError(f'non-finite torque command {tau.tolist()}')
-        return clamped, count
-    if not np.all(np.isfinite(tau)):
-        raise CommandError(f'non-finite torque command {tau.tolist()}')
-    clamped = np.clip(tau, -tau_max, tau_max)
-    return clamped, int(np.count_nonzero(clamped != tau))
-
-
-@dataclass(frozen=True, init=False)
-class SimState:
-    """The state published after a control period.
-
-    t_ns: simulated time [ns]; q [rad], dq [rad/s]; tau [Nm] the torque applied over
-    the period that led here; tau_ext [Nm] the true external torque (see module);
-    ee_force / ee_torque [N, Nm]: the wrench the environment applies to the tool
-    (bodies distal of the wrist flange), at the tool point, world axes (the ideal
-    F/T sensor: no tool gravity or inertia in it)."""
-
-    t_ns: int
-    q: np.ndarray
-    dq: np.ndarray
-    tau: np.ndarray
-    tau_ext: np.ndarray
-    ee_force: np.ndarray
-    ee_torque: np.ndarray
-
-    def __init__(self, t_ns: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_ext: np.ndarray,
-                 ee_force: np.ndarray, ee_torque: np.ndarray):
-        # The generated frozen __init__ sets each field through object.__setattr__
-        # (~2 µs a state); writing the instance dict directly is the same, in less.
-        d = self.__dict__
-        d['t_ns'], d['q'], d['dq'], d['tau'], d['tau_ext'], d['ee_force'], d['ee_torque'] = \
-            t_ns, q, dq, tau, tau_ext, ee_force, ee_torque
 
 
 class Simulator:
