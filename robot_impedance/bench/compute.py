@@ -124,7 +124,8 @@ def _time_pair(item, floor, states: States, idx: np.ndarray, warmup: int = 50) -
 def compute_benchmark(states: States, ticks: int = 9000) -> dict:
     """Per-tick compute of each law, of the observer, and their Pinocchio floors."""
     from robot_impedance.model.dynamics import Dynamics
-    from robot_impedance.control.laws import LawInput, make_law
+    from robot_impedance.control.law_input import LawInput
+    from robot_impedance.control.laws import make_law
     from robot_impedance.nodes.observer_node import NOMINAL_DT, PARAMS as OBS_PARAMS
     from robot_impedance.control.observers import MomentumObserver, contact_detected, wrench_from_torque
     from robot_impedance.model.robots import load_robot
@@ -227,7 +228,8 @@ def _bounds_cost(law_tick, law_name: str, states: States, idx: np.ndarray) -> di
 def _extras(states: States, idx: np.ndarray) -> dict:
     """Other per-tick costs of the graph, for the tick budget: one physics step, the
     message conversion each node does, rclpy's serialisation of one JointState."""
-    from robot_impedance.sim.simulator import Simulator, sanitize_command
+    from robot_impedance.sim.command import sanitize_command
+    from robot_impedance.sim.simulator import Simulator
 
     from robot_impedance.io.msgconv import JointIndex, fill_joint_state, make_joint_state
     from robot_impedance.sim.scene import load_scene
@@ -363,10 +365,10 @@ def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed
     for ``seconds`` of scenario ``name``. With ``timed`` each stage is timed per
     tick; the loop's wall time (setup excluded) gives the in-process real-time factor."""
     from robot_impedance.sim.scene import load_scene
-    from robot_impedance.sim.simulator import sanitize_command
+    from robot_impedance.sim.command import sanitize_command
 
     from robot_impedance.experiments import seed2
-    from robot_impedance.control.laws import LawInput
+    from robot_impedance.control.law_input import LawInput
     sc = seed2._scenario(name)
     simp = sc['nodes']['sim_bridge']
     over = {'duration': seconds if seconds is not None else simp.get('duration')}

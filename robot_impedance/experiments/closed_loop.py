@@ -20,11 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_impedance.sim.scene import SceneConfig
-from robot_impedance.sim.simulator import Simulator, sanitize_command
+from robot_impedance.sim.command import sanitize_command
+from robot_impedance.sim.simulator import Simulator
 
 from robot_impedance.control.command_limits import CommandLimiter, LawHost, Watchdog, hold_torque
 from robot_impedance.model.dynamics import Dynamics
-from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.control.law_input import LawInput
+from robot_impedance.control.laws import make_law
 
 __all__ = ['Trace', 'run_closed_loop']
 

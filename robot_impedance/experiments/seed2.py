@@ -33,11 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from robot_impedance.sim.scene import load_scene
-from robot_impedance.sim.simulator import Simulator, sanitize_command
+from robot_impedance.sim.command import sanitize_command
+from robot_impedance.sim.simulator import Simulator
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.sim.head_trajectory import load_yaml as load_head
-from robot_impedance.control.laws import LawInput, make_law
+from robot_impedance.control.law_input import LawInput
+from robot_impedance.control.laws import make_law
 from robot_impedance.nodes.procs import experiment_cli
 from robot_impedance.experiments.scenario import load_scenario
 from robot_impedance.experiments.seed2_report import (
@@ -63,7 +65,7 @@ def node_params(sc: dict):
     config/robots/<robot>.yaml, under the scenario's; scenario.seed2_prediction: the
     supervisor mode, synchronous unless the scenario says predictive, and the
     controller's command limits for the supervisor's prediction)."""
-    from robot_impedance.control.controller_core import PARAMS as CP
+    from robot_impedance.control.controller_params import PARAMS as CP
     from robot_impedance.nodes.procs import seed2_prediction
     from robot_impedance.safety.supervisor_core import PARAMS as SP
     from robot_impedance.model.resources import robot_defaults
