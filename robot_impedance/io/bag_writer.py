@@ -91,6 +91,9 @@ class BagWriter:
 
     Raises:
         BagExistsError: ``path`` exists.
+
+    One class over 200 lines, on purpose: open, add_topic, write, flush and close keep
+    the MCAP stream and metadata.yaml consistent under one lock.
     """
 
     def __init__(

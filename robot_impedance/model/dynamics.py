@@ -59,6 +59,10 @@ class Dynamics:
     `mass_inverse` are fresh, read-only arrays owned by the caller: they stay valid
     after the next `update`. All other accessors return fresh writable arrays.
     Calling an accessor before the first `update` raises RuntimeError.
+
+    One class over 200 lines, on purpose: every accessor reads the results (and the
+    caches) of the one Pinocchio pass `update` ran for the present state; split, the
+    accessors would reach that state through another object with no boundary gained.
     """
 
     def __init__(self, desc: RobotDescription) -> None:

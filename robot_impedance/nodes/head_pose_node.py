@@ -99,6 +99,14 @@ PARAMS = [
 
 
 class HeadPosePublisher(Node):
+    """The head_pose_publisher node: a scripted trajectory (sampled by the clock) or a relayed
+    tracker pose, checked like its parameters, published as geometry_msgs/PoseStamped
+    with a status.
+
+    One class over 200 lines, on purpose: both sources, the hold of the last good pose and
+    the parameter changes at run time share the node's one publisher and counters.
+    """
+
     def __init__(self):
         super().__init__('head_pose_publisher')
         # Registered before ParamSet's own post-set callback, so it runs after it

@@ -214,6 +214,10 @@ class Recorder(Node):
     Args:
         stop_event: set by a signal handler; aborts the type discovery early.
         **kwargs: passed to rclpy Node (context, parameter_overrides, ...).
+
+    One class over 200 lines, on purpose: type discovery, QoS matching, the raw
+    subscriptions, batching and the status all act on the one writer and its per-topic
+    counts; the bag format itself lives in io/bag_writer.py.
     """
 
     def __init__(self, *, stop_event: threading.Event | None = None, **kwargs: Any) -> None:

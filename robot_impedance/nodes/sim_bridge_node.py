@@ -121,6 +121,15 @@ PARAMS = [
 
 
 class SimBridge(HotLoop, Node):
+    """The sim_bridge node: a shell around sim.simulator.Simulator (commands, deltas, the
+    head and a tool wrench in; the state, the clock and a status out) with the lockstep
+    handshake and the speed watchdog.
+
+    One class over 200 lines, on purpose: the callbacks, the lockstep wait and the publish
+    path share the node's handles, counters and the one simulator; the physics per tick
+    lives in the simulator.
+    """
+
     def __init__(self):
         super().__init__('sim_bridge')
         self.params = ParamSet(self, PARAMS)

@@ -80,6 +80,9 @@ class HeadTrajectory:
 
     ``times`` (n,) [s] strictly increasing and finite, ``positions`` (n, 3) [m],
     ``orientations`` (n, 4) xyzw or None. The arrays are copied and read-only.
+
+    One class over 200 lines, on purpose: the checks, the interpolation (with its
+    Python-float fast path) and the file forms all read the same read-only waypoint arrays.
     """
 
     def __init__(self, times, positions, orientations=None, *, interpolation: str = 'linear',
