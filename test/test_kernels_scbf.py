@@ -485,14 +485,18 @@ def test_exact_qp_matches_proxsuite_on_the_experiment():
 
     captured = []
     # The supervisor's solves (its fused kernel, kernels.scbf.supervisor_step, on the
-    # Panda): the QP's rows C, u, scales (arguments 32-34) as solved, H (26), z_upper (27).
+    # Panda): the QP's rows C, u, scales (in the workspace, argument 23) as solved, H and
+    # z_upper (in par, argument 21).
     orig = kq.supervisor_step
 
     def spy(*a):
         out = orig(*a)
-        if out[3] >= 0:  # qp2_solve ran
-            names = tuple(f'row{i}' for i in range(len(a[33])))
-            captured.append((np.array(a[32]), np.array(a[33]), np.array(a[34]), a[26][1] ** 0.5, a[27].copy(), names))
+        if out[3] >= 0 or out[3] == kq.STEP_TANK:  # qp2_solve ran
+            ws, par, o = a[23], a[21], kq.ws_layout(len(a[0]), len(a[6]))
+            C, u, scale = ws[o[1]:o[2]].reshape(-1, 2), ws[o[2]:o[3]], ws[o[3]:o[4]]
+            names = tuple(f'row{i}' for i in range(len(u)))
+            captured.append((C.copy(), u.copy(), scale.copy(), par[kq.PAR_HD + 1] ** 0.5,
+                             par[kq.PAR_ZU:kq.PAR_ZU + 2].copy(), names))
         return out
 
     kq.supervisor_step = spy

@@ -16,7 +16,7 @@ from numba import types as nt
 
 from robot_impedance.kernels import kernel
 from robot_impedance.kernels._linalg import cholesky_lower
-from robot_impedance.kernels.barrier import barrier_rows, chain_frames, row_margins
+from robot_impedance.kernels.barrier import ROW_MONITOR, ROW_NO_AUTHORITY, barrier_rows, chain_frames, row_margins
 from robot_impedance.kernels.qp2 import QP_SOLVED, qp2_solve
 
 # Input arrays are typed read-only (so that Dynamics' and NullSpaceTerms' frozen arrays
@@ -30,7 +30,8 @@ I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
 I64W = nt.int64[:]
 f8, b1 = nt.float64, nt.boolean
 
-__all__ = ['input_terms', 'spd_inverse', 'supervisor_step', 'STEP_NO_QP', 'STEP_NOT_PD']
+__all__ = ['input_terms', 'spd_inverse', 'supervisor_step', 'ws_layout', 'alpha_bound', 'STEP_NO_QP', 'STEP_NOT_PD',
+           'STEP_TANK']
 
 
 @kernel(b1(R2, R2, R1, R1, R1, f8, W2, W1, W1))
@@ -113,40 +114,118 @@ def spd_inverse(M, Minv):
     return True
 
 
-# supervisor_step's code when the QP was not run (shutdown latched, inputs refused, no
-# head) and when M is not positive definite (the caller's separate-kernel path decides).
+# supervisor_step's codes beside qp2_solve's: the QP was not run (shutdown latched, inputs
+# refused, no head); M is not positive definite (the caller's separate-kernel path
+# decides); the QP solved but its z would take the tank below δ, or to a non-finite
+# energy (the caller decides, as for any solution: nothing was applied).
 STEP_NO_QP = -1
 STEP_NOT_PD = -2
+STEP_TANK = -3
+
+# par (per parameter set, read only): the barrier's bpar (a_br, link_margin + r_o, h_eps,
+# γ, ω, sliding ≠ 0, activation distance, authority threshold), qp2_solve's (feas_margin,
+# zero_row_tol, active_tol, tol), Hd (2), z_upper (2), then the tank's and α's constants.
+PAR_QP, PAR_HD, PAR_ZU = 8, 12, 14
+(PAR_DELTA, PAR_MARGIN, PAR_DN, PAR_DT, PAR_PRICING, PAR_TMAX, PAR_KN, PAR_ALPHA, PAR_ADAPT, PAR_AMARGIN, PAR_KC,
+ PAR_RECOVER, PAR_SIZE) = range(16, 29)
+# st (per tick): in, the tank's T(t_s), Δk_n(t_s), the previous tick's z and ‖Z Δq‖, λ of
+# eq. (19), the head known ≠ 0, solve ≠ 0, row_margins' mpar (ε_v ≤ 0: none); out, α of
+# this tick, then (code QP_SOLVED only) T(t_f) (capped at T_max), eq. (19)'s bound at the
+# applied gains, ‖Z Δq‖, k_n + Δk_n, d_n + Δd_n.
+(ST_T, ST_DK, ST_Z0, ST_Z1, ST_ZDQ, ST_LAMBDA, ST_HEAD, ST_SOLVE) = range(8)
+ST_MPAR = 8  # 6 entries
+(ST_ALPHA, ST_T_NEW, ST_ALPHA_BOUND, ST_ZDQ_NEW, ST_K, ST_D, ST_SIZE) = range(14, 21)
 
 
-@kernel(nt.Tuple((b1, nt.int64, f8, nt.int64))(
-    R1, R1, I1, R3, R2, I1, I1, R3, R3, R1, R1, R1, R1, R2, R1, R1, R2, R2, R1, R1, R1, f8, B1, R1, b1, b1,
-    R1, R1, R1, W2, W1, W1, W2, W1, W1, W1, W1, W1, W1, WB1, W1, W1, I64W))
-def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radius, p_o, v_o, bpar, M, nle, g, Z, N,
-                    v_N, dq_err, u_nom, alpha, constrained, tank, have_head, solve, Hd, z_upper, qpar, B, zdq, norms,
-                    C, u, scale, h, dist, clearance, z, active, info, dtau, rowstate):
-    """SafetySupervisor.step's algebra in one call (seed 2, eqs. 25, 31-34, 39-45), for a
-    chain of revolute joints and the exact QP solver: `input_terms`; with have_head,
-    the link kinematics (`chain_frames`) and the barrier rows (`barrier_rows`) with
-    M⁻¹ (`spd_inverse`) and C q̇ = h − g from the model's raw M, h = nle, g; with solve
-    (and the inputs accepted), the tank row (42), (43) into C[L], u[L] and `qp2_solve`,
-    and Δτ_ns = B z (eq. 25) of its solution into dtau.
+@kernel(nt.UniTuple(nt.int64, 15)(nt.int64, nt.int64))
+def ws_layout(n, L):
+    """Offsets into supervisor_step's workspace ws for n joints and L links, in order:
+    B (n, 2), C (L + 3, 2), u, scale (L + 3), norms (3), zdq (n), dist, clearance (L),
+    Hf (L, 4, 4), J6 (L, 6, n), a6 (L, 6), M⁻¹ (n, n), C q̇ (n), k^d as used (n); the
+    last entry is ws's size. The caller keeps views on the same offsets."""
+    m = L + 3
+    o1 = 2 * n
+    o2 = o1 + 2 * m
+    o3 = o2 + m
+    o4 = o3 + m
+    o5 = o4 + 3
+    o6 = o5 + n
+    o7 = o6 + L
+    o8 = o7 + L
+    o9 = o8 + 16 * L
+    o10 = o9 + 6 * n * L
+    o11 = o10 + 6 * L
+    o12 = o11 + n * n
+    o13 = o12 + n
+    return 0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o13 + n
 
-    bpar = (a_br, link_margin + r_o, h_eps, γ, ω, sliding ≠ 0, activation distance,
-    authority threshold[, row_margins' mpar: with bpar[8] = ε_v > 0 the barrier rows get
-    the prediction margin]); tank = (Δk_n(t_s), T(t_s), δ, margin, d_n, dt, pricing) with
-    pricing ≠ 0: the stiffness change is priced with ‖Z Δq‖² (norms[2]), else ‖Δq‖²
-    (norms[0], eq. 40 literally); qpar = (feas_margin, zero_row_tol, active_tol, tol) of
-    `qp2_solve`; Hd, z_upper as there. The other arguments and outputs are those of the
-    three kernels (C, u hold the positivity rows in C[L + 1:], u[L + 1:] on entry). With
-    inputs refused, B and norms are zero and the rows use k^d = 0 (as the supervisor).
+
+@kernel(f8(f8, f8, f8, f8, f8))
+def alpha_bound(k_n, d_n, lam, k_C, zdq_norm):
+    """robot_impedance.control.nullspace.alpha_bound (seed 2, eq. 19), the same operations
+    and order; nan where that raises ValueError (an argument out of its domain)."""
+    if not (math.isfinite(k_n) and math.isfinite(d_n) and math.isfinite(lam) and math.isfinite(k_C)
+            and math.isfinite(zdq_norm)) or k_n <= 0 or d_n <= 0 or lam <= 0 or k_C < 0 or zdq_norm < 0:
+        return math.nan
+    a = math.sqrt(k_n / lam)
+    b = 2.0 * k_n / d_n
+    if b < a:   # Python's min: the first of equal values
+        a = b
+    c = d_n / (2.0 * (lam + k_C * zdq_norm))
+    if c < a:
+        a = c
+    return a
+
+
+W1C = nt.float64[::1]
+
+
+@kernel(nt.Tuple((b1, nt.int64, f8, nt.int64, nt.int64))(
+    R1, R1, I1, R3, R2, I1, I1, R3, R3, R1, R1, R1, R2, R1, R1, R2, R2, R1, R1, R1, B1, R1, W1C, W1C, W1, W1, W1,
+    WB1, W1, I64W))
+def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radius, p_o, v_o, M, nle, g, Z, N, v_N,
+                    dq_err, u_nom, constrained, par, st, ws, info, h, z, active, dtau, rowstate):
+    """SafetySupervisor.step's algebra in one call (seed 2, eqs. 19, 25, 31-34, 38-45), for
+    a chain of revolute joints and the exact QP solver: α of the tank row (the adaptation
+    to eq. 19 at the previous gains, as SafetySupervisor._alpha) into st[ST_ALPHA];
+    `input_terms`; with the head known, the link kinematics (`chain_frames`) and the
+    barrier rows (`barrier_rows`, with `row_margins` when st's ε_v > 0) with M⁻¹
+    (`spd_inverse`) and C q̇ = h − g from the model's raw M, h = nle, g; with solve (and
+    the inputs accepted), the tank row (42), (43) into C[L], u[L] and `qp2_solve`; with
+    its solution, the tank's check and update (EnergyTank.predict / update, the same
+    operations), Δτ_ns = B z (eq. 25) into dtau and eq. (19)'s bound at the applied gains.
+
+    par, st: the layouts PAR_* and ST_* above; ws: the workspace of `ws_layout` (B, the
+    QP rows C, u (the positivity rows in C[L + 1:], u[L + 1:] on entry), scale, the
+    norms, ...: what the caller reads after the call); info as qp2_solve's. Outputs h,
+    z, active, dtau, rowstate as the kernels'. With inputs refused, B and norms are
+    zero and the rows use k^d = 0 (as the supervisor).
     Returns (inputs accepted, index of the smallest h, smallest clearance (nan without
-    head), qp2_solve's code, or STEP_NO_QP, or STEP_NOT_PD (nothing else meaningful)).
+    head), code, links whose row is monitored only or without authority and whose
+    h < recover margin). Code: QP_SOLVED (the tank check passed: st's outputs written,
+    nothing else for the caller to decide), another qp2_solve code, STEP_TANK (z in z
+    solved, the tank check failed), STEP_NO_QP or STEP_NOT_PD (nothing else meaningful).
     """
     n = q.shape[0]
     L = fjoint.shape[0]
+    m = L + 3
+    o = ws_layout(n, L)
+    B = ws[o[0]:o[1]].reshape((n, 2))
+    C = ws[o[1]:o[2]].reshape((m, 2))
+    u = ws[o[2]:o[3]]
+    scale = ws[o[3]:o[4]]
+    norms = ws[o[4]:o[5]]
+    zdq = ws[o[5]:o[6]]
+    ur = ws[o[13]:o[14]]
+    alpha = par[PAR_ALPHA]
+    if par[PAR_ADAPT] != 0.0:
+        ab = alpha_bound(par[PAR_KN] + st[ST_Z0], par[PAR_DN] + st[ST_Z1], st[ST_LAMBDA], par[PAR_KC], st[ST_ZDQ])
+        if ab == ab:
+            x = par[PAR_AMARGIN] * ab
+            if x < alpha:
+                alpha = x
+    st[ST_ALPHA] = alpha
     ok = input_terms(Z, N, v_N, dq_err, u_nom, alpha, B, zdq, norms)
-    ur = np.empty(n)
     for j in range(n):
         ur[j] = u_nom[j] if ok else 0.0
     if not ok:
@@ -156,33 +235,51 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
         norms[0] = norms[1] = norms[2] = 0.0
     i_min = 0
     c_min = math.nan
+    have_head = st[ST_HEAD] != 0.0
     if have_head:
-        Minv = np.empty((n, n))
+        Minv = ws[o[11]:o[12]].reshape((n, n))
         if not spd_inverse(M, Minv):
-            return ok, 0, math.nan, STEP_NOT_PD
-        cor = np.empty(n)
+            return ok, 0, math.nan, STEP_NOT_PD, 0
+        cor = ws[o[12]:o[13]]
         for j in range(n):
             cor[j] = nle[j] - g[j]
-        Hf = np.empty((L, 4, 4))
-        J6 = np.empty((L, 6, n))
-        a6 = np.empty((L, 6))
+        Hf = ws[o[8]:o[9]].reshape((L, 4, 4))
+        J6 = ws[o[9]:o[10]].reshape((L, 6, n))
+        a6 = ws[o[10]:o[11]].reshape((L, 6))
         chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
-        i_min, c_min = barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, bpar[0], bpar[1], bpar[2], bpar[3], bpar[4],
-                                    bpar[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, dist, clearance,
-                                    bpar[6], bpar[7], rowstate)
-        if bpar.shape[0] > 8 and bpar[8] > 0.0:   # predictive: the prediction error's margin (row_margins)
-            row_margins(Hf, J6, P, radius, dq, p_o, v_o, bpar[0], bpar[1], bpar[2], bpar[3], bpar[4], bpar[8:],
-                        rowstate, h, u)
-    if not (solve and ok and have_head):
-        return ok, i_min, c_min, STEP_NO_QP
+        i_min, c_min = barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, par[0], par[1], par[2], par[3], par[4],
+                                    par[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, ws[o[6]:o[7]],
+                                    ws[o[7]:o[8]], par[6], par[7], rowstate)
+        if st[ST_MPAR] > 0.0:   # predictive: the prediction error's margin (row_margins)
+            row_margins(Hf, J6, P, radius, dq, p_o, v_o, par[0], par[1], par[2], par[3], par[4],
+                        st[ST_MPAR:ST_MPAR + 6], rowstate, h, u)
+    if not (st[ST_SOLVE] != 0.0 and ok and have_head):
+        return ok, i_min, c_min, STEP_NO_QP, 0
     # Tank row (42), (43), as EnergyTank.row (same order of operations).
-    dq_sq, w_sq = (norms[2] if tank[6] != 0.0 else norms[0]), norms[1]
-    d_n, dt = tank[4], tank[5]
-    C[L, 0] = 0.5 * dq_sq
+    pq, w_sq = (norms[2] if par[PAR_PRICING] != 0.0 else norms[0]), norms[1]
+    d_n, dt = par[PAR_DN], par[PAR_DT]
+    C[L, 0] = 0.5 * pq
     C[L, 1] = -0.5 * dt * w_sq
-    u[L] = 0.5 * d_n * dt * w_sq + 0.5 * tank[0] * dq_sq + tank[1] - tank[2] - tank[3]
-    code = qp2_solve(C, u, scale, Hd, z_upper, qpar[0], qpar[1], qpar[2], qpar[3], z, active, info)
-    if code == QP_SOLVED:
-        for j in range(n):
-            dtau[j] = B[j, 0] * z[0] + B[j, 1] * z[1]
-    return ok, i_min, c_min, code
+    u[L] = 0.5 * d_n * dt * w_sq + 0.5 * st[ST_DK] * pq + st[ST_T] - par[PAR_DELTA] - par[PAR_MARGIN]
+    code = qp2_solve(C, u, scale, par[PAR_HD:PAR_HD + 2], par[PAR_ZU:PAR_ZU + 2], par[PAR_QP], par[PAR_QP + 1],
+                     par[PAR_QP + 2], par[PAR_QP + 3], z, active, info)
+    if code != QP_SOLVED:
+        return ok, i_min, c_min, code, 0
+    # The tank after z (EnergyTank.predict, the same operations): accepted if finite and ≥ δ.
+    T = st[ST_T] + 0.5 * dt * (d_n + z[1]) * w_sq - 0.5 * (z[0] - st[ST_DK]) * pq
+    if not (math.isfinite(T) and T >= par[PAR_DELTA]):
+        return ok, i_min, c_min, STEP_TANK, 0
+    st[ST_T_NEW] = par[PAR_TMAX] if par[PAR_TMAX] < T else T
+    for j in range(n):
+        dtau[j] = B[j, 0] * z[0] + B[j, 1] * z[1]
+    zn = math.sqrt(norms[2])
+    k_tot, d_tot = par[PAR_KN] + z[0], d_n + z[1]
+    st[ST_ALPHA_BOUND] = alpha_bound(k_tot, d_tot, st[ST_LAMBDA], par[PAR_KC], zn)
+    st[ST_ZDQ_NEW] = zn
+    st[ST_K] = k_tot
+    st[ST_D] = d_tot
+    unmovable = 0
+    for k in range(L):
+        if (rowstate[k] == ROW_NO_AUTHORITY or rowstate[k] == ROW_MONITOR) and h[k] < par[PAR_RECOVER]:
+            unmovable += 1
+    return ok, i_min, c_min, QP_SOLVED, unmovable

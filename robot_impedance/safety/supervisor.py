@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -27,6 +26,7 @@ from robot_impedance.control.nullspace import NullSpaceTerms, alpha_bound
 from robot_impedance.safety.barrier import ROW_ACTIVE, ROW_MONITOR, ROW_NO_AUTHORITY, ROW_STATES, _capsule_geometry
 from robot_impedance.safety.params import SupervisorParams
 from robot_impedance.safety.qp import SCBFQP, QPSolution, QPStatus, _EXACT_TOL, _frozen_new, positivity_rows
+from robot_impedance.safety.result import SupervisorResult, _result
 from robot_impedance.safety.tank import EnergyTank
 
 __all__ = ['SafetySupervisor', 'SupervisorResult']
@@ -47,73 +47,14 @@ def _finite3(v: np.ndarray) -> bool:
     return math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
 
 
-@dataclass(frozen=True, eq=False)
-class SupervisorResult:
-    """Output of one `SafetySupervisor.step`.
-
-    Attributes:
-        z: applied [Δk_n, Δd_n] (2,) [Nm/rad, Nm s/rad].
-        delta_tau: Δτ_ns = Nᵀ (Δk_n Z Δq - Δd_n v_N) [Nm] (n,) (eq. 25), to ADD to the
-            nominal torque.
-        k_n, d_n: applied null-space stiffness k_n + Δk_n and damping d_n + Δd_n.
-        status: QPStatus of this tick (SHUTDOWN while latched).
-        shutdown: True while the safety shutdown is latched (until `reset`).
-        reason: why it is latched / failed ('' when solved).
-        active: (L + 5,) bool, active rows, in row_names order (all False when not solved).
-        row_names: ('bf:<link>', ..., 'tank', 'k_n>=eps', 'd_n>=eps', 'k_n<=k_max',
-            'd_n<=d_max').
-        h: (L,) barrier values [m/s], or None when the head is unknown.
-        h_min, h_min_link: smallest h and its link (-inf, None when unknown).
-        distance_min: smallest head-centre-to-link-surface distance [m] (nan when unknown).
-        tank_energy: T after this tick [J].
-        alpha_bound: right side of eq. (19) at the applied gains [1/s].
-        solve_time_us: the QP solver's own solve time [µs] (exact kernel or ProxSuite;
-            nan when the QP was not solved). With the fused step kernel (the default
-            exact solver on a revolute chain) the rows and the solve are one call: its time.
-        qp_time_us: QP update + solve + checks [µs]; step_time_us: the whole step [µs].
-        iterations: ProxSuite iterations (0 with the exact solver).
-        row_state: (L,) int, per link ROW_ACTIVE / ROW_MONITOR / ROW_FAR /
-            ROW_NO_AUTHORITY (ROW_STATES names them), or None when the head is unknown.
-        unmovable: links whose h_i < recover_margin and whose row is not in the QP for
-            want of authority or being monitored only: what the null space cannot move
-            away (for a Cartesian-level reaction).
-        violated: with status RELAXED, {row name: normalised violation} of the rows the
-            applied z still violates.
-        alpha: the α used in the tank row this tick [1/s].
-    """
-
-    z: np.ndarray
-    delta_tau: np.ndarray
-    k_n: float
-    d_n: float
-    status: QPStatus
-    shutdown: bool
-    reason: str
-    active: np.ndarray
-    row_names: tuple[str, ...]
-    h: np.ndarray | None
-    h_min: float
-    h_min_link: str | None
-    distance_min: float
-    tank_energy: float
-    alpha_bound: float
-    solve_time_us: float
-    qp_time_us: float
-    step_time_us: float
-    iterations: int
-    row_state: np.ndarray | None = None
-    unmovable: tuple = ()
-    violated: dict = field(default_factory=dict)
-    alpha: float = math.nan
-
-
 class SafetySupervisor:
     """Null-space compliance variation with SCBFs (seed 2, §IV), one `step` per tick.
 
     (One class of ~500 lines on purpose: a tick is one state machine over one state, the
-    latch and its hold, the tank, the previous z and ‖Z Δq‖, the QP and the buffers the
+    latch and its hold, the tank, the previous z and ‖Z Δq‖, the QP and the workspace the
     kernels write into; its two paths, the fused kernel and the kernels one by one, end
-    in the same `_decide` and `_finish`. Split, the parts would share that private state.)
+    in the same `_conclude`, `_decide` and `_finish`, but for the fused kernel's accepted
+    solution, applied at once. Split, the parts would share that private state.)
 
     Each tick: barrier rows (34) for all capsules, tank row (42)-(43), positivity
     rows (44), QP (45); the solution is accepted only if the QP reports it solved,
@@ -213,30 +154,28 @@ class SafetySupervisor:
         self._buffers()
 
     def _buffers(self) -> None:
-        """QP rows (barrier rows, tank, positivity) assembled in place each tick; the
-        positivity rows and the unit scales of the last three rows never change. (The
-        QP copies them into ProxSuite at each update; they are not kept across ticks.)"""
-        L = len(self.capsules)
-        self._C_buf = np.empty((L + 3, 2))
-        self._u_buf = np.empty(L + 3)
+        """The per-tick buffers, views on one workspace the fused kernel writes
+        (kernels.scbf.ws_layout): the QP rows (barrier rows, tank, positivity) assembled
+        in place each tick; the positivity rows and the unit scales of the last three
+        rows never change. (The QP copies them into ProxSuite at each update; they are
+        not kept across ticks.)"""
+        L, n = len(self.capsules), self.dyn.nq
+        o = _ks.ws_layout(n, L)
+        self._ws = ws = np.empty(o[-1])
+        view = lambda k, *shape: ws[o[k]:o[k + 1]].reshape(shape)  # noqa: E731
+        self._B, self._C_buf, self._u_buf, self._scale_buf, self._norms = (
+            view(0, n, 2), view(1, L + 3, 2), view(2, L + 3), view(3, L + 3), view(4, 3))
+        self._zdq, self._dist, self._clearance = view(5, n), view(6, L), view(7, L)
+        self._Hf, self._J6, self._a6 = view(8, L, 4, 4), view(9, L, 6, n), view(10, L, 6)
         self._C_buf[L + 1:] = self._A_kd
         self._u_buf[L + 1:] = self._b_kd
-        self._scale_buf = np.ones(L + 3)
-        self._norms = np.empty(3)
-        self._B = np.empty((self.dyn.nq, 2))
-        self._zdq = np.empty(1)
-        self._dist = np.empty(L)
-        self._clearance = np.empty(L)
-        self._rowstate = np.empty(L, dtype=np.int64)
+        self._scale_buf[:] = 1.0
+        self._st = np.zeros(_ks.ST_SIZE)  # the fused kernel's per-tick state (kernels.scbf ST_*)
         self._viol = np.empty((2, L + 3))
-        self._Hf = np.empty((L, 4, 4))  # chain_frames' outputs, read at once by barrier_rows
-        self._J6 = np.empty((L, 6, self.dyn.nq))
-        self._a6 = np.empty((L, 6))
-        self._zeros_n = np.zeros(self.dyn.nq)
+        self._zeros_n = np.zeros(n)
         self._zeros3 = np.zeros(3)
-        self._tank_buf = np.empty(7)  # the fused kernel's tank state and constants, written per tick
-        self._kpar_src = None         # (BarrierParams, SCBFQP) the kernel constants below were made for
-        self._bpar = self._qpar = None
+        self._kpar_src = None         # (SupervisorParams, SCBFQP) self._par was made for
+        self._par = None
 
     @property
     def shutdown(self) -> bool:
@@ -319,9 +258,7 @@ class SafetySupervisor:
         v_N = _f64(ns.v_N)
         r = N.shape[0] if N.ndim == 2 else -1
         shapes_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and N.shape == (r, n) and Z.shape == (r, n)
-                     and v_N.shape == (r,))
-        if r != self._zdq.shape[0]:
-            self._zdq = np.empty(max(r, 0))
+                     and v_N.shape == (r,) and r <= n)
         head = None
         if head_pos is not None:
             hp = _f64(head_pos)
@@ -335,32 +272,34 @@ class SafetySupervisor:
         geo = self._geo
         if geo is None:  # this supervisor's capsules and model never change: looked up once
             geo = self._geo = _capsule_geometry(self.dyn, self.capsules)
-        alpha = self._alpha(ns)
-        bpar = self._kernel_params()[0]
+        st = self._st
         if margin is None:
-            bpar[8] = 0.0
+            st[_ks.ST_MPAR] = 0.0
         else:
-            bpar[8:14] = margin
-        if shapes_ok and geo[4] is not None and self.qp.solver == 'exact':
-            res = self._step_fused(t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo, alpha)
+            st[_ks.ST_MPAR:_ks.ST_MPAR + 6] = margin
+        lam = ns.lambda_max
+        if shapes_ok and geo[4] is not None and self.qp.solver == 'exact' and isinstance(lam, float):
+            res = self._step_fused(t0, ns, lam, Z, N, v_N, dq_err, u_nominal, head, hv, geo)
             if res is not None:
                 return res
-        return self._step_parts(t0, ns, Z, N, v_N, dq_err, u_nominal, shapes_ok, head, hv, geo, alpha)
+        return self._step_parts(t0, ns, Z, N, v_N, dq_err, u_nominal, shapes_ok, head, hv, geo, self._alpha(ns))
 
-    def _kernel_params(self):
+    def _kernel_params(self) -> np.ndarray:
+        """The fused kernel's constants of this parameter set and QP (kernels.scbf PAR_*)."""
         p = self.params
         qp = self.qp
-        bp = p.barrier
         src = self._kpar_src
         if src is None or src[0] is not p or src[1] is not qp:
-            # Constant per parameter set / QP: BarrierParams, row selection and qp2_solve's tolerances.
-            # [8:14]: the prediction margin's mpar (kernels.barrier.row_margins), written per step; ε_v = 0: none.
-            self._bpar = np.array((bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega,
-                                   1.0 if bp.sliding_term else 0.0, p.activation_distance,
-                                   p.authority_min if p.authority_min > 0.0 else -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-            self._qpar = np.array((qp.feas_margin, qp.zero_row_tol, qp.active_tol, _EXACT_TOL))
+            bp, tp = p.barrier, p.tank
+            self._par = np.array((
+                bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, 1.0 if bp.sliding_term else 0.0,
+                p.activation_distance, p.authority_min if p.authority_min > 0.0 else -1.0,
+                qp.feas_margin, qp.zero_row_tol, qp.active_tol, _EXACT_TOL, *qp._H_diag, *qp.z_upper,
+                tp.delta, tp.margin, p.d_n, p.dt, 1.0 if tp.pricing == 'nullspace' else 0.0, tp.T_max, p.k_n,
+                tp.alpha, 1.0 if p.alpha_adapt else 0.0, p.alpha_margin, p.k_C, p.recover_margin))
+            assert self._par.shape == (_ks.PAR_SIZE,)
             self._kpar_src = (p, qp)
-        return self._bpar, self._qpar
+        return self._par
 
     def _priced(self, dq_sq: float, zdq_sq: float) -> float:
         """The squared norm the tank prices a stiffness change with (TankParams.pricing)."""
@@ -382,46 +321,73 @@ class SafetySupervisor:
         self.recoveries += 1
         return True
 
-    def _step_fused(self, t0, ns, Z, N, v_N, dq_err, u_nominal, head, hv, geo, alpha):
+    def _step_fused(self, t0, ns, lam, Z, N, v_N, dq_err, u_nominal, head, hv, geo):
         """`step` through kernels.scbf.supervisor_step (one call); None when it refuses M
-        (not positive definite: `_step_parts` decides)."""
-        p = self.params
-        dyn = self.dyn
-        n = dyn.nq
+        (not positive definite: `_step_parts` decides). A solution the kernel accepted
+        (the tank checked and updated there) is applied here at once; the rest goes on
+        as in `_step_parts`."""
+        dyn, tank, qp, st = self.dyn, self.tank, self.qp, self._st
+        L = len(self.capsules)
         fids, P, radius, links, chain = geo
-        L = len(fids)
-        qp = self.qp
-        bpar, qpar = self._kernel_params()
-        tank, tp = self.tank, p.tank
-        tb = self._tank_buf
-        tb[0], tb[1], tb[2], tb[3], tb[4], tb[5] = tank._dk_prev, tank._T, tp.delta, tp.margin, p.d_n, p.dt
-        tb[6] = 1.0 if tp.pricing == 'nullspace' else 0.0
         have_head = head is not None
+        z0, z1 = self._z_prev.tolist()
+        st[0], st[1], st[2], st[3], st[4], st[5] = tank._T, tank._dk_prev, z0, z1, self._zdq_prev, lam
+        st[6] = 1.0 if have_head else 0.0
+        st[7] = 0.0 if self._shutdown else 1.0
         h = np.empty(L)  # fresh: the result holds them
         z = np.empty(2)
         active = np.empty(qp.n_in + 2, dtype=bool)
-        dtau = np.empty(n)
+        dtau = np.empty(dyn.nq)
         rowstate = np.empty(L, dtype=np.int64)
-        B, C, u, scale, norms = self._B, self._C_buf, self._u_buf, self._scale_buf, self._norms
         M, nle, g = dyn.raw_terms()
         t1 = time.perf_counter_ns()
-        inputs_ok, i, c_min, code = _ks.supervisor_step(
-            dyn.q, dyn.dq, *chain, P, radius, head if have_head else self._zeros3, self._zeros3 if hv is None else hv,
-            bpar, M, nle, g, Z, N, v_N, dq_err, u_nominal, alpha, self._constrained, tb, have_head,
-            not self._shutdown, qp._H_diag, qp.z_upper, qpar, B, self._zdq, norms, C, u, scale, h, self._dist,
-            self._clearance, z, active, qp._info, dtau, rowstate)
-        st = (time.perf_counter_ns() - t1) / 1e3
+        inputs_ok, i, c_min, code, n_unmovable = _ks.supervisor_step(
+            dyn._q, dyn._dq, *chain, P, radius, head if have_head else self._zeros3, self._zeros3 if hv is None else hv,
+            M, nle, g, Z, N, v_N, dq_err, u_nominal, self._constrained, self._kernel_params(), st, self._ws, qp._info,
+            h, z, active, dtau, rowstate)
+        t2 = time.perf_counter_ns()
+        if code == _kq.QP_SOLVED:
+            # Solved, the tank checked (the kernel's): applied (as `_decide` and `_finish`).
+            T, a_b, zn, k_tot, d_tot = st[_ks.ST_T_NEW:_ks.ST_SIZE].tolist()
+            alpha = float(st[_ks.ST_ALPHA])
+            tank._T = T
+            tank._dk_prev = z[0].item()
+            self._zdq_prev = zn
+            z.setflags(write=False)
+            dtau.setflags(write=False)
+            active.setflags(write=False)
+            self._z_prev = z
+            unmovable = () if n_unmovable == 0 else tuple(
+                links[k] for k in range(L) if (rowstate[k] == ROW_NO_AUTHORITY or rowstate[k] == ROW_MONITOR)
+                and h[k] < self.params.recover_margin)
+            st_us = (t2 - t1) / 1e3
+            return _result((z, dtau, k_tot, d_tot, QPStatus.SOLVED, False, '', active, self.row_names, h, h[i].item(),
+                            links[i], c_min, T, a_b, st_us, st_us, (time.perf_counter_ns() - t0) / 1e3, 0, rowstate,
+                            unmovable, {}, alpha))
         if code == _ks.STEP_NOT_PD:
             return None
+        st_us = (t2 - t1) / 1e3
+        sol = None   # the kernel's solve (it ran only when not shut down, inputs accepted, head known)
+        if code == _ks.STEP_TANK:  # solved, its z refused by the tank: `_decide` says so
+            z.setflags(write=False)
+            active.setflags(write=False)
+            sol = _frozen_new(QPSolution, dict(
+                z=z, status=QPStatus.SOLVED, reason='', active=active, max_violation=float(qp._info[0]), iterations=0,
+                solve_time_us=st_us, wall_time_us=(time.perf_counter_ns() - t1) / 1e3, solver='exact'))
+        elif code != _ks.STEP_NO_QP:
+            sol = qp._exact_solution(code, self._C_buf, self._u_buf, self._scale_buf, z, active, st_us, t1)
         nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min) if have_head else None
-        sol = None
-        dq_sq, w_sq, zdq_sq = norms.tolist()  # all 0 for refused inputs
+        return self._conclude(t0, ns, inputs_ok, have_head, h, rowstate if have_head else None, nanres, links,
+                              float(st[_ks.ST_ALPHA]), sol)
+
+    def _conclude(self, t0, ns, inputs_ok, have_head, h, rowstate, nanres, links, alpha, sol):
+        """Either path, after the rows: the recovery of a shutdown, the status, the QP's
+        solution (``sol``, or solved here when None) and `_decide`, or `_finish`."""
+        dq_sq, w_sq, zdq_sq = self._norms.tolist()  # all 0 for refused inputs
         pq = self._priced(dq_sq, zdq_sq)
-        if self._shutdown and self._may_recover(have_head, inputs_ok, h):
-            self._tank_rows(C, u, pq, w_sq)
-            sol = qp._solve_exact(C, u, scale, time.perf_counter_ns())
-            code = None
-            dtau = None
+        C, u, scale = self._C_buf, self._u_buf, self._scale_buf
+        if self._shutdown:
+            self._may_recover(have_head, inputs_ok, h if h is not None else np.full(1, -math.inf))
         if self._shutdown:
             status, reason = QPStatus.SHUTDOWN, self._reason
         elif not inputs_ok:
@@ -431,19 +397,15 @@ class SafetySupervisor:
             status, reason = QPStatus.HEAD_UNKNOWN, ('link (all), row (all): head position unknown: worst case '
                                                      '(head anywhere) is infeasible')
         else:
-            # The QP's time: the kernel call (rows and solve) and the QPSolution.
-            if code == _kq.QP_SOLVED:  # SCBFQP._out's SOLVED solution, built here
-                z.setflags(write=False)
-                active.setflags(write=False)
-                sol = _frozen_new(QPSolution, dict(
-                    z=z, status=QPStatus.SOLVED, reason='', active=active, max_violation=float(qp._info[0]),
-                    iterations=0, solve_time_us=st, wall_time_us=(time.perf_counter_ns() - t1) / 1e3, solver='exact'))
-            elif code is not None:
-                sol = qp._exact_solution(code, C, u, scale, z, active, st, t1)
-            return self._decide(t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, dtau, nanres, rowstate, links, C, u,
-                                scale, h, alpha)
-        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres,
-                            rowstate if have_head else None, links, h, alpha)
+            if sol is None:
+                self._tank_rows(C, u, pq, w_sq)
+                qp = self.qp
+                sol = (qp.solve(C, u, row_scale=scale) if qp.solver != 'exact'
+                       else qp._solve_exact(C, u, scale, time.perf_counter_ns()))
+            return self._decide(t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, self._B, nanres, rowstate, links, C, u, scale,
+                                h, alpha)
+        return self._finish(t0, None, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, self._B, nanres, rowstate, links,
+                            h, alpha)
 
     def _tank_rows(self, C, u, pq, w_sq) -> None:
         L = len(self.capsules)
@@ -451,8 +413,7 @@ class SafetySupervisor:
         C[L] = A_T
         u[L] = b_T
 
-    def _decide(self, t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, dtau, nanres, rowstate, links, C, u, scale, h,
-                alpha):
+    def _decide(self, t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, nanres, rowstate, links, C, u, scale, h, alpha):
         """After the QP (head known, inputs accepted, not shut down): accept its solution,
         or, when infeasible, the relaxed QP's (status RELAXED) unless a violated row cannot
         be improved by z (then the shutdown, naming the link, the row and why)."""
@@ -502,32 +463,25 @@ class SafetySupervisor:
                 reason = f'link {links[k]}, row bf:{links[k]}: {why} (h = {h[k]:.3g} m/s)'
         elif status is not QPStatus.SOLVED:
             reason = f'link (none), row (see reason): {reason}'
-        apply_dtau = dtau if (status is QPStatus.SOLVED and sol.status is QPStatus.SOLVED) else None
-        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, apply_dtau, nanres, rowstate,
-                            links, h, alpha, violated)
+        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, nanres, rowstate, links, h,
+                            alpha, violated)
 
     def _step_parts(self, t0, ns, Z, N, v_N, dq_err, u_nominal, inputs_ok, head, hv, geo, alpha):
         """`step` kernel by kernel (any model, either QP solver)."""
         p = self.params
         dyn = self.dyn
         nanres = None
-        status, reason, sol = None, '', None
-
         # B = Nᵀ [Z Δq, -v_N] (eq. 25, nullspace_input_matrix), Z Δq, ‖Δq‖², ‖w‖² (tank,
         # eqs. 39, 40) and ‖Z Δq‖² in one kernel, which also checks finiteness (overflow too).
-        B = self._B  # buffers: Δτ_ns = B z below is a fresh array
-        zdq = self._zdq
-        norms = self._norms
+        B, norms = self._B, self._norms  # buffers: Δτ_ns = B z in _finish is a fresh array
         if inputs_ok:
-            inputs_ok = _ks.input_terms(Z, N, v_N, dq_err, u_nominal, alpha, B, zdq, norms)
+            inputs_ok = _ks.input_terms(Z, N, v_N, dq_err, u_nominal, alpha, B, self._zdq, norms)
         if inputs_ok:
-            dq_sq, w_sq, zdq_sq = float(norms[0]), float(norms[1]), float(norms[2])
             u_rows = u_nominal
         else:
             B[:] = 0.0
-            zdq_sq = dq_sq = w_sq = 0.0  # shutdown z only lowers stiffness: the tank cannot lose energy
+            norms[:] = 0.0  # shutdown z only lowers stiffness: the tank cannot lose energy
             u_rows = self._zeros_n
-        pq = self._priced(dq_sq, zdq_sq)
         fids, P, radius, links, chain = geo
         L = len(self.capsules)
         C, u, scale = self._C_buf, self._u_buf, self._scale_buf
@@ -541,8 +495,8 @@ class SafetySupervisor:
             rowstate = np.empty(L, dtype=np.int64)
             dist, clearance = self._dist, self._clearance
             bp = p.barrier
-            bpar, _ = self._kernel_params()
-            d_act, auth = float(bpar[6]), float(bpar[7])
+            par = self._kernel_params()
+            d_act, auth = float(par[6]), float(par[7])
             v_o = self._zeros3 if hv is None else hv
             if chain is not None:
                 # The link frames' poses, Jacobians, J̇ q̇ (Dynamics.frames_kinematics' values,
@@ -558,37 +512,19 @@ class SafetySupervisor:
                                             bp.link_margin + bp.r_o, bp.h_eps, bp.gamma, bp.omega, bp.sliding_term,
                                             dyn.mass_inverse(), dyn.coriolis(), B, u_rows, self._constrained, C, u,
                                             scale, h, dist, clearance, d_act, auth, rowstate)
-            if bpar[8] > 0.0:   # predictive: the prediction error's margin
+            mpar = self._st[_ks.ST_MPAR:_ks.ST_MPAR + 6]
+            if mpar[0] > 0.0:   # predictive: the prediction error's margin
                 _kb.row_margins(self._Hf if chain is not None else Hf, self._J6 if chain is not None else J6, P,
                                 radius, dq_state, head, v_o, bp.a_br, bp.link_margin + bp.r_o, bp.h_eps, bp.gamma,
-                                bp.omega, bpar[8:], rowstate, h, u)
+                                bp.omega, mpar, rowstate, h, u)
             nanres = dict(h=h, h_min=float(h[i]), h_min_link=links[i], distance_min=c_min)
 
-        if self._shutdown:
-            self._may_recover(head is not None, inputs_ok, h if h is not None else np.full(1, -math.inf))
-        if self._shutdown:
-            status, reason = QPStatus.SHUTDOWN, self._reason
-        elif not inputs_ok:
-            status, reason = QPStatus.FAILED, ('link (none), row (none): non-finite or mis-shaped dq_err / '
-                                               'u_nominal / null-space terms')
-        elif head is None:
-            status, reason = QPStatus.HEAD_UNKNOWN, ('link (all), row (all): head position unknown: worst case '
-                                                     '(head anywhere) is infeasible')
-        else:
-            self._tank_rows(C, u, pq, w_sq)
-            qp = self.qp
-            sol = qp.solve(C, u, row_scale=scale) if qp.solver != 'exact' else qp._solve_exact(C, u, scale,
-                                                                                               time.perf_counter_ns())
-            return self._decide(t0, sol, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres, rowstate, links, C, u, scale,
-                                h, alpha)
-        return self._finish(t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, None, nanres, rowstate, links, h,
-                            alpha)
+        return self._conclude(t0, ns, inputs_ok, head is not None, h, rowstate, nanres, links, alpha, None)
 
-    def _finish(self, t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, delta_tau, nanres, rowstate, links, h,
-                alpha, violated=None) -> SupervisorResult:
-        """The tick's end, whichever path computed it: the applied z (the QP's, the relaxed
-        QP's, or the shutdown's), the tank update, the result. delta_tau: B z of the QP's z
-        if the caller has it."""
+    def _finish(self, t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, nanres, rowstate, links, h, alpha,
+                violated=None) -> SupervisorResult:
+        """The tick's end on every path but the fused kernel's accepted solution: the applied
+        z (the QP's, the relaxed QP's, or the shutdown's), the tank update, the result."""
         p = self.params
         if status is QPStatus.SOLVED or status is QPStatus.RELAXED:
             z = sol.z
@@ -599,7 +535,6 @@ class SafetySupervisor:
                 self._hold = 0.0
                 self.shutdowns += 1
             z = self.shutdown_z()
-            delta_tau = None
         self.tank.update(z, pq, w_sq, p.d_n, p.dt)  # cannot raise: see class docstring
         self._zdq_prev = math.sqrt(zdq_sq)
         z0, z1 = z.tolist()
@@ -608,8 +543,7 @@ class SafetySupervisor:
             a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, math.sqrt(zdq_sq))
         except ValueError:
             a_b = math.nan
-        if delta_tau is None:
-            delta_tau = B @ z
+        delta_tau = B @ z
         zc = z  # fresh: the QP's read-only solution or shutdown_z's new array
         zc.setflags(write=False)
         self._z_prev = zc  # read-only; last_z hands out copies
@@ -622,7 +556,7 @@ class SafetySupervisor:
             unmovable = tuple(links[k] for k in range(len(links))
                               if (rowstate[k] == ROW_NO_AUTHORITY or rowstate[k] == ROW_MONITOR)
                               and h[k] < p.recover_margin)
-        return _frozen_new(SupervisorResult, dict(
+        return SupervisorResult(
             z=zc, delta_tau=delta_tau, k_n=k_tot, d_n=d_tot, status=status, shutdown=self._shutdown,
             reason=self._reason if self._shutdown else (reason if status is QPStatus.RELAXED else ''), active=active,
             row_names=self.row_names, tank_energy=self.tank.energy, alpha_bound=a_b,
@@ -630,4 +564,4 @@ class SafetySupervisor:
             qp_time_us=sol.wall_time_us if sol is not None else math.nan,
             step_time_us=(time.perf_counter_ns() - t0) / 1e3,
             iterations=sol.iterations if sol is not None else 0, row_state=rowstate if h is not None else None,
-            unmovable=unmovable, violated=violated or {}, alpha=alpha, **nanres))
+            unmovable=unmovable, violated=violated or {}, alpha=alpha, **nanres)
