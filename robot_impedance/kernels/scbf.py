@@ -162,8 +162,9 @@ def ws_layout(n, L):
 
 @kernel(f8(f8, f8, f8, f8, f8))
 def alpha_bound(k_n, d_n, lam, k_C, zdq_norm):
-    """robot_impedance.control.nullspace.alpha_bound (seed 2, eq. 19), the same operations
-    and order; nan where that raises ValueError (an argument out of its domain)."""
+    """The right side of seed 2's eq. (19), as robot_impedance.control.nullspace's
+    function of that name (the same operations and order); nan where that raises
+    ValueError (an argument out of its domain)."""
     if not (math.isfinite(k_n) and math.isfinite(d_n) and math.isfinite(lam) and math.isfinite(k_C)
             and math.isfinite(zdq_norm)) or k_n <= 0 or d_n <= 0 or lam <= 0 or k_C < 0 or zdq_norm < 0:
         return math.nan
