@@ -27,8 +27,8 @@ I1 = nt.Array(nt.int64, 1, 'A', readonly=True)
 I64W = nt.int64[:]
 f8, b1 = nt.float64, nt.boolean
 
-__all__ = ['chain_frames', 'barrier_rows', 'chain_barrier_rows', 'row_margins', 'ROW_ACTIVE', 'ROW_MONITOR', 'ROW_FAR',
-           'ROW_NO_AUTHORITY']
+__all__ = ['chain_frames', 'closest_point', 'barrier_rows', 'chain_barrier_rows', 'row_margins', 'ROW_ACTIVE',
+           'ROW_MONITOR', 'ROW_FAR', 'ROW_NO_AUTHORITY']
 
 _TINY_DIST = 1e-9  # [m] as safety.barrier._TINY_DIST: below it the head centre is on the segment
 
@@ -133,6 +133,31 @@ def chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
             j = parents[j]
 
 
+@kernel(nt.UniTuple(f8, 12)(R3, R3, nt.int64, R1))
+def closest_point(Hf, P, l, p_o):
+    """The closest point ρ of link l's segment to the head centre p_o (capsules.closest_points),
+    from the link frame's pose Hf[l] and the segment's end points P[l] (homogeneous columns,
+    link frame): (U (3), U·U, s, Δρ = ρ − p_o (3), ‖Δρ‖, r = ρ − o (3)), U = B − A the
+    world segment vector, s = clip((p_o − A)·U / U·U, 0, 1) its parameter, o the frame's
+    origin. (barrier_rows and row_margins, one formula.)"""
+    H = Hf[l]
+    # World end points A, B of the segment (H @ P).
+    A0 = H[0, 0] * P[l, 0, 0] + H[0, 1] * P[l, 1, 0] + H[0, 2] * P[l, 2, 0] + H[0, 3] * P[l, 3, 0]
+    A1 = H[1, 0] * P[l, 0, 0] + H[1, 1] * P[l, 1, 0] + H[1, 2] * P[l, 2, 0] + H[1, 3] * P[l, 3, 0]
+    A2 = H[2, 0] * P[l, 0, 0] + H[2, 1] * P[l, 1, 0] + H[2, 2] * P[l, 2, 0] + H[2, 3] * P[l, 3, 0]
+    B0 = H[0, 0] * P[l, 0, 1] + H[0, 1] * P[l, 1, 1] + H[0, 2] * P[l, 2, 1] + H[0, 3] * P[l, 3, 1]
+    B1 = H[1, 0] * P[l, 0, 1] + H[1, 1] * P[l, 1, 1] + H[1, 2] * P[l, 2, 1] + H[1, 3] * P[l, 3, 1]
+    B2 = H[2, 0] * P[l, 0, 1] + H[2, 1] * P[l, 1, 1] + H[2, 2] * P[l, 2, 1] + H[2, 3] * P[l, 3, 1]
+    U0, U1, U2 = B0 - A0, B1 - A1, B2 - A2
+    uu = U0 * U0 + U1 * U1 + U2 * U2
+    num = (p_o[0] - A0) * U0 + (p_o[1] - A1) * U1 + (p_o[2] - A2) * U2
+    s = min(max(num, 0.0) / max(uu, 1e-300), 1.0)
+    r0, r1, r2 = A0 + s * U0, A1 + s * U1, A2 + s * U2  # ρ
+    e0, e1, e2 = r0 - p_o[0], r1 - p_o[1], r2 - p_o[2]  # Δρ
+    dst = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    return U0, U1, U2, uu, s, e0, e1, e2, dst, r0 - H[0, 3], r1 - H[1, 3], r2 - H[2, 3]
+
+
 @kernel(nt.Tuple((nt.int64, f8))(R3, R3, R2, R3, R1, R1, R1, R1, f8, f8, f8, f8, f8, b1, R2, R1, R2, R1, B1,
                                  W2, W1, W1, W1, W1, W1, f8, f8, I64W))
 def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, omega, sliding,
@@ -178,26 +203,10 @@ def barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamm
     i_min = 0
     c_min = math.inf
     for l in range(L):
-        H = Hf[l]
-        # World end points A, B of the segment (H @ P) and the frame origin O.
-        A0 = H[0, 0] * P[l, 0, 0] + H[0, 1] * P[l, 1, 0] + H[0, 2] * P[l, 2, 0] + H[0, 3] * P[l, 3, 0]
-        A1 = H[1, 0] * P[l, 0, 0] + H[1, 1] * P[l, 1, 0] + H[1, 2] * P[l, 2, 0] + H[1, 3] * P[l, 3, 0]
-        A2 = H[2, 0] * P[l, 0, 0] + H[2, 1] * P[l, 1, 0] + H[2, 2] * P[l, 2, 0] + H[2, 3] * P[l, 3, 0]
-        B0 = H[0, 0] * P[l, 0, 1] + H[0, 1] * P[l, 1, 1] + H[0, 2] * P[l, 2, 1] + H[0, 3] * P[l, 3, 1]
-        B1 = H[1, 0] * P[l, 0, 1] + H[1, 1] * P[l, 1, 1] + H[1, 2] * P[l, 2, 1] + H[1, 3] * P[l, 3, 1]
-        B2 = H[2, 0] * P[l, 0, 1] + H[2, 1] * P[l, 1, 1] + H[2, 2] * P[l, 2, 1] + H[2, 3] * P[l, 3, 1]
-        # Closest segment point (capsules.closest_points): s = clip((p_o - A)·U / U·U, 0, 1).
-        U0, U1, U2 = B0 - A0, B1 - A1, B2 - A2
-        uu = U0 * U0 + U1 * U1 + U2 * U2
-        num = (p_o[0] - A0) * U0 + (p_o[1] - A1) * U1 + (p_o[2] - A2) * U2
-        s = min(max(num, 0.0) / max(uu, 1e-300), 1.0)
-        r0, r1, r2 = A0 + s * U0, A1 + s * U1, A2 + s * U2  # ρ
-        e0, e1, e2 = r0 - p_o[0], r1 - p_o[1], r2 - p_o[2]  # Δρ
-        dst = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        U0, U1, U2, uu, s, e0, e1, e2, dst, r0, r1, r2 = closest_point(Hf, P, l, p_o)
         interior = s > 0.0 and s < 1.0 and uu > 0.0
         d = max(dst, _TINY_DIST)
         n0, n1, n2 = e0 / d, e1 / d, e2 / d  # n̂
-        r0, r1, r2 = r0 - H[0, 3], r1 - H[1, 3], r2 - H[2, 3]  # r = ρ - o
         # J = J_v - r × J_ω (column-wise) and V6 = J6 q̇ = [v_o; ω].
         vo0 = vo1 = vo2 = w0 = w1 = w2 = 0.0
         for j in range(n):
@@ -323,22 +332,8 @@ def row_margins(Hf, J6, P, radius, dq, p_o, v_o, a_br, d_extra, h_eps, gamma, om
     for l in range(L):
         if rowstate[l] != ROW_ACTIVE:
             continue
-        H = Hf[l]
-        A0 = H[0, 0] * P[l, 0, 0] + H[0, 1] * P[l, 1, 0] + H[0, 2] * P[l, 2, 0] + H[0, 3] * P[l, 3, 0]
-        A1 = H[1, 0] * P[l, 0, 0] + H[1, 1] * P[l, 1, 0] + H[1, 2] * P[l, 2, 0] + H[1, 3] * P[l, 3, 0]
-        A2 = H[2, 0] * P[l, 0, 0] + H[2, 1] * P[l, 1, 0] + H[2, 2] * P[l, 2, 0] + H[2, 3] * P[l, 3, 0]
-        B0 = H[0, 0] * P[l, 0, 1] + H[0, 1] * P[l, 1, 1] + H[0, 2] * P[l, 2, 1] + H[0, 3] * P[l, 3, 1]
-        B1 = H[1, 0] * P[l, 0, 1] + H[1, 1] * P[l, 1, 1] + H[1, 2] * P[l, 2, 1] + H[1, 3] * P[l, 3, 1]
-        B2 = H[2, 0] * P[l, 0, 1] + H[2, 1] * P[l, 1, 1] + H[2, 2] * P[l, 2, 1] + H[2, 3] * P[l, 3, 1]
-        U0, U1, U2 = B0 - A0, B1 - A1, B2 - A2
-        uu = U0 * U0 + U1 * U1 + U2 * U2
-        num = (p_o[0] - A0) * U0 + (p_o[1] - A1) * U1 + (p_o[2] - A2) * U2
-        s = min(max(num, 0.0) / max(uu, 1e-300), 1.0)
-        r0, r1, r2 = A0 + s * U0, A1 + s * U1, A2 + s * U2
-        e0, e1, e2 = r0 - p_o[0], r1 - p_o[1], r2 - p_o[2]
-        dst = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        _, _, _, _, _, e0, e1, e2, dst, r0, r1, r2 = closest_point(Hf, P, l, p_o)
         d = max(dst, _TINY_DIST)
-        r0, r1, r2 = r0 - H[0, 3], r1 - H[1, 3], r2 - H[2, 3]
         jj = 0.0
         v0 = -v_o[0]
         v1 = -v_o[1]
