@@ -33,7 +33,7 @@ def positivity_rows(k_n: float, d_n: float, eps_k: float, eps_d: float):
 def _frozen_new(cls, values: dict):
     """An instance of the frozen dataclass `cls` with its fields set from `values` (every
     field), without the generated __init__'s one object.__setattr__ per field (~0.3 µs
-    each, 19 fields for SupervisorResult): the same object, still frozen."""
+    each, 9 fields for QPSolution): the same object, still frozen."""
     obj = object.__new__(cls)
     obj.__dict__.update(values)
     return obj
