@@ -137,27 +137,26 @@ ST_MPAR = 8  # 6 entries
 (ST_ALPHA, ST_T_NEW, ST_ALPHA_BOUND, ST_ZDQ_NEW, ST_K, ST_D, ST_SIZE) = range(14, 21)
 
 
-@kernel(nt.UniTuple(nt.int64, 15)(nt.int64, nt.int64))
+@kernel(nt.UniTuple(nt.int64, 14)(nt.int64, nt.int64))
 def ws_layout(n, L):
     """Offsets into supervisor_step's workspace ws for n joints and L links, in order:
-    B (n, 2), C (L + 3, 2), u, scale (L + 3), norms (3), zdq (n), dist, clearance (L),
-    Hf (L, 4, 4), J6 (L, 6, n), a6 (L, 6), M⁻¹ (n, n), C q̇ (n), k^d as used (n); the
-    last entry is ws's size. The caller keeps views on the same offsets."""
+    B (n, 2), C (L + 3, 2), u, scale (L + 3), norms (3), dist, clearance (L), Hf
+    (L, 4, 4), J6 (L, 6, n), a6 (L, 6), M⁻¹ (n, n), C q̇ (n), k^d as used (n); the last
+    entry is ws's size. The caller keeps views on the same offsets."""
     m = L + 3
     o1 = 2 * n
     o2 = o1 + 2 * m
     o3 = o2 + m
     o4 = o3 + m
     o5 = o4 + 3
-    o6 = o5 + n
+    o6 = o5 + L
     o7 = o6 + L
-    o8 = o7 + L
-    o9 = o8 + 16 * L
-    o10 = o9 + 6 * n * L
-    o11 = o10 + 6 * L
-    o12 = o11 + n * n
-    o13 = o12 + n
-    return 0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o13 + n
+    o8 = o7 + 16 * L
+    o9 = o8 + 6 * n * L
+    o10 = o9 + 6 * L
+    o11 = o10 + n * n
+    o12 = o11 + n
+    return 0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o12 + n
 
 
 @kernel(f8(f8, f8, f8, f8, f8))
@@ -183,9 +182,9 @@ W1C = nt.float64[::1]
 
 @kernel(nt.Tuple((b1, nt.int64, f8, nt.int64, nt.int64))(
     R1, R1, I1, R3, R2, I1, I1, R3, R3, R1, R1, R1, R2, R1, R1, R2, R2, R1, R1, R1, B1, R1, W1C, W1C, W1, W1, W1,
-    WB1, W1, I64W))
+    W1, WB1, W1, I64W))
 def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radius, p_o, v_o, M, nle, g, Z, N, v_N,
-                    dq_err, u_nom, constrained, par, st, ws, info, h, z, active, dtau, rowstate):
+                    dq_err, u_nom, constrained, par, st, ws, info, zdq, h, z, active, dtau, rowstate):
     """SafetySupervisor.step's algebra in one call (seed 2, eqs. 19, 25, 31-34, 38-45), for
     a chain of revolute joints and the exact QP solver: α of the tank row (the adaptation
     to eq. 19 at the previous gains, as SafetySupervisor._alpha) into st[ST_ALPHA];
@@ -198,7 +197,8 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
 
     par, st: the layouts PAR_* and ST_* above; ws: the workspace of `ws_layout` (B, the
     QP rows C, u (the positivity rows in C[L + 1:], u[L + 1:] on entry), scale, the
-    norms, ...: what the caller reads after the call); info as qp2_solve's. Outputs h,
+    norms, ...: what the caller reads after the call); info as qp2_solve's; zdq (r,)
+    as input_terms'. Outputs h,
     z, active, dtau, rowstate as the kernels'. With inputs refused, B and norms are
     zero and the rows use k^d = 0 (as the supervisor).
     Returns (inputs accepted, index of the smallest h, smallest clearance (nan without
@@ -216,8 +216,7 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
     u = ws[o[2]:o[3]]
     scale = ws[o[3]:o[4]]
     norms = ws[o[4]:o[5]]
-    zdq = ws[o[5]:o[6]]
-    ur = ws[o[13]:o[14]]
+    ur = ws[o[12]:o[13]]
     alpha = par[PAR_ALPHA]
     if par[PAR_ADAPT] != 0.0:
         ab = alpha_bound(par[PAR_KN] + st[ST_Z0], par[PAR_DN] + st[ST_Z1], st[ST_LAMBDA], par[PAR_KC], st[ST_ZDQ])
@@ -238,19 +237,19 @@ def supervisor_step(q, dq, parents, jplace, axes, qidx, fjoint, fplace, P, radiu
     c_min = math.nan
     have_head = st[ST_HEAD] != 0.0
     if have_head:
-        Minv = ws[o[11]:o[12]].reshape((n, n))
+        Minv = ws[o[10]:o[11]].reshape((n, n))
         if not spd_inverse(M, Minv):
             return ok, 0, math.nan, STEP_NOT_PD, 0
-        cor = ws[o[12]:o[13]]
+        cor = ws[o[11]:o[12]]
         for j in range(n):
             cor[j] = nle[j] - g[j]
-        Hf = ws[o[8]:o[9]].reshape((L, 4, 4))
-        J6 = ws[o[9]:o[10]].reshape((L, 6, n))
-        a6 = ws[o[10]:o[11]].reshape((L, 6))
+        Hf = ws[o[7]:o[8]].reshape((L, 4, 4))
+        J6 = ws[o[8]:o[9]].reshape((L, 6, n))
+        a6 = ws[o[9]:o[10]].reshape((L, 6))
         chain_frames(q, dq, parents, jplace, axes, qidx, fjoint, fplace, Hf, J6, a6)
         i_min, c_min = barrier_rows(Hf, J6, a6, P, radius, dq, p_o, v_o, par[0], par[1], par[2], par[3], par[4],
-                                    par[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, ws[o[6]:o[7]],
-                                    ws[o[7]:o[8]], par[6], par[7], rowstate)
+                                    par[5] != 0.0, Minv, cor, B, ur, constrained, C, u, scale, h, ws[o[5]:o[6]],
+                                    ws[o[6]:o[7]], par[6], par[7], rowstate)
         if st[ST_MPAR] > 0.0:   # predictive: the prediction error's margin (row_margins)
             row_margins(Hf, J6, P, radius, dq, p_o, v_o, par[0], par[1], par[2], par[3], par[4],
                         st[ST_MPAR:ST_MPAR + 6], rowstate, h, u)

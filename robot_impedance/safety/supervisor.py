@@ -165,8 +165,9 @@ class SafetySupervisor:
         view = lambda k, *shape: ws[o[k]:o[k + 1]].reshape(shape)  # noqa: E731
         self._B, self._C_buf, self._u_buf, self._scale_buf, self._norms = (
             view(0, n, 2), view(1, L + 3, 2), view(2, L + 3), view(3, L + 3), view(4, 3))
-        self._zdq, self._dist, self._clearance = view(5, n), view(6, L), view(7, L)
-        self._Hf, self._J6, self._a6 = view(8, L, 4, 4), view(9, L, 6, n), view(10, L, 6)
+        self._dist, self._clearance = view(5, L), view(6, L)
+        self._Hf, self._J6, self._a6 = view(7, L, 4, 4), view(8, L, 6, n), view(9, L, 6)
+        self._zdq = np.empty(1)  # Z Δq (r,)
         self._C_buf[L + 1:] = self._A_kd
         self._u_buf[L + 1:] = self._b_kd
         self._scale_buf[:] = 1.0
@@ -258,7 +259,9 @@ class SafetySupervisor:
         v_N = _f64(ns.v_N)
         r = N.shape[0] if N.ndim == 2 else -1
         shapes_ok = (dq_err.shape == (n,) and u_nominal.shape == (n,) and N.shape == (r, n) and Z.shape == (r, n)
-                     and v_N.shape == (r,) and r <= n)
+                     and v_N.shape == (r,))
+        if r != self._zdq.shape[0]:
+            self._zdq = np.empty(max(r, 0))
         head = None
         if head_pos is not None:
             hp = _f64(head_pos)
@@ -344,7 +347,7 @@ class SafetySupervisor:
         inputs_ok, i, c_min, code, n_unmovable = _ks.supervisor_step(
             dyn._q, dyn._dq, *chain, P, radius, head if have_head else self._zeros3, self._zeros3 if hv is None else hv,
             M, nle, g, Z, N, v_N, dq_err, u_nominal, self._constrained, self._kernel_params(), st, self._ws, qp._info,
-            h, z, active, dtau, rowstate)
+            self._zdq, h, z, active, dtau, rowstate)
         t2 = time.perf_counter_ns()
         if code == _kq.QP_SOLVED:
             # Solved, the tank checked (the kernel's): applied (as `_decide` and `_finish`).
