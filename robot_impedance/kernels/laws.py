@@ -176,13 +176,13 @@ def _exceeds_limits(B, tau):
 
 @kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, 'boolean', _V))
 def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r, B):
-    """Cases I and III (laws.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
+    """Cases I and III (laws_seed1.NullSpaceImpedance): one array [τ (n) | x̃ (3) | det] with
         f = K_d (q_d − q) − B_d q̇,   g = f + r (use_r) or f,
         τ = Jᵀ Λ (K_p x̃ − K_v J q̇ − J̇ q̇ − J M⁻¹ g) + f + h,   x̃ = x_d − x,
     J = J6[:3], J̇ q̇ = a6[:3] (the tool frame's pose Jacobian and acceleration), x its
     position, G = [x_d (3) | q_d | K_d | B_d] (n each). One result array:
     each array handed back to Python costs ~1 µs.
-    Bounds (laws._Seed1Law), B = [r (3) | e_max | on | τ_max (n)]: with on ≠ 0 the
+    Bounds (laws_seed1._Seed1Law), B = [r (3) | e_max | on | τ_max (n)]: with on ≠ 0 the
     task error is x̃ = sat_{e_max}(r − x) (`_bounded_reference`) and out[n + 4] is 1.0
     if τ exceeds a limit (`_exceeds_limits`), else 0.0: [τ | x̃ | det | exceeded]."""
     n = J6.shape[1]
@@ -216,7 +216,7 @@ def seed1_impedance(J6, a6, x, M, nle, G, q, dq, Kp, Kv, r, use_r, B):
 @kernel(_sig(_OV, _M, _V, _V, _M, _V, _V, _V, _V, 'float64', 'float64', _V, _V, 'float64', 'float64',
              'boolean', _V))
 def seed1_task_observer(J6, a6, x, M, nle, G, q, dq, P, K, est, prev, dt, c, have_prev, B):
-    """Case II (laws.TaskObserver), one tick: one array
+    """Case II (laws_seed1.TaskObserver), one tick: one array
     [τ (n) | x̃ (3) | J# s (n) | τ̂ (n) | Λ (9, row-major) | det | exceeded] with
         τ̂ = τ̂_prev − c J# s_prev if have_prev else τ̂_prev (c = Γ_f per sample, or
         Δt Γ_f for the explicit Euler reading: the caller's choice; 0 while the last
