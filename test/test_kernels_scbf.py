@@ -1,13 +1,15 @@
 """Compiled kernels of the SCBF supervisor and of the seed-2 law against their numpy
 references (robot_impedance.kernels.barrier, .qp2, .scbf and .nullspace).
 
-Each reference below is the numpy implementation the kernel replaced, typed in here
-(so that it stays fixed while the module changes); every kernel must equal it to
-round-off (~1e-12 relative) on random states of the Panda and the LWR4. The exact QP
+Each reference is a numpy implementation in test/reference/ (scbf.py: the barrier
+rows, the QP's input terms, the exact QP and SCBFQP's checks; nullspace.py: the
+rotation logarithm, the cofactor null basis, the Cartesian law and its reference
+sampler), typed in there so that it stays fixed while production changes; every
+kernel must equal it to round-off (~1e-12 relative) on random states of the Panda and the LWR4. The exact QP
 solve is also checked against ProxSuite (SCBFQP(solver='proxsuite')) on random
 feasible and infeasible problems, degenerate rows, and the QPs of the seed-2
 experiment, and the supervisor with either solver. No timed assertions. Seeded.
-Run: .venv/bin/python -m pytest -q test/test_kernels_scbf.py
+Run: bash tools/run_tests.sh test/test_kernels_scbf.py
 """
 from __future__ import annotations
 
@@ -33,8 +35,10 @@ from robot_impedance.safety.params import BarrierParams, SupervisorParams
 from robot_impedance.safety.qp import SCBFQP, QPStatus, positivity_rows
 from robot_impedance.safety.supervisor import SafetySupervisor
 
+from reference import nullspace as rn
+from reference import scbf as rs
+
 SEED = 20261214
-TINY = 1e-9
 
 
 def close(a, b, rtol=1e-12):
@@ -68,161 +72,6 @@ class Robot:
 @pytest.fixture(scope='module', params=['panda', 'lwr4'])
 def robot(request):
     return Robot(request.param)
-
-
-# ------------------------------------------------------- numpy references
-
-
-def ref_barrier_rows(dyn, caps, p_o, v_o, bp: BarrierParams, B, u_nom, constrained):
-    """The numpy code of safety.barrier.barrier + reference.scbf's barrier_lie_derivatives,
-    barrier_constraint, nullspace_barrier_rows (+ the supervisor's row assembly)."""
-    fids = [dyn.frame_id(c.link) for c in caps]
-    H, J6, a6 = dyn.frames_kinematics(fids)
-    L = len(caps)
-    P = np.ones((L, 4, 2))
-    for i, c in enumerate(caps):
-        P[i, :3, 0], P[i, :3, 1] = c.p0, c.p1
-    radius = np.array([c.radius for c in caps])
-    dq = dyn.dq
-    AB = H @ P
-    O = H[:, :3, 3]
-    A, Bp = AB[:, :3, 0], AB[:, :3, 1]
-    U = Bp - A
-    uu = (U * U).sum(1)
-    num = ((p_o - A) * U).sum(1)
-    s = np.minimum(np.maximum(num, 0.0) / np.maximum(uu, 1e-300), 1.0)
-    rho = A + s[:, None] * U
-    drho = rho - p_o
-    dist = np.sqrt((drho * drho).sum(1))
-    interior = (s > 0.0) & (s < 1.0) & (uu > 0.0)
-    d = np.maximum(dist, TINY)
-    nrm = drho / d[:, None]
-    r = rho - O
-    Ja = J6[:, 3:]
-    J = J6[:, :3] - np.cross(r[:, :, None], Ja, axisa=1, axisb=1, axisc=1)
-    V6 = J6 @ dq
-    omega = V6[:, 3:]
-    w_r = np.cross(omega, r)
-    v_rel = V6[:, :3] + w_r - v_o
-    jdq = a6[:, :3] + np.cross(a6[:, 3:], r) + np.cross(omega, w_r)
-    axis_dot = np.cross(omega, U)
-    D_s = radius + (bp.link_margin + bp.r_o)
-    x = dist - D_s
-    root = np.sqrt(np.maximum(2.0 * bp.a_br * np.abs(x) + bp.h_eps**2, 1e-24))
-    phi = np.sign(x) * (root - bp.h_eps)
-    dphi = bp.a_br / root
-    ddot = (nrm * v_rel).sum(1)
-    h = phi + ddot
-    # Lie derivatives (32), (33)
-    Lg = np.einsum('lk,lkn->ln', nrm, J) @ dyn.mass_inverse()
-    curv = (v_rel * v_rel).sum(1) - ddot**2
-    if bp.sliding_term:
-        t = (U * v_rel).sum(1) + d * (nrm * axis_dot).sum(1)
-        curv = curv - np.where(interior, t * t / np.where(uu > 0, uu, 1.0), 0.0)
-    Lf = dphi * ddot + curv / d + (nrm * jdq).sum(1) - Lg @ dyn.coriolis()
-    kap = bp.gamma * h if bp.omega == 1.0 else bp.gamma * np.sign(h) * np.abs(h) ** bp.omega
-    A_BF, b_BF = -d[:, None] * Lg, d * (Lf + kap)
-    C = A_BF @ B
-    u = b_BF - A_BF @ u_nom
-    C[~constrained] = 0.0
-    u[~constrained] = 1.0
-    scale = np.linalg.norm(A_BF, axis=1) * np.linalg.norm(B)
-    return dict(C=C, u=u, scale=scale, h=h, dist=dist, clearance=dist - radius)
-
-
-def ref_input_terms(Z, N, v_N, dq_err, alpha):
-    zdq = Z @ dq_err
-    B = np.column_stack((N.T @ zdq, -(N.T @ v_N)))
-    w = v_N - alpha * zdq
-    return B, zdq, (dq_err @ dq_err, w @ w, zdq @ zdq)
-
-
-def ref_qp_exact(H, C, u, tol=1e-12):
-    """safety.qp.solve_qp2_exact's enumeration, with the kernel's candidate tolerance
-    tol (1 + |u_i| + ‖z‖∞)."""
-    m = C.shape[0]
-    hinv = 1.0 / np.diag(H)
-    cands = [np.zeros(2)]
-    for i in range(m):
-        den = (C[i] * C[i]) @ hinv
-        if den > 1e-300:
-            cands.append(C[i] * hinv * (u[i] / den))
-    for i in range(m):
-        for k in range(i + 1, m):
-            a, b = C[i], C[k]
-            det = a[0] * b[1] - a[1] * b[0]
-            if abs(det) > 1e-12:
-                cands.append(np.array(((u[i] * b[1] - u[k] * a[1]) / det, (a[0] * u[k] - b[0] * u[i]) / det)))
-    best = None
-    for z in cands:
-        if np.all(C @ z <= u + tol * (1 + np.abs(u) + np.abs(z).max())):
-            f = 0.5 * z @ H @ z
-            if best is None or f < best[0]:
-                best = (f, z)
-    return None if best is None else best[1]
-
-
-def ref_scbfqp(C, u, scale, beta, z_upper, fm=1e-8, zero_tol=1e-9, active_tol=1e-6):
-    """SCBFQP's preparation and checks around the exact solve: (status, z, active)."""
-    if not (np.isfinite(C).all() and np.isfinite(u).all() and np.isfinite(scale).all()):
-        return 'failed', None, None
-    norms = np.linalg.norm(C, axis=1)
-    zero = norms <= zero_tol * scale
-    if (zero & (u < 0)).any():
-        return 'infeasible', None, None
-    sc = np.where(zero, 1.0, norms)
-    Cn = np.where(zero[:, None], 0.0, C / sc[:, None])
-    un = np.where(zero, 1.0, u / sc)
-    fin = np.isfinite(z_upper)
-    Ce = np.vstack((Cn[~zero], np.eye(2)[fin]))
-    ue = np.concatenate((un[~zero], z_upper[fin])) - fm
-    z = ref_qp_exact(np.diag((1.0, beta**2)), Ce, ue)
-    if z is None:
-        return 'infeasible', None, None
-    slack = np.concatenate((un - Cn @ z, z_upper - z))
-    if slack.min() < 0:
-        return 'failed', z, None
-    return 'solved', z, slack <= active_tol + fm
-
-
-def ref_log3(R):
-    c = 0.5 * (np.trace(R) - 1.0)
-    th = math.acos(min(1.0, max(-1.0, c)))
-    v = 0.5 * np.array((R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]))
-    if th < 1e-6:
-        return v
-    if math.pi - th > 1e-4:
-        return th / math.sin(th) * v
-    Bs = 0.5 * (R + np.eye(3))
-    k = int(np.argmax(np.diag(Bs)))
-    axis = Bs[:, k] / math.sqrt(max(Bs[k, k], 1e-300))
-    axis /= np.linalg.norm(axis)
-    return th * (axis if axis @ v >= 0 else -axis)
-
-
-def ref_cartesian(dyn, frame, p_D, R_D, v_D, w_D, q, dq, q_D, K6, D6, decouple, k_n, d_n, delta):
-    """CartesianNullspaceCompliance.nominal/compute in numpy, as before the kernel."""
-    J = dyn.frame_jacobian(frame, 'pose')
-    p, R = dyn.frame_pose(frame)
-    e = np.concatenate((p_D - p, ref_log3(R_D @ R.T)))
-    F = K6 * e + D6 * (np.concatenate((v_D, w_D)) - J @ dq)
-    if decouple:
-        JMinv = J @ dyn.mass_inverse()
-        F += np.linalg.inv(JMinv @ J.T) @ (JMinv @ dyn.coriolis() - dyn.frame_jdot_qdot(frame, 'pose'))
-    tau = J.T @ F + dyn.gravity()
-    idx = [[k for k in range(7) if k != j] for j in range(7)]
-    z = np.array([(-1) ** j * np.linalg.det(J[:, idx[j]]) for j in range(7)])
-    Z = (z / np.linalg.norm(z))[None, :]
-    ZM = Z @ dyn.mass()
-    m_n = float(ZM[0] @ Z[0])
-    N = ZM / m_n
-    v_N = float(N[0] @ dq)
-    dq_err = q_D - q
-    zdq = float(Z[0] @ dq_err)
-    tau = tau + (k_n * zdq - d_n * v_N) * N[0]
-    if delta is not None:
-        tau = tau + (delta[0] * zdq - delta[1] * v_N) * N[0]
-    return tau, e, Z, N, m_n, v_N, dq_err
 
 
 def random_rotation(rng, angle=None):
@@ -259,7 +108,7 @@ def test_barrier_rows_equal_numpy(robot):
         B = rng.normal(size=(7, 2))
         u_nom = rng.normal(scale=10, size=7)
         constrained = rng.random(L) < 0.8
-        ref = ref_barrier_rows(dyn, caps, head, hv, bp, B, u_nom, constrained)
+        ref = rs.barrier_rows(dyn, caps, head, hv, bp, B, u_nom, constrained)
         H, J6, a6 = dyn.frames_kinematics(fids)
         C, u, scale = np.full((L + 3, 2), 7.0), np.full(L + 3, 7.0), np.full(L + 3, 7.0)
         h, dist, clear = np.empty(L), np.empty(L), np.empty(L)
@@ -316,7 +165,7 @@ def test_input_terms_equal_numpy_and_flag_nonfinite():
             alpha = rng.uniform(0, 1)
             B, zdq, norms = np.empty((7, 2)), np.empty(r), np.empty(3)
             assert kq.input_terms(Z, N, v_N, dq_err, u_nom, alpha, B, zdq, norms)
-            Br, zr, nr = ref_input_terms(Z, N, v_N, dq_err, alpha)
+            Br, zr, nr = rs.input_terms(Z, N, v_N, dq_err, alpha)
             close(B, Br)
             close(zdq, zr)
             close(norms, nr)
@@ -393,7 +242,7 @@ def test_qp_kernel_equals_numpy_exact():
         if k % 97 == 0:
             (C if k % 2 else u).flat[int(rng.integers(u.size))] = np.nan
         code, z, active = kernel_qp(C, u, scale, beta, z_upper)
-        st, zr, ar = ref_scbfqp(C, u, scale, beta, z_upper)
+        st, zr, ar = rs.scbfqp(C, u, scale, beta, z_upper)
         assert names[code] == st, (k, code, st)
         seen[st] = seen.get(st, 0) + 1
         if st == 'solved':
@@ -559,13 +408,12 @@ def test_supervisor_exact_equals_proxsuite(name):
 
 def test_cofactor_and_projector_kernels_equal_numpy(robot):
     rng = np.random.default_rng(SEED + 6)
-    idx = [[k for k in range(7) if k != j] for j in range(7)]
     for _ in range(40):
         q, dq = robot.random_state(rng)
         J = robot.dyn.frame_jacobian(robot.frame, 'pose')
         z = np.empty(7)
         zn, fro2 = kn.cofactor_null(J, z)
-        zr = np.array([(-1) ** j * np.linalg.det(J[:, idx[j]]) for j in range(7)])
+        zr = rn.cofactor_null(J)
         assert zn == pytest.approx(np.linalg.norm(zr), rel=1e-12) and fro2 == pytest.approx((J * J).sum(), rel=1e-14)
         close(z, zr / np.linalg.norm(zr))
         close(z[None, :], null_basis(J))
@@ -585,7 +433,7 @@ def test_log3_kernel_equals_numpy():
     for a in angles:
         R = random_rotation(rng, a)
         kn.log3(R, w)
-        close(w, ref_log3(R))
+        close(w, rn.log3(R))
 
 
 def test_cartesian_tick_equals_numpy(robot):
@@ -604,7 +452,8 @@ def test_cartesian_tick_equals_numpy(robot):
         delta = None if k % 3 == 0 else (rng.normal(scale=5), rng.normal())
         k_n, d_n = (0.0 if k % 7 == 0 else 10.0), 2.0
         near_pi = k % 5 == 0  # θ = acos(c) near π: dθ = dc / sin θ amplifies round-off ~1e6
-        ref = ref_cartesian(dyn, robot.frame, p_D, R_D, v_D, w_D, q, dq, q_D, K6, D6, decouple, k_n, d_n, delta)
+        ref = rn.cartesian_compliance(dyn, robot.frame, p_D, R_D, v_D, w_D, q, dq, q_D, K6, D6, decouple, k_n, d_n,
+                                      delta)
         J = dyn.frame_jacobian(robot.frame, 'pose')
         jdq = dyn.frame_jdot_qdot(robot.frame, 'pose')
         tau, e, terms, dq_err = cartesian_compliance_tick(dyn, J, jdq, (p, R), (p_D, R_D, v_D, w_D), q, dq, q_D, K6,
@@ -668,13 +517,13 @@ def test_law_equals_numpy(variant):
         tau = law.compute(LawInput(t, q, dq, None, delta))
         p_D, R_D, v_D, w_D = law.traj.sample(t)
         d = delta if variant == 'scbf' else None
-        ref = ref_cartesian(rob.dyn, rob.frame, p_D, R_D, v_D, w_D, q, dq, law.q_D(t), law._K6, law._D6, True,
-                            0.0 if variant == 'none' else 10.0, 2.0, d)
+        ref = rn.cartesian_compliance(rob.dyn, rob.frame, p_D, R_D, v_D, w_D, q, dq, law.q_D(t), law._K6, law._D6,
+                                      True, 0.0 if variant == 'none' else 10.0, 2.0, d)
         close(tau, ref[0], rtol=1e-10)
         close(law.task_error, ref[1])
         tau_n, terms, dq_err = law.nominal(LawInput(t, q, dq))
-        ref_n = ref_cartesian(rob.dyn, rob.frame, p_D, R_D, v_D, w_D, q, dq, law.q_D(t), law._K6, law._D6, True,
-                              0.0 if variant == 'none' else 10.0, 2.0, None)
+        ref_n = rn.cartesian_compliance(rob.dyn, rob.frame, p_D, R_D, v_D, w_D, q, dq, law.q_D(t), law._K6, law._D6,
+                                        True, 0.0 if variant == 'none' else 10.0, 2.0, None)
         close(tau_n, ref_n[0], rtol=1e-10)
         close(terms.N, ref_n[3])
         close(dq_err, ref_n[6])
@@ -683,7 +532,7 @@ def test_law_equals_numpy(variant):
 def test_pose_reference_equals_numpy():
     """PoseTrajectory.sample / reference (kernel) against the numpy sampler and the
     law's q_D interpolation, at random times, the waypoint times and outside."""
-    from robot_impedance.control.laws import PoseTrajectory, _exp3
+    from robot_impedance.control.laws import PoseTrajectory
     from robot_impedance.io.msgconv import quat_from_matrix
 
     rng = np.random.default_rng(SEED + 11)
@@ -695,21 +544,7 @@ def test_pose_reference_equals_numpy():
         tr = PoseTrajectory(wp)
         Q = rng.normal(size=(n_wp, 7))
         for t in [*rng.uniform(ts[0] - 1, ts[-1] + 1, 200), *ts, ts[0] - 1e-12, ts[-1] + 1e-12]:
-            # numpy reference (the sampler before the kernel)
-            if t <= tr.t[0] or n_wp == 1:
-                ref = (tr.p[0], tr.R[0], np.zeros(3), np.zeros(3))
-                q_ref = Q[0]
-            elif t >= tr.t[-1]:
-                ref = (tr.p[-1], tr.R[-1], np.zeros(3), np.zeros(3))
-                q_ref = Q[-1]
-            else:
-                i = int(np.searchsorted(tr.t, t, side='right') - 1)
-                T = float(tr.t[i + 1] - tr.t[i])
-                tau = (t - float(tr.t[i])) / T
-                s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
-                ds = 30 * tau ** 2 * (1 - tau) ** 2 / T
-                ref = (tr.p[i] + s * tr._dp[i], tr.R[i] @ _exp3(s * tr._w[i]), ds * tr._dp[i], ds * tr._Rw[i])
-                q_ref = Q[i] + s * (Q[i + 1] - Q[i])
+            ref, q_ref = rn.pose_reference(tr, t, Q)
             got = tr.reference(t, Q)
             for a, b in zip(got[:4], ref):
                 close(a, b)
@@ -828,8 +663,8 @@ def test_cartesian_law_tick_equals_numpy(robot, decouple):
                                                        out)
         assert code == kn.LAW_OK
         p_D, R_D, v_D, w_D, q_D = tr.reference(t, Q)
-        ref = ref_cartesian(dyn, robot.frame, p_D, R_D, v_D, w_D, q, dq, q_D, KD[:6], KD[6:], decouple, k_n, d_n,
-                            delta)
+        ref = rn.cartesian_compliance(dyn, robot.frame, p_D, R_D, v_D, w_D, q, dq, q_D, KD[:6], KD[6:], decouple,
+                                      k_n, d_n, delta)
         close(out[:7], ref[0], rtol=1e-10)
         close(out[7:13], ref[1])
         close(out[13:20], ref[2][0])
