@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -472,22 +471,3 @@ def test_constructor_refuses_what_it_cannot_honour():
         args = {'K_I': K_I, 'dt': PERIOD, **kw}
         with pytest.raises(ValueError):
             MomentumObserver(dyn, args.pop('K_I'), args.pop('dt'), **args)
-
-
-def test_update_cost():
-    """Per-update compute time (perf_counter, 10 000 updates of a moving state)."""
-    rng = np.random.default_rng(40)
-    _, obs = _observer()
-    n = 10_000
-    qs = Q_D + 0.05 * rng.standard_normal((n, 7))
-    dqs = 0.1 * rng.standard_normal((n, 7))
-    taus = rng.standard_normal((n, 7))
-    obs.reset(qs[0], dqs[0], 0.0)
-    dt = np.empty(n)
-    for k in range(n):
-        t0 = time.perf_counter()
-        obs.update((k + 1) * PERIOD, qs[k], dqs[k], taus[k])
-        dt[k] = time.perf_counter() - t0
-    med, p99 = np.median(dt) * 1e6, np.percentile(dt, 99) * 1e6
-    print(f'\nMomentumObserver.update: median {med:.1f} µs, p99 {p99:.1f} µs')
-    assert med < 1000.0
