@@ -307,11 +307,18 @@ def random_qp(rng, n_rows, feasible=True):
 
 
 def test_qp_matches_grid_and_enumeration():
+    """The QP's answer against the exact active-set enumeration and against two grids:
+    a coarse one over the whole box (h = 0.04: no feasible point anywhere is better,
+    which would show a wrong vertex or a wrong active set) and a fine one around z*
+    (h = 0.002 over ±0.1: no feasible point near z* is better, and the best of them is
+    within the Taylor bound of z*)."""
     rng = np.random.default_rng(SEED + 6)
     m = 8 + 1 + 2
-    grid = np.linspace(-4.0, 4.0, 801)
+    grid = np.linspace(-4.0, 4.0, 201)
     G = np.stack(np.meshgrid(grid, grid, indexing='ij'), axis=-1).reshape(-1, 2)
-    h = grid[1] - grid[0]
+    local = np.linspace(-0.1, 0.1, 101)
+    L = np.stack(np.meshgrid(local, local, indexing='ij'), axis=-1).reshape(-1, 2)
+    h = local[1] - local[0]
     n_solved = n_near = 0
     for beta in (0.5, 1.0, 3.0):
         qp = SCBFQP(m, beta)
@@ -332,15 +339,20 @@ def test_qp_matches_grid_and_enumeration():
             # The solver works on rows tightened by 1e-8 (normalised): f is a hair above.
             assert ref[0] - 1e-9 <= f <= ref[0] + 1e-6 * (1 + ref[0])
             np.testing.assert_allclose(z, ref[1], atol=1e-5)
+            # The QP is never worse than any feasible point of the coarse grid.
             feas = np.all(G @ C.T <= u, axis=1)
+            if feas.any():
+                assert f <= np.min(0.5 * np.einsum('ij,jk,ik->i', G[feas], H, G[feas])) + 1e-9
+            Z = z + L
+            feas = np.all(Z @ C.T <= u, axis=1)
             if not feas.any():
-                continue  # a sliver thinner than the grid: covered by the enumeration check
-            f_grid = np.min(0.5 * np.einsum('ij,jk,ik->i', G[feas], H, G[feas]))
-            # The QP is never worse than any feasible grid point; and the grid's best is no
+                continue  # a sliver thinner than the fine grid: covered by the enumeration check
+            f_grid = np.min(0.5 * np.einsum('ij,jk,ik->i', Z[feas], H, Z[feas]))
+            # Nor worse than a feasible point near z*; and the fine grid's best is no
             # better than the Taylor bound at the feasible grid point nearest z*, which
             # is within a few cells unless the feasible set is a thin wedge at z*.
             assert f <= f_grid + 1e-9
-            d_near = np.min(np.linalg.norm(G[feas] - z, axis=1))
+            d_near = np.min(np.linalg.norm(Z[feas] - z, axis=1))
             assert f_grid - f <= np.linalg.norm(H @ z) * d_near + 0.5 * max(1.0, beta**2) * d_near**2 + 1e-12
             n_near += d_near <= 3 * h
             # Active rows: exactly those with zero slack at the optimum.
