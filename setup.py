@@ -4,7 +4,7 @@ from glob import glob
 from setuptools import setup
 
 PACKAGE = 'robot_impedance'
-# The layers, lowest first (README, Architecture; test/test_architecture.py checks the direction).
+# The layers, lowest first (README, Architecture; test/integration/test_architecture.py checks the direction).
 SUBPACKAGES = ['kernels', 'model', 'io', 'sim', 'control', 'safety', 'nodes', 'experiments', 'bench']
 
 setup(

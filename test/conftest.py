@@ -1,4 +1,10 @@
-"""Test-wide set-up: every run gets its own ROS graph on this machine only.
+"""Test-wide set-up: the shared helpers importable, and every run gets its own ROS graph
+on this machine only.
+
+The tests live in test/unit/ (pure: no processes, no ROS nodes), test/integration/
+(nodes, processes, the ROS graph, bags, scenarios) and test/reference/ (the numpy
+references the kernels are compared with); this folder holds what they share
+(rosutil, numeric, fuzz_surface, sweep_tasks), on sys.path from here.
 
 The domain id is claimed for the run (procs.claim_domain_id: a lock file per id,
 held until the run ends, and no id another process has in its environment), so two
@@ -10,9 +16,11 @@ import os
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+TEST = Path(__file__).resolve().parent
+REPO = TEST.parent
+for _p in (REPO, TEST):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
 
 from robot_impedance.nodes.procs import claim_domain_id  # noqa: E402 - after the path, before rclpy
 

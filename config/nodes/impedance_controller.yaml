@@ -3,7 +3,7 @@
 # The per-robot values (x_d, q_d, the gains of Cases I-III, the workspace, max_power) are
 # not here: the node takes them from config/robots/<robot>.yaml for the robot it runs
 # (robot:=panda gets the Panda's), so a launch with another robot never inherits this
-# file's robot. test/test_launch.py checks that no file here sets a per-robot value.
+# file's robot. test/unit/test_launch.py checks that no file here sets a per-robot value.
 impedance_controller:
   ros__parameters:
     robot: lwr4                   # panda | lwr4 (read-only)

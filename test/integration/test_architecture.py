@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / 'robot_impedance'
 # Lowest first. A module may import its own layer and the layers to its left.
 LAYERS = ['kernels', 'model', 'io', 'sim', 'control', 'safety', 'nodes', 'experiments', 'bench']

@@ -4,7 +4,7 @@ Pure tests (no ROS), seeded. The Panda's collision geometry is read twice, from
 MuJoCo's compiled model (re-centred meshes, mapped back to the link frame) and from
 the raw STL files, and the two must agree; the stored capsules must enclose every
 vertex; distances are checked against brute-force sampling.
-Run: .venv/bin/python -m pytest -q test/test_capsules.py
+Run: .venv/bin/python -m pytest -q test/unit/test_capsules.py
 """
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ the barrier constraint (32)-(33) against finite differences of h along the
 closed-loop dynamics and against the seed's formula typed in literally; the QP (45)
 against a fine grid and an exact active-set enumeration; the supervisor in a
 closed-loop simulation (tank ≥ δ, positivity, barrier kept, latching).
-Run: .venv/bin/python -m pytest -q -s test/test_scbf.py   (-s prints the timings)
+Run: .venv/bin/python -m pytest -q -s test/unit/test_scbf.py   (-s prints the timings)
 """
 from __future__ import annotations
 

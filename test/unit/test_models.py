@@ -10,8 +10,8 @@ Error measure (stated once, used everywhere):
 with Frobenius/2-norms over the whole vector or matrix, b the reference. Pass: ≤ 1e-6.
 
 Seeded: 100 random states per robot, q ~ U(q_lower, q_upper), dq ~ U(-1, 1) rad/s.
-Run:  PYTHONPATH=/work/main .venv/bin/python -m pytest -q test/test_models.py
-      PYTHONPATH=/work/main .venv/bin/python test/test_models.py   (prints the figures)
+Run:  PYTHONPATH=/work/main .venv/bin/python -m pytest -q test/unit/test_models.py
+      PYTHONPATH=/work/main .venv/bin/python test/unit/test_models.py   (prints the figures)
 """
 
 from __future__ import annotations

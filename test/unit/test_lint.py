@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PATHS = ['robot_impedance', 'test', 'tools', 'launch', 'setup.py']
 PEP257_IGNORE = ['D205', 'D209', 'D213', 'D400', 'D401', 'D415', 'D403', 'D406', 'D407', 'D413']
 

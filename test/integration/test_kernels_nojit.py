@@ -18,7 +18,7 @@ import numpy as np
 
 from numeric import assert_close
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 _RUNS = r'''
 import sys

@@ -9,7 +9,7 @@ kernel must equal it to round-off (~1e-12 relative) on random states of the Pand
 solve is also checked against ProxSuite (SCBFQP(solver='proxsuite')) on random
 feasible and infeasible problems, degenerate rows, and the QPs of the seed-2
 experiment, and the supervisor with either solver. No timed assertions. Seeded.
-Run: bash tools/run_tests.sh test/test_kernels_scbf.py
+Run: bash tools/run_tests.sh test/unit/test_kernels_scbf.py
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 Pure tests (no ROS), seeded. Both robots: the Panda with its 6-D tool pose task
 (r = 1, seed 2) and the LWR4 with its 3-D tool position task (r = 4, seed 1).
-Run: .venv/bin/python -m pytest -q test/test_nullspace.py
+Run: .venv/bin/python -m pytest -q test/unit/test_nullspace.py
 """
 from __future__ import annotations
 

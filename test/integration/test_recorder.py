@@ -34,7 +34,7 @@ from robot_impedance.nodes.recorder import (  # noqa: E402
     subscription_qos,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 JOINTS = [f'panda_joint{i}' for i in range(1, 8)]
 _TEST_RUN = f'{os.getpid()}'  # topic prefix: no crosstalk with another run on this domain
 

@@ -16,7 +16,7 @@ from hypothesis import given, settings, strategies as st
 
 from robot_impedance.control.params import P, validate
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'tools'))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / 'tools'))
 from param_table import NODES  # noqa: E402
 
 SPECS = [s for m in NODES.values() for s in importlib.import_module(m).PARAMS]

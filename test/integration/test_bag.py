@@ -27,7 +27,7 @@ from std_msgs.msg import Bool  # noqa: E402
 from robot_impedance.io import bag  # noqa: E402
 
 JOINTS = [f'panda_joint{i}' for i in range(1, 8)]
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def joint_state(k: int, rng: np.random.Generator) -> JointState:
