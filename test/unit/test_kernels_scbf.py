@@ -564,7 +564,9 @@ def test_supervisor_chain_kernel_equals_frames_kinematics_path(name, monkeypatch
     rob = Robot(name)
     rng = np.random.default_rng(SEED + 12)
     kind = 'pose' if name == 'panda' else 'position'
-    # Two capsule tuples (the geometry is cached per tuple); the fast one's cached first.
+    # Two capsule tuples (the geometry is cached per tuple); the fast one's cached first,
+    # in an empty cache (it clears itself at 16 sets: tests run before may have filled it).
+    monkeypatch.setattr(barrier_mod, '_GEOMETRY', {})
     fast = SafetySupervisor(rob.dyn, tuple(list(rob.caps)), SupervisorParams(d_max=30.0))
     assert barrier_mod._capsule_geometry(rob.dyn, fast.capsules)[4] is not None
     monkeypatch.setattr(barrier_mod, '_chain_constants', lambda model, fids: None)
