@@ -40,11 +40,13 @@ settings.load_profile('robot_impedance')
 
 # Under pytest-xdist (tools/run_tests.sh: a module per worker at a time) the longest
 # modules start first, so that no long module starts last and runs alone while the
-# other worker idles. Order only: no test depends on it. Measured module times
-# (2 workers, a fresh clone); a module not listed runs after these, in file order.
-LONG_MODULES = ('test_prediction', 'test_package', 'test_seed2', 'test_faults_nothing_lost', 'test_main_job',
-                'test_scenario', 'test_ssm', 'test_sim_bridge', 'test_isolation', 'test_bounded_nodes',
-                'test_supervisor_node', 'test_benchmark', 'test_fuzz_surface', 'test_lint')
+# other worker idles. Order only: no test depends on it. By measured module times
+# (2 workers, --durations=60 of a whole run); a module not listed runs after these, in
+# file order.
+LONG_MODULES = ('test_package', 'test_scenario', 'test_bounded_nodes', 'test_seed2', 'test_ssm',
+                'test_faults_nothing_lost', 'test_fuzz_surface', 'test_faults_lifecycle', 'test_observer_node',
+                'test_isolation', 'test_benchmark', 'test_faults_limits', 'test_sim_bridge', 'test_prediction',
+                'test_main_job', 'test_faults_kill', 'test_controller_node', 'test_ros_graph', 'test_lint')
 
 
 def pytest_collection_modifyitems(session, config, items):

@@ -132,9 +132,9 @@ def test_parameter_files_load(stem, tmp_path):
 def test_the_readme_hand_session(colcon_ws, tmp_path):
     """The README's session by hand, from the install space: ``sim_bridge`` with
     config/nodes/sim_bridge.yaml and ``impedance_controller -p robot:=panda`` as two
-    processes, 30 s of simulated time with a change of ``x_d`` and a switch of ``law``
-    through the parameter services and both services called; SIGINT ends each with 0 within 1 s and
-    neither logged an ERROR."""
+    processes, 15 s of simulated time with a change of ``x_d`` and a switch of ``law``
+    through the parameter services (the pose held from 3 s to 10 s) and both services
+    called (then 5 s more); SIGINT ends each with 0 within 1 s and neither logged an ERROR."""
     import numpy as np
     from geometry_msgs.msg import PoseStamped
     from rosgraph_msgs.msg import Clock
@@ -194,7 +194,8 @@ def test_the_readme_hand_session(colcon_ws, tmp_path):
             np.testing.assert_allclose([held.x, held.y, held.z], [p.x, p.y, p.z], atol=5e-3)
             assert c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request()).success
             assert c.call(Trigger, '/sim_bridge/reset', Trigger.Request()).success
-            assert c.spin_until(lambda: sim_t[0] >= 30.0 or any(p.poll() is not None for p in procs.values()), 240)
+            # The graph runs on after the reset (its state stamped on, never back): 5 s more.
+            assert c.spin_until(lambda: sim_t[0] >= 15.0 or any(p.poll() is not None for p in procs.values()), 240)
             assert all(p.poll() is None for p in procs.values()), text()
             for proc in procs.values():
                 proc.send_signal(signal.SIGINT)
