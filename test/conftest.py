@@ -18,7 +18,11 @@ from pathlib import Path
 
 TEST = Path(__file__).resolve().parent
 REPO = TEST.parent
-for _p in (REPO, TEST):
+# The helpers here, and the test modules by name: some node tests reuse another
+# module's probes or runs (from test_controller_node import Probe; test_observer_node
+# reads test_observers' ball push), also when one file runs alone. (File names are
+# unique across the folders: pytest imports each test module by its name.)
+for _p in (REPO, TEST, TEST / 'unit', TEST / 'integration'):
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
