@@ -1,4 +1,10 @@
-"""Test-wide set-up: every run gets its own ROS graph on this machine only.
+"""Test-wide set-up: the shared helpers importable, and every run gets its own ROS graph
+on this machine only.
+
+The tests live in test/unit/ (pure: no processes, no ROS nodes), test/integration/
+(nodes, processes, the ROS graph, bags, scenarios) and test/reference/ (the numpy
+references the kernels are compared with); this folder holds what they share
+(rosutil, numeric, fuzz_surface, sweep_tasks), on sys.path from here.
 
 The domain id is claimed for the run (procs.claim_domain_id: a lock file per id,
 held until the run ends, and no id another process has in its environment), so two
@@ -10,9 +16,15 @@ import os
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+TEST = Path(__file__).resolve().parent
+REPO = TEST.parent
+# The helpers here, and the test modules by name: some node tests reuse another
+# module's probes or runs (from test_controller_node import Probe; test_observer_node
+# reads test_observers' ball push), also when one file runs alone. (File names are
+# unique across the folders: pytest imports each test module by its name.)
+for _p in (REPO, TEST, TEST / 'unit', TEST / 'integration'):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
 
 from robot_impedance.nodes.procs import claim_domain_id  # noqa: E402 - after the path, before rclpy
 
@@ -32,11 +44,13 @@ settings.load_profile('robot_impedance')
 
 # Under pytest-xdist (tools/run_tests.sh: a module per worker at a time) the longest
 # modules start first, so that no long module starts last and runs alone while the
-# other worker idles. Order only: no test depends on it. Measured module times
-# (2 workers, a fresh clone); a module not listed runs after these, in file order.
-LONG_MODULES = ('test_prediction', 'test_package', 'test_seed2', 'test_faults_nothing_lost', 'test_main_job',
-                'test_scenario', 'test_ssm', 'test_sim_bridge', 'test_isolation', 'test_bounded_nodes',
-                'test_supervisor_node', 'test_benchmark', 'test_fuzz_surface', 'test_lint')
+# other worker idles. Order only: no test depends on it. By measured module times
+# (2 workers, --durations=60 of a whole run); a module not listed runs after these, in
+# file order.
+LONG_MODULES = ('test_package', 'test_scenario', 'test_bounded_nodes', 'test_seed2', 'test_ssm',
+                'test_faults_nothing_lost', 'test_fuzz_surface', 'test_faults_lifecycle', 'test_observer_node',
+                'test_isolation', 'test_benchmark', 'test_faults_limits', 'test_sim_bridge', 'test_prediction',
+                'test_main_job', 'test_faults_kill', 'test_controller_node', 'test_ros_graph', 'test_lint')
 
 
 def pytest_collection_modifyitems(session, config, items):
