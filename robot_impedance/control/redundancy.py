@@ -36,8 +36,8 @@ path (inputs the kernel does not take) keeps the equivalent form through
 Pinocchio: (Y ∂M_k Yᵀ)_{rs} = Y_r · ∂(M a_s)/∂q_k with a_s = (M⁻¹ Jᵀ)_{:,s},
 ∂(M a_s)/∂q the q-derivative of RNEA(q, 0, a_s) on a model without gravity
 (computeRNEADerivatives), three calls. The gradients are checked against central
-finite differences in test/test_redundancy.py, the kernel against Pinocchio's
-RNEA derivatives in test/test_kernels_redundancy.py.
+finite differences in test/unit/test_redundancy.py, the kernel against Pinocchio's
+RNEA derivatives in test/unit/test_kernels_redundancy.py.
 """
 from __future__ import annotations
 

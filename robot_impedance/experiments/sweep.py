@@ -13,7 +13,7 @@ stability grid and writing study) use it.
   in which order it runs does not change it; every result passes through the same
   JSON round trip (floats are written with ``repr`` and read back exactly, arrays
   through ``.npz``), so a serial, a parallel, a Dask and a resumed sweep return the
-  same objects, bit for bit (test/test_sweep.py). Results come back in task order.
+  same objects, bit for bit (test/integration/test_sweep.py). Results come back in task order.
 * **Resumable**: each finished run is written at once to ``folder/<key>.json`` (task,
   run function, result) and ``folder/<key>.npz`` (its arrays); a later sweep over the
   same folder loads every run whose file holds the same task and function instead

@@ -3,7 +3,7 @@ priority_saturate; robot_impedance.control.laws' bounded task error), see the pa
 
 They are the per-tick checks that must cost next to nothing while no bound binds:
 one compiled call each instead of the handful of numpy calls (1–2 µs apiece) they
-replace. The numpy references are in test/test_bounded_laws.py.
+replace. The numpy references are in test/unit/test_bounded_laws.py.
 """
 from __future__ import annotations
 

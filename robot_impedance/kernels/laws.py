@@ -17,7 +17,7 @@ calling module, which keeps the documentation. Conventions of the callers:
     one array where the caller keeps them (each array handed back to Python costs
     ~1 µs); intermediates the caller does not keep go to buffers it passes.
 
-The numpy references these are compared with live in test/test_kernels_laws.py.
+The numpy references these are compared with live in test/unit/test_kernels_laws.py.
 """
 from __future__ import annotations
 

@@ -2,9 +2,9 @@
 seed-2 law's tick (eq. 14 with the null-space compliance, robot_impedance.control.laws).
 
 Compiled forms of numpy code in robot_impedance.control.nullspace and laws (references in
-test/test_kernels_scbf.py): the cofactor basis of N(J) for r = 1 (nullspace.null_basis),
-the projector terms N, v_N, M_N for r = 1 (nullspace._projector_terms), the rotation
-log (nullspace._log3) and the whole torque of CartesianNullspaceCompliance.
+test/reference/nullspace.py, compared in test/unit/test_kernels_scbf.py): the cofactor
+basis of N(J) for r = 1 (nullspace.null_basis), the projector terms N, v_N, M_N for r = 1
+(nullspace._projector_terms), the rotation log (nullspace._log3) and the whole torque of CartesianNullspaceCompliance.
 Conventions as there: world axes, [m, rad, s, Nm].
 """
 from __future__ import annotations

@@ -2,7 +2,7 @@
 docs/SEED2.md §prediction): the gain G and the velocity term Q of P4 at the predicted
 state, in one compiled call instead of a dozen numpy calls.
 
-The numpy form it replaced stays, as the reference, in test/test_prediction.py; the
+The numpy form it replaced stays, as the reference, in test/integration/test_prediction.py; the
 results agree to round-off (the 6×6 inverse is by Cholesky here, by LU in numpy).
 """
 from __future__ import annotations

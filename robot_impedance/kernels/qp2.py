@@ -2,7 +2,7 @@
 (active set / vertex enumeration) and the least-violating solve of the slack-relaxed QP.
 
 qp2_solve is the compiled form of robot_impedance.safety.qp.solve_qp2_exact's method with
-SCBFQP's preparation and acceptance; test/test_kernels_scbf.py checks both kernels against
+SCBFQP's preparation and acceptance; test/unit/test_kernels_scbf.py checks both kernels against
 ProxSuite and a numpy enumeration.
 """
 from __future__ import annotations

@@ -3,8 +3,8 @@ the contractions of the Jacobian derivative ∂J/∂q with a 3×n matrix and of 
 inertia derivative ∂M/∂q with a rank-3 n×n matrix, neither derivative formed, and
 the algebra of the manipulability and DCI gradients around them. Equations:
 robot_impedance.control.redundancy (the ∂M contraction's derivation: its kernel below). The
-numpy references these are compared with live in test/test_kernels_laws.py and
-test/test_kernels_redundancy.py."""
+numpy references these are compared with live in test/unit/test_kernels_laws.py and
+test/unit/test_kernels_redundancy.py."""
 from __future__ import annotations
 
 import math

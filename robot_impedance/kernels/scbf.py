@@ -2,10 +2,10 @@
 null-space input matrix and tank norms (eqs. 25, 39-43), M⁻¹, and `supervisor_step`, which
 runs them with the barrier rows (kernels.barrier) and the exact QP (kernels.qp2) in one call.
 
-Compiled forms of the numpy code of robot_impedance.safety (the references stay in
-test/test_kernels_scbf.py); same formulas, same order of the floating-point operations
-where it matters, so the results agree to round-off (~1e-15 relative). World frame =
-robot base, [m, s, rad, Nm].
+Compiled forms of the numpy code of robot_impedance.safety (the numpy references are in
+test/reference/scbf.py, compared in test/unit/test_kernels_scbf.py); same formulas, same
+order of the floating-point operations where it matters, so the results agree to round-off
+(~1e-15 relative). World frame = robot base, [m, s, rad, Nm].
 """
 from __future__ import annotations
 

@@ -147,7 +147,7 @@ class SCBFQP:
       feasible candidate of least objective is the optimum, and no feasible candidate
       certifies infeasibility. No iterations, no tolerance-driven termination: ~1-3 µs
       for the supervisor's 13 rows (ProxSuite needs 10-15 iterations, ~130 µs, once a
-      barrier row is active). test/test_kernels_scbf.py checks it against ProxSuite on
+      barrier row is active). test/unit/test_kernels_scbf.py checks it against ProxSuite on
       random feasible and infeasible problems and on the seed-2 experiment's QPs.
     * ``'proxsuite'`` (this class's default, for its direct users): ProxSuite, built once (``proxqp.dense.QP(2, 0, m,
       box_constraints=True)``, H = diag(1, β²), g = 0, l = -inf, the box z ≤ z_upper)

@@ -413,15 +413,15 @@ def test_paper_experiment_with_layer3_through_ros_equals_in_process_under_cpu_lo
 @pytest.mark.long
 @pytest.mark.timeout(14400)
 @pytest.mark.skipif(os.environ.get('ROBOT_IMPEDANCE_SOAK') != '1',
-                    reason='a soak (~40 min of CPU): ROBOT_IMPEDANCE_SOAK=1 runs it')
+                    reason='a soak (40 paths, ~2 min of CPU each worker): ROBOT_IMPEDANCE_SOAK=1 runs it')
 @pytest.mark.xfail(reason='issue 15 acceptance not met with layer 3 (docs/SEED2.md, layer 3 tables): task error > 1 mm '
                           'after a resume, h < 0 on slow paths out of the hand\'s reach (heads walking into an arm at '
                           'rest, heads standing inside D_s)', strict=False)
 def test_random_head_set_meets_the_acceptance():
-    """The seeded random head set (its first 40 paths, seed 0: the full 200 take ~70 min
-    of CPU here), layer 3 on, two workers: the acceptance rules above, and h ≥ 0 throughout
-    every path whose head approaches no faster than 0.5 m/s and stays out of the hand's
-    reach."""
+    """The seeded random head set (its first 40 paths, seed 0, ~2 min of CPU; the full 200
+    take ~8 min, `python -m robot_impedance.experiments.seed2 heads`), layer 3 on, two workers:
+    the acceptance rules above, and h ≥ 0 throughout every path whose head approaches no
+    faster than 0.5 m/s and stays out of the hand's reach."""
     from concurrent.futures import ProcessPoolExecutor
 
     from robot_impedance.experiments import seed2_heads
