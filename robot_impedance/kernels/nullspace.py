@@ -159,7 +159,7 @@ def exp3(x, y, z, R):
 
 @kernel(b1(f8, R1, R2, R3, R2, R2, R2, R2, W1, W2, W1, W1, W1))
 def pose_reference(t, T, P, Rs, DP, Wb, RW, Q, p, R, v, w, qD):
-    """The reference of laws.PoseTrajectory.sample and CartesianNullspaceCompliance.q_D
+    """The reference of laws_seed2.PoseTrajectory.sample and CartesianNullspaceCompliance.q_D
     at time t: minimum-jerk s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ on the segment [T_i, T_i+1) holding t,
     p = P_i + s ΔP_i, R = R_i exp(s w_i) (w_i = log(R_iᵀ R_i+1), body axes), v = ṡ ΔP_i,
     ω = ṡ R_i w_i, q_D = Q_i + s (Q_i+1 − Q_i); the first waypoint before T_0 (or with

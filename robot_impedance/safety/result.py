@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import NamedTuple
+from types import MappingProxyType
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
@@ -72,7 +73,7 @@ class SupervisorResult(NamedTuple):
     iterations: int
     row_state: np.ndarray | None = None
     unmovable: tuple = ()
-    violated: dict = {}
+    violated: Mapping = MappingProxyType({})   # read-only: one shared empty default
     alpha: float = math.nan
 
     __eq__ = object.__eq__

@@ -27,7 +27,7 @@ from robot_impedance.safety.barrier import ROW_ACTIVE, ROW_MONITOR, ROW_NO_AUTHO
 from robot_impedance.safety.params import SupervisorParams
 from robot_impedance.safety.qp import SCBFQP, QPSolution, QPStatus, _EXACT_TOL, _frozen_new, positivity_rows
 from robot_impedance.safety.result import SupervisorResult, _result
-from robot_impedance.safety.tank import EnergyTank
+from robot_impedance.safety.tank import EnergyTank, TankDepletedError
 
 __all__ = ['SafetySupervisor', 'SupervisorResult']
 
@@ -281,7 +281,12 @@ class SafetySupervisor:
         else:
             st[_ks.ST_MPAR:_ks.ST_MPAR + 6] = margin
         lam = ns.lambda_max
-        if shapes_ok and geo[4] is not None and self.qp.solver == 'exact' and isinstance(lam, float):
+        if not isinstance(lam, float):   # a 0-d array, np.float32 or int: the same float; None: the parts' path
+            try:
+                lam = float(lam)
+            except (TypeError, ValueError):
+                lam = None
+        if shapes_ok and geo[4] is not None and self.qp.solver == 'exact' and lam is not None:
             res = self._step_fused(t0, ns, lam, Z, N, v_N, dq_err, u_nominal, head, hv, geo)
             if res is not None:
                 return res
@@ -424,7 +429,7 @@ class SafetySupervisor:
         status, reason = sol.status, sol.reason
         violated = {}
         L = len(links)
-        if status is QPStatus.SOLVED and self.tank.predict(sol.z, pq, w_sq, p.d_n, p.dt) < p.tank.delta:
+        if status is QPStatus.SOLVED and not self.tank.predict(sol.z, pq, w_sq, p.d_n, p.dt) >= p.tank.delta:
             status, reason = QPStatus.FAILED, 'link (none), row tank: solution would deplete the tank'
         elif status is QPStatus.INFEASIBLE:
             viol = self._viol
@@ -435,7 +440,7 @@ class SafetySupervisor:
             v_at, v_0 = viol[0], viol[1]
             if rc == 0:
                 bad = [k for k in range(L) if v_at[k] > 1e-9 and v_at[k] >= v_0[k] - 1e-12 and v_0[k] > 0.0]
-                if self.tank.predict(zr, pq, w_sq, p.d_n, p.dt) < p.tank.delta:
+                if not self.tank.predict(zr, pq, w_sq, p.d_n, p.dt) >= p.tank.delta:   # NaN: refused too
                     reason = 'link (none), row tank: the relaxed solution would deplete the tank'
                     status = QPStatus.FAILED
                 elif not bad or self._holding:
@@ -538,13 +543,24 @@ class SafetySupervisor:
                 self._hold = 0.0
                 self.shutdowns += 1
             z = self.shutdown_z()
-        self.tank.update(z, pq, w_sq, p.d_n, p.dt)  # cannot raise: see class docstring
+        try:
+            self.tank.update(z, pq, w_sq, p.d_n, p.dt)  # the shutdown's z only adds energy: see class docstring
+        except (ValueError, TankDepletedError):
+            # Finite inputs whose energy terms overflow (‖Δq‖² near 1e306) give a non-finite
+            # energy: the tank keeps its energy and the tick is the shutdown's, with the reason.
+            status, reason = QPStatus.FAILED, 'link (none), row tank: non-finite tank energy (inputs out of range)'
+            if not self._shutdown:
+                self._shutdown = True
+                self._reason = f'{status.value}: {reason}'
+                self._hold = 0.0
+                self.shutdowns += 1
+            z = self.shutdown_z()
         self._zdq_prev = math.sqrt(zdq_sq)
         z0, z1 = z.tolist()
         k_tot, d_tot = p.k_n + z0, p.d_n + z1
         try:
             a_b = alpha_bound(k_tot, d_tot, ns.lambda_max, p.k_C, math.sqrt(zdq_sq))
-        except ValueError:
+        except (ValueError, TypeError):   # TypeError: lambda_max None
             a_b = math.nan
         delta_tau = B @ z
         zc = z  # fresh: the QP's read-only solution or shutdown_z's new array

@@ -10,6 +10,7 @@ Run: .venv/bin/python -m pytest -q -s test/unit/test_scbf.py   (-s prints the ti
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -753,3 +754,40 @@ def test_qp_upper_bounds():
     assert sol.status is QPStatus.INFEASIBLE
     sol = qp.solve(np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([-0.5 + 5e-7, -3.0]))
     assert sol.status is QPStatus.SOLVED and sol.active.tolist() == [True, True, True, False]
+
+
+def test_supervisor_answers_absurd_but_finite_inputs_and_any_real_lambda(robot):
+    """Bad input gets a refusal and the safe state, never an exception: a Δq so large that
+    the tank's energy terms overflow (‖Δq‖² ~ 1e306, finite inputs) gives the shutdown with
+    its reason and leaves the tank's energy finite; λ_max given as None, np.float32, a 0-d
+    array or an int is answered (None: no α bound, the others as the float); every result
+    has all its fields (the fused path builds the tuple by position)."""
+    params = SupervisorParams()
+    rng = np.random.default_rng(1)
+    loop = ClosedLoop(robot, params, rng)
+    p, _ = robot.dyn.frame_pose(robot.caps[3].link)
+    seen = set()
+    for e in np.linspace(148.0, 156.0, 33):
+        for dk in (0.0, -9.99, 50.0):
+            sup = SafetySupervisor(robot.dyn, robot.caps, params, monitor_only=robot.monitor_only)
+            sup.tank._dk_prev = dk
+            ns, dq_err, u_nom = loop.nominal()
+            res = sup.step(ns, dq_err * 10.0 ** e, u_nom, p + 0.5)
+            assert len(res) == len(type(res)._fields)
+            assert math.isfinite(sup.tank.energy)
+            if res.status is not QPStatus.SOLVED:
+                assert res.shutdown and res.reason
+            seen.add(res.status)
+    assert QPStatus.FAILED in seen or QPStatus.INFEASIBLE in seen   # the overflow was reached
+    sup = SafetySupervisor(robot.dyn, robot.caps, params, monitor_only=robot.monitor_only)
+    ns, dq_err, u_nom = loop.nominal()
+    far = p + 1.0
+    ref = sup.step(ns, dq_err, u_nom, far)
+    for lam in (np.float32(ns.lambda_max), np.array(ns.lambda_max), None):
+        s2 = SafetySupervisor(robot.dyn, robot.caps, params, monitor_only=robot.monitor_only)
+        res = s2.step(dataclasses.replace(ns, lambda_max=lam), dq_err, u_nom, far)
+        assert len(res) == len(type(res)._fields)
+        if lam is None:
+            assert math.isnan(res.alpha_bound)
+        elif float(lam) == ns.lambda_max:
+            assert np.array_equal(res.z, ref.z) and res.alpha_bound == ref.alpha_bound
