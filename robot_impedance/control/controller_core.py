@@ -106,7 +106,6 @@ class ControllerCore:
         self.dyn = Dynamics(desc)
         # The law in force and its bumpless switches (command_limits.LawHost, shared with closed_loop)
         self.host = LawHost(make_law, self.dyn, desc.tool_frame, v['law'], v)
-        self.law, self.fallback = self.host.law, self.host.fallback
         self.watchdog = Watchdog.from_params(desc.dq_max, v)
         self._watchdog_hold = False   # holding since the watchdog tripped (until clear_faults)
         self._tau_last = None
@@ -155,6 +154,18 @@ class ControllerCore:
         self.hold = NullspaceHold()   # a protective stop holds the whole configuration (speed_scale.py)
         self.protective_stop_ticks = 0
         self.scaled_ticks = 0
+
+    # ------------------------------------------------------------ the law
+    @property
+    def law(self):
+        """The law in force: the host's (a switch made through ``host`` between
+        states, as the in-process loops' callers make it, holds at once)."""
+        return self.host.law
+
+    @property
+    def fallback(self):
+        """The law used without a residual (the host's; None for a law without the observer)."""
+        return self.host.fallback
 
     # ------------------------------------------------------------ counters
     @property
@@ -483,7 +494,6 @@ class ControllerCore:
             # update are the present ones) and the command blends over law_blend_time.
             explicit = [k for k in ('x_d', 'q_d') if new[k] != self.p[k]]
             self.host.switch(new['law'], new, explicit)
-            self.law, self.fallback = self.host.law, self.host.fallback
             self._residuals.clear()
             self._wrenches.clear()
             self._pending.clear()

@@ -1,16 +1,17 @@
-"""The closed loop in one process (no ROS): simulator, observer and law called in
-exactly the order and with exactly the inputs the nodes use, so the in-process run
-and the run through ROS in lockstep give the same numbers.
+"""The closed loop in one process (no ROS): the simulator and the cores of the
+observer and controller nodes (ObserverCore, ControllerCore: the per-tick logic the
+nodes run), driven with exactly the inputs, in exactly the order, the nodes get them,
+so the in-process run and the run through ROS in lockstep give the same numbers.
 
 Per control tick k (the ROS graph does the same, message by message):
   1. the simulator's state k: t_k, q_k, q̇_k, the torque applied over [t_{k−1}, t_k]
      (joint_states) and the true external torque (sim/external_torque);
   2. the torque observer's core (ObserverCore, as torque_observer) answers state k: r_k;
-  3. the controller updates its own model with (q_k, q̇_k), its watchdog checks q̇_k
-     and the power of τ_{k−1} if asked (command_limits.Watchdog: a trip holds the arm
-     for the rest of the run), and its law gives τ_k, with r_k when the law uses it, and the
-     F/T wrench of state k (ee_wrench) when the law uses it, blended with the old law's
-     torque after a switch (command_limits.LawHost), then the command limits;
+  3. the controller's core (ControllerCore, as impedance_controller) gets state k, then
+     r_k when its law uses it and the F/T wrench of state k (ee_wrench) when its law uses
+     it, and answers τ_k: its model updated with (q_k, q̇_k), its watchdog (off unless
+     asked: then a trip holds the arm for the rest of the run), the law, the blend with
+     the old law's torque after a switch (command_limits.LawHost), the command limits;
   4. the simulator refuses/clamps τ_k as sim_bridge does and steps one period.
 """
 from __future__ import annotations
@@ -23,10 +24,8 @@ from robot_impedance.sim.scene import SceneConfig
 from robot_impedance.sim.command import sanitize_command
 from robot_impedance.sim.simulator import Simulator
 
-from robot_impedance.control.command_limits import CommandLimiter, LawHost, Watchdog, hold_torque
-from robot_impedance.model.dynamics import Dynamics
-from robot_impedance.control.law_input import LawInput
-from robot_impedance.control.laws import make_law
+from robot_impedance.control.command_limits import Watchdog
+from robot_impedance.control.controller_core import PARAMS as CTL_PARAMS, ControllerCore, NullSink
 
 __all__ = ['Trace', 'run_closed_loop']
 
@@ -64,29 +63,32 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     default: the seed and co-manipulation studies drive the arm into instability on
     purpose); ``Trace.extra['watchdog']`` holds its reason when it tripped."""
     sim = Simulator(scene)
-    dyn = Dynamics(sim.desc)
+    # The impedance_controller node's core, from the node's defaults with ``params`` over
+    # them and ``law`` in force; its watchdog only if asked (_FirstTrip).
+    cp = {s.name: s.default for s in CTL_PARAMS}
+    cp.update(params)
+    cp['law'] = law
+    sink = NullSink()
+    clock = _Clock()
+    core = ControllerCore(sim.desc, cp, sink, clock=clock)
+    core.watchdog = trip = _FirstTrip(Watchdog.from_params(sim.desc.dq_max, cp) if watchdog else None)
+    host, dyn = core.host, core.dyn
+    ctl = core.law
     obs = None
     if observer_gain is not None:
         # The torque_observer node's core (ObserverCore), built from its default
         # parameters with this gain. Its model is the controller's own object here (the
         # node has its own, of the same robot): both update it with the same state each
-        # tick, and its terms are a function of that state only, so the observer's
-        # update is the controller's too.
+        # tick, and its terms are a function of that state only.
         from robot_impedance.control.observer_core import ANSWER, PARAMS as OBS_PARAMS, ObserverCore
         obs_p = {s.name: s.default for s in OBS_PARAMS}
         obs_p.update(robot=sim.desc.name, K_I=observer_gain)
         obs = ObserverCore(sim.desc, obs_p, dyn=dyn)
-    host = LawHost(make_law, dyn, sim.desc.tool_frame, law, params)
-    ctl = host.law
-    limiter = CommandLimiter.from_params(sim.desc.tau_max, params)
-    wd = Watchdog.from_params(sim.desc.dq_max, params) if watchdog else None
-    tripped = ''
-    tau_last = None
     if ctl.needs_external_torque and obs is None:
         raise ValueError(f'law {law} needs the momentum observer')
+    if getattr(ctl, 'needs_supervisor', False):
+        raise ValueError(f'law {law} needs the supervisor (robot_impedance.experiments.seed2.run_inprocess)')
     t_end = int(round((duration if duration is not None else scene.duration) * 1e9))
-    needs_r = ctl.needs_external_torque
-    needs_w = getattr(ctl, 'needs_wrench', False)
     n = sim.n
     fid = dyn.frame_id(sim.desc.tool_frame)
     tau_max = sim.tau_max
@@ -116,23 +118,24 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
         r = None
         if obs is not None and obs.on_state(t_ns, lambda: (q, dq, tau_applied)) == ANSWER:
             r = obs.r            # (its update updated dyn with q, q̇)
-        else:
-            dyn.update(q, dq)
+        elif on_tick is not None:
+            dyn.update(q, dq)    # the hook sees state k's model (a switch takes its targets from it)
         if on_tick is not None:
-            on_tick(t, host)
-            if host.law is not ctl:
-                ctl = host.law
-                needs_r = ctl.needs_external_torque
-                needs_w = getattr(ctl, 'needs_wrench', False)
-        if wd is not None and not tripped:
-            tripped = wd.check(dq, tau_last)
-        if tripped:
-            tau = hold_torque(dyn, limiter.params.hold_damping, limiter.params.nominal_dt)
-        else:
-            x_in = LawInput(t, q, dq, r if needs_r else None, None, sim.wrench() if needs_w else None)
-            tau = host.blend(x_in, ctl.compute(x_in))
-        tau = limiter(t_ns, tau, dyn)   # the controller's command limits (robot_impedance.control.command_limits)
-        tau_last = tau
+            on_tick(t, host)     # (the core's law is the host's: a switch holds at once)
+        ctl = core.law
+        core.state_arrived()
+        core.on_state(t_ns, lambda: (q, dq))
+        if r is not None and ctl.needs_external_torque:
+            core.on_residual(t_ns, lambda: r)
+        if getattr(ctl, 'needs_wrench', False):
+            core.on_wrench(t_ns, lambda: ('world', sim.wrench()))
+        if sink.stamp != t_ns:
+            # an input the law waits for did not come (the observer refused the state):
+            # the controller's wait runs out and it answers with what it has, as the node does
+            clock.now += cp['observer_timeout'] + 1e-6
+            core.idle()
+        tau = sink.tau
+        tripped = trip.reason
         TC[i] = tau
         if x_tool is None:
             x_tool = dyn.frame_origin(fid)   # (it follows the buffer, which every update rewrites)
@@ -158,3 +161,30 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
                  r=None if R is None else R[:i], tau_hat=None if H is None else H[:i], joint_names=sim.joint_names,
                  extra=({k: np.array(v) for k, v in extra.items()} | ({'watchdog': tripped} if tripped else {}))
                  or None)
+
+
+class _Clock:
+    """The controller core's steady clock [s] in process: it moves only when the loop
+    lets a wait run out."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class _FirstTrip:
+    """The controller core's watchdog in process: ``Watchdog``'s check (or none: never
+    trips), keeping the first reason it gave (``Trace.extra['watchdog']``)."""
+
+    def __init__(self, watchdog):
+        self._wd = watchdog
+        self.trips = 0
+        self.reason = ''
+
+    def check(self, dq, tau_prev) -> str:
+        why = self._wd.check(dq, tau_prev) if self._wd is not None else ''
+        if why and not self.reason:
+            self.reason = why
+        return why
