@@ -80,6 +80,11 @@ class ScaleFollower:
         self._tau = None
         self.lag = 0.0
 
+    @property
+    def last(self) -> tuple[float, float]:
+        """The last ``advance``'s answer (τ [s], s)."""
+        return self._tau, self._s
+
     def advance(self, stamp_ns: int, scale: float, stop: bool) -> tuple[float, float]:
         t = stamp_ns * 1e-9
         if self._stamp is not None and (self._s != 1.0 or self.lag != 0.0):

@@ -38,7 +38,6 @@ from robot_impedance.sim.simulator import Simulator
 from robot_impedance.safety.capsules import default_capsules
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.sim.head_trajectory import load_yaml as load_head
-from robot_impedance.control.law_input import LawInput
 from robot_impedance.control.laws import make_law
 from robot_impedance.nodes.procs import experiment_cli
 from robot_impedance.experiments.scenario import load_scenario
@@ -162,14 +161,16 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         if sp['ssm'] or stop_at is not None or (cp['speed_scaling'] and law.needs_supervisor):
             raise ValueError('the in-process predictive loop has no layer 3 (ssm, stop_at): run it synchronous')
         return _run_predictive(sc, scene, sim, head, core, check_prediction)
-    from robot_impedance.control.command_limits import CommandLimiter
-    from robot_impedance.safety.ssm import NullspaceHold, ScaleFollower, law_hold_torque, scaled_reference_torque
-    limiter = CommandLimiter.from_params(sim.desc.tau_max, cp)   # as the controller
-    # As the controller node: the law is sampled at the task time of the scales it
-    # follows (speed_scaling), those the supervisor's core answered.
+    from robot_impedance.control.controller_core import ControllerCore, NullSink
+    # The controller's core (ControllerCore, as the node): with the controller's
+    # ``speed_scaling`` (or ``stop_at``) its law is sampled at the task time of the scales
+    # it follows, those the supervisor's core answered.
     c_scaling = bool(cp['speed_scaling']) and law.needs_supervisor or stop_at is not None
-    cfol = ScaleFollower(int(round(cp['nominal_period'] * 1e9)), int(round(cp['max_stamp_gap'] * 1e9)))
-    chold = NullspaceHold()     # the controller's held configuration of a stop (the core holds the supervisor's)
+    if c_scaling and not law.needs_supervisor:
+        raise ValueError(f'stop_at: law {cp["law"]} follows no speed scale (it needs no supervisor)')
+    sink = NullSink()
+    ccore = ControllerCore(sim.desc, {**cp, 'speed_scaling': c_scaling}, sink)
+    law = ccore.law
     sup, sdyn, layer = core.sup, core.dyn, core.layer
     if timings is not None:
         if layer is not None:
@@ -191,18 +192,13 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
         a = core.answer
         res = a.result
         scale, stop, sep = a.scale if a.scale is not None else (1.0, False, math.nan)
-        dyn.update(st.q, st.dq)
-        delta = tuple(a.z) if law.needs_supervisor else None
-        tau_c, s_c = cfol.advance(st.t_ns, scale, stop) if c_scaling else (t, 1.0)
-        cmd = law.compute(LawInput(tau_c, st.q, st.dq, None, delta))
-        corr = scaled_reference_torque(law, tau_c, s_c)
-        if corr is not None:
-            cmd = cmd + corr
+        ccore.on_state(st.t_ns, lambda: (st.q, st.dq))   # the controller's answer, once its inputs came
+        if law.needs_supervisor:
+            ccore.on_delta(st.t_ns, float(a.z[0]), float(a.z[1]))
         if c_scaling:
-            corr = law_hold_torque(law, chold, st.q, tau_c, s_c, stop, delta)
-            if corr is not None:
-                cmd = cmd + corr
-        tau = limiter(st.t_ns, cmd, dyn)
+            ccore.on_scale(st.t_ns, scale, float(stop))   # (in process layer 3's scale is never lost)
+        tau = sink.tau
+        tau_c, s_c = ccore.follower.last if c_scaling else (t, 1.0)
         pts = np.concatenate([(sdyn._oMf[f].homogeneous @ P)[:3].T for f, P in zip(mon_fids, mon_pts)]) \
             if mon_fids else np.zeros((0, 3))
         rows.append(dict(t=t, q=st.q, dq=st.dq, tau_cmd=tau, e=np.array(law.task_error), head=h,
