@@ -442,7 +442,7 @@ class Watchdog:
 
 
 class LawHost:
-    """The law in force and its switches (the node and closed_loop share it).
+    """The law in force and its switches (ControllerCore's: closed_loop hands it to its on_tick hook).
 
     ``switch(name, params, present)`` builds the new law (and the fallback of a law that
     needs the observer) with its targets from the present state where the switch does

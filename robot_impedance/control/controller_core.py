@@ -104,7 +104,7 @@ class ControllerCore:
         v = params
         self.desc = desc
         self.dyn = Dynamics(desc)
-        # The law in force and its bumpless switches (command_limits.LawHost, shared with closed_loop)
+        # The law in force and its bumpless switches (command_limits.LawHost; closed_loop's on_tick hook gets it)
         self.host = LawHost(make_law, self.dyn, desc.tool_frame, v['law'], v)
         self.watchdog = Watchdog.from_params(desc.dq_max, v)
         self._watchdog_hold = False   # holding since the watchdog tripped (until clear_faults)

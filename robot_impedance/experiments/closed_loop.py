@@ -57,8 +57,9 @@ def run_closed_loop(scene: SceneConfig, law: str, params: dict, *, observer_gain
     """Run ``law`` on ``scene`` for ``duration`` s (default: the scene's).
     ``probe(state, law, sim)``, if given, is called after each tick's answer and
     returns a dict of numbers or arrays; they come back stacked in ``Trace.extra``.
-    ``on_tick(t, host)``, if given, is called before each tick's law with the
-    LawHost (what a user does between states: ``host.law.set_target``, ``host.switch``).
+    ``on_tick(t, host)``, if given, is called before each state reaches the controller
+    with its core's LawHost (what a user does between states: ``host.law.set_target``,
+    ``host.switch``). ``params``: the controller's parameters over its node's defaults.
     ``watchdog``: run the controller's joint-speed and power watchdog too (off by
     default: the seed and co-manipulation studies drive the arm into instability on
     purpose); ``Trace.extra['watchdog']`` holds its reason when it tripped."""

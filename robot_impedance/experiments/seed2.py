@@ -133,12 +133,14 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
                   prediction: str | None = None, check_prediction: bool = False) -> dict:
     """The closed loop in one process, in the order of the ROS graph: the head at
     the state's time, the supervisor's layer 3 (ssm.SeparationLayer, its scale and stop)
-    and its step on the state, the controller's law with the supervisor's delta (variant
-    ns_qp only) and, with the controller's ``speed_scaling``, the scale (the task time
-    of ssm.ScaleFollower) through the controller's command limits, the simulator's
-    step. `head`: a HeadTrajectory in place of the scenario's; `supervisor`, `controller`:
+    and its step on the state (SupervisorCore), the controller's answer to the state
+    (ControllerCore, as the node: the law with the supervisor's delta, variant ns_qp
+    only, and with the controller's ``speed_scaling`` the scale it follows, the task time
+    of speed_scale.ScaleFollower, through its command limits), the simulator's step.
+    `head`: a HeadTrajectory in place of the scenario's; `supervisor`, `controller`:
     parameters over the scenario's; `stop_at` [s]: a protective stop commanded from then
-    on whatever layer 3 says (the stopping measurement, experiments/stopping.py); `timings`: a
+    on whatever layer 3 says (the stopping measurement, experiments/stopping.py; the
+    controller follows the scales then, so the law must need the supervisor); `timings`: a
     dict that receives per-tick lists 'layer3_ns', 'step_ns' (wall) and 'layer3_cpu_ns',
     'step_cpu_ns' (thread CPU) of layer 3's and SafetySupervisor.step's calls, and each
     tick's QP 'status' (robot_impedance.bench.ssm); `prediction`: the supervisor mode
