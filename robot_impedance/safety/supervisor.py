@@ -529,6 +529,16 @@ class SafetySupervisor:
 
         return self._conclude(t0, ns, inputs_ok, head is not None, h, rowstate, nanres, links, alpha, None)
 
+    def _enter_shutdown(self, status, reason) -> np.ndarray:
+        """The safety shutdown (§VI) from this tick on, unless already shut down (its first
+        reason kept); returns the shutdown's z."""
+        if not self._shutdown:
+            self._shutdown = True
+            self._reason = f'{status.value}: {reason}'
+            self._hold = 0.0
+            self.shutdowns += 1
+        return self.shutdown_z()
+
     def _finish(self, t0, sol, status, reason, dq_sq, w_sq, zdq_sq, pq, ns, B, nanres, rowstate, links, h, alpha,
                 violated=None) -> SupervisorResult:
         """The tick's end on every path but the fused kernel's accepted solution: the applied
@@ -537,24 +547,14 @@ class SafetySupervisor:
         if status is QPStatus.SOLVED or status is QPStatus.RELAXED:
             z = sol.z
         else:
-            if not self._shutdown:
-                self._shutdown = True
-                self._reason = f'{status.value}: {reason}'
-                self._hold = 0.0
-                self.shutdowns += 1
-            z = self.shutdown_z()
+            z = self._enter_shutdown(status, reason)
         try:
             self.tank.update(z, pq, w_sq, p.d_n, p.dt)  # the shutdown's z only adds energy: see class docstring
         except (ValueError, TankDepletedError):
             # Finite inputs whose energy terms overflow (‖Δq‖² near 1e306) give a non-finite
             # energy: the tank keeps its energy and the tick is the shutdown's, with the reason.
             status, reason = QPStatus.FAILED, 'link (none), row tank: non-finite tank energy (inputs out of range)'
-            if not self._shutdown:
-                self._shutdown = True
-                self._reason = f'{status.value}: {reason}'
-                self._hold = 0.0
-                self.shutdowns += 1
-            z = self.shutdown_z()
+            z = self._enter_shutdown(status, reason)
         self._zdq_prev = math.sqrt(zdq_sq)
         z0, z1 = z.tolist()
         k_tot, d_tot = p.k_n + z0, p.d_n + z1
