@@ -1,6 +1,6 @@
 """`compose`: the simulator, controller, observer, supervisor and head publisher in
 one process. The nodes keep their names, topics and parameter services; the process
-stops cleanly within a second of a signal (rosutil.exit_limit), ends with the simulator's run, and refuses
+stops cleanly soon after a signal (rosutil.exit_limit), ends with the simulator's run, and refuses
 what it cannot run. (That a composed lockstep run gives the same trajectory as
 separate processes: test_scenario.py.)"""
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Lifecycle: every node, mid-run in one graph (sim_bridge in lockstep with the
 controller, the observer, the supervisor, the head publisher and the recorder),
-exits cleanly (code 0) within a second of SIGINT or SIGTERM (rosutil.exit_limit: 1 s
-scaled by the machine's load per core); the recorder's bag is
+exits cleanly (code 0) soon after SIGINT or SIGTERM (rosutil.exit_limit: 3 s, for a
+shared machine; 0.5-0.8 s unloaded); the recorder's bag is
 closed and readable with what it recorded. (Restarting a node rejoins the graph:
 test_faults_kill.py; the recorder's exact contents after SIGINT/SIGTERM/SIGKILL:
 test_recorder.py.)"""
