@@ -2,7 +2,6 @@
 until a condition or a deadline, parameter services, and node processes."""
 from __future__ import annotations
 
-import os
 import threading
 import time
 from contextlib import contextmanager
