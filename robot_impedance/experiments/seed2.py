@@ -199,6 +199,8 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
             ccore.on_delta(st.t_ns, float(a.z[0]), float(a.z[1]))
         if c_scaling:
             ccore.on_scale(st.t_ns, scale, float(stop))   # (in process layer 3's scale is never lost)
+        if sink.stamp != st.t_ns:   # never the previous tick's torque: the core refused an input of this one
+            raise RuntimeError(f'the controller core did not answer the state at t = {t:.6f} s')
         tau = sink.tau
         tau_c, s_c = ccore.follower.last if c_scaling else (t, 1.0)
         pts = np.concatenate([(sdyn._oMf[f].homogeneous @ P)[:3].T for f, P in zip(mon_fids, mon_pts)]) \
