@@ -89,8 +89,17 @@ def test_kill_9_of_the_supervisor_turns_the_nullspace_stiffness_off_until_cleare
     sup2 = NodeProcess('scbf_supervisor', params={'robot': 'panda'}, log_path=tmp_path / 'sup2.log')
     with client() as c, running(ctl, sup, sim):
         st = Status(c, 'controller/status')
-        assert c.spin_until(lambda: st.int('answered') > 100, 60), st.v
-        assert st.v.get('nullspace_stiffness_off') == 'False' and st.int('fallback_ticks') == 0, st.v
+        # As with the observer, the first states may fall back: the controller's reader of
+        # the deltas matches the supervisor's publisher asynchronously. That start-up
+        # silence latches like any other; once the deltas arrive it clears.
+        assert c.spin_until(lambda: st.int('answered') > 100 and st.v.get('fault') == '', 60), st.v
+        if st.v.get('nullspace_stiffness_off') == 'True':
+            assert 'supervisor_silent' in st.v['latched_keys'], st.v
+            assert c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request()).success
+            assert c.spin_until(lambda: st.v.get('nullspace_stiffness_off') == 'False', 10), st.v
+        n_fb, n_ans = st.int('fallback_ticks'), st.int('answered')
+        assert c.spin_until(lambda: st.int('answered') > n_ans + 200, 60), st.v
+        assert st.int('fallback_ticks') == n_fb and st.v['nullspace_stiffness_off'] == 'False', st.v
         _kill9(sup)
         assert c.spin_until(lambda: 'supervisor silent' in st.v.get('fault', ''), 30), st.v
         assert st.v['nullspace_stiffness_off'] == 'True'
