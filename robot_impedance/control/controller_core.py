@@ -98,12 +98,17 @@ class ControllerCore:
     mapping of PARAMS); ``take_params``: called before each answer, returns a new
     snapshot or None (the node's ParamSet.take); ``log``: an object with ``error``
     and ``info`` methods (or None); ``clock``: the steady clock [s] of the waits;
-    ``now_ns``: the node clock [ns] or None when it is not a trusted time base."""
+    ``now_ns``: the node clock [ns] or None when it is not a trusted time base;
+    ``dyn``: a Dynamics of ``desc`` to share (an in-process loop's), else its own."""
 
-    def __init__(self, desc, params, sink, *, take_params=None, log=None, clock=time.monotonic, now_ns=None):
+    def __init__(self, desc, params, sink, *, take_params=None, log=None, clock=time.monotonic, now_ns=None,
+                 dyn=None):
         v = params
         self.desc = desc
-        self.dyn = Dynamics(desc)
+        # The model: its own (the node), or one an in-process loop shares with the
+        # supervisor's core, updated with the same state each tick (Dynamics.update
+        # skips a state it holds bit for bit; its terms are a function of the state only).
+        self.dyn = Dynamics(desc) if dyn is None else dyn
         # The law in force and its bumpless switches (command_limits.LawHost; closed_loop's on_tick hook gets it)
         self.host = LawHost(make_law, self.dyn, desc.tool_frame, v['law'], v)
         self.watchdog = Watchdog.from_params(desc.dq_max, v)

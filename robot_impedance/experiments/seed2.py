@@ -171,7 +171,9 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     if c_scaling and not law.needs_supervisor:
         raise ValueError(f'stop_at: law {cp["law"]} follows no speed scale (it needs no supervisor)')
     sink = NullSink()
-    ccore = ControllerCore(sim.desc, {**cp, 'speed_scaling': c_scaling}, sink)
+    # The controller's model is the supervisor core's object here (each node has its own,
+    # of the same robot): both update it with the tick's state, the supervisor first.
+    ccore = ControllerCore(sim.desc, {**cp, 'speed_scaling': c_scaling}, sink, dyn=core.dyn)
     law = ccore.law
     sup, sdyn, layer = core.sup, core.dyn, core.layer
     if timings is not None:

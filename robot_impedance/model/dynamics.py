@@ -111,11 +111,16 @@ class Dynamics:
         if q.shape != self._shape or dq.shape != self._shape:
             self._vec(q, "q")
             self._vec(dq, "dq")
-        # One compiled pass (kernels.dynamics.store_state) checks both and, if finite,
-        # copies them into this object's own state buffers (rewritten in place: the
+        # One compiled pass (kernels.dynamics.store_state) checks both and, if finite and
+        # new, copies them into this object's own state buffers (rewritten in place: the
         # `q` and `dq` properties hand out copies); the per-array check only runs to
         # name the culprit.
-        if not _store_state(q, dq, self._q, self._dq):
+        stored = _store_state(q, dq, self._q, self._dq)
+        if stored == 2 and self._ready:
+            # The state this object holds, bit for bit (the observer's and the controller's
+            # update of one shared model in a tick): every result and cache stands.
+            return
+        if not stored:
             for name, a in (("q", q), ("dq", dq)):
                 if not np.all(np.isfinite(a)):
                     raise ValueError(f"{name} must be finite, got {a}")

@@ -317,8 +317,18 @@ def test_nodes_scale_stop_and_a_silent_supervisor_stops_until_cleared(tmp_path):
                                    LATCHED_QOS)
         c.node.create_subscription(DiagnosticStatus, 'scbf_supervisor/status', lambda m: ss.update(status_values(m)),
                                    LATCHED_QOS)
-        assert c.spin_until(lambda: int(cs.get('answered', 0)) > 500, 120), cs
-        assert int(cs['protective_stop_ticks']) == 0 and int(cs['scaled_ticks']) == 0, cs
+        assert c.spin_until(lambda: int(cs.get('answered', 0)) > 500 and cs.get('fault') == '', 120), cs
+        if cs.get('latched_keys'):
+            # The first states fell back while the controller's readers of the scale and delta
+            # matched the supervisor's publishers (asynchronous, as in test_faults_kill): that
+            # start-up silence latches like any other and is cleared once they arrive.
+            assert set(cs['latched_keys'].split(',')) <= {'scale_silent', 'supervisor_silent'}, cs
+            assert c.call(Trigger, '/impedance_controller/clear_faults', Trigger.Request()).success
+            assert c.spin_until(lambda: cs.get('latched_keys') == '', 10), cs
+        n_stop, n_scaled, n_ans = (int(cs[k]) for k in ('protective_stop_ticks', 'scaled_ticks', 'answered'))
+        assert c.spin_until(lambda: int(cs.get('answered', 0)) > n_ans + 300, 60), cs
+        assert int(cs['answered']) < 2500, cs          # still the far head (t < 3 s of sim time)
+        assert int(cs['protective_stop_ticks']) == n_stop and int(cs['scaled_ticks']) == n_scaled, cs
         assert c.spin_until(lambda: int(ss.get('protective_stops', 0)) >= 1, 180), ss
         assert c.spin_until(lambda: int(cs.get('protective_stop_ticks', 0)) > 10, 60), cs
         assert int(cs['scaled_ticks']) > 0 and cs.get('fault') == '', cs

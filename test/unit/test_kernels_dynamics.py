@@ -30,7 +30,7 @@ def test_store_state_copies_finite_states_and_refuses_the_others():
             q.setflags(write=False)            # read-only inputs are taken as they are
         before = q_out.copy(), dq_out.copy()
         ok = store_state(q, dq, q_out, dq_out)
-        assert ok == _finite_ref(q, dq), k
+        assert bool(ok) == _finite_ref(q, dq) and ok in (0, 1), k
         if ok:
             assert np.array_equal(q_out, q) and np.array_equal(dq_out, dq)
         else:                                  # untouched
@@ -41,6 +41,27 @@ def test_store_state_copies_finite_states_and_refuses_the_others():
     assert np.array_equal(q_out, A[:, 1]) and np.array_equal(dq_out, A[:, 2])
     # 1e308 · 0 is 0: large finite values pass (no overflow, unlike a sum of squares)
     assert store_state(np.full(7, 1e308), np.full(7, -1e308), q_out, dq_out)
+
+
+def test_store_state_tells_the_state_it_holds_bit_for_bit():
+    rng = np.random.default_rng(RNG_SEED + 1)
+    q_out, dq_out = np.zeros(7), np.zeros(7)
+    for k in range(200):
+        q, dq = rng.normal(0, 2, 7), rng.normal(0, 2, 7)
+        assert store_state(q, dq, q_out, dq_out) == 1
+        assert store_state(q.copy(), dq.copy(), q_out, dq_out) == 2      # the same values: nothing written
+        changed = (q.copy(), dq.copy())
+        i = k % 7
+        x = changed[k % 2]
+        x[i] = np.nextafter(x[i], np.inf) if k % 3 else -x[i]
+        assert store_state(*changed, q_out, dq_out) == 1, k              # one ULP away, or the sign: stored
+        assert np.array_equal(q_out, changed[0]) and np.array_equal(dq_out, changed[1])
+    z = np.zeros(7)
+    assert store_state(z, z, q_out, dq_out) == 1 and store_state(z, z, q_out, dq_out) == 2
+    assert store_state(-z, z, q_out, dq_out) == 1 and np.signbit(q_out).all()   # -0.0 is not 0.0
+    bad = z.copy()
+    bad[3] = np.nan
+    assert store_state(bad, z, q_out, dq_out) == 0
 
 
 @pytest.fixture(scope='module')
@@ -106,3 +127,26 @@ def test_update_gives_pinocchios_terms_and_the_accessors_contract(dyn):
         if prev is not None:                                    # the previous tick's copies are intact
             assert np.array_equal(prev[0], prev[1])
         prev = (g, g.copy())
+
+
+def test_an_unchanged_state_keeps_every_result_and_a_changed_one_recomputes(dyn):
+    """The second update with the state the model holds (the observer's and the
+    controller's update of one shared model in a tick) skips Pinocchio's pass: the
+    cached terms are the same objects; any other state, also a return to an earlier
+    one, gives that state's terms; a fresh model at q = 0 computes on its first update."""
+    fresh = Dynamics(dyn.desc)
+    fresh.update(np.zeros(7), np.zeros(7))                  # the buffers' initial values
+    ref = dyn.model.createData()
+    pin.computeAllTerms(dyn.model, ref, np.zeros(7), np.zeros(7))
+    assert np.array_equal(fresh.mass(), ref.M) and np.array_equal(fresh.gravity(), ref.g)
+    rng = np.random.default_rng(RNG_SEED + 2)
+    states = [(rng.normal(size=7), rng.normal(size=7)) for _ in range(3)]
+    for k in range(12):
+        q, dq = states[k % 3] if k % 4 else states[0]
+        dyn.update(q, dq)
+        M, g, C = dyn.mass(), dyn.gravity(), dyn.coriolis_matrix_view()
+        dyn.update(q.copy(), dq.copy())
+        assert dyn.mass() is M and dyn.gravity() is g and dyn.coriolis_matrix_view() is C
+        pin.computeAllTerms(dyn.model, ref, q, dq)
+        assert np.array_equal(M, ref.M) and np.array_equal(dyn.nonlinear(), ref.nle)
+        assert np.array_equal(C, pin.computeCoriolisMatrix(dyn.model, dyn.model.createData(), q, dq))
