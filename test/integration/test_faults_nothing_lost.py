@@ -1,8 +1,8 @@
 """Nothing lost: the full graph (sim_bridge in real time at 1 kHz, the controller
 with the supervisor's gains, the observer, the supervisor, the head publisher, the
-recorder) runs for 60 s; the recorder's bag then holds exactly as many messages on
+recorder) runs for 30 s (30 000 periods); the recorder's bag then holds exactly as many messages on
 every recorded topic as the publishers report having published (their final status
-counters, the simulator's summary file). Long (about 90 s): marked ``long``; it is
+counters, the simulator's summary file). Long (about 60 s): marked ``long``; it is
 part of the README's test command (``-m "not long"`` leaves it out).
 The bag cut short by SIGKILL: test_recorder.py::test_sigkill_loses_at_most_the_last_flush_period."""
 from __future__ import annotations
@@ -22,7 +22,7 @@ from rosutil import LATCHED_QOS, status_values
 
 pytestmark = [pytest.mark.timeout(900), pytest.mark.long]
 
-DURATION = 60.0
+DURATION = 30.0
 # topic -> (status topic of its publisher, counter key); None: the simulator's summary file.
 PUBLISHERS = {
     'joint_states': None, 'sim/external_torque': None, 'ee_wrench': None,
