@@ -269,6 +269,8 @@ def _run_predictive(sc, scene, sim, head, score, check: bool = False) -> dict:
         p = pred.predicted
         err_q = float(np.linalg.norm(st.q - p[1])) if p is not None and p[0] == st.t_ns else np.nan
         core.on_state(st.t_ns, lambda: (st.q, st.dq))
+        if sink.stamp != st.t_ns:   # never the previous tick's torque: the core refused an input of this one
+            raise RuntimeError(f'the controller core did not answer the state at t = {t:.6f} s')
         tau = sink.tau
         e = np.array(core.law.task_error)
         h_true = np.full(n_bf, np.nan)
