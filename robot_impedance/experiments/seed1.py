@@ -126,19 +126,26 @@ def metrics(tr: Trace, p: dict, scene, k_i: float = 8.0) -> dict:
     after = tr.t > c1
     tail = tr.t > tr.t[-1] - 1.0
     ext_peak = float(np.linalg.norm(tr.tau_ext, axis=1).max())
+    def mm(x, mask, how):
+        # A window the run does not reach (a shortened run) gives None, never NaN.
+        if not mask.any():
+            return None
+        v = x[mask]
+        return 1e3 * float(v.max() if how == 'max' else v.mean() if how == 'mean' else np.sqrt(np.mean(v ** 2)))
+
     out.update({
         'contact': [c0, c1],
         'hold': [t1, t2],
-        'task_error_peak_mm': 1e3 * float(err[inc].max()),
-        'task_error_rms_mm': 1e3 * float(np.sqrt(np.mean(err[inc] ** 2))),
-        'task_error_end_of_hold_mm': 1e3 * float(err[hold_end].mean()),
-        'task_error_after_release_max_mm': 1e3 * float(err[after].max()) if after.any() else None,
-        'task_error_final_mm': 1e3 * float(err[tail].mean()),
-        'task_error_hold_rms_mm': 1e3 * float(np.sqrt(np.mean(err[hold] ** 2))),
-        'task_error_changing_rms_mm': 1e3 * float(np.sqrt(np.mean(err[ramp] ** 2))),
-        'task_error_hf_hold_rms_mm': 1e3 * float(np.sqrt(np.mean(hf[hold] ** 2))),
-        'task_error_hf_changing_rms_mm': 1e3 * float(np.sqrt(np.mean(hf[ramp] ** 2))),
-        'tau_ext_hold_Nm': np.round(tr.tau_ext[hold_end].mean(axis=0), 3).tolist(),
+        'task_error_peak_mm': mm(err, inc, 'max'),
+        'task_error_rms_mm': mm(err, inc, 'rms'),
+        'task_error_end_of_hold_mm': mm(err, hold_end, 'mean'),
+        'task_error_after_release_max_mm': mm(err, after, 'max'),
+        'task_error_final_mm': mm(err, tail, 'mean'),
+        'task_error_hold_rms_mm': mm(err, hold, 'rms'),
+        'task_error_changing_rms_mm': mm(err, ramp, 'rms'),
+        'task_error_hf_hold_rms_mm': mm(hf, hold, 'rms'),
+        'task_error_hf_changing_rms_mm': mm(hf, ramp, 'rms'),
+        'tau_ext_hold_Nm': np.round(tr.tau_ext[hold_end].mean(axis=0), 3).tolist() if hold_end.any() else None,
         'tau_ext_peak_norm_Nm': ext_peak,
         'joint_deflection_max_deg': np.degrees(np.abs(tr.q[inc] - q_d).max(axis=0)).round(3).tolist(),
         'joint_offset_final_deg': np.degrees(np.abs(tr.q[tail] - q_d).mean(axis=0)).round(3).tolist(),

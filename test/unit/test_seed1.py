@@ -179,3 +179,23 @@ def test_observer_adapts_at_the_rates_of_the_analysis():
     assert 0.8 * slow < rates['per_sample'] < 1.3 * slow, (rates, slow)
     lo, hi = p['Gamma_f'] / p['K'] * eig[0], p['Gamma_f'] / p['K'] * eig[-1]
     assert lo < rates['continuous'] < hi, (rates, lo, hi)
+
+
+def test_a_run_that_ends_inside_the_hold_gives_none_for_the_windows_it_never_reached():
+    """Shortened to 4 s (contact from ~1.7 s, the hold to 12.6 s): the end of the hold and
+    the release are not reached, so their figures are None (JSON null), never NaN, with no
+    numpy warning; the figures of the windows reached are finite; the claims are "not
+    measured"."""
+    import warnings
+    sc = seed1._scenario(seed1.CASES['I'])
+    tr, p = seed1.run_inprocess('I', duration=4.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        m = seed1.metrics(tr, p, seed1._scene(sc, duration=4.0))
+    for k in ('task_error_end_of_hold_mm', 'task_error_after_release_max_mm', 'tau_ext_hold_Nm'):
+        assert m[k] is None, k
+    for k in ('task_error_peak_mm', 'task_error_rms_mm', 'task_error_final_mm', 'task_error_hold_rms_mm',
+              'task_error_changing_rms_mm'):
+        assert np.isfinite(m[k]) and m[k] > 0, k
+    rows = seed1.claims({'cases': {'I': m, 'II': m, 'III': m}, 'checks': {}})
+    assert rows and all(r['verdict'] == 'not measured' for r in rows)
