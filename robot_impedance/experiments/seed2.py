@@ -170,6 +170,11 @@ def run_inprocess(variant: str, experiment: str = 'static_head', *, head=None, s
     c_scaling = bool(cp['speed_scaling']) and law.needs_supervisor or stop_at is not None
     if c_scaling and not law.needs_supervisor:
         raise ValueError(f'stop_at: law {cp["law"]} follows no speed scale (it needs no supervisor)')
+    if c_scaling and stop_at is None and not sp['ssm']:
+        # The supervisor publishes scbf/speed_scale only with layer 3 on: in the graph this
+        # controller waits for a scale that never comes and stops (fault scale_silent).
+        raise ValueError('the controller\'s speed_scaling follows the supervisor\'s scale, which it gives only '
+                         'with ssm on: through ROS this controller would hold a protective stop (scale_silent)')
     sink = NullSink()
     # The controller's model is the supervisor core's object here (each node has its own,
     # of the same robot): both update it with the tick's state, the supervisor first.

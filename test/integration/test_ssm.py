@@ -282,6 +282,19 @@ def _head_file(tmp_path, hand):
     return p
 
 
+def test_the_inprocess_loop_refuses_a_controller_that_follows_a_scale_nobody_gives():
+    """speed_scaling on with layer 3 off: through ROS the controller waits for a scale the
+    supervisor never publishes and holds a protective stop (scale_silent); the in-process
+    loop says so and refuses to run, rather than giving a run at full speed."""
+    from robot_impedance.experiments import seed2
+    with pytest.raises(ValueError, match='scale_silent'):
+        seed2.run_inprocess('ns_qp', 'paper', supervisor={'ssm': False}, controller={'speed_scaling': True},
+                            duration=0.01)
+    tr = seed2.run_inprocess('ns_qp', 'paper', supervisor={'ssm': True}, controller={'speed_scaling': True},
+                             duration=0.01)
+    assert len(tr['t']) == 11
+
+
 def test_nodes_scale_stop_and_a_silent_supervisor_stops_until_cleared(tmp_path):
     """Through real topics (sim_bridge lockstep, impedance_controller with speed_scaling,
     scbf_supervisor with ssm): a far head leaves the task at full speed; a head walking
