@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robot_impedance.model.dynamics import Dynamics
 from robot_impedance.kernels.dynamics import store_state
@@ -150,3 +152,42 @@ def test_an_unchanged_state_keeps_every_result_and_a_changed_one_recomputes(dyn)
         pin.computeAllTerms(dyn.model, ref, q, dq)
         assert np.array_equal(M, ref.M) and np.array_equal(dyn.nonlinear(), ref.nle)
         assert np.array_equal(C, pin.computeCoriolisMatrix(dyn.model, dyn.model.createData(), q, dq))
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(seq=st.lists(st.tuples(st.integers(0, 3), st.sampled_from(['terms', 'coriolis', 'minv', 'jacobian', 'bad'])),
+                    min_size=1, max_size=25))
+def test_any_sequence_of_repeated_states_reads_what_a_fresh_model_reads(seq):
+    """A random sequence of updates over a pool of four states (repeats, returns to an
+    earlier one, a refused non-finite state between them) and reads of any term: every
+    read equals, bit for bit, what a model updated once with that state gives."""
+    desc = load_robot('panda')
+    rng = np.random.default_rng(RNG_SEED + 3)
+    pool = [(rng.uniform(desc.q_lower, desc.q_upper), rng.normal(size=7)) for _ in range(4)]
+    pool[3] = (pool[3][0], np.where(rng.random(7) < 0.5, 0.0, -0.0))     # signed zeros in q̇ ...
+    pool[2] = (pool[3][0].copy(), -pool[3][1])                           # ... equal to these, not the same bits
+    dyn, fid = Dynamics(desc), None
+    held = None
+    for i, read in seq:
+        q, dq = pool[i]
+        if read == 'bad':
+            bad = q.copy()
+            bad[i] = np.nan
+            with pytest.raises(ValueError):
+                dyn.update(bad, dq)
+        else:
+            dyn.update(q.copy(), dq.copy())
+            held = i
+        if held is None:
+            continue
+        ref = Dynamics(desc)
+        ref.update(*pool[held])
+        fid = ref.frame_id(desc.tool_frame)
+        got = {'terms': lambda d: (d.mass(), d.nonlinear(), d.gravity(), d.frame_origin(fid)),
+               'coriolis': lambda d: (d.coriolis_matrix(),),
+               'minv': lambda d: (d.mass_inverse(),),
+               'jacobian': lambda d: (d.frame_jacobian(desc.tool_frame), d.frame_jdot_qdot(desc.tool_frame))}
+        for a, b in zip(got['terms' if read == 'bad' else read](dyn), got['terms' if read == 'bad' else read](ref)):
+            assert np.array_equal(a, b)
+        assert np.array_equal(dyn.q, pool[held][0]) and np.array_equal(dyn.dq, pool[held][1])
+        assert np.array_equal(np.signbit(dyn.dq), np.signbit(pool[held][1]))
