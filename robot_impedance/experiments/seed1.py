@@ -126,6 +126,7 @@ def metrics(tr: Trace, p: dict, scene, k_i: float = 8.0) -> dict:
     after = tr.t > c1
     tail = tr.t > tr.t[-1] - 1.0
     ext_peak = float(np.linalg.norm(tr.tau_ext, axis=1).max())
+
     def mm(x, mask, how):
         # A window the run does not reach (a shortened run) gives None, never NaN.
         if not mask.any():
