@@ -420,6 +420,7 @@ class Watchdog:
 
     def __init__(self, dq_max, factor: float, max_power: float):
         self.dq_lim = np.asarray(dq_max, dtype=float).reshape(-1) * float(factor)
+        self._lim = self.dq_lim.tolist()     # the same limits as Python floats (`check`'s usual tick)
         self.max_power = float(max_power)
         self.trips = 0
 
@@ -428,6 +429,31 @@ class Watchdog:
         return cls(dq_max, _get(p, 'max_joint_speed_factor'), _get(p, 'max_power'))
 
     def check(self, dq, tau_prev) -> str:
+        # The usual tick (float64 (n,) arrays, every joint finite and within its limit, the
+        # power clearly below max_power) in Python floats: ~2 µs against ~9.5 for the numpy
+        # form below, which decides everything else. The same verdict: |q̇_i| > lim_i or a
+        # non-finite q̇_i is what the numpy form trips on; the power is summed in another
+        # order than numpy's, so only a sum below max_power by far more than any rounding
+        # of 7 non-negative terms (relative 1e-12) is taken here.
+        lim = self._lim
+        if (type(dq) is np.ndarray and dq.dtype == np.float64 and dq.shape == (len(lim),)
+                and (tau_prev is None or (type(tau_prev) is np.ndarray and tau_prev.dtype == np.float64
+                                          and tau_prev.shape == dq.shape))):
+            v = dq.tolist()
+            for x, lx in zip(v, lim):
+                if abs(x) > lx or not math.isfinite(x):
+                    break
+            else:
+                if tau_prev is None:
+                    return ''
+                power = 0.0
+                for t, x in zip(tau_prev.tolist(), v):
+                    power += abs(t * x)
+                if power * (1.0 + 1e-12) < self.max_power:
+                    return ''
+        return self._check_numpy(dq, tau_prev)
+
+    def _check_numpy(self, dq, tau_prev) -> str:
         dq = np.asarray(dq, dtype=float)
         over = np.abs(dq) > self.dq_lim
         if over.any() or not np.all(np.isfinite(dq)):

@@ -27,6 +27,7 @@ Input guards (each refusal counted in ``refusals`` / ``stamps`` and logged throt
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -426,7 +427,7 @@ class ControllerCore:
         if not self._input_stamp_ok(stamp, self.bad_delta):
             return
         d = (dk, dd)
-        if not all(np.isfinite(d)):
+        if not (math.isfinite(dk) and math.isfinite(dd)):   # (np.isfinite of the pair costs ~2 µs)
             self.bad_delta('non-finite null-space delta')
             return
         self._keep(self._deltas, stamp, d)

@@ -329,6 +329,57 @@ def test_watchdog_trips_on_speed_and_power():
     assert 'joint' in w.check(np.full(7, np.nan), None)
 
 
+def test_watchdog_python_tick_gives_the_numpy_verdict():
+    """`check`'s Python-float path answers exactly as its numpy form (`_check_numpy`) on
+    seeded states: within and beyond the speed limits, non-finite speeds and torques, and
+    powers at max_power to the last bits (where the path hands over to numpy)."""
+    desc = load_robot('panda')
+    w = Watchdog(desc.dq_max, 1.0, 100.0)
+    lim = np.asarray(desc.dq_max, dtype=float)
+    rng = np.random.default_rng(20261225)
+    cases = []
+    for _ in range(3000):
+        dq = rng.uniform(-1.1, 1.1, 7) * lim
+        tau = rng.normal(0.0, 30.0, 7)
+        cases.append((dq, tau))
+        cases.append((dq, None))
+        p = float(np.abs(tau * dq).sum())
+        if p > 0.0:   # scaled so that the power is max_power within a few ULP
+            s = 100.0 / p * (1.0 + rng.integers(-4, 5) * 2.0 ** -52)
+            cases.append((dq / 2.0, tau * 2.0 * s))
+            cases.append((dq, tau * s))
+    for bad in (np.nan, np.inf, -np.inf):
+        dq = np.zeros(7)
+        dq[2] = bad
+        cases.append((dq, None))
+        cases.append((np.full(7, 0.1), np.full(7, bad)))
+    cases.append((lim.copy(), None))                     # at the limit: not beyond it
+    cases.append((list(lim * 0.5), [1.0] * 7))           # not arrays: the numpy form alone
+    n_power = 0
+    for dq, tau in cases:
+        why = w.check(dq, tau)
+        assert why == w._check_numpy(dq, tau)
+        n_power += 'power' in why
+    assert 0 < n_power < len(cases)     # both verdicts of the power test were taken
+    # max_power between a left-to-right sum of |τ_i q̇_i| and numpy's (another order from
+    # 8 terms on: a 20-joint chain): the verdict is numpy's whichever side the Python sum
+    # falls on.
+    lim = np.linspace(1.0, 3.0, 20)
+    split = 0
+    for _ in range(2000):
+        dq, tau = rng.uniform(-0.9, 0.9, 20) * lim, rng.normal(0.0, 30.0, 20)
+        p_np = float(np.abs(tau * dq).sum())
+        p_py = 0.0
+        for a, b in zip(tau.tolist(), dq.tolist()):
+            p_py += abs(a * b)
+        if p_py != p_np:
+            split += 1
+            for m in (p_py, p_np, min(p_py, p_np)):
+                wm = Watchdog(lim, 1.0, m)
+                assert wm.check(dq, tau) == wm._check_numpy(dq, tau)
+    assert split > 0
+
+
 def test_law_switch_is_bumpless_and_starts_from_the_present_pose():
     """At the switch the command is the old law's; it blends into the new law's over
     law_blend_time; the new law's targets are the present pose (x_d, q_d not given)."""
