@@ -43,6 +43,12 @@ _CONTACT_TYPES = (
 )
 
 
+def _finite3(v: np.ndarray) -> bool:
+    """All 3 entries of v finite, in Python floats (np.all(np.isfinite(v)) costs ~3 µs)."""
+    x, y, z = v.tolist()
+    return math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+
+
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b of two 3-vectors (np.cross costs tens of µs per call in numpy 2)."""
     a0, a1, a2 = a.tolist()
@@ -238,7 +244,7 @@ class Simulator:
         if self.scene.head is None:
             return
         p = np.asarray(position, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
+        if p.shape != (3,) or not _finite3(p):
             raise ValueError(f'head position must be 3 finite values, got {position!r}')
         self.data.mocap_pos[self._head_mocap] = p
 

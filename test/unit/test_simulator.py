@@ -171,6 +171,16 @@ def test_head_contact_is_external_torque_with_the_right_sign():
     assert after.tau_ext @ toward < 0
 
 
+def test_set_head_moves_the_head_and_refuses_what_is_not_3_finite_values():
+    sim = Simulator(load_scene('panda_seed2'))
+    sim.set_head(np.array([0.4, -0.1, 0.7]))
+    np.testing.assert_array_equal(sim.data.mocap_pos[sim._head_mocap], [0.4, -0.1, 0.7])
+    for bad in ([np.nan, 0.0, 0.5], [0.0, np.inf, 0.5], [0.0, 0.0, -np.inf], [0.1, 0.2], [[0.1, 0.2, 0.3]]):
+        with pytest.raises(ValueError, match='3 finite values'):
+            sim.set_head(bad)
+        np.testing.assert_array_equal(sim.data.mocap_pos[sim._head_mocap], [0.4, -0.1, 0.7])   # the last good one
+
+
 def test_friction_is_in_the_simulated_arm_only():
     """Viscous friction: the dynamics identity is off by exactly −b q̇ (the arm's
     friction is not external torque); Coulomb friction holds a small imbalance."""
