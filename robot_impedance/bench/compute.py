@@ -358,12 +358,16 @@ def supervisor_benchmark(states: States, ticks: int = 9000, head=SUPERVISOR_HEAD
 
 
 def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed: bool = True,
-               control_period: float | None = None) -> dict:
+               control_period: float | None = None, shared_model: bool | None = None) -> dict:
     """The seed-2 closed loop in one process, as robot_impedance.experiments.seed2.run_inprocess
     runs it (the ROS graph's order: head at the state's time, the scbf_supervisor's
     tick, the controller's law with the supervisor's delta, the simulator's step),
     for ``seconds`` of scenario ``name``. With ``timed`` each stage is timed per
-    tick; the loop's wall time (setup excluded) gives the in-process real-time factor."""
+    tick, the controller on its own model (its tick as the node's: its own
+    ``dyn.update``); without, the controller's law reads the supervisor's model, as in
+    run_inprocess (one ``Dynamics.update`` per state; the same state, so the same
+    numbers), and the loop's wall time (setup excluded) gives the in-process real-time
+    factor. ``shared_model`` (default: not ``timed``) chooses the model apart."""
     from robot_impedance.sim.scene import load_scene
     from robot_impedance.sim.command import sanitize_command
 
@@ -377,6 +381,10 @@ def seed2_loop(name: str = 'seed2_ns_qp', seconds: float | None = None, *, timed
     scene = load_scene(simp['scene'], **{k: v for k, v in over.items() if v is not None})
     t_setup = time.perf_counter()
     sim, head, dyn, law, sdyn, slaw, sup = seed2.build_graph(sc, scene)
+    if (not timed) if shared_model is None else shared_model:
+        from robot_impedance.control.laws import make_law
+        cp = seed2.node_params(sc)[0]
+        dyn, law = sdyn, make_law(cp['law'], sdyn, cp)   # as run_inprocess: one model, updated by the supervisor first
     setup = time.perf_counter() - t_setup
     pc, tt = time.perf_counter_ns, time.thread_time_ns
     over_ns = _clock_overhead_ns() if timed else 0
