@@ -7,6 +7,7 @@ import cProfile
 import json
 import math
 
+import numpy as np
 import pytest
 
 from robot_impedance import benchmark as B
@@ -195,3 +196,20 @@ def test_seed2_supervisor_and_loop():
     assert any('as the node' in g['goal'] for g in goals)
     goals = B.evaluate_goals({'inprocess': ip})
     assert any('in-process >= 10x' in g['goal'] and '(seed 2)' in g['goal'] for g in goals)
+
+
+def test_seed2_loop_shared_model_gives_the_torques_of_separate_models(monkeypatch):
+    """The in-process seed-2 loop with the controller's law on the supervisor's model
+    (the in-process figure, as seed2.run_inprocess) commands the torques, bit for bit,
+    that it commands with the controller on a model of its own (the nodes' form)."""
+    from robot_impedance.sim.simulator import Simulator
+    commands = []
+    step = Simulator.step
+    monkeypatch.setattr(Simulator, 'step', lambda self, tau: (commands.append(tau.copy()), step(self, tau))[1])
+    runs = []
+    for shared in (False, True):
+        commands.clear()
+        r = B.seed2_loop('seed2_ns_qp', 0.3, timed=False, shared_model=shared)
+        runs.append((np.array(commands), r['statuses']))
+    (own, st_own), (one, st_one) = runs
+    assert own.shape == (300, 7) and np.array_equal(own, one) and st_own == st_one
