@@ -92,12 +92,18 @@ class StampGuard:
         """Classify ``stamp`` and count it; a ``NEW`` or ``RESYNC`` stamp becomes
         the last accepted one. The lead is measured from the earlier of
         ``trusted_ns`` and (with ``own``) the stream's own last accepted stamp."""
-        kind = self.peek(stamp)
-        if kind == DUPLICATE:
+        # (`peek` and the earlier reference inline: a call and a list less, ~0.5 µs a state)
+        last = self.last
+        if last is None or stamp > last:
+            kind = NEW
+        elif stamp == last:
             self.duplicates += 1
-            return kind
-        refs = [r for r in (trusted_ns, self.last if own else None) if r is not None]
-        ref = min(refs) if refs else None
+            return DUPLICATE
+        else:
+            kind = STALE
+        ref = trusted_ns
+        if own and last is not None and (ref is None or last < ref):
+            ref = last
         if kind == NEW and (ref is None or stamp <= ref + self.max_lead_ns):
             self._run, self._run_last = 0, None
             self.last = stamp

@@ -193,3 +193,66 @@ def test_supervisor_core_restarts_task_time_and_hold_on_a_new_time_line(panda):
     assert core.stamps.resyncs == 1
     assert core.follower.lag < 0.005                                        # restarted on the new time line
     assert core.hold.anchor is None or np.array_equal(core.hold.anchor, q0)  # re-anchored at the present q only
+
+
+class _GuardReference:
+    """StampGuard.check as its docstring states it, in its plainest form (peek, then the
+    earlier of the trusted time and the own last stamp by min over a list)."""
+
+    def __init__(self, max_lead_ns, resync_after):
+        from robot_impedance.control.guards import DUPLICATE, FUTURE, NEW, RESYNC, STALE
+        self.k = dict(DUPLICATE=DUPLICATE, FUTURE=FUTURE, NEW=NEW, RESYNC=RESYNC, STALE=STALE)
+        self.max_lead_ns, self.resync_after = max_lead_ns, resync_after
+        self.last = None
+        self.duplicates = self.stale = self.future = self.resyncs = self._run = 0
+        self._run_last = None
+
+    def check(self, stamp, trusted_ns=None, own=True):
+        k = self.k
+        kind = k['NEW'] if self.last is None or stamp > self.last else (
+            k['DUPLICATE'] if stamp == self.last else k['STALE'])
+        if kind == k['DUPLICATE']:
+            self.duplicates += 1
+            return kind
+        refs = [r for r in (trusted_ns, self.last if own else None) if r is not None]
+        ref = min(refs) if refs else None
+        if kind == k['NEW'] and (ref is None or stamp <= ref + self.max_lead_ns):
+            self._run, self._run_last = 0, None
+            self.last = stamp
+            return kind
+        if kind == k['NEW']:
+            kind = k['FUTURE']
+            self.future += 1
+        else:
+            self.stale += 1
+        self._run = self._run + 1 if self._run_last is not None and stamp > self._run_last else 1
+        self._run_last = stamp
+        if self._run >= self.resync_after:
+            self._run, self._run_last = 0, None
+            self.last = stamp
+            self.resyncs += 1
+            return k['RESYNC']
+        return kind
+
+
+def test_stamp_guard_classifies_as_its_plain_form():
+    """StampGuard.check (its inlined form) classifies and counts every stamp of seeded
+    streams as the plain form does: steps forward, repeats, steps back, jumps past
+    max_stamp_lead, new time lines, with and without a trusted time and its own stamp."""
+    from robot_impedance.control.guards import StampGuard
+    rng = np.random.default_rng(1225)
+    kinds = set()
+    for trial in range(40):
+        lead, after = int(rng.integers(0, 5)) * 1_000_000, int(rng.integers(1, 4))
+        g, ref = StampGuard(lead, after), _GuardReference(lead, after)
+        stamp = int(rng.integers(0, 10)) * 1_000_000
+        for _ in range(300):
+            stamp += int(rng.choice([1, 1, 1, 0, -1, -5, 3, 8, -100])) * 1_000_000
+            trusted = None if rng.random() < 0.4 else stamp + int(rng.integers(-6, 3)) * 1_000_000
+            own = bool(rng.random() < 0.8)
+            a, b = g.check(stamp, trusted, own=own), ref.check(stamp, trusted, own)
+            assert a == b
+            kinds.add(a)
+            assert (g.last, g.duplicates, g.stale, g.future, g.resyncs) == \
+                (ref.last, ref.duplicates, ref.stale, ref.future, ref.resyncs)
+    assert len(kinds) == 5    # NEW, DUPLICATE, STALE, FUTURE and RESYNC all taken
