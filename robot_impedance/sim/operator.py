@@ -160,6 +160,16 @@ class PlanarPath:
         nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
         return d0 / nd, d1 / nd, d2 / nd
 
+    def at_tangent_tuple(self, s: float) -> tuple:
+        """(``at_tuple(s)``, ``tangent_tuple(s)``): the same numbers, one segment lookup."""
+        i, s = self._segment(s)
+        si = self._s_list
+        f = (s - si[i]) / (si[i + 1] - si[i])
+        (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
+        d0, d1, d2 = b0 - a0, b1 - a1, b2 - a2
+        nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+        return (a0 + f * d0, a1 + f * d1, a2 + f * d2), (d0 / nd, d1 / nd, d2 / nd)
+
     def at(self, s: float) -> np.ndarray:
         return np.array(self.at_tuple(s))
 
@@ -170,6 +180,9 @@ class PlanarPath:
         """Arc length of the path point nearest to p (sheet plane) within
         ``window`` m of arc length around ``s_near``."""
         return path_project(self.s, self._uv, float(s_near), float(window), float(p[0]), float(p[1]))
+
+
+_NOISE_BLOCK = 256   # normals drawn at a time for the planning noise (even: pairs)
 
 
 def _min_jerk(u: float):
@@ -228,6 +241,7 @@ class Operator:
         self.s_seen = 0.0
         self._noise = (0.0, 0.0)
         self._rng = np.random.default_rng(self.subj.seed)
+        self._w_buf, self._w_next = [], 0     # its normals drawn ahead (_intention), and the next one's index
         # OU noise, exact discretisation: n ← a n + b w, w ~ N(0, 1) (numpy's exp and sqrt)
         a = np.exp(-2 * np.pi * s.noise_hz * self.dt)
         self._noise_a, self._noise_b = float(a), float(s.noise_std * np.sqrt(1 - a * a))
@@ -285,14 +299,20 @@ class Operator:
         path = self.path
         L = path.length
         arc = L * sm
-        target = path.at_tuple(arc)
-        d0, d1, d2 = path.tangent_tuple(arc)
+        target, (d0, d1, d2) = path.at_tangent_tuple(arc)
         T = s.plan_time
         vel = (d0 * L * dsm / T * rho, d1 * L * dsm / T * rho, d2 * L * dsm / T * rho)
         self.s_seen = path.project(p_seen, self.s_seen)
         seen = path.at_tuple(self.s_seen)
         # motor noise (OU, exact discretisation), sheet plane
-        w0, w1 = self._rng.standard_normal(2).tolist()
+        # two standard normals of _rng, drawn in blocks (the same sequence: numpy's
+        # Generator fills an array normal by normal; ~0.1 µs a pair against ~1.5)
+        k, buf = self._w_next, self._w_buf
+        if k + 2 > len(buf):
+            buf = self._w_buf = self._rng.standard_normal(_NOISE_BLOCK).tolist()
+            k = 0
+        w0, w1 = buf[k], buf[k + 1]
+        self._w_next = k + 2
         a, b = self._noise_a, self._noise_b
         n0, n1 = self._noise
         self._noise = n0, n1 = a * n0 + b * w0, a * n1 + b * w1

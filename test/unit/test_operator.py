@@ -142,3 +142,26 @@ def test_motor_noise_off_draws_nothing_and_tremor_is_in_band():
     band = (freq >= 8) & (freq <= 12)
     assert 8 <= freq[np.argmax(spec)] <= 12
     assert spec[band].sum() > 0.4 * spec.sum()        # a 4 Hz band of 500 Hz holds 40 % of the power
+
+
+def test_noise_drawn_in_blocks_is_the_pair_by_pair_sequence(monkeypatch):
+    """The planning noise's normals drawn ahead in blocks give the operator, bit for bit,
+    the run it has when they are drawn a pair per step (a block of 2), across block ends
+    (1.2 s of 1 ms steps: ~9 blocks of 256); the path point and tangent of one lookup
+    are those of at_tuple and tangent_tuple."""
+    import robot_impedance.sim.operator as opmod
+    runs = []
+    for block in (opmod._NOISE_BLOCK, 2):
+        monkeypatch.setattr(opmod, '_NOISE_BLOCK', block)
+        op = Operator(OperatorConfig(subject='s2', t_start=0.0), 0.001, P0)
+        rows = []
+        for k in range(1200):
+            f = op.force(k * op.dt, op.x_h.copy() + 1e-3 * np.sin(k * 1e-2), op.v_h.copy())
+            rows.append(np.concatenate((f, op.x_h, op.noise, [op.phi, op.s_seen])))
+        runs.append(np.array(rows))
+    assert np.array_equal(runs[0], runs[1])
+    assert np.abs(runs[0][:, 6:8]).max() > 0.0   # the noise was on
+    path = PlanarPath(load_path('lemniscate'), P0)
+    for s in np.concatenate((np.linspace(-0.1, path.length + 0.1, 997), [0.0, path.length])):
+        a, t = path.at_tangent_tuple(float(s))
+        assert a == path.at_tuple(float(s)) and t == path.tangent_tuple(float(s))
