@@ -135,13 +135,22 @@ class PlanarPath:
         # the same numbers as Python floats, for the per-step evaluations (a numpy
         # call on a 3-vector costs ~1 µs, a float operation ~0.05 µs)
         self._s_list = self.s.tolist()
+        self._n_seg = len(self._s_list) - 1
         self._pts_list = [tuple(p) for p in self.points.tolist()]
         self._uv = np.ascontiguousarray(self.points[:, :2])
 
     def _segment(self, s: float):
         """(i, s clamped to the path): the resampled segment [i, i + 1] holding s."""
-        s = min(max(s, 0.0), self.length)
-        return min(int(s / self.length * (len(self._s_list) - 1)), len(self._s_list) - 2), s
+        # min(max(s, 0), L) and min(int(s / L · n_seg), n_seg − 1) as comparisons (the same
+        # values, -0.0 and NaN included; ~0.5 µs less than the builtins a call)
+        L = self.length
+        if s < 0.0:
+            s = 0.0
+        elif s > L:
+            s = L
+        n_seg = self._n_seg
+        i = int(s / L * n_seg)
+        return (i if i < n_seg else n_seg - 1), s
 
     def at_tuple(self, s: float) -> tuple:
         """``at`` as a tuple of floats."""

@@ -162,6 +162,12 @@ def test_noise_drawn_in_blocks_is_the_pair_by_pair_sequence(monkeypatch):
     assert np.array_equal(runs[0], runs[1])
     assert np.abs(runs[0][:, 6:8]).max() > 0.0   # the noise was on
     path = PlanarPath(load_path('lemniscate'), P0)
-    for s in np.concatenate((np.linspace(-0.1, path.length + 0.1, 997), [0.0, path.length])):
-        a, t = path.at_tangent_tuple(float(s))
-        assert a == path.at_tuple(float(s)) and t == path.tangent_tuple(float(s))
+    n = len(path.s)
+    for s in np.concatenate((np.linspace(-0.1, path.length + 0.1, 997), [0.0, -0.0, path.length])).tolist():
+        a, t = path.at_tangent_tuple(s)
+        assert a == path.at_tuple(s) and t == path.tangent_tuple(s)
+        c = min(max(s, 0.0), path.length)          # the segment lookup in builtins
+        i, sc = path._segment(s)
+        assert (i, sc) == (min(int(c / path.length * (n - 1)), n - 2), c) and str(sc) == str(c)
+    with pytest.raises(ValueError):
+        path._segment(float('nan'))
