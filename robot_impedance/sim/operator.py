@@ -195,7 +195,11 @@ _NOISE_BLOCK = 256   # normals drawn at a time for the planning noise (even: pai
 
 
 def _min_jerk(u: float):
-    u = min(max(u, 0.0), 1.0)
+    # min(max(u, 0), 1) as comparisons (builtins' semantics: max(a, b) is b only if b > a)
+    if 0.0 > u:
+        u = 0.0
+    if 1.0 < u:
+        u = 1.0
     return u ** 3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2
 
 
@@ -302,8 +306,14 @@ class Operator:
             a_cos = c.shake_amplitude * w * float(np.cos(w * tt))
             x0, ax = self._x0, c.shake_axis
             return (tuple(x0[k] + a_sin * ax[k] for k in range(3)), tuple(a_cos * ax[k] for k in range(3)))
-        rho = min(1.0, s.comfort_force / f_seen) if f_seen > 0 else 1.0
-        self.phi = min(self.phi + rho * self.dt, s.plan_time)
+        # min(1, F_c / f) and min(φ + ρ dt, T) as comparisons (min(a, b) is b only if b < a)
+        rho = 1.0
+        if f_seen > 0:
+            r = s.comfort_force / f_seen
+            if r < 1.0:
+                rho = r
+        phi = self.phi + rho * self.dt
+        self.phi = s.plan_time if s.plan_time < phi else phi
         sm, dsm = _min_jerk(self.phi / s.plan_time)
         path = self.path
         L = path.length
@@ -355,8 +365,8 @@ class Operator:
         j = self._k % nd                         # oldest sample = τ_r ago
         x_i, v_i = self._intention(t, self._buf_p[j], self._buf_f[j])
         self._x_i = x_i
-        p = tuple(np.asarray(p, dtype=float).tolist())
-        v = np.asarray(v, dtype=float).tolist()
+        p = tuple((p if type(p) is np.ndarray and p.dtype == np.float64 else np.asarray(p, dtype=float)).tolist())
+        v = (v if type(v) is np.ndarray and v.dtype == np.float64 else np.asarray(v, dtype=float)).tolist()
         ka, da, kg, dg = s.arm_stiffness, s.arm_damping, s.grip_stiffness, s.grip_damping
         dt, m = self.dt, s.hand_mass
         (xh0, xh1, xh2), (vh0, vh1, vh2) = self._x_h, self._v_h

@@ -171,3 +171,18 @@ def test_noise_drawn_in_blocks_is_the_pair_by_pair_sequence(monkeypatch):
         assert (i, sc) == (min(int(c / path.length * (n - 1)), n - 2), c) and str(sc) == str(c)
     with pytest.raises(ValueError):
         path._segment(float('nan'))
+
+
+def test_min_jerk_clamps_as_min_max_do():
+    """_min_jerk's clamp by comparisons gives the values of min(max(u, 0), 1) bit for bit
+    (-0.0, the ends, ±inf) and NaN for NaN."""
+    import math
+
+    from robot_impedance.sim.operator import _min_jerk
+
+    def plain(u):
+        u = min(max(u, 0.0), 1.0)
+        return u ** 3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2
+    for u in np.linspace(-0.5, 1.5, 2001).tolist() + [-0.0, 0.0, 1.0, math.inf, -math.inf]:
+        assert str(_min_jerk(u)) == str(plain(u))
+    assert all(math.isnan(x) for x in _min_jerk(math.nan))
