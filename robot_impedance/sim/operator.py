@@ -135,13 +135,22 @@ class PlanarPath:
         # the same numbers as Python floats, for the per-step evaluations (a numpy
         # call on a 3-vector costs ~1 µs, a float operation ~0.05 µs)
         self._s_list = self.s.tolist()
+        self._n_seg = len(self._s_list) - 1
         self._pts_list = [tuple(p) for p in self.points.tolist()]
         self._uv = np.ascontiguousarray(self.points[:, :2])
 
     def _segment(self, s: float):
         """(i, s clamped to the path): the resampled segment [i, i + 1] holding s."""
-        s = min(max(s, 0.0), self.length)
-        return min(int(s / self.length * (len(self._s_list) - 1)), len(self._s_list) - 2), s
+        # min(max(s, 0), L) and min(int(s / L · n_seg), n_seg − 1) as comparisons (the same
+        # values, -0.0 and NaN included; ~0.5 µs less than the builtins a call)
+        L = self.length
+        if s < 0.0:
+            s = 0.0
+        elif s > L:
+            s = L
+        n_seg = self._n_seg
+        i = int(s / L * n_seg)
+        return (i if i < n_seg else n_seg - 1), s
 
     def at_tuple(self, s: float) -> tuple:
         """``at`` as a tuple of floats."""
@@ -160,6 +169,16 @@ class PlanarPath:
         nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
         return d0 / nd, d1 / nd, d2 / nd
 
+    def at_tangent_tuple(self, s: float) -> tuple:
+        """(``at_tuple(s)``, ``tangent_tuple(s)``): the same numbers, one segment lookup."""
+        i, s = self._segment(s)
+        si = self._s_list
+        f = (s - si[i]) / (si[i + 1] - si[i])
+        (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
+        d0, d1, d2 = b0 - a0, b1 - a1, b2 - a2
+        nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+        return (a0 + f * d0, a1 + f * d1, a2 + f * d2), (d0 / nd, d1 / nd, d2 / nd)
+
     def at(self, s: float) -> np.ndarray:
         return np.array(self.at_tuple(s))
 
@@ -172,8 +191,15 @@ class PlanarPath:
         return path_project(self.s, self._uv, float(s_near), float(window), float(p[0]), float(p[1]))
 
 
+_NOISE_BLOCK = 256   # normals drawn at a time for the planning noise (even: pairs)
+
+
 def _min_jerk(u: float):
-    u = min(max(u, 0.0), 1.0)
+    # min(max(u, 0), 1) as comparisons (builtins' semantics: max(a, b) is b only if b > a)
+    if 0.0 > u:
+        u = 0.0
+    if 1.0 < u:
+        u = 1.0
     return u ** 3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2
 
 
@@ -228,6 +254,7 @@ class Operator:
         self.s_seen = 0.0
         self._noise = (0.0, 0.0)
         self._rng = np.random.default_rng(self.subj.seed)
+        self._w_buf, self._w_next = [], 0     # its normals drawn ahead (_intention), and the next one's index
         # OU noise, exact discretisation: n ← a n + b w, w ~ N(0, 1) (numpy's exp and sqrt)
         a = np.exp(-2 * np.pi * s.noise_hz * self.dt)
         self._noise_a, self._noise_b = float(a), float(s.noise_std * np.sqrt(1 - a * a))
@@ -279,20 +306,32 @@ class Operator:
             a_cos = c.shake_amplitude * w * float(np.cos(w * tt))
             x0, ax = self._x0, c.shake_axis
             return (tuple(x0[k] + a_sin * ax[k] for k in range(3)), tuple(a_cos * ax[k] for k in range(3)))
-        rho = min(1.0, s.comfort_force / f_seen) if f_seen > 0 else 1.0
-        self.phi = min(self.phi + rho * self.dt, s.plan_time)
+        # min(1, F_c / f) and min(φ + ρ dt, T) as comparisons (min(a, b) is b only if b < a)
+        rho = 1.0
+        if f_seen > 0:
+            r = s.comfort_force / f_seen
+            if r < 1.0:
+                rho = r
+        phi = self.phi + rho * self.dt
+        self.phi = s.plan_time if s.plan_time < phi else phi
         sm, dsm = _min_jerk(self.phi / s.plan_time)
         path = self.path
         L = path.length
         arc = L * sm
-        target = path.at_tuple(arc)
-        d0, d1, d2 = path.tangent_tuple(arc)
+        target, (d0, d1, d2) = path.at_tangent_tuple(arc)
         T = s.plan_time
         vel = (d0 * L * dsm / T * rho, d1 * L * dsm / T * rho, d2 * L * dsm / T * rho)
         self.s_seen = path.project(p_seen, self.s_seen)
         seen = path.at_tuple(self.s_seen)
         # motor noise (OU, exact discretisation), sheet plane
-        w0, w1 = self._rng.standard_normal(2).tolist()
+        # two standard normals of _rng, drawn in blocks (the same sequence: numpy's
+        # Generator fills an array normal by normal; ~0.1 µs a pair against ~1.5)
+        k, buf = self._w_next, self._w_buf
+        if k + 2 > len(buf):
+            buf = self._w_buf = self._rng.standard_normal(_NOISE_BLOCK).tolist()
+            k = 0
+        w0, w1 = buf[k], buf[k + 1]
+        self._w_next = k + 2
         a, b = self._noise_a, self._noise_b
         n0, n1 = self._noise
         self._noise = n0, n1 = a * n0 + b * w0, a * n1 + b * w1
@@ -326,8 +365,8 @@ class Operator:
         j = self._k % nd                         # oldest sample = τ_r ago
         x_i, v_i = self._intention(t, self._buf_p[j], self._buf_f[j])
         self._x_i = x_i
-        p = tuple(np.asarray(p, dtype=float).tolist())
-        v = np.asarray(v, dtype=float).tolist()
+        p = tuple((p if type(p) is np.ndarray and p.dtype == np.float64 else np.asarray(p, dtype=float)).tolist())
+        v = (v if type(v) is np.ndarray and v.dtype == np.float64 else np.asarray(v, dtype=float)).tolist()
         ka, da, kg, dg = s.arm_stiffness, s.arm_damping, s.grip_stiffness, s.grip_damping
         dt, m = self.dt, s.hand_mass
         (xh0, xh1, xh2), (vh0, vh1, vh2) = self._x_h, self._v_h

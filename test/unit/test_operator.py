@@ -142,3 +142,47 @@ def test_motor_noise_off_draws_nothing_and_tremor_is_in_band():
     band = (freq >= 8) & (freq <= 12)
     assert 8 <= freq[np.argmax(spec)] <= 12
     assert spec[band].sum() > 0.4 * spec.sum()        # a 4 Hz band of 500 Hz holds 40 % of the power
+
+
+def test_noise_drawn_in_blocks_is_the_pair_by_pair_sequence(monkeypatch):
+    """The planning noise's normals drawn ahead in blocks give the operator, bit for bit,
+    the run it has when they are drawn a pair per step (a block of 2), across block ends
+    (1.2 s of 1 ms steps: ~9 blocks of 256); the path point and tangent of one lookup
+    are those of at_tuple and tangent_tuple."""
+    import robot_impedance.sim.operator as opmod
+    runs = []
+    for block in (opmod._NOISE_BLOCK, 2):
+        monkeypatch.setattr(opmod, '_NOISE_BLOCK', block)
+        op = Operator(OperatorConfig(subject='s2', t_start=0.0), 0.001, P0)
+        rows = []
+        for k in range(1200):
+            f = op.force(k * op.dt, op.x_h.copy() + 1e-3 * np.sin(k * 1e-2), op.v_h.copy())
+            rows.append(np.concatenate((f, op.x_h, op.noise, [op.phi, op.s_seen])))
+        runs.append(np.array(rows))
+    assert np.array_equal(runs[0], runs[1])
+    assert np.abs(runs[0][:, 6:8]).max() > 0.0   # the noise was on
+    path = PlanarPath(load_path('lemniscate'), P0)
+    n = len(path.s)
+    for s in np.concatenate((np.linspace(-0.1, path.length + 0.1, 997), [0.0, -0.0, path.length])).tolist():
+        a, t = path.at_tangent_tuple(s)
+        assert a == path.at_tuple(s) and t == path.tangent_tuple(s)
+        c = min(max(s, 0.0), path.length)          # the segment lookup in builtins
+        i, sc = path._segment(s)
+        assert (i, sc) == (min(int(c / path.length * (n - 1)), n - 2), c) and str(sc) == str(c)
+    with pytest.raises(ValueError):
+        path._segment(float('nan'))
+
+
+def test_min_jerk_clamps_as_min_max_do():
+    """_min_jerk's clamp by comparisons gives the values of min(max(u, 0), 1) bit for bit
+    (-0.0, the ends, ±inf) and NaN for NaN."""
+    import math
+
+    from robot_impedance.sim.operator import _min_jerk
+
+    def plain(u):
+        u = min(max(u, 0.0), 1.0)
+        return u ** 3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2
+    for u in np.linspace(-0.5, 1.5, 2001).tolist() + [-0.0, 0.0, 1.0, math.inf, -math.inf]:
+        assert str(_min_jerk(u)) == str(plain(u))
+    assert all(math.isnan(x) for x in _min_jerk(math.nan))
