@@ -4,7 +4,7 @@ on this machine only.
 The tests live in test/unit/ (pure: no processes, no ROS nodes), test/integration/
 (nodes, processes, the ROS graph, bags, scenarios) and test/reference/ (the numpy
 references the kernels are compared with); this folder holds what they share
-(rosutil, numeric, fuzz_surface, sweep_tasks), on sys.path from here.
+(rosutil, probes, numeric, fuzz_surface, sweep_tasks), on sys.path from here.
 
 The domain id is claimed for the run (procs.claim_domain_id: a lock file per id,
 held until the run ends, and no id another process has in its environment), so two
@@ -18,9 +18,8 @@ from pathlib import Path
 
 TEST = Path(__file__).resolve().parent
 REPO = TEST.parent
-# The helpers here, and the test modules by name: some node tests reuse another
-# module's probes or runs (from test_controller_node import Probe; test_observer_node
-# reads test_observers' ball push), also when one file runs alone. (File names are
+# The helpers here (the node tests' probes are in probes.py), and the test modules by
+# name: test_observer_node reads test_observers' ball push, also when one file runs alone. (File names are
 # unique across the folders: pytest imports each test module by its name.)
 for _p in (REPO, TEST, TEST / 'unit', TEST / 'integration'):
     if str(_p) not in sys.path:

@@ -114,7 +114,8 @@ def test_controller_watchdog_holds_latches_and_clears_once_the_cause_is_gone(tmp
     from std_srvs.srv import Trigger
 
     from robot_impedance.control.command_limits import hold_torque
-    from test_controller_node import Probe, _connect
+    from probes import ControllerProbe as Probe
+    from probes import connect
     ctl = NodeProcess('impedance_controller', params={'robot': 'panda', 'law': 'nullspace_impedance',
                                                       'ramp_time': 0.0}, log_path=tmp_path / 'ctl.log')
     ctl.start()
@@ -124,7 +125,7 @@ def test_controller_watchdog_holds_latches_and_clears_once_the_cause_is_gone(tmp
             st = {}
             c.node.create_subscription(DiagnosticStatus, 'controller/status', lambda m: st.update(status_values(m)),
                                        LATCHED_QOS)
-            _connect(c, pr)
+            connect(c, pr)
             q = np.array(pr.desc.q_home)
             fast = np.zeros(7)
             fast[1] = 1.2 * pr.desc.dq_max[1]
@@ -154,7 +155,7 @@ def test_controller_watchdog_holds_latches_and_clears_once_the_cause_is_gone(tmp
 
 
 def test_simulator_reports_joint_speeds_beyond_the_robots_limits(tmp_path):
-    from test_sim_bridge import ArmClient, run_to_end, sim_proc
+    from probes import ArmClient, run_to_end, sim_proc
     from rosutil import running
     sim = sim_proc(tmp_path, 'panda_gravity', duration=1.0)
     with client() as c, running(sim):

@@ -16,9 +16,9 @@ from sensor_msgs.msg import JointState
 
 from robot_impedance.io.msgconv import fill_pose, fill_wrench, stamp_to_ns
 from robot_impedance.nodes.procs import NodeProcess
+from probes import UNLIMITED, ArmClient, connect, gravity, sim_proc
+from probes import ControllerProbe as Probe
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, running, status_values
-from test_controller_node import UNLIMITED, Probe, _connect
-from test_sim_bridge import ArmClient, gravity, sim_proc
 
 pytestmark = pytest.mark.timeout(180)
 MS = 1_000_000
@@ -44,7 +44,7 @@ def test_a_state_from_the_future_is_refused_and_a_new_time_line_resynchronises(t
     with client() as c, running(_ctl(tmp_path)) as (proc,):
         st = _status(c, 'controller/status')
         pr = Probe(c, 'lwr4')
-        _connect(c, pr)
+        connect(c, pr)
         q, dq = np.array(pr.desc.q_home, float), np.zeros(7)
         t = 10 * S
         pr.state(t, q, dq)
@@ -76,7 +76,7 @@ def test_the_observer_refuses_a_state_from_the_future(tmp_path):
         pr = Probe(c, 'lwr4')
         res = []
         sub = c.node.create_subscription(JointState, 'external_torque', res.append, CONTROL_QOS)
-        _connect(c, pr, [sub])
+        connect(c, pr, [sub])
         q, dq = np.array(pr.desc.q_home, float), np.zeros(7)
         pr.state(10 * S, q, dq)
         assert c.spin_until(lambda: len(res) == 1, 10)
@@ -93,7 +93,7 @@ def test_a_head_pose_from_the_future_does_not_blind_the_supervisor(tmp_path):
     used: the supervisor does not fall into the unknown-head shutdown."""
     sup = NodeProcess('scbf_supervisor', params={'robot': 'panda', 'head_max_age': 0.05, 'status_period': 0.05},
                       log_path=tmp_path / 'sup.log')
-    from test_supervisor_node import FAR, Probe as SupProbe
+    from probes import FAR, SupervisorProbe as SupProbe
     with client() as c, running(sup):
         pr = SupProbe(c)
         assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and pr.pub_head.get_subscription_count() > 0,
@@ -183,7 +183,7 @@ def test_pose_waypoints_are_checked_when_set_never_at_the_next_tick(tmp_path, no
         if node == 'scbf_supervisor':
             from geometry_msgs.msg import Vector3Stamped
             answers = [c.node.create_subscription(Vector3Stamped, 'scbf/nullspace_delta', got.append, CONTROL_QOS)]
-        _connect(c, pr, answers)
+        connect(c, pr, answers)
         pr.state(MS, np.array(pr.desc.q_home, float), np.zeros(7))
         assert c.spin_until(lambda: (pr.cmds if node == 'impedance_controller' else got), 10)
     assert proc.poll() == 0, proc.log_text()
@@ -253,7 +253,7 @@ def test_a_fault_that_comes_and_goes_is_logged_throttled(tmp_path):
     with client() as c, running(_ctl(tmp_path)) as (proc,):
         st = _status(c, 'controller/status')
         pr = Probe(c, 'lwr4')
-        _connect(c, pr)
+        connect(c, pr)
         q, dq = np.array(pr.desc.q_home, float), np.zeros(7)
         bad = q.copy()
         bad[2] = np.nan

@@ -16,7 +16,8 @@ from robot_impedance.control.command_limits import hold_torque
 from robot_impedance.io.msgconv import stamp_to_ns
 from robot_impedance.nodes.procs import NodeProcess
 from rosutil import LATCHED_QOS, client, status_values
-from test_controller_node import Probe, _connect, _expected
+from probes import ControllerProbe as Probe
+from probes import connect, expected_torque
 
 pytestmark = pytest.mark.timeout(180)
 MS = 1_000_000
@@ -51,13 +52,13 @@ def test_first_commands_after_start_are_ramped_from_the_damped_hold(tmp_path):
     try:
         with client() as c:
             pr = Probe(c, 'lwr4')
-            _connect(c, pr)
+            connect(c, pr)
             q = np.array(pr.desc.q_home) + 0.05     # away from q_d: the law's torque is not g(q)
             dq = np.full(7, 0.05)
             pr.dyn.update(q, dq)
             hold = hold_torque(pr.dyn, 20.0, 0.001)
             np.testing.assert_allclose(hold, pr.dyn.gravity() - 20.0 * pr.dyn.mass() @ dq)
-            law = _expected('nullspace_impedance', q, dq)
+            law = expected_torque('nullspace_impedance', q, dq)
             assert np.abs(law - hold).max() > 1.0
             for k in range(13):
                 tau = _send(c, pr, MS + k * MS, q, dq, k + 1)
@@ -78,7 +79,7 @@ def test_step_to_beyond_the_limit_is_slew_limited_then_saturated(tmp_path):
         with client() as c:
             st = _status(c)
             pr = Probe(c, 'lwr4')
-            _connect(c, pr)
+            connect(c, pr)
             q, dq = np.array(pr.desc.q_home, float), np.full(7, 5.0)
             pr.dyn.update(q, dq)
             g = pr.dyn.gravity()
@@ -112,7 +113,7 @@ def test_random_drops_keep_the_torque_rate_bounded(tmp_path):
     try:
         with client() as c:
             pr = Probe(c, 'lwr4')
-            _connect(c, pr)
+            connect(c, pr)
             q0 = np.array(pr.desc.q_home, float)
             sent = []
             for k in range(1, 301):
@@ -140,7 +141,7 @@ def test_clock_jump_and_use_sim_time_switch_never_give_dt_le_0(tmp_path):
         with client() as c:
             st = _status(c)
             pr = Probe(c, 'lwr4')
-            _connect(c, pr)
+            connect(c, pr)
             q = np.array(pr.desc.q_home, float)
             dq = np.zeros(7)
             t = 10_000 * MS
@@ -182,7 +183,7 @@ def test_a_burst_of_1000_states_answers_the_newest_and_out_of_order_is_ignored(t
     try:
         with client() as c:
             pr = Probe(c, 'lwr4')
-            _connect(c, pr)
+            connect(c, pr)
             q0 = np.array(pr.desc.q_home, float)
             _send(c, pr, MS, q0, np.zeros(7), 1)
             qs = {}

@@ -17,7 +17,8 @@ from std_srvs.srv import Trigger
 from robot_impedance.io.msgconv import fill_joint_state, fill_pose, make_joint_state, set_stamp, stamp_to_ns
 from robot_impedance.nodes.procs import NodeProcess
 from rosutil import CONTROL_QOS, LATCHED_QOS, client, status_values
-from test_controller_node import UNLIMITED, Probe, _connect, _expected
+from probes import UNLIMITED, connect, expected_torque
+from probes import ControllerProbe as Probe
 
 pytestmark = pytest.mark.timeout(180)
 MS = 1_000_000
@@ -42,7 +43,7 @@ def test_state_that_stops_arriving_latches_a_fault_until_cleared_after_it_resume
         with client() as c:
             st = Status(c, 'controller/status')
             pr = Probe(c, 'lwr4')
-            _connect(c, pr)
+            connect(c, pr)
             q = np.array(pr.desc.q_home, float)
             pr.state(MS, q, np.zeros(7))
             assert c.spin_until(lambda: len(pr.cmds) == 1, 10)
@@ -89,7 +90,7 @@ def test_nan_and_inf_on_every_input_topic_are_refused(tmp_path):
                 ('head_pose', PoseStamped))}
             deltas = []
             c.node.create_subscription(Vector3Stamped, 'scbf/nullspace_delta', deltas.append, CONTROL_QOS)
-            _connect(c, pr)
+            connect(c, pr)
             assert c.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 30)
             c.spin_for(0.3)
             q = np.array(pr.desc.q_home, float) + 0.05
@@ -127,7 +128,7 @@ def test_nan_and_inf_on_every_input_topic_are_refused(tmp_path):
             pr.state(2 * MS, q, dq)
             assert c.spin_until(lambda: len(pr.cmds) == 1, 10)
             np.testing.assert_allclose(pr.index.read(pr.cmds[0], effort=True)[2],
-                                       _expected('nullspace_impedance', q, dq), atol=1e-9)
+                                       expected_torque('nullspace_impedance', q, dq), atol=1e-9)
             # ee_target was refused: x_d unchanged (the fallback above used the default x_d).
             # The supervisor: NaN/Inf joint_states refused (no answer), NaN/Inf head poses
             # are the worst case (shutdown of the null-space motion).

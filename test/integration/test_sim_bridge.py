@@ -6,79 +6,14 @@ import math
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from robot_impedance.model.dynamics import Dynamics
-from robot_impedance.io.msgconv import JointIndex, fill_joint_state, make_joint_state, stamp_to_ns
-from robot_impedance.nodes.procs import NodeProcess
-from robot_impedance.model.robots import load_robot
-from rosutil import CONTROL_QOS, LATCHED_QOS, client, running, status_values
+from robot_impedance.io.msgconv import fill_joint_state, stamp_to_ns
+from probes import ArmClient, gravity, run_to_end, sim_proc, zero
+from rosutil import CONTROL_QOS, client, running
 
 pytestmark = pytest.mark.timeout(180)
-
-
-class ArmClient:
-    """A test controller: answers each state with ``law(q, dq)``, joints by name.
-
-    ``order`` permutes the joint order of the commands it sends (same torques)."""
-
-    def __init__(self, c, robot: str, law, order=None):
-        self.c = c
-        self.desc = load_robot(robot)
-        self.dyn = Dynamics(self.desc)
-        self.index = JointIndex(self.desc.joint_names)
-        self.law = law
-        self.states = []
-        self.status = {}
-        names = list(self.desc.joint_names)
-        self.order = list(range(len(names))) if order is None else list(order)
-        self.cmd = make_joint_state([names[i] for i in self.order])
-        self.pub = c.node.create_publisher(JointState, 'joint_torque_command', CONTROL_QOS)
-        c.node.create_subscription(JointState, 'joint_states', self._on_state, CONTROL_QOS)
-        c.node.create_subscription(DiagnosticStatus, 'sim/status', self._on_status, LATCHED_QOS)
-        self.answer = True
-
-    def _on_status(self, msg):
-        self.status = status_values(msg)
-        self.status['_message'] = msg.message
-
-    def _on_state(self, msg):
-        q, dq, eff = self.index.read(msg, position=True, velocity=True, effort=True)
-        t = stamp_to_ns(msg.header.stamp)
-        if self.states and self.states[-1][0] == t:
-            self.states[-1] = (t, q, dq, eff)
-        else:
-            self.states.append((t, q, dq, eff))
-        if self.answer:
-            self.send(t, self.law(self, q, dq))
-
-    def send(self, t_ns, tau):
-        tau = np.asarray(tau, dtype=float)
-        self.pub.publish(fill_joint_state(self.cmd, t_ns, effort=tau[self.order]))
-
-
-def gravity(a, q, dq):
-    a.dyn.update(q, dq)
-    return a.dyn.gravity()
-
-
-def zero(a, q, dq):
-    return np.zeros(len(q))
-
-
-def sim_proc(tmp_path, scene, **params):
-    p = {'scene': scene, 'on_timeout': 'exit', 'lockstep_timeout': 20.0}
-    p.update(params)
-    return NodeProcess('sim_bridge', params=p, log_path=tmp_path / 'sim.log')
-
-
-def run_to_end(c, sim, timeout):
-    assert c.spin_until(lambda: sim.poll() is not None,
-                        timeout), 'sim_bridge did not finish:\n' + sim.log_text()[-3000:]
-    c.spin_for(0.2)
-    return sim.poll()
 
 
 @pytest.mark.parametrize('robot', ['panda', 'lwr4'])

@@ -1,57 +1,64 @@
 """Node-level tests of scbf_supervisor: a real process, real topics and services.
 Bad head input is treated as the worst case (a latched safety shutdown of the
-null-space motion), never as "far away"."""
+null-space motion), never as "far away".
+
+The tests that need no fresh process share one supervisor (``supervisor``, module
+scope): their stamps continue above every stamp it has seen (``LINE``); each starts
+from the nominal answer (``_settle``: ~/reset and a head far away, answered without
+shutdown) and sets back the parameters it changes; they come first. A test that
+needs a node that has never seen a head pose, or other start parameters, starts its
+own (``solo``: the shared one stopped first)."""
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, Vector3Stamped
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from robot_impedance.io.msgconv import fill_joint_state, fill_pose, make_joint_state, stamp_to_ns
 from robot_impedance.nodes.procs import NodeProcess
-from robot_impedance.model.robots import load_robot
-from robot_impedance.nodes.supervisor_node import STATE_FIELDS
-from rosutil import CONTROL_QOS, LATCHED_QOS, client, status_values
+from probes import FAR, SharedNode, StampLine
+from probes import SupervisorProbe as Probe
+from rosutil import client
 
 pytestmark = pytest.mark.timeout(120)
 
-Q0 = [0.877, -0.969, -0.511, -2.328, -0.419, 1.437, 1.296]
-FAR = [-0.16, 0.9, 0.62]
+PARAMS = {'robot': 'panda', 'head_max_age': 0.05}
+LINE = StampLine()      # the stamps the shared supervisor has seen
 
 
-class Probe:
-    def __init__(self, c):
-        self.desc = load_robot('panda')
-        self.deltas, self.states, self.status = [], [], {}
-        self.pub_js = c.node.create_publisher(JointState, 'joint_states', CONTROL_QOS)
-        self.pub_head = c.node.create_publisher(PoseStamped, 'head_pose', CONTROL_QOS)
-        c.node.create_subscription(Vector3Stamped, 'scbf/nullspace_delta', self.deltas.append, CONTROL_QOS)
-        c.node.create_subscription(JointState, 'scbf/state', self.states.append, CONTROL_QOS)
-        c.node.create_subscription(DiagnosticStatus, 'scbf_supervisor/status',
-                                   lambda m: self.status.update(status_values(m)), LATCHED_QOS)
+def _start(tmp_path, **params):
+    p = NodeProcess('scbf_supervisor', params={**PARAMS, **params}, log_path=tmp_path / 'sup.log')
+    p.start()
+    return p
 
-    def state(self, t_ns, q=Q0):
-        m = make_joint_state(self.desc.joint_names)
-        fill_joint_state(m, t_ns, np.asarray(q, float), np.zeros(7), np.zeros(7))
-        self.pub_js.publish(m)
 
-    def head(self, t_ns, pos, frame='world'):
-        self.pub_head.publish(fill_pose(PoseStamped(), t_ns, frame, pos, [0, 0, 0, 1.0]))
-
-    def field(self, msg, name):
-        return msg.position[STATE_FIELDS.index(name)]
+@pytest.fixture(scope='module')
+def shared(tmp_path_factory):
+    d = tmp_path_factory.mktemp('supervisor')
+    node = SharedNode(lambda: NodeProcess('scbf_supervisor', params=PARAMS, log_path=d / 'sup.log'))
+    yield node
+    node.stop()
 
 
 @pytest.fixture
-def supervisor(tmp_path):
-    p = NodeProcess('scbf_supervisor', params={'robot': 'panda', 'head_max_age': 0.05},
-                    log_path=tmp_path / 'sup.log')
-    p.start()
+def supervisor(shared):
+    """The module's supervisor, settled to the nominal answer (``_settle``)."""
+    p = shared.get()
+    with client('test_settle') as c:
+        _settle(c, Probe(c, LINE))
+    return p
+
+
+@pytest.fixture
+def solo(shared):
+    """No shared supervisor while the test runs a supervisor of its own."""
+    shared.stop()
+
+
+@pytest.fixture
+def fresh_supervisor(solo, tmp_path):
+    """A supervisor of its own: one that has never seen a head pose."""
+    p = _start(tmp_path)
     yield p
     assert p.stop() == 0, p.log_text()
 
@@ -60,7 +67,7 @@ def _step(c, pr, t_ns, n_before):
     pr.state(t_ns)
     assert c.spin_until(lambda: len(pr.deltas) > n_before, 10), 'no answer'
     d = pr.deltas[-1]
-    assert stamp_to_ns(d.header.stamp) == t_ns
+    assert pr.stamp(d) == t_ns
     return d
 
 
@@ -78,7 +85,80 @@ def _until(c, pr, t_ns, shutdown: bool, tries: int = 30):
     raise AssertionError(f'shutdown never became {shutdown}')
 
 
-def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervisor):
+def _settle(c, pr, rounds: int = 10):
+    """~/reset (applied at the next state), a head far away, then a state: until
+    that state is answered without shutdown (a state that overtook its head pose
+    is judged with the earlier head, perhaps a bad one, and shuts down again)."""
+    assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
+                        pr.pub_head.get_subscription_count() > 0, 30)
+    c.spin_for(0.3)
+    for k in range(1, rounds + 1):
+        assert c.call(Trigger, '/scbf_supervisor/reset', Trigger.Request()).success
+        pr.head(k * 1_000_000, FAR)
+        c.spin_for(0.2)
+        if _step(c, pr, k * 1_000_000, len(pr.deltas)).vector.z == 0.0:
+            return
+    raise AssertionError(f'no answer without shutdown in {rounds} rounds')
+
+
+@pytest.mark.parametrize('fault', ['stale', 'frame', 'jump'])
+def test_stale_wrong_frame_or_jumping_head_is_the_worst_case(supervisor, fault):
+    with client() as c:
+        pr = Probe(c, LINE)
+        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
+                            pr.pub_head.get_subscription_count() > 0, 30)
+        c.spin_for(0.3)
+        pr.head(1_000_000, FAR)
+        c.spin_for(0.2)
+        _until(c, pr, 1_000_000, shutdown=False)
+        if fault == 'stale':
+            t = 1_000_000 + 200_000_000          # 0.2 s after the last head pose > head_max_age
+        elif fault == 'frame':
+            t = 2_000_000
+            pr.head(t, FAR, frame='camera')
+        else:
+            t = 2_000_000
+            pr.head(t, [FAR[0], FAR[1] - 0.5, FAR[2]])  # 0.5 m in 1 ms: 500 m/s
+        c.spin_for(0.2)
+        d = _until(c, pr, t, shutdown=True)
+        t = pr.stamp(d)
+        assert c.spin_until(lambda: pr.states and pr.stamp(pr.states[-1]) == t, 5)
+        assert pr.field(pr.states[-1], 'qp_status') in (4, 5)   # head_unknown / shutdown
+
+
+def test_gains_refused_with_a_reason(supervisor):
+    with client() as c:
+        old = c.get_params('scbf_supervisor', ['gamma', 'a_br', 'head_max_speed'])
+        try:
+            for bad in ({'gamma': -1.0}, {'a_br': float('nan')}, {'head_max_speed': 0.0}):
+                res = c.set_params('scbf_supervisor', bad)
+                assert not res[0].successful and res[0].reason, bad
+            assert c.get_params('scbf_supervisor', list(old)) == old     # the old values kept
+            assert c.set_params('scbf_supervisor', {'gamma': 2.0})[0].successful
+            assert c.get_params('scbf_supervisor', ['gamma'])['gamma'] == 2.0
+        finally:
+            assert all(r.successful for r in c.set_params('scbf_supervisor', old))
+
+
+def test_a_gain_change_reaches_the_qp_at_the_next_state(supervisor):
+    """k_n is a bound of the QP (positivity, eq. 44): after k_n changes the shutdown
+    action, Δk_n = −k_n + ε_k, follows the new value at the next state (states 0.2 s
+    after the last head pose, older than head_max_age: the shutdown action applies)."""
+    with client() as c:
+        pr = Probe(c, LINE)
+        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0, 30)
+        c.spin_for(0.3)
+        k_n = c.get_params('scbf_supervisor', ['k_n'])['k_n']
+        assert k_n == 10.0
+        try:
+            assert _step(c, pr, 200_000_000, 0).vector.x == pytest.approx(-10.0 + 0.01)
+            assert c.set_params('scbf_supervisor', {'k_n': 20.0})[0].successful
+            assert _step(c, pr, 201_000_000, len(pr.deltas)).vector.x == pytest.approx(-20.0 + 0.01)
+        finally:
+            assert c.set_params('scbf_supervisor', {'k_n': k_n})[0].successful
+
+
+def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(fresh_supervisor):
     with client() as c:
         pr = Probe(c)
         assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
@@ -92,8 +172,8 @@ def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervis
         pr.head(t, FAR)
         c.spin_for(0.2)
         d = _until(c, pr, t, shutdown=False)
-        t = stamp_to_ns(d.header.stamp)
-        assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
+        t = pr.stamp(d)
+        assert c.spin_until(lambda: pr.states and pr.stamp(pr.states[-1]) == t, 5)
         s = pr.states[-1]
         assert pr.field(s, 'h_min') > 0 and pr.field(s, 'qp_status') == 0
         # A NaN head: the worst case, latched shutdown; stiffness to ~0, never "far".
@@ -116,58 +196,11 @@ def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(supervis
         assert c.spin_until(lambda: int(pr.status.get('refused_head_poses', 0)) >= 1, 5), pr.status
 
 
-@pytest.mark.parametrize('fault', ['stale', 'frame', 'jump'])
-def test_stale_wrong_frame_or_jumping_head_is_the_worst_case(supervisor, fault):
-    with client() as c:
-        pr = Probe(c)
-        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
-                            pr.pub_head.get_subscription_count() > 0, 30)
-        c.spin_for(0.3)
-        pr.head(1_000_000, FAR)
-        c.spin_for(0.2)
-        _until(c, pr, 1_000_000, shutdown=False)
-        if fault == 'stale':
-            t = 1_000_000 + 200_000_000          # 0.2 s after the last head pose > head_max_age
-        elif fault == 'frame':
-            t = 2_000_000
-            pr.head(t, FAR, frame='camera')
-        else:
-            t = 2_000_000
-            pr.head(t, [FAR[0], FAR[1] - 0.5, FAR[2]])  # 0.5 m in 1 ms: 500 m/s
-        c.spin_for(0.2)
-        d = _until(c, pr, t, shutdown=True)
-        t = stamp_to_ns(d.header.stamp)
-        assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
-        assert pr.field(pr.states[-1], 'qp_status') in (4, 5)   # head_unknown / shutdown
-
-
-def test_gains_refused_with_a_reason(supervisor):
-    with client() as c:
-        for bad in ({'gamma': -1.0}, {'a_br': float('nan')}, {'head_max_speed': 0.0}):
-            res = c.set_params('scbf_supervisor', bad)
-            assert not res[0].successful and res[0].reason, bad
-        assert c.set_params('scbf_supervisor', {'gamma': 2.0})[0].successful
-
-
-def test_a_gain_change_reaches_the_qp_at_the_next_state(supervisor):
-    """k_n is a bound of the QP (positivity, eq. 44): after k_n changes the shutdown
-    action, Δk_n = −k_n + ε_k, follows the new value at the next state."""
-    with client() as c:
-        pr = Probe(c)
-        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0, 30)
-        c.spin_for(0.3)
-        assert _step(c, pr, 1_000_000, 0).vector.x == pytest.approx(-10.0 + 0.01)
-        assert c.set_params('scbf_supervisor', {'k_n': 20.0})[0].successful
-        assert _step(c, pr, 2_000_000, len(pr.deltas)).vector.x == pytest.approx(-20.0 + 0.01)
-
-
-def test_stale_head_shuts_down_while_stale_then_recovers(tmp_path):
+def test_stale_head_shuts_down_while_stale_then_recovers(solo, tmp_path):
     """Real time: a stale head gives the shutdown action for as long as it is stale;
     with fresh poses again (every h above its margin) it clears by itself after
     recover_hold of ticks (latch false, the default)."""
-    p = NodeProcess('scbf_supervisor', params={'robot': 'panda', 'head_max_age': 0.05, 'recover_hold': 0.005},
-                    log_path=tmp_path / 'sup.log')
-    p.start()
+    p = _start(tmp_path, recover_hold=0.005)
     try:
         with client() as c:
             pr = Probe(c)
@@ -184,12 +217,12 @@ def test_stale_head_shuts_down_while_stale_then_recovers(tmp_path):
             pr.head(t, FAR)
             c.spin_for(0.2)
             d = _until(c, pr, t, shutdown=False)                  # after recover_hold / dt ticks
-            assert stamp_to_ns(d.header.stamp) >= t + 4 * 1000
+            assert pr.stamp(d) >= t + 4 * 1000
     finally:
         assert p.stop() == 0, p.log_text()
 
 
-def test_head_sampled_from_the_trajectory_by_the_state_stamp(tmp_path):
+def test_head_sampled_from_the_trajectory_by_the_state_stamp(solo, tmp_path):
     """head_source trajectory: no head_pose at all, the head is the trajectory at each
     state's stamp (lockstep: sim time, so a loaded head publisher cannot leave gaps)."""
     p = NodeProcess('scbf_supervisor', params={'robot': 'panda', 'head_source': 'trajectory',
@@ -206,7 +239,7 @@ def test_head_sampled_from_the_trajectory_by_the_state_stamp(tmp_path):
                                    2_000_000_000)):
                 d = _step(c, pr, t, len(pr.deltas))
                 assert d.vector.z == 0.0    # answered with a head from the first state on
-                assert c.spin_until(lambda: pr.states and stamp_to_ns(pr.states[-1].header.stamp) == t, 5)
+                assert c.spin_until(lambda: pr.states and pr.stamp(pr.states[-1]) == t, 5)
                 h.append(pr.field(pr.states[-1], 'distance_min'))
             assert math.isfinite(h[0]) and math.isfinite(h[-1]) and h[-1] < h[0] - 0.2   # the head came closer
     finally:
