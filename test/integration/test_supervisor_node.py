@@ -42,11 +42,8 @@ def shared(tmp_path_factory):
 
 @pytest.fixture
 def supervisor(shared):
-    """The module's supervisor, settled to the nominal answer (``_settle``)."""
-    p = shared.get()
-    with client('test_settle') as c:
-        _settle(c, Probe(c, LINE))
-    return p
+    """The module's supervisor (a test that sends states settles it first: ``_settle``)."""
+    return shared.get()
 
 
 @pytest.fixture
@@ -86,9 +83,11 @@ def _until(c, pr, t_ns, shutdown: bool, tries: int = 30):
 
 
 def _settle(c, pr, rounds: int = 10):
-    """~/reset (applied at the next state), a head far away, then a state: until
-    that state is answered without shutdown (a state that overtook its head pose
-    is judged with the earlier head, perhaps a bad one, and shuts down again)."""
+    """The shared supervisor from wherever an earlier test left it to the nominal
+    answer: matched, then ~/reset (applied at the next state), a head far away and a
+    state, until that state is answered without shutdown (a state that overtook its
+    head pose is judged with the earlier head, perhaps a bad one, and shuts down
+    again). The probe's stamps then start above the settling ones."""
     assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
                         pr.pub_head.get_subscription_count() > 0, 30)
     c.spin_for(0.3)
@@ -97,6 +96,7 @@ def _settle(c, pr, rounds: int = 10):
         pr.head(k * 1_000_000, FAR)
         c.spin_for(0.2)
         if _step(c, pr, k * 1_000_000, len(pr.deltas)).vector.z == 0.0:
+            pr.base = LINE.next()
             return
     raise AssertionError(f'no answer without shutdown in {rounds} rounds')
 
@@ -105,9 +105,7 @@ def _settle(c, pr, rounds: int = 10):
 def test_stale_wrong_frame_or_jumping_head_is_the_worst_case(supervisor, fault):
     with client() as c:
         pr = Probe(c, LINE)
-        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
-                            pr.pub_head.get_subscription_count() > 0, 30)
-        c.spin_for(0.3)
+        _settle(c, pr)
         pr.head(1_000_000, FAR)
         c.spin_for(0.2)
         _until(c, pr, 1_000_000, shutdown=False)
@@ -146,12 +144,11 @@ def test_a_gain_change_reaches_the_qp_at_the_next_state(supervisor):
     after the last head pose, older than head_max_age: the shutdown action applies)."""
     with client() as c:
         pr = Probe(c, LINE)
-        assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0, 30)
-        c.spin_for(0.3)
+        _settle(c, pr)
         k_n = c.get_params('scbf_supervisor', ['k_n'])['k_n']
         assert k_n == 10.0
         try:
-            assert _step(c, pr, 200_000_000, 0).vector.x == pytest.approx(-10.0 + 0.01)
+            assert _step(c, pr, 200_000_000, len(pr.deltas)).vector.x == pytest.approx(-10.0 + 0.01)
             assert c.set_params('scbf_supervisor', {'k_n': 20.0})[0].successful
             assert _step(c, pr, 201_000_000, len(pr.deltas)).vector.x == pytest.approx(-20.0 + 0.01)
         finally:
