@@ -57,6 +57,7 @@ class SharedNode:
         if self.proc is None:
             self.proc = self._make()
             self.proc.start()
+        assert self.proc.poll() is None, f'the shared {self.proc.executable} exited:\n{self.proc.log_text()[-3000:]}'
         return self.proc
 
     def stop(self) -> None:

@@ -156,6 +156,7 @@ def test_a_gain_change_reaches_the_qp_at_the_next_state(supervisor):
 
 
 def test_head_far_away_leaves_the_nominal_gains_and_bad_heads_shut_down(fresh_supervisor):
+    """(Its own process: the first answer is the one before any head pose.)"""
     with client() as c:
         pr = Probe(c)
         assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
