@@ -47,16 +47,21 @@ class SharedNode:
     """One node process for a module's tests that need no fresh one. ``get()`` starts
     it when it is not running; ``stop()`` ends it, for a test of the module that runs
     a node of its own under the same name (both would answer its inputs). The module
-    orders its tests so that the shared node starts once."""
+    orders its tests so that the shared node starts once. ``ready`` is called after
+    each start: the first test then meets a node that has answered already, like the
+    later ones."""
 
-    def __init__(self, make):
+    def __init__(self, make, ready=None):
         self._make = make           # () -> a NodeProcess, not started
+        self._ready = ready         # (proc) -> None: waits until it answers, after each start
         self.proc = None
 
     def get(self):
         if self.proc is None:
             self.proc = self._make()
             self.proc.start()
+            if self._ready is not None:
+                self._ready(self.proc)
         assert self.proc.poll() is None, f'the shared {self.proc.executable} exited:\n{self.proc.log_text()[-3000:]}'
         return self.proc
 

@@ -36,10 +36,24 @@ def _start(tmp_path, **params):
     return p
 
 
+def _ready(proc, tries: int = 20):
+    """States until one is answered (an answer sent before the probe's reader matched
+    in the node is lost: the next state gets another)."""
+    with client('test_ready') as c:
+        pr = Probe(c, 'lwr4', LINE)
+        connect(c, pr)
+        q = np.array(pr.desc.q_home, dtype=float)
+        for k in range(1, tries + 1):
+            pr.state(k * 1_000_000, q, np.zeros(7))
+            if c.spin_until(lambda: pr.cmds, 3):
+                return
+    raise AssertionError(f'the shared controller answered none of {tries} states:\n{proc.log_text()[-3000:]}')
+
+
 @pytest.fixture(scope='module')
 def shared(tmp_path_factory):
     d = tmp_path_factory.mktemp('controller')
-    node = SharedNode(lambda: NodeProcess('impedance_controller', params=PARAMS, log_path=d / 'ctl.log'))
+    node = SharedNode(lambda: NodeProcess('impedance_controller', params=PARAMS, log_path=d / 'ctl.log'), _ready)
     yield node
     node.stop()
 

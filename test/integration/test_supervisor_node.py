@@ -87,15 +87,20 @@ def _settle(c, pr, rounds: int = 10):
     answer: matched, then ~/reset (applied at the next state), a head far away and a
     state, until that state is answered without shutdown (a state that overtook its
     head pose is judged with the earlier head, perhaps a bad one, and shuts down
-    again). The probe's stamps then start above the settling ones."""
+    again; the first answers of a node just started can be lost). The probe's stamps
+    then start above the settling ones."""
     assert c.spin_until(lambda: pr.pub_js.get_subscription_count() > 0 and
                         pr.pub_head.get_subscription_count() > 0, 30)
     c.spin_for(0.3)
     for k in range(1, rounds + 1):
         assert c.call(Trigger, '/scbf_supervisor/reset', Trigger.Request()).success
-        pr.head(k * 1_000_000, FAR)
+        t = k * 1_000_000
+        pr.head(t, FAR)
         c.spin_for(0.2)
-        if _step(c, pr, k * 1_000_000, len(pr.deltas)).vector.z == 0.0:
+        n = len(pr.deltas)
+        pr.state(t)      # (an answer lost while the node's writer matches the probe: the next round)
+        if (c.spin_until(lambda: len(pr.deltas) > n, 3) and pr.stamp(pr.deltas[-1]) == t
+                and pr.deltas[-1].vector.z == 0.0):
             pr.base = LINE.next()
             return
     raise AssertionError(f'no answer without shutdown in {rounds} rounds')
