@@ -42,7 +42,7 @@ def shared(tmp_path_factory):
 
 @pytest.fixture
 def supervisor(shared):
-    """The module's supervisor (a test that sends states settles it first: ``_settle``)."""
+    """The module's shared scbf_supervisor; a test that sends states settles it first (``_settle``)."""
     return shared.get()
 
 
