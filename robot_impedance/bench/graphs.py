@@ -246,6 +246,18 @@ def _graph_run(name: str, rate_hz: int, mode: str, seconds: float, folder: Path,
         'loadavg_1min_before': round(load0, 2), 'loadavg_1min_after': round(os.getloadavg()[0], 2),
     }
     res.update(mon.rtf())
+    # The simulator's own figure where it gave one (its final counters: periods over the wall
+    # time from the first state sent to the last step); the monitor's status samples
+    # otherwise (they need two statuses received while stepping, which a short run whose
+    # statuses the monitor matched late does not give).
+    wall = num('stepping_wall_s')
+    if isinstance(periods, int) and periods > 0 and math.isfinite(wall) and wall > 0:
+        res['rtf_monitor'] = res['rtf']
+        res.update(rtf=round(periods / rate_hz / wall, 3), stepping_wall_s=round(wall, 3),
+                   stepping_sim_s=round(periods / rate_hz, 6), periods_per_s=round(periods / wall, 1),
+                   rtf_source='simulator')
+    else:
+        res['rtf_source'] = 'monitor'
     res['memory'] = mon.memory(warmup_s=warmup_s)
     return res
 

@@ -161,6 +161,7 @@ class SimBridge(HotLoop, Node):
         self.fault = ''
         self.latencies_ns: deque = deque(maxlen=100_000)   # bounded: the last 100 s at 1 kHz
         self.periods = 0
+        self._stepping = (0.0, 0.0)   # wall [s] of the first state sent and of the last step (_loop)
         self.published_states = 0
         self.published_clock = 0
 
@@ -308,6 +309,9 @@ class SimBridge(HotLoop, Node):
             'published:ee_wrench': self.published_states, 'published:clock': self.published_clock,
             'overspeed_states': self.overspeed_states, 'max_speed_ratio': f'{self.max_speed_ratio:.4g}',
             'overspeed': self.overspeed,
+            # wall seconds from the first state sent to the last step: with periods, the run's
+            # own real-time factor (periods · control period / stepping_wall_s)
+            'stepping_wall_s': f'{self._stepping[1] - self._stepping[0]:.6f}',
         }
         if lat.size:
             out.update(latency_p50_us=f'{np.percentile(lat, 50):.1f}', latency_p99_us=f'{np.percentile(lat, 99):.1f}',
@@ -410,6 +414,7 @@ class SimBridge(HotLoop, Node):
         t_end_ns = st.t_ns + duration_ns if duration_ns > 0 else None
         self._publish(st)
         next_status = time.perf_counter()
+        self._stepping = (next_status, next_status)   # wall [s] of the first state sent and of the last step
         next_tick = time.perf_counter() + period_s
         late_run = 0
         code = 0
@@ -459,6 +464,7 @@ class SimBridge(HotLoop, Node):
             else:
                 st = sim.step(tau)
             self.periods += 1
+            self._stepping = (self._stepping[0], time.perf_counter())
             if sim.unstable != self._unstable_seen:
                 self._unstable_seen = sim.unstable
                 self.fault = sim.unstable_reason     # latched: the physics was not to be trusted

@@ -133,11 +133,11 @@ def test_profile_categories(tmp_path, states):
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(strict=False, reason='fails in the full suite (twice this session), passes alone: an order or '
-                   'load dependence not yet found (closing note of session 5)')
 def test_graph_runs_give_their_keys(tmp_path):
     """One short lockstep and one short real-time run of the smallest graph, and the
-    publish measurement: every key of the report is there (values not judged)."""
+    publish measurement: every key of the report is there (values not judged). The
+    real-time factor is the simulator's own (periods over its stepping wall time), so a
+    short run whose statuses the benchmark's monitor matched late still has one."""
     floor = B.floor_benchmark(ticks=50)
     assert floor['ok'], floor
     assert STAT_KEYS <= set(floor) and floor['state_bytes'] > floor['command_bytes'] > 0
@@ -147,9 +147,12 @@ def test_graph_runs_give_their_keys(tmp_path):
     assert [r['rate_hz'] for r in ls] == [500] and ls[0]['at_robot_rate'] and ls[0]['hops'] == 2
     r = ls[0]
     assert r['floor_tick_us'] == pytest.approx(floor['p50_us'], abs=0.1)   # two hops: one round trip
-    if math.isfinite(r['rtf']):   # (NaN when the monitor saw fewer than two statuses: values are not judged)
-        assert r['tick_us'] == pytest.approx(1e6 / (r['rtf'] * 500), rel=1e-3)
-        assert r['x_floor'] == pytest.approx(r['tick_us'] / r['floor_tick_us'], rel=1e-2)
+    assert r['rtf_source'] == 'simulator' and math.isfinite(r['rtf']) and r['rtf'] > 0, r
+    assert r['rtf'] == pytest.approx(750 / 500 / r['stepping_wall_s'], rel=2e-3)
+    assert r['tick_us'] == pytest.approx(1e6 / (r['rtf'] * 500), rel=1e-3)
+    assert r['x_floor'] == pytest.approx(r['tick_us'] / r['floor_tick_us'], rel=1e-2)
+    if math.isfinite(r['rtf_monitor']):   # (NaN when the monitor saw fewer than two statuses)
+        assert 1 / 3 < r['rtf_monitor'] / r['rtf'] < 3, r     # two clocks of one run: alike, not equal
     rt = B.realtime_benchmark('gravity_lwr4', seconds=1.5, folder=tmp_path, say=lambda *a: None)
     assert [r['rate_hz'] for r in rt] == [500] and rt[0]['period_us'] == 2000
     rtc = B.realtime_benchmark('gravity_lwr4', seconds=1.5, rates=(500,), folder=tmp_path / 'c', say=lambda *a: None,
