@@ -152,32 +152,26 @@ class PlanarPath:
         i = int(s / L * n_seg)
         return (i if i < n_seg else n_seg - 1), s
 
-    def at_tuple(self, s: float) -> tuple:
-        """``at`` as a tuple of floats."""
+    def _parts(self, s: float):
+        """(a, b − a, f) of the segment [a, b] holding s (clamped), f its fraction there."""
         i, s = self._segment(s)
         si = self._s_list
-        f = (s - si[i]) / (si[i + 1] - si[i])
         (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
-        return a0 + f * (b0 - a0), a1 + f * (b1 - a1), a2 + f * (b2 - a2)
+        return (a0, a1, a2), (b0 - a0, b1 - a1, b2 - a2), (s - si[i]) / (si[i + 1] - si[i])
+
+    def at_tuple(self, s: float) -> tuple:
+        """``at`` as a tuple of floats."""
+        (a0, a1, a2), (d0, d1, d2), f = self._parts(s)
+        return a0 + f * d0, a1 + f * d1, a2 + f * d2
 
     def tangent_tuple(self, s: float) -> tuple:
         """``tangent`` as a tuple of floats."""
-        i, _ = self._segment(s)
-        (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
-        d0, d1, d2 = b0 - a0, b1 - a1, b2 - a2
-        # the Euclidean norm, summed left to right (tests compare with numpy's within a few ULP)
-        nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
-        return d0 / nd, d1 / nd, d2 / nd
+        return _unit(self._parts(s)[1])
 
     def at_tangent_tuple(self, s: float) -> tuple:
         """(``at_tuple(s)``, ``tangent_tuple(s)``): the same numbers, one segment lookup."""
-        i, s = self._segment(s)
-        si = self._s_list
-        f = (s - si[i]) / (si[i + 1] - si[i])
-        (a0, a1, a2), (b0, b1, b2) = self._pts_list[i], self._pts_list[i + 1]
-        d0, d1, d2 = b0 - a0, b1 - a1, b2 - a2
-        nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
-        return (a0 + f * d0, a1 + f * d1, a2 + f * d2), (d0 / nd, d1 / nd, d2 / nd)
+        (a0, a1, a2), d, f = self._parts(s)
+        return (a0 + f * d[0], a1 + f * d[1], a2 + f * d[2]), _unit(d)
 
     def at(self, s: float) -> np.ndarray:
         return np.array(self.at_tuple(s))
@@ -189,6 +183,14 @@ class PlanarPath:
         """Arc length of the path point nearest to p (sheet plane) within
         ``window`` m of arc length around ``s_near``."""
         return path_project(self.s, self._uv, float(s_near), float(window), float(p[0]), float(p[1]))
+
+
+def _unit(d) -> tuple:
+    """d / ‖d‖ (‖d‖ floored at 1e-12): the Euclidean norm summed left to right (tests
+    compare with numpy's within a few ULP)."""
+    d0, d1, d2 = d
+    nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+    return d0 / nd, d1 / nd, d2 / nd
 
 
 _NOISE_BLOCK = 256   # normals drawn at a time for the planning noise (even: pairs)
