@@ -117,6 +117,20 @@ def running(*procs):
             p.stop(timeout=5.0)
 
 
+@contextmanager
+def cpu_hogs(n: int = 2):
+    """``n`` busy processes beside the block (load for the "under CPU load" tests), killed at its end."""
+    import subprocess
+    import sys
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(n)]
+    try:
+        yield hogs
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+
+
 def status_values(msg) -> dict:
     return {kv.key: kv.value for kv in msg.values}
 

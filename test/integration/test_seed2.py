@@ -92,17 +92,11 @@ def test_paper_experiment_through_ros_equals_in_process_under_cpu_load(tmp_path)
     """The paper's experiment, NS + QP, through ROS (every node a process, lockstep)
     beside two CPU-hog processes: the same joint trajectory and supervisor record as in
     process (the head sampled by sim time: load cannot create gaps), no shutdown."""
-    import subprocess
-    import sys
+    from rosutil import cpu_hogs
     from robot_impedance.model.robots import load_robot
     from robot_impedance.experiments.scenario import run
-    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
-    try:
+    with cpu_hogs(2):
         s = run('seed2_paper_ns_qp', out=tmp_path / 'ros', duration=2.5, quiet=True, report=False)
-    finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
     assert s['ok'], s
     ros = seed2_report.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
     ip = seed2.run_inprocess('ns_qp', 'paper', duration=2.5)

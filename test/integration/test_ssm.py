@@ -398,19 +398,13 @@ def test_paper_experiment_with_layer3_through_ros_equals_in_process_under_cpu_lo
     """config/scenarios/seed2_paper_ns_qp_ssm.yaml through ROS (every node a process,
     lockstep, scbf/speed_scale between supervisor and controller) beside two CPU hogs:
     the same joint trajectory, supervisor record and scales as in process, bit for bit."""
-    import subprocess
-    import sys
+    from rosutil import cpu_hogs
 
     from robot_impedance.experiments import seed2, seed2_report
     from robot_impedance.io.bag import read_bag
     from robot_impedance.experiments.scenario import run
-    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
-    try:
+    with cpu_hogs(2):
         s = run('seed2_paper_ns_qp_ssm', out=tmp_path / 'ros', duration=2.5, quiet=True, report=False)
-    finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
     assert s['ok'], s
     ros = seed2_report.ros_trace(tmp_path / 'ros' / 'bag', load_robot('panda').joint_names)
     ip = seed2.run_inprocess('ns_qp', 'paper', duration=2.5, supervisor={'ssm': True},
