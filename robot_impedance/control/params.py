@@ -31,7 +31,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-__all__ = ['P', 'ParamSet', 'as_double', 'validate', 'check_pose_waypoints']
+__all__ = ['P', 'ParamSet', 'as_double', 'validate', 'check_snapshot', 'check_pose_waypoints']
 
 
 @dataclass(frozen=True)
@@ -198,6 +198,26 @@ def validate(spec: P, value) -> str | None:
         if reason is not None:
             return f'{spec.name}: {reason}'
     return None
+
+
+def check_snapshot(specs: Sequence[P], values, *, check=None, where: str = 'parameters') -> None:
+    """Raise ValueError for what a node refuses when it starts with ``values`` (a
+    mapping of name -> value): a name no spec of ``specs`` declares, a value
+    :func:`validate` refuses, or the reason of the snapshot's ``check`` (the node's
+    cross-parameter rule). The in-process loops build their parameter snapshots
+    without a node; this is their side of the nodes' validation."""
+    known = {s.name: s for s in specs}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f'{where}: unknown parameters {unknown}')
+    for name, v in values.items():
+        reason = validate(known[name], v)
+        if reason is not None:
+            raise ValueError(f'{where}: parameter {reason}')
+    if check is not None:
+        reason = check(values)
+        if reason is not None:
+            raise ValueError(f'{where}: {reason}')
 
 
 QUAT_NORM_TOL = 1e-3

@@ -63,8 +63,10 @@ def node_params(sc: dict):
     lockstep run of the scenario runner (each with its robot's defaults,
     config/robots/<robot>.yaml, under the scenario's; scenario.seed2_prediction: the
     supervisor mode, synchronous unless the scenario says predictive, and the
-    controller's command limits for the supervisor's prediction)."""
-    from robot_impedance.control.controller_params import PARAMS as CP
+    controller's command limits for the supervisor's prediction). Raises ValueError for
+    what the nodes refuse at start: an unknown parameter, a value out of its spec."""
+    from robot_impedance.control.controller_params import PARAMS as CP, check_params
+    from robot_impedance.control.params import check_snapshot
     from robot_impedance.nodes.procs import seed2_prediction
     from robot_impedance.safety.supervisor_core import PARAMS as SP
     from robot_impedance.model.resources import robot_defaults
@@ -76,6 +78,9 @@ def node_params(sc: dict):
     s = {x.name: x.default for x in SP}
     s.update(robot_defaults(nodes['scbf_supervisor'].get('robot', s['robot']), 'scbf_supervisor'))
     s.update(nodes['scbf_supervisor'])
+    # refused as the nodes refuse them at start (an unknown name, a value out of its spec)
+    check_snapshot(CP, c, check=check_params, where='impedance_controller')
+    check_snapshot(SP, s, where='scbf_supervisor')
     return c, s
 
 

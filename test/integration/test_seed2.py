@@ -3,6 +3,8 @@ supervisor keeps h_min ≥ 0 where the same head trajectory drives it below zero
 without the QP, the main task is not perturbed, the tank and the gains stay valid."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -130,3 +132,18 @@ def test_claims_rows_from_a_report():
     v = {r['claim']: r['verdict'] for r in seed2_report.claims(rep)}
     assert v['h ≥ 0 throughout with the QP (Fig. 3)'] == 'reproduced'
     assert v['QP feasible while active, k and d varying (Fig. 3)'] == 'not reproduced'
+
+
+@pytest.mark.parametrize('kw, says', [
+    (dict(prediction='bogus'), "prediction='bogus' is not one of"),
+    (dict(supervisor={'no_such_param': 1}), "unknown parameters ['no_such_param']"),
+    (dict(supervisor={'ssm': 'yes'}), 'ssm must be a bool'),
+    (dict(controller={'k_n': -5.0}), 'k_n -5.0 is below the minimum'),
+    (dict(supervisor={'alpha': float('nan')}), 'alpha nan is not finite'),
+])
+def test_the_inprocess_loop_refuses_parameters_the_nodes_refuse(kw, says):
+    """seed2.run_inprocess builds the nodes' parameter snapshots without a node: what the
+    node refuses at start (a choice it does not have, an unknown name, a string for a
+    bool, a value out of its range, NaN) the loop refuses too (params.check_snapshot)."""
+    with pytest.raises(ValueError, match=re.escape(says)):
+        seed2.run_inprocess('ns_qp', 'paper', duration=0.01, **kw)
